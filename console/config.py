@@ -127,6 +127,13 @@ class LOSConfig:
     """v_d in eq. 6.9 [m/s]."""
     heading_rad: float = 0.0
     """ψ_d held while following the path (ch. 6.4.4)."""
+    min_speed_fraction: float = 0.25
+    """Past the thesis: within Δ of the goal the speed falls with the distance, never below
+    this fraction of v_d, so the vessel does not overshoot the goal circle."""
+    switch_on_pass: bool = True
+    """Past the thesis: also switch to the next waypoint once the vessel has passed P_{k+1}
+    along the segment (the pure circle rule of ch. 6.2.1 stalls when the vessel is further
+    off the path than the circle; set false for the thesis' rule alone)."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,132 @@
+"""``usv-console bench``: medians of the hot paths on the machine at hand (DESIGN.md §5).
+
+Benchmarks print figures; they never fail on a slow machine.  Where a reference
+implementation is installed (``pyastar2d``, the C++ A* the issue compares against), it is
+timed in the same run on the same grids so the figures sit side by side.
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+
+def _median_ms(fn: Callable[[], Any], repeat: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return round(float(np.median(ts)), 4)
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> dict[str, Any]:
+    import os
+
+    import numba
+    import scipy
+
+    return {
+        "cpu": _cpu_name(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+        "platform": platform.platform(),
+    }
+
+
+def random_grid(n: int, frac: float, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    g = rng.random((n, n)) < frac
+    g[:3, :3] = False
+    g[-3:, -3:] = False
+    return g
+
+
+def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
+    from console.config import Config
+    from console.gnc import planner
+    from console.gnc.stack import blocked_mask
+    from sim.lidar import Lidar
+    from sim.maps import mclab
+    from sim.scenario import load_scenario
+
+    def say(msg: str) -> None:
+        if progress:
+            print(f"bench: {msg}", file=sys.stderr, flush=True)
+
+    rep = 3 if quick else 15
+    out: dict[str, Any] = {}
+    cfg = Config()
+    planner.warmup()
+
+    # ------------------------------------------------------------------ A*
+    say("A* on the mclab map and a 2048 x 2048 random grid")
+    grid = mclab()
+    blocked = blocked_mask(grid, cfg)
+    s = tuple(int(v) for v in grid.world_to_cell(np.array([1.0, 0.6])))
+    g = tuple(int(v) for v in grid.world_to_cell(np.array([23.5, 5.8])))
+    rnd = random_grid(2048, 0.15, 0)
+    astar = {
+        "mclab_32": _median_ms(lambda: planner.plan(blocked, s, g, neighbours=32), rep),
+        "mclab_16": _median_ms(lambda: planner.plan(blocked, s, g, neighbours=16), rep),
+        "mclab_8": _median_ms(lambda: planner.plan(blocked, s, g, neighbours=8), rep),
+        "random2048_32": _median_ms(lambda: planner.plan(rnd, (0, 0), (2047, 2047), neighbours=32),
+                                    max(1, rep // 5)),
+        "random2048_8": _median_ms(lambda: planner.plan(rnd, (0, 0), (2047, 2047), neighbours=8),
+                                   max(1, rep // 5)),
+    }
+    out["astar_ms"] = astar
+    reference: dict[str, Any] = {}
+    try:  # the C++ reference the issue names, timed side by side when installed
+        import pyastar2d  # type: ignore[import-not-found]
+
+        wm = np.where(blocked, np.inf, 1.0).astype(np.float32)
+        wr = np.where(rnd, np.inf, 1.0).astype(np.float32)
+        reference["pyastar2d_mclab_8"] = _median_ms(
+            lambda: pyastar2d.astar_path(wm, s, g, allow_diagonal=True), rep)
+        reference["pyastar2d_random2048_8"] = _median_ms(
+            lambda: pyastar2d.astar_path(wr, (0, 0), (2047, 2047), allow_diagonal=True), max(1, rep // 5))
+    except ImportError:
+        reference["pyastar2d"] = "not installed (pip install pyastar2d to time it side by side)"
+    out["reference_ms"] = reference
+
+    # ------------------------------------------------------------------ LIDAR
+    say("LIDAR scan")
+    sc = load_scenario("known-static")
+    from sim.obstacles import ObstacleWorld
+
+    lidar = Lidar(cfg.lidar, sc.truth_map, ObstacleWorld([o for o in sc.obstacles if not o.virtual]))
+    rng = np.random.default_rng(0)
+    pose = np.array([4.0, 3.0, 0.3])
+    out["lidar_scan_ms"] = _median_ms(lambda: lidar.scan(pose, 0.0, rng), rep * 20, warmup=3)
+
+    # ------------------------------------------------------------------ full stack
+    say("full stack, headless open-water run")
+    from console.runner import run_scenario
+
+    res = run_scenario(load_scenario("open-water"), seed=0)
+    r = res.report
+    out["guidance_tick_ms"] = {"p50": r["loop_ms"]["p50"], "p99": r["loop_ms"]["p99"]}
+    out["sim_realtime_factor"] = r["realtime_factor"]
+    out["machine"] = machine()
+    return out

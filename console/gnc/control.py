@@ -1,0 +1,164 @@
+"""Motion control of the C/S Saucer (thesis ch. 6.4): reference filter, velocity-P /
+heading-PD controller and thrust allocation.
+
+Data flow per control tick: LOS/DW velocity demand V_xyd -> :class:`ReferenceFilter`
+(eq. 6.25) -> :class:`VelocityHeadingController` (eq. 6.30-6.31) -> τ_body ->
+:class:`ThrustAllocator` (eq. 6.22-6.24) -> thruster forces f.
+
+Frames: world = NED-like basin frame, ψ positive from x towards y; body ν = [u, v, r];
+``R(ψ)`` of eq. 5.3 maps body to world, so ``R^T(ψ)`` maps world forces into the body.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from console.config import ControlConfig, VesselConfig
+from console.gnc.angles import rot3, ssa
+
+__all__ = [
+    "ReferenceFilter",
+    "thrust_matrix",
+    "ThrustAllocator",
+    "VelocityHeadingController",
+]
+
+
+class ReferenceFilter:
+    """First-order Butterworth low-pass ``b(s) = ω_c / (s + ω_c)`` (eq. 6.25), per component.
+
+    Exact (zero-order-hold) discretisation for a step ``dt``:
+    ``y ← a·y + (1 − a)·u`` with ``a = exp(−ω_c·dt)``, so a step input reaches
+    1 − e^{−1} ≈ 63.2 % after 1/ω_c seconds for any step size.
+
+    ``cutoff_rad_s`` = ω_c [rad/s] (``ControlConfig.ref_cutoff_rad_s``); ``dim`` = length of
+    the filtered vector (2 for V_xyd).
+    """
+
+    def __init__(self, cutoff_rad_s: float, dim: int = 2) -> None:
+        if not (math.isfinite(cutoff_rad_s) and cutoff_rad_s > 0):
+            raise ValueError(f"cutoff_rad_s must be > 0, got {cutoff_rad_s}")
+        if dim < 1:
+            raise ValueError(f"dim must be >= 1, got {dim}")
+        self.cutoff_rad_s = float(cutoff_rad_s)
+        self.dim = int(dim)
+        self._y = np.zeros(self.dim)
+
+    def reset(self, value: np.ndarray | None = None) -> None:
+        """Set the filter state to ``value`` (e.g. the current velocity estimate), or zero."""
+        if value is None:
+            self._y = np.zeros(self.dim)
+        else:
+            self._y = np.array(value, dtype=float).reshape(self.dim)
+
+    @property
+    def value(self) -> np.ndarray:
+        """Current filter output y (a copy)."""
+        return self._y.copy()
+
+    def update(self, u: np.ndarray, dt: float) -> np.ndarray:
+        """Advance by ``dt`` [s] with input ``u`` held over the step; returns y (a copy)."""
+        if dt < 0:
+            raise ValueError(f"dt must be >= 0, got {dt}")
+        u = np.asarray(u, dtype=float).reshape(self.dim)
+        a = math.exp(-self.cutoff_rad_s * dt)
+        self._y = a * self._y + (1.0 - a) * u
+        return self._y.copy()
+
+
+def thrust_matrix(cfg: VesselConfig) -> np.ndarray:
+    """Thrust configuration matrix T of ``τ = T f`` (eq. 6.22-6.23), 3 × 3.
+
+    Column i = ``[cos α_i, sin α_i, r_t]``: thruster i pushes along body angle α_i
+    (``cfg.thruster_angles_deg``) and sits tangentially on the circle of radius
+    r_t = ``cfg.thruster_radius_m``, so each gives the yaw moment r_t·f_i.  For α = 90°, −30°,
+    −150° this is the thesis' ``[[0, sin 2π/3, sin 4π/3], [1, cos 2π/3, cos 4π/3],
+    [r_t, r_t, r_t]]``.  τ = [X, Y, N] in [N, N, N m], f in [N].
+    """
+    a = np.deg2rad(np.asarray(cfg.thruster_angles_deg, dtype=float))
+    return np.vstack([np.cos(a), np.sin(a), np.full_like(a, cfg.thruster_radius_m)])
+
+
+class ThrustAllocator:
+    """``f = T^{-1} τ`` (eq. 6.24) with saturation at ±``cfg.thrust_max_n``.
+
+    Saturation (decision): when some |f_i| exceeds f_max the whole vector f is scaled by
+    ``f_max / max|f_i|``.  Then ``T f = c·τ`` with 0 < c < 1: the direction of the
+    generalised force τ (force direction *and* the force/moment ratio) is kept and only
+    its magnitude shrinks.  A non-finite τ gives zero thrust (safe stop).
+
+    After each :meth:`allocate`: ``last_saturated`` (bool), ``last_scale`` (c, 1.0 when not
+    saturated, 0.0 for a non-finite τ) and ``last_nonfinite`` (bool).
+    """
+
+    def __init__(self, cfg: VesselConfig) -> None:
+        if not cfg.thrust_max_n > 0:
+            raise ValueError(f"thrust_max_n must be > 0, got {cfg.thrust_max_n}")
+        self.cfg = cfg
+        self.T = thrust_matrix(cfg)
+        self.T_inv = np.linalg.inv(self.T)
+        self.f_max = float(cfg.thrust_max_n)
+        self.last_saturated = False
+        self.last_scale = 1.0
+        self.last_nonfinite = False
+
+    def allocate(self, tau_body: np.ndarray) -> np.ndarray:
+        """Thruster forces f (3,) [N] for the body-frame generalised force τ = [X, Y, N]."""
+        tau = np.asarray(tau_body, dtype=float).reshape(3)
+        if not np.all(np.isfinite(tau)):
+            self.last_saturated, self.last_scale, self.last_nonfinite = False, 0.0, True
+            return np.zeros(3)
+        f = self.T_inv @ tau
+        peak = float(np.max(np.abs(f)))
+        self.last_nonfinite = False
+        if peak > self.f_max:
+            self.last_saturated = True
+            self.last_scale = self.f_max / peak
+            f = f * self.last_scale
+        else:
+            self.last_saturated = False
+            self.last_scale = 1.0
+        return f
+
+
+class VelocityHeadingController:
+    """Velocity P and heading PD controller of eq. 6.30-6.31.
+
+    ``K_p = diag(k_pv, k_pv, k_ph)``, ``K_d = diag(0, 0, k_dh)`` (eq. 6.30) with
+    k_pv = ``cfg.kp_velocity`` [N s/m], k_ph = ``cfg.kp_heading`` [N m/rad],
+    k_dh = ``cfg.kd_heading`` [N m s/rad]::
+
+        τ_body = R^T(ψ̂) K_p [V_xyd − v̂_xy ; ssa(ψ_d − ψ̂)] − K_d [0 ; 0 ; r̂]     (6.31)
+
+    R^T(ψ̂) (eq. 5.3 transposed) rotates the world-frame force into the body and leaves the
+    yaw moment unchanged.  The velocity loop is P only, so a steady offset remains
+    (ch. 6.4.4); the heading error is wrapped with :func:`ssa`.
+    """
+
+    def __init__(self, cfg: ControlConfig) -> None:
+        self.cfg = cfg
+        self.Kp = np.diag([cfg.kp_velocity, cfg.kp_velocity, cfg.kp_heading])
+        self.Kd = np.diag([0.0, 0.0, cfg.kd_heading])
+
+    def update(
+        self,
+        v_xy_desired: np.ndarray,
+        psi_d: float,
+        eta_hat: np.ndarray,
+        v_xy_hat: np.ndarray,
+        r_hat: float,
+    ) -> np.ndarray:
+        """τ_body (3,) = [X, Y, N] [N, N, N m].
+
+        ``v_xy_desired`` V_xyd (2,) and ``v_xy_hat`` v̂_xy (2,) are world-frame velocities
+        [m/s]; ``psi_d`` ψ_d [rad]; ``eta_hat`` η̂ = [x, y, ψ] (only ψ̂ is used); ``r_hat``
+        r̂ [rad/s].
+        """
+        vd = np.asarray(v_xy_desired, dtype=float).reshape(2)
+        vh = np.asarray(v_xy_hat, dtype=float).reshape(2)
+        psi_hat = float(np.asarray(eta_hat, dtype=float).reshape(3)[2])
+        err = np.array([vd[0] - vh[0], vd[1] - vh[1], ssa(float(psi_d) - psi_hat)])
+        tau = rot3(psi_hat).T @ (self.Kp @ err) - self.Kd @ np.array([0.0, 0.0, float(r_hat)])
+        return tau

@@ -1,0 +1,503 @@
+"""Global path planner: A* on an occupancy grid (thesis ch. 3.1.2 and 6.1, DESIGN.md §4).
+
+Conventions
+-----------
+* ``blocked`` is a bool array ``[nx, ny]`` indexed ``blocked[ix, iy]`` (DESIGN.md §2); cells
+  outside the array count as blocked.
+* Cells are unit squares centred on integer coordinates; every edge runs from one cell centre
+  to another.  An edge is valid only if every cell its segment touches (its *supercover*) is
+  free, the end cell included.  A segment through a cell corner touches all four cells at that
+  corner, so an 8-neighbour diagonal never cuts a corner.
+* Edge cost = Euclidean length in cells, times ``1 + max(weight)`` over the cells of the
+  supercover (start cell included) when a weight array is given.  The heuristic is eq. 3.2,
+  the Euclidean distance to the goal, which never over-estimates these costs, so the result
+  is optimal for the chosen neighbourhood.
+
+Neighbourhoods: 8 = the usual 8; 16 = those plus the knight moves; 32 = every offset with
+``max(|dx|, |dy|) <= 3`` and ``gcd(|dx|, |dy|) == 1``.
+
+The expansion loop is compiled with numba (binary heap over flat arrays, lazy deletion); call
+:func:`warmup` once to compile (or load from the on-disk cache) before timing anything.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "PlanningError",
+    "PlanResult",
+    "neighbour_offsets",
+    "supercover",
+    "edge_valid",
+    "plan",
+    "snap_to_free",
+    "path_length_cells",
+    "warmup",
+]
+
+_PAD = 3
+"""Blocked border added around the grid: the longest offset reaches 3 cells."""
+
+
+class PlanningError(ValueError):
+    """Bad planner input (cell out of bounds, blocked start/goal without snapping, bad shapes)."""
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    found: bool
+    cells: np.ndarray
+    """(k, 2) int64 cells from start to goal inclusive; (0, 2) when not found."""
+    cost: float
+    """Path cost in cells (Euclidean length times weights); inf when not found."""
+    expanded: int
+    """Number of nodes expanded (closed)."""
+    start: tuple[int, int]
+    """Start cell actually used (after snapping)."""
+    goal: tuple[int, int]
+    """Goal cell actually used (after snapping)."""
+    reason: str
+    """Empty when found, else a one-line explanation."""
+
+
+# --------------------------------------------------------------------------- geometry
+def neighbour_offsets(n: int) -> np.ndarray:
+    """Neighbour offsets ``(n, 2)`` int64 for ``n`` in {8, 16, 32}, sorted by angle."""
+    reach = {8: 1, 16: 2, 32: 3}.get(n) if isinstance(n, (int, np.integer)) else None
+    if reach is None:
+        raise PlanningError(f"neighbours must be 8, 16 or 32, got {n!r}")
+    return _offsets(int(n)).copy()
+
+
+@lru_cache(maxsize=None)
+def _offsets(n: int) -> np.ndarray:
+    reach = {8: 1, 16: 2, 32: 3}[n]
+    out = []
+    for dx in range(-reach, reach + 1):
+        for dy in range(-reach, reach + 1):
+            if (dx, dy) == (0, 0) or math.gcd(abs(dx), abs(dy)) != 1:
+                continue
+            # reach 2: king + knight moves ((±2, ±2), (±2, 0), (0, ±2) fail the gcd rule).
+            out.append((dx, dy))
+    out.sort(key=lambda o: math.atan2(o[1], o[0]))
+    arr = np.array(out, dtype=np.int64)
+    arr.setflags(write=False)
+    return arr
+
+
+def supercover(dx: int, dy: int) -> np.ndarray:
+    """Cells (relative to the start cell) whose closed unit square the segment from (0, 0)
+    to (dx, dy) touches, start and end cell included, ordered along the segment.
+
+    Exact (integer arithmetic): a cell (i, j) is touched iff the segment's bounding box
+    overlaps the square and ``|2 (dx*j - dy*i)| <= |dx| + |dy|`` (separating axis along the
+    segment normal).
+    """
+    dx, dy = int(dx), int(dy)
+    return _supercover(dx, dy).copy()
+
+
+@lru_cache(maxsize=4096)
+def _supercover(dx: int, dy: int) -> np.ndarray:
+    lim = abs(dx) + abs(dy)
+    cells = []
+    for i in range(min(0, dx), max(0, dx) + 1):
+        for j in range(min(0, dy), max(0, dy) + 1):
+            if abs(2 * (dx * j - dy * i)) <= lim:
+                cells.append((i * dx + j * dy, i, j))
+    cells.sort()
+    arr = np.array([(i, j) for _, i, j in cells], dtype=np.int64).reshape(-1, 2)
+    arr.setflags(write=False)
+    return arr
+
+
+def edge_valid(blocked: np.ndarray, a, b) -> bool:
+    """True iff every cell the segment from cell ``a`` to cell ``b`` touches is in bounds and
+    free (pure numpy; the same rule the planner applies)."""
+    blocked = np.asarray(blocked, dtype=bool)
+    ax, ay = int(a[0]), int(a[1])
+    cov = _supercover(int(b[0]) - ax, int(b[1]) - ay)
+    xs = cov[:, 0] + ax
+    ys = cov[:, 1] + ay
+    nx, ny = blocked.shape
+    if xs.min() < 0 or ys.min() < 0 or xs.max() >= nx or ys.max() >= ny:
+        return False
+    return not bool(blocked[xs, ys].any())
+
+
+def path_length_cells(cells) -> float:
+    """Euclidean length of a cell path [cells]; 0 for fewer than two cells."""
+    c = np.asarray(cells, dtype=float).reshape(-1, 2)
+    if len(c) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(c, axis=0).T).sum())
+
+
+# --------------------------------------------------------------------------- numba kernel
+# Open list: an indexed binary heap (decrease-key) in one float64 array, entry i = (f, g, node)
+# at [3i, 3i + 1, 3i + 2] so that one comparison touches one cache line; ``pos[node]`` is the
+# node's heap slot or -1.  Order by f, ties broken towards larger g (deeper nodes first, which
+# keeps A* from fanning out over plateaus of equal f on open water).
+@njit(cache=True)
+def _heap_up(h, pos, i, f, g, node):
+    """Put (f, g, node) at slot i (a new last slot or the node's own slot with a lower f)
+    and restore the heap order towards the root."""
+    while i > 0:
+        p = (i - 1) >> 1
+        pf = h[3 * p]
+        if pf < f or (pf == f and h[3 * p + 1] >= g):
+            break
+        h[3 * i] = pf
+        h[3 * i + 1] = h[3 * p + 1]
+        h[3 * i + 2] = h[3 * p + 2]
+        pos[np.int64(h[3 * p + 2])] = i
+        i = p
+    h[3 * i] = f
+    h[3 * i + 1] = g
+    h[3 * i + 2] = node
+    pos[np.int64(node)] = i
+
+
+@njit(cache=True)
+def _heap_pop(h, pos, size):
+    """Remove the root of a heap of ``size`` >= 1 entries (the caller has read it)."""
+    pos[np.int64(h[2])] = -1
+    size -= 1
+    if size == 0:
+        return
+    f = h[3 * size]
+    g = h[3 * size + 1]
+    node = h[3 * size + 2]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        cf = h[3 * c]
+        r = c + 1
+        if r < size:
+            rf = h[3 * r]
+            if rf < cf or (rf == cf and h[3 * r + 1] > h[3 * c + 1]):
+                c = r
+                cf = rf
+        if f < cf or (f == cf and g >= h[3 * c + 1]):
+            break
+        h[3 * i] = cf
+        h[3 * i + 1] = h[3 * c + 1]
+        h[3 * i + 2] = h[3 * c + 2]
+        pos[np.int64(h[3 * c + 2])] = i
+        i = c
+    h[3 * i] = f
+    h[3 * i + 1] = g
+    h[3 * i + 2] = node
+    pos[np.int64(node)] = i
+
+
+_BLOCKED = 0
+_OPEN = 1  # free and not yet expanded
+_CLOSED = 2
+
+
+@njit(cache=True)
+def _heuristic(ex, ey, fa, fb):
+    """Distance estimate for the offset (ex, ey) to the goal.
+
+    With no facets: eq. 3.2, the Euclidean distance.  With facets: the obstacle-free path
+    length in the neighbourhood, max_q(fa[q] * X + fb[q] * Y) with X >= Y the sorted absolute
+    offsets (octile distance for 8 neighbours).  Both are consistent with every edge cost.
+    """
+    ax = abs(ex)
+    ay = abs(ey)
+    if ay > ax:
+        ax, ay = ay, ax
+    if fa.shape[0] == 0:
+        return math.sqrt(float(ax * ax + ay * ay))
+    h = 0.0
+    for q in range(fa.shape[0]):
+        v = fa[q] * ax + fb[q] * ay
+        if v > h:
+            h = v
+    return h
+
+
+@njit(cache=True)
+def _astar_kernel(state, weight, use_weight, py, start, goal, off, odx, ody, ocost,
+                  cstart, cdelta, fa, fb):
+    """A* over a padded, flattened grid (flat index = ix * py + iy).
+
+    state     uint8 [N]   0 blocked, 1 free; the kernel marks expanded cells 2 (in place).
+                          The grid carries a border of blocked cells wide enough for every
+                          offset, so no bounds checks are needed.
+    weight    float64 [N] node weights (a length-1 dummy when use_weight is False)
+    off/odx/ody/ocost     per offset: flat delta, x and y delta, Euclidean length
+    cstart/cdelta         CSR lists of the supercover's flat deltas per offset (start cell
+                          excluded, end cell first)
+    fa/fb                 heuristic facets (empty: Euclidean, eq. 3.2)
+    Returns (found, cost, expanded, path as flat indices from start to goal).
+    """
+    n_cells = state.shape[0]
+    g = np.full(n_cells, np.inf)
+    parent = np.full(n_cells, -1, dtype=np.int32)
+    pos = np.full(n_cells, -1, dtype=np.int32)
+    n_off = off.shape[0]
+
+    cap = 4096
+    heap = np.empty(3 * cap, dtype=np.float64)
+    gx = goal // py
+    gy = goal - gx * py
+    sx = start // py
+    sy = start - sx * py
+    g[start] = 0.0
+    _heap_up(heap, pos, 0, _heuristic(gx - sx, gy - sy, fa, fb), 0.0, float(start))
+    size = 1
+    expanded = 0
+    found = False
+
+    while size > 0:
+        cur = np.int64(heap[2])
+        _heap_pop(heap, pos, size)
+        size -= 1
+        state[cur] = _CLOSED
+        expanded += 1
+        if cur == goal:
+            found = True
+            break
+        gcur = g[cur]
+        cx = cur // py
+        cy = cur - cx * py
+        wcur = weight[cur] if use_weight else 0.0
+        for k in range(n_off):
+            nb = cur + off[k]
+            if state[nb] != _OPEN:
+                continue
+            if use_weight:
+                wmax = wcur
+                ok = True
+                for m in range(cstart[k], cstart[k + 1]):
+                    c = cur + cdelta[m]
+                    if state[c] == _BLOCKED:
+                        ok = False
+                        break
+                    if weight[c] > wmax:
+                        wmax = weight[c]
+                if not ok:
+                    continue
+                ng = gcur + ocost[k] * (1.0 + wmax)
+                if ng >= g[nb]:
+                    continue
+            else:
+                ng = gcur + ocost[k]
+                if ng >= g[nb]:
+                    continue
+                ok = True
+                for m in range(cstart[k] + 1, cstart[k + 1]):  # [cstart[k]] is nb itself
+                    if state[cur + cdelta[m]] == _BLOCKED:
+                        ok = False
+                        break
+                if not ok:
+                    continue
+            g[nb] = ng
+            parent[nb] = cur
+            f = ng + _heuristic(gx - (cx + odx[k]), gy - (cy + ody[k]), fa, fb)
+            slot = pos[nb]
+            if slot >= 0:
+                _heap_up(heap, pos, slot, f, ng, float(nb))
+                continue
+            if size == cap:
+                cap *= 2
+                bigger = np.empty(3 * cap, dtype=np.float64)
+                bigger[:3 * size] = heap[:3 * size]
+                heap = bigger
+            _heap_up(heap, pos, size, f, ng, float(nb))
+            size += 1
+
+    if not found:
+        return False, np.inf, expanded, np.empty(0, dtype=np.int64)
+    length = 1
+    c = goal
+    while c != start:
+        c = parent[c]
+        length += 1
+    path = np.empty(length, dtype=np.int64)
+    c = goal
+    for i in range(length - 1, -1, -1):
+        path[i] = c
+        if i > 0:
+            c = parent[c]
+    return True, g[goal], expanded, path
+
+
+@lru_cache(maxsize=None)
+def _facets(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Linear pieces of the obstacle-free path length in the n-neighbourhood (first octant).
+
+    Between two angularly adjacent offsets u, v the shortest obstacle-free path to a point p
+    in their cone is a u-run plus a v-run, of length L(p) = a X + b Y with L(u) = |u| and
+    L(v) = |v|; over all cones the length is the maximum of these linear pieces (a polygon
+    norm whose vertices are the offsets' unit vectors).  For n = 8 this is the octile distance.
+    """
+    offs = [(int(dx), int(dy)) for dx, dy in _offsets(n) if dx >= dy >= 0]
+    offs.sort(key=lambda o: math.atan2(o[1], o[0]))
+    fa, fb = [], []
+    for (ux, uy), (vx, vy) in zip(offs[:-1], offs[1:]):
+        lu, lv = math.hypot(ux, uy), math.hypot(vx, vy)
+        det = ux * vy - uy * vx
+        fa.append((lu * vy - lv * uy) / det)
+        fb.append((lv * ux - lu * vx) / det)
+    out = np.array(fa, dtype=np.float64), np.array(fb, dtype=np.float64)
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+_NO_FACETS = np.zeros(0, dtype=np.float64)
+
+
+@lru_cache(maxsize=64)
+def _tables(n: int, py: int):
+    """Flat-index tables for offsets and their supercovers on a padded grid of row length py."""
+    offs = _offsets(n)
+    off = offs[:, 0] * py + offs[:, 1]
+    cost = np.hypot(offs[:, 0], offs[:, 1]).astype(np.float64)
+    cstart = [0]
+    cdelta: list[int] = []
+    for dx, dy in offs:
+        # Put the end cell first (cheapest rejection), then the rest along the segment.
+        cov = [(int(i), int(j)) for i, j in _supercover(int(dx), int(dy)) if (i, j) != (0, 0)]
+        cov.remove((int(dx), int(dy)))
+        cov.insert(0, (int(dx), int(dy)))
+        cdelta.extend(i * py + j for i, j in cov)
+        cstart.append(len(cdelta))
+    return (off.astype(np.int64), offs[:, 0].copy(), offs[:, 1].copy(), cost,
+            np.array(cstart, dtype=np.int64), np.array(cdelta, dtype=np.int64))
+
+
+# --------------------------------------------------------------------------- public API
+def _as_blocked(blocked) -> np.ndarray:
+    b = np.asarray(blocked)
+    if b.ndim != 2 or b.shape[0] < 1 or b.shape[1] < 1:
+        raise PlanningError(f"blocked must be a non-empty 2-D array, got shape {b.shape}")
+    return b.astype(bool, copy=False)
+
+
+def _as_cell(cell, what: str, shape) -> tuple[int, int]:
+    try:
+        ix, iy = (int(v) for v in cell)
+    except (TypeError, ValueError):
+        raise PlanningError(f"{what} must be a cell (ix, iy) of integers, got {cell!r}") from None
+    nx, ny = shape
+    if not (0 <= ix < nx and 0 <= iy < ny):
+        raise PlanningError(f"{what} cell ({ix}, {iy}) is outside the {nx} x {ny} grid")
+    return ix, iy
+
+
+def snap_to_free(blocked, cell) -> tuple[int, int]:
+    """Nearest free cell to ``cell`` by Euclidean centre distance (ties: lowest ix, then iy).
+
+    ``cell`` itself when it is free; PlanningError when it is out of bounds or no cell is free.
+    """
+    b = _as_blocked(blocked)
+    ix, iy = _as_cell(cell, "snap", b.shape)
+    if not b[ix, iy]:
+        return ix, iy
+    nx, ny = b.shape
+    r = 1
+    while True:
+        x0, x1 = max(ix - r, 0), min(ix + r + 1, nx)
+        y0, y1 = max(iy - r, 0), min(iy + r + 1, ny)
+        fx, fy = np.nonzero(~b[x0:x1, y0:y1])
+        whole = x0 == 0 and y0 == 0 and x1 == nx and y1 == ny
+        if len(fx):
+            d2 = (fx + x0 - ix) ** 2 + (fy + y0 - iy) ** 2
+            best = int(d2.min())
+            # Anything nearer than sqrt(best) lies inside a window of that half-width.
+            if best <= r * r or whole:
+                k = int(np.argmin(d2))  # nonzero() is row-major: lowest ix, then iy, first
+                return int(fx[k] + x0), int(fy[k] + y0)
+            r = int(math.isqrt(best)) + 1
+            continue
+        if whole:
+            raise PlanningError(f"cannot snap cell ({ix}, {iy}): the grid has no free cell")
+        r *= 2
+
+
+def plan(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
+         neighbours: int = 32, weight: np.ndarray | None = None,
+         snap: bool = False, heuristic: str = "neighbourhood") -> PlanResult:
+    """Optimal A* path from ``start`` to ``goal`` over the free cells of ``blocked``.
+
+    ``heuristic``: ``"euclidean"`` is the thesis' eq. 3.2; ``"neighbourhood"`` (default) is
+    the obstacle-free path length in the chosen neighbourhood (octile distance for 8), which is
+    never below eq. 3.2 and never above the true cost, so the result is just as optimal (same
+    cost) while far fewer nodes are expanded.
+
+    Raises PlanningError on bad input: start/goal out of bounds, start/goal blocked and
+    ``snap`` False, wrong shapes, negative or non-finite weights, unknown neighbourhood.
+    An unreachable goal is not an error: ``found`` is False and ``reason`` says why.
+    """
+    b = _as_blocked(blocked)
+    neighbour_offsets(neighbours)  # validates the neighbourhood
+    if heuristic == "neighbourhood":
+        fa, fb = _facets(int(neighbours))
+    elif heuristic == "euclidean":
+        fa = fb = _NO_FACETS
+    else:
+        raise PlanningError(f"heuristic must be 'neighbourhood' or 'euclidean', got {heuristic!r}")
+    s = _as_cell(start, "start", b.shape)
+    t = _as_cell(goal, "goal", b.shape)
+    w = None
+    if weight is not None:
+        w = np.asarray(weight, dtype=np.float64)
+        if w.shape != b.shape:
+            raise PlanningError(f"weight shape {w.shape} does not match grid shape {b.shape}")
+        if not np.all(np.isfinite(w)) or (w.size and w.min() < 0):
+            raise PlanningError("weight must be finite and >= 0 everywhere")
+    for name, c in (("start", s), ("goal", t)):
+        if b[c]:
+            if not snap:
+                raise PlanningError(f"{name} cell {c} is blocked (use snap=True to move it "
+                                    f"to the nearest free cell)")
+    if snap:
+        s = snap_to_free(b, s)
+        t = snap_to_free(b, t)
+
+    nx, ny = b.shape
+    px, py = nx + 2 * _PAD, ny + 2 * _PAD
+    if px * py >= 2**31:
+        raise PlanningError(f"grid {nx} x {ny} is too large for the planner (int32 parents)")
+    state = np.zeros((px, py), dtype=np.uint8)  # _BLOCKED border
+    state[_PAD:_PAD + nx, _PAD:_PAD + ny] = ~b
+    if w is not None:
+        wp = np.zeros((px, py), dtype=np.float64)
+        wp[_PAD:_PAD + nx, _PAD:_PAD + ny] = w
+        wflat = wp.ravel()
+    else:
+        wflat = np.zeros(1, dtype=np.float64)
+    off, odx, ody, ocost, cstart, cdelta = _tables(int(neighbours), py)
+    sf = (s[0] + _PAD) * py + (s[1] + _PAD)
+    tf = (t[0] + _PAD) * py + (t[1] + _PAD)
+    found, cost, expanded, path = _astar_kernel(
+        state.ravel(), wflat, w is not None, py, sf, tf, off, odx, ody, ocost, cstart, cdelta,
+        fa, fb)
+    if not found:
+        return PlanResult(False, np.empty((0, 2), dtype=np.int64), math.inf, int(expanded),
+                          s, t, f"no path from {s} to {t}: goal region unreachable "
+                          f"({int(expanded)} cells reachable from the start)")
+    cells = np.empty((len(path), 2), dtype=np.int64)
+    cells[:, 0] = path // py - _PAD
+    cells[:, 1] = path % py - _PAD
+    return PlanResult(True, cells, float(cost), int(expanded), s, t, "")
+
+
+def warmup() -> None:
+    """Compile (or load from numba's cache) the A* kernel on a tiny grid."""
+    b = np.zeros((8, 8), dtype=bool)
+    b[3, 1:7] = True
+    plan(b, (0, 0), (7, 7), neighbours=8)
+    plan(b, (0, 0), (7, 7), neighbours=32, weight=np.ones((8, 8)), heuristic="euclidean")

@@ -1,0 +1,37 @@
+"""Plain data passed between the backend, the GNC stack and the views."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """What a backend delivers on one ``read()``; any part may be missing (``None``).
+
+    ``scan`` and ``pose`` are the *newest* samples; ``scan_new``/``pose_new`` say whether they
+    arrived since the previous read, so a consumer can tell a fresh sample from a repeat.
+    """
+
+    t: float
+    pose: np.ndarray | None = None
+    """(3,) motion-capture pose [x, y, psi] in the world frame."""
+    pose_t: float = float("nan")
+    pose_new: bool = False
+    scan: np.ndarray | None = None
+    """(beams,) ranges [m], ``inf`` where the beam saw nothing."""
+    scan_t: float = float("nan")
+    scan_new: bool = False
+    scan_pose: np.ndarray | None = None
+    """Pose of the vessel at the time of the scan, where the backend knows it (sim)."""
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something worth a line in the log: a plan, a re-plan and why, goal reached, ..."""
+
+    t: float
+    kind: str
+    message: str

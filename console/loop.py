@@ -1,0 +1,137 @@
+"""The GNC loop: a backend, a clock and the stack, at fixed rates (DESIGN.md §1).
+
+Per control tick (50 Hz): ``backend.read()`` -> estimate -> [guidance every Δt] -> control
+-> ``backend.command(f)``.  The loop does not know which backend it drives.  It runs on a
+:class:`Clock`: :class:`WallClock` for the console and ``--realtime``, :class:`SimClock` for
+headless runs as fast as the CPU allows (deterministic under a seed).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from console.config import Config
+from console.gnc.stack import GNCStack
+from console.gnc.types import SensorFrame
+
+
+class Backend(Protocol):
+    """One for the simulator, one for the hardware; the loop drives either."""
+
+    def read(self) -> SensorFrame: ...
+    def command(self, thrust: np.ndarray) -> None: ...
+    def stop(self) -> None: ...
+
+
+class Clock(Protocol):
+    def now(self) -> float: ...
+    def sleep_until(self, t: float) -> None: ...
+
+
+class SimClock:
+    """Simulated time: ``sleep_until`` jumps straight to ``t``."""
+
+    def __init__(self, t0: float = 0.0) -> None:
+        self._t = float(t0)
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self._t:
+            self._t = float(t)
+
+
+class WallClock:
+    """Wall time since construction (monotonic); ``sleep_until`` sleeps."""
+
+    def __init__(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def sleep_until(self, t: float) -> None:
+        dt = t - self.now()
+        if dt > 0:
+            time.sleep(dt)
+
+
+@dataclass
+class LoopStats:
+    control_ticks: int = 0
+    guidance_ticks: int = 0
+    guidance_ms: list[float] = field(default_factory=list)
+    overruns: int = 0
+    """Control ticks that started later than one period behind schedule (wall clock only)."""
+
+    def guidance_ms_summary(self) -> dict[str, float]:
+        if not self.guidance_ms:
+            return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+        a = np.asarray(self.guidance_ms)
+        return {"p50": round(float(np.percentile(a, 50)), 4),
+                "p99": round(float(np.percentile(a, 99)), 4),
+                "max": round(float(a.max()), 4)}
+
+
+class GNCLoop:
+    """Runs ``stack`` against ``backend`` on ``clock``.
+
+    ``on_guidance(t, loop)`` is called after each guidance tick and ``should_stop(t)`` after
+    each control tick; both are for the caller (runner, console worker).  ``drain(t)`` is
+    called at the start of every control tick to apply queued operator commands.
+    """
+
+    def __init__(self, stack: GNCStack, backend: Backend, clock: Clock, config: Config) -> None:
+        self.stack = stack
+        self.backend = backend
+        self.clock = clock
+        self.config = config
+        self.stats = LoopStats()
+        self.dt_control = 1.0 / config.loop.control_hz
+        self.guidance_every = max(1, int(round(config.loop.guidance_period_s * config.loop.control_hz)))
+        self._k = 0
+        self.last_frame: SensorFrame | None = None
+
+    def run(
+        self,
+        t_end: float,
+        *,
+        should_stop: Callable[[float], bool] | None = None,
+        on_guidance: Callable[[float, "GNCLoop"], None] | None = None,
+        drain: Callable[[float], None] | None = None,
+    ) -> LoopStats:
+        stats = self.stats
+        try:
+            while True:
+                t = self._k * self.dt_control
+                if t > t_end + 1e-9:
+                    break
+                self.clock.sleep_until(t)
+                if self.clock.now() - t > self.dt_control:
+                    stats.overruns += 1
+                if drain is not None:
+                    drain(t)
+                frame = self.backend.read()
+                self.last_frame = frame
+                self.stack.estimate(t, frame)
+                if self._k % self.guidance_every == 0:
+                    g0 = time.perf_counter()
+                    self.stack.guidance_tick(t)
+                    stats.guidance_ms.append((time.perf_counter() - g0) * 1e3)
+                    stats.guidance_ticks += 1
+                    if on_guidance is not None:
+                        on_guidance(t, self)
+                f = self.stack.control(t)
+                self.backend.command(f)
+                stats.control_ticks += 1
+                self._k += 1
+                if should_stop is not None and should_stop(t):
+                    break
+        finally:
+            self.backend.command(np.zeros(3))
+        return stats

@@ -1,0 +1,160 @@
+"""Headless scenario runs: ``usv-console run SCENARIO`` and the closed-loop tests.
+
+One run = a :class:`sim.backend.SimBackend` in the scenario's world, a
+:class:`console.gnc.stack.GNCStack` on the scenario's a-priori map, and the
+:class:`console.loop.GNCLoop` on a simulated clock (or the wall clock with ``realtime``).
+The report is the JSON of DESIGN.md §5.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from console.config import Config
+from console.gnc.stack import GNCStack, Mode
+from console.loop import GNCLoop, SimClock, WallClock
+from sim.backend import SimBackend
+from sim.scenario import Scenario
+
+REPORT_VERSION = 1
+
+
+@dataclass
+class RunResult:
+    report: dict[str, Any]
+    trace_header: list[str]
+    trace_rows: list[list[float]]
+
+
+def _r(x: float, nd: int = 4) -> float | None:
+    x = float(x)
+    if not np.isfinite(x):
+        return None
+    return round(x, nd)
+
+
+def run_scenario(
+    scenario: Scenario,
+    *,
+    seed: int | None = None,
+    config: Config | None = None,
+    realtime: bool = False,
+    progress: Callable[[float, float], None] | None = None,
+) -> RunResult:
+    """Run ``scenario`` to its goal, a collision, a dead end or its time limit."""
+    cfg = config or scenario.config
+    seed = scenario.seed if seed is None else int(seed)
+    clock = WallClock() if realtime else SimClock()
+    backend = SimBackend(scenario, cfg, clock, seed=seed)
+    stack = GNCStack(cfg, scenario.prior_map)
+    stack.set_mission(scenario.waypoints, 0.0)
+    loop = GNCLoop(stack, backend, clock, cfg)
+
+    moving = scenario.moving_obstacles
+    header = ["t", "x", "y", "psi", "vx", "vy"]
+    for i in range(len(moving)):
+        header += [f"obs{i}_x", f"obs{i}_y"]
+    rows: list[list[float]] = []
+    planned_length: list[float] = []
+
+    def on_guidance(t: float, lp: GNCLoop) -> None:
+        eta = backend.state.eta
+        v = backend.truth_velocity_world()
+        row = [round(t, 4), float(eta[0]), float(eta[1]), float(eta[2]), float(v[0]), float(v[1])]
+        for o in moving:
+            p = o.position(t)
+            row += [float(p[0]), float(p[1])]
+        rows.append(row)
+        if stack.route is not None and not planned_length:
+            planned_length.append(stack.route.length_m)
+        if progress is not None:
+            progress(t, scenario.time_limit_s)
+
+    def should_stop(t: float) -> bool:
+        return backend.collided or stack.mode in (Mode.REACHED, Mode.NO_PATH)
+
+    w0 = time.perf_counter()
+    stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
+    wall = time.perf_counter() - w0
+    t_end = backend.t
+
+    if backend.collided:
+        outcome = "collided"
+    elif stack.mode == Mode.REACHED:
+        outcome = "reached_goal"
+    elif stack.mode == Mode.NO_PATH:
+        outcome = "no_path"
+    else:
+        outcome = "time_limit"
+    eta = backend.state.eta
+    goal = scenario.goal
+    no_path_reason = next((e.message for e in reversed(stack.events) if e.kind == "no_path"), "")
+    report: dict[str, Any] = {
+        "scenario": scenario.name,
+        "seed": seed,
+        "outcome": outcome,
+        "reached_goal": outcome == "reached_goal",
+        "collided": bool(backend.collided),
+        "min_clearance_m": _r(backend.min_clearance_m),
+        "min_clearance_at_s": _r(backend.min_clearance_at_s, 3),
+        "time_s": _r(t_end, 3),
+        "path_length_m": _r(backend.distance_m),
+        "planned_path_length_m": _r(planned_length[0]) if planned_length else None,
+        "replans": stack.replans,
+        "loop_ms": stats.guidance_ms_summary(),
+        "wall_s": round(wall, 3),
+        "realtime_factor": round(t_end / wall, 2) if wall > 0 else None,
+        "goal_error_m": _r(float(np.hypot(*(eta[:2] - goal)))),
+        "final_pose": [_r(eta[0]), _r(eta[1]), _r(eta[2])],
+        "time_limit_s": scenario.time_limit_s,
+        "ticks": {"control": stats.control_ticks, "guidance": stats.guidance_ticks},
+        "reason": no_path_reason if outcome == "no_path" else "",
+        "events": [{"t": round(e.t, 3), "kind": e.kind, "message": e.message} for e in stack.events],
+        "report_version": REPORT_VERSION,
+    }
+    if backend.collided_at_s is not None:
+        report["collided_at_s"] = _r(backend.collided_at_s, 3)
+    return RunResult(report, header, rows)
+
+
+def write_trace(path: str | Path, result: RunResult) -> None:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with open(p, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(result.trace_header)
+        for row in result.trace_rows:
+            w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+
+
+class ProgressBar:
+    """A one-line progress bar on a terminal; silent when stderr is not a TTY."""
+
+    def __init__(self, label: str, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.label = label
+        self._last = -1
+
+    def __call__(self, done: float, total: float) -> None:
+        if not self.enabled or total <= 0:
+            return
+        pct = int(100 * min(1.0, done / total))
+        if pct == self._last:
+            return
+        self._last = pct
+        n = pct // 4
+        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (25 - n)}] {done:6.1f}/{total:.0f} s sim")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled and self._last >= 0:
+            self.stream.write("\r" + " " * (len(self.label) + 50) + "\r")
+            self.stream.flush()

@@ -1,0 +1,185 @@
+"""The simulator backend: vessel dynamics, LIDAR and motion capture behind ``Backend``.
+
+Physics advances lazily to the clock's time on every ``read()``/``command()``, in fixed
+steps of ``loop.sim_dt_s``; sensors sample at their own rates on that time axis.  Under a
+:class:`console.loop.SimClock` a run is deterministic for a seed; under a wall clock the
+same code runs in real time for the console.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from console.config import Config
+from console.gnc.grid import OccupancyGrid
+from console.gnc.types import SensorFrame
+from sim.lidar import Lidar
+from sim.mocap import MotionCapture
+from sim.obstacles import ObstacleWorld
+from sim.scenario import Scenario
+from sim.vessel import VesselModel, VesselState
+
+
+class WallClearance:
+    """Exact distance from a point to the nearest occupied cell (a square) of a grid.
+
+    Looks in a window around the point; beyond it, falls back to a precomputed distance
+    transform (which is then only a lower bound, but far from any wall).
+    """
+
+    def __init__(self, grid: OccupancyGrid, window_m: float = 1.5) -> None:
+        from scipy.ndimage import distance_transform_edt
+
+        self.grid = grid
+        occ = grid.occupied()
+        self.occ = occ
+        self.window = int(np.ceil(window_m / grid.resolution))
+        if occ.any():
+            self.edt = distance_transform_edt(~occ) * grid.resolution
+        else:
+            self.edt = None
+
+    def distance(self, xy: np.ndarray) -> float:
+        g = self.grid
+        if self.edt is None:
+            return float("inf")
+        c = g.world_to_cell(xy)
+        nx, ny = g.shape
+        w = self.window
+        i0, i1 = max(0, c[0] - w), min(nx, c[0] + w + 1)
+        j0, j1 = max(0, c[1] - w), min(ny, c[1] + w + 1)
+        if i0 < i1 and j0 < j1:
+            sub = self.occ[i0:i1, j0:j1]
+            if sub.any():
+                ii, jj = np.nonzero(sub)
+                centres = g.cell_to_world(np.stack([ii + i0, jj + j0], axis=1))
+                h = 0.5 * g.resolution
+                dx = np.maximum(np.abs(xy[0] - centres[:, 0]) - h, 0.0)
+                dy = np.maximum(np.abs(xy[1] - centres[:, 1]) - h, 0.0)
+                return float(np.min(np.hypot(dx, dy)))
+        if 0 <= c[0] < nx and 0 <= c[1] < ny:
+            return float(self.edt[c[0], c[1]] - 0.5 * np.sqrt(2) * g.resolution)
+        return float(w * g.resolution)
+
+
+class SimBackend:
+    """A simulated C/S Saucer in the scenario's world."""
+
+    name = "sim"
+
+    def __init__(self, scenario: Scenario, config: Config, clock, seed: int = 0) -> None:
+        self.scenario = scenario
+        self.config = config
+        self.clock = clock
+        ss = np.random.SeedSequence(seed)
+        self._rng_lidar, self._rng_mocap, self._rng_misc = (np.random.default_rng(s) for s in ss.spawn(3))
+        self.model = VesselModel(config.vessel)
+        self.world: ObstacleWorld = scenario.world()
+        self.physical = ObstacleWorld([o for o in scenario.obstacles if not o.virtual])
+        self.lidar = Lidar(config.lidar, scenario.truth_map, self.physical)
+        self.mocap = MotionCapture(config.mocap)
+        self.walls = WallClearance(scenario.truth_map)
+        self.dt = config.loop.sim_dt_s
+        self.reset()
+
+    def reset(self) -> None:
+        s = self.scenario
+        self.state = VesselState(eta=np.array(s.start, dtype=float), nu=np.zeros(3), thrust=np.zeros(3))
+        self.t = 0.0
+        self.f_cmd = np.zeros(3)
+        self.mocap.reset()
+        self._scan_period = 1.0 / self.config.lidar.rate_hz
+        self._next_scan = 0.0
+        self._pose: np.ndarray | None = None
+        self._pose_t = float("nan")
+        self._pose_new = False
+        self._scan: np.ndarray | None = None
+        self._scan_t = float("nan")
+        self._scan_new = False
+        self._scan_pose: np.ndarray | None = None
+        self.distance_m = 0.0
+        self.min_clearance_m = float("inf")
+        self.min_clearance_at_s = 0.0
+        self.collided = False
+        self.collided_at_s: float | None = None
+        self._sample_sensors()
+        self._update_clearance()
+
+    # ----------------------------------------------------------------- physics
+    def _sample_sensors(self) -> None:
+        t = self.t
+        m = self.mocap.measure(t, self.state.eta, self._rng_mocap)
+        if m is not None:
+            self._pose = m
+            self._pose_t = t
+            self._pose_new = True
+        if t + 1e-12 >= self._next_scan:
+            self._scan = self.lidar.scan(self.state.eta, t, self._rng_lidar)
+            self._scan_t = t
+            self._scan_pose = self.state.eta.copy()
+            self._scan_new = True
+            self._next_scan += self._scan_period
+
+    def _advance_to(self, t_target: float) -> None:
+        while self.t + 1e-12 < t_target:
+            dt = min(self.dt, t_target - self.t)
+            prev = self.state.eta[:2].copy()
+            self.state = self.model.step(self.state, self.f_cmd, dt)
+            self.t += dt
+            self.distance_m += float(np.hypot(*(self.state.eta[:2] - prev)))
+            self._sample_sensors()
+        self._update_clearance()
+
+    def clearance(self, t: float | None = None, xy: np.ndarray | None = None) -> float:
+        """Hull clearance [m] to the nearest wall or obstacle (virtual ones included)."""
+        t = self.t if t is None else t
+        xy = self.state.eta[:2] if xy is None else xy
+        hull = self.config.vessel.hull_radius_m
+        d = self.walls.distance(xy)
+        if self.scenario.obstacles:
+            d = min(d, float(self.world.signed_distance(xy[None, :], t, include_virtual=True)[0]))
+        return d - hull
+
+    def _update_clearance(self) -> None:
+        c = self.clearance()
+        if c < self.min_clearance_m:
+            self.min_clearance_m = c
+            self.min_clearance_at_s = self.t
+        if c < 0 and not self.collided:
+            self.collided = True
+            self.collided_at_s = self.t
+
+    # ----------------------------------------------------------------- Backend
+    def read(self) -> SensorFrame:
+        self._advance_to(self.clock.now())
+        f = SensorFrame(
+            t=self.t,
+            pose=None if self._pose is None else self._pose.copy(), pose_t=self._pose_t,
+            pose_new=self._pose_new,
+            scan=self._scan, scan_t=self._scan_t, scan_new=self._scan_new,
+            scan_pose=self._scan_pose,
+        )
+        self._pose_new = False
+        self._scan_new = False
+        return f
+
+    def command(self, thrust: np.ndarray) -> None:
+        self._advance_to(self.clock.now())
+        f = np.asarray(thrust, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            f = np.zeros(3)
+        self.f_cmd = f
+
+    def stop(self) -> None:
+        self.f_cmd = np.zeros(3)
+
+    # ----------------------------------------------------------------- truth
+    def truth_velocity_world(self) -> np.ndarray:
+        psi = self.state.eta[2]
+        u, v = self.state.nu[:2]
+        c, s = np.cos(psi), np.sin(psi)
+        return np.array([c * u - s * v, s * u + c * v])
+
+    def moving_obstacle_positions(self, t: float | None = None) -> list[np.ndarray]:
+        t = self.t if t is None else t
+        return [o.position(t) for o in self.scenario.obstacles if o.moving]

@@ -1,0 +1,105 @@
+"""Simulated Qualisys motion capture (thesis ch. 4.3, 6.5.2; DESIGN.md §3).
+
+The real system streams the vessel pose at 50 Hz with millimetre noise and "freezes" when
+markers are lost: the same value is sent again and again (zero-order hold), which the
+fusion of ch. 6.5.2 has to detect. NaN packets also occur. This model reproduces:
+
+* sampling at ``rate_hz`` on a fixed time grid (``measure`` returns None between samples);
+* white Gaussian noise (``noise_std_m`` on x, y; ``noise_std_rad`` on ψ);
+* freezes: scripted intervals, plus random ones arriving as a Poisson process of rate
+  ``freeze_rate_per_s`` with exponentially distributed durations of mean ``freeze_mean_s``;
+  a frozen sample is exactly the previous value;
+* scripted NaN intervals: ``[nan, nan, nan]``.
+
+Intervals are half-open, ``start <= t < end`` [s].
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from console.config import MocapConfig
+from console.gnc.angles import ssa
+
+
+class MotionCapture:
+    """Qualisys pose measurements of the true η = [x, y, ψ]."""
+
+    def __init__(
+        self,
+        cfg: MocapConfig | None = None,
+        *,
+        freezes: Sequence[tuple[float, float]] = (),
+        nan_intervals: Sequence[tuple[float, float]] = (),
+    ) -> None:
+        self.cfg = cfg if cfg is not None else MocapConfig()
+        if not self.cfg.rate_hz > 0.0:
+            raise ValueError(f"mocap rate_hz must be > 0, got {self.cfg.rate_hz}")
+        self.period_s = 1.0 / self.cfg.rate_hz
+        self.freezes = tuple((float(a), float(b)) for a, b in freezes)
+        self.nan_intervals = tuple((float(a), float(b)) for a, b in nan_intervals)
+        self._eps = 1e-9 + 1e-6 * self.period_s
+        self._std = np.array([self.cfg.noise_std_m, self.cfg.noise_std_m, self.cfg.noise_std_rad])
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the sample clock, the held value and the random freeze schedule."""
+        self._next_t: float | None = None
+        self._last: np.ndarray | None = None
+        self._rand_start: float | None = None  # start of the next random freeze
+        self._rand_end = -math.inf  # end of the current/last random freeze
+
+    # ------------------------------------------------------------------ state
+    @staticmethod
+    def _in(t: float, intervals: tuple[tuple[float, float], ...]) -> bool:
+        return any(a <= t < b for a, b in intervals)
+
+    def _random_frozen(self, t: float, rng: np.random.Generator) -> bool:
+        """Advance the Poisson freeze schedule to ``t``; is ``t`` in a random freeze?"""
+        rate = self.cfg.freeze_rate_per_s
+        if rate <= 0.0:
+            return False
+        if self._rand_start is None:
+            self._rand_start = t + rng.exponential(1.0 / rate)
+        while t >= self._rand_start:
+            self._rand_end = self._rand_start + rng.exponential(self.cfg.freeze_mean_s)
+            self._rand_start = self._rand_end + rng.exponential(1.0 / rate)
+        return t < self._rand_end
+
+    def frozen(self, t: float) -> bool:
+        """Is ``t`` inside a scripted or an already-drawn random freeze?"""
+        return self._in(t, self.freezes) or t < self._rand_end
+
+    # ------------------------------------------------------------------ measurement
+    def measure(
+        self, t: float, true_eta: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray | None:
+        """The pose sample due at time ``t`` [s], or None if no sample is due yet.
+
+        The first call samples at once; later samples follow on the grid t_0 + k/rate_hz
+        (a call that comes late takes the due sample and skips any missed ones).
+        """
+        if self._next_t is not None and t < self._next_t - self._eps:
+            return None
+        if self._next_t is None:
+            self._next_t = t + self.period_s
+        else:
+            self._next_t += self.period_s
+            if self._next_t <= t + self._eps:  # called late: re-align to the grid ahead
+                k = math.floor((t - self._next_t) / self.period_s + self._eps) + 1
+                self._next_t += k * self.period_s
+
+        rand_frozen = self._random_frozen(t, rng)
+        if self._in(t, self.nan_intervals):
+            value = np.full(3, np.nan)
+        elif (rand_frozen or self._in(t, self.freezes)) and self._last is not None:
+            value = self._last.copy()  # zero-order hold: exactly the previous sample
+        else:
+            eta = np.asarray(true_eta, dtype=float)
+            value = eta[:3] + self._std * rng.standard_normal(3)
+            value[2] = ssa(float(value[2]))
+        self._last = value
+        return value.copy()

@@ -1,0 +1,366 @@
+"""Scenario files (DESIGN.md §5): TOML describing map, start, goal, time limit, obstacles.
+
+Every key is checked: an unknown key, a wrong type, a goal outside the map or a start
+inside an obstacle raises :class:`ScenarioError` with a one-line message that names the
+file and the key.  Relative paths inside a scenario are relative to the scenario file.
+
+Project keys on top of DESIGN.md §5:
+
+* ``description`` (str) — shown by ``usv-console suite`` and the console's scenario picker.
+* ``seed`` (int) — default seed when ``--seed`` is not given.
+* ``[config]`` — overrides of :class:`console.config.Config`, e.g. ``[config.los]
+  speed_mps = 0.25``; checked like a config file.
+* obstacle ``name`` (str) and ``heading`` (box rotation, rad).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from console.config import Config, ConfigError, config_from_dict
+from console.gnc.grid import MapError, OccupancyGrid
+from sim.maps import builtin_map
+from sim.obstacles import Obstacle, ObstacleWorld, VelocityChange
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib  # type: ignore[no-redef]
+
+
+class ScenarioError(ValueError):
+    """A scenario is malformed; the message is one line naming the file and the key."""
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    name: str
+    truth_map: OccupancyGrid
+    """The static world as it really is (walls), before obstacles are added."""
+    prior_map: OccupancyGrid
+    """What the vessel knows a priori: the map (if ``known``) plus ``in_map`` obstacles."""
+    start: np.ndarray
+    """(3,) start pose [x, y, psi]."""
+    waypoints: np.ndarray
+    """(k, 2) goal positions in order; the last is the goal."""
+    time_limit_s: float
+    obstacles: tuple[Obstacle, ...]
+    config: Config
+    map_known: bool = True
+    seed: int = 0
+    description: str = ""
+    source: str = "<dict>"
+    raw: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.waypoints[-1]
+
+    @property
+    def moving_obstacles(self) -> tuple[Obstacle, ...]:
+        return tuple(o for o in self.obstacles if o.moving)
+
+    def world(self) -> ObstacleWorld:
+        return ObstacleWorld(self.obstacles)
+
+
+# ------------------------------------------------------------------------------ helpers
+def _err(src: str, key: str, msg: str) -> ScenarioError:
+    return ScenarioError(f"{src}: {key}: {msg}" if key else f"{src}: {msg}")
+
+
+def _check_keys(d: Mapping[str, Any], allowed: set[str], src: str, prefix: str) -> None:
+    for k in d:
+        if k not in allowed:
+            key = f"{prefix}.{k}" if prefix else k
+            raise _err(src, key, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _table(d: Mapping[str, Any], key: str, src: str, prefix: str = "", required: bool = True) -> dict:
+    full = f"{prefix}.{key}" if prefix else key
+    if key not in d:
+        if required:
+            raise _err(src, full, "missing table")
+        return {}
+    v = d[key]
+    if not isinstance(v, dict):
+        raise _err(src, full, f"expected a table, got {type(v).__name__}")
+    return v
+
+
+def _number(v: Any, src: str, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(src, key, f"expected a number, got {type(v).__name__}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise _err(src, key, f"must be finite, got {v!r}")
+    if positive and x <= 0:
+        raise _err(src, key, f"must be > 0, got {v!r}")
+    if nonneg and x < 0:
+        raise _err(src, key, f"must be >= 0, got {v!r}")
+    return x
+
+
+def _vec(v: Any, n: int, src: str, key: str) -> tuple[float, ...]:
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise _err(src, key, f"expected a list of {n} numbers, got {v!r}")
+    return tuple(_number(x, src, f"{key}[{i}]") for i, x in enumerate(v))
+
+
+def _bool(v: Any, src: str, key: str) -> bool:
+    if not isinstance(v, bool):
+        raise _err(src, key, f"expected true or false, got {v!r}")
+    return v
+
+
+def _str(v: Any, src: str, key: str) -> str:
+    if not isinstance(v, str):
+        raise _err(src, key, f"expected a string, got {type(v).__name__}")
+    return v
+
+
+_OBSTACLE_KEYS = {
+    "kind", "center", "radius", "size", "heading", "points", "velocity", "in_map", "virtual",
+    "changes", "name",
+}
+
+
+def _parse_obstacle(d: Any, src: str, key: str) -> Obstacle:
+    if not isinstance(d, dict):
+        raise _err(src, key, "expected a table")
+    _check_keys(d, _OBSTACLE_KEYS, src, key)
+    kind = _str(d.get("kind", ""), src, f"{key}.kind")
+    if kind not in ("box", "circle", "polygon"):
+        raise _err(src, f"{key}.kind", f"must be box, circle or polygon, got {kind!r}")
+    radius = 0.0
+    size = (0.0, 0.0)
+    heading = 0.0
+    points: tuple[tuple[float, float], ...] = ()
+    if kind == "polygon":
+        if "points" not in d:
+            raise _err(src, f"{key}.points", "a polygon needs points = [[x, y], ...]")
+        raw = d["points"]
+        if not isinstance(raw, list) or len(raw) < 3:
+            raise _err(src, f"{key}.points", "needs at least 3 [x, y] points")
+        pts = np.array([_vec(p, 2, src, f"{key}.points[{i}]") for i, p in enumerate(raw)])
+        if "center" in d:
+            raise _err(src, f"{key}.center", "a polygon is placed by its points; drop center")
+        c = pts.mean(axis=0)
+        area = 0.5 * abs(np.dot(pts[:, 0], np.roll(pts[:, 1], 1)) - np.dot(pts[:, 1], np.roll(pts[:, 0], 1)))
+        if area <= 1e-9:
+            raise _err(src, f"{key}.points", "polygon has zero area")
+        center = (float(c[0]), float(c[1]))
+        points = tuple((float(p[0] - c[0]), float(p[1] - c[1])) for p in pts)
+        for k in ("radius", "size", "heading"):
+            if k in d:
+                raise _err(src, f"{key}.{k}", "not used by a polygon")
+    else:
+        if "center" not in d:
+            raise _err(src, f"{key}.center", f"a {kind} needs center = [x, y]")
+        center = _vec(d["center"], 2, src, f"{key}.center")  # type: ignore[assignment]
+        if "points" in d:
+            raise _err(src, f"{key}.points", f"not used by a {kind}")
+        if kind == "circle":
+            if "radius" not in d:
+                raise _err(src, f"{key}.radius", "a circle needs radius")
+            radius = _number(d["radius"], src, f"{key}.radius", positive=True)
+            for k in ("size", "heading"):
+                if k in d:
+                    raise _err(src, f"{key}.{k}", "not used by a circle")
+        else:
+            if "size" not in d:
+                raise _err(src, f"{key}.size", "a box needs size = [w, h]")
+            size = _vec(d["size"], 2, src, f"{key}.size")  # type: ignore[assignment]
+            if min(size) <= 0:
+                raise _err(src, f"{key}.size", "sizes must be > 0")
+            heading = _number(d.get("heading", 0.0), src, f"{key}.heading")
+            if "radius" in d:
+                raise _err(src, f"{key}.radius", "not used by a box")
+    velocity = _vec(d.get("velocity", [0.0, 0.0]), 2, src, f"{key}.velocity")
+    changes = []
+    raw_changes = d.get("changes", [])
+    if not isinstance(raw_changes, list):
+        raise _err(src, f"{key}.changes", "expected [[obstacles.changes]] tables")
+    for j, ch in enumerate(raw_changes):
+        ck = f"{key}.changes[{j}]"
+        if not isinstance(ch, dict):
+            raise _err(src, ck, "expected a table")
+        _check_keys(ch, {"at_s", "velocity"}, src, ck)
+        if "at_s" not in ch or "velocity" not in ch:
+            raise _err(src, ck, "needs at_s and velocity")
+        at = _number(ch["at_s"], src, f"{ck}.at_s", nonneg=True)
+        changes.append(VelocityChange(at, _vec(ch["velocity"], 2, src, f"{ck}.velocity")))  # type: ignore[arg-type]
+    changes.sort(key=lambda c: c.at_s)
+    in_map = _bool(d.get("in_map", False), src, f"{key}.in_map")
+    virtual = _bool(d.get("virtual", False), src, f"{key}.virtual")
+    name = _str(d.get("name", ""), src, f"{key}.name")
+    return Obstacle(
+        kind=kind, center=center, radius=radius, size=size, heading_rad=heading,  # type: ignore[arg-type]
+        points=points, velocity=velocity, changes=tuple(changes), in_map=in_map,  # type: ignore[arg-type]
+        virtual=virtual, name=name,
+    )
+
+
+_TOP_KEYS = {"name", "description", "time_limit_s", "seed", "map", "start", "goal", "obstacles", "config"}
+
+
+def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir: Path | None = None,
+                       base_config: Config | None = None) -> Scenario:
+    src = source
+    _check_keys(d, _TOP_KEYS, src, "")
+    name = _str(d.get("name", Path(source).stem), src, "name")
+    description = _str(d.get("description", ""), src, "description")
+    time_limit = _number(d.get("time_limit_s", 300.0), src, "time_limit_s", positive=True)
+    seed_v = d.get("seed", 0)
+    if isinstance(seed_v, bool) or not isinstance(seed_v, int) or seed_v < 0:
+        raise _err(src, "seed", f"expected a non-negative integer, got {seed_v!r}")
+
+    # ---------------------------------------------------------------- config overrides
+    try:
+        cfg = config_from_dict(_table(d, "config", src, required=False), base_config)
+    except ConfigError as e:
+        raise _err(src, "config", str(e)) from None
+
+    # ---------------------------------------------------------------- map
+    m = _table(d, "map", src)
+    _check_keys(m, {"builtin", "file", "known"}, src, "map")
+    if ("builtin" in m) == ("file" in m):
+        raise _err(src, "map", "give exactly one of builtin = NAME or file = PATH")
+    try:
+        if "builtin" in m:
+            grid = builtin_map(_str(m["builtin"], src, "map.builtin"))
+        else:
+            p = Path(_str(m["file"], src, "map.file"))
+            if not p.is_absolute():
+                p = (base_dir or Path.cwd()) / p
+            grid = OccupancyGrid.load(p)
+    except MapError as e:
+        raise _err(src, "map", str(e)) from None
+    known = _bool(m.get("known", True), src, "map.known")
+
+    # ---------------------------------------------------------------- start / goal
+    st = _table(d, "start", src)
+    _check_keys(st, {"pose"}, src, "start")
+    if "pose" not in st:
+        raise _err(src, "start.pose", "missing (pose = [x, y, psi])")
+    start = np.array(_vec(st["pose"], 3, src, "start.pose"))
+    g = _table(d, "goal", src)
+    _check_keys(g, {"position", "waypoints"}, src, "goal")
+    if ("position" in g) == ("waypoints" in g):
+        raise _err(src, "goal", "give exactly one of position = [x, y] or waypoints = [[x, y], ...]")
+    if "position" in g:
+        wps = np.array([_vec(g["position"], 2, src, "goal.position")])
+        wkey = ["goal.position"]
+    else:
+        raw = g["waypoints"]
+        if not isinstance(raw, list) or not raw:
+            raise _err(src, "goal.waypoints", "needs at least one [x, y]")
+        wps = np.array([_vec(p, 2, src, f"goal.waypoints[{i}]") for i, p in enumerate(raw)])
+        wkey = [f"goal.waypoints[{i}]" for i in range(len(wps))]
+
+    # ---------------------------------------------------------------- obstacles
+    raw_obs = d.get("obstacles", [])
+    if not isinstance(raw_obs, list):
+        raise _err(src, "obstacles", "expected [[obstacles]] tables")
+    obstacles = tuple(_parse_obstacle(o, src, f"obstacles[{i}]") for i, o in enumerate(raw_obs))
+
+    # ---------------------------------------------------------------- semantic checks
+    x0, x1, y0, y1 = grid.extent
+    def inside_map(p: np.ndarray) -> bool:
+        return bool(x0 <= p[0] < x1 and y0 <= p[1] < y1)
+
+    if not inside_map(start):
+        raise _err(src, "start.pose", f"({start[0]:g}, {start[1]:g}) is outside the map "
+                   f"x [{x0:g}, {x1:g}), y [{y0:g}, {y1:g})")
+    for k, p in zip(wkey, wps):
+        if not inside_map(p):
+            raise _err(src, k, f"({p[0]:g}, {p[1]:g}) is outside the map "
+                       f"x [{x0:g}, {x1:g}), y [{y0:g}, {y1:g})")
+    occ = grid.occupied()
+    def in_wall(p: np.ndarray) -> bool:
+        c = grid.world_to_cell(p[:2])
+        return bool(occ[c[0], c[1]])
+
+    if in_wall(start):
+        raise _err(src, "start.pose", f"({start[0]:g}, {start[1]:g}) is inside an occupied map cell")
+    for k, p in zip(wkey, wps):
+        if in_wall(p):
+            raise _err(src, k, f"({p[0]:g}, {p[1]:g}) is inside an occupied map cell")
+    world = ObstacleWorld(obstacles)
+    if obstacles:
+        hull = cfg.vessel.hull_radius_m
+        ds = world.signed_distance(start[None, :2], 0.0, include_virtual=True)[0]
+        if ds < hull:
+            what = "inside" if ds < 0 else f"within the hull radius ({hull:g} m) of"
+            raise _err(src, "start.pose", f"({start[0]:g}, {start[1]:g}) is {what} an obstacle")
+        static = [o for o in obstacles if not o.moving]
+        if static:
+            sw = ObstacleWorld(static)
+            dg = sw.signed_distance(wps, 0.0, include_virtual=True)
+            for k, p, dd in zip(wkey, wps, dg):
+                if dd < 0:
+                    raise _err(src, k, f"({p[0]:g}, {p[1]:g}) is inside a static obstacle")
+
+    # ---------------------------------------------------------------- maps
+    truth = grid
+    if known:
+        prior = grid.copy()
+    else:
+        prior = grid.with_data(np.full(grid.shape, -1, dtype=np.int8))
+    in_map = [o for o in obstacles if o.in_map]
+    if in_map:
+        mask = ObstacleWorld(in_map).rasterize(prior, 0.0, which="all")
+        data = prior.data.copy()
+        data[mask] = 100
+        prior = prior.with_data(data)
+    return Scenario(
+        name=name, truth_map=truth, prior_map=prior, start=start, waypoints=wps,
+        time_limit_s=time_limit, obstacles=obstacles, config=cfg, map_known=known,
+        seed=int(seed_v), description=description, source=source, raw=dict(d),
+    )
+
+
+def builtin_scenario_dir() -> Path:
+    return Path(str(resources.files("sim") / "scenarios"))
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    """Name -> path of every built-in scenario file."""
+    d = builtin_scenario_dir()
+    return {p.stem: p for p in sorted(d.glob("*.toml"))}
+
+
+def resolve_scenario_path(name_or_file: str) -> Path:
+    p = Path(name_or_file)
+    if p.suffix == ".toml" or p.exists():
+        if not p.exists():
+            raise ScenarioError(f"scenario file not found: {p}")
+        return p
+    known = builtin_scenarios()
+    if name_or_file in known:
+        return known[name_or_file]
+    raise ScenarioError(
+        f"unknown scenario {name_or_file!r}: not a file, and not a built-in "
+        f"(built-ins: {', '.join(known)})"
+    )
+
+
+def load_scenario(name_or_file: str | Path, *, base_config: Config | None = None) -> Scenario:
+    """Load a built-in scenario by name, or a scenario TOML file."""
+    path = resolve_scenario_path(str(name_or_file))
+    src = str(path) if path.parent != builtin_scenario_dir() else path.stem
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"cannot read scenario {path}: {e}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{src}: not valid TOML: {e}") from None
+    return scenario_from_dict(data, source=src, base_dir=path.parent, base_config=base_config)

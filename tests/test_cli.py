@@ -1,0 +1,60 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "console", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_run_writes_report_and_trace(tmp_path):
+    rep, tr = tmp_path / "r.json", tmp_path / "t.csv"
+    p = cli("run", "open-water", "--report", str(rep), "--trace", str(tr), "--seed", "2")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(rep.read_text())
+    for k in ("scenario", "seed", "reached_goal", "collided", "min_clearance_m", "time_s",
+              "path_length_m", "replans", "loop_ms", "wall_s"):
+        assert k in r
+    assert r["seed"] == 2 and r["scenario"] == "open-water" and r["reached_goal"]
+    assert set(r["loop_ms"]) == {"p50", "p99", "max"}
+    lines = tr.read_text().splitlines()
+    assert lines[0] == "t,x,y,psi,vx,vy"
+    assert len(lines) > 100
+
+
+@pytest.mark.parametrize(
+    "content, needle",
+    [
+        ("name = 'x'\nfoo = 1\n", "foo: unknown key"),
+        ("[map]\nbuiltin='mclab'\n[start]\npose=[2.0,3.0,0.0]\n[goal]\nposition=[90.0,3.0]\n", "outside the map"),
+        ("[map]\nbuiltin='mclab'\n[start]\npose=[2.0,3.0,0.0]\n[goal]\nposition=[9.0,3.0]\n"
+         "[[obstacles]]\nkind='box'\ncenter=[2.0,3.0]\nsize=[1.0,1.0]\n", "inside an obstacle"),
+    ],
+)
+def test_bad_scenario_exits_nonzero_with_one_line(tmp_path, content, needle):
+    p = tmp_path / "bad.toml"
+    p.write_text(content)
+    r = cli("run", str(p))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert r.stdout == ""
+
+
+def test_missing_scenario_and_bad_config(tmp_path):
+    r = cli("run", str(tmp_path / "nope.toml"))
+    assert r.returncode == 2 and "not found" in r.stderr
+    c = tmp_path / "c.toml"
+    c.write_text("[los]\nspeed = 2\n")
+    r = cli("run", "open-water", "--config", str(c))
+    assert r.returncode == 2 and "los.speed: unknown key" in r.stderr
+
+
+def test_help_and_scenarios():
+    r = cli("--help")
+    assert r.returncode == 0 and "run" in r.stdout and "bench" in r.stdout
+    r = cli("scenarios")
+    assert r.returncode == 0 and "open-water" in r.stdout and "known-static" in r.stdout

@@ -1,0 +1,551 @@
+"""Tests for the global A* planner (console/gnc/planner.py, DESIGN.md §4 "A*").
+
+The references here are written independently of the planner: the 8-neighbour rules are
+spelled out by hand, and the cells an edge touches are found by sampling the segment and
+adding its exact grid-line crossings, not by the planner's supercover formula.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from console.gnc.planner import (
+    PlanningError,
+    PlanResult,
+    edge_valid,
+    neighbour_offsets,
+    path_length_cells,
+    plan,
+    snap_to_free,
+    supercover,
+    warmup,
+)
+
+MOVINGAI = Path("/work/shared/data/movingai")
+
+KING = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
+KNIGHT = [(1, 2), (2, 1), (2, -1), (1, -2), (-1, -2), (-2, -1), (-2, 1), (-1, 2)]
+REACH3 = [(sx * a, sy * b) for a, b in [(1, 3), (3, 1), (2, 3), (3, 2)]
+          for sx in (1, -1) for sy in (1, -1)]
+REF_OFFSETS = {8: KING, 16: KING + KNIGHT, 32: KING + KNIGHT + REACH3}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled():
+    warmup()
+
+
+# ----------------------------------------------------------------- independent references
+def _cells_of(v: float, tol: float = 1e-9) -> list[int]:
+    """Cells (unit squares centred on integers) whose closed extent contains coordinate v."""
+    edge = v + 0.5
+    k = round(edge)
+    if abs(edge - k) < tol:
+        return [k - 1, k]
+    return [math.floor(edge)]
+
+
+def touched_cells(a, b, samples: int = 200) -> set[tuple[int, int]]:
+    """Cells the segment from cell centre a to cell centre b touches: points sampled along
+    the segment plus every point where it crosses a cell border (a point on a border or a
+    corner counts for every cell sharing it)."""
+    ax, ay = float(a[0]), float(a[1])
+    dx, dy = float(b[0]) - ax, float(b[1]) - ay
+    ts = [i / samples for i in range(samples + 1)]
+    for p0, d in ((ax, dx), (ay, dy)):
+        if d == 0:
+            continue
+        lo, hi = sorted((p0, p0 + d))
+        for k in range(math.floor(lo) - 1, math.ceil(hi) + 2):
+            t = (k + 0.5 - p0) / d
+            if 0.0 <= t <= 1.0:
+                ts.append(t)
+    out = set()
+    for t in ts:
+        for cx in _cells_of(ax + t * dx):
+            for cy in _cells_of(ay + t * dy):
+                out.add((cx, cy))
+    return out
+
+
+def ref_dijkstra_8(blocked, start, goal, weight=None) -> float:
+    """Plain Dijkstra, 8 neighbours, Moving AI rules written out: straight 1, diagonal sqrt(2)
+    only when both orthogonal neighbours are free.  Weighted: length * (1 + max weight of the
+    start, end and (for diagonals) the two orthogonal cells)."""
+    nx, ny = blocked.shape
+
+    def free(x, y):
+        return 0 <= x < nx and 0 <= y < ny and not blocked[x, y]
+
+    dist = {start: 0.0}
+    pq = [(0.0, start)]
+    while pq:
+        d, (x, y) = heapq.heappop(pq)
+        if (x, y) == goal:
+            return d
+        if d > dist[(x, y)]:
+            continue
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                if dx == dy == 0 or not free(x + dx, y + dy):
+                    continue
+                cells = [(x, y), (x + dx, y + dy)]
+                if dx and dy:
+                    if not (free(x + dx, y) and free(x, y + dy)):
+                        continue
+                    cells += [(x + dx, y), (x, y + dy)]
+                w = 0.0 if weight is None else max(weight[c] for c in cells)
+                nd = d + math.hypot(dx, dy) * (1.0 + w)
+                if nd < dist.get((x + dx, y + dy), math.inf):
+                    dist[(x + dx, y + dy)] = nd
+                    heapq.heappush(pq, (nd, (x + dx, y + dy)))
+    return math.inf
+
+
+_REL = {}
+
+
+def ref_dijkstra(blocked, start, goal, n, weight=None) -> float:
+    """Plain Dijkstra over REF_OFFSETS[n]; an edge is valid when every cell of
+    touched_cells() is in bounds and free; weighted cost = length * (1 + max weight there)."""
+    nx, ny = blocked.shape
+    rel = {}
+    for o in REF_OFFSETS[n]:
+        if o not in _REL:
+            _REL[o] = sorted(touched_cells((0, 0), o))
+        rel[o] = _REL[o]
+    dist = {start: 0.0}
+    pq = [(0.0, start)]
+    while pq:
+        d, (x, y) = heapq.heappop(pq)
+        if (x, y) == goal:
+            return d
+        if d > dist[(x, y)]:
+            continue
+        for o, cells in rel.items():
+            ok = True
+            wmax = 0.0
+            for i, j in cells:
+                cx, cy = x + i, y + j
+                if not (0 <= cx < nx and 0 <= cy < ny) or blocked[cx, cy]:
+                    ok = False
+                    break
+                if weight is not None:
+                    wmax = max(wmax, weight[cx, cy])
+            if not ok:
+                continue
+            nd = d + math.hypot(*o) * (1.0 + wmax)
+            v = (x + o[0], y + o[1])
+            if nd < dist.get(v, math.inf):
+                dist[v] = nd
+                heapq.heappush(pq, (nd, v))
+    return math.inf
+
+
+def octile(a, b) -> float:
+    dx, dy = abs(a[0] - b[0]), abs(a[1] - b[1])
+    return max(dx, dy) + (math.sqrt(2) - 1) * min(dx, dy)
+
+
+def random_grid(rng, shape, density):
+    return rng.random(shape) < density
+
+
+def random_free_cell(rng, blocked):
+    free = np.argwhere(~blocked)
+    return tuple(int(v) for v in free[rng.integers(len(free))])
+
+
+def assert_path_ok(blocked, res: PlanResult, n: int):
+    """Path runs start -> goal, every step is an n-neighbour offset, no edge touches a blocked
+    or out-of-bounds cell (independent sampling check), and its length matches its cost."""
+    cells = res.cells
+    assert cells.dtype == np.int64 and cells.ndim == 2 and cells.shape[1] == 2
+    assert tuple(cells[0]) == res.start and tuple(cells[-1]) == res.goal
+    allowed = set(REF_OFFSETS[n])
+    nx, ny = blocked.shape
+    for a, b in zip(cells[:-1], cells[1:]):
+        step = (int(b[0] - a[0]), int(b[1] - a[1]))
+        assert step in allowed, f"step {step} from {tuple(a)} is not a {n}-neighbour offset"
+        for cx, cy in touched_cells(a, b):
+            assert 0 <= cx < nx and 0 <= cy < ny, f"edge {tuple(a)}->{tuple(b)} leaves the grid"
+            assert not blocked[cx, cy], f"edge {tuple(a)}->{tuple(b)} touches blocked {(cx, cy)}"
+
+
+# ----------------------------------------------------------------- neighbourhoods, geometry
+@pytest.mark.parametrize("n", [8, 16, 32])
+def test_neighbour_offsets_match_design(n):
+    offs = neighbour_offsets(n)
+    assert offs.shape == (n, 2) and np.issubdtype(offs.dtype, np.integer)
+    as_set = {tuple(int(v) for v in o) for o in offs}
+    assert as_set == set(REF_OFFSETS[n])
+    # distinct directions: no two offsets are parallel
+    angles = np.round(np.arctan2(offs[:, 1], offs[:, 0]), 12)
+    assert len(set(angles.tolist())) == n
+    reach = {8: 1, 16: 2, 32: 3}[n]
+    rule = {(dx, dy) for dx in range(-3, 4) for dy in range(-3, 4)
+            if 0 < max(abs(dx), abs(dy)) <= reach and math.gcd(abs(dx), abs(dy)) == 1}
+    assert as_set == rule
+
+
+def test_neighbour_offsets_32_is_max3_gcd1():
+    offs = neighbour_offsets(32)
+    assert all(max(abs(a), abs(b)) <= 3 and math.gcd(abs(a), abs(b)) == 1 for a, b in offs)
+    assert {(int(a), int(b)) for a, b in neighbour_offsets(16)} < {(int(a), int(b)) for a, b in offs}
+
+
+@pytest.mark.parametrize("bad", [0, 4, 7, 24, 64, "32", 32.5])
+def test_neighbour_offsets_rejects_other_counts(bad):
+    with pytest.raises(PlanningError):
+        neighbour_offsets(bad)
+
+
+def test_supercover_known_cases():
+    assert {tuple(c) for c in supercover(1, 0)} == {(0, 0), (1, 0)}
+    # a diagonal through a corner touches all four cells at that corner
+    assert {tuple(c) for c in supercover(1, 1)} == {(0, 0), (1, 0), (0, 1), (1, 1)}
+    assert {tuple(c) for c in supercover(2, 1)} == {(0, 0), (1, 0), (1, 1), (2, 1)}
+    assert {tuple(c) for c in supercover(-1, 3)} == {
+        (0, 0), (0, 1), (-1, 1), (0, 2), (-1, 2), (-1, 3)}
+
+
+@pytest.mark.parametrize("o", REF_OFFSETS[32])
+def test_supercover_matches_sampling(o):
+    assert {tuple(int(v) for v in c) for c in supercover(*o)} == touched_cells((0, 0), o)
+
+
+def test_touched_cells_reference_detects_corner_and_crossing():
+    # The independent checker itself must flag what it is meant to flag.
+    assert (1, 0) in touched_cells((0, 0), (1, 1)) and (0, 1) in touched_cells((0, 0), (1, 1))
+    assert (1, 1) in touched_cells((0, 0), (2, 1))
+    assert (0, 1) not in touched_cells((0, 0), (2, 1))
+
+
+def test_edge_valid_agrees_with_sampling():
+    rng = np.random.default_rng(7)
+    b = random_grid(rng, (12, 12), 0.25)
+    for _ in range(400):
+        a = tuple(int(v) for v in rng.integers(0, 12, 2))
+        o = REF_OFFSETS[32][rng.integers(32)]
+        c = (a[0] + o[0], a[1] + o[1])
+        expect = all(0 <= x < 12 and 0 <= y < 12 and not b[x, y]
+                     for x, y in touched_cells(a, c))
+        assert edge_valid(b, a, c) == expect
+
+
+def test_edge_valid_corner_cutting():
+    b = np.zeros((3, 3), dtype=bool)
+    assert edge_valid(b, (0, 0), (1, 1))
+    b[1, 0] = True
+    assert not edge_valid(b, (0, 0), (1, 1))
+    assert not edge_valid(b, (0, 0), (-1, 0))  # out of bounds is blocked
+
+
+def test_path_length_cells():
+    assert path_length_cells(np.zeros((0, 2))) == 0.0
+    assert path_length_cells([(3, 3)]) == 0.0
+    assert path_length_cells([(0, 0), (3, 4), (3, 5)]) == pytest.approx(6.0, abs=1e-12)
+
+
+# ----------------------------------------------------------------- 8-neighbour optimality
+@pytest.mark.parametrize("start,goal", [((0, 0), (39, 29)), ((5, 20), (30, 2)),
+                                        ((10, 10), (10, 25)), ((39, 0), (0, 29)),
+                                        ((3, 7), (4, 29))])
+def test_empty_grid_costs_octile_distance(start, goal):
+    b = np.zeros((40, 30), dtype=bool)
+    for heuristic in ("neighbourhood", "euclidean"):
+        res = plan(b, start, goal, neighbours=8, heuristic=heuristic)
+        assert res.found and res.reason == ""
+        assert res.cost == pytest.approx(octile(start, goal), abs=1e-12)
+        assert path_length_cells(res.cells) == pytest.approx(res.cost, abs=1e-9)
+        assert_path_ok(b, res, 8)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_8_neighbour_matches_reference_dijkstra(seed):
+    rng = np.random.default_rng(seed)
+    b = random_grid(rng, (30, 30), 0.2 + 0.1 * (seed % 3) / 2)
+    for _ in range(4):
+        s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+        ref = ref_dijkstra_8(b, s, t)
+        res = plan(b, s, t, neighbours=8)
+        assert res.found == math.isfinite(ref)
+        if res.found:
+            assert res.cost == pytest.approx(ref, abs=1e-9)
+            assert_path_ok(b, res, 8)
+        else:
+            assert res.cost == math.inf and res.cells.shape == (0, 2)
+
+
+@pytest.mark.parametrize("n", [16, 32])
+@pytest.mark.parametrize("seed", range(5))
+def test_16_32_match_reference_dijkstra(n, seed):
+    rng = np.random.default_rng(100 + seed)
+    b = random_grid(rng, (20, 20), 0.2)
+    for _ in range(2):
+        s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+        ref = ref_dijkstra(b, s, t, n)
+        res = plan(b, s, t, neighbours=n)
+        assert res.found == math.isfinite(ref)
+        if res.found:
+            assert res.cost == pytest.approx(ref, abs=1e-9)
+
+
+@pytest.mark.parametrize("n", [16, 32])
+@pytest.mark.parametrize("seed", range(6))
+def test_16_32_edges_never_touch_blocked_cells(n, seed):
+    rng = np.random.default_rng(200 + seed)
+    b = random_grid(rng, (40, 40), 0.15 + 0.03 * seed)
+    checked = 0
+    for _ in range(5):
+        s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+        res = plan(b, s, t, neighbours=n)
+        if res.found:
+            assert_path_ok(b, res, n)
+            assert path_length_cells(res.cells) == pytest.approx(res.cost, abs=1e-9)
+            checked += 1
+    assert checked > 0
+
+
+def test_thin_diagonal_wall_is_not_crossed():
+    # A wall of diagonally touching cells: 8-neighbour diagonals may not slip through the
+    # corners, and no longer edge may either.
+    b = np.zeros((12, 12), dtype=bool)
+    for i in range(12):
+        b[i, 11 - i] = True
+    for n in (8, 16, 32):
+        res = plan(b, (0, 0), (11, 11), neighbours=n)
+        assert not res.found, n
+        assert "goal region unreachable" in res.reason
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_more_neighbours_never_cost_more(seed):
+    rng = np.random.default_rng(300 + seed)
+    b = random_grid(rng, (60, 60), 0.1 + 0.03 * seed)
+    s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+    c8, c16, c32 = (plan(b, s, t, neighbours=n).cost for n in (8, 16, 32))
+    if math.isfinite(c8):
+        assert c32 <= c16 + 1e-9 and c16 <= c8 + 1e-9
+    else:
+        # every longer edge's cells form a 4-connected chain: 16/32 cannot connect what 8 cannot
+        assert math.isinf(c16) and math.isinf(c32)
+
+
+def test_more_neighbours_shorter_on_open_water():
+    b = np.zeros((50, 50), dtype=bool)
+    c8, c16, c32 = (plan(b, (0, 0), (49, 17), neighbours=n).cost for n in (8, 16, 32))
+    assert c32 < c16 < c8
+    assert c32 >= math.hypot(49, 17) - 1e-9
+
+
+def test_heuristics_give_the_same_cost():
+    rng = np.random.default_rng(5)
+    b = random_grid(rng, (80, 80), 0.25)
+    s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+    for n in (8, 16, 32):
+        a = plan(b, s, t, neighbours=n)
+        e = plan(b, s, t, neighbours=n, heuristic="euclidean")
+        assert a.cost == pytest.approx(e.cost, abs=1e-9)
+        if a.found:
+            assert a.expanded <= e.expanded
+    with pytest.raises(PlanningError):
+        plan(b, s, t, heuristic="manhattan")
+
+
+# ----------------------------------------------------------------- Moving AI benchmarks
+def _load_movingai(name):
+    if not MOVINGAI.is_dir():
+        pytest.skip(f"Moving AI benchmark folder {MOVINGAI} is absent")
+    lines = (MOVINGAI / name).read_text().splitlines()
+    assert lines[0].strip() == "type octile"
+    h = int(lines[1].split()[1])
+    w = int(lines[2].split()[1])
+    assert lines[3].strip() == "map"
+    rows = lines[4:4 + h]
+    assert len(rows) == h and all(len(r) >= w for r in rows)
+    chars = np.array([list(r[:w]) for r in rows])  # chars[y, x]
+    blocked = ~np.isin(chars, list(".GS"))
+    scen = []
+    for line in (MOVINGAI / (name + ".scen")).read_text().splitlines()[1:]:
+        f = line.split("\t")
+        if len(f) >= 9:
+            scen.append((int(f[4]), int(f[5]), int(f[6]), int(f[7]), float(f[8])))
+    # Mapping: blocked[ix, iy] with ix = map column x, iy = map row y.
+    return blocked.T.copy(), scen
+
+
+@pytest.mark.parametrize("name,count", [("arena.map", 50), ("maze512-4-0.map", 50)])
+def test_8_neighbour_matches_movingai_optimal_lengths(name, count):
+    blocked, scen = _load_movingai(name)
+    picks = np.linspace(0, len(scen) - 1, count).round().astype(int)
+    for i in picks:
+        sx, sy, gx, gy, opt = scen[i]
+        res = plan(blocked, (sx, sy), (gx, gy), neighbours=8)
+        assert res.found, f"{name} scenario {i}: {res.reason}"
+        # .scen lengths are printed to ~6 significant digits (e.g. 3.41421 for 2 + sqrt 2).
+        assert abs(res.cost - opt) <= 1e-5 * opt + 1e-4, (name, i, res.cost, opt)
+
+
+def test_movingai_axis_mapping():
+    blocked, scen = _load_movingai("arena.map")
+    # every scenario endpoint is passable under the chosen mapping
+    for sx, sy, gx, gy, _ in scen:
+        assert not blocked[sx, sy] and not blocked[gx, gy]
+
+
+# ----------------------------------------------------------------- API behaviour
+def test_start_equals_goal_is_one_cell():
+    b = np.zeros((5, 5), dtype=bool)
+    res = plan(b, (2, 3), (2, 3))
+    assert res.found and res.cost == 0.0 and res.cells.tolist() == [[2, 3]]
+    assert res.start == (2, 3) and res.goal == (2, 3)
+
+
+def test_result_types():
+    b = np.zeros((10, 10), dtype=bool)
+    res = plan(b, (0, 0), (9, 4))
+    assert isinstance(res.start, tuple) and all(type(v) is int for v in res.start)
+    assert isinstance(res.cost, float) and isinstance(res.expanded, int) and res.expanded > 0
+    assert res.cells.dtype == np.int64
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.found = False  # frozen
+
+
+def test_unreachable_goal():
+    b = np.zeros((20, 10), dtype=bool)
+    b[10, :] = True
+    res = plan(b, (3, 4), (15, 2))
+    assert not res.found and res.cost == math.inf
+    assert res.cells.shape == (0, 2) and res.cells.dtype == np.int64
+    assert "(3, 4)" in res.reason and "(15, 2)" in res.reason
+    assert "\n" not in res.reason
+    assert res.expanded == 10 * 10  # the whole start side was searched
+
+
+@pytest.mark.parametrize("which", ["start", "goal"])
+def test_blocked_endpoint_raises(which):
+    b = np.zeros((10, 10), dtype=bool)
+    b[4, 5] = True
+    s, t = ((4, 5), (9, 9)) if which == "start" else ((0, 0), (4, 5))
+    with pytest.raises(PlanningError) as e:
+        plan(b, s, t)
+    msg = str(e.value)
+    assert which in msg and "(4, 5)" in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("cell", [(-1, 0), (0, 10), (10, 3), (3, -2)])
+def test_out_of_bounds_raises(cell):
+    b = np.zeros((10, 10), dtype=bool)
+    with pytest.raises(PlanningError, match=r"outside"):
+        plan(b, cell, (5, 5))
+    with pytest.raises(PlanningError, match=r"outside"):
+        plan(b, (5, 5), cell, snap=True)
+
+
+def test_bad_weight_raises():
+    b = np.zeros((6, 6), dtype=bool)
+    with pytest.raises(PlanningError):
+        plan(b, (0, 0), (5, 5), weight=np.zeros((5, 6)))
+    with pytest.raises(PlanningError):
+        plan(b, (0, 0), (5, 5), weight=-np.ones((6, 6)))
+    with pytest.raises(PlanningError):
+        plan(b, (0, 0), (5, 5), weight=np.full((6, 6), np.nan))
+
+
+def test_snap_moves_endpoints_to_nearest_free_cell():
+    b = np.zeros((20, 20), dtype=bool)
+    b[2:9, 2:7] = True     # start inside this block
+    b[14:20, 15:20] = True  # goal in the corner block
+    res = plan(b, (4, 3), (19, 19), snap=True)
+    assert res.found
+    assert res.start == (4, 1)   # 2 cells to the free column iy = 1; nothing nearer
+    assert res.goal == (19, 14)  # 5 cells down; (13, 19) is 6 cells away
+    assert tuple(res.cells[0]) == res.start and tuple(res.cells[-1]) == res.goal
+
+
+def test_snap_to_free_is_nearest_by_brute_force():
+    rng = np.random.default_rng(11)
+    b = random_grid(rng, (25, 31), 0.7)
+    free = np.argwhere(~b)
+    for _ in range(30):
+        c = tuple(int(v) for v in rng.integers(0, (25, 31)))
+        got = snap_to_free(b, c)
+        assert not b[got]
+        best = np.min(np.sum((free - np.array(c)) ** 2, axis=1))
+        assert (got[0] - c[0]) ** 2 + (got[1] - c[1]) ** 2 == best
+    assert snap_to_free(b, tuple(free[0])) == tuple(int(v) for v in free[0])
+
+
+def test_snap_with_no_free_cell_raises():
+    with pytest.raises(PlanningError):
+        snap_to_free(np.ones((4, 4), dtype=bool), (1, 1))
+    with pytest.raises(PlanningError):
+        plan(np.ones((4, 4), dtype=bool), (0, 0), (3, 3), snap=True)
+
+
+# ----------------------------------------------------------------- weights
+def test_zero_weight_equals_unweighted():
+    rng = np.random.default_rng(21)
+    b = random_grid(rng, (40, 40), 0.2)
+    s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+    for n in (8, 32):
+        assert plan(b, s, t, neighbours=n, weight=np.zeros(b.shape)).cost == pytest.approx(
+            plan(b, s, t, neighbours=n).cost, abs=1e-9)
+
+
+def test_uniform_weight_scales_cost():
+    b = np.zeros((30, 30), dtype=bool)
+    base = plan(b, (0, 0), (29, 11))
+    res = plan(b, (0, 0), (29, 11), weight=np.full(b.shape, 0.5))
+    assert res.cost == pytest.approx(1.5 * base.cost, abs=1e-9)
+
+
+def test_weight_moves_path_away_from_weighted_cells():
+    b = np.zeros((40, 21), dtype=bool)
+    w = np.zeros(b.shape)
+    w[5:35, 6:15] = 5.0  # a costly band across the straight line
+    plain = plan(b, (0, 10), (39, 10), neighbours=32)
+    weighted = plan(b, (0, 10), (39, 10), neighbours=32, weight=w)
+    assert plain.cost == pytest.approx(39.0)
+    assert weighted.found and weighted.cost > plain.cost
+    assert not np.any(w[weighted.cells[:, 0], weighted.cells[:, 1]] > 0)
+    assert path_length_cells(weighted.cells) > 39.0
+
+
+@pytest.mark.parametrize("n", [8, 32])
+@pytest.mark.parametrize("seed", range(3))
+def test_weighted_matches_reference_dijkstra(n, seed):
+    rng = np.random.default_rng(400 + seed)
+    b = random_grid(rng, (18, 18), 0.15)
+    w = rng.random(b.shape) * (rng.random(b.shape) < 0.3) * 3.0
+    s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+    ref = ref_dijkstra_8(b, s, t, weight=w) if n == 8 else ref_dijkstra(b, s, t, n, weight=w)
+    res = plan(b, s, t, neighbours=n, weight=w)
+    assert res.found == math.isfinite(ref)
+    if res.found:
+        assert res.cost == pytest.approx(ref, abs=1e-9)
+
+
+def test_plan_does_not_modify_inputs():
+    rng = np.random.default_rng(3)
+    b = random_grid(rng, (20, 20), 0.2)
+    w = rng.random((20, 20))
+    b0, w0 = b.copy(), w.copy()
+    s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+    plan(b, s, t, weight=w)
+    assert np.array_equal(b, b0) and np.array_equal(w, w0)
+
+
+def test_accepts_int_and_numpy_cells():
+    b = np.zeros((8, 8), dtype=np.uint8)
+    b[3, :6] = 1
+    res = plan(b, np.array([0, 0]), (np.int64(7), np.int32(0)), neighbours=16)
+    assert res.found and res.start == (0, 0) and res.goal == (7, 0)
+    assert_path_ok(b.astype(bool), res, 16)
