@@ -120,13 +120,40 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     pose = np.array([4.0, 3.0, 0.3])
     out["lidar_scan_ms"] = _median_ms(lambda: lidar.scan(pose, 0.0, rng), rep * 20, warmup=3)
 
+    # ------------------------------------------------------------------ DW and map processing
+    say("Dynamic Window and map processing")
+    from console.gnc.dwa import DynamicWindow
+    from console.gnc.mapping import WorldModel
+
+    wm = WorldModel(sc.prior_map, cfg)
+    pose = np.array([4.4, 3.0, 0.0])  # in front of known-static's first box
+    scan = lidar.scan(pose, 0.0, None)
+    out["map_update_ms"] = _median_ms(
+        lambda: (wm.insert_scan(pose, scan, 0.0), wm.local_blocked(pose[:2])), rep * 10, warmup=2)
+    dw = DynamicWindow(cfg.dw, cfg.vessel.hull_radius_m)
+    occ = wm.occupied()
+    blocked = wm.local_blocked(pose[:2])
+    v0 = np.array([0.15, 0.02])
+    tgt = np.array([6.0, 0.8])
+
+    def dw_step():
+        return dw.evaluate(position=pose[:2], velocity=v0, target=tgt, desired_speed=cfg.los.speed_mps,
+                           obstacles=occ, blocked=blocked, resolution=sc.prior_map.resolution,
+                           origin=sc.prior_map.origin)
+
+    out["dwa_step_ms"] = _median_ms(dw_step, rep * 20, warmup=3)
+    out["dwa_candidates"] = dw_step().n_candidates
+
     # ------------------------------------------------------------------ full stack
-    say("full stack, headless open-water run")
     from console.runner import run_scenario
 
-    res = run_scenario(load_scenario("open-water"), seed=0)
-    r = res.report
-    out["guidance_tick_ms"] = {"p50": r["loop_ms"]["p50"], "p99": r["loop_ms"]["p99"]}
+    say("full stack, headless thesis-7.6-virtual run (map processing + DW + LOS + re-plan)")
+    r = run_scenario(load_scenario("thesis-7.6-virtual"), seed=0).report
+    out["guidance_tick_ms"] = {"p50": r["loop_ms"]["p50"], "p99": r["loop_ms"]["p99"],
+                               "scenario": "thesis-7.6-virtual"}
+    out["guidance_parts_p50_ms"] = {k: v["p50"] for k, v in r["tick_parts_ms"].items()}
+    say("full stack, headless open-water run")
+    r = run_scenario(load_scenario("open-water"), seed=0).report
     out["sim_realtime_factor"] = r["realtime_factor"]
     out["machine"] = machine()
     return out

@@ -154,6 +154,112 @@ class ControlConfig:
 
 
 @dataclass(frozen=True)
+class DWConfig:
+    """The thesis' modified Dynamic Window (ch. 6.3, eq. 6.10-6.20, table D.1).
+
+    Defaults are the "simulations" column of table D.1; ``preset = "experiments"`` in a
+    TOML ``[dw]`` table loads the other column first (see :func:`dw_preset`).  The
+    acceleration limits are not printed in the thesis: they are derived from the simulated
+    step response as ch. 6.3.3 describes (``sim/step_response.py``, docs/tuning-dw.md).
+    """
+
+    preset: str = "simulations"
+    enabled: bool = True
+    """False: command the LOS velocity directly (the core without a local planner)."""
+    alpha: float = 0.25
+    """α: weight of the heading term (degrees, 180 - θ) in G (eq. 6.18)."""
+    beta1: float = 200.0
+    """β_1 of the step function β(dist) (eq. 6.19), used while dist <= d_b."""
+    beta2: float = 8.0
+    """β_2 of eq. 6.19 (β_1 >= β_2, eq. 6.20)."""
+    gamma: float = 52.0
+    """γ: weight of the speed term [per m/s] (eq. 6.18)."""
+    c_i: float = 0.45
+    """C_i of eq. 6.13: velocity directions with |v_x|, |v_y| >= C_i |v| search one quadrant."""
+    w_v: float = 0.8
+    """w_v: weight of the velocity-direction distance d_v (eq. 6.14)."""
+    w_t: float = 0.2
+    """w_t: weight of the all-quadrant distance d_t (eq. 6.14); w_v + w_t = 1 (eq. 6.15)."""
+    d_b_m: float = 0.5
+    """d_b: the desired clearance at which β switches (eq. 6.19) [m]."""
+    accel_max_mps2: float = 0.0847
+    """a_max of eq. 6.17 [m/s^2] (derived from the step response, ch. 6.3.3)."""
+    brake_mps2: float = 0.0808
+    """V̇_b: magnitude of the maximum braking acceleration in eq. 6.16 [m/s^2]."""
+    accel_steps: int = 11
+    """Candidate accelerations: an accel_steps x accel_steps grid over [-a_max, a_max]^2,
+    those with |a| <= a_max kept (eq. 6.17)."""
+    edge_candidates: int = 16
+    """Past the thesis: this many extra candidates that reach exactly offset_factor * v_d in
+    evenly spaced directions, so the grid's velocity step does not cap the cruise speed."""
+    accel_phase_s: float = 2.0
+    """Length of the constant-acceleration phase (ch. 6.3.4: "relatively high (2 seconds)")."""
+    const_phase_s: float = 2.0
+    """Constant-velocity extension after the acceleration phase, distance-evaluated."""
+    extension_s: float = 2.0
+    """Second constant-velocity extension, checked only for intersections (ch. 6.3.1)."""
+    step_s: float = 0.1
+    """Integration step of the trajectory prediction (eq. 6.10-6.11) [s]."""
+    search_cells: int = 60
+    """Edge of the square distance search area around a trajectory point [cells] (6.3.4)."""
+    offset_factor: float = 0.8
+    """Candidates' speed limit is offset_factor * v_d (ch. 6.3.4, the 20 % P-control offset);
+    the chosen velocity is commanded divided by it so the vessel actually reaches it."""
+
+
+def dw_preset(name: str) -> DWConfig:
+    """Table D.1 columns as named presets: ``"simulations"`` (default) or ``"experiments"``."""
+    if name == "simulations":
+        return DWConfig()
+    if name == "experiments":
+        return DWConfig(preset="experiments", alpha=0.09, beta1=200.0, beta2=80.0 / 7.5,
+                        gamma=50.0, c_i=0.46, w_v=0.15, w_t=0.85)
+    raise ConfigError(f"dw.preset: must be 'simulations' or 'experiments', got {name!r}")
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Online map processing (ch. 6.6.2)."""
+
+    local_inflation_m: float = 0.1
+    """Local inflation for the DW's intersection check, on top of the hull radius the
+    distance function already subtracts [m]."""
+    local_range_m: float = 6.0
+    """Local inflation and weighing act within this range of the vessel (LIDAR range)."""
+    weigh_radius_m: float = 0.6
+    """Local node weighing for re-planning: cells within this distance of a sensed obstacle
+    get a weight (ch. 6.6.2, 6.7)."""
+    weigh_max: float = 8.0
+    """Weight next to the vessel; it falls linearly to 0 at local_range_m (farther cells get
+    a lower weight, ch. 6.6.2)."""
+    hit_decay_s: float = 0.0
+    """Sensor-added hits older than this are forgotten unless seen again; 0 = keep until a
+    beam passes through the cell (LidarUpdate)."""
+    lidar_update: bool = True
+    """LidarUpdate: cells a beam passes through are free in the sensor layer."""
+
+
+@dataclass(frozen=True)
+class ReplanConfig:
+    """Re-planning criteria (ch. 6.7); each 0 disables that criterion."""
+
+    cross_track_m: float = 1.0
+    """Re-plan when |e| exceeds this (cross-track error limit)."""
+    along_track_m: float = 2.0
+    """Re-plan when |s| exceeds this (along-track distance limit)."""
+    lookahead_timeout_s: float = 20.0
+    """Re-plan when the lookahead point has not changed for this long (time limit)."""
+    blocked_path: bool = True
+    """Past the thesis: re-plan when the path ahead crosses a newly sensed obstacle."""
+    blocked_lookahead_m: float = 3.0
+    """How far along the path ahead the blocked-path check looks [m]."""
+    min_interval_s: float = 2.0
+    """At most one re-plan per this interval."""
+    retry_s: float = 2.0
+    """When no path is found: hold position and try again after this long."""
+
+
+@dataclass(frozen=True)
 class LoopConfig:
     """Rates of the GNC loop (DESIGN §1)."""
 
@@ -172,6 +278,9 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     los: LOSConfig = field(default_factory=LOSConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
+    dw: DWConfig = field(default_factory=DWConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    replan: ReplanConfig = field(default_factory=ReplanConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
 
     def replace(self, **sections: Any) -> "Config":
@@ -191,6 +300,12 @@ _CHECKS: dict[str, typing.Callable[[Any], str | None]] = {
     "loop.sim_dt_s": lambda v: None if 0 < v <= 0.05 else "must be in (0, 0.05]",
     "lidar.beams": lambda v: None if v >= 8 else "must be >= 8",
     "vessel.thrust_max_n": lambda v: None if v > 0 else "must be > 0",
+    "dw.accel_steps": lambda v: None if 3 <= v <= 41 else "must be in [3, 41]",
+    "dw.accel_max_mps2": lambda v: None if v > 0 else "must be > 0",
+    "dw.brake_mps2": lambda v: None if v > 0 else "must be > 0",
+    "dw.step_s": lambda v: None if 0 < v <= 0.5 else "must be in (0, 0.5]",
+    "dw.search_cells": lambda v: None if 2 <= v <= 400 else "must be in [2, 400]",
+    "dw.offset_factor": lambda v: None if 0 < v <= 1 else "must be in (0, 1]",
 }
 
 
@@ -273,8 +388,19 @@ def build_dataclass(cls: type, data: Any, prefix: str = "", base: Any = None) ->
 
 
 def config_from_dict(data: Mapping[str, Any], base: Config | None = None) -> Config:
-    """Config from a nested mapping (the parsed TOML); ``base`` supplies defaults."""
-    return build_dataclass(Config, data, "", base or Config())
+    """Config from a nested mapping (the parsed TOML); ``base`` supplies defaults.
+
+    ``[dw] preset = NAME`` first loads that column of table D.1, then applies the other
+    ``[dw]`` keys on top of it.
+    """
+    base = base or Config()
+    dw = data.get("dw") if isinstance(data, Mapping) else None
+    if isinstance(dw, Mapping) and "preset" in dw:
+        name = dw["preset"]
+        if not isinstance(name, str):
+            raise ConfigError(f"dw.preset: expected str, got {type(name).__name__}")
+        base = dataclasses.replace(base, dw=dw_preset(name))
+    return build_dataclass(Config, data, "", base)
 
 
 def load_config(path: str | Path, base: Config | None = None) -> Config:

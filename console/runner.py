@@ -53,7 +53,7 @@ def run_scenario(
     seed = scenario.seed if seed is None else int(seed)
     clock = WallClock() if realtime else SimClock()
     backend = SimBackend(scenario, cfg, clock, seed=seed)
-    stack = GNCStack(cfg, scenario.prior_map)
+    stack = GNCStack(cfg, scenario.prior_map, virtual_source=virtual_source(scenario))
     stack.set_mission(scenario.waypoints, 0.0)
     loop = GNCLoop(stack, backend, clock, cfg)
 
@@ -74,11 +74,18 @@ def run_scenario(
         rows.append(row)
         if stack.route is not None and not planned_length:
             planned_length.append(stack.route.length_m)
+        tt = stack.times
+        tick_ms["map_ms"].append(tt.map_ms)
+        tick_ms["plan_ms"].append(tt.plan_ms)
+        tick_ms["los_ms"].append(tt.los_ms)
+        tick_ms["dw_ms"].append(tt.dw_ms)
         if progress is not None:
             progress(t, scenario.time_limit_s)
 
+    tick_ms: dict[str, list[float]] = {"map_ms": [], "plan_ms": [], "los_ms": [], "dw_ms": []}
+
     def should_stop(t: float) -> bool:
-        return backend.collided or stack.mode in (Mode.REACHED, Mode.NO_PATH)
+        return backend.collided or stack.mode == Mode.REACHED
 
     w0 = time.perf_counter()
     stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
@@ -109,6 +116,8 @@ def run_scenario(
         "planned_path_length_m": _r(planned_length[0]) if planned_length else None,
         "replans": stack.replans,
         "loop_ms": stats.guidance_ms_summary(),
+        "tick_parts_ms": {k: _summary(v) for k, v in tick_ms.items()},
+        "dw_no_admissible_ticks": stack.dw_none_ticks,
         "wall_s": round(wall, 3),
         "realtime_factor": round(t_end / wall, 2) if wall > 0 else None,
         "goal_error_m": _r(float(np.hypot(*(eta[:2] - goal)))),
@@ -122,6 +131,26 @@ def run_scenario(
     if backend.collided_at_s is not None:
         report["collided_at_s"] = _r(backend.collided_at_s, 3)
     return RunResult(report, header, rows)
+
+
+def _summary(v: list[float]) -> dict[str, float]:
+    if not v:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    a = np.asarray(v)
+    return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
+            "max": round(float(a.max()), 4)}
+
+
+def virtual_source(scenario: Scenario):
+    """The scenario's virtual obstacles as the stack's ``f(t) -> bool mask`` (or None)."""
+    from sim.obstacles import ObstacleWorld
+
+    virt = [o for o in scenario.obstacles if o.virtual]
+    if not virt:
+        return None
+    world = ObstacleWorld(virt)
+    grid = scenario.prior_map
+    return lambda t: world.rasterize(grid, t, which="virtual")
 
 
 def write_trace(path: str | Path, result: RunResult) -> None:

@@ -6,7 +6,7 @@ import pytest
 from console.runner import run_scenario
 from sim.scenario import load_scenario
 
-WALL_KEYS = {"loop_ms", "wall_s", "realtime_factor", "events"}
+WALL_KEYS = {"loop_ms", "wall_s", "realtime_factor", "events", "tick_parts_ms"}
 
 
 @pytest.fixture(scope="module")

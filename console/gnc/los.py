@@ -178,6 +178,32 @@ class LOSGuidance:
     def reached(self) -> bool:
         return self._reached
 
+    def carrot(self, position: np.ndarray, distance_m: float) -> np.ndarray:
+        """The point ``distance_m`` ahead along the path from the projection of ``position``
+        onto the current segment (clamped to the goal).  The local planner aims its
+        trajectories' tips at it (the LOS target seen from the predicted tip)."""
+        path = self._path
+        if path is None:
+            raise RuntimeError("no path set")
+        last = len(path) - 1
+        if last == 0:
+            return path[0].copy()
+        k = min(self._k, last - 1)
+        a, b = path[k], path[k + 1]
+        seg = b - a
+        L = float(np.hypot(seg[0], seg[1]))
+        s = 0.0 if L == 0 else float(np.clip(np.dot(np.asarray(position) - a, seg) / L, 0.0, L))
+        left = float(distance_m) + s  # measured from P_k
+        i = k
+        while i < last:
+            seg = path[i + 1] - path[i]
+            L = float(np.hypot(seg[0], seg[1]))
+            if left <= L and L > 0:
+                return path[i] + seg * (left / L)
+            left -= L
+            i += 1
+        return path[last].copy()
+
     def _switch(self, path: np.ndarray, pos: np.ndarray, r_switch: float) -> bool:
         """Switching test for P_{k+1}: inside the circle of acceptance (ch. 6.2.1) or,
         with ``switch_on_pass``, already passed along the segment (addition 5)."""

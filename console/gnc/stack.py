@@ -1,26 +1,35 @@
 """The GNC stack: estimation -> world model -> guidance -> control, one object, no I/O.
 
-The loop (``console/loop.py``) calls :meth:`GNCStack.control_tick` at the control rate
-(50 Hz) and :meth:`GNCStack.guidance_tick` every guidance period (Δt = 0.2 s, table D.1).
-Everything here takes arrays and config and returns results; the loop, the console and
-the tests drive the same object.
+The loop (``console/loop.py``) calls :meth:`GNCStack.estimate` and :meth:`GNCStack.control`
+at the control rate (50 Hz) and :meth:`GNCStack.guidance_tick` every guidance period
+(Δt = 0.2 s, table D.1).  A guidance tick is the thesis' "exploration_pathplanner"
+iteration without its drawing: map processing (ch. 6.6.2), planning and re-planning
+(6.1, 6.7), LOS (6.2) and the modified Dynamic Window (6.3).  Everything here takes arrays
+and config and returns results; the loop, the console and the tests drive the same object.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Callable
 
 import numpy as np
 
 from console.config import Config
 from console.gnc.control import ReferenceFilter, ThrustAllocator, VelocityHeadingController
+from console.gnc.dwa import DWResult, DynamicWindow
 from console.gnc.estimator import FiniteDifferenceEstimator, NavEstimate
 from console.gnc.grid import OccupancyGrid
 from console.gnc.inflate import inflate
 from console.gnc.los import LOSGuidance, LOSOutput
+from console.gnc.mapping import WorldModel
 from console.gnc.planner import PlanningError, plan
 from console.gnc.types import Event, SensorFrame
+
+VirtualSource = Callable[[float], "np.ndarray | None"]
+"""``f(t) -> bool mask [nx, ny]`` of the virtual obstacles' cells at time t (or None)."""
 
 
 class Mode(str, Enum):
@@ -28,7 +37,7 @@ class Mode(str, Enum):
     WAITING = "waiting"      # mission set, no position yet
     FOLLOWING = "following"  # following the planned path
     REACHED = "reached"      # goal reached: velocity zero, heading held
-    NO_PATH = "no_path"      # A* found no path: hold position, say why
+    NO_PATH = "no_path"      # A* found no path: hold position, say why, retry
 
 
 @dataclass(frozen=True)
@@ -49,7 +58,18 @@ class GuidanceOutput:
     velocity_xy: np.ndarray
     heading_d: float
     los: LOSOutput | None = None
+    dw: DWResult | None = None
     reason: str = ""
+
+
+@dataclass(frozen=True)
+class TickTimes:
+    """Wall time of the parts of the last guidance tick [ms]."""
+
+    map_ms: float = 0.0
+    plan_ms: float = 0.0
+    los_ms: float = 0.0
+    dw_ms: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -66,6 +86,8 @@ class Snapshot:
     thrust: np.ndarray
     waypoints: np.ndarray
     replans: int
+    map_version: int
+    times: TickTimes
     events: tuple[Event, ...] = field(default_factory=tuple)
 
 
@@ -83,8 +105,6 @@ def plan_route(
     Returns ``(route, "")`` or ``(None, reason)``.  Start and waypoints that fall in the
     inflated zone are snapped to the nearest free cell when ``planner.snap_to_free``.
     """
-    import time
-
     pc = config.planner
     if blocked is None:
         blocked = blocked_mask(grid, config)
@@ -94,7 +114,8 @@ def plan_route(
     current = grid.world_to_cell(np.asarray(start_xy, dtype=float)[:2])
     if not bool(grid.in_bounds(current)):
         return None, f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) is outside the map"
-    for wp in np.atleast_2d(waypoints):
+    wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    for wp in wps:
         goal = grid.world_to_cell(wp)
         if not bool(grid.in_bounds(goal)):
             return None, f"goal ({wp[0]:.2f}, {wp[1]:.2f}) is outside the map"
@@ -110,15 +131,12 @@ def plan_route(
         if cells_all:
             seg = seg[1:]
         cells_all.append(seg)
-        current = seg[-1] if len(seg) else current
+        current = res.cells[-1]
     cells = np.concatenate(cells_all) if cells_all else np.zeros((0, 2), dtype=np.int64)
     pts = grid.cell_to_world(cells)
-    # The last point is the goal itself, not the centre of its cell.
-    if len(pts):
-        pts[-1] = np.asarray(waypoints, dtype=float).reshape(-1, 2)[-1]
-        goal_cell = cells[-1]
-        if not np.array_equal(grid.world_to_cell(pts[-1]), goal_cell):
-            pts[-1] = grid.cell_to_world(goal_cell)  # goal was snapped out of the inflation
+    # The last point is the goal itself, not the centre of its cell (unless it was snapped).
+    if len(pts) and np.array_equal(grid.world_to_cell(wps[-1]), cells[-1]):
+        pts[-1] = wps[-1]
     length = float(np.sum(np.hypot(*np.diff(pts, axis=0).T))) if len(pts) > 1 else 0.0
     ms = (time.perf_counter() - t0) * 1e3
     return Route(pts, cells, length, expanded, ms), ""
@@ -134,24 +152,33 @@ def blocked_mask(grid: OccupancyGrid, config: Config) -> np.ndarray:
 
 
 class GNCStack:
-    """Estimation, planning, LOS guidance and control for one vessel on one map."""
+    """Estimation, map processing, planning, LOS, Dynamic Window and control for one vessel."""
 
-    def __init__(self, config: Config, prior_map: OccupancyGrid) -> None:
+    def __init__(self, config: Config, prior_map: OccupancyGrid,
+                 virtual_source: VirtualSource | None = None) -> None:
         self.config = config
-        self.map = prior_map
+        self.world = WorldModel(prior_map, config)
+        self.virtual_source = virtual_source
         self.estimator = FiniteDifferenceEstimator(config.control.velocity_filter_s)
         self.los = LOSGuidance(config.los, min_speed_fraction=config.los.min_speed_fraction,
                                switch_on_pass=config.los.switch_on_pass)
+        self.dw = DynamicWindow(config.dw, config.vessel.hull_radius_m)
         self.ref = ReferenceFilter(config.control.ref_cutoff_rad_s, dim=2)
         self.controller = VelocityHeadingController(config.control)
         self.allocator = ThrustAllocator(config.vessel)
         self.reset()
+
+    @property
+    def map(self) -> OccupancyGrid:
+        return self.world.prior
 
     # ----------------------------------------------------------------- mission
     def reset(self) -> None:
         self.estimator.reset()
         self.los.reset()
         self.ref.reset()
+        self.world.reset_sensor()
+        self.world.reset_virtual()
         self.mode = Mode.IDLE
         self.waypoints = np.zeros((0, 2))
         self.route: Route | None = None
@@ -159,11 +186,16 @@ class GNCStack:
         self.guidance: GuidanceOutput | None = None
         self.replans = 0
         self.events: list[Event] = []
+        self.times = TickTimes()
+        self.dw_none_ticks = 0
         self._tau = np.zeros(3)
         self._f = np.zeros(3)
         self._v_ref = np.zeros(2)
         self._t_last_control: float | None = None
-        self._blocked: np.ndarray | None = None
+        self._pending_scans: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._last_plan_t = -np.inf
+        self._no_path_since = -np.inf
+        self._last_dw_event_t = -np.inf
 
     def set_mission(self, waypoints: np.ndarray, t: float = 0.0) -> None:
         """Set a goal (one point) or waypoint list; the path is planned on the next tick."""
@@ -178,55 +210,190 @@ class GNCStack:
                     f"({wps[-1][0]:.2f}, {wps[-1][1]:.2f})")
 
     def set_map(self, grid: OccupancyGrid) -> None:
-        self.map = grid
-        self._blocked = None
+        """Replace the a-priori map (sensor and virtual layers start over)."""
+        self.world.set_prior(grid)
 
     def _event(self, t: float, kind: str, message: str) -> None:
         self.events.append(Event(float(t), kind, message))
 
     # ----------------------------------------------------------------- planning
-    def _plan(self, t: float, why: str) -> None:
+    def _plan(self, t: float, kind: str, why: str = "") -> bool:
         assert self.nav is not None
-        if self._blocked is None:
-            self._blocked = blocked_mask(self.map, self.config)
-        route, reason = plan_route(self.map, self.nav.eta[:2], self.waypoints, self.config,
-                                   blocked=self._blocked)
+        pos = self.nav.eta[:2]
+        blocked = self.world.global_blocked()
+        weight = self.world.local_weight(pos) if kind == "replan" else None
+        route, reason = plan_route(self.map, pos, self.waypoints, self.config,
+                                   weight=weight, blocked=blocked)
+        self._last_plan_t = t
+        if kind == "replan":
+            self.replans += 1
         if route is None:
+            if self.mode != Mode.NO_PATH:
+                self._event(t, "no_path", f"holding position: {reason}")
             self.mode = Mode.NO_PATH
+            self._no_path_since = t
             self.route = None
-            self._event(t, "no_path", f"holding position: {reason}")
-            return
+            return False
+        if self.mode == Mode.NO_PATH:
+            self._event(t, "path_found", "a path is open again; resuming the mission")
         self.route = route
         self.los.set_path(route.points, t)
         self.mode = Mode.FOLLOWING
-        self._event(t, why, f"{why}: {len(route.points)} nodes, {route.length_m:.2f} m, "
+        because = f" ({why})" if why else ""
+        self._event(t, kind, f"{kind}{because}: {len(route.points)} nodes, {route.length_m:.2f} m, "
                     f"{route.expanded} expanded, {route.plan_ms:.1f} ms")
+        return True
+
+    def _path_blocked(self, los: LOSOutput, blocked_local: np.ndarray) -> str:
+        """First point of the path ahead (within ``blocked_lookahead_m``) in a sensed obstacle."""
+        route = self.route
+        if route is None:
+            return ""
+        pts = route.points[max(0, los.index):]
+        if len(pts) < 2:
+            return ""
+        seg = np.diff(pts, axis=0)
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+        keep = cum <= self.config.replan.blocked_lookahead_m
+        pts = pts[keep]
+        if len(pts) < 2:
+            return ""
+        g = self.world.grid
+        # densify at a quarter cell and test against the sensed obstacles, locally inflated
+        seg = np.diff(pts, axis=0)
+        n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / (0.25 * g.resolution)).astype(int))
+        samples = np.concatenate([pts[i] + np.outer(np.arange(n[i]) / n[i], seg[i]) for i in range(len(seg))])
+        cells = g.world_to_cell(samples)
+        inb = g.in_bounds(cells)
+        cells = cells[inb]
+        hit = blocked_local[cells[:, 0], cells[:, 1]]
+        if hit.any():
+            p = samples[inb][np.argmax(hit)]
+            return f"path ahead blocked at ({p[0]:.2f}, {p[1]:.2f})"
+        return ""
+
+    def _replan_reason(self, t: float, los: LOSOutput, sensed_blocked: np.ndarray | None) -> str:
+        rc = self.config.replan
+        if t - self._last_plan_t < rc.min_interval_s:
+            return ""
+        if rc.cross_track_m > 0 and abs(los.cross_track_m) > rc.cross_track_m:
+            return f"cross-track error {abs(los.cross_track_m):.2f} m > {rc.cross_track_m:g} m"
+        if rc.along_track_m > 0 and abs(los.along_track_m) > rc.along_track_m:
+            return f"along-track distance {abs(los.along_track_m):.2f} m > {rc.along_track_m:g} m"
+        if rc.lookahead_timeout_s > 0 and t - self.los.lookahead_since_s > rc.lookahead_timeout_s:
+            return f"lookahead point unchanged for {t - self.los.lookahead_since_s:.1f} s"
+        if rc.blocked_path and sensed_blocked is not None:
+            return self._path_blocked(los, sensed_blocked)
+        return ""
 
     # ----------------------------------------------------------------- ticks
+    def _process_scans(self, t: float) -> None:
+        if not self._pending_scans:
+            return
+        vmask = self.virtual_source(t) if self.virtual_source is not None else None
+        for ts, pose, scan in self._pending_scans:
+            self.world.insert_scan(pose, scan, ts, vmask)
+        self._pending_scans.clear()
+
     def guidance_tick(self, t: float) -> GuidanceOutput:
+        """Map processing, (re-)planning, LOS and the Dynamic Window; sets the velocity command."""
         nav = self.nav
-        hd = self.config.los.heading_rad
-        if self.mode == Mode.WAITING and nav is not None and nav.valid:
-            self._plan(t, "plan")
+        cfg = self.config
+        hd = cfg.los.heading_rad
+        t0 = time.perf_counter()
+        self._process_scans(t)
+        t1 = time.perf_counter()
+        plan_ms = 0.0
+        if nav is not None and nav.valid:
+            if self.mode == Mode.WAITING:
+                self._plan(t, "plan")
+            elif self.mode == Mode.NO_PATH and t - self._last_plan_t >= cfg.replan.retry_s:
+                self._plan(t, "replan", "retry after no path")
+        t2 = time.perf_counter()
+        plan_ms += (t2 - t1) * 1e3
+        los_ms = dw_ms = 0.0
         out: GuidanceOutput
         if self.mode == Mode.FOLLOWING and nav is not None and nav.valid:
-            los = self.los.update(nav.eta[:2], t)
-            if los.reached:
+            pos = nav.eta[:2]
+            tl = time.perf_counter()
+            los = self.los.update(pos, t)
+            los_ms = (time.perf_counter() - tl) * 1e3
+            blocked_local = None
+            if not los.reached:
+                blocked_local = self.world.local_blocked(pos)
+                sensed_blocked = None
+                if cfg.replan.blocked_path and self.world.sensed().any():
+                    sensed_blocked = blocked_local & ~self.world.prior_local
+                why = self._replan_reason(t, los, sensed_blocked)
+                if why:
+                    tp = time.perf_counter()
+                    if self._plan(t, "replan", why):
+                        los = self.los.update(pos, t)
+                    plan_ms += (time.perf_counter() - tp) * 1e3
+            t3 = time.perf_counter()
+            if self.mode != Mode.FOLLOWING:
+                out = GuidanceOutput(t, self.mode, np.zeros(2), hd, los,
+                                     reason=self.events[-1].message if self.events else "")
+            elif los.reached:
                 self.mode = Mode.REACHED
-                self._event(t, "goal_reached", f"goal reached at ({nav.eta[0]:.2f}, {nav.eta[1]:.2f})")
+                self._event(t, "goal_reached", f"goal reached at ({pos[0]:.2f}, {pos[1]:.2f})")
                 out = GuidanceOutput(t, self.mode, np.zeros(2), los.heading_d, los)
-            else:
+            elif not cfg.dw.enabled:
                 out = GuidanceOutput(t, self.mode, np.asarray(los.velocity_xy, float), los.heading_d, los)
+            else:
+                out = self._dw_command(t, nav, los, blocked_local)
+                dw_ms = (time.perf_counter() - t3) * 1e3
         else:
-            reason = "" if self.mode != Mode.NO_PATH else (self.events[-1].message if self.events else "")
-            out = GuidanceOutput(t, self.mode, np.zeros(2), hd, None, reason)
+            reason = ""
+            if self.mode == Mode.NO_PATH:
+                reason = next((e.message for e in reversed(self.events) if e.kind == "no_path"), "")
+            out = GuidanceOutput(t, self.mode, np.zeros(2), hd, None, reason=reason)
         self.guidance = out
+        self.times = TickTimes((t1 - t0) * 1e3, plan_ms, los_ms, dw_ms)
         return out
 
+    def _dw_command(self, t: float, nav: NavEstimate, los: LOSOutput,
+                    blocked_local: np.ndarray | None) -> GuidanceOutput:
+        """The modified DW picks the velocity; LOS gives it the target and the speed."""
+        pos = nav.eta[:2]
+        g = self.world.grid
+        speed = float(np.hypot(*los.velocity_xy))
+        # The LOS target seen from the predicted tips: the point on the path the lookahead
+        # distance beyond where the tips get to (eq. 6.18's heading term aims each tip at it).
+        dc = self.config.dw
+        reach = self.config.los.lookahead_m + speed * dc.offset_factor * (dc.accel_phase_s + dc.const_phase_s)
+        target = self.los.carrot(pos, reach)
+        if blocked_local is None:
+            blocked_local = self.world.local_blocked(pos)
+        c = g.world_to_cell(pos)
+        escape = bool(g.in_bounds(c) and blocked_local[c[0], c[1]])
+        if escape:
+            # Already inside the local inflation (an obstacle came to us): every trajectory
+            # would "intersect" and the DW would brake for ever.  Check against the hull
+            # alone so the candidates that move away stay admissible.
+            blocked_local = self.world.local_blocked(pos, margin_m=0.0)
+        res = self.dw.evaluate(position=pos, velocity=nav.v_xy, target=target, desired_speed=speed,
+                               obstacles=self.world.occupied(), blocked=blocked_local,
+                               resolution=g.resolution, origin=g.origin, escape=escape)
+        reason = ""
+        if res.best < 0:
+            self.dw_none_ticks += 1
+            reason = "no admissible velocity: braking"
+            if t - self._last_dw_event_t > 2.0:
+                self._event(t, "dw_none", "Dynamic Window: no admissible velocity, braking")
+                self._last_dw_event_t = t
+        return GuidanceOutput(t, self.mode, np.asarray(res.command, float), los.heading_d, los, res,
+                              reason)
+
     def estimate(self, t: float, frame: SensorFrame) -> NavEstimate:
-        """Feed the newest measurements to the estimator (every control tick)."""
+        """Feed the newest measurements to the estimator (every control tick); queue scans
+        for the next guidance tick's map processing."""
         pose = frame.pose if frame.pose_new else None
         self.nav = self.estimator.update(t, pose, self._tau)
+        if frame.scan_new and frame.scan is not None and self.nav.valid:
+            self._pending_scans.append((frame.scan_t, self.nav.eta.copy(), frame.scan))
+            if len(self._pending_scans) > 20:
+                del self._pending_scans[0]
         return self.nav
 
     def control(self, t: float) -> np.ndarray:
@@ -260,6 +427,6 @@ class GNCStack:
             t=self._t_last_control if self._t_last_control is not None else 0.0,
             mode=self.mode, nav=self.nav, route=self.route, guidance=self.guidance,
             velocity_ref=self._v_ref.copy(), tau_body=self._tau.copy(), thrust=self._f.copy(),
-            waypoints=self.waypoints.copy(), replans=self.replans, events=tuple(self.events[-50:]),
+            waypoints=self.waypoints.copy(), replans=self.replans, map_version=self.world.version,
+            times=self.times, events=tuple(self.events[-50:]),
         )
-

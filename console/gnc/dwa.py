@@ -1,0 +1,586 @@
+"""The thesis' modified Dynamic Window (ch. 3.2, 6.3, eq. 6.10-6.21, table D.1; DESIGN.md §4).
+
+The C/S Saucer is fully actuated and steered by a world-frame velocity command, so the
+window lives in world velocities ``(v_x, v_y)`` rather than in (surge, yaw rate).
+
+One evaluation, step by step
+----------------------------
+1. *Candidates* (eq. 6.17, first part): constant accelerations ``a_can`` on an
+   ``accel_steps x accel_steps`` grid over ``[-a_max, a_max]^2``; only those with
+   ``|a| <= a_max`` are kept, (0, 0) among them (:func:`candidate_accelerations`).
+2. *Trajectories* (eq. 6.10-6.11): ``V(t) = V̂ + a t`` for ``t <= T_a`` (the acceleration
+   phase, ``accel_phase_s``), then the constant candidate velocity ``v_c = V̂ + a T_a`` for
+   ``const_phase_s`` (evaluated by the distance function), then for ``extension_s`` more
+   (checked only for intersections).  Positions are sampled every ``step_s``; the position
+   is the exact integral of V(t) (the thesis' Riemann sum of eq. 6.11 with the step -> 0),
+   so ``trajectories[:, k]`` is the position at ``t = k * step_s``.
+3. *Distance function* (eq. 6.12-6.15): at the current position (index 0), the mid point
+   (``mid_index``, halfway to the end point) and the end point (``end_index``, end of the
+   constant-velocity phase), over a square search area of ``search_cells`` cells a side
+   centred at the point:
+
+   * ``d_t`` = distance to the nearest occupied cell centre in the area;
+   * ``d_v`` = the same over the quadrant(s) :func:`quadrant_mask` picks for the predicted
+     velocity at that point (``V̂`` at index 0, ``V(t_mid)`` at the mid point, ``v_c`` at the
+     end point);
+   * both are ``h = search_cells / 2 * res`` when the area holds no obstacle ("a constant
+     that approximately corresponds to the maximum achievable distance in the search
+     area"), and capped at ``h`` otherwise, so an obstacle in a corner of the square never
+     scores better than no obstacle at all;
+   * ``dist = w_v d_v + w_t d_t - r_hull`` (eq. 6.14, hull radius subtracted), and the
+     candidate's ``dist`` is the minimum over the three points (the thesis' "weighted
+     minimum distance along the path" and "from the current vessel position").
+
+   ``d_v`` and ``d_t`` in the result are the minima over the same points.
+4. *Admissible set* ``V_r = V_s ∩ V_a ∩ V_d`` (eq. 3.8):
+
+   * dynamic window (eq. 6.17): ``|a| <= a_max`` and ``|v_c| <= offset_factor * v_d`` -
+     the 0.8 offset of ch. 6.3.4 compensating the P controller's steady-state offset;
+   * safe speed (eq. 6.16): ``|v_x|, |v_y| <= sqrt(2 max(dist, 0) V̇_b)`` with ``v_c``;
+   * no intersection: no trajectory sample, and no cell any segment between two samples
+     passes through (exact grid traversal, corner crossings touching both side cells), is
+     blocked in the locally inflated map or lies outside the grid, over both extensions.
+
+5. *Score* (eq. 6.18-6.19): ``G = α heading + β(dist) dist + γ speed`` with
+   ``heading = 180 - θ`` [deg], θ the angle between ``v_c`` (the velocity at the tip) and
+   the direction from the tip (the end point) to the LOS target, ``speed = |v_c|`` and the
+   step function β of eq. 6.19.  The admissible candidate with the highest G wins (the
+   lowest index on a tie); its velocity divided by ``offset_factor`` is the command.  With
+   no admissible candidate the command is zero (brake / hold).
+
+Decisions where the thesis is silent (documented here, DESIGN.md §4)
+---------------------------------------------------------------------
+* Phase lengths are rounded to whole steps (``n = max(1, round(T / step_s))`` for the
+  acceleration phase, ``round`` for the other two); the window uses the rounded ``T_a``.
+* Quadrants are closed: an obstacle exactly on an axis through the point counts in both
+  quadrants that share that axis.
+* θ is 90° (heading = 90, neutral) for a zero candidate velocity, and 0° when the tip is
+  on the target.
+* A negative ``dist`` (hull overlapping an obstacle) leaves only ``v_c = 0`` safe in
+  eq. 6.16 (the square root is taken of ``max(dist, 0)``); it still enters G as it is.
+
+The distance and intersection kernels are compiled with numba (``cache=True``); call
+:func:`warmup` once before timing anything.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from console.config import DWConfig
+from console.gnc.angles import ssa
+
+__all__ = [
+    "REASON_OK",
+    "REASON_WINDOW",
+    "REASON_CLEARANCE",
+    "REASON_INTERSECTS",
+    "REASON_APPROACHING",
+    "REASON_NAMES",
+    "DWResult",
+    "DynamicWindow",
+    "candidate_accelerations",
+    "quadrant_mask",
+    "beta",
+    "warmup",
+]
+
+REASON_OK = 0
+"""Admissible."""
+REASON_WINDOW = 1
+"""Outside the dynamic window (eq. 6.17): |a| > a_max or |v| > offset_factor * v_d."""
+REASON_CLEARANCE = 2
+"""Too fast for its clearance (eq. 6.16)."""
+REASON_INTERSECTS = 3
+"""The trajectory (both extensions included) crosses a blocked cell or leaves the grid."""
+REASON_APPROACHING = 4
+"""Escape mode only: the trajectory gets closer to an obstacle than the vessel already is."""
+REASON_NAMES = ("ok", "outside window", "too fast for clearance", "intersects", "approaching")
+"""``REASON_NAMES[code]``; the first failing check in this order gives the code."""
+
+_TOL = 1e-9
+
+
+# --------------------------------------------------------------------------------------
+# Result
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class DWResult:
+    """Every candidate of one evaluation, its score parts, and the choice."""
+
+    accelerations: np.ndarray
+    """(N, 2) candidate accelerations a_can [m/s^2]."""
+    velocities: np.ndarray
+    """(N, 2) candidate velocities v_c = V̂ + a T_a (end of the acceleration phase) [m/s]."""
+    trajectories: np.ndarray
+    """(N, T, 2) predicted positions at t = k * step_s, T = 1 + n_accel + n_const + n_ext."""
+    n_accel: int
+    """Steps of the acceleration phase."""
+    n_const: int
+    """Steps of the constant-velocity phase evaluated by the distance function."""
+    n_ext: int
+    """Steps of the second extension (intersection check only)."""
+    mid_index: int
+    """Trajectory index of the mid point (``end_index // 2``)."""
+    end_index: int
+    """Trajectory index of the end point (``n_accel + n_const``), the "tip"."""
+    d_v: np.ndarray
+    """(N,) min over the evaluated points of the velocity-direction distance [m]."""
+    d_t: np.ndarray
+    """(N,) min over the evaluated points of the all-quadrant distance [m]."""
+    dist: np.ndarray
+    """(N,) min over the evaluated points of w_v d_v + w_t d_t - r_hull (eq. 6.14) [m]; the
+    current position included: used for admissibility (eq. 6.16)."""
+    dist_path: np.ndarray
+    """(N,) the same over the trajectory's own points (mid and end) only: used in the score
+    (eq. 6.18-6.19), so that near an obstacle the candidates that move away score higher."""
+    heading_deg: np.ndarray
+    """(N,) 180 - θ [deg]."""
+    speed: np.ndarray
+    """(N,) |v_c| [m/s]."""
+    beta: np.ndarray
+    """(N,) β(dist) (eq. 6.19)."""
+    score: np.ndarray
+    """(N,) G (eq. 6.18); -inf where not admissible."""
+    in_window: np.ndarray
+    """(N,) bool, eq. 6.17."""
+    safe_speed: np.ndarray
+    """(N,) bool, eq. 6.16."""
+    intersects: np.ndarray
+    """(N,) bool, the trajectory crosses a blocked cell or leaves the grid."""
+    admissible: np.ndarray
+    """(N,) bool, in_window & safe_speed & ~intersects."""
+    reason: np.ndarray
+    """(N,) int8 REASON_* codes."""
+    best: int
+    """Index of the chosen candidate; -1 when none is admissible."""
+    command: np.ndarray
+    """(2,) world velocity command velocities[best] / offset_factor; zeros when best == -1."""
+
+    @property
+    def n_candidates(self) -> int:
+        return int(self.accelerations.shape[0])
+
+    def chosen_trajectory(self) -> np.ndarray | None:
+        """(T, 2) trajectory of the chosen candidate, or None when none was admissible."""
+        if self.best < 0:
+            return None
+        return self.trajectories[self.best]
+
+
+# --------------------------------------------------------------------------------------
+# Pieces
+# --------------------------------------------------------------------------------------
+def candidate_accelerations(cfg: DWConfig) -> np.ndarray:
+    """(N, 2) accelerations of the grid ``accel_steps^2`` over [-a_max, a_max]^2 with
+    ``|a| <= a_max`` (eq. 6.17, first part).  (0, 0) is always one of them."""
+    n = int(cfg.accel_steps)
+    if n < 2:
+        raise ValueError(f"accel_steps must be >= 2, got {n}")
+    a_max = float(cfg.accel_max_mps2)
+    k = np.arange(n) - (n - 1) / 2.0                 # symmetric integer/half-integer steps
+    unit = k / ((n - 1) / 2.0)                        # in [-1, 1]
+    ax, ay = np.meshgrid(unit, unit, indexing="ij")
+    keep = ax * ax + ay * ay <= 1.0 + _TOL
+    acc = np.stack([ax[keep], ay[keep]], axis=1) * a_max
+    if not np.any(np.all(acc == 0.0, axis=1)):      # even accel_steps: no grid point at 0
+        acc = np.vstack([acc, np.zeros((1, 2))])
+    return np.ascontiguousarray(acc)
+
+
+def quadrant_mask(vx, vy, c_i: float) -> np.ndarray:
+    """Quadrants searched for d_v (eq. 6.12-6.13, fig. 6.5), bool array (..., 4).
+
+    Order Q1 (+x, +y), Q2 (-x, +y), Q3 (-x, -y), Q4 (+x, -y).  One quadrant,
+    (sign v_x, sign v_y), when ``|v_x| >= C_i |v|`` and ``|v_y| >= C_i |v|``; otherwise the
+    two in front along the dominant axis (``|v_x| >= |v_y|``: the two with sign x = sign v_x,
+    else the two with sign y = sign v_y); all four for v = 0.
+    """
+    vx = np.asarray(vx, dtype=float)
+    vy = np.asarray(vy, dtype=float)
+    vx, vy = np.broadcast_arrays(vx, vy)
+    ax, ay = np.abs(vx), np.abs(vy)
+    speed = np.hypot(vx, vy)
+    zero = speed == 0.0
+    lim = c_i * speed
+    one = (ax >= lim) & (ay >= lim) & ~zero
+    px, py = vx >= 0.0, vy >= 0.0                     # direction signs (0 counts as +)
+    x_dom = ax >= ay
+    # per quadrant: (sign x of the quadrant, sign y of the quadrant)
+    qx = np.array([True, False, False, True])
+    qy = np.array([True, True, False, False])
+    px4, py4 = px[..., None], py[..., None]
+    match_x = px4 == qx
+    match_y = py4 == qy
+    single = match_x & match_y
+    double = np.where(x_dom[..., None], match_x, match_y)
+    out = np.where(one[..., None], single, double)
+    out = out | zero[..., None]
+    return out
+
+
+def beta(dist, cfg: DWConfig) -> np.ndarray:
+    """β(dist) of eq. 6.19: β_1 for dist <= d_b, else β_1 d_b / dist + β_2."""
+    d = np.asarray(dist, dtype=float)
+    d_b = float(cfg.d_b_m)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        far = cfg.beta1 * d_b / d + cfg.beta2
+    return np.where(d <= d_b, float(cfg.beta1), far)
+
+
+# --------------------------------------------------------------------------------------
+# Kernels
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _distance_kernel(px, py, qmask, obx, oby, half, out_dt, out_dv):
+    """Nearest obstacle centre within the square ±half of each point: all / masked quadrants."""
+    m_pts = px.shape[0]
+    k_obs = obx.shape[0]
+    h2 = half * half
+    for m in range(m_pts):
+        x = px[m]
+        y = py[m]
+        q1 = qmask[m, 0]
+        q2 = qmask[m, 1]
+        q3 = qmask[m, 2]
+        q4 = qmask[m, 3]
+        dt2 = h2
+        dv2 = h2
+        for k in range(k_obs):
+            dx = obx[k] - x
+            if dx > half or dx < -half:
+                continue
+            dy = oby[k] - y
+            if dy > half or dy < -half:
+                continue
+            d2 = dx * dx + dy * dy
+            if d2 < dt2:
+                dt2 = d2
+            if d2 < dv2:
+                if ((q1 and dx >= 0.0 and dy >= 0.0) or (q2 and dx <= 0.0 and dy >= 0.0)
+                        or (q3 and dx <= 0.0 and dy <= 0.0)
+                        or (q4 and dx >= 0.0 and dy <= 0.0)):
+                    dv2 = d2
+        out_dt[m] = math.sqrt(dt2)
+        out_dv[m] = math.sqrt(dv2)
+
+
+@njit(cache=True, inline="always")
+def _blocked_at(blocked, ix, iy):
+    if ix < 0 or iy < 0 or ix >= blocked.shape[0] or iy >= blocked.shape[1]:
+        return True
+    return blocked[ix, iy]
+
+
+@njit(cache=True)
+def _segment_hits(blocked, x0, y0, x1, y1):
+    """Does the segment (grid units, cell i spans [i, i+1)) touch a blocked/outside cell?"""
+    ix = int(math.floor(x0))
+    iy = int(math.floor(y0))
+    if _blocked_at(blocked, ix, iy):
+        return True
+    ex = int(math.floor(x1))
+    ey = int(math.floor(y1))
+    if ex == ix and ey == iy:
+        return False
+    if _blocked_at(blocked, ex, ey):
+        return True
+    dx = x1 - x0
+    dy = y1 - y0
+    inf = np.inf
+    if dx > 0.0:
+        sx = 1
+        tdx = 1.0 / dx
+        tmx = (ix + 1.0 - x0) * tdx
+    elif dx < 0.0:
+        sx = -1
+        tdx = -1.0 / dx
+        tmx = (x0 - ix) * tdx
+    else:
+        sx = 0
+        tdx = inf
+        tmx = inf
+    if dy > 0.0:
+        sy = 1
+        tdy = 1.0 / dy
+        tmy = (iy + 1.0 - y0) * tdy
+    elif dy < 0.0:
+        sy = -1
+        tdy = -1.0 / dy
+        tmy = (y0 - iy) * tdy
+    else:
+        sy = 0
+        tdy = inf
+        tmy = inf
+    guard = abs(ex - ix) + abs(ey - iy) + 4
+    while guard > 0:
+        guard -= 1
+        if tmx < tmy:
+            if tmx > 1.0:
+                break
+            ix += sx
+            tmx += tdx
+        elif tmy < tmx:
+            if tmy > 1.0:
+                break
+            iy += sy
+            tmy += tdy
+        else:                                        # through a corner: both side cells
+            if tmx > 1.0:
+                break
+            if _blocked_at(blocked, ix + sx, iy) or _blocked_at(blocked, ix, iy + sy):
+                return True
+            ix += sx
+            iy += sy
+            tmx += tdx
+            tmy += tdy
+        if _blocked_at(blocked, ix, iy):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _intersect_kernel(traj, blocked, ox, oy, res, out):
+    """out[n]: does the polyline traj[n] touch a blocked cell or leave the grid?"""
+    n_c = traj.shape[0]
+    n_t = traj.shape[1]
+    nx = blocked.shape[0]
+    ny = blocked.shape[1]
+    inv = 1.0 / res
+    for n in range(n_c):
+        gx0 = (traj[n, 0, 0] - ox) * inv
+        gy0 = (traj[n, 0, 1] - oy) * inv
+        ix0 = int(math.floor(gx0))
+        iy0 = int(math.floor(gy0))
+        hit = ix0 < 0 or iy0 < 0 or ix0 >= nx or iy0 >= ny or blocked[ix0, iy0]
+        k = 1
+        while not hit and k < n_t:
+            gx1 = (traj[n, k, 0] - ox) * inv
+            gy1 = (traj[n, k, 1] - oy) * inv
+            ix1 = int(math.floor(gx1))
+            iy1 = int(math.floor(gy1))
+            if ix1 != ix0 or iy1 != iy0:
+                if abs(ix1 - ix0) + abs(iy1 - iy0) == 1:     # into a 4-neighbour: that cell
+                    hit = (ix1 < 0 or iy1 < 0 or ix1 >= nx or iy1 >= ny
+                           or blocked[ix1, iy1])
+                else:                                          # longer step: walk the grid
+                    hit = _segment_hits(blocked, gx0, gy0, gx1, gy1)
+            gx0 = gx1
+            gy0 = gy1
+            ix0 = ix1
+            iy0 = iy1
+            k += 1
+        out[n] = hit
+
+
+# --------------------------------------------------------------------------------------
+# The window
+# --------------------------------------------------------------------------------------
+def _vec2(name: str, v) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be 2 finite numbers, got {v!r}")
+    return a
+
+
+class DynamicWindow:
+    """The modified DW of ch. 6.3 for one configuration and hull radius.
+
+    The candidate set and the time grid are fixed at construction; :meth:`evaluate` is the
+    one call per guidance tick.
+    """
+
+    def __init__(self, cfg: DWConfig, hull_radius_m: float):
+        if not (cfg.step_s > 0):
+            raise ValueError(f"step_s must be > 0, got {cfg.step_s}")
+        if not (0 < cfg.offset_factor <= 1):
+            raise ValueError(f"offset_factor must be in (0, 1], got {cfg.offset_factor}")
+        self.cfg = cfg
+        self.hull_radius_m = float(hull_radius_m)
+        self.accelerations = candidate_accelerations(cfg)
+        self.accelerations.setflags(write=False)
+        dt = float(cfg.step_s)
+        self.n_accel = max(1, int(round(cfg.accel_phase_s / dt)))
+        self.n_const = max(0, int(round(cfg.const_phase_s / dt)))
+        self.n_ext = max(0, int(round(cfg.extension_s / dt)))
+        self.end_index = self.n_accel + self.n_const
+        self.mid_index = self.end_index // 2
+        self.t_accel = self.n_accel * dt
+        t = np.arange(1 + self.end_index + self.n_ext) * dt
+        tau = np.minimum(t, self.t_accel)              # time spent accelerating
+        # p(t) = p0 + V̂ t + a (tau^2 / 2 + T_a (t - tau))
+        self._t = t
+        self._acc_gain = (0.5 * tau * tau + self.t_accel * (t - tau))[None, :]
+        # velocity at the evaluated points (current, mid, end): V̂ + a * min(t, T_a)
+        self._eval_tau = tau[[0, self.mid_index, self.end_index]]
+        self._half = 0.5 * cfg.search_cells          # in cells; times res in evaluate()
+        a_norm = np.hypot(self.accelerations[:, 0], self.accelerations[:, 1])
+        self._acc_ok = a_norm <= cfg.accel_max_mps2 * (1.0 + _TOL) + _TOL
+
+    @property
+    def n_candidates(self) -> int:
+        return int(self.accelerations.shape[0])
+
+    def candidates(self, velocity, v_lim: float) -> np.ndarray:
+        """The thesis' acceleration grid plus, past the thesis, ``edge_candidates``
+        accelerations that take V̂ exactly to the window's speed limit ``v_lim`` in evenly
+        spaced directions (kept when |a| <= a_max).  Without them the grid's velocity step
+        (2 a_max T_a / (steps - 1)) leaves the vessel cruising up to one step below v_lim."""
+        k = int(self.cfg.edge_candidates)
+        if k <= 0 or v_lim <= 0:
+            return self.accelerations
+        v0 = _vec2("velocity", velocity)
+        phi = np.arange(k) * (2.0 * math.pi / k)
+        a = (v_lim * np.stack([np.cos(phi), np.sin(phi)], axis=1) - v0) / self.t_accel
+        a = a[np.hypot(a[:, 0], a[:, 1]) <= self.cfg.accel_max_mps2]
+        return np.concatenate([self.accelerations, a]) if len(a) else self.accelerations
+
+    def predict(self, position, velocity, accelerations: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """(velocities (N, 2), trajectories (N, T, 2)) from ``position`` and ``velocity``."""
+        p0 = _vec2("position", position)
+        v0 = _vec2("velocity", velocity)
+        acc = self.accelerations if accelerations is None else accelerations
+        traj = np.empty((acc.shape[0], self._t.shape[0], 2))
+        # per axis on (N, T) arrays: a trailing axis of 2 makes numpy broadcasting slow
+        for c in range(2):
+            np.multiply(acc[:, c:c + 1], self._acc_gain, out=traj[:, :, c])
+            traj[:, :, c] += p0[c] + v0[c] * self._t
+        vel = v0 + acc * self.t_accel
+        return vel, traj
+
+    def evaluate(self, *, position, velocity, target, desired_speed: float,
+                 obstacles: np.ndarray, blocked: np.ndarray | None = None,
+                 resolution: float, origin, escape: bool = False) -> DWResult:
+        """Evaluate every candidate and choose one (see the module docstring).
+
+        ``obstacles``: bool [nx, ny] of sensed + known occupied cells (not inflated), used
+        by the distance function; ``blocked``: the locally inflated map for the intersection
+        check (None -> ``obstacles``).  ``target`` is the LOS lookahead point, ``desired_speed``
+        v_d [m/s], ``velocity`` the estimated world velocity V̂.
+        """
+        cfg = self.cfg
+        res = float(resolution)
+        if not (np.isfinite(res) and res > 0):
+            raise ValueError(f"resolution must be > 0, got {resolution!r}")
+        ox, oy = (float(c) for c in origin)
+        tgt = _vec2("target", target)
+        v_d = float(desired_speed)
+        if not (np.isfinite(v_d) and v_d >= 0):
+            raise ValueError(f"desired_speed must be >= 0, got {desired_speed!r}")
+        obs = np.asarray(obstacles)
+        if obs.ndim != 2:
+            raise ValueError(f"obstacles must be a 2-D array, got shape {obs.shape}")
+        if obs.dtype != np.bool_:
+            obs = obs.astype(bool)
+        blk = obs if blocked is None else np.asarray(blocked)
+        if blk.shape != obs.shape:
+            raise ValueError(f"blocked shape {blk.shape} != obstacles shape {obs.shape}")
+        if blk.dtype != np.bool_:
+            blk = blk.astype(bool)
+
+        v0 = _vec2("velocity", velocity)
+        v_lim = cfg.offset_factor * v_d
+        acc = self.candidates(v0, v_lim)
+        vel, traj = self.predict(position, v0, acc)
+        n_c = vel.shape[0]
+
+        # ---------------------------------------------------------- distance function
+        # evaluated points: the current position once (shared by every candidate, with the
+        # quadrants of V̂), then every candidate's mid and end point
+        mid = traj[:, self.mid_index, :]
+        end = traj[:, self.end_index, :]
+        v_mid = v0 + acc * self._eval_tau[1]
+        pts = np.concatenate([traj[:1, 0, :], mid, end], axis=0)        # (2N + 1, 2)
+        pvel = np.concatenate([v0[None, :], v_mid, vel], axis=0)
+        qm = quadrant_mask(pvel[:, 0], pvel[:, 1], cfg.c_i)             # (2N + 1, 4)
+        half = self._half * res
+        lo = pts.min(axis=0) - half
+        hi = pts.max(axis=0) + half
+        nx, ny = obs.shape
+        i0 = max(0, int(math.floor((lo[0] - ox) / res)))
+        j0 = max(0, int(math.floor((lo[1] - oy) / res)))
+        i1 = min(nx, int(math.floor((hi[0] - ox) / res)) + 1)
+        j1 = min(ny, int(math.floor((hi[1] - oy) / res)) + 1)
+        if i1 > i0 and j1 > j0:
+            ii, jj = np.nonzero(obs[i0:i1, j0:j1])
+            obx = ox + (ii + (i0 + 0.5)) * res
+            oby = oy + (jj + (j0 + 0.5)) * res
+        else:
+            obx = oby = np.empty(0)
+        m = pts.shape[0]
+        dt_pts = np.empty(m)
+        dv_pts = np.empty(m)
+        _distance_kernel(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
+                         qm, obx, oby, half, dt_pts, dv_pts)
+        dist_pts = cfg.w_v * dv_pts + cfg.w_t * dt_pts - self.hull_radius_m
+        dist_path = np.minimum(dist_pts[1:n_c + 1], dist_pts[n_c + 1:])
+        dist = np.minimum(dist_path, dist_pts[0])
+        d_v = np.minimum(np.minimum(dv_pts[1:n_c + 1], dv_pts[n_c + 1:]), dv_pts[0])
+        d_t = np.minimum(np.minimum(dt_pts[1:n_c + 1], dt_pts[n_c + 1:]), dt_pts[0])
+
+        # ---------------------------------------------------------- admissibility
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        acc_ok = np.hypot(acc[:, 0], acc[:, 1]) <= cfg.accel_max_mps2 * (1.0 + _TOL) + _TOL
+        in_window = acc_ok & (speed <= v_lim * (1.0 + _TOL) + _TOL)
+        v_safe = np.sqrt(2.0 * np.maximum(dist, 0.0) * cfg.brake_mps2)
+        safe_speed = (np.abs(vel[:, 0]) <= v_safe + _TOL) & (np.abs(vel[:, 1]) <= v_safe + _TOL)
+        intersects = np.empty(n_c, dtype=np.bool_)
+        _intersect_kernel(traj, np.ascontiguousarray(blk), ox, oy, res, intersects)
+        admissible = in_window & safe_speed & ~intersects
+        reason = np.full(n_c, REASON_OK, dtype=np.int8)
+        if escape:
+            # Past the thesis: the vessel is already inside the local inflation (an obstacle
+            # came to it) and ``blocked`` is the hull alone; only candidates that do not
+            # close in further (all-quadrant distance at mid and end >= now) may be chosen.
+            dt_path = np.minimum(dt_pts[1:n_c + 1], dt_pts[n_c + 1:])
+            approaching = dt_path < dt_pts[0] - _TOL
+            admissible &= ~approaching
+            reason[approaching] = REASON_APPROACHING
+        reason[intersects] = REASON_INTERSECTS
+        reason[~safe_speed] = REASON_CLEARANCE
+        reason[~in_window] = REASON_WINDOW
+
+        # ---------------------------------------------------------- score
+        to_t = tgt - end
+        ang = ssa(np.arctan2(to_t[:, 1], to_t[:, 0]) - np.arctan2(vel[:, 1], vel[:, 0]))
+        theta = np.degrees(np.abs(ang))
+        theta = np.where(np.hypot(to_t[:, 0], to_t[:, 1]) <= _TOL, 0.0, theta)
+        theta = np.where(speed <= _TOL, 90.0, theta)
+        heading = 180.0 - theta
+        b = beta(dist_path, cfg)
+        g = cfg.alpha * heading + b * dist_path + cfg.gamma * speed
+        score = np.where(admissible, g, -np.inf)
+        if admissible.any():
+            best = int(np.argmax(score))
+            command = vel[best] / cfg.offset_factor
+        else:
+            best = -1
+            command = np.zeros(2)
+
+        return DWResult(
+            accelerations=acc, velocities=vel, trajectories=traj,
+            n_accel=self.n_accel, n_const=self.n_const, n_ext=self.n_ext,
+            mid_index=self.mid_index, end_index=self.end_index,
+            d_v=d_v, d_t=d_t, dist=dist, dist_path=dist_path, heading_deg=heading, speed=speed, beta=b,
+            score=score, in_window=in_window, safe_speed=safe_speed, intersects=intersects,
+            admissible=admissible, reason=reason, best=best, command=command,
+        )
+
+    def warmup(self) -> None:
+        """Compile (or load from the cache) the kernels with this window's array types."""
+        warmup(self.cfg, self.hull_radius_m)
+
+
+def warmup(cfg: DWConfig | None = None, hull_radius_m: float = 0.274) -> None:
+    """Compile the numba kernels once (a small evaluation with an obstacle in range)."""
+    dw = DynamicWindow(cfg or DWConfig(), hull_radius_m)
+    grid = np.zeros((40, 40), dtype=bool)
+    grid[30, 5:35] = True
+    dw.evaluate(position=(2.0, 2.0), velocity=(0.05, 0.02), target=(3.5, 2.0),
+                desired_speed=0.2, obstacles=grid, blocked=grid, resolution=0.1,
+                origin=(0.0, 0.0))

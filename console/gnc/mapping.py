@@ -1,0 +1,240 @@
+"""Online map processing (thesis ch. 6.6.2): three layers, one working map, four products.
+
+Layers, kept apart so the view can show each and a reset can drop one without the others:
+
+* ``prior``   — the a-priori map (int8 ROS values), changed only by :meth:`set_prior`.
+* ``sensor``  — what the LIDAR added: ``100`` where a beam ended (a hit), ``0`` where beams
+  passed through (LidarUpdate: "free where the laser sees no obstacle"), ``-1`` not seen.
+  LidarUpdate clears old sensor hits; it never clears a prior obstacle.
+* ``virtual`` — the simulated/virtual obstacles of thesis 7.2/7.6, drawn only where the LIDAR
+  can see them: along each beam, the first virtual cell before the beam's real return.
+
+Products:
+
+* :meth:`occupied` — the working obstacle mask (prior | sensor hits | visible virtual cells).
+* :meth:`local_blocked` — local inflation for the DW's intersection check: the working mask
+  inflated by hull radius + ``map.local_inflation_m``; the prior part precomputed once, the
+  sensed part inflated in a window around the vessel each tick.
+* :meth:`local_weight` — local node weighing for re-planning: cells near sensed obstacles
+  within LIDAR range get a weight that falls with the distance from the vessel.
+* :meth:`global_blocked` — the working mask globally inflated for A*.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from console.config import Config
+from console.gnc.grid import OCCUPIED_THRESHOLD, OccupancyGrid
+from console.gnc.inflate import inflate
+
+
+@dataclass(frozen=True)
+class ScanStats:
+    hits: int
+    freed: int
+    virtual_hits: int
+
+
+class WorldModel:
+    """The vessel's map of the world, updated from laser scans."""
+
+    def __init__(self, prior: OccupancyGrid, config: Config) -> None:
+        self.config = config
+        self.set_prior(prior)
+
+    # ------------------------------------------------------------------ layers
+    def set_prior(self, prior: OccupancyGrid) -> None:
+        self.prior = prior
+        self.grid = prior  # geometry (resolution, origin, shape)
+        shape = prior.shape
+        self.sensor = np.full(shape, -1, dtype=np.int8)
+        self.sensor_t = np.full(shape, -np.inf, dtype=np.float64)
+        self.virtual = np.zeros(shape, dtype=bool)
+        self._prior_occ = prior.occupied()
+        cfg = self.config
+        res = prior.resolution
+        self._r_local_cells = (cfg.vessel.hull_radius_m + cfg.map.local_inflation_m) / res
+        self._prior_local = inflate(self._prior_occ, self._r_local_cells)
+        self._prior_global: np.ndarray | None = None
+        self.version = 0
+
+    @property
+    def prior_local(self) -> np.ndarray:
+        """The a-priori obstacles with the DW's local inflation (precomputed)."""
+        return self._prior_local
+
+    def reset_sensor(self) -> None:
+        self.sensor[:] = -1
+        self.sensor_t[:] = -np.inf
+        self.version += 1
+
+    def reset_virtual(self) -> None:
+        self.virtual[:] = False
+        self.version += 1
+
+    # ------------------------------------------------------------------ scans
+    def insert_scan(self, pose: np.ndarray, ranges: np.ndarray, t: float,
+                    virtual_mask: np.ndarray | None = None) -> ScanStats:
+        """Put one laser scan taken at ``pose`` into the sensor (and virtual) layer.
+
+        Beam i points at world angle ψ + mount + i·2π/N.  Returns counts for the log.
+        """
+        cfg = self.config
+        lc = cfg.lidar
+        g = self.grid
+        res = g.resolution
+        nx, ny = g.shape
+        ranges = np.asarray(ranges, dtype=float)
+        n = ranges.shape[0]
+        ang = pose[2] + lc.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
+        c, s = np.cos(ang), np.sin(ang)
+        # the hull hides the LIDAR's own surroundings (ch. 6.6.3: min range = hull radius)
+        r_min = max(lc.range_min_m, cfg.vessel.hull_radius_m)
+        valid = np.isfinite(ranges) & (ranges >= r_min) & (ranges <= lc.range_max_m)
+        reach = np.where(valid, ranges, lc.range_max_m)  # no return: free out to max range
+
+        # samples along every beam at half a cell, up to (not into) the hit cell
+        step = 0.5 * res
+        rr = (np.arange(int(np.ceil(lc.range_max_m / step))) + 1.0)[None, :] * step  # (1, K)
+        inside = rr < (reach[:, None] - 0.5 * step)  # (n, K)
+        px = pose[0] + rr * c[:, None]
+        py = pose[1] + rr * s[:, None]
+        ix = np.floor((px - g.origin[0]) / res).astype(np.int64)
+        iy = np.floor((py - g.origin[1]) / res).astype(np.int64)
+        inb = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        inside &= inb
+
+        vhits = 0
+        new_virtual = np.zeros_like(self.virtual) if virtual_mask is not None else None
+        if virtual_mask is not None:
+            ixc = np.clip(ix, 0, nx - 1)
+            iyc = np.clip(iy, 0, ny - 1)
+            vhit = inside & virtual_mask[ixc, iyc]
+            has = vhit.any(axis=1)
+            first = np.argmax(vhit, axis=1)
+            if has.any():
+                b = np.nonzero(has)[0]
+                new_virtual[ix[b, first[b]], iy[b, first[b]]] = True
+                vhits = int(new_virtual.sum())
+                # the beam is blocked by the virtual obstacle: nothing beyond it is seen
+                cut = np.arange(inside.shape[1])[None, :] >= first[:, None]
+                inside &= ~(cut & has[:, None])
+                valid &= ~has
+            self.virtual = new_virtual
+
+        freed = 0
+        if cfg.map.lidar_update:
+            fx, fy = ix[inside], iy[inside]
+            was_hit = self.sensor[fx, fy] > OCCUPIED_THRESHOLD
+            freed = int(np.count_nonzero(was_hit))
+            self.sensor[fx, fy] = 0
+        # a return lies on the obstacle's surface: nudge it 1 mm along the beam so a hit on a
+        # cell boundary lands in the obstacle's cell, not the free one before it
+        rv = np.where(valid, ranges, 0.0) + 1e-3
+        hx = np.floor((pose[0] + rv * c - g.origin[0]) / res).astype(np.int64)
+        hy = np.floor((pose[1] + rv * s - g.origin[1]) / res).astype(np.int64)
+        ok = valid & (hx >= 0) & (hx < nx) & (hy >= 0) & (hy < ny)
+        hx, hy = hx[ok], hy[ok]
+        self.sensor[hx, hy] = 100
+        self.sensor_t[hx, hy] = t
+        if cfg.map.hit_decay_s > 0:
+            old = (self.sensor > OCCUPIED_THRESHOLD) & (self.sensor_t < t - cfg.map.hit_decay_s)
+            self.sensor[old] = 0
+        self.version += 1
+        return ScanStats(int(hx.size), freed, vhits)
+
+    # ------------------------------------------------------------------ products
+    def sensed(self) -> np.ndarray:
+        """Obstacles the sensors added: sensor hits and visible virtual cells."""
+        return (self.sensor > OCCUPIED_THRESHOLD) | self.virtual
+
+    def occupied(self) -> np.ndarray:
+        return self._prior_occ | self.sensed()
+
+    def working_grid(self) -> OccupancyGrid:
+        """The combined map in ROS values: prior, overridden where the sensors know better."""
+        d = self.prior.data.copy()
+        seen_free = (self.sensor == 0) & (d < 0)
+        d[seen_free] = 0
+        d[self.sensed()] = 100
+        return self.prior.with_data(d)
+
+    def _window(self, center_xy: np.ndarray, radius_m: float) -> tuple[slice, slice]:
+        g = self.grid
+        c = g.world_to_cell(center_xy)
+        w = int(np.ceil(radius_m / g.resolution))
+        nx, ny = g.shape
+        return (slice(max(0, c[0] - w), min(nx, c[0] + w + 1)),
+                slice(max(0, c[1] - w), min(ny, c[1] + w + 1)))
+
+    def local_blocked(self, center_xy: np.ndarray, margin_m: float | None = None) -> np.ndarray:
+        """Local inflation for the DW (ch. 6.6.2): inflated prior plus, within range of the
+        vessel, the sensed obstacles inflated by hull radius + ``margin_m`` (default
+        ``map.local_inflation_m``)."""
+        res = self.grid.resolution
+        if margin_m is None:
+            out = self._prior_local.copy()
+            r = self._r_local_cells
+        else:
+            r = (self.config.vessel.hull_radius_m + margin_m) / res
+            out = None
+        sx, sy = self._window(center_xy, self.config.map.local_range_m + r * res)
+        if out is None:
+            out = np.zeros(self.grid.shape, dtype=bool)
+            px, py = self._window(center_xy, self.config.map.local_range_m + 2 * r * res)
+            sub_prior = self._prior_occ[px, py]
+            if sub_prior.any():
+                out[px, py] |= inflate(sub_prior, r)
+        sub = self.sensed()[sx, sy]
+        if sub.any():
+            out[sx, sy] |= inflate(sub, r)
+        return out
+
+    def local_weight(self, center_xy: np.ndarray) -> np.ndarray | None:
+        """Local node weighing for re-planning (ch. 6.6.2, 6.7), or None if nothing sensed.
+
+        Cells within ``weigh_radius_m`` of a sensed obstacle inside LIDAR range get weight
+        ``weigh_max · (1 − d/range)``, d = distance from the vessel: near gaps are closed
+        harder than far ones, so the re-planner tries the farther gap.
+        """
+        mc = self.config.map
+        g = self.grid
+        sx, sy = self._window(center_xy, mc.local_range_m)
+        sub = self.sensed()[sx, sy]
+        if not sub.any():
+            return None
+        near = distance_transform_edt(~sub) * g.resolution <= mc.weigh_radius_m
+        ii, jj = np.meshgrid(np.arange(sx.start, sx.stop), np.arange(sy.start, sy.stop), indexing="ij")
+        cx = g.origin[0] + (ii + 0.5) * g.resolution
+        cy = g.origin[1] + (jj + 0.5) * g.resolution
+        d = np.hypot(cx - center_xy[0], cy - center_xy[1])
+        w = np.where(near & (d <= mc.local_range_m), mc.weigh_max * (1.0 - d / mc.local_range_m), 0.0)
+        out = np.zeros(g.shape, dtype=np.float64)
+        out[sx, sy] = w
+        return out
+
+    def global_blocked(self) -> np.ndarray:
+        """The working mask globally inflated by ``planner.inflation_radius_m`` (for A*)."""
+        pc = self.config.planner
+        r = pc.inflation_radius_m / self.grid.resolution
+        if self._prior_global is None:
+            occ = self._prior_occ if pc.unknown_is_free else (self._prior_occ | self.prior.unknown())
+            self._prior_global = inflate(occ, r)
+        out = self._prior_global.copy()
+        sensed = self.sensed()
+        if sensed.any():
+            ii, jj = np.nonzero(sensed)
+            pad = int(np.ceil(r)) + 1
+            nx, ny = self.grid.shape
+            sx = slice(max(0, ii.min() - pad), min(nx, ii.max() + pad + 1))
+            sy = slice(max(0, jj.min() - pad), min(ny, jj.max() + pad + 1))
+            out[sx, sy] |= inflate(sensed[sx, sy], r)
+        if not pc.unknown_is_free:
+            # cells the LIDAR has seen free are no longer unknown
+            seen = (self.sensor == 0) & self.prior.unknown() & ~inflate(self.occupied(), r)
+            out &= ~seen
+        return out
