@@ -282,6 +282,8 @@ class Config:
     map: MapConfig = field(default_factory=MapConfig)
     replan: ReplanConfig = field(default_factory=ReplanConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    observer: "ObserverConfig" = field(default_factory=lambda: ObserverConfig())
+    fusion: "FusionConfig" = field(default_factory=lambda: FusionConfig())
 
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)
@@ -417,3 +419,110 @@ def load_config(path: str | Path, base: Config | None = None) -> Config:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
     return config_from_dict(data, base)
+
+
+# --------------------------------------------------------------------------------------
+# Navigation: nonlinear passive observer and position fusion (ch. 6.4.3, 6.5)
+# Appended after the loader on purpose: ``Config`` refers to these through lambdas and
+# string annotations, which resolve when a Config is built.  See docs/navigation.md.
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Nonlinear passive observer without wave filter (Fossen 2011 ch. 11.4; ch. 6.4.3)::
+
+        η̂̇ = R(ψ̂) ν̂ + K2 ỹ
+        b̂̇ = -T⁻¹ b̂ + K3 ỹ
+        M ν̂̇ = -D ν̂ - Dnl(ν̂) ν̂ - C(ν̂) ν̂ + Rᵀ(ψ̂) b̂ + τ + Rᵀ(ψ̂) K4 ỹ,   ỹ = y - η̂
+
+    Orders are (x, y, ψ).  The model matrices come from :class:`VesselConfig`.
+    """
+
+    k2_per_s: tuple[float, float, float] = (1.0, 1.0, 2.4)
+    """K2, position-injection gain (eq. 6.27 prints "diag(x, y, z)") [1/s].  Chosen so
+    the η/ν error pair has ζ = 1/√2: K2_i = sqrt(2 K4_i/M_i - (D_i/M_i)²)."""
+    k3_n_per_m_s: tuple[float, float, float] = (0.2, 0.2, 0.15)
+    """K3, bias-injection gain (eq. 6.28) [N/(m s), N/(m s), N m/(rad s)]."""
+    k4_n_per_m: tuple[float, float, float] = (5.0, 5.0, 0.5)
+    """K4, velocity-injection gain (eq. 6.29) [N/m, N/m, N m/rad]."""
+    bias_time_constant_s: tuple[float, float, float] = (10.0, 10.0, 10.0)
+    """T, bias time constants (eq. 6.26 prints T = diag(0.1, 0.1, 0.1), read as
+    T⁻¹ = 0.1 1/s; see docs/navigation.md) [s]."""
+    max_step_s: float = 0.02
+    """Longest RK4 step; a longer ``update`` interval is split into sub-steps [s]."""
+    pos_sigma0_m: float = 0.005
+    """Position standard deviation while measurements arrive [m]."""
+    pos_sigma_growth_mps: float = 0.02
+    """Growth of the position std per second without a measurement:
+    σ_pos = pos_sigma0_m + pos_sigma_growth_mps · age [m/s]."""
+    dead_reckoning_after_s: float = 0.2
+    """The state reports ``dead_reckoning`` once no measurement came for this long [s]."""
+    dead_reckoning_max_s: float = 5.0
+    """:class:`ObserverEstimator` stays valid this long without a measurement (DESIGN §4:
+    dead reckoning for a bounded time before the motors stop); math.inf in code (TOML
+    values must be finite: use a large number) = valid forever after the first pose [s]."""
+    reject_repeated: bool = True
+    """ObserverEstimator: a pose exactly equal to the previous one is a zero-order hold
+    (Qualisys freeze, ch. 6.5.2) and is not injected."""
+
+    def __post_init__(self) -> None:
+        for name in ("k2_per_s", "k3_n_per_m_s", "k4_n_per_m"):
+            if any(not (v >= 0.0) for v in getattr(self, name)):
+                raise ConfigError(f"observer.{name}: gains must be >= 0")
+        if any(not (v > 0.0) for v in self.bias_time_constant_s):
+            raise ConfigError("observer.bias_time_constant_s: must be > 0")
+        if not self.max_step_s > 0.0:
+            raise ConfigError("observer.max_step_s: must be > 0")
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Position fusion of converted mocap and converted SLAM (ch. 6.5, eq. 6.32-6.36).
+
+    Windows count fusion updates (10 Hz by default, ch. 6.5.3).
+    """
+
+    rate_hz: float = 10.0
+    """Rate the stack calls the fusion at (ch. 6.5.3); the fusion itself counts samples."""
+    sources: tuple[str, ...] = ("mocap", "slam")
+    """Source names, most trusted first; the first is the reference of eq. 6.35."""
+    window_samples: int = 10
+    """Length of the residual (eq. 6.34) and deviation (eq. 6.35) windows."""
+    frozen_samples: int = 5
+    """A source whose last this-many poses are exactly equal is frozen (ch. 6.5.2)."""
+    recover_samples: int = 10
+    """A switched-out source comes back after this many consecutive healthy updates."""
+    mean_deviation_limit_m: float = 0.15
+    """Δη̄_max of eq. 6.36 for x and y [m]."""
+    mean_deviation_limit_rad: float = 0.15
+    """Δη̄_max of eq. 6.36 for ψ [rad]."""
+    instant_deviation_limit_m: float = 0.30
+    """Limit on the instantaneous |η_q - η_H| in x and y, "a bit higher" than the mean limit
+    (ch. 6.5.2) [m]."""
+    instant_deviation_limit_rad: float = 0.30
+    """Instantaneous heading deviation limit [rad]."""
+    residual_limit_m: float = 0.25
+    """Past the thesis: a source whose own observer residual exceeds this in x or y is out
+    (0 disables) [m]."""
+    sigma_floor_m: float = 1e-4
+    """Lower bound of a source's position std, so a zero residual gives no infinite weight."""
+    sigma_floor_rad: float = 1e-4
+    """Lower bound of a source's heading std [rad]."""
+    prior_sigma_m: tuple[float, ...] = (0.001, 0.02)
+    """Position std of each source (order of ``sources``) until residuals arrive [m]."""
+    prior_sigma_rad: tuple[float, ...] = (0.002, 0.02)
+    """Heading std of each source until residuals arrive [rad]."""
+    residual_is_variance: bool = False
+    """True: use the mean absolute residual itself as the variance (the thesis' literal
+    reading of eq. 6.34); False: σ = sqrt(π/2)·mean|r| (Gaussian mean absolute deviation)."""
+
+    def __post_init__(self) -> None:
+        if len(self.sources) < 1 or len(set(self.sources)) != len(self.sources):
+            raise ConfigError("fusion.sources: need one or more distinct names")
+        for name in ("window_samples", "recover_samples"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"fusion.{name}: must be >= 1")
+        if self.frozen_samples < 2:
+            raise ConfigError("fusion.frozen_samples: must be >= 2")
+        for name in ("prior_sigma_m", "prior_sigma_rad"):
+            if len(getattr(self, name)) != len(self.sources):
+                raise ConfigError(f"fusion.{name}: need one value per source")
