@@ -61,13 +61,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    # The browser console lands with the operator-console issue; until then `serve` (and a
-    # bare `usv-console`) runs the scenario headless and prints its report.
-    print("usv-console: the web console is not built yet; running the scenario headless",
-          file=sys.stderr)
-    ns = argparse.Namespace(scenario=args.scenario or DEFAULT_SCENARIO, config=args.config,
-                            seed=None, realtime=False, trace=None, report=None, backend="sim")
-    return cmd_run(ns)
+    from console.server import serve
+
+    scenario = args.scenario or DEFAULT_SCENARIO
+    sc = _load(scenario, args.config)  # bad scenario/config: one line, exit 2, before any port opens
+    return serve(scenario=scenario, host=args.host, port=args.port,
+                 config=sc.config if args.config else None, backend=args.backend)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:

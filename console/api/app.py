@@ -1,0 +1,762 @@
+"""The console's REST + WebSocket API (DESIGN.md §1, §5).
+
+The API never touches the GNC loop's state: it *reads* ``runtime.snapshot()`` (one atomic
+reference) and *calls* the runtime's command methods, which validate in the caller's thread
+and queue the change for the loop.  A :class:`~console.runtime.CommandError` becomes a 4xx
+with ``{"detail": reason}`` and changes nothing.
+
+Every error response carries ``{"detail": "<one readable reason>"}`` — request validation
+errors too (FastAPI's default list of errors would echo the offending input, and an input of
+NaN would then fail to serialise).  Responses never contain NaN or ±inf: such values are
+``null``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import html
+import io
+import json
+import logging
+import math
+import re
+import tempfile
+from email.message import Message
+from pathlib import Path
+from typing import Any, Callable, Literal
+
+import anyio
+import numpy as np
+from fastapi import FastAPI, HTTPException, Query, Request, Response, WebSocket
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse
+from starlette.websockets import WebSocketDisconnect
+
+from console.api import schemas as S
+from console.gnc.grid import MapError, OccupancyGrid
+from console.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
+
+log = logging.getLogger("console.api")
+
+MIB = 1 << 20
+JSON_BODY_LIMIT = 1 * MIB
+"""Largest request body of the JSON endpoints [bytes]."""
+MAP_UPLOAD_LIMIT = 8 * MIB
+"""Largest map upload (YAML + PGM + multipart overhead) [bytes]."""
+TELEMETRY_HZ = 10.0
+TELEMETRY_HZ_RANGE = (1.0, 20.0)
+EVENTS_IN_STATE = 20
+DIGITS = 4
+
+# Legend of thesis fig. 7.5b (RGB).
+COLOUR_UNKNOWN = (205, 205, 205)
+COLOUR_FREE = (255, 255, 255)
+COLOUR_OCCUPIED = (0, 0, 0)
+COLOUR_INFLATED = (255, 185, 185)
+COLOUR_SENSOR = (30, 90, 255)
+COLOUR_VIRTUAL = (255, 0, 255)
+
+_SAFE_FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\- ]{0,127}$")
+
+
+# ------------------------------------------------------------------------------ JSON helpers
+def _num(v: Any, nd: int = DIGITS) -> float | None:
+    """A rounded float, or None when ``v`` is missing or not finite."""
+    if v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return round(f, nd) if math.isfinite(f) else None
+
+
+def _rows(a: Any, nd: int = DIGITS) -> list:
+    """(n, k) array -> list of lists of rounded floats (non-finite -> None)."""
+    if a is None:
+        return []
+    arr = np.asarray(a, dtype=float)
+    if arr.size == 0:
+        return []
+    arr = np.round(arr.reshape(arr.shape[0], -1), nd)
+    if np.isfinite(arr).all():
+        return arr.tolist()
+    return [[x if math.isfinite(x) else None for x in row] for row in arr.tolist()]
+
+
+def _clean(v: Any) -> Any:
+    """Make ``v`` JSON-safe: numpy scalars/arrays to Python, non-finite floats to None."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return _num(v)
+    if v is None or isinstance(v, str):
+        return v
+    return str(v)
+
+
+def _xy(a: Any) -> dict[str, float | None] | None:
+    if a is None:
+        return None
+    a = np.asarray(a, dtype=float).ravel()
+    if a.size < 2:
+        return None
+    return {"x": _num(a[0]), "y": _num(a[1])}
+
+
+def _vel(a: Any) -> dict[str, float | None]:
+    a = np.asarray(a if a is not None else (0.0, 0.0), dtype=float).ravel()
+    return {"vx": _num(a[0]), "vy": _num(a[1])}
+
+
+def obstacle_dict(o: Any) -> dict[str, Any]:
+    return {
+        "id": int(o.id), "kind": o.kind,
+        "center": [_num(v) for v in o.center], "velocity": [_num(v) for v in o.velocity],
+        "radius": _num(o.radius), "size": [_num(v) for v in o.size],
+        "heading_rad": _num(o.heading_rad), "polygon": _rows(o.polygon),
+        "virtual": bool(o.virtual), "in_map": bool(o.in_map), "name": o.name, "source": o.source,
+    }
+
+
+def dw_dict(dw: Any) -> dict[str, Any]:
+    return _clean(dataclasses.asdict(dw))
+
+
+def state_dict(s: ConsoleSnapshot) -> dict[str, Any]:
+    """The JSON of ``GET /api/state`` and of each telemetry message."""
+    pose = None
+    if s.pose is not None:
+        p = np.asarray(s.pose, dtype=float)
+        pose = {"x": _num(p[0]), "y": _num(p[1]), "psi": _num(p[2])}
+    return {
+        "t": _num(s.t), "seq": int(s.seq), "scenario": s.scenario, "backend": s.backend,
+        "mode": s.mode, "paused": bool(s.paused), "stopped": bool(s.stopped),
+        "speed": _num(s.speed), "pose": pose,
+        "velocity": _vel(s.velocity), "velocity_cmd": _vel(s.velocity_cmd),
+        "goal": _xy(s.goal), "waypoints": _rows(s.waypoints), "path": _rows(s.path),
+        "lookahead": _xy(s.lookahead), "cross_track_m": _num(s.cross_track_m),
+        "replans": int(s.replans), "last_replan": s.last_replan,
+        "loop_ms": {"p50": _num(s.loop_ms.get("p50"), 3), "p99": _num(s.loop_ms.get("p99"), 3)},
+        "health": _clean(s.health),
+        "obstacles": [obstacle_dict(o) for o in s.obstacles],
+        "events": [{"t": _num(e.t), "kind": e.kind, "message": e.message}
+                   for e in s.events[-EVENTS_IN_STATE:]],
+        "message": s.message, "dw_best": int(s.dw_best), "dw": dw_dict(s.dw),
+    }
+
+
+def dumps(obj: Any) -> str:
+    return json.dumps(obj, allow_nan=False, separators=(",", ":"), ensure_ascii=False)
+
+
+class _StateCache:
+    """The state JSON of the latest snapshot, built once however many clients read it."""
+
+    def __init__(self) -> None:
+        self._snap: ConsoleSnapshot | None = None
+        self._text = ""
+
+    def text(self, snap: ConsoleSnapshot) -> str:
+        cached = self._snap, self._text  # one read of each reference
+        if cached[0] is snap:
+            return cached[1]
+        text = dumps(state_dict(snap))
+        self._snap, self._text = snap, text
+        return text
+
+
+# ------------------------------------------------------------------------------ map rendering
+def map_rgb(m: MapLayers) -> np.ndarray:
+    """RGB image [ny, nx, 3] of the map layers: column = ix, row = ny - 1 - iy (as the PGM)."""
+    prior, sensor = m.prior, m.sensor
+    rgb = np.empty(prior.shape + (3,), dtype=np.uint8)
+    rgb[:] = COLOUR_FREE
+    rgb[(prior < 0) & (sensor < 0)] = COLOUR_UNKNOWN
+    rgb[m.inflated() & ~m.occupied()] = COLOUR_INFLATED
+    rgb[prior > 50] = COLOUR_OCCUPIED
+    rgb[(sensor > 50) & ~(prior > 50)] = COLOUR_SENSOR
+    rgb[m.virtual] = COLOUR_VIRTUAL
+    return np.ascontiguousarray(np.flipud(rgb.transpose(1, 0, 2)))
+
+
+def map_png(m: MapLayers, scale: int = 1) -> bytes:
+    from PIL import Image
+
+    img = Image.fromarray(map_rgb(m), "RGB")
+    if scale > 1:
+        img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG", optimize=False)
+    return buf.getvalue()
+
+
+def map_grid(m: MapLayers, layer: str = "combined") -> OccupancyGrid:
+    """The map as an occupancy grid: the a-priori layer, or it combined with the LIDAR's
+    hits and the cells the LIDAR saw free (virtual obstacles are never part of it)."""
+    data = m.prior.copy()
+    if layer == "combined":
+        data[(data < 0) & (m.sensor == 0)] = 0
+        data[m.sensor > 50] = 100
+    return OccupancyGrid(data, m.resolution, m.origin)
+
+
+def map_ros_files(m: MapLayers, layer: str = "combined") -> tuple[bytes, bytes]:
+    """(YAML, PGM) bytes of the map written by :meth:`OccupancyGrid.save` as ``map.*``."""
+    with tempfile.TemporaryDirectory(prefix="usv-map-") as d:
+        yml, pgm = map_grid(m, layer).save(Path(d) / "map")
+        return yml.read_bytes(), pgm.read_bytes()
+
+
+class _MapCache:
+    """Renderings of the latest MapLayers object.  Keyed by the object itself, not by its
+    ``version``: a new map starts again at version 0."""
+
+    def __init__(self) -> None:
+        self._entries: tuple[MapLayers | None, dict[tuple, Any]] = (None, {})
+
+    def get(self, m: MapLayers, what: tuple, build: Callable[[], Any]) -> Any:
+        layers, entries = self._entries  # one read: another thread may swap it
+        if layers is not m:
+            entries = {}
+        if what not in entries:
+            entries = {**entries, what: build()}
+            self._entries = (m, entries)
+        return entries[what]
+
+
+# ------------------------------------------------------------------------------ map upload
+class UploadError(Exception):
+    def __init__(self, status: int, detail: str) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+
+
+def _header_params(name: str, value: str) -> Message:
+    m = Message()
+    m[name] = value
+    return m
+
+
+def parse_multipart(content_type: str, body: bytes, *, max_parts: int = 8
+                    ) -> dict[str, tuple[str | None, bytes]]:
+    """``multipart/form-data`` body -> {field name: (file name, content)}.
+
+    A small parser of our own (the stdlib has none for form data and python-multipart is
+    not a dependency); the body is already in memory and size-limited.
+    """
+    ct = _header_params("content-type", content_type or "")
+    if ct.get_content_type() != "multipart/form-data":
+        raise UploadError(415, "expected a multipart/form-data upload with the files 'yaml' "
+                               "and 'pgm'")
+    boundary = ct.get_param("boundary")
+    if not isinstance(boundary, str) or not boundary or len(boundary) > 200:
+        raise UploadError(422, "multipart upload without a valid boundary")
+    delim = b"--" + boundary.encode("latin-1")
+    chunks = body.split(delim)
+    if len(chunks) < 3:
+        raise UploadError(422, "malformed multipart body (no parts)")
+    out: dict[str, tuple[str | None, bytes]] = {}
+    closed = False
+    for chunk in chunks[1:]:
+        if chunk.startswith(b"--"):
+            closed = True
+            break
+        if len(out) >= max_parts:
+            raise UploadError(422, f"too many parts in the upload (at most {max_parts})")
+        if not chunk.startswith(b"\r\n"):
+            raise UploadError(422, "malformed multipart body (part does not start with CRLF)")
+        head, sep, content = chunk[2:].partition(b"\r\n\r\n")
+        if not sep or not content.endswith(b"\r\n"):
+            raise UploadError(422, "malformed multipart body (part headers or end missing)")
+        content = content[:-2]
+        disposition = None
+        for line in head.split(b"\r\n"):
+            k, colon, v = line.partition(b":")
+            if not colon:
+                raise UploadError(422, "malformed multipart part header")
+            if k.strip().lower() == b"content-disposition":
+                disposition = v.strip().decode("utf-8", "replace")
+        if disposition is None:
+            raise UploadError(422, "multipart part without Content-Disposition")
+        cd = _header_params("content-disposition", disposition)
+        name = cd.get_param("name", header="content-disposition")
+        if not isinstance(name, str) or not name:
+            raise UploadError(422, "multipart part without a field name")
+        if name in out:
+            raise UploadError(422, f"field {name!r} given twice")
+        filename = cd.get_filename()
+        out[name] = (filename if isinstance(filename, str) else None, content)
+    if not closed:
+        raise UploadError(422, "malformed multipart body (closing boundary missing)")
+    return out
+
+
+def _yaml_image(text: str) -> str | None:
+    """The ``image:`` value of a map_server YAML (quotes removed), if any."""
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        k, colon, v = line.partition(":")
+        if colon and k.strip() == "image":
+            v = v.strip()
+            if len(v) >= 2 and v[0] == v[-1] and v[0] in "'\"":
+                v = v[1:-1]
+            return v
+    return None
+
+
+def load_uploaded_map(parts: dict[str, tuple[str | None, bytes]]) -> OccupancyGrid:
+    """Check the uploaded ROS YAML + PGM pair and load it in a private temp dir."""
+    unknown = sorted(set(parts) - {"yaml", "pgm"})
+    if unknown:
+        raise UploadError(422, f"unexpected upload field(s) {', '.join(map(repr, unknown))}: "
+                               "send exactly 'yaml' and 'pgm'")
+    missing = [k for k in ("yaml", "pgm") if k not in parts]
+    if missing:
+        raise UploadError(422, f"missing upload file(s) {', '.join(map(repr, missing))}: a ROS "
+                               "map_server map is a YAML file plus the PGM image it names")
+    try:
+        text = parts["yaml"][1].decode("utf-8")
+    except UnicodeDecodeError:
+        raise UploadError(422, "the map YAML is not UTF-8 text") from None
+    image = _yaml_image(text)
+    if not image:
+        raise UploadError(422, "map.yaml: missing key 'image'")
+    if ("/" in image or "\\" in image or ".." in image or ":" in image
+            or not _SAFE_FILE_NAME.match(image)):
+        raise UploadError(422, f"map.yaml: 'image: {image}' must be the bare file name of the "
+                               "uploaded PGM, not a path")
+    pgm_name = parts["pgm"][0]
+    if pgm_name:
+        pgm_name = pgm_name.replace("\\", "/").rsplit("/", 1)[-1]
+        if pgm_name != image:
+            raise UploadError(422, f"map.yaml names image {image!r} but the uploaded PGM is "
+                                   f"{pgm_name!r}")
+    if image == "map.yaml":
+        raise UploadError(422, "map.yaml: 'image' must name the PGM file, not the YAML")
+    with tempfile.TemporaryDirectory(prefix="usv-upload-") as d:
+        root = Path(d)
+        (root / "map.yaml").write_text(text, encoding="utf-8")
+        (root / image).write_bytes(parts["pgm"][1])
+        try:
+            return OccupancyGrid.load(root / "map.yaml")
+        except MapError as e:
+            raise UploadError(422, str(e).replace(str(root) + "/", "").replace(str(root), "")) \
+                from None
+
+
+# ------------------------------------------------------------------------------ middleware
+class BodyLimitMiddleware:
+    """Refuse request bodies over a limit with 413 and a reason (pure ASGI, so it runs before
+    any parsing); the body is read here once and replayed to the app."""
+
+    def __init__(self, app: Any, default_limit: int, limits: dict[tuple[str, str], int]) -> None:
+        self.app = app
+        self.default_limit = default_limit
+        self.limits = limits
+
+    async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.limits.get((scope["method"], scope["path"]), self.default_limit)
+        what = f"{scope['method']} {scope['path']}"
+        for k, v in scope.get("headers", ()):
+            if k == b"content-length":
+                try:
+                    n = int(v)
+                except ValueError:
+                    await _send_json(send, 400, {"detail": "malformed Content-Length header"})
+                    return
+                if n > limit:
+                    await _send_json(send, 413, {"detail": f"request body of {n} bytes is too "
+                                                           f"large for {what} (at most {limit})"})
+                    return
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            msg = await receive()
+            if msg["type"] == "http.disconnect":
+                return
+            body = msg.get("body", b"")
+            size += len(body)
+            if size > limit:
+                await _send_json(send, 413, {"detail": f"request body is too large for {what} "
+                                                       f"(at most {limit} bytes)"})
+                return
+            chunks.append(body)
+            if not msg.get("more_body", False):
+                break
+        data = b"".join(chunks)
+        replayed = False
+
+        async def replay() -> dict:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": data, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+
+async def _send_json(send: Callable, status: int, content: dict) -> None:
+    body = dumps(content).encode("utf-8")
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"),
+                            (b"content-length", str(len(body)).encode("ascii")),
+                            (b"connection", b"close")]})
+    await send({"type": "http.response.body", "body": body})
+
+
+# ------------------------------------------------------------------------------ errors
+def _validation_reason(errors: list[dict]) -> str:
+    """One readable line from pydantic errors, without echoing the input."""
+    parts = []
+    for e in errors[:5]:
+        loc = [str(x) for x in e.get("loc", ()) if x not in ("body", "query", "path")]
+        where = ".".join(loc)
+        typ = e.get("type", "")
+        if typ == "extra_forbidden":
+            parts.append(f"unknown key {where!r}")
+            continue
+        if typ == "json_invalid":
+            err = (e.get("ctx") or {}).get("error", "")
+            parts.append(f"request body is not valid JSON ({err})" if err
+                         else "request body is not valid JSON")
+            continue
+        if typ == "missing" and not where:
+            parts.append("request body is missing")
+            continue
+        msg = str(e.get("msg", "invalid value"))
+        parts.append(f"{where}: {msg}" if where else msg)
+    more = len(errors) - 5
+    if more > 0:
+        parts.append(f"and {more} more")
+    return "; ".join(parts) or "invalid request"
+
+
+def _cmd(fn: Callable[..., Any], *args: Any, status: int = 422, **kw: Any) -> Any:
+    """Call a runtime command; a CommandError becomes an HTTP error with its reason."""
+    try:
+        return fn(*args, **kw)
+    except CommandError as e:
+        raise HTTPException(status, str(e)) from None
+
+
+_ERRORS = {422: {"model": S.Error, "description": "Refused: the reason is in `detail`"}}
+_ERRORS_404 = {**_ERRORS, 404: {"model": S.Error, "description": "No such obstacle"}}
+
+
+# ------------------------------------------------------------------------------ telemetry
+_DISCONNECTS = (WebSocketDisconnect, OSError, RuntimeError)
+"""What ``send``/``receive`` raise once the client has gone (cancellation is not one)."""
+
+
+async def stream_telemetry(ws: Any, get_text: Callable[[], str], hz: float, *,
+                           pull: bool = False) -> None:
+    """Send ``get_text()`` every 1/hz s until the client goes away.
+
+    Latest-value semantics: each message is built from the snapshot current at the time it is
+    sent, and nothing is queued here.  A slow client makes ``send`` wait; the next message then
+    goes out at once with the latest snapshot (the ones in between are skipped) instead of
+    trying to catch up.  Only snapshots are read, so the GNC thread never waits for this.
+
+    The operating system's socket buffers can still hold a few seconds of messages for a
+    client that reads far slower than ``hz``; such a client asks for ``pull`` mode: it sends
+    any text message when it wants the next state, and gets the latest one (at most ``hz``
+    a second; requests made while a message is on its way collapse into one).
+
+    A receiver runs beside the sender so that a disconnect ends the stream at once.
+    """
+    period = 1.0 / hz
+    failure: list[BaseException] = []
+    want = [anyio.Event()]
+
+    async def sender(scope: anyio.CancelScope) -> None:
+        try:
+            due = anyio.current_time()
+            while True:
+                if pull:
+                    await want[0].wait()
+                    want[0] = anyio.Event()
+                await ws.send_text(get_text())
+                due += period
+                now = anyio.current_time()
+                if due < now:
+                    due = now
+                await anyio.sleep(due - now)
+        except _DISCONNECTS:
+            pass
+        except Exception as e:  # noqa: BLE001 - reported below, the connection closed
+            failure.append(e)
+        scope.cancel()
+
+    async with anyio.create_task_group() as tg:
+        tg.start_soon(sender, tg.cancel_scope)
+        try:
+            while True:
+                msg = await ws.receive()
+                if msg.get("type") == "websocket.disconnect":
+                    break
+                want[0].set()
+        except _DISCONNECTS:
+            pass
+        tg.cancel_scope.cancel()
+    if failure:
+        e = failure[0]
+        log.error("telemetry stream failed: %s: %s", type(e).__name__, e)
+        with contextlib.suppress(*_DISCONNECTS):
+            await ws.close(code=1011, reason="internal error")
+
+
+# ------------------------------------------------------------------------------ the app
+def _default_landing(viewer_url: str | None) -> str:
+    viewer = (f'<li><a href="{html.escape(viewer_url, quote=True)}">3-D viewer</a></li>'
+              if viewer_url else "")
+    return ("<!doctype html><html><head><meta charset=\"utf-8\"><title>usv-console</title>"
+            "</head><body><h1>usv-console</h1><ul>"
+            f"{viewer}<li><a href=\"/docs\">API documentation (OpenAPI)</a></li>"
+            "<li><a href=\"/api/state\">current state (JSON)</a></li>"
+            "<li><a href=\"/api/map\">map (PNG)</a></li></ul></body></html>")
+
+
+def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
+               viewer_url: str | None = None) -> FastAPI:
+    """The FastAPI app of the console around ``runtime`` (which the caller starts/stops)."""
+    from sim.scenario import builtin_scenarios
+
+    app = FastAPI(
+        title="usv-console API",
+        version="0.1.0",
+        description="Operator console of the C/S Saucer autonomy stack: state, commands, map "
+                    "and telemetry. Commands are validated against the latest snapshot; a "
+                    "refused one answers 4xx with `{\"detail\": reason}` and changes nothing.",
+    )
+    app.state.runtime = runtime
+    app.add_middleware(BodyLimitMiddleware, default_limit=JSON_BODY_LIMIT,
+                       limits={("PUT", "/api/map"): MAP_UPLOAD_LIMIT})
+    states = _StateCache()
+    maps = _MapCache()
+    landing = landing_html if landing_html is not None else _default_landing(viewer_url)
+
+    @app.exception_handler(RequestValidationError)
+    async def _on_validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": _validation_reason(list(exc.errors()))}, status_code=422)
+
+    @app.exception_handler(CommandError)
+    async def _on_command(request: Request, exc: CommandError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    def snap() -> ConsoleSnapshot:
+        return runtime.snapshot()
+
+    # ---------------------------------------------------------------- pages
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    async def index() -> HTMLResponse:
+        return HTMLResponse(landing)
+
+    @app.get("/healthz", response_model=S.Ok, tags=["meta"])
+    async def healthz() -> dict:
+        return {"ok": True}
+
+    @app.get("/api/info", response_model=S.InfoOut, tags=["meta"])
+    async def info() -> dict:
+        s = snap()
+        return {"viewer_url": viewer_url, "speeds": list(SPEEDS), "scenario": s.scenario,
+                "backend": s.backend}
+
+    # ---------------------------------------------------------------- state
+    @app.get("/api/state", response_model=S.StateOut, tags=["state"])
+    async def get_state() -> Response:
+        return Response(states.text(snap()), media_type="application/json")
+
+    # ---------------------------------------------------------------- mission
+    @app.post("/api/goal", response_model=S.GoalOut, responses=_ERRORS, tags=["mission"])
+    def post_goal(body: S.GoalIn) -> dict:
+        p = _cmd(runtime.set_goal, body.x, body.y)
+        return {"goal": _xy(p)}
+
+    @app.post("/api/mission", response_model=S.MissionOut, responses=_ERRORS, tags=["mission"])
+    def post_mission(body: S.MissionIn) -> dict:
+        arr = _cmd(runtime.set_mission, [tuple(w) for w in body.waypoints], body.speed_mps)
+        return {"waypoints": _rows(arr)}
+
+    # ---------------------------------------------------------------- obstacles
+    @app.get("/api/obstacles", response_model=list[S.ObstacleOut], tags=["obstacles"])
+    def list_obstacles() -> list:
+        return [obstacle_dict(o) for o in snap().obstacles]
+
+    @app.post("/api/obstacles", status_code=201, response_model=S.ObstacleId, responses=_ERRORS,
+              tags=["obstacles"])
+    def post_obstacle(body: S.ObstacleIn) -> dict:
+        kw: dict[str, Any] = {"kind": body.kind, "center": tuple(body.center),
+                              "virtual": body.virtual, "name": body.name}
+        if body.size is not None:
+            kw["size"] = tuple(body.size)
+        if body.radius is not None:
+            kw["radius"] = body.radius
+        if body.heading_rad is not None:
+            kw["heading_rad"] = body.heading_rad
+        if body.velocity is not None:
+            kw["velocity"] = tuple(body.velocity)
+        return {"id": int(_cmd(runtime.add_obstacle, **kw))}
+
+    @app.get("/api/obstacles/{oid}", response_model=S.ObstacleOut, responses=_ERRORS_404,
+             tags=["obstacles"])
+    def get_obstacle(oid: int) -> dict:
+        for o in snap().obstacles:
+            if o.id == oid:
+                return obstacle_dict(o)
+        raise HTTPException(404, f"no obstacle with id {oid}")
+
+    @app.delete("/api/obstacles/{oid}", status_code=204, responses=_ERRORS_404,
+                tags=["obstacles"])
+    def delete_obstacle(oid: int) -> Response:
+        _cmd(runtime.remove_obstacle, oid, status=404)
+        return Response(status_code=204)
+
+    # ---------------------------------------------------------------- scenario, backend
+    @app.get("/api/scenarios", response_model=S.ScenariosOut, tags=["scenario"])
+    def list_scenarios() -> dict:
+        return {"current": snap().scenario, "scenarios": sorted(builtin_scenarios())}
+
+    @app.post("/api/scenario", response_model=S.ScenarioOut, responses=_ERRORS, tags=["scenario"])
+    def post_scenario(body: S.ScenarioIn) -> dict:
+        name = body.name
+        if ("/" in name or "\\" in name or ".." in name or "\x00" in name
+                or name.lower().endswith(".toml")):
+            raise HTTPException(422, "scenario must be the name of a built-in scenario, not a "
+                                     "path or file name")
+        known = builtin_scenarios()
+        if name not in known:
+            raise HTTPException(422, f"unknown scenario {name!r} (built-ins: "
+                                     f"{', '.join(sorted(known))})")
+        return {"scenario": _cmd(runtime.load_scenario, name)}
+
+    @app.post("/api/backend", response_model=S.BackendOut,
+              responses={**_ERRORS, 409: {"model": S.Error,
+                                          "description": "Backend not available"}},
+              tags=["scenario"])
+    def post_backend(body: S.BackendIn) -> dict:
+        _cmd(runtime.set_backend, body.backend, status=409)
+        return {"backend": body.backend}
+
+    # ---------------------------------------------------------------- run control
+    @app.post("/api/stop", response_model=S.StoppedOut, tags=["control"])
+    def post_stop() -> dict:
+        runtime.stop()
+        return {"stopped": True}
+
+    @app.post("/api/resume", response_model=S.StoppedOut, tags=["control"])
+    def post_resume() -> dict:
+        runtime.resume()
+        return {"stopped": False}
+
+    @app.post("/api/pause", response_model=S.PausedOut, responses=_ERRORS, tags=["control"])
+    def post_pause(body: S.PauseIn) -> dict:
+        _cmd(runtime.set_paused, body.paused)
+        return {"paused": body.paused}
+
+    @app.post("/api/speed", response_model=S.SpeedOut, responses=_ERRORS, tags=["control"])
+    def post_speed(body: S.SpeedIn) -> dict:
+        _cmd(runtime.set_speed, body.factor)
+        return {"speed": body.factor}
+
+    @app.post("/api/reset", response_model=S.ResetOut, tags=["control"])
+    def post_reset() -> dict:
+        _cmd(runtime.reset)
+        return {"reset": True, "scenario": snap().scenario}
+
+    # ---------------------------------------------------------------- map
+    @app.get("/api/map", tags=["map"], responses={
+        200: {"content": {"image/png": {}, "application/x-yaml": {},
+                          "image/x-portable-graymap": {}},
+              "description": "PNG (legend of thesis fig. 7.5b) or the ROS map_server files"}})
+    def get_map(format: Literal["png", "yaml", "pgm"] = "png",
+                layer: Literal["combined", "prior"] = Query(
+                    "combined", description="yaml/pgm: the a-priori map, or it combined with "
+                                            "the LIDAR's hits and free cells"),
+                scale: int = Query(1, ge=1, le=8, description="png: pixels per cell")) -> Response:
+        m = snap().map
+        if format == "png":
+            data = maps.get(m, ("png", scale), lambda: map_png(m, scale))
+            return Response(data, media_type="image/png", headers={"Cache-Control": "no-store"})
+        yml, pgm = maps.get(m, ("ros", layer), lambda: map_ros_files(m, layer))
+        if format == "yaml":
+            return Response(yml, media_type="application/x-yaml",
+                            headers={"Content-Disposition": 'attachment; filename="map.yaml"'})
+        return Response(pgm, media_type="image/x-portable-graymap",
+                        headers={"Content-Disposition": 'attachment; filename="map.pgm"'})
+
+    @app.put("/api/map", response_model=S.MapOut, tags=["map"], responses={
+        **_ERRORS, 413: {"model": S.Error, "description": "Upload too large"},
+        415: {"model": S.Error, "description": "Not a multipart/form-data upload"}},
+        openapi_extra={"requestBody": {"required": True, "content": {"multipart/form-data": {
+            "schema": {"type": "object", "required": ["yaml", "pgm"], "properties": {
+                "yaml": {"type": "string", "format": "binary",
+                         "description": "ROS map_server YAML; its `image:` names the PGM"},
+                "pgm": {"type": "string", "format": "binary",
+                        "description": "The PGM image (P5 or P2)"}}}}}}})
+    async def put_map(request: Request) -> dict:
+        body = await request.body()
+
+        def work() -> dict:
+            parts = parse_multipart(request.headers.get("content-type", ""), body)
+            grid = load_uploaded_map(parts)
+            _cmd(runtime.set_map, grid)
+            return {"shape": [int(v) for v in grid.shape], "resolution": float(grid.resolution),
+                    "origin": [float(v) for v in grid.origin]}
+
+        from starlette.concurrency import run_in_threadpool
+
+        try:
+            return await run_in_threadpool(work)
+        except UploadError as e:
+            raise HTTPException(e.status, e.detail) from None
+
+    # ---------------------------------------------------------------- DW config
+    @app.get("/api/config/dw", response_model=S.DWOut, tags=["config"])
+    def get_dw() -> dict:
+        return dw_dict(runtime.dw_config())
+
+    @app.patch("/api/config/dw", response_model=S.DWOut, responses=_ERRORS, tags=["config"])
+    def patch_dw(body: S.DWPatchIn) -> dict:  # type: ignore[valid-type]
+        changes = body.model_dump(exclude_unset=True)  # type: ignore[attr-defined]
+        return dw_dict(_cmd(runtime.patch_dw, changes))
+
+    # ---------------------------------------------------------------- telemetry
+    @app.websocket("/api/telemetry")
+    async def telemetry(ws: WebSocket) -> None:
+        """The state JSON at ``?hz=`` (1..20, default 10) a second; ``?pull=1``: one message
+        per text message the client sends (at most ``hz`` a second)."""
+        await ws.accept()
+        hz = TELEMETRY_HZ
+        raw = ws.query_params.get("hz")
+        if raw is not None:
+            try:
+                hz = float(raw)
+            except ValueError:
+                hz = math.nan
+            lo, hi = TELEMETRY_HZ_RANGE
+            if not lo <= hz <= hi:
+                await ws.close(code=1008, reason=f"hz must be a number within {lo:g}..{hi:g}")
+                return
+        pull = ws.query_params.get("pull", "0").lower() in ("1", "true", "yes")
+        await stream_telemetry(ws, lambda: states.text(snap()), hz, pull=pull)
+
+    return app
+
+
+__all__ = ["BodyLimitMiddleware", "create_app", "map_png", "map_rgb", "map_grid",
+           "parse_multipart", "state_dict", "stream_telemetry"]

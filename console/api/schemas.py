@@ -1,0 +1,235 @@
+"""Pydantic models of the console's REST API (request bodies and documented responses).
+
+Request models are strict: numbers must be JSON numbers (no ``"1.5"`` strings, no booleans),
+NaN and ±inf are refused, and unknown keys are an error rather than silently ignored.  Range
+checks that depend on the live state (inside the map, not inside an obstacle, ...) are the
+runtime's (:mod:`console.runtime`); the models only pin down shapes and types.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Annotated, Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from console.config import DWConfig
+
+# ------------------------------------------------------------------------------ building blocks
+Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+"""A finite JSON number (an integer is accepted and becomes a float)."""
+Pair = Annotated[list[Num], Field(min_length=2, max_length=2)]
+"""``[x, y]`` in metres (or ``[vx, vy]`` in m/s, ``[w, h]`` in metres)."""
+StrictBool = Annotated[bool, Field(strict=True)]
+
+OutNum = Optional[float]
+"""Responses: a rounded float, or null where the value is unknown or not finite."""
+OutPair = list[OutNum]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# ------------------------------------------------------------------------------ requests
+class GoalIn(_Request):
+    x: Num = Field(description="World x [m] (along the basin)")
+    y: Num = Field(description="World y [m] (across the basin)")
+
+
+class MissionIn(_Request):
+    waypoints: Annotated[list[Pair], Field(min_length=1, max_length=100)] = Field(
+        description="1 to 100 waypoints [[x, y], ...] in metres; the last one is the goal")
+    speed_mps: Optional[Num] = Field(None, description="Cruise speed v_d [m/s], 0.01..1.0")
+
+
+class ObstacleIn(_Request):
+    kind: Literal["box", "circle"]
+    center: Pair = Field(description="[x, y] [m] at the time the obstacle is added")
+    size: Optional[Pair] = Field(None, description="Box [w, h] [m], 0.05..10 (default [0.7, 0.4])")
+    radius: Optional[Num] = Field(None, description="Circle radius [m], 0.05..5 (default 0.3)")
+    heading_rad: Optional[Num] = Field(None, description="Box rotation [rad], positive as psi")
+    velocity: Optional[Pair] = Field(None, description="Constant world velocity [vx, vy] [m/s]")
+    virtual: StrictBool = Field(True, description="True: exists only in the map (thesis ch. 7.6)")
+    name: Annotated[str, Field(strict=True, max_length=64)] = ""
+
+
+class ScenarioIn(_Request):
+    name: Annotated[str, Field(strict=True, min_length=1, max_length=128)] = Field(
+        description="Name of a built-in scenario (GET /api/scenarios lists them)")
+
+
+class BackendIn(_Request):
+    backend: Literal["sim", "hardware"]
+
+
+class PauseIn(_Request):
+    paused: StrictBool
+
+
+class SpeedIn(_Request):
+    factor: Num = Field(description="Simulated seconds per wall second: 0 (as fast as possible) "
+                                    "or 0.1..50")
+
+
+def _optional_fields_of(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: (Optional[hints[f.name]], Field(None, description=f"DW parameter {f.name}"))
+            for f in dataclasses.fields(cls)}
+
+
+DWPatchIn = create_model(  # type: ignore[call-overload]
+    "DWPatchIn",
+    __config__=ConfigDict(extra="forbid", strict=True, allow_inf_nan=False),
+    __doc__="A partial set of Dynamic Window parameters (thesis table D.1); `preset` first.",
+    **_optional_fields_of(DWConfig),
+)
+
+DWOut = create_model(  # type: ignore[call-overload]
+    "DWOut",
+    __doc__="The Dynamic Window parameters in force (thesis table D.1, DESIGN.md §4).",
+    **{f.name: (typing.get_type_hints(DWConfig)[f.name], ...) for f in dataclasses.fields(DWConfig)},
+)
+
+
+# ------------------------------------------------------------------------------ responses
+class XY(BaseModel):
+    x: OutNum
+    y: OutNum
+
+
+class Pose(BaseModel):
+    x: OutNum
+    y: OutNum
+    psi: OutNum
+
+
+class Velocity(BaseModel):
+    vx: OutNum
+    vy: OutNum
+
+
+class LoopMs(BaseModel):
+    p50: OutNum
+    p99: OutNum
+
+
+class EventOut(BaseModel):
+    t: OutNum
+    kind: str
+    message: str
+
+
+class ObstacleOut(BaseModel):
+    id: int
+    kind: str
+    center: OutPair
+    velocity: OutPair
+    radius: OutNum
+    size: OutPair
+    heading_rad: OutNum
+    polygon: list[OutPair]
+    virtual: bool
+    in_map: bool
+    name: str
+    source: str
+
+
+class StateOut(BaseModel):
+    t: OutNum = Field(description="Simulated (or wall) time of the snapshot [s]")
+    seq: int = Field(description="Snapshot sequence number; a gap means skipped snapshots")
+    scenario: str
+    backend: str
+    mode: str
+    paused: bool
+    stopped: bool
+    speed: OutNum
+    pose: Optional[Pose]
+    velocity: Velocity
+    velocity_cmd: Velocity
+    goal: Optional[XY]
+    waypoints: list[OutPair]
+    path: list[OutPair]
+    lookahead: Optional[XY]
+    cross_track_m: OutNum
+    replans: int
+    last_replan: str
+    loop_ms: LoopMs
+    health: dict[str, Any]
+    obstacles: list[ObstacleOut]
+    events: list[EventOut]
+    message: str
+    dw_best: int
+    dw: dict[str, Any]
+
+
+class Ok(BaseModel):
+    ok: bool
+
+
+class Error(BaseModel):
+    detail: str
+
+
+class GoalOut(BaseModel):
+    goal: XY
+
+
+class MissionOut(BaseModel):
+    waypoints: list[OutPair]
+
+
+class ObstacleId(BaseModel):
+    id: int
+
+
+class ScenarioOut(BaseModel):
+    scenario: str
+
+
+class ScenariosOut(BaseModel):
+    current: str
+    scenarios: list[str]
+
+
+class BackendOut(BaseModel):
+    backend: str
+
+
+class StoppedOut(BaseModel):
+    stopped: bool
+
+
+class PausedOut(BaseModel):
+    paused: bool
+
+
+class SpeedOut(BaseModel):
+    speed: float
+
+
+class ResetOut(BaseModel):
+    reset: bool
+    scenario: str
+
+
+class MapOut(BaseModel):
+    shape: list[int] = Field(description="[nx, ny] cells")
+    resolution: float
+    origin: list[float]
+
+
+class InfoOut(BaseModel):
+    viewer_url: Optional[str]
+    speeds: list[float]
+    scenario: str
+    backend: str
+
+
+__all__ = [
+    "BackendIn", "BackendOut", "DWOut", "DWPatchIn", "Error", "EventOut", "GoalIn", "GoalOut", "InfoOut",
+    "LoopMs", "MapOut", "MissionIn", "MissionOut", "ObstacleId", "ObstacleIn", "ObstacleOut", "Ok",
+    "PauseIn", "PausedOut", "Pose", "ResetOut", "ScenarioIn", "ScenarioOut", "ScenariosOut",
+    "SpeedIn", "SpeedOut", "StateOut", "StoppedOut", "Velocity", "XY",
+]

@@ -1,0 +1,771 @@
+"""The console's runtime: the GNC loop in a worker thread, commands in, snapshots out.
+
+DESIGN.md §1: the loop publishes an immutable :class:`ConsoleSnapshot` after every
+guidance tick; the web view and the REST API only *read* the latest snapshot (one atomic
+reference, no lock the loop waits on) and *post* commands into a queue the loop drains at the
+start of each control tick.  Operator input is validated in the caller's thread against the
+latest snapshot, so a bad request gets a clear error and changes nothing.
+
+The only thing that bypasses the queue is :meth:`ConsoleRuntime.stop`: it sets an event the
+loop checks every control tick *and* zeroes the backend's thrust command at once.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from console.config import Config, DWConfig, config_from_dict, dw_preset
+from console.gnc.grid import OccupancyGrid
+from console.gnc.stack import GNCStack, Mode
+from console.gnc.types import Event
+from console.loop import GNCLoop
+from sim.obstacles import Obstacle, ObstacleWorld
+from sim.scenario import Scenario, load_scenario
+
+SPEEDS = (1.0, 2.0, 5.0, 0.0)
+"""Simulation speed factors offered to the operator; 0 = as fast as possible."""
+HISTORY_S = 60.0
+
+
+class CommandError(ValueError):
+    """An operator command that cannot be carried out; the message says why."""
+
+
+# ------------------------------------------------------------------------------ clock
+class ConsoleClock:
+    """Simulated time that follows wall time at ``speed`` (0 = as fast as possible), and
+    stands still while paused.  ``sleep_until`` returns early when ``wake`` is set."""
+
+    def __init__(self, speed: float = 1.0) -> None:
+        self._t = 0.0
+        self._speed = float(speed)
+        self._paused = False
+        self._anchor_wall = time.perf_counter()
+        self._anchor_sim = 0.0
+        self.wake = threading.Event()
+
+    def now(self) -> float:
+        return self._t
+
+    @property
+    def speed(self) -> float:
+        return self._speed
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    def set_speed(self, speed: float) -> None:
+        self._anchor_wall = time.perf_counter()
+        self._anchor_sim = self._t
+        self._speed = float(speed)
+
+    def set_paused(self, paused: bool) -> None:
+        self._paused = bool(paused)
+        self._anchor_wall = time.perf_counter()
+        self._anchor_sim = self._t
+
+    def sleep_until(self, t: float) -> None:
+        if self._speed > 0:
+            while True:
+                if self.wake.is_set():
+                    return
+                wall_due = self._anchor_wall + (t - self._anchor_sim) / self._speed
+                dt = wall_due - time.perf_counter()
+                if dt <= 0:
+                    break
+                time.sleep(min(dt, 0.05))
+        else:
+            time.sleep(0)  # as fast as possible, but let the web threads run
+        if t > self._t:
+            self._t = float(t)
+
+
+# ------------------------------------------------------------------------------ snapshot
+@dataclass(frozen=True, eq=False)
+class MapLayers:
+    """Copies of the map layers, made only when the map changed (``version``)."""
+
+    version: int
+    resolution: float
+    origin: tuple[float, float]
+    prior: np.ndarray      # int8 ROS values
+    sensor: np.ndarray     # int8: -1 unseen, 0 seen free, 100 hit
+    virtual: np.ndarray    # bool: virtual obstacle cells the LIDAR sees
+    inflation_radius_m: float = 0.4
+    prior_id: int = 0
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.prior.shape  # type: ignore[return-value]
+
+    def occupied(self) -> np.ndarray:
+        if "occ" not in self._cache:
+            self._cache["occ"] = (self.prior > 50) | (self.sensor > 50) | self.virtual
+        return self._cache["occ"]
+
+    def inflated(self) -> np.ndarray:
+        """Global inflation (what A* may not enter), computed in the reader's thread."""
+        if "infl" not in self._cache:
+            from console.gnc.inflate import inflate
+
+            self._cache["infl"] = inflate(self.occupied(), self.inflation_radius_m / self.resolution)
+        return self._cache["infl"]
+
+
+@dataclass(frozen=True)
+class ObstacleInfo:
+    id: int
+    kind: str
+    center: tuple[float, float]
+    """Position at the snapshot's time."""
+    velocity: tuple[float, float]
+    radius: float
+    size: tuple[float, float]
+    heading_rad: float
+    polygon: tuple[tuple[float, float], ...]
+    """Outline at the snapshot's time (circles as a polygon)."""
+    virtual: bool
+    in_map: bool
+    name: str
+    source: str
+    """"scenario" or "operator"."""
+
+
+@dataclass(frozen=True, eq=False)
+class ConsoleSnapshot:
+    t: float
+    wall: float
+    seq: int
+    scenario: str
+    backend: str
+    mode: str
+    paused: bool
+    stopped: bool
+    speed: float
+    pose: np.ndarray | None            # (3,) estimated pose
+    velocity: np.ndarray               # (2,) estimated world velocity
+    velocity_cmd: np.ndarray           # (2,) guidance output
+    velocity_ref: np.ndarray           # (2,) after the reference filter
+    mocap_pose: np.ndarray | None
+    slam_pose: np.ndarray | None
+    truth_pose: np.ndarray | None      # simulator only
+    goal: np.ndarray | None
+    waypoints: np.ndarray              # (k, 2)
+    path: np.ndarray                   # (n, 2)
+    lookahead: np.ndarray | None
+    cross_track_m: float
+    scan_xy: np.ndarray                # (m, 2) world points of the last scan's returns
+    dw_trajectories: np.ndarray | None  # (N, T, 2) float32
+    dw_admissible: np.ndarray | None
+    dw_best: int
+    dw_phase: tuple[int, int, int]     # n_accel, n_const, n_ext
+    obstacles: tuple[ObstacleInfo, ...]
+    map: MapLayers
+    replans: int
+    last_replan: str
+    events: tuple[Event, ...]
+    loop_ms: dict[str, float]
+    health: dict[str, Any]
+    history: dict[str, np.ndarray]     # t, v_cmd_x, v_cmd_y, v_x, v_y, cross_track
+    hull_radius_m: float
+    dw: DWConfig
+    message: str = ""
+
+
+# ------------------------------------------------------------------------------ runtime
+@dataclass
+class _Live:
+    obstacles: dict[int, tuple[Obstacle, str]] = field(default_factory=dict)
+
+
+class ConsoleRuntime:
+    """Owns the scenario, backend, stack and worker thread of the live console."""
+
+    def __init__(self, scenario: str | Scenario = "open-water", *, config: Config | None = None,
+                 seed: int = 0, speed: float = 1.0, hardware_factory: Callable[[], Any] | None = None,
+                 autostart: bool = True) -> None:
+        self._user_config = config
+        self.seed = int(seed)
+        self.hardware_factory = hardware_factory
+        self.clock = ConsoleClock(speed)
+        self._cmds: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._stop_event = threading.Event()
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._snapshot: ConsoleSnapshot | None = None
+        self._seq = 0
+        self._map_cache: MapLayers | None = None
+        self._message = ""
+        self.backend_name = "sim"
+        self._autostart = autostart
+        self._error: BaseException | None = None
+        self._ids = itertools.count(1)  # obstacle ids, unique over the runtime's life
+        self._pending_ids: set[int] = set()
+        self._pending_config: Config | None = None
+        self._setup(scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
+
+    # ----------------------------------------------------------------- set-up
+    def _setup(self, sc: Scenario) -> None:
+        """Build backend, stack and loop for ``sc`` (worker thread or before it starts)."""
+        from sim.backend import SimBackend
+
+        cfg = sc.config
+        if self._user_config is not None:
+            cfg = config_from_dict({}, self._user_config)
+        self.scenario = sc
+        self.config = cfg
+        self.live = _Live()
+        for o in sc.obstacles:
+            self._add_obstacle_now(o, "scenario")
+        self.clock._t = 0.0
+        self.clock.set_speed(self.clock.speed)
+        self.backend = SimBackend(self._sim_scenario(), cfg, self.clock, seed=self.seed)
+        self.stack = GNCStack(cfg, sc.prior_map, virtual_source=self._virtual_mask)
+        self.loop = GNCLoop(self.stack, self.backend, self.clock, cfg)
+        self._virtual_world = self._build_virtual_world()
+        self._hist = {k: deque(maxlen=int(HISTORY_S * 5) + 1)
+                      for k in ("t", "x", "y", "psi", "v_cmd_x", "v_cmd_y", "v_x", "v_y", "cross_track",
+                                "w_mocap", "w_slam")}
+        self._gms: deque[float] = deque(maxlen=500)
+        self._map_cache = None
+        if self._autostart:
+            self.stack.set_mission(sc.waypoints, 0.0)
+        self._publish()
+
+    def _sim_scenario(self) -> Scenario:
+        obs = tuple(o for o, _ in self.live.obstacles.values())
+        return replace(self.scenario, obstacles=obs)
+
+    def _build_virtual_world(self) -> ObstacleWorld | None:
+        virt = [o for o, _ in self.live.obstacles.values() if o.virtual]
+        return ObstacleWorld(virt) if virt else None
+
+    def _virtual_mask(self, t: float) -> np.ndarray | None:
+        w = self._virtual_world
+        if w is None:
+            return None
+        return w.rasterize(self.stack.world.grid, t, which="virtual")
+
+    def _add_obstacle_now(self, o: Obstacle, source: str) -> int:
+        oid = next(self._ids)
+        self.live.obstacles[oid] = (o, source)
+        return oid
+
+    def _rebuild_world(self) -> None:
+        """After the obstacle set changed: the simulator's world and the virtual source."""
+        from sim.backend import SimBackend
+
+        if isinstance(self.backend, SimBackend):
+            sc = self._sim_scenario()
+            self.backend.scenario = sc
+            self.backend.world = sc.world()
+            self.backend.physical = ObstacleWorld([o for o in sc.obstacles if not o.virtual])
+            self.backend.lidar.world = self.backend.physical
+        self._virtual_world = self._build_virtual_world()
+
+    # ----------------------------------------------------------------- thread
+    def start(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._quit.clear()
+        self._thread = threading.Thread(target=self._run, name="gnc-loop", daemon=True)
+        self._thread.start()
+
+    def shutdown(self, timeout: float = 5.0) -> None:
+        """Motors stopped first, then the worker thread ends."""
+        try:
+            self.backend.command(np.zeros(3))
+            self.backend.stop()
+        except Exception:  # noqa: BLE001 - shutting down whatever state it is in
+            pass
+        self._quit.set()
+        self.clock.wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self.clock.wake.clear()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def error(self) -> BaseException | None:
+        return self._error
+
+    def _drain(self, t: float) -> None:
+        while True:
+            try:
+                fn = self._cmds.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                fn()
+            except CommandError as e:
+                self._message = str(e)
+
+    def _run(self) -> None:
+        try:
+            while not self._quit.is_set():
+                self._drain(self.clock.now())
+                if self.clock.paused:
+                    self.backend.command(np.zeros(3))
+                    self._publish()
+                    time.sleep(0.05)
+                    continue
+                self._tick()
+        except BaseException as e:  # noqa: BLE001 - the loop must stop the motors on any error
+            self._error = e
+            self._message = f"GNC loop stopped: {type(e).__name__}: {e}"
+            try:
+                self.backend.command(np.zeros(3))
+            finally:
+                self._publish()
+        finally:
+            try:
+                self.backend.command(np.zeros(3))
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _tick(self) -> None:
+        lp = self.loop
+        t = lp._k * lp.dt_control
+        self.clock.sleep_until(t)
+        if self._quit.is_set():
+            return
+        frame = self.backend.read()
+        lp.last_frame = frame
+        self.stack.estimate(t, frame)
+        guidance = lp._k % lp.guidance_every == 0
+        if guidance:
+            g0 = time.perf_counter()
+            self.stack.guidance_tick(t)
+            self._gms.append((time.perf_counter() - g0) * 1e3)
+        f = self.stack.control(t)
+        if self._stop_event.is_set():
+            f = np.zeros(3)
+        self.backend.command(f)
+        lp._k += 1
+        if guidance:
+            self._record_history(t)
+            self._publish()
+
+    # ----------------------------------------------------------------- snapshot
+    def _record_history(self, t: float) -> None:
+        st = self.stack
+        g = st.guidance
+        nav = st.nav
+        h = self._hist
+        h["t"].append(t)
+        vc = g.velocity_xy if g is not None else np.zeros(2)
+        h["v_cmd_x"].append(float(vc[0]))
+        h["v_cmd_y"].append(float(vc[1]))
+        eta = nav.eta if nav is not None and nav.valid else np.full(3, np.nan)
+        h["x"].append(float(eta[0]))
+        h["y"].append(float(eta[1]))
+        h["psi"].append(float(eta[2]))
+        h["w_mocap"].append(1.0 if nav is not None and nav.valid else 0.0)
+        h["w_slam"].append(0.0)
+        v = nav.v_xy if nav is not None else np.zeros(2)
+        h["v_x"].append(float(v[0]))
+        h["v_y"].append(float(v[1]))
+        e = g.los.cross_track_m if g is not None and g.los is not None else 0.0
+        h["cross_track"].append(float(e))
+
+    def _map_layers(self) -> MapLayers:
+        w = self.stack.world
+        if self._map_cache is not None and self._map_cache.version == w.version \
+                and self._map_cache.prior_id == id(w.prior):
+            return self._map_cache
+        g = w.grid
+        m = MapLayers(w.version, g.resolution, g.origin, w.prior.data.copy(), w.sensor.copy(),
+                      w.virtual.copy(), self.config.planner.inflation_radius_m, id(w.prior))
+        for a in (m.prior, m.sensor, m.virtual):
+            a.setflags(write=False)
+        self._map_cache = m
+        return m
+
+    def _publish(self) -> None:
+        st = self.stack
+        be = self.backend
+        t = self.clock.now()
+        nav = st.nav
+        g = st.guidance
+        frame = self.loop.last_frame
+        pose = nav.eta.copy() if nav is not None and nav.valid else None
+        scan_xy = np.zeros((0, 2))
+        if frame is not None and frame.scan is not None and pose is not None:
+            r = frame.scan
+            n = r.shape[0]
+            ang = pose[2] + self.config.lidar.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
+            ok = np.isfinite(r)
+            scan_xy = np.stack([pose[0] + r[ok] * np.cos(ang[ok]), pose[1] + r[ok] * np.sin(ang[ok])], 1)
+        dw = g.dw if g is not None else None
+        route = st.route
+        obstacles = []
+        for oid, (o, src) in self.live.obstacles.items():
+            poly = o.polygon(t)
+            obstacles.append(ObstacleInfo(
+                id=oid, kind=o.kind, center=tuple(float(v) for v in o.position(t)),  # type: ignore[arg-type]
+                velocity=tuple(float(v) for v in o.velocity_at(t)),  # type: ignore[arg-type]
+                radius=float(o.radius), size=tuple(float(v) for v in o.size),  # type: ignore[arg-type]
+                heading_rad=float(o.heading_rad),
+                polygon=tuple((float(p[0]), float(p[1])) for p in poly) if poly is not None else (),
+                virtual=o.virtual, in_map=o.in_map, name=o.name, source=src))
+        last_replan = next((e.message for e in reversed(st.events) if e.kind in ("replan", "no_path")), "")
+        gms = np.asarray(self._gms) if self._gms else np.zeros(1)
+        truth = getattr(be, "state", None)
+        self._seq += 1
+        snap = ConsoleSnapshot(
+            t=t, wall=time.time(), seq=self._seq, scenario=self.scenario.name,
+            backend=self.backend_name, mode=st.mode.value, paused=self.clock.paused,
+            stopped=self._stop_event.is_set(), speed=self.clock.speed,
+            pose=pose, velocity=(nav.v_xy.copy() if nav is not None else np.zeros(2)),
+            velocity_cmd=(g.velocity_xy.copy() if g is not None else np.zeros(2)),
+            velocity_ref=st._v_ref.copy(),
+            mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None else None),
+            slam_pose=None,
+            truth_pose=(truth.eta.copy() if truth is not None else None),
+            goal=(st.waypoints[-1].copy() if len(st.waypoints) else None),
+            waypoints=st.waypoints.copy(),
+            path=(route.points.copy() if route is not None else np.zeros((0, 2))),
+            lookahead=(np.asarray(g.los.lookahead).copy() if g is not None and g.los is not None else None),
+            cross_track_m=(float(g.los.cross_track_m) if g is not None and g.los is not None else 0.0),
+            scan_xy=scan_xy,
+            dw_trajectories=(dw.trajectories.astype(np.float32) if dw is not None else None),
+            dw_admissible=(dw.admissible.copy() if dw is not None else None),
+            dw_best=(dw.best if dw is not None else -1),
+            dw_phase=((dw.n_accel, dw.n_const, dw.n_ext) if dw is not None else (0, 0, 0)),
+            obstacles=tuple(obstacles), map=self._map_layers(), replans=st.replans,
+            last_replan=last_replan, events=tuple(st.events[-30:]),
+            loop_ms={"p50": round(float(np.percentile(gms, 50)), 3),
+                     "p99": round(float(np.percentile(gms, 99)), 3)},
+            health={"mocap": {"ok": bool(nav is not None and nav.valid and nav.age_s < 0.5),
+                              "age_s": (round(float(nav.age_s), 3) if nav is not None and math.isfinite(nav.age_s) else None),
+                              "weight": 1.0},
+                    "slam": {"ok": False, "weight": 0.0, "reason": "not available yet"},
+                    "loop": {"ok": self._error is None,
+                             "error": None if self._error is None else str(self._error)}},
+            history={k: np.asarray(v, dtype=float) for k, v in self._hist.items()},
+            hull_radius_m=self.config.vessel.hull_radius_m, dw=self.config.dw,
+            message=self._message,
+        )
+        self._snapshot = snap
+
+    def snapshot(self) -> ConsoleSnapshot:
+        s = self._snapshot
+        assert s is not None
+        return s
+
+    # ----------------------------------------------------------------- validation
+    def _check_xy(self, x: float, y: float, what: str = "goal") -> np.ndarray:
+        if not (isinstance(x, (int, float)) and isinstance(y, (int, float))) or isinstance(x, bool):
+            raise CommandError(f"{what}: x and y must be numbers")
+        p = np.array([float(x), float(y)])
+        if not np.all(np.isfinite(p)):
+            raise CommandError(f"{what}: x and y must be finite numbers")
+        m = self.snapshot().map
+        nx, ny = m.shape
+        x0, y0 = m.origin
+        x1, y1 = x0 + nx * m.resolution, y0 + ny * m.resolution
+        if not (x0 <= p[0] < x1 and y0 <= p[1] < y1):
+            raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is outside the map "
+                               f"x [{x0:g}, {x1:g}), y [{y0:g}, {y1:g})")
+        return p
+
+    def _check_free(self, p: np.ndarray, what: str = "goal") -> None:
+        m = self.snapshot().map
+        c = np.floor((p - np.asarray(m.origin)) / m.resolution).astype(int)
+        if m.occupied()[c[0], c[1]]:
+            raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside an obstacle")
+        for o in self.snapshot().obstacles:
+            if o.polygon and _inside(p, np.asarray(o.polygon)):
+                raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside obstacle {o.id}")
+
+    # ----------------------------------------------------------------- commands
+    def _post(self, fn: Callable[[], None]) -> None:
+        self._cmds.put(fn)
+        if not self.running:  # not started (tests, or paused set-up): apply now
+            self._drain(self.clock.now())
+            self._publish()
+
+    def set_goal(self, x: float, y: float) -> np.ndarray:
+        p = self._check_xy(x, y)
+        self._check_free(p)
+        return self.set_mission([p])[0]
+
+    def set_mission(self, waypoints, speed_mps: float | None = None) -> np.ndarray:
+        try:
+            wps = [tuple(w) for w in waypoints]
+        except TypeError:
+            raise CommandError("waypoints must be a list of [x, y]") from None
+        if not 1 <= len(wps) <= 100:
+            raise CommandError("a mission needs 1 to 100 waypoints")
+        pts = []
+        for i, w in enumerate(wps):
+            if len(w) != 2:
+                raise CommandError(f"waypoint {i}: expected [x, y]")
+            p = self._check_xy(w[0], w[1], f"waypoint {i}")
+            self._check_free(p, f"waypoint {i}")
+            pts.append(p)
+        if speed_mps is not None:
+            if isinstance(speed_mps, bool) or not isinstance(speed_mps, (int, float)) \
+                    or not math.isfinite(speed_mps) or not 0.01 <= speed_mps <= 1.0:
+                raise CommandError("speed_mps must be a number in [0.01, 1.0] m/s")
+        arr = np.array(pts)
+
+        def apply() -> None:
+            if speed_mps is not None:
+                self._apply_config(replace(self.config, los=replace(self.config.los, speed_mps=float(speed_mps))))
+            self._stop_event.clear()
+            self.stack.set_mission(arr, self.clock.now())
+
+        self._post(apply)
+        self._message = ""
+        return arr
+
+    def add_obstacle(self, *, kind: str = "box", center=(0.0, 0.0), size=(0.7, 0.4), radius: float = 0.3,
+                     heading_rad: float = 0.0, velocity=(0.0, 0.0), virtual: bool = True,
+                     name: str = "") -> int:
+        if kind not in ("box", "circle"):
+            raise CommandError("kind must be 'box' or 'circle'")
+        c = self._check_xy(*_pair(center, "center"), what="obstacle center")
+        v = _pair(velocity, "velocity")
+        if not all(math.isfinite(x) and abs(x) <= 2.0 for x in v):
+            raise CommandError("velocity components must be finite and within ±2 m/s")
+        sz = _pair(size, "size")
+        if kind == "box" and not all(math.isfinite(s) and 0.05 <= s <= 10.0 for s in sz):
+            raise CommandError("box size must be within [0.05, 10] m")
+        if kind == "circle" and not (isinstance(radius, (int, float)) and math.isfinite(radius)
+                                     and 0.05 <= radius <= 5.0):
+            raise CommandError("circle radius must be within [0.05, 5] m")
+        if not (isinstance(heading_rad, (int, float)) and math.isfinite(heading_rad)):
+            raise CommandError("heading_rad must be a finite number")
+        snap = self.snapshot()
+        if snap.pose is not None and np.hypot(*(snap.pose[:2] - c)) < snap.hull_radius_m + 0.05 + (
+                radius if kind == "circle" else 0.5 * math.hypot(*sz)) and not virtual:
+            raise CommandError("a physical obstacle cannot be placed on the vessel")
+        if len(self.live.obstacles) + len(self._pending_ids) >= 200:
+            raise CommandError("too many obstacles (200)")
+        o = Obstacle(kind=kind, center=tuple(c), radius=float(radius) if kind == "circle" else 0.0,
+                     size=tuple(sz) if kind == "box" else (0.0, 0.0), heading_rad=float(heading_rad),
+                     velocity=tuple(v), virtual=bool(virtual), name=str(name)[:64])
+        oid = next(self._ids)  # itertools.count is atomic under the GIL
+        self._pending_ids.add(oid)
+
+        def apply() -> None:
+            self._pending_ids.discard(oid)
+            t = self.clock.now()
+            # an obstacle added at time t starts at `center` at time t
+            o2 = _shift_to(o, t)
+            self.live.obstacles[oid] = (o2, "operator")
+            self._rebuild_world()
+
+        self._post(apply)
+        return oid
+
+    def remove_obstacle(self, oid: int) -> None:
+        if oid not in self.live.obstacles and oid not in self._pending_ids:
+            raise CommandError(f"no obstacle with id {oid}")
+        entry = self.live.obstacles.get(oid)
+        if entry is not None and entry[0].in_map:
+            raise CommandError(f"obstacle {oid} is part of the a-priori map; load another map to remove it")
+
+        def apply() -> None:  # queued after the add, so a pending obstacle exists by now
+            self.live.obstacles.pop(oid, None)
+            self._rebuild_world()
+            self.stack.world.reset_virtual()
+
+        self._post(apply)
+
+    def stop(self) -> None:
+        """STOP: thrusters to zero at once, and held there until a new mission or resume."""
+        self._stop_event.set()
+        try:
+            self.backend.command(np.zeros(3))
+        except Exception:  # noqa: BLE001 - the event still holds the loop's output at zero
+            pass
+        self._message = "STOP: thrusters zeroed; set a goal or press resume to go on"
+        self._publish_soon()
+
+    def resume(self) -> None:
+        self._stop_event.clear()
+        self._message = ""
+        self._publish_soon()
+
+    def set_paused(self, paused: bool) -> None:
+        self.clock.set_paused(paused)
+        self._publish_soon()
+
+    def set_speed(self, factor: float) -> None:
+        if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not math.isfinite(factor) \
+                or not (factor == 0 or 0.1 <= factor <= 50):
+            raise CommandError("speed must be 0 (as fast as possible) or a factor in [0.1, 50]")
+        self.clock.set_speed(float(factor))
+        self._publish_soon()
+
+    def reset(self) -> None:
+        """Restart the current scenario from its start."""
+        sc = self.scenario
+
+        def apply() -> None:
+            self._stop_event.clear()
+            self._setup(sc)
+
+        self._post(apply)
+
+    def load_scenario(self, name_or_file: str, *, builtin_only: bool = False) -> str:
+        from sim.scenario import ScenarioError, builtin_scenarios
+
+        if builtin_only and name_or_file not in builtin_scenarios():
+            raise CommandError(f"unknown scenario {name_or_file!r} (built-ins: "
+                               f"{', '.join(builtin_scenarios())})")
+        try:
+            sc = load_scenario(name_or_file)
+        except ScenarioError as e:
+            raise CommandError(str(e)) from None
+
+        def apply() -> None:
+            self._stop_event.clear()
+            self._setup(sc)
+
+        self._post(apply)
+        return sc.name
+
+    def set_backend(self, name: str) -> None:
+        if name == "sim":
+            if self.backend_name == "sim":
+                return
+            raise CommandError("switching back to the simulator: reset the scenario")  # pragma: no cover
+        if name == "hardware":
+            if self.hardware_factory is None:
+                raise CommandError("no hardware backend is configured (RPLIDAR, thruster link and "
+                                   "Qualisys support lands with the hardware issue)")
+            raise CommandError("hardware backend switching is not implemented yet")  # pragma: no cover
+        raise CommandError("backend must be 'sim' or 'hardware'")
+
+    def dw_config(self) -> DWConfig:
+        """The DW parameters, including a patch the loop has not applied yet."""
+        return (self._pending_config or self.config).dw
+
+    def patch_dw(self, changes: dict[str, Any]) -> DWConfig:
+        """Change DW parameters live (``preset`` first, then the others); validated like a
+        config file."""
+        from console.config import ConfigError
+
+        if not isinstance(changes, dict):
+            raise CommandError("expected an object of DW parameters")
+        base = self._pending_config or self.config
+        if "preset" in changes:
+            try:
+                base = replace(base, dw=dw_preset(changes["preset"]))
+            except ConfigError as e:
+                raise CommandError(str(e)) from None
+        try:
+            new = config_from_dict({"dw": {k: v for k, v in changes.items() if k != "preset"}}, base)
+        except ConfigError as e:
+            raise CommandError(str(e)) from None
+        if "preset" in changes:
+            new = replace(new, dw=replace(new.dw, preset=changes["preset"]))
+        if not math.isclose(new.dw.w_v + new.dw.w_t, 1.0, abs_tol=1e-6):
+            raise CommandError(f"w_v + w_t must be 1 (eq. 6.15), got {new.dw.w_v + new.dw.w_t:g}")
+        if new.dw.beta1 < new.dw.beta2:
+            raise CommandError("beta1 must be >= beta2 (eq. 6.20)")
+        self._pending_config = new
+
+        def apply() -> None:
+            # only the DW section changes, on top of whatever the loop's config is now
+            self._apply_config(replace(self.config, dw=new.dw))
+            if self._pending_config is new:
+                self._pending_config = None
+
+        self._post(apply)
+        return new.dw
+
+    def _apply_config(self, cfg: Config) -> None:
+        from console.gnc.dwa import DynamicWindow
+        from console.gnc.los import LOSGuidance
+
+        self.config = cfg
+        self.stack.config = cfg
+        self.stack.dw = DynamicWindow(cfg.dw, cfg.vessel.hull_radius_m)
+        if self.stack.los.cfg != cfg.los:
+            los = LOSGuidance(cfg.los, min_speed_fraction=cfg.los.min_speed_fraction,
+                              switch_on_pass=cfg.los.switch_on_pass)
+            if self.stack.route is not None:
+                los.set_path(self.stack.route.points, self.clock.now())
+            self.stack.los = los
+
+    def set_map(self, grid: OccupancyGrid) -> None:
+        if grid.shape[0] * grid.shape[1] > 4096 * 4096:
+            raise CommandError("map too large (at most 4096 x 4096 cells)")
+
+        def apply() -> None:
+            self.stack.set_map(grid)
+            self._map_cache = None  # the new map restarts the version count
+            if len(self.stack.waypoints):
+                self.stack.set_mission(self.stack.waypoints, self.clock.now())
+
+        self._post(apply)
+
+    def _publish_soon(self) -> None:
+        if not self.running:
+            self._publish()
+
+    def wait_for(self, pred: Callable[[ConsoleSnapshot], bool], timeout: float = 10.0) -> ConsoleSnapshot:
+        """Block until a snapshot satisfies ``pred`` (for scripts and tests)."""
+        t0 = time.monotonic()
+        while True:
+            s = self.snapshot()
+            if pred(s):
+                return s
+            if time.monotonic() - t0 > timeout:
+                raise TimeoutError("condition not reached")
+            time.sleep(0.02)
+
+
+def _pair(v, what: str) -> tuple[float, float]:
+    try:
+        a, b = v
+    except (TypeError, ValueError):
+        raise CommandError(f"{what} must be [x, y]") from None
+    if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in (a, b)):
+        raise CommandError(f"{what} must be two numbers")
+    a, b = float(a), float(b)
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise CommandError(f"{what} must be finite")
+    return a, b
+
+
+def _shift_to(o: Obstacle, t0: float) -> Obstacle:
+    """The obstacle placed at ``o.center`` at time ``t0`` with constant velocity."""
+    if t0 <= 0 or not o.moving:
+        return o
+    c = np.asarray(o.center) - np.asarray(o.velocity) * t0
+    return replace(o, center=(float(c[0]), float(c[1])))
+
+
+def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
+    x, y = p
+    inside = False
+    n = len(poly)
+    for i in range(n):
+        x1, y1 = poly[i]
+        x2, y2 = poly[(i + 1) % n]
+        if (y1 > y) != (y2 > y) and x < (x2 - x1) * (y - y1) / (y2 - y1) + x1:
+            inside = not inside
+    return inside
+
+
+__all__ = ["CommandError", "ConsoleClock", "ConsoleRuntime", "ConsoleSnapshot", "MapLayers",
+           "ObstacleInfo", "SPEEDS", "Mode"]

@@ -1,0 +1,985 @@
+"""The live console's 3-D view and GUI panels, drawn with viser.
+
+:class:`ConsoleView` only *reads* :meth:`ConsoleRuntime.snapshot` and *calls* the runtime's
+command methods (DESIGN.md §1): it never touches the GNC stack or the backend, and it never
+blocks the GNC thread.  A daemon thread redraws the scene from the latest snapshot at most
+10 times a second; the occupancy-map image (the expensive part) only when the map's
+``version`` changed, and at most every :attr:`ConsoleView.MAP_PERIOD_S`.
+
+All world -> viewer conversion goes through :mod:`console.web.viewframe` (north = viser +y,
+east = viser +x, up = viser +z).
+
+Map legend (after thesis fig. 7.5b): unknown grey, free white, occupied black, inflated
+light red, sensor-added cells blue, virtual obstacle cells magenta; the current laser hits are
+drawn on top as cyan points.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+import viser
+
+from console.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
+from console.web.viewframe import heading_wxyz, view_to_world, world_to_view
+
+__all__ = ["ConsoleView", "LEGEND", "CLASS_NAMES", "map_classes", "map_rgb", "map_placement",
+           "ray_to_world", "CLICK_MODES"]
+
+# ----------------------------------------------------------------------------- map colouring
+CLASS_NAMES = ("unknown", "free", "inflated", "occupied", "sensor", "virtual")
+"""Map legend classes, in drawing priority (a later class wins a cell)."""
+LEGEND: dict[str, tuple[int, int, int]] = {
+    "unknown": (170, 170, 170),
+    "free": (255, 255, 255),
+    "inflated": (255, 190, 190),
+    "occupied": (0, 0, 0),
+    "sensor": (30, 80, 230),
+    "virtual": (230, 0, 230),
+}
+_LUT = np.array([LEGEND[k] for k in CLASS_NAMES], dtype=np.uint8)
+
+MAX_IMAGE_CELLS = 1024
+"""Larger maps are shown max-pooled by class priority (obstacles survive the pooling)."""
+
+
+def map_classes(m: MapLayers) -> np.ndarray:
+    """Legend class index (into :data:`CLASS_NAMES`) of every cell, shape ``m.shape``, uint8.
+
+    unknown: prior -1 and never seen; free: prior 0..50 or seen free by the LIDAR; inflated:
+    inside the global inflation (what A* may not enter) but not occupied; occupied: prior > 50;
+    sensor: hit by the LIDAR where the prior map is not occupied; virtual: virtual obstacle
+    cells (thesis 7.6)."""
+    prior = np.asarray(m.prior)
+    sensor = np.asarray(m.sensor)
+    cls = np.zeros(prior.shape, dtype=np.uint8)
+    cls[((prior >= 0) & (prior <= 50)) | (sensor == 0)] = 1
+    cls[m.inflated()] = 2
+    prior_occ = prior > 50
+    cls[prior_occ] = 3
+    cls[(sensor > 50) & ~prior_occ] = 4
+    cls[np.asarray(m.virtual, dtype=bool)] = 5
+    return cls
+
+
+def _pool_max(cls: np.ndarray, k: int) -> np.ndarray:
+    if k <= 1:
+        return cls
+    nx, ny = cls.shape
+    px, py = (-nx) % k, (-ny) % k
+    c = np.pad(cls, ((0, px), (0, py)), constant_values=0)
+    return c.reshape(c.shape[0] // k, k, c.shape[1] // k, k).max(axis=(1, 3))
+
+
+def map_rgb(m: MapLayers, max_cells: int = MAX_IMAGE_CELLS) -> np.ndarray:
+    """RGB image of the map, ``(rows, cols, 3)`` uint8, laid out for :func:`map_placement`:
+    ``img[i, j]`` is cell ``data[i, j]`` (row = world x index, column = world y index), which
+    viser's image plane puts at north = row, east = column - no transpose, no flip."""
+    cls = map_classes(m)
+    k = max(1, math.ceil(max(cls.shape) / max_cells))
+    return _LUT[_pool_max(cls, k)]
+
+
+def map_placement(m: MapLayers) -> tuple[np.ndarray, float, float]:
+    """(viewer position of the image centre, render_width, render_height) for ``add_image``.
+
+    viser draws image row r at local +y (growing with r) and column c at local +x; with the
+    node unrotated, local +y is north = world x and local +x is east = world y."""
+    nx, ny = m.shape
+    res = float(m.resolution)
+    cx = m.origin[0] + 0.5 * nx * res
+    cy = m.origin[1] + 0.5 * ny * res
+    return world_to_view(np.array([cx, cy]), z=-0.02), ny * res, nx * res
+
+
+def ray_to_world(origin, direction) -> np.ndarray | None:
+    """Intersect a viewer-frame ray with the water plane (viser z = 0); world (x, y) or None."""
+    o = np.asarray(origin, dtype=float)
+    d = np.asarray(direction, dtype=float)
+    if o.shape != (3,) or d.shape != (3,) or not (np.all(np.isfinite(o)) and np.all(np.isfinite(d))):
+        return None
+    if abs(d[2]) < 1e-9:
+        return None
+    s = -o[2] / d[2]
+    if s < 0:
+        return None
+    return view_to_world(o + s * d)
+
+
+# ----------------------------------------------------------------------------- colours
+C_PATH = (20, 20, 140)
+C_LOOKAHEAD = (255, 120, 0)
+C_GOAL = (0, 160, 0)
+C_WAYPOINT = (120, 0, 200)
+C_PENDING = (190, 120, 255)
+C_VESSEL = (200, 30, 0)
+C_MOCAP = (0, 170, 170)
+C_SLAM = (150, 0, 200)
+C_TRUTH = (110, 110, 110)
+C_TRAIL = (90, 90, 220)
+C_SCAN = (0, 200, 255)
+C_DW_OK = (40, 180, 40)
+C_DW_BAD = (245, 150, 150)
+C_DW_BEST = (255, 180, 0)
+C_OBST = (200, 100, 0)
+C_OBST_MAP = (90, 90, 90)
+C_VIRTUAL = LEGEND["virtual"]
+
+CLICK_MODES = ("set goal", "add virtual obstacle", "remove obstacle", "waypoints")
+LAYERS = (
+    ("map", "occupancy map"),
+    ("plan", "path, goal, waypoints"),
+    ("vessel", "vessel"),
+    ("ghosts", "mocap / SLAM / truth ghosts"),
+    ("trail", "trail (60 s)"),
+    ("scan", "laser hits"),
+    ("dw", "DW trajectories"),
+    ("obstacles", "obstacles"),
+    ("axes", "world axes"),
+)
+TRAIL_S = 60.0
+
+
+def _rgb(c) -> np.ndarray:
+    return np.asarray(c, dtype=np.uint8)
+
+
+def _fade(c, amount: float) -> tuple[int, int, int]:
+    """Blend an RGB colour towards white (no alpha on lines)."""
+    a = np.asarray(c, dtype=float)
+    return tuple(int(round(v)) for v in a + (255.0 - a) * amount)  # type: ignore[return-value]
+
+
+def _circle(radius: float, n: int = 40, center=(0.0, 0.0)) -> np.ndarray:
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    return np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a)], axis=1)
+
+
+def _polyline_segments(pts3: np.ndarray) -> np.ndarray:
+    """(n, 3) polyline -> (n-1, 2, 3) segments."""
+    return np.stack([pts3[:-1], pts3[1:]], axis=1)
+
+
+def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
+    """Even-odd point-in-polygon test, vectorised over the edges."""
+    x, y = float(p[0]), float(p[1])
+    x1, y1 = poly[:, 0], poly[:, 1]
+    x2, y2 = np.roll(x1, -1), np.roll(y1, -1)
+    crosses = (y1 > y) != (y2 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xi = (x2 - x1) * (y - y1) / (y2 - y1) + x1
+    return bool(np.count_nonzero(crosses & (x < xi)) % 2)
+
+
+def _speed_label(s: float) -> str:
+    return "max" if s == 0 else f"×{s:g}"
+
+
+class ConsoleView:
+    """The viser scene + GUI of the live console for one :class:`ConsoleRuntime`."""
+
+    FRAME_PERIOD_S = 0.1
+    """Scene redraw period (≤ 10 Hz, DESIGN.md §1)."""
+    MAP_PERIOD_S = 0.5
+    """The map image is re-sent at most this often (and only when its version changed)."""
+    PANEL_PERIOD_S = 0.5
+    """Status text and plots refresh period (~2 Hz)."""
+    HOLD_OFF_S = 2.0
+    """A control the operator just changed is not synced back from the snapshot for this
+    long (commands reach the loop's snapshot a tick later; no flicker back to old values)."""
+    DW_STEP = 2
+    """DW trajectories are drawn with every DW_STEP-th sample (phase boundaries kept)."""
+
+    def __init__(self, runtime: ConsoleRuntime, server: viser.ViserServer) -> None:
+        self.runtime = runtime
+        self.server = server
+        self.handles: dict[str, Any] = {}
+        self.layers: dict[str, Any] = {}
+        self.layer_checkboxes: dict[str, Any] = {}
+        self.message = ""
+        self.map_redraws = 0
+        self.map_redraw_versions: list[int] = []
+        self.map_versions_seen: set[int] = set()
+        self.frames = 0
+        self.frame_ms: collections.deque[float] = collections.deque(maxlen=200)
+        self.pending_waypoints: list[tuple[float, float]] = []
+        self._lock = threading.RLock()
+        self._sync = threading.local()
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_seq = -1
+        self._last_map_key: tuple | None = None
+        self._last_map_version: int | None = None
+        self._last_map_wall = -math.inf
+        self._last_panel_wall = -math.inf
+        self._last_t = -math.inf
+        self._hull_r: float | None = None
+        self._trail: collections.deque[tuple[float, float, float]] = collections.deque()
+        self._weights: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=600)
+        self._dirty = True
+        self._last_dw_cfg = None
+        self._click_cb: Callable | None = None
+        self._sent: dict[str, tuple[np.ndarray, ...]] = {}
+        self._touched: dict[str, float] = {}
+        self._epoch = 0
+
+        snap = runtime.snapshot()
+        self.home_xy = self._home_of(snap.map)
+        self._camera_height = self._height_of(snap.map)
+        self._build_scene(snap)
+        self._build_gui(snap)
+        self._set_camera()
+        self._register_click()
+
+    # ----------------------------------------------------------------- camera
+    @staticmethod
+    def _free_box(m: MapLayers) -> tuple[np.ndarray, np.ndarray]:
+        """World (lower, upper) corners of the bounding box of the map's free cells (the
+        whole map when it has none)."""
+        prior = np.asarray(m.prior)
+        free = ((prior >= 0) & (prior <= 50)) | (np.asarray(m.sensor) == 0)
+        idx = np.argwhere(free)
+        res = float(m.resolution)
+        o = np.asarray(m.origin, dtype=float)
+        if len(idx) == 0:
+            return o, o + np.asarray(m.shape) * res
+        return o + idx.min(axis=0) * res, o + (idx.max(axis=0) + 1) * res
+
+    def _home_of(self, m: MapLayers) -> np.ndarray:
+        lo, hi = self._free_box(m)
+        return 0.5 * (lo + hi)
+
+    def _height_of(self, m: MapLayers) -> float:
+        lo, hi = self._free_box(m)
+        ext = hi - lo  # world x (north: screen vertical), world y (east: screen horizontal)
+        half_fov = 0.5 * float(self.server.initial_camera.fov)
+        # fit north-south into the vertical field of view, east-west assuming a 4:3 canvas
+        h = max(0.5 * ext[0] / math.tan(half_fov), 0.5 * ext[1] / (math.tan(half_fov) * 4 / 3))
+        return max(2.0, 1.1 * h)
+
+    def _set_camera(self) -> None:
+        """Top view centred on :attr:`home_xy`, north up.  The camera sits a hair south of
+        straight above the look-at point so the orbit controls know which way is up; the ray
+        through the canvas centre still ends exactly at the look-at point on z = 0."""
+        cam = self.server.initial_camera
+        look = world_to_view(self.home_xy)
+        h = self._camera_height
+        cam.look_at = tuple(look)
+        cam.position = (look[0], look[1] - 1e-3 * h, h)
+        cam.up = (0.0, 0.0, 1.0)
+
+    # ----------------------------------------------------------------- scene set-up
+    def _build_scene(self, snap: ConsoleSnapshot) -> None:
+        sc = self.server.scene
+        for key, _label in LAYERS:
+            self.layers[key] = sc.add_frame(f"/{key}", show_axes=False)
+        self.handles["vessel"] = sc.add_frame("/vessel/body", show_axes=False)
+        for g in ("mocap", "slam", "truth"):
+            self.handles[f"ghost_{g}"] = sc.add_frame(f"/ghosts/{g}", show_axes=False, visible=False)
+        self._draw_hull(snap.hull_radius_m)
+        # world axes at the origin: x (north) and y (east), labelled
+        o = world_to_view(np.zeros(2), z=0.03)
+        ax = np.stack([np.stack([o, world_to_view(np.array([1.0, 0.0]), z=0.03)]),
+                       np.stack([o, world_to_view(np.array([0.0, 1.0]), z=0.03)])])
+        sc.add_arrows("/axes/xy", ax, np.array([[220, 0, 0], [0, 170, 0]], dtype=np.uint8),
+                      shaft_radius=0.02, head_radius=0.06, head_length=0.15)
+        sc.add_label("/axes/x", "x (north)", position=tuple(world_to_view(np.array([1.15, 0.0]), z=0.03)))
+        sc.add_label("/axes/y", "y (east)", position=tuple(world_to_view(np.array([0.0, 1.15]), z=0.03)))
+
+    def _draw_hull(self, r: float) -> None:
+        """Hull circle and heading arrow in the vessel's body node (local +x = heading)."""
+        self._hull_r = float(r)
+        sc = self.server.scene
+        circ = np.column_stack([_circle(r), np.full(41, 0.05)])
+        self.handles["hull"] = sc.add_line_segments(
+            "/vessel/body/hull", _polyline_segments(circ), _rgb(C_VESSEL), thickness=3.0,
+            thickness_units="screen")
+        self.handles["heading"] = sc.add_arrows(
+            "/vessel/body/heading", np.array([[[0.0, 0.0, 0.05], [1.8 * r, 0.0, 0.05]]]),
+            _rgb(C_VESSEL), shaft_radius=0.025, head_radius=0.07, head_length=0.14)
+        for g, col in (("mocap", C_MOCAP), ("slam", C_SLAM), ("truth", C_TRUTH)):
+            sc.add_line_segments(f"/ghosts/{g}/hull", _polyline_segments(circ), _rgb(col),
+                                 thickness=1.5, thickness_units="screen")
+            sc.add_line_segments(f"/ghosts/{g}/heading",
+                                 np.array([[[0.0, 0.0, 0.05], [1.5 * r, 0.0, 0.05]]]), _rgb(col),
+                                 thickness=1.5, thickness_units="screen")
+
+    # ----------------------------------------------------------------- GUI set-up
+    def _build_gui(self, snap: ConsoleSnapshot) -> None:
+        gui = self.server.gui
+        h = self.handles
+        h["status"] = gui.add_markdown("starting …")
+        h["message"] = gui.add_markdown("")
+        h["stop"] = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
+                                   hint="zero the thrusters now (held until resume or a new goal)")
+        h["stop"].on_click(self._guarded(lambda ev: self._cmd_stop(ev)))
+        h["resume"] = gui.add_button("resume", color="green")
+        h["resume"].on_click(self._guarded(lambda ev: self._cmd_resume(ev)))
+
+        with gui.add_folder("Mission"):
+            h["click_mode"] = gui.add_dropdown("click mode", CLICK_MODES, initial_value=CLICK_MODES[0],
+                                               hint="what a click on the water does")
+            h["click_mode"].on_update(self._guarded(lambda ev: self._mark_dirty()))
+            h["start_mission"] = gui.add_button("start mission", hint="send the clicked waypoints")
+            h["start_mission"].on_click(self._guarded(lambda ev: self._cmd_start_mission(ev)))
+            h["clear"] = gui.add_button("clear", hint="forget the clicked waypoints")
+            h["clear"].on_click(self._guarded(lambda ev: self._cmd_clear(ev)))
+            h["obs_w"] = gui.add_number("obstacle size x (N) [m]", 0.7, min=0.05, max=10.0, step=0.05)
+            h["obs_h"] = gui.add_number("obstacle size y (E) [m]", 0.4, min=0.05, max=10.0, step=0.05)
+            h["obs_vx"] = gui.add_number("obstacle v_x (N) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
+            h["obs_vy"] = gui.add_number("obstacle v_y (E) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
+
+        with gui.add_folder("Run"):
+            h["pause"] = gui.add_button("pause" if not snap.paused else "start")
+            h["pause"].on_click(self._guarded(lambda ev: self._cmd_pause(ev)))
+            h["reset"] = gui.add_button("reset scenario")
+            h["reset"].on_click(self._guarded(lambda ev: self._cmd_reset(ev)))
+            from sim.scenario import builtin_scenarios
+
+            names = list(builtin_scenarios())
+            if snap.scenario not in names:
+                names.append(snap.scenario)
+            h["scenario"] = gui.add_dropdown("scenario", names, initial_value=snap.scenario)
+            h["scenario"].on_update(self._guarded(self._cmd_scenario))
+            h["backend"] = gui.add_dropdown("backend", ("sim", "hardware"), initial_value=snap.backend
+                                            if snap.backend in ("sim", "hardware") else "sim")
+            h["backend"].on_update(self._guarded(self._cmd_backend))
+            speeds = [_speed_label(s) for s in SPEEDS]
+            cur = _speed_label(snap.speed)
+            if cur not in speeds:
+                speeds.append(cur)
+            h["speed"] = gui.add_dropdown("speed", speeds, initial_value=cur)
+            h["speed"].on_update(self._guarded(self._cmd_speed))
+
+        dw = snap.dw
+        with gui.add_folder("Dynamic Window", expand_by_default=False):
+            h["dw_preset"] = gui.add_dropdown("preset", ("simulations", "experiments"),
+                                              initial_value=dw.preset if dw.preset in
+                                              ("simulations", "experiments") else "simulations")
+            h["dw_preset"].on_update(self._guarded(self._cmd_dw_preset))
+            self._dw_sliders = {
+                "alpha": gui.add_slider("α (heading)", 0.0, 1.0, 0.01, float(dw.alpha)),
+                "beta1": gui.add_slider("β1 (dist ≤ d_b)", 0.0, 400.0, 1.0, float(dw.beta1)),
+                "beta2": gui.add_slider("β2 (dist > d_b)", 0.0, 100.0, 0.1, float(dw.beta2)),
+                "gamma": gui.add_slider("γ (speed)", 0.0, 150.0, 1.0, float(dw.gamma)),
+                "w_v": gui.add_slider("w_v", 0.0, 1.0, 0.01, float(dw.w_v)),
+                "w_t": gui.add_slider("w_t = 1 − w_v", 0.0, 1.0, 0.01, float(dw.w_t), disabled=True),
+            }
+            for key, s in self._dw_sliders.items():
+                if key != "w_t":
+                    s.on_update(self._guarded(self._make_dw_cb(key)))
+        self._last_dw_cfg = dw
+
+        with gui.add_folder("Layers", expand_by_default=False):
+            for key, label in LAYERS:
+                cb = gui.add_checkbox(label, True)
+                cb.on_update(self._guarded(self._make_layer_cb(key)))
+                self.layer_checkboxes[key] = cb
+            gui.add_html(self._legend_html())
+
+        with gui.add_folder("Plots"):
+            xs = {"x": {"time": False, "auto": True}}
+
+            def series(*labels_colors):
+                return ({"label": "t [s]"},) + tuple(
+                    {"label": lab, "stroke": col, "width": 1.5} for lab, col in labels_colors)
+
+            z = (np.zeros(1),)
+            h["plot_vx"] = gui.add_uplot(z * 3, series(("v_cmd x", "#e07000"), ("v_est x", "#1f4fd0")),
+                                         title="velocity x (north) [m/s]", scales=xs, aspect=1.6)
+            h["plot_vy"] = gui.add_uplot(z * 3, series(("v_cmd y", "#e07000"), ("v_est y", "#1f4fd0")),
+                                         title="velocity y (east) [m/s]", scales=xs, aspect=1.6)
+            h["plot_e"] = gui.add_uplot(z * 2, series(("e", "#b00020")),
+                                        title="cross-track error [m]", scales=xs, aspect=1.6)
+            h["plot_w"] = gui.add_uplot(z * 3, series(("mocap", "#00a0a0"), ("SLAM", "#9600c8")),
+                                        title="fusion weights", scales=xs, aspect=1.6)
+
+    @staticmethod
+    def _legend_html() -> str:
+        def sw(rgb, label):
+            return (f'<span style="display:inline-block;width:0.9em;height:0.9em;margin-right:4px;'
+                    f'border:1px solid #888;background:rgb{tuple(rgb)}"></span>{label}')
+
+        items = [sw(LEGEND[k], k) for k in CLASS_NAMES] + [
+            sw(C_SCAN, "laser hits"), sw(C_PATH, "path"), sw(C_LOOKAHEAD, "lookahead"),
+            sw(C_GOAL, "goal"), sw(C_DW_OK, "DW admissible"), sw(C_DW_BAD, "DW inadmissible"),
+            sw(C_DW_BEST, "DW chosen"), sw(C_VESSEL, "vessel"), sw(C_MOCAP, "mocap"),
+            sw(C_TRUTH, "truth")]
+        return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(items) + "</div>"
+
+    # ----------------------------------------------------------------- GUI callbacks
+    def _guarded(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        """GUI callbacks: skip programmatic syncs, turn refusals into a visible message, and
+        never let an exception escape into viser's threads."""
+
+        def cb(event: Any) -> None:
+            if getattr(self._sync, "on", False):
+                return
+            try:
+                fn(event)
+            except CommandError as e:
+                self._notify(str(e), getattr(event, "client", None))
+            except Exception as e:  # noqa: BLE001 - the server thread must survive
+                self._notify(f"internal error: {type(e).__name__}: {e}", getattr(event, "client", None))
+
+        return cb
+
+    def _set_quiet(self, handle: Any, attr: str, value: Any) -> None:
+        """Set a GUI handle's attribute without triggering our own callbacks."""
+        self._sync.on = True
+        try:
+            setattr(handle, attr, value)
+        finally:
+            self._sync.on = False
+
+    def _notify(self, text: str, client: Any = None, *, error: bool = True) -> None:
+        """Show a command outcome in the panel (and as a client notification when known)."""
+        msg = ("⚠ " if error else "✓ ") + text
+        with self._lock:
+            self.message = msg
+        try:
+            self.handles["message"].content = msg
+            if client is not None and error:
+                client.add_notification("refused", text, color="red", auto_close_seconds=6.0)
+        except Exception:  # noqa: BLE001 - a message must never take the view down
+            pass
+
+    def _touch(self, key: str) -> None:
+        self._touched[key] = time.monotonic()
+
+    def _held(self, key: str) -> bool:
+        return time.monotonic() - self._touched.get(key, -math.inf) < self.HOLD_OFF_S
+
+    def _mark_dirty(self) -> None:
+        self._dirty = True
+
+    def _make_layer_cb(self, key: str) -> Callable[[Any], None]:
+        def cb(ev: Any) -> None:
+            self.layers[key].visible = bool(self.layer_checkboxes[key].value)
+        return cb
+
+    def _cmd_stop(self, ev: Any) -> None:
+        self.runtime.stop()
+        self._notify("STOP: thrusters zeroed", error=False)
+
+    def _cmd_resume(self, ev: Any) -> None:
+        self.runtime.resume()
+        self._notify("resumed", error=False)
+
+    def _cmd_pause(self, ev: Any) -> None:
+        paused = self.handles["pause"].label == "pause"  # the label shows what a press does
+        self._touch("pause")
+        self.runtime.set_paused(paused)
+        self._set_quiet(self.handles["pause"], "label", "start" if paused else "pause")
+
+    def _cmd_reset(self, ev: Any) -> None:
+        self.runtime.reset()
+        self._clear_view_state()
+        self._notify("scenario reset", error=False)
+
+    def _cmd_scenario(self, ev: Any) -> None:
+        name = self.handles["scenario"].value
+        self._touch("scenario")
+        try:
+            self.runtime.load_scenario(name)
+        except CommandError:
+            self._set_quiet(self.handles["scenario"], "value", self.runtime.snapshot().scenario)
+            raise
+        self._clear_view_state()
+        self._notify(f"scenario {name} loaded", error=False)
+
+    def _cmd_backend(self, ev: Any) -> None:
+        name = self.handles["backend"].value
+        try:
+            self.runtime.set_backend(name)
+        except CommandError:
+            self._set_quiet(self.handles["backend"], "value", self.runtime.snapshot().backend)
+            raise
+        self._notify(f"backend {name}", error=False)
+
+    def _cmd_speed(self, ev: Any) -> None:
+        label = self.handles["speed"].value
+        self._touch("speed")
+        factor = next((s for s in SPEEDS if _speed_label(s) == label), None)
+        if factor is None:
+            factor = 0.0 if label == "max" else float(label.lstrip("×"))
+        self.runtime.set_speed(factor)
+
+    def _cmd_dw_preset(self, ev: Any) -> None:
+        self._touch("dw")
+        cfg = self.runtime.patch_dw({"preset": self.handles["dw_preset"].value})
+        self._sync_dw_sliders(cfg)
+
+    def _make_dw_cb(self, key: str) -> Callable[[Any], None]:
+        def cb(ev: Any) -> None:
+            v = float(self._dw_sliders[key].value)
+            self._touch("dw")
+            changes: dict[str, Any] = {key: v}
+            if key == "w_v":
+                changes["w_t"] = 1.0 - v
+            try:
+                cfg = self.runtime.patch_dw(changes)
+            except CommandError:
+                self._sync_dw_sliders(self.runtime.snapshot().dw)
+                raise
+            self._sync_dw_sliders(cfg)
+        return cb
+
+    def _sync_dw_sliders(self, cfg: Any) -> None:
+        self._last_dw_cfg = cfg
+        for key, s in self._dw_sliders.items():
+            self._set_quiet(s, "value", float(getattr(cfg, key)))
+        if cfg.preset in ("simulations", "experiments"):
+            self._set_quiet(self.handles["dw_preset"], "value", cfg.preset)
+
+    def _cmd_start_mission(self, ev: Any) -> None:
+        with self._lock:
+            wps = list(self.pending_waypoints)
+        if not wps:
+            raise CommandError("no waypoints: choose click mode 'waypoints' and click on the water")
+        self.runtime.set_mission(wps)
+        with self._lock:
+            self.pending_waypoints.clear()
+        self._dirty = True
+        self._notify(f"mission with {len(wps)} waypoint(s) sent", error=False)
+
+    def _cmd_clear(self, ev: Any) -> None:
+        with self._lock:
+            self.pending_waypoints.clear()
+        self._dirty = True
+        self._notify("waypoints cleared", error=False)
+
+    def _clear_view_state(self) -> None:
+        with self._lock:
+            self._trail.clear()
+            self._weights.clear()
+            self.pending_waypoints.clear()
+            self._last_t = -math.inf
+            self._epoch += 1
+        self._dirty = True
+
+    # ----------------------------------------------------------------- clicks
+    def _register_click(self) -> None:
+        sc = self.server.scene
+
+        def on_click(event: Any) -> None:
+            try:
+                self.handle_click(event.ray_origin, event.ray_direction, client=event.client)
+            except Exception as e:  # noqa: BLE001 - never raise into viser's threads
+                self._notify(f"internal error: {type(e).__name__}: {e}", getattr(event, "client", None))
+
+        if hasattr(sc, "on_click") and hasattr(sc, "remove_click_callback"):
+            sc.on_click()(on_click)  # viser >= 1.1; on_pointer_event is deprecated there
+        else:  # pragma: no cover - older viser
+            sc.on_pointer_event(event_type="click")(on_click)
+        self._click_cb = on_click
+
+    def handle_click(self, ray_origin, ray_direction, client: Any = None) -> np.ndarray | None:
+        """A click on the canvas: intersect the ray (viewer frame) with the water plane and act
+        by the click mode.  Returns the clicked world point (None if the ray misses)."""
+        p = ray_to_world(ray_origin, ray_direction)
+        if p is None:
+            self._notify("click did not hit the water plane", client)
+            return None
+        x, y = float(p[0]), float(p[1])
+        mode = self.handles["click_mode"].value
+        try:
+            if mode == "set goal":
+                g = self.runtime.set_goal(x, y)
+                self._notify(f"goal set to ({g[0]:.2f}, {g[1]:.2f})", error=False)
+            elif mode == "add virtual obstacle":
+                oid = self.runtime.add_obstacle(
+                    kind="box", center=(x, y),
+                    size=(float(self.handles["obs_w"].value), float(self.handles["obs_h"].value)),
+                    velocity=(float(self.handles["obs_vx"].value), float(self.handles["obs_vy"].value)),
+                    virtual=True)
+                self._notify(f"virtual obstacle {oid} added at ({x:.2f}, {y:.2f})", error=False)
+            elif mode == "remove obstacle":
+                oid = self._obstacle_at(p)
+                if oid is None:
+                    raise CommandError(f"no obstacle at ({x:.2f}, {y:.2f})")
+                self.runtime.remove_obstacle(oid)
+                self._notify(f"obstacle {oid} removed", error=False)
+            elif mode == "waypoints":
+                with self._lock:
+                    if len(self.pending_waypoints) >= 100:
+                        raise CommandError("a mission needs 1 to 100 waypoints")
+                    self.pending_waypoints.append((x, y))
+                    n = len(self.pending_waypoints)
+                self._dirty = True
+                self._notify(f"waypoint {n} at ({x:.2f}, {y:.2f}); press 'start mission'", error=False)
+        except CommandError as e:
+            self._notify(str(e), client)
+        return p
+
+    def _obstacle_at(self, p: np.ndarray) -> int | None:
+        """The obstacle under ``p`` (inside its outline), else the nearest centre within 1 m;
+        operator-placed obstacles first."""
+        obs = sorted(self.runtime.snapshot().obstacles, key=lambda o: o.source != "operator")
+        for o in obs:
+            if o.polygon and _inside(p, np.asarray(o.polygon, dtype=float)):
+                return o.id
+        best, best_d = None, 1.0
+        for o in obs:
+            d = float(np.hypot(*(np.asarray(o.center, dtype=float) - p)))
+            if d < best_d:
+                best, best_d = o.id, d
+        return best
+
+    # ----------------------------------------------------------------- thread
+    def start(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._quit.clear()
+        self._thread = threading.Thread(target=self._run, name="console-view", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._quit.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self._thread = None
+        try:
+            if self._click_cb is not None and hasattr(self.server.scene, "remove_click_callback"):
+                self.server.scene.remove_click_callback(self._click_cb)
+        except Exception:  # noqa: BLE001 - the server may already be gone
+            pass
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        next_due = time.monotonic()
+        while not self._quit.is_set():
+            t0 = time.perf_counter()
+            try:
+                self.redraw()
+            except Exception as e:  # noqa: BLE001 - keep drawing; say what went wrong
+                self._notify(f"view error: {type(e).__name__}: {e}")
+            self.frame_ms.append((time.perf_counter() - t0) * 1e3)
+            next_due += self.FRAME_PERIOD_S
+            now = time.monotonic()
+            if next_due < now:
+                next_due = now + self.FRAME_PERIOD_S
+            self._quit.wait(max(0.0, next_due - now))
+
+    # ----------------------------------------------------------------- drawing
+    def redraw(self, force: bool = False) -> None:
+        """One frame from the latest snapshot (called by the view thread)."""
+        snap = self.runtime.snapshot()
+        now = time.monotonic()
+        self.map_versions_seen.add(snap.map.version)
+        self._collect(snap)
+        if force or snap.seq != self._last_seq or self._dirty:
+            self._last_seq = snap.seq
+            self._dirty = False
+            with self.server.atomic():
+                self._draw_dynamic(snap)
+            self._yield()
+        if self._map_due(snap, now, force):
+            self._draw_map(snap)
+            self._yield()
+        if force or now - self._last_panel_wall >= self.PANEL_PERIOD_S:
+            self._last_panel_wall = now
+            self._update_panels(snap)
+        self.frames += 1
+
+    def _collect(self, snap: ConsoleSnapshot) -> None:
+        """Trail and fusion-weight series kept by the view (the snapshot has no pose history)."""
+        with self._lock:
+            if snap.t < self._last_t:  # reset / new scenario: a new map, whatever its version
+                self._epoch += 1
+                self._trail.clear()
+                self._weights.clear()
+            if snap.t > self._last_t:
+                self._last_t = snap.t
+                if snap.pose is not None:
+                    self._trail.append((snap.t, float(snap.pose[0]), float(snap.pose[1])))
+                hl = snap.health
+                self._weights.append((snap.t, float(hl.get("mocap", {}).get("weight", 0.0) or 0.0),
+                                      float(hl.get("slam", {}).get("weight", 0.0) or 0.0)))
+            while self._trail and self._trail[0][0] < snap.t - TRAIL_S:
+                self._trail.popleft()
+
+    def _map_due(self, snap: ConsoleSnapshot, now: float, force: bool) -> bool:
+        m = snap.map
+        key = (m.shape, float(m.resolution), tuple(m.origin), self._epoch)
+        if key != self._last_map_key:
+            return True  # a new map (scenario): draw at once
+        if m.version == self._last_map_version:
+            return False
+        return force or now - self._last_map_wall >= self.MAP_PERIOD_S
+
+    def _draw_map(self, snap: ConsoleSnapshot) -> None:
+        m = snap.map
+        img = map_rgb(m)
+        pos, w, h = map_placement(m)
+        self.handles["map"] = self.server.scene.add_image(
+            "/map/grid", img, render_width=w, render_height=h, format="png",
+            position=tuple(pos), cast_shadow=False, receive_shadow=False)
+        key = (m.shape, float(m.resolution), tuple(m.origin), self._epoch)
+        if self._last_map_key is not None and key[:3] != self._last_map_key[:3]:
+            self.home_xy = self._home_of(m)
+            self._camera_height = self._height_of(m)
+            self._set_camera()  # "reset view" goes to the new map
+        self._last_map_key = key
+        self._last_map_version = m.version
+        self._last_map_wall = time.monotonic()
+        self.map_redraws += 1
+        self.map_redraw_versions.append(m.version)
+
+    def _unchanged(self, name: str, *arrays: Any) -> bool:
+        """True when ``arrays`` equal what was last sent for node ``name`` (then nothing is
+        re-sent); otherwise remember them."""
+        arrs = tuple(np.asarray(a) for a in arrays)
+        old = self._sent.get(name)
+        if old is not None and len(old) == len(arrs) and all(
+                a.shape == b.shape and np.array_equal(a, b) for a, b in zip(old, arrs)):
+            return True
+        self._sent[name] = tuple(a.copy() for a in arrs)
+        return False
+
+    def _drop(self, name: str) -> None:
+        self._sent.pop(name, None)
+        old = self.handles.pop(name, None)
+        if old is not None:
+            old.remove()
+
+    def _lines(self, name: str, segs: np.ndarray, colors: Any, thickness: float) -> None:
+        """(Re)draw a line-segment node when its content changed; an empty set removes it."""
+        if len(segs) == 0:
+            self._drop(name)
+            return
+        segs = np.asarray(segs, dtype=np.float32)
+        if self._unchanged(name, segs, colors, thickness) and name in self.handles:
+            return
+        self.handles[name] = self.server.scene.add_line_segments(
+            name, segs, colors, thickness=thickness, thickness_units="screen")
+
+    def _points(self, name: str, pts3: np.ndarray, color: Any, size: float) -> None:
+        if len(pts3) == 0:
+            self._drop(name)
+            return
+        pts3 = np.asarray(pts3, dtype=np.float32)
+        if self._unchanged(name, pts3, color, size) and name in self.handles:
+            return
+        self.handles[name] = self.server.scene.add_point_cloud(
+            name, pts3, _rgb(color), point_size=size,
+            point_shape="circle", precision="float32", point_shading="flat")
+
+    def _yield(self) -> None:
+        """Between drawing steps in the view thread: hand the GIL to the GNC thread now rather
+        than after the interpreter's switch interval (5 ms)."""
+        if threading.current_thread() is self._thread:
+            time.sleep(0)
+
+    def _draw_dynamic(self, snap: ConsoleSnapshot) -> None:
+        h = self.handles
+        # --- plan: path, lookahead, goal, waypoints, pending waypoints
+        path = np.asarray(snap.path, dtype=float).reshape(-1, 2)
+        self._lines("/plan/path", _polyline_segments(world_to_view(path, z=0.01)) if len(path) > 1
+                    else np.zeros((0, 2, 3)), _rgb(C_PATH), 3.0)
+        la = np.zeros((0, 3)) if snap.lookahead is None else world_to_view(
+            np.asarray(snap.lookahead, dtype=float).reshape(1, 2), z=0.04)
+        self._points("/plan/lookahead", la, C_LOOKAHEAD, 0.12)
+        if snap.goal is not None:
+            g = np.asarray(snap.goal, dtype=float)
+            ring = world_to_view(_circle(0.3, 32, g), z=0.03)
+            cross = world_to_view(np.array([[g[0] - 0.2, g[1]], [g[0] + 0.2, g[1]],
+                                            [g[0], g[1] - 0.2], [g[0], g[1] + 0.2]]), z=0.03)
+            segs = np.concatenate([_polyline_segments(ring), cross.reshape(2, 2, 3)])
+        else:
+            segs = np.zeros((0, 2, 3))
+        self._lines("/plan/goal", segs, _rgb(C_GOAL), 3.0)
+        wps = np.asarray(snap.waypoints, dtype=float).reshape(-1, 2)
+        self._points("/plan/waypoints", world_to_view(wps, z=0.03), C_WAYPOINT, 0.2)
+        with self._lock:
+            pend = np.array(self.pending_waypoints, dtype=float).reshape(-1, 2)
+        p3 = world_to_view(pend, z=0.035)
+        self._points("/plan/pending", p3, C_PENDING, 0.22)
+        self._lines("/plan/pending_route", _polyline_segments(p3) if len(p3) > 1 else np.zeros((0, 2, 3)),
+                    _rgb(C_PENDING), 2.0)
+
+        self._yield()
+        # --- vessel and ghosts
+        if snap.hull_radius_m != self._hull_r:
+            self._draw_hull(snap.hull_radius_m)
+        body = h["vessel"]
+        if snap.pose is not None:
+            body.position = tuple(world_to_view(snap.pose[:2]))
+            body.wxyz = tuple(heading_wxyz(float(snap.pose[2])))
+            body.visible = True
+        else:
+            body.visible = False
+        for g, pose in (("mocap", snap.mocap_pose), ("slam", snap.slam_pose), ("truth", snap.truth_pose)):
+            node = h[f"ghost_{g}"]
+            if pose is not None and np.all(np.isfinite(pose[:3])):
+                node.position = tuple(world_to_view(np.asarray(pose[:2], dtype=float), z=0.01))
+                node.wxyz = tuple(heading_wxyz(float(pose[2])))
+                node.visible = True
+            else:
+                node.visible = False
+
+        self._yield()
+        # --- trail
+        hist = snap.history
+        if "x" in hist and "y" in hist and len(hist["x"]) > 1:
+            tr = np.column_stack([hist["x"], hist["y"]])
+        else:
+            with self._lock:
+                tr = np.array([(x, y) for _, x, y in self._trail], dtype=float).reshape(-1, 2)
+        self._lines("/trail/line", _polyline_segments(world_to_view(tr, z=0.005)) if len(tr) > 1
+                    else np.zeros((0, 2, 3)), _rgb(C_TRAIL), 1.5)
+
+        self._yield()
+        # --- laser hits
+        scan = np.asarray(snap.scan_xy, dtype=float).reshape(-1, 2)
+        self._points("/scan/hits", world_to_view(scan, z=0.02), C_SCAN, 0.06)
+
+        self._yield()
+        # --- DW candidates
+        self._draw_dw(snap)
+
+        self._yield()
+        # --- obstacles
+        self._draw_obstacles(snap)
+
+    def _draw_dw(self, snap: ConsoleSnapshot) -> None:
+        tr = snap.dw_trajectories
+        if tr is None or len(tr) == 0 or tr.shape[1] < 2:
+            self._lines("/dw/candidates", np.zeros((0, 2, 3)), _rgb(C_DW_OK), 1.0)
+            self._lines("/dw/best", np.zeros((0, 2, 3)), _rgb(C_DW_BEST), 4.0)
+            return
+        n, T = tr.shape[0], tr.shape[1]
+        n_a, n_c, _n_e = snap.dw_phase
+        main_end = min(T - 1, max(0, int(n_a) + int(n_c)))
+        idx = np.unique(np.concatenate([np.arange(0, T, self.DW_STEP),
+                                        [min(T - 1, int(n_a)), main_end, T - 1]]))
+        pts = world_to_view(np.asarray(tr[:, idx], dtype=float), z=0.015)  # (n, K, 3)
+        segs = np.stack([pts[:, :-1], pts[:, 1:]], axis=2)  # (n, K-1, 2, 3)
+        adm = np.zeros(n, dtype=bool) if snap.dw_admissible is None else np.asarray(snap.dw_admissible, bool)
+        base = np.where(adm[:, None], _rgb(C_DW_OK)[None, :], _rgb(C_DW_BAD)[None, :]).astype(float)
+        ext = idx[:-1] >= main_end  # segment starts in the second extension
+        faded = base + (255.0 - base) * 0.45
+        col = np.where(ext[None, :, None], faded[:, None, :], base[:, None, :])  # (n, K-1, 3)
+        col = np.repeat(col[:, :, None, :], 2, axis=2).astype(np.uint8)
+        best = int(snap.dw_best)
+        keep = np.ones(n, dtype=bool)
+        if 0 <= best < n:
+            keep[best] = False
+        # admissible candidates drawn last so they sit on top of the faded ones
+        order = np.argsort(adm[keep], kind="stable")
+        s_keep, c_keep = segs[keep][order], col[keep][order]
+        self._lines("/dw/candidates", s_keep.reshape(-1, 2, 3), c_keep.reshape(-1, 2, 3), 1.5)
+        if 0 <= best < n:
+            bpts = world_to_view(np.asarray(tr[best, : main_end + 1], dtype=float), z=0.025)
+            bext = world_to_view(np.asarray(tr[best, main_end:], dtype=float), z=0.025)
+            bs = np.concatenate([_polyline_segments(bpts), _polyline_segments(bext)])
+            bc = np.empty((len(bs), 2, 3), dtype=np.uint8)
+            bc[: len(bpts) - 1] = _rgb(C_DW_BEST)
+            bc[len(bpts) - 1:] = _rgb(_fade(C_DW_BEST, 0.5))
+            self._lines("/dw/best", bs, bc, 4.0)
+        else:
+            self._lines("/dw/best", np.zeros((0, 2, 3)), _rgb(C_DW_BEST), 4.0)
+
+    def _draw_obstacles(self, snap: ConsoleSnapshot) -> None:
+        segs, cols, arrows, acols = [], [], [], []
+        for o in snap.obstacles:
+            if not o.polygon:
+                continue
+            poly = np.asarray(o.polygon, dtype=float)
+            loop = world_to_view(np.vstack([poly, poly[:1]]), z=0.03)
+            s = _polyline_segments(loop)
+            c = C_VIRTUAL if o.virtual else (C_OBST_MAP if o.in_map else C_OBST)
+            segs.append(s)
+            cols.append(np.broadcast_to(_rgb(c), s.shape).copy())
+            v = np.asarray(o.velocity, dtype=float)
+            sp = float(np.hypot(*v))
+            if sp > 1e-3:
+                c0 = np.asarray(o.center, dtype=float)
+                length = max(0.4, 4.0 * sp)  # 4 s of motion, at least 0.4 m so it is seen
+                arrows.append(world_to_view(np.stack([c0, c0 + v / sp * length]), z=0.04))
+                acols.append(_rgb(c))
+        if segs:
+            self._lines("/obstacles/outlines", np.concatenate(segs), np.concatenate(cols), 2.5)
+        else:
+            self._lines("/obstacles/outlines", np.zeros((0, 2, 3)), _rgb(C_OBST), 2.5)
+        sc = self.server.scene
+        name = "/obstacles/velocity"
+        if not arrows:
+            self._drop(name)
+            return
+        pts, acol = np.stack(arrows).astype(np.float32), np.stack(acols)
+        if self._unchanged(name, pts, acol) and name in self.handles:
+            return
+        self.handles[name] = sc.add_arrows(name, pts, acol, shaft_radius=0.02, head_radius=0.07,
+                                           head_length=0.15)
+
+    # ----------------------------------------------------------------- panels
+    def _update_panels(self, snap: ConsoleSnapshot) -> None:
+        h = self.handles
+        h["status"].content = self.status_markdown(snap)
+        if not self._held("pause"):
+            self._set_quiet(h["pause"], "label", "start" if snap.paused else "pause")
+        if h["scenario"].value != snap.scenario and not self._held("scenario"):
+            if snap.scenario not in h["scenario"].options:
+                h["scenario"].options = tuple(h["scenario"].options) + (snap.scenario,)
+            self._set_quiet(h["scenario"], "value", snap.scenario)
+        sp = _speed_label(snap.speed)
+        if h["speed"].value != sp and not self._held("speed"):
+            if sp not in h["speed"].options:
+                h["speed"].options = tuple(h["speed"].options) + (sp,)
+            self._set_quiet(h["speed"], "value", sp)
+        if snap.dw != self._last_dw_cfg and not self._held("dw"):
+            self._sync_dw_sliders(snap.dw)
+        hist = snap.history
+        t = np.asarray(hist.get("t", np.zeros(0)), dtype=float)
+        if len(t) >= 2:
+            h["plot_vx"].data = (t, np.asarray(hist["v_cmd_x"], float), np.asarray(hist["v_x"], float))
+            h["plot_vy"].data = (t, np.asarray(hist["v_cmd_y"], float), np.asarray(hist["v_y"], float))
+            h["plot_e"].data = (t, np.asarray(hist["cross_track"], float))
+        with self._lock:
+            w = np.array(self._weights, dtype=float).reshape(-1, 3)
+        if len(w) >= 2:
+            h["plot_w"].data = (w[:, 0], w[:, 1], w[:, 2])
+
+    @staticmethod
+    def status_markdown(snap: ConsoleSnapshot) -> str:
+        run = "**paused**" if snap.paused else "running"
+        stop = " · **⛔ STOPPED**" if snap.stopped else ""
+        lines = [
+            f"**{snap.scenario}** · backend **{snap.backend}** · mode **{snap.mode}**",
+            f"t = {snap.t:.1f} s · speed {_speed_label(snap.speed)} · {run}{stop}",
+            f"re-plans: {snap.replans}" + (f" — last: {snap.last_replan}" if snap.last_replan else ""),
+            f"guidance tick p50 / p99: {snap.loop_ms.get('p50', 0):.2f} / {snap.loop_ms.get('p99', 0):.2f} ms",
+        ]
+        hl = snap.health or {}
+        parts = []
+        for key, label in (("mocap", "mocap"), ("slam", "SLAM"), ("loop", "loop")):
+            d = hl.get(key)
+            if not isinstance(d, dict):
+                continue
+            s = f"{label} {'✓' if d.get('ok') else '✗'}"
+            extra = []
+            if d.get("age_s") is not None:
+                extra.append(f"age {d['age_s']:.2f} s")
+            if d.get("weight") is not None:
+                extra.append(f"w {d['weight']:.2f}")
+            if d.get("reason"):
+                extra.append(str(d["reason"]))
+            if d.get("error"):
+                extra.append(str(d["error"]))
+            if extra:
+                s += f" ({', '.join(extra)})"
+            parts.append(s)
+        if parts:
+            lines.append("health: " + " · ".join(parts))
+        if snap.message:
+            lines.append(f"⚠ {snap.message}")
+        return "  \n".join(lines)

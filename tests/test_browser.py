@@ -1,0 +1,142 @@
+"""The console in a real browser: Debian's headless Chromium driven by Playwright.
+
+Opens the landing page, clicks the map to set a goal and sees goal and path appear (checked
+through /api/state, screenshot saved under out/test-artifacts/), adds a virtual obstacle by
+clicking, and presses STOP.
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "out" / "test-artifacts"
+
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None,
+    reason="Debian's chromium is not installed (apt-get install chromium); .ci/run installs it",
+)
+
+CHROME_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+]
+
+
+def free_port_pair() -> int:
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            p = s.getsockname()[1]
+        if p < 65000:
+            with socket.socket() as s2:
+                try:
+                    s2.bind(("127.0.0.1", p + 1))
+                except OSError:
+                    continue
+            return p
+    raise RuntimeError("no free port pair")
+
+
+@pytest.fixture(scope="module")
+def console():
+    from console.server import ConsoleServer
+
+    port = free_port_pair()
+    srv = ConsoleServer(scenario="open-water", port=port, quiet=True, speed=1.0)
+    srv.start()
+    srv.wait_ready()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROME_ARGS)
+        yield b
+        b.close()
+
+
+def state(console) -> dict:
+    return httpx.get(f"{console.url}/api/state", timeout=5).json()
+
+
+def wait_state(console, pred, timeout=20.0) -> dict:
+    t0 = time.monotonic()
+    while True:
+        s = state(console)
+        if pred(s):
+            return s
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f"state condition not reached; last state: { {k: s.get(k) for k in ('mode', 'goal', 'message', 'stopped')} }")
+        time.sleep(0.2)
+
+
+def open_console(browser, console):
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(console.url + "/", wait_until="domcontentloaded")
+    frame = page.frame_locator("#viewer")
+    frame.locator("canvas").first.wait_for(state="visible", timeout=30000)
+    time.sleep(2.0)  # let the scene arrive over the viewer's websocket
+    return page, frame
+
+
+def click_canvas_at_home(page, frame):
+    canvas = frame.locator("canvas").first
+    box = canvas.bounding_box()
+    assert box is not None
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+
+
+def select_click_mode(frame, label: str):
+    """Pick a click mode in the viewer's GUI dropdown, as an operator would."""
+    frame.get_by_label("click mode").first.click()
+    frame.get_by_role("option", name=label).first.click()
+    time.sleep(0.5)
+
+
+def test_click_sets_goal_and_path_appears(browser, console):
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page, frame = open_console(browser, console)
+    before = state(console)
+    home = console.view.home_xy
+    click_canvas_at_home(page, frame)
+    s = wait_state(console, lambda s: s["goal"] is not None and s["path"]
+                   and np.hypot(s["goal"]["x"] - home[0], s["goal"]["y"] - home[1]) < 0.5)
+    assert s["goal"] != before["goal"]
+    assert len(s["path"]) >= 2
+    # the path ends at the clicked goal
+    assert np.hypot(s["path"][-1][0] - s["goal"]["x"], s["path"][-1][1] - s["goal"]["y"]) < 0.2
+    time.sleep(1.0)
+    page.screenshot(path=str(ARTIFACTS / "console-goal.png"))
+    page.close()
+
+
+def test_click_adds_virtual_obstacle_then_stop(browser, console):
+    page, frame = open_console(browser, console)
+    n0 = len(state(console)["obstacles"])
+    select_click_mode(frame, "add virtual obstacle")
+    click_canvas_at_home(page, frame)
+    s = wait_state(console, lambda s: len(s["obstacles"]) == n0 + 1)
+    ob = s["obstacles"][-1]
+    assert ob["virtual"] and ob["source"] == "operator"
+    home = console.view.home_xy
+    assert np.hypot(ob["center"][0] - home[0], ob["center"][1] - home[1]) < 1.0
+    page.screenshot(path=str(ARTIFACTS / "console-obstacle.png"))
+    page.locator("#stop-button").click()
+    s = wait_state(console, lambda s: s["stopped"], timeout=5)
+    assert s["stopped"]
+    assert np.all(console.runtime.backend.f_cmd == 0)
+    page.screenshot(path=str(ARTIFACTS / "console-stopped.png"))
+    page.close()
