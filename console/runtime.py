@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -34,6 +35,7 @@ from sim.scenario import Scenario, load_scenario
 SPEEDS = (1.0, 2.0, 5.0, 0.0)
 """Simulation speed factors offered to the operator; 0 = as fast as possible."""
 HISTORY_S = 60.0
+SWITCH_INTERVAL_S = 0.0005
 
 
 class CommandError(ValueError):
@@ -278,6 +280,9 @@ class ConsoleRuntime:
     def start(self) -> None:
         if self._thread is not None and self._thread.is_alive():
             return
+        # The view and the web server share the GIL with the loop; a short switch interval
+        # (default 5 ms) bounds how long the loop waits to get it back.
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self._quit.clear()
         self._thread = threading.Thread(target=self._run, name="gnc-loop", daemon=True)
         self._thread.start()
