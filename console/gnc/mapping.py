@@ -24,12 +24,48 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from console.config import Config
 from console.gnc.grid import OCCUPIED_THRESHOLD, OccupancyGrid
 from console.gnc.inflate import inflate
+
+
+@numba.njit(cache=True)
+def _trace_beams(x0, y0, c, s, reach, valid, step, k_max, ox, oy, res, sensor, vmask,
+                 use_virtual, lidar_update, new_virtual):
+    """Walk every beam at half-cell steps up to half a step before its return.
+
+    Frees the sensor cells it passes (LidarUpdate) and, with ``use_virtual``, stops at the
+    first virtual cell, draws it into ``new_virtual`` and marks the beam's real return as not
+    seen (``valid[b] = False``).  Returns (hit cells freed, virtual cells drawn).
+    """
+    nx, ny = sensor.shape
+    freed = 0
+    vhits = 0
+    for b in range(c.shape[0]):
+        limit = reach[b] - 0.5 * step
+        for k in range(k_max):
+            r = (k + 1) * step
+            if r >= limit:
+                break
+            ix = int(np.floor((x0 + r * c[b] - ox) / res))
+            iy = int(np.floor((y0 + r * s[b] - oy) / res))
+            if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+                continue
+            if use_virtual and vmask[ix, iy]:
+                if not new_virtual[ix, iy]:
+                    new_virtual[ix, iy] = True
+                    vhits += 1
+                valid[b] = False
+                break
+            if lidar_update:
+                if sensor[ix, iy] > 50:
+                    freed += 1
+                sensor[ix, iy] = 0
+    return freed, vhits
 
 
 @dataclass(frozen=True)
@@ -97,41 +133,20 @@ class WorldModel:
         valid = np.isfinite(ranges) & (ranges >= r_min) & (ranges <= lc.range_max_m)
         reach = np.where(valid, ranges, lc.range_max_m)  # no return: free out to max range
 
-        # samples along every beam at half a cell, up to (not into) the hit cell
+        # samples along every beam at half a cell, up to (not into) the hit cell; LidarUpdate
+        # frees them, and a virtual cell met on the way is drawn and ends the beam there
         step = 0.5 * res
-        rr = (np.arange(int(np.ceil(lc.range_max_m / step))) + 1.0)[None, :] * step  # (1, K)
-        inside = rr < (reach[:, None] - 0.5 * step)  # (n, K)
-        px = pose[0] + rr * c[:, None]
-        py = pose[1] + rr * s[:, None]
-        ix = np.floor((px - g.origin[0]) / res).astype(np.int64)
-        iy = np.floor((py - g.origin[1]) / res).astype(np.int64)
-        inb = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        inside &= inb
-
-        vhits = 0
-        new_virtual = np.zeros_like(self.virtual) if virtual_mask is not None else None
-        if virtual_mask is not None:
-            ixc = np.clip(ix, 0, nx - 1)
-            iyc = np.clip(iy, 0, ny - 1)
-            vhit = inside & virtual_mask[ixc, iyc]
-            has = vhit.any(axis=1)
-            first = np.argmax(vhit, axis=1)
-            if has.any():
-                b = np.nonzero(has)[0]
-                new_virtual[ix[b, first[b]], iy[b, first[b]]] = True
-                vhits = int(new_virtual.sum())
-                # the beam is blocked by the virtual obstacle: nothing beyond it is seen
-                cut = np.arange(inside.shape[1])[None, :] >= first[:, None]
-                inside &= ~(cut & has[:, None])
-                valid &= ~has
+        k_max = int(np.ceil(lc.range_max_m / step))
+        use_virtual = virtual_mask is not None
+        vmask = virtual_mask if use_virtual else np.zeros((1, 1), dtype=bool)
+        new_virtual = np.zeros_like(self.virtual) if use_virtual else np.zeros((1, 1), dtype=bool)
+        freed, vhits = _trace_beams(float(pose[0]), float(pose[1]), c, s, reach, valid, step, k_max,
+                                    float(g.origin[0]), float(g.origin[1]), res, self.sensor,
+                                    np.ascontiguousarray(vmask, dtype=np.bool_), use_virtual,
+                                    bool(cfg.map.lidar_update), new_virtual)
+        if use_virtual:
             self.virtual = new_virtual
 
-        freed = 0
-        if cfg.map.lidar_update:
-            fx, fy = ix[inside], iy[inside]
-            was_hit = self.sensor[fx, fy] > OCCUPIED_THRESHOLD
-            freed = int(np.count_nonzero(was_hit))
-            self.sensor[fx, fy] = 0
         # a return lies on the obstacle's surface: nudge it 1 mm along the beam so a hit on a
         # cell boundary lands in the obstacle's cell, not the free one before it
         rv = np.where(valid, ranges, 0.0) + 1e-3
