@@ -284,6 +284,7 @@ class Config:
     loop: LoopConfig = field(default_factory=LoopConfig)
     observer: "ObserverConfig" = field(default_factory=lambda: ObserverConfig())
     fusion: "FusionConfig" = field(default_factory=lambda: FusionConfig())
+    navigation: "NavigationConfig" = field(default_factory=lambda: NavigationConfig())
 
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)
@@ -526,3 +527,46 @@ class FusionConfig:
         for name in ("prior_sigma_m", "prior_sigma_rad"):
             if len(getattr(self, name)) != len(self.sources):
                 raise ConfigError(f"fusion.{name}: need one value per source")
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """The navigation chain in the loop (console.gnc.navigation; docs/navigation.md §5):
+    one observer per position source, fusion at ``fusion.rate_hz``, the main observer at the
+    control rate, dead reckoning and the failsafe stop when every source is gone."""
+
+    estimator: str = "observer"
+    """"observer": the Navigator (observers + fusion); "finite_difference": the interim
+    low-passed finite difference of the motion-capture pose (no fusion, no failsafe)."""
+    dead_reckoning_s: float = 3.0
+    """Longest dead reckoning on the main observer after the last fused fix; then the
+    estimate turns invalid and the stack stops the motors (failsafe stop) [s]."""
+    max_sigma_m: float = 0.10
+    """The estimate also turns invalid once its position std (fused σ at the last fix +
+    observer.pos_sigma_growth_mps · age) exceeds this [m]."""
+    slow_speed_fraction: float = 0.3
+    """While dead reckoning the guidance speed falls linearly from 100 % to this fraction at
+    ``dead_reckoning_s``."""
+    source_timeout_s: float = 0.5
+    """A source with no sample for this long is handed to the fusion as missing [s]."""
+    source_reinit_s: float = 1.0
+    """A source's own observer that got no measurement for this long restarts at the next
+    one (with the main observer's velocity), so its residual does not carry the drift of
+    the gap into the fusion's variance window [s]."""
+    reinit_jump_m: float = 0.5
+    """When the fix returns after dead reckoning farther than this from the estimate, the
+    main observer restarts at the fix instead of being pulled over [m]."""
+    model_thruster_lag: bool = True
+    """Feed the observers the commanded force through the first-order thruster lag of
+    ``vessel.thruster_time_constant_s`` (the force the thrusters produce), not the command."""
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ("observer", "finite_difference"):
+            raise ConfigError("navigation.estimator: must be 'observer' or 'finite_difference', "
+                              f"got {self.estimator!r}")
+        for name in ("dead_reckoning_s", "max_sigma_m", "source_timeout_s", "source_reinit_s",
+                     "reinit_jump_m"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"navigation.{name}: must be > 0")
+        if not 0.0 < self.slow_speed_fraction <= 1.0:
+            raise ConfigError("navigation.slow_speed_fraction: must be in (0, 1]")

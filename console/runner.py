@@ -3,7 +3,13 @@
 One run = a :class:`sim.backend.SimBackend` in the scenario's world, a
 :class:`console.gnc.stack.GNCStack` on the scenario's a-priori map, and the
 :class:`console.loop.GNCLoop` on a simulated clock (or the wall clock with ``realtime``).
-The report is the JSON of DESIGN.md §5.
+The report is the JSON of DESIGN.md §5, plus the navigation figures of issue 4:
+``pose_error_m`` ({rms, max} per control tick of the position the controller used against
+the simulated truth, over the ticks with a valid estimate), ``source_error_m`` (the same for
+each source's raw fresh samples, for comparison), ``source_outages`` ({source: {count,
+seconds}} of the fusion switching a source out, from the first fused fix on) and
+``failsafe_stops``.  :attr:`RunResult.control_rows` holds a per-control-tick trace of the
+navigation (truth, estimate, thrust command, weights, flags).
 """
 
 from __future__ import annotations
@@ -11,7 +17,7 @@ from __future__ import annotations
 import csv
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -26,11 +32,20 @@ from sim.scenario import Scenario
 REPORT_VERSION = 1
 
 
+CONTROL_HEADER = ["t", "x", "y", "est_x", "est_y", "f1", "f2", "f3", "w_mocap", "w_slam",
+                  "valid", "dead_reckoning", "failsafe"]
+"""Columns of :attr:`RunResult.control_rows`: truth x, y; the estimate the controller used
+(NaN when invalid); the thrust command the backend holds after the tick; fusion weights;
+flags as 0/1 (failsafe = the stack is in Mode.FAILSAFE)."""
+
+
 @dataclass
 class RunResult:
     report: dict[str, Any]
     trace_header: list[str]
     trace_rows: list[list[float]]
+    control_header: list[str] = field(default_factory=lambda: list(CONTROL_HEADER))
+    control_rows: list[list[float]] = field(default_factory=list)
 
 
 def _r(x: float, nd: int = 4) -> float | None:
@@ -84,7 +99,37 @@ def run_scenario(
 
     tick_ms: dict[str, list[float]] = {"map_ms": [], "plan_ms": [], "los_ms": [], "dw_ms": []}
 
+    err_sq: list[float] = []
+    err_max = [0.0]
+    src_err: dict[str, list[float]] = {"mocap": [], "slam": []}
+    ctrl_rows: list[list[float]] = []
+
     def should_stop(t: float) -> bool:
+        # called after every control tick: the backend holds the command of this tick
+        truth = backend.state.eta
+        nav = stack.nav
+        valid = nav is not None and nav.valid
+        if valid:
+            e = float(np.hypot(nav.eta[0] - truth[0], nav.eta[1] - truth[1]))
+            err_sq.append(e * e)
+            if e > err_max[0]:
+                err_max[0] = e
+        fr = loop.last_frame
+        if fr is not None:
+            if fr.pose_new and fr.pose is not None and np.all(np.isfinite(fr.pose)):
+                src_err["mocap"].append(float(np.hypot(*(fr.pose[:2] - truth[:2]))))
+            if fr.slam_new and fr.slam_pose is not None:
+                src_err["slam"].append(float(np.hypot(*(fr.slam_pose[:2] - truth[:2]))))
+        w = getattr(nav, "weights", None) or {}
+        f = backend.f_cmd
+        ctrl_rows.append([
+            round(t, 4), float(truth[0]), float(truth[1]),
+            float(nav.eta[0]) if valid else float("nan"), float(nav.eta[1]) if valid else float("nan"),
+            float(f[0]), float(f[1]), float(f[2]),
+            float(w.get("mocap", 0.0)), float(w.get("slam", 0.0)),
+            1.0 if valid else 0.0, 1.0 if getattr(nav, "dead_reckoning", False) else 0.0,
+            1.0 if stack.mode == Mode.FAILSAFE else 0.0,
+        ])
         return backend.collided or stack.mode == Mode.REACHED
 
     w0 = time.perf_counter()
@@ -98,6 +143,8 @@ def run_scenario(
         outcome = "reached_goal"
     elif stack.mode == Mode.NO_PATH:
         outcome = "no_path"
+    elif stack.mode == Mode.FAILSAFE:
+        outcome = "failsafe"
     else:
         outcome = "time_limit"
     eta = backend.state.eta
@@ -126,11 +173,30 @@ def run_scenario(
         "ticks": {"control": stats.control_ticks, "guidance": stats.guidance_ticks},
         "reason": no_path_reason if outcome == "no_path" else "",
         "events": [{"t": round(e.t, 3), "kind": e.kind, "message": e.message} for e in stack.events],
+        "pose_error_m": _err_summary(err_sq, err_max[0]),
+        "source_error_m": {k: _err_summary([x * x for x in v], max(v) if v else 0.0)
+                           for k, v in src_err.items()},
+        "source_outages": _outages(stack),
+        "failsafe_stops": stack.failsafe_stops,
         "report_version": REPORT_VERSION,
     }
     if backend.collided_at_s is not None:
         report["collided_at_s"] = _r(backend.collided_at_s, 3)
-    return RunResult(report, header, rows)
+    return RunResult(report, header, rows, list(CONTROL_HEADER), ctrl_rows)
+
+
+def _err_summary(sq: list[float], mx: float) -> dict[str, float | None]:
+    if not sq:
+        return {"rms": None, "max": None, "n": 0}
+    return {"rms": _r(float(np.sqrt(np.mean(sq))), 5), "max": _r(mx, 5), "n": len(sq)}
+
+
+def _outages(stack: GNCStack) -> dict[str, dict[str, float]]:
+    nav = stack.navigator
+    if nav is None:  # finite-difference estimator: no fusion, nothing switched
+        return {"mocap": {"count": 0, "seconds": 0.0}, "slam": {"count": 0, "seconds": 0.0}}
+    return {n: {"count": int(v["count"]), "seconds": round(float(v["seconds"]), 3)}
+            for n, v in nav.outages.items()}
 
 
 def _summary(v: list[float]) -> dict[str, float]:

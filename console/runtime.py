@@ -379,8 +379,9 @@ class ConsoleRuntime:
         h["x"].append(float(eta[0]))
         h["y"].append(float(eta[1]))
         h["psi"].append(float(eta[2]))
-        h["w_mocap"].append(1.0 if nav is not None and nav.valid else 0.0)
-        h["w_slam"].append(0.0)
+        w = dict(getattr(nav, "weights", None) or {})
+        h["w_mocap"].append(float(w.get("mocap", 1.0 if nav is not None and nav.valid and not w else 0.0)))
+        h["w_slam"].append(float(w.get("slam", 0.0)))
         v = nav.v_xy if nav is not None else np.zeros(2)
         h["v_x"].append(float(v[0]))
         h["v_y"].append(float(v[1]))
@@ -439,7 +440,7 @@ class ConsoleRuntime:
             velocity_cmd=(g.velocity_xy.copy() if g is not None else np.zeros(2)),
             velocity_ref=st._v_ref.copy(),
             mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None else None),
-            slam_pose=None,
+            slam_pose=(frame.slam_pose.copy() if frame is not None and getattr(frame, "slam_pose", None) is not None else None),
             truth_pose=(truth.eta.copy() if truth is not None else None),
             goal=(st.waypoints[-1].copy() if len(st.waypoints) else None),
             waypoints=st.waypoints.copy(),
@@ -455,17 +456,36 @@ class ConsoleRuntime:
             last_replan=last_replan, events=tuple(st.events[-30:]),
             loop_ms={"p50": round(float(np.percentile(gms, 50)), 3),
                      "p99": round(float(np.percentile(gms, 99)), 3)},
-            health={"mocap": {"ok": bool(nav is not None and nav.valid and nav.age_s < 0.5),
-                              "age_s": (round(float(nav.age_s), 3) if nav is not None and math.isfinite(nav.age_s) else None),
-                              "weight": 1.0},
-                    "slam": {"ok": False, "weight": 0.0, "reason": "not available yet"},
-                    "loop": {"ok": self._error is None,
-                             "error": None if self._error is None else str(self._error)}},
+            health=self._health(nav),
             history={k: np.asarray(v, dtype=float) for k, v in self._hist.items()},
             hull_radius_m=self.config.vessel.hull_radius_m, dw=self.config.dw,
             message=self._message,
         )
         self._snapshot = snap
+
+    def _health(self, nav) -> dict[str, Any]:
+        """Each position source's health and fusion weight, and the loop's, for the view."""
+        out: dict[str, Any] = {}
+        weights = dict(getattr(nav, "weights", None) or {})
+        health = getattr(nav, "health", None) or {}
+        for src in ("mocap", "slam"):
+            h = dict(health.get(src, {}))
+            if not h:
+                ok = src == "mocap" and nav is not None and nav.valid and nav.age_s < 0.5
+                h = {"ok": bool(ok), "reason": "" if ok else "no data"}
+            h["weight"] = float(weights.get(src, h.get("weight", 1.0 if h.get("ok") and src == "mocap" and not weights else 0.0)) or 0.0)
+            out[src] = h
+        out["navigation"] = {
+            "dead_reckoning": bool(getattr(nav, "dead_reckoning", False)),
+            "failsafe": bool(getattr(nav, "failsafe", False)),
+            "sigma_pos_m": (round(float(nav.sigma_pos_m), 4)
+                            if nav is not None and math.isfinite(getattr(nav, "sigma_pos_m", math.nan)) else None),
+            "reason": str(getattr(nav, "reason", "") or ""),
+            "failsafe_stops": int(getattr(self.stack, "failsafe_stops", 0)),
+        }
+        out["loop"] = {"ok": self._error is None,
+                       "error": None if self._error is None else str(self._error)}
+        return out
 
     def snapshot(self) -> ConsoleSnapshot:
         s = self._snapshot

@@ -17,6 +17,7 @@ from sim.lidar import Lidar
 from sim.mocap import MotionCapture
 from sim.obstacles import ObstacleWorld
 from sim.scenario import Scenario
+from sim.slam_sim import SimulatedSlam
 from sim.vessel import VesselModel, VesselState
 
 
@@ -72,12 +73,17 @@ class SimBackend:
         self.config = config
         self.clock = clock
         ss = np.random.SeedSequence(seed)
-        self._rng_lidar, self._rng_mocap, self._rng_misc = (np.random.default_rng(s) for s in ss.spawn(3))
+        # spawn(4) keeps the first three streams of spawn(3): old seeds give the same runs
+        self._rng_lidar, self._rng_mocap, self._rng_misc, self._rng_slam = (
+            np.random.default_rng(s) for s in ss.spawn(4))
         self.model = VesselModel(config.vessel)
         self.world: ObstacleWorld = scenario.world()
         self.physical = ObstacleWorld([o for o in scenario.obstacles if not o.virtual])
         self.lidar = Lidar(config.lidar, scenario.truth_map, self.physical)
-        self.mocap = MotionCapture(config.mocap)
+        faults = scenario.sensors
+        self.mocap = MotionCapture(config.mocap, freezes=faults.mocap_freezes,
+                                   nan_intervals=faults.mocap_nan)
+        self.slam = SimulatedSlam(faults.slam, rate_hz=config.lidar.rate_hz)
         self.walls = WallClearance(scenario.truth_map)
         self.dt = config.loop.sim_dt_s
         self.reset()
@@ -88,6 +94,10 @@ class SimBackend:
         self.t = 0.0
         self.f_cmd = np.zeros(3)
         self.mocap.reset()
+        self.slam.reset()
+        self._slam: np.ndarray | None = None
+        self._slam_t = float("nan")
+        self._slam_new = False
         self._scan_period = 1.0 / self.config.lidar.rate_hz
         self._next_scan = 0.0
         self._pose: np.ndarray | None = None
@@ -113,6 +123,11 @@ class SimBackend:
             self._pose = m
             self._pose_t = t
             self._pose_new = True
+        sl = self.slam.measure(t, self.state.eta, self._rng_slam)
+        if sl is not None:
+            self._slam = sl.pose
+            self._slam_t = sl.t
+            self._slam_new = True
         if t + 1e-12 >= self._next_scan:
             self._scan = self.lidar.scan(self.state.eta, t, self._rng_lidar)
             self._scan_t = t
@@ -158,8 +173,11 @@ class SimBackend:
             pose_new=self._pose_new,
             scan=self._scan, scan_t=self._scan_t, scan_new=self._scan_new,
             scan_pose=self._scan_pose,
+            slam_pose=None if self._slam is None else self._slam.copy(), slam_t=self._slam_t,
+            slam_new=self._slam_new,
         )
         self._pose_new = False
+        self._slam_new = False
         self._scan_new = False
         return f
 

@@ -11,6 +11,22 @@ Project keys on top of DESIGN.md §5:
 * ``[config]`` — overrides of :class:`console.config.Config`, e.g. ``[config.los]
   speed_mps = 0.25``; checked like a config file.
 * obstacle ``name`` (str) and ``heading`` (box rotation, rad).
+* ``[sensors]`` — scripted sensor faults (:class:`SensorFaults`)::
+
+      [sensors]
+      mocap_freezes = [[30.0, 40.0]]     # zero-order hold (Qualisys lost the markers)
+      mocap_nan = [[50.0, 52.0]]         # NaN packets
+      [sensors.slam]                     # the simulated SLAM pose (sim/slam_sim.py)
+      enabled = true                     # default true
+      noise_m = 0.02                     # default 2 cm
+      noise_rad = 0.01                   # default 0.01 rad
+      drift_mps = [0.0, 0.0]             # constant drift of the SLAM error
+      dropouts = [[60.0, 65.0]]          # no SLAM pose
+      [[sensors.slam.jumps]]             # persistent offset from at_s on
+      at_s = 20.0
+      offset = [0.5, 0.0, 0.0]           # dx, dy [m], dpsi [rad]
+
+  Intervals are half-open [t0, t1) in simulated seconds, 0 <= t0 < t1.
 """
 
 from __future__ import annotations
@@ -27,6 +43,7 @@ from console.config import Config, ConfigError, config_from_dict
 from console.gnc.grid import MapError, OccupancyGrid
 from sim.maps import builtin_map
 from sim.obstacles import Obstacle, ObstacleWorld, VelocityChange
+from sim.slam_sim import SlamFaults, SlamJump
 
 try:
     import tomllib
@@ -36,6 +53,18 @@ except ModuleNotFoundError:  # pragma: no cover
 
 class ScenarioError(ValueError):
     """A scenario is malformed; the message is one line naming the file and the key."""
+
+
+@dataclass(frozen=True)
+class SensorFaults:
+    """Scripted sensor faults of a scenario (``[sensors]``); the default is none, SLAM on."""
+
+    mocap_freezes: tuple[tuple[float, float], ...] = ()
+    """Motion-capture zero-order-hold intervals [t0, t1) [s] (sim.mocap freezes)."""
+    mocap_nan: tuple[tuple[float, float], ...] = ()
+    """Motion-capture NaN intervals [t0, t1) [s]."""
+    slam: SlamFaults = field(default_factory=SlamFaults)
+    """The simulated SLAM pose source and its faults (sim.slam_sim)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +86,7 @@ class Scenario:
     description: str = ""
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict)
+    sensors: SensorFaults = field(default_factory=SensorFaults)
 
     @property
     def goal(self) -> np.ndarray:
@@ -207,7 +237,56 @@ def _parse_obstacle(d: Any, src: str, key: str) -> Obstacle:
     )
 
 
-_TOP_KEYS = {"name", "description", "time_limit_s", "seed", "map", "start", "goal", "obstacles", "config"}
+def _intervals(v: Any, src: str, key: str) -> tuple[tuple[float, float], ...]:
+    if not isinstance(v, list):
+        raise _err(src, key, f"expected a list of [t0, t1] intervals, got {v!r}")
+    out = []
+    for i, iv in enumerate(v):
+        t0, t1 = _vec(iv, 2, src, f"{key}[{i}]")
+        if t0 < 0 or t1 <= t0:
+            raise _err(src, f"{key}[{i}]", f"need 0 <= t0 < t1, got [{t0:g}, {t1:g}]")
+        out.append((t0, t1))
+    return tuple(sorted(out))
+
+
+_SENSOR_KEYS = {"mocap_freezes", "mocap_nan", "slam"}
+_SLAM_KEYS = {"enabled", "noise_m", "noise_rad", "drift_mps", "dropouts", "jumps"}
+
+
+def _parse_sensors(d: Mapping[str, Any], src: str) -> SensorFaults:
+    s = _table(d, "sensors", src, required=False)
+    _check_keys(s, _SENSOR_KEYS, src, "sensors")
+    freezes = _intervals(s.get("mocap_freezes", []), src, "sensors.mocap_freezes")
+    nans = _intervals(s.get("mocap_nan", []), src, "sensors.mocap_nan")
+    sl = _table(s, "slam", src, "sensors", required=False)
+    _check_keys(sl, _SLAM_KEYS, src, "sensors.slam")
+    base = SlamFaults()
+    enabled = _bool(sl.get("enabled", base.enabled), src, "sensors.slam.enabled")
+    noise_m = _number(sl.get("noise_m", base.noise_m), src, "sensors.slam.noise_m", nonneg=True)
+    noise_rad = _number(sl.get("noise_rad", base.noise_rad), src, "sensors.slam.noise_rad", nonneg=True)
+    drift = _vec(sl.get("drift_mps", list(base.drift_mps)), 2, src, "sensors.slam.drift_mps")
+    dropouts = _intervals(sl.get("dropouts", []), src, "sensors.slam.dropouts")
+    raw_jumps = sl.get("jumps", [])
+    if not isinstance(raw_jumps, list):
+        raise _err(src, "sensors.slam.jumps", "expected [[sensors.slam.jumps]] tables")
+    jumps = []
+    for j, jd in enumerate(raw_jumps):
+        jk = f"sensors.slam.jumps[{j}]"
+        if not isinstance(jd, dict):
+            raise _err(src, jk, "expected a table")
+        _check_keys(jd, {"at_s", "offset"}, src, jk)
+        if "at_s" not in jd or "offset" not in jd:
+            raise _err(src, jk, "needs at_s and offset = [dx, dy, dpsi]")
+        at = _number(jd["at_s"], src, f"{jk}.at_s", nonneg=True)
+        jumps.append(SlamJump(at, _vec(jd["offset"], 3, src, f"{jk}.offset")))  # type: ignore[arg-type]
+    jumps.sort(key=lambda x: x.at_s)
+    slam = SlamFaults(enabled=enabled, noise_m=noise_m, noise_rad=noise_rad,
+                      drift_mps=drift, dropouts=dropouts, jumps=tuple(jumps))  # type: ignore[arg-type]
+    return SensorFaults(mocap_freezes=freezes, mocap_nan=nans, slam=slam)
+
+
+_TOP_KEYS = {"name", "description", "time_limit_s", "seed", "map", "start", "goal", "obstacles", "config",
+             "sensors"}
 
 
 def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir: Path | None = None,
@@ -269,6 +348,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
     if not isinstance(raw_obs, list):
         raise _err(src, "obstacles", "expected [[obstacles]] tables")
     obstacles = tuple(_parse_obstacle(o, src, f"obstacles[{i}]") for i, o in enumerate(raw_obs))
+    sensors = _parse_sensors(d, src)
 
     # ---------------------------------------------------------------- semantic checks
     x0, x1, y0, y1 = grid.extent
@@ -322,7 +402,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
     return Scenario(
         name=name, truth_map=truth, prior_map=prior, start=start, waypoints=wps,
         time_limit_s=time_limit, obstacles=obstacles, config=cfg, map_known=known,
-        seed=int(seed_v), description=description, source=source, raw=dict(d),
+        seed=int(seed_v), description=description, source=source, raw=dict(d), sensors=sensors,
     )
 
 

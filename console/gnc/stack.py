@@ -10,6 +10,7 @@ and config and returns results; the loop, the console and the tests drive the sa
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from enum import Enum
@@ -25,6 +26,7 @@ from console.gnc.grid import OccupancyGrid
 from console.gnc.inflate import inflate
 from console.gnc.los import LOSGuidance, LOSOutput
 from console.gnc.mapping import WorldModel
+from console.gnc.navigation import Navigator
 from console.gnc.planner import PlanningError, plan
 from console.gnc.types import Event, SensorFrame
 
@@ -38,6 +40,8 @@ class Mode(str, Enum):
     FOLLOWING = "following"  # following the planned path
     REACHED = "reached"      # goal reached: velocity zero, heading held
     NO_PATH = "no_path"      # A* found no path: hold position, say why, retry
+    FAILSAFE = "failsafe"    # every position source gone past the dead-reckoning bound:
+                             # motors stopped until a source is healthy again
 
 
 @dataclass(frozen=True)
@@ -89,6 +93,13 @@ class Snapshot:
     map_version: int
     times: TickTimes
     events: tuple[Event, ...] = field(default_factory=tuple)
+    weights: dict[str, float] = field(default_factory=dict)
+    """Fusion position weight of each source (eq. 6.32); empty with the finite-difference
+    estimator."""
+    health: dict[str, dict] = field(default_factory=dict)
+    """{source: {"ok", "reason", "weight", "age_s"}} from the fusion."""
+    failsafe_stops: int = 0
+    """How often the motors were stopped because no position was left."""
 
 
 def plan_route(
@@ -159,7 +170,12 @@ class GNCStack:
         self.config = config
         self.world = WorldModel(prior_map, config)
         self.virtual_source = virtual_source
-        self.estimator = FiniteDifferenceEstimator(config.control.velocity_filter_s)
+        self.navigator: Navigator | None = None
+        if config.navigation.estimator == "observer":
+            self.navigator = Navigator(config)
+            self.estimator = self.navigator
+        else:
+            self.estimator = FiniteDifferenceEstimator(config.control.velocity_filter_s)
         self.los = LOSGuidance(config.los, min_speed_fraction=config.los.min_speed_fraction,
                                switch_on_pass=config.los.switch_on_pass)
         self.dw = DynamicWindow(config.dw, config.vessel.hull_radius_m)
@@ -189,7 +205,13 @@ class GNCStack:
         self.times = TickTimes()
         self.dw_none_ticks = 0
         self._tau = np.zeros(3)
+        self._tau_applied = np.zeros(3)
         self._f = np.zeros(3)
+        self.failsafe_stops = 0
+        self._mode_before_failsafe = Mode.IDLE
+        self._failsafe_latched = False
+        self._source_ok: dict[str, bool] = {}
+        self._dead_reckoning = False
         self._v_ref = np.zeros(2)
         self._t_last_control: float | None = None
         self._pending_scans: list[tuple[float, np.ndarray, np.ndarray]] = []
@@ -304,6 +326,9 @@ class GNCStack:
         self._process_scans(t)
         t1 = time.perf_counter()
         plan_ms = 0.0
+        if self.mode == Mode.FAILSAFE and nav is not None and nav.valid \
+                and not getattr(nav, "dead_reckoning", False):
+            self._resume(t)
         if nav is not None and nav.valid:
             if self.mode == Mode.WAITING:
                 self._plan(t, "plan")
@@ -347,7 +372,15 @@ class GNCStack:
             reason = ""
             if self.mode == Mode.NO_PATH:
                 reason = next((e.message for e in reversed(self.events) if e.kind == "no_path"), "")
+            elif self.mode == Mode.FAILSAFE:
+                reason = next((e.message for e in reversed(self.events) if e.kind == "failsafe_stop"), "")
             out = GuidanceOutput(t, self.mode, np.zeros(2), hd, None, reason=reason)
+        scale = float(getattr(nav, "speed_scale", 1.0)) if nav is not None else 1.0
+        if scale < 1.0 and self.mode == Mode.FOLLOWING:
+            # dead reckoning: slow down while the estimate ages (docs/navigation.md §5)
+            why = getattr(nav, "reason", "") or "dead reckoning"
+            out = dataclasses.replace(out, velocity_xy=np.asarray(out.velocity_xy) * scale,
+                                      reason=f"{why}: speed {100 * scale:.0f} %")
         self.guidance = out
         self.times = TickTimes((t1 - t0) * 1e3, plan_ms, los_ms, dw_ms)
         return out
@@ -385,11 +418,66 @@ class GNCStack:
         return GuidanceOutput(t, self.mode, np.asarray(res.command, float), los.heading_d, los, res,
                               reason)
 
+    # ----------------------------------------------------------------- failsafe
+    def _enter_failsafe(self, t: float, reason: str) -> None:
+        self._mode_before_failsafe = self.mode
+        self.mode = Mode.FAILSAFE
+        self.ref.reset()
+        self._v_ref = np.zeros(2)
+        if self._failsafe_latched:  # same outage (e.g. a new mission set meanwhile): no new count
+            return
+        self._failsafe_latched = True
+        self.failsafe_stops += 1
+        self._event(t, "failsafe_stop", f"failsafe stop: motors off ({reason})")
+
+    def _resume(self, t: float) -> None:
+        prev = self._mode_before_failsafe
+        self._event(t, "failsafe_resume", "position source healthy again: resuming "
+                    + ("the mission from the current position" if prev in (Mode.FOLLOWING, Mode.NO_PATH)
+                       else f"({prev.value})"))
+        self.ref.reset()
+        if prev in (Mode.FOLLOWING, Mode.NO_PATH):
+            self.mode = Mode.FOLLOWING
+            self._plan(t, "replan", "resuming after a failsafe stop")
+        else:
+            self.mode = prev
+
+    def _watch_navigation(self, t: float, nav: NavEstimate) -> None:
+        """Events for source switching and dead reckoning; the failsafe stop."""
+        health = getattr(nav, "health", None) or {}
+        if nav.valid or self._source_ok:
+            for n, h in health.items():
+                ok = bool(h.get("ok"))
+                was = self._source_ok.get(n)
+                if was is not None and was != ok:
+                    if ok:
+                        self._event(t, "source_in", f"{n} back in the fusion")
+                    else:
+                        self._event(t, "source_out", f"{n} switched out ({h.get('reason', '')})")
+                self._source_ok[n] = ok
+        dr = bool(getattr(nav, "dead_reckoning", False))
+        if dr and not self._dead_reckoning and nav.valid:
+            self._event(t, "dead_reckoning", "no position source: dead reckoning, slowing down")
+        elif self._dead_reckoning and not dr and nav.valid:
+            self._event(t, "position_back", "position fix again: dead reckoning over")
+        self._dead_reckoning = dr
+        if nav.valid:
+            self._failsafe_latched = False
+        if getattr(nav, "failsafe", False) and self.mode not in (Mode.FAILSAFE, Mode.IDLE):
+            self._enter_failsafe(t, getattr(nav, "reason", "") or "no position")
+
     def estimate(self, t: float, frame: SensorFrame) -> NavEstimate:
         """Feed the newest measurements to the estimator (every control tick); queue scans
         for the next guidance tick's map processing."""
         pose = frame.pose if frame.pose_new else None
-        self.nav = self.estimator.update(t, pose, self._tau)
+        if self.navigator is not None:
+            slam = None
+            if frame.slam_new:  # a new SLAM sample; None from the SLAM = "no pose" (NaN)
+                slam = frame.slam_pose if frame.slam_pose is not None else np.full(3, np.nan)
+            self.nav = self.navigator.update_sources(t, pose, slam, self._tau_applied)
+            self._watch_navigation(t, self.nav)
+        else:
+            self.nav = self.estimator.update(t, pose, self._tau_applied)
         if frame.scan_new and frame.scan is not None and self.nav.valid:
             self._pending_scans.append((frame.scan_t, self.nav.eta.copy(), frame.scan))
             if len(self._pending_scans) > 20:
@@ -401,8 +489,9 @@ class GNCStack:
         nav = self.nav
         dt = 0.0 if self._t_last_control is None else max(0.0, t - self._t_last_control)
         self._t_last_control = t
-        if nav is None or not nav.valid:
+        if nav is None or not nav.valid or self.mode == Mode.FAILSAFE:
             self._tau = np.zeros(3)
+            self._tau_applied = np.zeros(3)
             self._f = np.zeros(3)
             return self._f
         g = self.guidance
@@ -414,6 +503,7 @@ class GNCStack:
         if not np.all(np.isfinite(f)):
             f = np.zeros(3)
         self._tau = tau
+        self._tau_applied = self.allocator.T @ f  # what the thrusters are asked for (saturated)
         self._f = f
         return f
 
@@ -429,4 +519,7 @@ class GNCStack:
             velocity_ref=self._v_ref.copy(), tau_body=self._tau.copy(), thrust=self._f.copy(),
             waypoints=self.waypoints.copy(), replans=self.replans, map_version=self.world.version,
             times=self.times, events=tuple(self.events[-50:]),
+            weights=dict(getattr(self.nav, "weights", None) or {}),
+            health={k: dict(v) for k, v in (getattr(self.nav, "health", None) or {}).items()},
+            failsafe_stops=self.failsafe_stops,
         )

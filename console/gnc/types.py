@@ -11,8 +11,10 @@ import numpy as np
 class SensorFrame:
     """What a backend delivers on one ``read()``; any part may be missing (``None``).
 
-    ``scan`` and ``pose`` are the *newest* samples; ``scan_new``/``pose_new`` say whether they
-    arrived since the previous read, so a consumer can tell a fresh sample from a repeat.
+    ``scan``, ``pose`` and ``slam_pose`` are the *newest* samples; ``scan_new``/``pose_new``/
+    ``slam_new`` say whether they arrived since the previous read, so a consumer can tell a
+    fresh sample from a repeat.  ``slam_new`` with ``slam_pose is None`` is the SLAM saying
+    "no pose" at its sample time (a dropout).
     """
 
     t: float
@@ -26,6 +28,11 @@ class SensorFrame:
     scan_new: bool = False
     scan_pose: np.ndarray | None = None
     """Pose of the vessel at the time of the scan, where the backend knows it (sim)."""
+    slam_pose: np.ndarray | None = None
+    """(3,) newest SLAM pose [x, y, psi], converted into the world frame; None before the
+    first one and while the SLAM reports no pose (dropout, lost track)."""
+    slam_t: float = float("nan")
+    slam_new: bool = False
 
 
 @dataclass(frozen=True)

@@ -980,6 +980,13 @@ class ConsoleView:
             parts.append(s)
         if parts:
             lines.append("health: " + " · ".join(parts))
+        nv = hl.get("navigation")
+        if isinstance(nv, dict) and (nv.get("dead_reckoning") or nv.get("failsafe") or nv.get("failsafe_stops")):
+            state = "FAILSAFE STOP" if nv.get("failsafe") else ("dead reckoning" if nv.get("dead_reckoning") else "ok")
+            sig = nv.get("sigma_pos_m")
+            lines.append(f"navigation: {state}" + (f" (σ {sig:.3f} m)" if sig is not None else "")
+                         + (f" · {nv['reason']}" if nv.get("reason") else "")
+                         + f" · failsafe stops {nv.get('failsafe_stops', 0)}")
         if snap.message:
             lines.append(f"⚠ {snap.message}")
         return "  \n".join(lines)

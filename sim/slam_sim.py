@@ -1,0 +1,110 @@
+"""Simulated SLAM pose source: stands in for the Hector-style SLAM until it lands.
+
+The real SLAM (``console.gnc.slam``, DESIGN §4) turns each LIDAR scan into a pose in its own
+map frame; after the on-line conversion (ch. 5.1.4) that is a pose in the basin-relative
+frame, which the backend hands over in ``SensorFrame.slam_pose`` / ``slam_t`` /
+``slam_new``.  This module fills the same fields from the simulated truth, with the
+failure modes of ch. 6.5.2 that the fusion has to catch:
+
+* one pose per LIDAR scan (``rate_hz``, 10 Hz by default, on the grid t = k / rate_hz);
+* white Gaussian noise, ``noise_m`` on x and y, ``noise_rad`` on ψ (default 2 cm, 0.01 rad);
+* an optional constant drift ``drift_mps`` = [vx, vy]: the error grows as drift · t;
+* scripted jumps (``at_s``, ``offset`` = [dx, dy, dψ]): a scan-matching failure that leaves
+  a persistent offset from ``at_s`` on (offsets of several jumps add up);
+* dropouts: intervals ``[t0, t1)`` in which the SLAM reports no pose (``None``).
+
+``measure(t, true_eta, rng)`` returns ``None`` when no pose is due, otherwise a
+:class:`SlamSample` whose ``pose`` is ``None`` inside a dropout.  Pure numpy, seeded by the
+caller's generator, so a run is deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from console.gnc.angles import ssa
+
+__all__ = ["SlamJump", "SlamFaults", "SlamSample", "SimulatedSlam"]
+
+
+@dataclass(frozen=True)
+class SlamJump:
+    """A persistent offset [dx, dy, dψ] added to the SLAM pose from ``at_s`` on."""
+
+    at_s: float
+    offset: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SlamFaults:
+    """Parameters of the simulated SLAM (scenario ``[sensors.slam]``)."""
+
+    enabled: bool = True
+    """False: the vessel has no SLAM pose at all (``slam_pose`` stays None)."""
+    noise_m: float = 0.02
+    """Standard deviation of the x and y noise [m]."""
+    noise_rad: float = 0.01
+    """Standard deviation of the heading noise [rad]."""
+    drift_mps: tuple[float, float] = (0.0, 0.0)
+    """Constant drift velocity of the position error [m/s]."""
+    dropouts: tuple[tuple[float, float], ...] = ()
+    """Half-open intervals [t0, t1) with no pose [s]."""
+    jumps: tuple[SlamJump, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
+class SlamSample:
+    t: float
+    pose: np.ndarray | None
+    """(3,) [x, y, ψ] in the basin-relative frame, or None (dropout)."""
+
+
+class SimulatedSlam:
+    """Truth + noise + drift + jumps, with dropouts, one sample per scan period."""
+
+    def __init__(self, faults: SlamFaults | None = None, rate_hz: float = 10.0) -> None:
+        self.faults = faults if faults is not None else SlamFaults()
+        if not rate_hz > 0.0:
+            raise ValueError(f"SLAM rate_hz must be > 0, got {rate_hz}")
+        self.period_s = 1.0 / float(rate_hz)
+        self._std = np.array([self.faults.noise_m, self.faults.noise_m, self.faults.noise_rad])
+        self._eps = 1e-9 + 1e-6 * self.period_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._next_t: float | None = None
+
+    def error(self, t: float) -> np.ndarray:
+        """The deterministic part of the error at ``t``: drift · t plus the jumps so far."""
+        f = self.faults
+        e = np.array([f.drift_mps[0] * t, f.drift_mps[1] * t, 0.0])
+        for j in f.jumps:
+            if t >= j.at_s:
+                e += np.asarray(j.offset, dtype=float)
+        return e
+
+    def in_dropout(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.faults.dropouts)
+
+    def measure(self, t: float, true_eta: np.ndarray, rng: np.random.Generator) -> SlamSample | None:
+        """The sample due at ``t`` (first call samples at once), or None between samples."""
+        if not self.faults.enabled:
+            return None
+        if self._next_t is not None and t < self._next_t - self._eps:
+            return None
+        if self._next_t is None:
+            self._next_t = t + self.period_s
+        else:
+            self._next_t += self.period_s
+            if self._next_t <= t + self._eps:  # called late: re-align to the grid ahead
+                k = math.floor((t - self._next_t) / self.period_s + self._eps) + 1
+                self._next_t += k * self.period_s
+        noise = self._std * rng.standard_normal(3)  # drawn in dropouts too: same stream
+        if self.in_dropout(t):
+            return SlamSample(t, None)
+        pose = np.asarray(true_eta, dtype=float)[:3] + self.error(t) + noise
+        pose[2] = ssa(float(pose[2]))
+        return SlamSample(t, pose)
