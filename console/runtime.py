@@ -439,7 +439,8 @@ class ConsoleRuntime:
             pose=pose, velocity=(nav.v_xy.copy() if nav is not None else np.zeros(2)),
             velocity_cmd=(g.velocity_xy.copy() if g is not None else np.zeros(2)),
             velocity_ref=st._v_ref.copy(),
-            mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None else None),
+            mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None
+                        and np.all(np.isfinite(frame.pose)) else None),
             slam_pose=(frame.slam_pose.copy() if frame is not None and getattr(frame, "slam_pose", None) is not None else None),
             truth_pose=(truth.eta.copy() if truth is not None else None),
             goal=(st.waypoints[-1].copy() if len(st.waypoints) else None),

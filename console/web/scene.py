@@ -757,6 +757,14 @@ class ConsoleView:
             self._drop(name)
             return
         segs = np.asarray(segs, dtype=np.float32)
+        ok = np.all(np.isfinite(segs.reshape(len(segs), -1)), axis=1)
+        if not ok.all():  # never send NaN geometry to the browser
+            segs = segs[ok]
+            if isinstance(colors, np.ndarray) and colors.ndim >= 2 and colors.shape[0] == len(ok):
+                colors = colors[ok]
+            if len(segs) == 0:
+                self._drop(name)
+                return
         if self._unchanged(name, segs, colors, thickness) and name in self.handles:
             return
         self.handles[name] = self.server.scene.add_line_segments(
@@ -831,6 +839,7 @@ class ConsoleView:
         hist = snap.history
         if "x" in hist and "y" in hist and len(hist["x"]) > 1:
             tr = np.column_stack([hist["x"], hist["y"]])
+            tr = tr[np.all(np.isfinite(tr), axis=1)]  # no pose while no source was left
         else:
             with self._lock:
                 tr = np.array([(x, y) for _, x, y in self._trail], dtype=float).reshape(-1, 2)
