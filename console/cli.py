@@ -89,6 +89,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rplidar_decode(args: argparse.Namespace) -> int:
+    from console.io.rplidar import rplidar_decode_main
+
+    rc = rplidar_decode_main(args.file)
+    return 2 if rc else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="usv-console",
@@ -118,6 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
+
+    d = sub.add_parser("rplidar-decode", help="raw RPLIDAR bytes -> one JSON line per revolution")
+    d.add_argument("file", help="a raw byte capture of an RPLIDAR A1/A2 standard scan")
+    d.set_defaults(func=cmd_rplidar_decode)
 
     b = sub.add_parser("bench", help="measure the hot paths on this machine")
     b.add_argument("--json", action="store_true", help="print one JSON object")
