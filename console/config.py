@@ -457,10 +457,6 @@ class ObserverConfig:
     σ_pos = pos_sigma0_m + pos_sigma_growth_mps · age [m/s]."""
     dead_reckoning_after_s: float = 0.2
     """The state reports ``dead_reckoning`` once no measurement came for this long [s]."""
-    dead_reckoning_max_s: float = 5.0
-    """:class:`ObserverEstimator` stays valid this long without a measurement (DESIGN §4:
-    dead reckoning for a bounded time before the motors stop); math.inf in code (TOML
-    values must be finite: use a large number) = valid forever after the first pose [s]."""
     reject_repeated: bool = True
     """ObserverEstimator: a pose exactly equal to the previous one is a zero-order hold
     (Qualisys freeze, ch. 6.5.2) and is not injected."""

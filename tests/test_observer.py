@@ -260,7 +260,7 @@ def test_observer_estimator_implements_the_estimator_interface() -> None:
 
 
 def test_observer_estimator_hold_and_timeout() -> None:
-    cfg = CFG.replace(observer=dataclasses.replace(CFG.observer, dead_reckoning_max_s=1.0))
+    cfg = CFG.replace(navigation=dataclasses.replace(CFG.navigation, dead_reckoning_s=1.0))
     est = ObserverEstimator(cfg)
     p = np.array([1.0, 1.0, 0.0])
     est.update(0.0, p, np.zeros(3))
@@ -269,7 +269,7 @@ def test_observer_estimator_hold_and_timeout() -> None:
     nav = est.update(0.5, p, np.zeros(3))
     assert nav.source == "dead_reckoning" and nav.valid
     nav = est.update(1.1, None, np.zeros(3))
-    assert not nav.valid  # past dead_reckoning_max_s: the stack stops the motors
+    assert not nav.valid  # past navigation.dead_reckoning_s: the stack stops the motors
     nav = est.update(1.12, p + 0.001, np.zeros(3))
     assert nav.valid and nav.age_s == 0.0 and nav.source == "mocap"
     est.reset()

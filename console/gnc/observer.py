@@ -268,13 +268,15 @@ class ObserverEstimator:
     equal to the previous one is a Qualisys zero-order hold (ch. 6.5.2) and is not injected
     when ``observer.reject_repeated``; a NaN pose is no measurement.  Without measurements
     the observer dead-reckons; the estimate stays ``valid`` for
-    ``observer.dead_reckoning_max_s``, then turns invalid (the stack stops the motors).
+    ``navigation.dead_reckoning_s`` (the one dead-reckoning bound of the project), then turns
+    invalid (the stack stops the motors).
     ``source`` names the estimate (``"dead_reckoning"`` once the observer dead-reckons).
     """
 
     def __init__(self, cfg: Config | None = None, source: str = "mocap") -> None:
         self.config = cfg = cfg if cfg is not None else Config()
         self.cfg = cfg.observer
+        self.dead_reckoning_s = float(cfg.navigation.dead_reckoning_s)
         self.source = source
         self.observer = PassiveObserver(cfg.vessel, cfg.observer)
         self.reset()
@@ -313,7 +315,7 @@ class ObserverEstimator:
             self._t = max(t, self._t if self._t is not None else t)
             self.observer.update(max(0.0, dt), y, tau_body)
         st = self.observer.state
-        valid = st.age_s <= self.cfg.dead_reckoning_max_s
+        valid = st.age_s <= self.dead_reckoning_s
         source = "dead_reckoning" if st.dead_reckoning else self.source
         return NavEstimate(t, np.array(st.eta), st.v_xy, float(st.nu[2]), bool(valid),
                            float(st.age_s), source)
