@@ -36,6 +36,8 @@ SPEEDS = (1.0, 2.0, 5.0, 0.0)
 """Simulation speed factors offered to the operator; 0 = as fast as possible."""
 HISTORY_S = 60.0
 SWITCH_INTERVAL_S = 0.0005
+MESSAGE_S = 15.0
+"""How long the refusal of a queued command stays in the snapshot's message [s]."""
 
 
 class CommandError(ValueError):
@@ -318,6 +320,7 @@ class ConsoleRuntime:
                 fn()
             except CommandError as e:
                 self._message = str(e)
+                self._message_wall = time.monotonic()
 
     def _run(self) -> None:
         try:
@@ -460,9 +463,18 @@ class ConsoleRuntime:
             health=self._health(nav),
             history={k: np.asarray(v, dtype=float) for k, v in self._hist.items()},
             hull_radius_m=self.config.vessel.hull_radius_m, dw=self.config.dw,
-            message=self._message,
+            message=self._current_message(),
         )
         self._snapshot = snap
+
+    def _current_message(self) -> str:
+        """The operator message; a refusal of a queued command fades after MESSAGE_S."""
+        t = getattr(self, "_message_wall", None)
+        if t is not None and time.monotonic() - t > MESSAGE_S:
+            if not self._stop_event.is_set() and self._error is None:
+                self._message = ""
+            self._message_wall = None
+        return self._message
 
     def _health(self, nav) -> dict[str, Any]:
         """Each position source's health and fusion weight, and the loop's, for the view."""
