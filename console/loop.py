@@ -61,6 +61,16 @@ class WallClock:
             time.sleep(dt)
 
 
+def percentiles(values, nd: int = 4) -> dict[str, float]:
+    """{p50, p99, max} of a sequence of timings (zeros when empty), rounded to ``nd``."""
+    if len(values) == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    a = np.asarray(values, dtype=float)
+    return {"p50": round(float(np.percentile(a, 50)), nd),
+            "p99": round(float(np.percentile(a, 99)), nd),
+            "max": round(float(a.max()), nd)}
+
+
 @dataclass
 class LoopStats:
     control_ticks: int = 0
@@ -70,12 +80,7 @@ class LoopStats:
     """Control ticks that started later than one period behind schedule (wall clock only)."""
 
     def guidance_ms_summary(self) -> dict[str, float]:
-        if not self.guidance_ms:
-            return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-        a = np.asarray(self.guidance_ms)
-        return {"p50": round(float(np.percentile(a, 50)), 4),
-                "p99": round(float(np.percentile(a, 99)), 4),
-                "max": round(float(a.max()), 4)}
+        return percentiles(self.guidance_ms)
 
 
 class GNCLoop:
@@ -95,7 +100,40 @@ class GNCLoop:
         self.dt_control = 1.0 / config.loop.control_hz
         self.guidance_every = max(1, int(round(config.loop.guidance_period_s * config.loop.control_hz)))
         self._k = 0
+        self.late = False
+        """The last tick started more than one control period behind schedule."""
         self.last_frame: SensorFrame | None = None
+
+    def step(self, *, drain: Callable[[float], None] | None = None,
+             proceed: Callable[[], bool] | None = None,
+             hold: Callable[[], bool] | None = None) -> tuple[float, float | None]:
+        """One control tick: wait for its time, drain commands, read, estimate, guidance
+        every Δt, control, command.  Returns (t, guidance wall ms or None).
+
+        ``proceed()`` False after the wait skips the tick (shutting down); ``hold()`` True
+        commands zero thrust instead of the controller's output (the operator's STOP).
+        """
+        t = self._k * self.dt_control
+        self.clock.sleep_until(t)
+        self.late = self.clock.now() - t > self.dt_control
+        if proceed is not None and not proceed():
+            return t, None
+        if drain is not None:
+            drain(t)
+        frame = self.backend.read()
+        self.last_frame = frame
+        self.stack.estimate(t, frame)
+        g_ms = None
+        if self._k % self.guidance_every == 0:
+            g0 = time.perf_counter()
+            self.stack.guidance_tick(t)
+            g_ms = (time.perf_counter() - g0) * 1e3
+        f = self.stack.control(t)
+        if hold is not None and hold():
+            f = np.zeros(3)
+        self.backend.command(f)
+        self._k += 1
+        return t, g_ms
 
     def run(
         self,
@@ -107,29 +145,16 @@ class GNCLoop:
     ) -> LoopStats:
         stats = self.stats
         try:
-            while True:
-                t = self._k * self.dt_control
-                if t > t_end + 1e-9:
-                    break
-                self.clock.sleep_until(t)
-                if self.clock.now() - t > self.dt_control:
+            while self._k * self.dt_control <= t_end + 1e-9:
+                t, g_ms = self.step(drain=drain)
+                if self.late:
                     stats.overruns += 1
-                if drain is not None:
-                    drain(t)
-                frame = self.backend.read()
-                self.last_frame = frame
-                self.stack.estimate(t, frame)
-                if self._k % self.guidance_every == 0:
-                    g0 = time.perf_counter()
-                    self.stack.guidance_tick(t)
-                    stats.guidance_ms.append((time.perf_counter() - g0) * 1e3)
+                if g_ms is not None:
+                    stats.guidance_ms.append(g_ms)
                     stats.guidance_ticks += 1
                     if on_guidance is not None:
                         on_guidance(t, self)
-                f = self.stack.control(t)
-                self.backend.command(f)
                 stats.control_ticks += 1
-                self._k += 1
                 if should_stop is not None and should_stop(t):
                     break
         finally:

@@ -25,7 +25,7 @@ import numpy as np
 
 from console.config import Config
 from console.gnc.stack import GNCStack, Mode
-from console.loop import GNCLoop, SimClock, WallClock
+from console.loop import GNCLoop, SimClock, WallClock, percentiles
 from sim.backend import SimBackend
 from sim.scenario import Scenario
 
@@ -163,7 +163,7 @@ def run_scenario(
         "planned_path_length_m": _r(planned_length[0]) if planned_length else None,
         "replans": stack.replans,
         "loop_ms": stats.guidance_ms_summary(),
-        "tick_parts_ms": {k: _summary(v) for k, v in tick_ms.items()},
+        "tick_parts_ms": {k: percentiles(v) for k, v in tick_ms.items()},
         "dw_no_admissible_ticks": stack.dw_none_ticks,
         "wall_s": round(wall, 3),
         "realtime_factor": round(t_end / wall, 2) if wall > 0 else None,
@@ -197,14 +197,6 @@ def _outages(stack: GNCStack) -> dict[str, dict[str, float]]:
         return {"mocap": {"count": 0, "seconds": 0.0}, "slam": {"count": 0, "seconds": 0.0}}
     return {n: {"count": int(v["count"]), "seconds": round(float(v["seconds"]), 3)}
             for n, v in nav.outages.items()}
-
-
-def _summary(v: list[float]) -> dict[str, float]:
-    if not v:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-    a = np.asarray(v)
-    return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
-            "max": round(float(a.max()), 4)}
 
 
 def virtual_source(scenario: Scenario):

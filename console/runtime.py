@@ -28,7 +28,7 @@ from console.config import Config, DWConfig, config_from_dict, dw_preset
 from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import GNCStack, Mode
 from console.gnc.types import Event
-from console.loop import GNCLoop
+from console.loop import GNCLoop, percentiles
 from sim.obstacles import Obstacle, ObstacleWorld
 from sim.scenario import Scenario, load_scenario
 
@@ -346,25 +346,10 @@ class ConsoleRuntime:
                 pass
 
     def _tick(self) -> None:
-        lp = self.loop
-        t = lp._k * lp.dt_control
-        self.clock.sleep_until(t)
-        if self._quit.is_set():
-            return
-        frame = self.backend.read()
-        lp.last_frame = frame
-        self.stack.estimate(t, frame)
-        guidance = lp._k % lp.guidance_every == 0
-        if guidance:
-            g0 = time.perf_counter()
-            self.stack.guidance_tick(t)
-            self._gms.append((time.perf_counter() - g0) * 1e3)
-        f = self.stack.control(t)
-        if self._stop_event.is_set():
-            f = np.zeros(3)
-        self.backend.command(f)
-        lp._k += 1
-        if guidance:
+        t, g_ms = self.loop.step(proceed=lambda: not self._quit.is_set(),
+                                 hold=self._stop_event.is_set)
+        if g_ms is not None:
+            self._gms.append(g_ms)
             self._record_history(t)
             self._publish()
 
@@ -432,7 +417,6 @@ class ConsoleRuntime:
                 polygon=tuple((float(p[0]), float(p[1])) for p in poly) if poly is not None else (),
                 virtual=o.virtual, in_map=o.in_map, name=o.name, source=src))
         last_replan = next((e.message for e in reversed(st.events) if e.kind in ("replan", "no_path")), "")
-        gms = np.asarray(self._gms) if self._gms else np.zeros(1)
         truth = getattr(be, "state", None)
         self._seq += 1
         snap = ConsoleSnapshot(
@@ -458,8 +442,7 @@ class ConsoleRuntime:
             dw_phase=((dw.n_accel, dw.n_const, dw.n_ext) if dw is not None else (0, 0, 0)),
             obstacles=tuple(obstacles), map=self._map_layers(), replans=st.replans,
             last_replan=last_replan, events=tuple(st.events[-30:]),
-            loop_ms={"p50": round(float(np.percentile(gms, 50)), 3),
-                     "p99": round(float(np.percentile(gms, 99)), 3)},
+            loop_ms={k: v for k, v in percentiles(self._gms, 3).items() if k != "max"},
             health=self._health(nav),
             history={k: np.asarray(v, dtype=float) for k, v in self._hist.items()},
             hull_radius_m=self.config.vessel.hull_radius_m, dw=self.config.dw,
