@@ -23,6 +23,7 @@ import numpy as np
 
 from console.config import MocapConfig
 from console.gnc.angles import ssa
+from sim.sampling import SampleGrid
 
 
 class MotionCapture:
@@ -41,13 +42,13 @@ class MotionCapture:
         self.period_s = 1.0 / self.cfg.rate_hz
         self.freezes = tuple((float(a), float(b)) for a, b in freezes)
         self.nan_intervals = tuple((float(a), float(b)) for a, b in nan_intervals)
-        self._eps = 1e-9 + 1e-6 * self.period_s
+        self._grid = SampleGrid(1.0 / self.period_s)
         self._std = np.array([self.cfg.noise_std_m, self.cfg.noise_std_m, self.cfg.noise_std_rad])
         self.reset()
 
     def reset(self) -> None:
         """Forget the sample clock, the held value and the random freeze schedule."""
-        self._next_t: float | None = None
+        self._grid.reset()
         self._last: np.ndarray | None = None
         self._rand_start: float | None = None  # start of the next random freeze
         self._rand_end = -math.inf  # end of the current/last random freeze
@@ -82,15 +83,8 @@ class MotionCapture:
         The first call samples at once; later samples follow on the grid t_0 + k/rate_hz
         (a call that comes late takes the due sample and skips any missed ones).
         """
-        if self._next_t is not None and t < self._next_t - self._eps:
+        if not self._grid.due(t):
             return None
-        if self._next_t is None:
-            self._next_t = t + self.period_s
-        else:
-            self._next_t += self.period_s
-            if self._next_t <= t + self._eps:  # called late: re-align to the grid ahead
-                k = math.floor((t - self._next_t) / self.period_s + self._eps) + 1
-                self._next_t += k * self.period_s
 
         rand_frozen = self._random_frozen(t, rng)
         if self._in(t, self.nan_intervals):

@@ -20,12 +20,12 @@ caller's generator, so a run is deterministic for a seed.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from console.gnc.angles import ssa
+from sim.sampling import SampleGrid
 
 __all__ = ["SlamJump", "SlamFaults", "SlamSample", "SimulatedSlam"]
 
@@ -71,11 +71,11 @@ class SimulatedSlam:
             raise ValueError(f"SLAM rate_hz must be > 0, got {rate_hz}")
         self.period_s = 1.0 / float(rate_hz)
         self._std = np.array([self.faults.noise_m, self.faults.noise_m, self.faults.noise_rad])
-        self._eps = 1e-9 + 1e-6 * self.period_s
+        self._grid = SampleGrid(1.0 / self.period_s)
         self.reset()
 
     def reset(self) -> None:
-        self._next_t: float | None = None
+        self._grid.reset()
 
     def error(self, t: float) -> np.ndarray:
         """The deterministic part of the error at ``t``: drift · t plus the jumps so far."""
@@ -93,15 +93,8 @@ class SimulatedSlam:
         """The sample due at ``t`` (first call samples at once), or None between samples."""
         if not self.faults.enabled:
             return None
-        if self._next_t is not None and t < self._next_t - self._eps:
+        if not self._grid.due(t):
             return None
-        if self._next_t is None:
-            self._next_t = t + self.period_s
-        else:
-            self._next_t += self.period_s
-            if self._next_t <= t + self._eps:  # called late: re-align to the grid ahead
-                k = math.floor((t - self._next_t) / self.period_s + self._eps) + 1
-                self._next_t += k * self.period_s
         noise = self._std * rng.standard_normal(3)  # drawn in dropouts too: same stream
         if self.in_dropout(t):
             return SlamSample(t, None)
