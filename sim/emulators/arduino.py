@@ -17,7 +17,6 @@ import os
 import select
 import threading
 import time
-import tty
 
 from console.io.thrusters import (
     ACK_BAD_LENGTH,
@@ -36,12 +35,15 @@ from console.io.thrusters import (
     encode_frame,
     parse_cmd_payload,
 )
+from sim.emulators.pty import PtyDevice
 
 # parser states, as in the sketch
 _S_SYNC1, _S_SYNC2, _S_TYPE, _S_SEQ, _S_LEN, _S_PAYLOAD, _S_CHK = range(7)
 
 
-class ArduinoEmulator:
+class ArduinoEmulator(PtyDevice):
+    _thread_name = "arduino-emulator"
+
     def __init__(self, boot_delay: float = 0.1, watchdog_s: float = 0.5,
                  drop_ack_every: int = 0, corrupt_every: int = 0) -> None:
         self.boot_delay = float(boot_delay)
@@ -69,14 +71,8 @@ class ArduinoEmulator:
         self._payload = bytearray()
         self._armed = False
         self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._t0 = time.monotonic()
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
-        self.port = os.ttyname(self._slave)
-        self._thread = threading.Thread(target=self._run, name="arduino-emulator", daemon=True)
-        self._thread.start()
+        self._start_pty()
 
     # ---- protocol (mirrors the sketch's parseByte / handleFrame)
     def _parse_byte(self, b: int) -> None:
@@ -178,19 +174,3 @@ class ArduinoEmulator:
                     for b in data:
                         self._parse_byte(b)
                     self._watchdog()
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def __enter__(self) -> "ArduinoEmulator":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -19,7 +19,6 @@ import os
 import select
 import threading
 import time
-import tty
 from typing import Callable
 
 import numpy as np
@@ -36,6 +35,7 @@ from console.io.rplidar import (
     TYPE_HEALTH,
     TYPE_INFO,
 )
+from sim.emulators.pty import PtyDevice
 
 QUALITY_RETURN = 47
 _MAX_RAW = 0xFFFF
@@ -69,7 +69,9 @@ def encode_nodes(angles_deg: np.ndarray, ranges_m: np.ndarray, first_is_start: b
     return out
 
 
-class RplidarEmulator:
+class RplidarEmulator(PtyDevice):
+    _thread_name = "rplidar-emulator"
+
     def __init__(
         self,
         scan_source: Callable[[], np.ndarray] | None = None,
@@ -110,13 +112,7 @@ class RplidarEmulator:
         self._queue: list[bytes] = []
         self._next_t = 0.0
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
-        self.port = os.ttyname(self._slave)
-        self._thread = threading.Thread(target=self._run, name="rplidar-emulator", daemon=True)
-        self._thread.start()
+        self._start_pty()
 
     # ---- byte generation (also usable offline, e.g. to write a capture)
     def revolution_bytes(self, ranges: np.ndarray | None = None) -> bytes:
@@ -253,19 +249,3 @@ class RplidarEmulator:
                         self._queue = [rev[i:i + step] for i in range(0, len(rev), step)]
                     self._write(self._queue.pop(0), reliable=False)
                     self._next_t = max(self._next_t + interval, time.monotonic() - interval)
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def __enter__(self) -> "RplidarEmulator":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
