@@ -1,0 +1,881 @@
+"""Multi-target tracking of obstacles from the laser scan alone (issue 8; docs/tracking.md).
+
+One :meth:`ObstacleTracker.update` per scan:
+
+1. **Static filter** — points on or next to an occupied cell of the a-priori map (within
+   ``static_tolerance_m``, measured between cell centres), points outside the map, and
+   points nearer than ``min_range_m`` to the sensor are dropped.
+2. **Clustering** (:func:`cluster_points`) — the remaining points are linked when closer
+   than ``max(cluster_distance_m, cluster_beam_factor · range · beam_spacing_rad)`` of
+   either point (an adaptive breakpoint: far objects, whose neighbouring returns lie
+   further apart, stay one cluster even across a dropped beam); the clusters are the
+   connected components of that graph (a numba union-find over all pairs, so the order of
+   the points does not matter).  The confirmed tracks then split a cluster that touches two
+   of them and join the fragments of one.  Per cluster: the best-hugging rectangle (or a
+   circle, for an arc), its hidden far side filled in as a square (the LIDAR sees only the
+   near side), the centre of that and the radius around it.
+3. **Tracks** — a constant-velocity Kalman filter on [x, y, vx, vy] with white-noise
+   acceleration (PSD ``accel_psd``) and isotropic measurement noise; gating by the squared
+   Mahalanobis distance against the χ²(2) quantile of ``gate_probability``; association by
+   global nearest neighbour (``scipy.optimize.linear_sum_assignment`` on the squared
+   Mahalanobis distances from the *predicted* positions), confirmed tracks first, tentative
+   ones on the clusters left; a tentative track is confirmed after ``confirm_hits`` hits in
+   the last ``confirm_window`` scans; deletion after ``max_misses`` consecutive misses
+   (``tentative_max_misses`` for a tentative track).
+
+Pure: arrays and configuration in, immutable :class:`Track` snapshots out; no threads, no
+I/O.  The optional AIS path (:func:`tracks_from_ais`) needs the ``pyais`` package.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numba
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+from scipy.optimize import linear_sum_assignment
+
+from console.config import TrackingConfig
+from console.gnc.grid import OccupancyGrid
+
+__all__ = [
+    "Cluster",
+    "ObstacleTracker",
+    "Track",
+    "bench_update_ms",
+    "chi2_gate",
+    "cluster_points",
+    "predict_positions",
+    "static_near_mask",
+    "tracks_from_ais",
+]
+
+_BIG = 1.0e9  # cost of a gated-out pair in the assignment problem
+_N_ORIENT = 18
+"""Rectangle orientations tried per cluster: 0°, 5°, ..., 85°."""
+_DIRS = np.column_stack([np.cos(np.arange(2 * _N_ORIENT) * (0.5 * np.pi / _N_ORIENT)),
+                         np.sin(np.arange(2 * _N_ORIENT) * (0.5 * np.pi / _N_ORIENT))])
+
+
+# ------------------------------------------------------------------------------ results
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One tracked obstacle at time ``t`` (an immutable snapshot)."""
+
+    id: int
+    """Unique within one tracker, also across :meth:`ObstacleTracker.reset`; the MMSI for
+    AIS tracks."""
+    t: float
+    """Time the state refers to [s]: the last scan the tracker processed (a track that
+    missed that scan is the prediction to it)."""
+    position: np.ndarray
+    """Estimated centre (2,) [m], world frame."""
+    velocity: np.ndarray
+    """Estimated velocity (2,) [m/s], world frame."""
+    covariance: np.ndarray
+    """Covariance (4, 4) of [x, y, vx, vy]."""
+    radius: float
+    """Radius of a circle around the obstacle (largest estimate seen) [m]."""
+    hits: int
+    """Scans (AIS: reports) that updated the track."""
+    misses: int
+    """Consecutive scans without a cluster for the track (0 when it was seen at ``t``)."""
+    age_s: float
+    """Time since the track was started [s]."""
+    confirmed: bool
+    """Passed the N-of-K confirmation rule (tentative otherwise)."""
+    last_update_t: float = math.nan
+    """Time of the last measurement that updated the track [s]."""
+
+    def predict(self, dt: float) -> np.ndarray:
+        """Centre (2,) after ``dt`` seconds of constant-velocity motion [m]."""
+        return self.position + self.velocity * float(dt)
+
+    @property
+    def speed(self) -> float:
+        return float(math.hypot(self.velocity[0], self.velocity[1]))
+
+    def position_std(self) -> float:
+        """Square root of the largest eigenvalue of the position covariance [m]."""
+        return float(math.sqrt(max(np.linalg.eigvalsh(self.covariance[:2, :2])[-1], 0.0)))
+
+
+@dataclass(frozen=True, eq=False)
+class Cluster:
+    """A group of scan points taken to be one object."""
+
+    center: np.ndarray
+    """Estimated centre (2,) [m]: centroid pushed away from the sensor (see module doc)."""
+    centroid: np.ndarray
+    """Mean of the points (2,) [m]."""
+    radius: float
+    """Largest distance from ``center`` to a point, plus half a beam spacing [m]."""
+    n_points: int
+    indices: np.ndarray
+    """Indices of the cluster's points in the array given to :func:`cluster_points`."""
+    direction: np.ndarray
+    """Unit line of sight (2,) from the sensor to the centre (zeros without a sensor)."""
+    extent: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """Visible length and width (2,) of the smallest rectangle around the points [m]."""
+    heading_rad: float = 0.0
+    """Direction of that rectangle's first side (``extent[0]``) [rad], in [0, π/2)."""
+    split: bool = False
+    """Cut out of a larger cluster that touched two or more tracks (see the tracker)."""
+
+
+def chi2_gate(probability: float) -> float:
+    """χ² quantile with 2 degrees of freedom: P(d² <= g) = probability → g = -2 ln(1 - p)."""
+    return -2.0 * math.log1p(-probability)
+
+
+# ------------------------------------------------------------------------------ static map
+def static_near_mask(grid: OccupancyGrid, tolerance_m: float) -> np.ndarray:
+    """Cells (bool [nx, ny]) whose centre is within ``tolerance_m`` of an occupied cell's
+    centre (occupied cells included): scan points there belong to the a-priori map."""
+    occ = grid.occupied()
+    if not occ.any():
+        return occ
+    d = distance_transform_edt(~occ) * grid.resolution
+    return d <= tolerance_m + 1e-9
+
+
+class _StaticCache:
+    """The last static mask, rebuilt when the grid's geometry or occupied cells change."""
+
+    def __init__(self) -> None:
+        self.occ: np.ndarray | None = None
+        self.geom: tuple | None = None
+        self.tol = -1.0
+        self.near: np.ndarray | None = None
+
+    def get(self, grid: OccupancyGrid, tol: float) -> np.ndarray:
+        occ = grid.data > 50
+        geom = (grid.shape, grid.resolution, grid.origin)
+        if (self.near is None or geom != self.geom or tol != self.tol
+                or not np.array_equal(occ, self.occ)):
+            self.occ = occ
+            self.geom = geom
+            self.tol = tol
+            self.near = static_near_mask(grid, tol)
+        return self.near
+
+
+def _keep_mask(points: np.ndarray, sensor_xy: np.ndarray, static: OccupancyGrid | None,
+               near: np.ndarray | None, min_range_m: float) -> np.ndarray:
+    d = points - sensor_xy
+    keep = np.einsum("ij,ij->i", d, d) >= min_range_m * min_range_m
+    keep &= np.isfinite(points).all(axis=1)
+    if static is not None and near is not None:
+        ij = np.floor((points - np.asarray(static.origin)) / static.resolution)
+        nx, ny = static.shape
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        keep &= ok  # outside the map: not an obstacle the map can hold
+        idx = np.nonzero(keep)[0]
+        if idx.size:
+            ii = ij[idx].astype(np.int64)
+            keep[idx[near[ii[:, 0], ii[:, 1]]]] = False
+    return keep
+
+
+# ------------------------------------------------------------------------------ clusters
+@numba.njit(cache=True)
+def _link(x: np.ndarray, y: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """Connected components of "|p_i - p_j| <= max(thr_i, thr_j)": union-find over all
+    pairs (the points left after the static filter are few: 40 take 3 µs, 360 take 0.16 ms).
+    Labels are 0, 1, ... in the order of each component's first point."""
+    n = x.shape[0]
+    parent = np.arange(n)
+    for i in range(n):
+        for j in range(i + 1, n):
+            t = thr[i] if thr[i] > thr[j] else thr[j]
+            dx = x[i] - x[j]
+            dy = y[i] - y[j]
+            if dx * dx + dy * dy <= t * t:
+                a = i
+                while parent[a] != a:
+                    parent[a] = parent[parent[a]]
+                    a = parent[a]
+                b = j
+                while parent[b] != b:
+                    parent[b] = parent[parent[b]]
+                    b = parent[b]
+                if a != b:
+                    if a < b:
+                        parent[b] = a
+                    else:
+                        parent[a] = b
+    lab = np.empty(n, dtype=np.int64)
+    root_label = np.full(n, -1, dtype=np.int64)
+    nxt = 0
+    for i in range(n):
+        a = i
+        while parent[a] != a:
+            a = parent[a]
+        if root_label[a] < 0:
+            root_label[a] = nxt
+            nxt += 1
+        lab[i] = root_label[a]
+    return lab
+
+
+def _labels(points: np.ndarray, ranges: np.ndarray | None, cfg: TrackingConfig) -> np.ndarray:
+    """Cluster label of every point (see the module doc for the linking distance)."""
+    base = cfg.cluster_distance_m
+    if ranges is None:
+        thr = np.full(points.shape[0], base)
+    else:
+        thr = np.maximum(base, cfg.cluster_beam_factor * cfg.beam_spacing_rad * ranges)
+    return _link(np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1]), thr)
+
+
+def _fit_circles(q: np.ndarray, lab: np.ndarray, starts: np.ndarray,
+                 cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Algebraic (Kåsa) circle fit per cluster of points ``q`` (centred per cluster):
+    centres (k, 2), radii (k,) and mean absolute radial residuals (k,)."""
+    x, y = q[:, 0], q[:, 1]
+    z = x * x + y * y
+    cols = np.column_stack([x * x, x * y, y * y, x, y, x * z, y * z, z])
+    S = np.add.reduceat(cols, starts, axis=0)
+    k = cnt.shape[0]
+    A = np.empty((k, 3, 3))
+    A[:, 0, 0], A[:, 0, 1], A[:, 0, 2] = S[:, 0], S[:, 1], S[:, 3]
+    A[:, 1, 0], A[:, 1, 1], A[:, 1, 2] = S[:, 1], S[:, 2], S[:, 4]
+    A[:, 2, 0], A[:, 2, 1], A[:, 2, 2] = S[:, 3], S[:, 4], cnt
+    b = -S[:, 5:8]
+    A += 1e-12 * np.eye(3)
+    sol = np.linalg.solve(A, b[:, :, None])[:, :, 0]
+    c = -0.5 * sol[:, :2]
+    r2 = np.einsum("ij,ij->i", c, c) - sol[:, 2]
+    r = np.sqrt(np.maximum(r2, 0.0))
+    dv = q - c[lab]
+    res = np.abs(np.sqrt(np.einsum("ij,ij->i", dv, dv)) - r[lab])
+    return c, r, np.add.reduceat(res, starts) / cnt
+
+
+def cluster_points(points: np.ndarray, sensor_xy: np.ndarray | None = None,
+                   cfg: TrackingConfig | None = None) -> list[Cluster]:
+    """Group world points (M, 2) into clusters and estimate each one's centre and size.
+
+    Linking: see the module doc (``sensor_xy`` enables the range-adaptive distance).
+    Shape: the smallest-area rectangle around the points over orientations 5° apart
+    (:data:`_N_ORIENT`) — a box's faces, or a circle's chord.  The LIDAR sees only the near
+    side, so where the rectangle is thinner than it is long the missing depth is filled in
+    behind it, away from the sensor, as if the obstacle were square (``center_push_fraction``
+    of the missing depth; exact for squares, face- or corner-on, and for circles seen from
+    afar).  Radius: the largest distance from that centre to a point, plus half a beam
+    spacing (the outermost returns lie on average that far inside the silhouette).
+    Clusters with fewer than ``min_points`` points or a radius above
+    ``max_cluster_radius_m`` are left out.  No static filtering here (the tracker does it).
+    """
+    cfg = cfg if cfg is not None else TrackingConfig()
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = pts.shape[0]
+    if n == 0:
+        return []
+    s = None if sensor_xy is None else np.asarray(sensor_xy, dtype=float).reshape(2)
+    return _build_clusters(pts, _point_labels(pts, s, cfg), s, cfg)
+
+
+def _point_labels(pts: np.ndarray, s: np.ndarray | None, cfg: TrackingConfig) -> np.ndarray:
+    if pts.shape[0] <= 1:
+        return np.zeros(pts.shape[0], dtype=np.int64)
+    ranges = None if s is None else np.hypot(pts[:, 0] - s[0], pts[:, 1] - s[1])
+    return _labels(pts, ranges, cfg)
+
+
+def _build_clusters(pts: np.ndarray, lab: np.ndarray, s: np.ndarray | None,
+                    cfg: TrackingConfig, flags: np.ndarray | None = None) -> list[Cluster]:
+    """Clusters (centre, size; see :func:`cluster_points`) of points ``pts`` with labels
+    ``lab`` (0..L-1); ``flags`` (L,) marks labels whose clusters come out ``split``."""
+    if pts.shape[0] == 0:
+        return []
+    counts = np.bincount(lab, minlength=0 if flags is None else flags.shape[0])
+    good = counts >= cfg.min_points
+    if not good.any():
+        return []
+    # keep the clusters with enough points, renumbered; sort the points by cluster
+    idx = np.nonzero(good[lab])[0]
+    lab = (np.cumsum(good) - 1)[lab[idx]]
+    order = np.argsort(lab, kind="stable")
+    idx = idx[order]
+    lab = lab[order]
+    p = pts[idx]
+    cnt = counts[good]
+    k = cnt.shape[0]
+    split = flags[good] if flags is not None else np.zeros(k, dtype=bool)
+    starts = np.concatenate(([0], np.cumsum(cnt)[:-1]))
+    cen = np.column_stack([np.bincount(lab, p[:, 0], k), np.bincount(lab, p[:, 1], k)])
+    cen /= cnt[:, None]
+
+    # extents along 2·_N_ORIENT directions; direction j + _N_ORIENT is j turned by 90°
+    proj = (p - cen[lab]) @ _DIRS.T
+    hi = np.maximum.reduceat(proj, starts, axis=0)
+    lo = np.minimum.reduceat(proj, starts, axis=0)
+    ext = hi - lo
+    # orientation: the rectangle whose edges the points hug best (the "closeness" criterion
+    # of search-based L-shape fitting): the smallest sum of each point's distance to the
+    # nearer edge; the smallest area would tie an L-shape with the rectangle on its diagonal
+    da = np.minimum(hi[lab] - proj, proj - lo[lab])
+    dd = np.minimum(da[:, :_N_ORIENT], da[:, _N_ORIENT:])
+    best = np.argmin(np.add.reduceat(dd, starts, axis=0), axis=1)
+    r = np.arange(k)
+    j1, j2 = best, best + _N_ORIENT
+    e1, e2 = _DIRS[j1], _DIRS[j2]
+    l1, l2 = ext[r, j1], ext[r, j2]
+    mid = (0.5 * (hi[r, j1] + lo[r, j1]))[:, None] * e1 + (0.5 * (hi[r, j2] + lo[r, j2]))[:, None] * e2
+    center = cen + mid
+    if s is not None:
+        los = center - s
+        rng_c = np.maximum(np.hypot(los[:, 0], los[:, 1]), 1e-9)
+        u = los / rng_c[:, None]
+        length = np.maximum(l1, l2) + cfg.beam_spacing_rad * rng_c
+        thin_is_2 = l2 <= l1
+        n_thin = np.where(thin_is_2[:, None], e2, e1)
+        l_thin = np.where(thin_is_2, l2, l1)
+        sign = np.where(np.einsum("ij,ij->i", n_thin, los) >= 0.0, 1.0, -1.0)
+        fill = cfg.center_push_fraction * 0.5 * np.maximum(length - l_thin, 0.0)
+        center = center + (sign * fill)[:, None] * n_thin
+        spacing = 0.5 * cfg.beam_spacing_rad * rng_c
+    else:
+        u = np.zeros((k, 2))
+        spacing = np.zeros(k)
+    dv = p - center[lab]
+    far = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", dv, dv), starts))
+    rad = np.maximum(far + spacing, cfg.min_radius_m)
+    if s is not None:
+        # a round obstacle: an arc fits a circle far better than any rectangle's edges
+        res_rect = np.add.reduceat(dd[np.arange(dd.shape[0]), best[lab]],
+                                   starts) / cnt
+        cc, rc, res_c = _fit_circles(p - cen[lab], lab, starts, cnt)
+        cc = cc + cen
+        behind = np.einsum("ij,ij->i", cc - cen, cen - s) > 0.0
+        # ... and spans a good part of it (a straight face fits a huge circle as well)
+        chord = ext.max(axis=1)
+        is_round = ((cnt >= 4) & behind & (rc <= cfg.max_cluster_radius_m)
+                    & (chord >= 1.2 * rc) & (res_c < 0.5 * res_rect))
+        if is_round.any():
+            center[is_round] = cc[is_round]
+            rad[is_round] = np.maximum(rc[is_round], cfg.min_radius_m)
+    heading = np.arctan2(e1[:, 1], e1[:, 0])
+    out = []
+    for j in range(k):
+        if rad[j] > cfg.max_cluster_radius_m:
+            continue
+        a = starts[j]
+        out.append(Cluster(center=center[j], centroid=cen[j], radius=float(rad[j]),
+                           n_points=int(cnt[j]), indices=idx[a:a + cnt[j]], direction=u[j],
+                           extent=np.array([l1[j], l2[j]]), heading_rad=float(heading[j]),
+                           split=bool(split[j])))
+    return out
+
+
+def _occluded(pos: np.ndarray, rad: np.ndarray, points: np.ndarray, sensor: np.ndarray,
+              min_range_m: float = 0.0, fraction: float = 0.5) -> np.ndarray:
+    """Per track (centre ``pos`` (n, 2), radius ``rad``): do at least ``fraction`` of the
+    returns within its angular width lie nearer to the sensor than its near side?  The
+    returns are all of the scan's ``points`` (M, 2) beyond ``min_range_m``, the map's
+    included (a mapped obstacle hides a moving one as well)."""
+    n = pos.shape[0]
+    out = np.zeros(n, dtype=bool)
+    if points.shape[0] == 0 or n == 0:
+        return out
+    rel = points - sensor
+    b = np.arctan2(rel[:, 1], rel[:, 0])
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    ok = r >= min_range_m
+    b, r = b[ok], r[ok]
+    tp = pos - sensor
+    tr = np.hypot(tp[:, 0], tp[:, 1])
+    tb = np.arctan2(tp[:, 1], tp[:, 0])
+    half = np.arcsin(np.clip(rad / np.maximum(tr, 1e-9), 0.0, 1.0))
+    db = np.abs((b[None, :] - tb[:, None] + np.pi) % (2.0 * np.pi) - np.pi)
+    inside = db <= half[:, None]
+    nearer = inside & (r[None, :] < (tr - rad)[:, None])
+    n_in = inside.sum(axis=1)
+    return (n_in > 0) & (nearer.sum(axis=1) >= fraction * np.maximum(n_in, 1))
+
+
+def _edge_occluded(clusters: Sequence[Cluster], all_points: np.ndarray, sensor: np.ndarray,
+                   cfg: TrackingConfig, beams: float = 2.0, margin_m: float = 0.05) -> np.ndarray:
+    """Per cluster: is there a return within ``beams`` beam spacings outside either end of
+    its angular span that is nearer than the cluster (by ``margin_m``)?  Then something in
+    front hides part of the obstacle and the centre estimate is biased."""
+    out = np.zeros(len(clusters), dtype=bool)
+    if not clusters or all_points.shape[0] == 0:
+        return out
+    rel = all_points - sensor
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    ok = r >= cfg.min_range_m
+    rel, r = rel[ok], r[ok]
+    b = np.arctan2(rel[:, 1], rel[:, 0])
+    win = beams * cfg.beam_spacing_rad
+    for j, c in enumerate(clusters):
+        bc = math.atan2(c.direction[1], c.direction[0])
+        db = (b - bc + np.pi) % (2.0 * np.pi) - np.pi
+        # the cluster's own span, from its points (a subset of all_points by position)
+        cp = c.center - sensor
+        rc = math.hypot(cp[0], cp[1])
+        near_c = np.abs(db) <= math.asin(min(1.0, c.radius / max(rc, 1e-9))) + win
+        mine = near_c & (np.abs(r - rc) <= c.radius + margin_m)
+        if not mine.any():
+            continue
+        lo, hi = db[mine].min(), db[mine].max()
+        r_min = r[mine].min()
+        side = ((db < lo) & (db >= lo - win)) | ((db > hi) & (db <= hi + win))
+        out[j] = bool((side & (r < r_min - margin_m)).any())
+    return out
+
+
+# ------------------------------------------------------------------------------ tracker
+class ObstacleTracker:
+    """Constant-velocity Kalman tracks of the obstacles the laser scan shows.
+
+    State is kept in arrays (one row per track) so every step is vectorised over tracks.
+    """
+
+    def __init__(self, cfg: TrackingConfig | None = None) -> None:
+        self.cfg = cfg if cfg is not None else TrackingConfig()
+        self.gate = chi2_gate(self.cfg.gate_probability)
+        self._static = _StaticCache()
+        self._window_mask = (1 << self.cfg.confirm_window) - 1
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Forget every track (ids keep counting up)."""
+        self._x = np.zeros((0, 4))
+        self._P = np.zeros((0, 4, 4))
+        self._id = np.zeros(0, dtype=np.int64)
+        self._hits = np.zeros(0, dtype=np.int64)
+        self._miss = np.zeros(0, dtype=np.int64)
+        self._score = np.zeros(0)
+        self._hist = np.zeros(0, dtype=np.int64)
+        self._born = np.zeros(0)
+        self._seen = np.zeros(0)
+        self._rad = np.zeros(0)
+        self._conf = np.zeros(0, dtype=bool)
+        self._t: float | None = None
+        if not hasattr(self, "_next_id"):
+            self._next_id = 1
+        self.clusters: list[Cluster] = []
+        """The clusters of the last update (for the view and for tests)."""
+        self.cut = np.zeros(0, dtype=bool)
+        """Per cluster of the last update: partly hidden or split (larger measurement noise)."""
+
+    def __len__(self) -> int:
+        return int(self._id.shape[0])
+
+    def tracks(self, include_tentative: bool = False) -> list[Track]:
+        """Snapshots of the confirmed tracks (and the tentative ones if asked), by id."""
+        t = self._t if self._t is not None else 0.0
+        out = []
+        for i in range(self._id.shape[0]):
+            if not (include_tentative or self._conf[i]):
+                continue
+            out.append(Track(
+                id=int(self._id[i]), t=t,
+                position=self._x[i, :2].copy(), velocity=self._x[i, 2:].copy(),
+                covariance=self._P[i].copy(), radius=float(self._rad[i]),
+                hits=int(self._hits[i]), misses=int(self._miss[i]),
+                age_s=float(t - self._born[i]), confirmed=bool(self._conf[i]),
+                last_update_t=float(self._seen[i])))
+        return out
+
+    # ---------------------------------------------------------------- one scan
+    def update(self, t: float, points: np.ndarray, sensor_xy: np.ndarray,
+               static: OccupancyGrid | None = None) -> list[Track]:
+        """Process one scan taken at time ``t`` [s].
+
+        ``points``: the scan's world-frame returns (M, 2); ``sensor_xy``: the sensor's world
+        position (2,); ``static``: the a-priori map (its occupied cells, grown by
+        ``static_tolerance_m``, and everything outside it are not obstacles; pass
+        ``OccupancyGrid(mask.astype(np.int8) * 100, res, origin)`` for a bool mask).
+        Returns the confirmed tracks.
+        """
+        cfg = self.cfg
+        t = float(t)
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        s = np.asarray(sensor_xy, dtype=float).reshape(2)
+        dt = 0.0 if self._t is None else max(t - self._t, 0.0)
+        self._t = t if self._t is None else max(t, self._t)
+        if dt > 0.0 and self._x.shape[0]:
+            self._predict(dt)
+
+        near = self._static.get(static, cfg.static_tolerance_m) if static is not None else None
+        keep = _keep_mask(pts, s, static, near, cfg.min_range_m)
+        fpts = pts[keep]
+        lab = _point_labels(fpts, s, cfg)
+        flags = None
+        if fpts.shape[0] and self._conf.any():
+            lab, flags = self._regroup(fpts, lab)
+        clusters = _build_clusters(fpts, lab, s, cfg, flags)
+        self.clusters = clusters
+        self.cut = np.zeros(len(clusters), dtype=bool)
+        m = len(clusters)
+        n = self._x.shape[0]
+        assigned_rows = np.zeros(0, dtype=np.int64)
+        assigned_cols = np.zeros(0, dtype=np.int64)
+        if m:
+            zc = np.array([c.center for c in clusters])
+            crad = np.array([c.radius for c in clusters])
+            # a cluster cut off at one side by something nearer has a biased centre: it
+            # counts, but with a larger measurement noise
+            cut = _edge_occluded(clusters, pts, s, cfg) | np.array([c.split for c in clusters])
+            r2 = (cfg.measurement_std_m * np.where(cut, cfg.occluded_noise_factor, 1.0)) ** 2
+            self.cut = cut
+        if n and m:
+            nu = zc[None, :, :] - self._x[:, None, :2]
+            s00 = self._P[:, 0, 0][:, None] + r2[None, :]
+            s11 = self._P[:, 1, 1][:, None] + r2[None, :]
+            s01 = self._P[:, 0, 1][:, None]
+            det = s00 * s11 - s01 * s01
+            d2 = (s11 * nu[..., 0] ** 2 - 2.0 * s01 * nu[..., 0] * nu[..., 1]
+                  + s00 * nu[..., 1] ** 2) / det
+            cost = np.where(d2 <= self.gate, d2, _BIG)
+            rows_all, cols_all = [], []
+            free_cols = np.ones(m, dtype=bool)
+            for stage in (self._conf, ~self._conf):  # confirmed tracks choose first
+                rows = np.nonzero(stage)[0]
+                cols = np.nonzero(free_cols)[0]
+                if rows.size == 0 or cols.size == 0:
+                    continue
+                sub = cost[np.ix_(rows, cols)]
+                if not (sub < _BIG).any():
+                    continue
+                ri, ci = linear_sum_assignment(sub)
+                ok = sub[ri, ci] < _BIG
+                rows_all.append(rows[ri[ok]])
+                cols_all.append(cols[ci[ok]])
+                free_cols[cols[ci[ok]]] = False
+            if rows_all:
+                assigned_rows = np.concatenate(rows_all)
+                assigned_cols = np.concatenate(cols_all)
+            if assigned_rows.size:
+                self._correct(assigned_rows, zc[assigned_cols], r2[assigned_cols])
+                self._rad[assigned_rows] = np.minimum(
+                    np.maximum(self._rad[assigned_rows], crad[assigned_cols]),
+                    cfg.max_cluster_radius_m)
+
+        # bookkeeping of hits, misses and the confirmation window
+        hit = np.zeros(n, dtype=bool)
+        hit[assigned_rows] = True
+        self._hist = ((self._hist << 1) | hit.astype(np.int64)) & self._window_mask
+        self._hits = self._hits + hit
+        self._miss = np.where(hit, 0, self._miss + 1)
+        self._seen = np.where(hit, t, self._seen)
+        if n:
+            # a confirmed track hidden behind something nearer loses only part of a miss
+            w = np.ones(n)
+            if cfg.occluded_miss_weight < 1.0 and (~hit & self._conf).any():
+                occ = _occluded(self._x[:, :2], self._rad, pts, s, cfg.min_range_m)
+                occ &= ~hit & self._conf
+                w[occ] = cfg.occluded_miss_weight
+            self._score = np.where(hit, 0.0, self._score + w)
+            pop = np.array([bin(int(h)).count("1") for h in self._hist])
+            self._conf = self._conf | (pop >= cfg.confirm_hits)
+            speed = np.hypot(self._x[:, 2], self._x[:, 3])
+            dead = np.where(self._conf, self._score >= cfg.max_misses - 1e-9,
+                            self._miss >= cfg.tentative_max_misses)
+            dead |= speed > cfg.max_speed_mps
+            if dead.any():
+                self._drop(~dead)
+
+        # births from the clusters nobody took
+        if m:
+            free = np.ones(m, dtype=bool)
+            free[assigned_cols] = False
+            if free.any() and self._x.shape[0]:
+                cc = np.array([clusters[j].center for j in range(m)])
+                dd = np.hypot(cc[:, None, 0] - self._x[None, :, 0], cc[:, None, 1] - self._x[None, :, 1])
+                free &= ~(dd < self._rad[None, :] + cfg.birth_exclusion_m).any(axis=1)
+            for j in np.nonzero(free)[0]:
+                if self._x.shape[0] >= cfg.max_tracks:
+                    break
+                self._birth(t, clusters[j])
+        return self.tracks()
+
+    def _regroup(self, pts: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fix the clustering with what the confirmed tracks predict.
+
+        * Two obstacles close together give one cluster: a cluster with at least
+          ``min_points`` points within (radius + ``split_margin_m``) of the predicted
+          centres of two or more confirmed tracks is cut up, each point going to the track
+          whose predicted outline is nearest.
+        * One obstacle with a gap in its returns (dropped beams) gives several: clusters
+          of at least ``min_points`` lying mostly inside the predicted outline of one
+          confirmed track, and of no other, are joined.
+
+        Returns new labels and a flag per label (True: a piece of a split cluster)."""
+        cfg = self.cfg
+        rows = np.nonzero(self._conf)[0]
+        L = int(lab.max()) + 1
+        flags = np.zeros(L, dtype=bool)
+        c = self._x[rows, :2]
+        d = np.hypot(pts[:, None, 0] - c[None, :, 0], pts[:, None, 1] - c[None, :, 1])
+        d -= self._rad[rows][None, :]
+        claim = d <= cfg.split_margin_m
+        counts = np.stack([np.bincount(lab[claim[:, i]], minlength=L) for i in range(rows.size)],
+                          axis=1)  # (L, n_conf)
+        size = np.bincount(lab, minlength=L)
+        lab = lab.copy()
+        # fragments: more than half of the cluster inside one outline, none in another
+        inside = counts > 0
+        owner = np.argmax(counts, axis=1)
+        frag = ((inside.sum(axis=1) == 1) & (2 * counts[np.arange(L), owner] > size)
+                & (size >= cfg.min_points))
+        if frag.sum() >= 2:
+            relabel = np.arange(L)
+            for w in np.unique(owner[frag]):
+                group = np.nonzero(frag & (owner == w))[0]
+                relabel[group] = group[0]
+            lab = relabel[lab]
+        claimants = counts >= cfg.min_points
+        multi = np.nonzero(claimants.sum(axis=1) >= 2)[0]
+        if multi.size == 0:
+            return lab, flags
+        new_flags = [flags]
+        nxt = L
+        for lj in multi:
+            sel = np.nonzero(lab == lj)[0]
+            who = np.nonzero(claimants[lj])[0]
+            nearest = who[np.argmin(d[np.ix_(sel, who)], axis=1)]
+            for q, w in enumerate(who):
+                part = sel[nearest == w]
+                if q == 0:
+                    lab[part] = lj  # keeps its label
+                else:
+                    lab[part] = nxt
+                    nxt += 1
+            flags[lj] = True
+        new_flags.append(np.ones(nxt - L, dtype=bool))
+        return lab, np.concatenate(new_flags)
+
+    # ---------------------------------------------------------------- Kalman steps
+    def _predict(self, dt: float) -> None:
+        q = self.cfg.accel_psd
+        F = np.array([[1.0, 0.0, dt, 0.0], [0.0, 1.0, 0.0, dt],
+                      [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+        q3, q2, q1 = q * dt ** 3 / 3.0, q * dt ** 2 / 2.0, q * dt
+        Q = np.array([[q3, 0.0, q2, 0.0], [0.0, q3, 0.0, q2],
+                      [q2, 0.0, q1, 0.0], [0.0, q2, 0.0, q1]])
+        self._x = self._x @ F.T
+        self._P = F @ self._P @ F.T + Q
+
+    def _correct(self, rows: np.ndarray, z: np.ndarray, r2: np.ndarray) -> None:
+        """Kalman update of the tracks ``rows`` with position measurements ``z`` (k, 2) of
+        variances ``r2`` (k,) per axis."""
+        P = self._P[rows]
+        r2 = r2[:, None, None]
+        S = P[:, :2, :2] + r2 * np.eye(2)
+        Sinv = np.linalg.inv(S)
+        K = P[:, :, :2] @ Sinv  # (k, 4, 2)
+        nu = z - self._x[rows, :2]
+        self._x[rows] = self._x[rows] + np.einsum("kij,kj->ki", K, nu)
+        IKH = np.broadcast_to(np.eye(4), P.shape).copy()
+        IKH[:, :, :2] -= K
+        # Joseph form: stays symmetric and positive definite
+        Pn = IKH @ P @ np.transpose(IKH, (0, 2, 1)) + r2 * (K @ np.transpose(K, (0, 2, 1)))
+        self._P[rows] = 0.5 * (Pn + np.transpose(Pn, (0, 2, 1)))
+
+    def _birth(self, t: float, c: Cluster) -> None:
+        cfg = self.cfg
+        x = np.array([[c.center[0], c.center[1], 0.0, 0.0]])
+        sp, sv = cfg.measurement_std_m ** 2, cfg.init_speed_std_mps ** 2
+        P = np.diag([sp, sp, sv, sv])[None]
+        self._x = np.vstack([self._x, x])
+        self._P = np.concatenate([self._P, P])
+        self._id = np.append(self._id, self._next_id)
+        self._next_id += 1
+        self._hits = np.append(self._hits, 1)
+        self._miss = np.append(self._miss, 0)
+        self._score = np.append(self._score, 0.0)
+        self._hist = np.append(self._hist, 1)
+        self._born = np.append(self._born, t)
+        self._seen = np.append(self._seen, t)
+        self._rad = np.append(self._rad, min(c.radius, cfg.max_cluster_radius_m))
+        self._conf = np.append(self._conf, cfg.confirm_hits <= 1)
+
+    def _drop(self, keep: np.ndarray) -> None:
+        for name in ("_x", "_P", "_id", "_hits", "_miss", "_score", "_hist", "_born", "_seen", "_rad",
+                     "_conf"):
+            setattr(self, name, getattr(self, name)[keep])
+
+
+# ------------------------------------------------------------------------------ prediction
+def predict_positions(tracks: Sequence[Track], times: np.ndarray,
+                      relative: bool = False) -> np.ndarray:
+    """Constant-velocity centres (n_tracks, n_times, 2) of ``tracks`` at ``times``.
+
+    ``times`` are absolute times on the tracker's clock (each track is extrapolated from its
+    own ``t``); with ``relative=True`` they are offsets from each track's ``t``.
+    """
+    tt = np.asarray(times, dtype=float).reshape(-1)
+    if not tracks:
+        return np.zeros((0, tt.shape[0], 2))
+    p = np.array([tr.position for tr in tracks], dtype=float)
+    v = np.array([tr.velocity for tr in tracks], dtype=float)
+    t0 = np.zeros(len(tracks)) if relative else np.array([tr.t for tr in tracks], dtype=float)
+    dt = tt[None, :] - t0[:, None]
+    return p[:, None, :] + v[:, None, :] * dt[:, :, None]
+
+
+# ------------------------------------------------------------------------------ AIS
+_KNOT = 1852.0 / 3600.0
+_WGS84_A = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+
+def _tangent_plane(lat0: float, lat: np.ndarray, lon: np.ndarray, lon0: float) -> np.ndarray:
+    """(x north, y east) [m] of (lat, lon) [deg] in the tangent plane at (lat0, lon0),
+    with the WGS-84 meridian and prime-vertical radii at lat0 (good to a few km)."""
+    phi = math.radians(lat0)
+    w = 1.0 - _WGS84_E2 * math.sin(phi) ** 2
+    r_n = _WGS84_A / math.sqrt(w)  # prime vertical
+    r_m = _WGS84_A * (1.0 - _WGS84_E2) / w ** 1.5  # meridian
+    dlon = (np.asarray(lon) - lon0 + 180.0) % 360.0 - 180.0
+    return np.column_stack([np.radians(np.asarray(lat) - lat0) * r_m,
+                            np.radians(dlon) * r_n * math.cos(phi)])
+
+
+def tracks_from_ais(messages: Iterable[str | bytes | tuple[float, str | bytes]],
+                    origin_lat_lon: tuple[float, float], t: float = 0.0, *,
+                    default_radius_m: float = 10.0, accurate_std_m: float = 5.0,
+                    coarse_std_m: float = 30.0, speed_std_mps: float = 0.3,
+                    max_range_m: float | None = None) -> list[Track]:
+    """Tracks (x north, y east, metres, from ``origin_lat_lon``) from AIS ``!AIVDM`` /
+    ``!AIVDO`` sentences, one per MMSI: its latest position report (types 1-3, 18, 19, 27).
+
+    ``messages``: NMEA lines, or (time, line) pairs giving each line's receive time [s]; a
+    plain line takes time ``t``.  Multi-sentence messages are joined; lines that do not
+    decode are skipped; anything after the checksum (receiver metadata) is ignored.  The
+    radius is half the ship's diagonal from a static report (types 5, 19, 24 B) when one was
+    seen, else ``default_radius_m``.  Position std: ``accurate_std_m`` with the position
+    accuracy flag set (DGPS, < 10 m), ``coarse_std_m`` without.  Reports without a valid
+    position are skipped; a missing SOG/COG gives zero velocity with a large variance.
+    ``max_range_m`` drops ships farther than that from the origin.  Every AIS track is
+    ``confirmed``; ``id`` is the MMSI.
+
+    Needs the optional ``pyais`` package (``pip install pyais``), imported here only.
+    """
+    try:
+        from pyais import NMEAMessage  # noqa: PLC0415 - optional extra, imported lazily
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("tracks_from_ais needs the optional package 'pyais' "
+                          "(pip install pyais)") from e
+    lat0, lon0 = float(origin_lat_lon[0]), float(origin_lat_lon[1])
+    parts: dict[tuple, list] = {}
+    reports: dict[int, dict] = {}
+    sizes: dict[int, float] = {}
+    for item in messages:
+        if isinstance(item, tuple):
+            ti, line = float(item[0]), item[1]
+        else:
+            ti, line = float(t), item
+        raw = line.encode() if isinstance(line, str) else bytes(line)
+        raw = raw.strip()
+        star = raw.find(b"*")
+        if star < 0 or not raw.startswith((b"!AIVDM", b"!AIVDO")):
+            continue
+        raw = raw[: star + 3]
+        try:
+            nm = NMEAMessage(raw)
+        except Exception:  # noqa: BLE001 - a malformed line is skipped, not fatal
+            continue
+        if nm.frag_cnt > 1:
+            key = (nm.channel, nm.seq_id)
+            buf = parts.setdefault(key, [])
+            if nm.frag_num == 1:
+                buf.clear()
+            buf.append(nm)
+            if nm.frag_num != nm.frag_cnt or len(buf) != nm.frag_cnt:
+                continue
+            try:
+                nm = NMEAMessage.assemble_from_iterable(parts.pop(key))
+            except Exception:  # noqa: BLE001
+                continue
+        try:
+            msg = nm.decode()
+        except Exception:  # noqa: BLE001
+            continue
+        d = msg.asdict()
+        mtype = d.get("msg_type")
+        mmsi = d.get("mmsi")
+        if mmsi is None:
+            continue
+        mmsi = int(mmsi)
+        if mtype in (5, 19, 24):
+            dims = [d.get(k) for k in ("to_bow", "to_stern", "to_port", "to_starboard")]
+            if all(isinstance(v, (int, float)) for v in dims):
+                length, beam = dims[0] + dims[1], dims[2] + dims[3]
+                if length > 0 and beam > 0:
+                    sizes[mmsi] = 0.5 * math.hypot(length, beam)
+        if mtype not in (1, 2, 3, 18, 19, 27):
+            continue
+        lat, lon = d.get("lat"), d.get("lon")
+        if lat is None or lon is None or not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+            continue
+        rep = reports.get(mmsi)
+        if rep is None:
+            reports[mmsi] = rep = {"first": ti, "n": 0}
+        rep.update(t=ti, lat=float(lat), lon=float(lon), sog=d.get("speed"),
+                   cog=d.get("course"), acc=bool(d.get("accuracy")))
+        rep["n"] += 1
+    out = []
+    for mmsi, rep in sorted(reports.items()):
+        xy = _tangent_plane(lat0, np.array([rep["lat"]]), np.array([rep["lon"]]), lon0)[0]
+        if max_range_m is not None and math.hypot(xy[0], xy[1]) > max_range_m:
+            continue
+        sog, cog = rep["sog"], rep["cog"]
+        if (isinstance(sog, (int, float)) and isinstance(cog, (int, float))
+                and 0.0 <= sog < 102.2 and 0.0 <= cog < 360.0):
+            v = sog * _KNOT
+            vel = np.array([v * math.cos(math.radians(cog)), v * math.sin(math.radians(cog))])
+            sv = speed_std_mps
+        else:
+            vel = np.zeros(2)
+            sv = 10.0
+        sp = accurate_std_m if rep["acc"] else coarse_std_m
+        out.append(Track(
+            id=mmsi, t=rep["t"], position=xy, velocity=vel,
+            covariance=np.diag([sp * sp, sp * sp, sv * sv, sv * sv]),
+            radius=float(sizes.get(mmsi, default_radius_m)), hits=int(rep["n"]), misses=0,
+            age_s=float(rep["t"] - rep["first"]), confirmed=True, last_update_t=rep["t"]))
+    return out
+
+
+# ------------------------------------------------------------------------------ bench
+def bench_update_ms(repeat: int = 200, seed: int = 0) -> float:
+    """Median wall time [ms] of one :meth:`ObstacleTracker.update`: 360 beams of the
+    simulated LIDAR in the mclab basin, three moving boxes in view, the a-priori map as the
+    static mask.  The scans are made first; only the tracker is timed."""
+    import time
+
+    from console.config import LidarConfig
+    from sim.lidar import Lidar
+    from sim.maps import mclab
+    from sim.obstacles import Obstacle, ObstacleWorld
+
+    grid = mclab()
+    world = ObstacleWorld([
+        Obstacle.box((8.0, 1.5), (0.5, 0.5), velocity=(0.3, 0.1)),
+        Obstacle.box((12.0, 4.5), (0.6, 0.4), velocity=(-0.2, -0.1)),
+        Obstacle.circle((10.0, 5.0), 0.3, velocity=(0.0, -0.25)),
+    ])
+    lidar = Lidar(LidarConfig(), static=grid, world=world)
+    rng = np.random.default_rng(seed)
+    scans = []
+    for k in range(repeat + 20):
+        tk = 0.1 * k
+        pose = np.array([9.0 + 0.1 * tk, 3.2, 0.05 * tk])
+        scans.append((tk, lidar.points(pose, lidar.scan(pose, tk, rng)), pose[:2].copy()))
+    tr = ObstacleTracker()
+    times = []
+    for k, (tk, pts, s) in enumerate(scans):
+        t0 = time.perf_counter()
+        tr.update(tk, pts, s, grid)
+        if k >= 20:  # after the tracks are confirmed and the static mask is cached
+            times.append((time.perf_counter() - t0) * 1e3)
+    return round(float(np.median(times)), 4)
