@@ -1,0 +1,950 @@
+"""Every run recorded to MCAP (issue #9, item 1): one channel per stream of the GNC loop.
+
+:class:`Recorder` writes an `MCAP <https://mcap.dev>`_ file with JSON messages
+(``message_encoding = "json"``) and JSON-Schema schemas (``encoding = "jsonschema"``).  The
+sensor, pose, map and path channels use Foxglove's well-known schema *names*
+(``foxglove.LaserScan``, ``foxglove.PoseInFrame``, ``foxglove.Grid``, ``foxglove.SceneUpdate``,
+``foxglove.FrameTransform``, ``foxglove.Log``), so Foxglove shows them without set-up; the
+rest are ``usv.*`` schemas of our own.  docs/recording.md lists the channels and rates.
+
+Threads
+-------
+The loop's thread only *hands over* references to immutable things (the frozen
+:class:`~console.gnc.types.SensorFrame`, :class:`~console.gnc.estimator.NavEstimate`,
+:class:`~console.gnc.stack.GuidanceOutput`, :class:`~console.gnc.dwa.DWResult`,
+:class:`~console.gnc.stack.Route`, events) and small copies (thrust, map layers when due)
+into a bounded queue; it never blocks and never encodes.  When the queue is full the item is
+dropped and counted (``dropped``).  One writer thread turns the items into JSON and writes
+them; it stands aside (waits on an event, releasing the GIL) over every tick that runs
+guidance, so the guidance tick does not queue behind it for the interpreter lock.  :meth:`Recorder.close` drains the queue, finishes the file (summary, indexes) and
+returns ``{path, messages: {topic: n}, dropped, ...}``; a second close returns the same.
+
+Frames
+------
+``world`` is the thesis' basin frame (x north, y east, z down: right-handed, DESIGN.md §2);
+``vessel`` the body frame (x forward, y starboard, z down).  ψ (positive clockwise seen from
+above) is a right-handed rotation about the world's down axis, so the orientation of a pose
+is the plain yaw quaternion ``(x, y, z, w) = (0, 0, sin ψ/2, cos ψ/2)`` in ``world``.  A
+static ``viewer`` frame (x east, y north, z up; DESIGN's viewer frame) is the parent of
+``world`` (rotation π about (1, 1, 0)/√2): pick ``viewer`` as the display frame in Foxglove's
+3D panel and north is up, east right, nothing mirrored.
+
+Time: ``log_time`` and every ``timestamp`` are the loop's clock (simulated seconds from 0 in
+a headless run) in nanoseconds; sensor messages carry their sample time.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import re
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["CHANNELS", "SCHEMAS", "Recorder", "RecordingError", "yaw_quaternion"]
+
+PROFILE = ""
+"""MCAP profile: none (JSON messages are self-describing through their JSON schemas)."""
+
+
+class RecordingError(ValueError):
+    """The recording cannot be made (bad path, mcap missing); the message says why."""
+
+
+# ------------------------------------------------------------------------------ schemas
+def _num(desc: str = "") -> dict:
+    return {"type": "number", "description": desc} if desc else {"type": "number"}
+
+
+def _nullable(desc: str = "") -> dict:
+    d: dict[str, Any] = {"type": ["number", "null"]}
+    if desc:
+        d["description"] = desc
+    return d
+
+
+def _obj(props: Mapping[str, Any], required: list[str] | None = None, *, title: str = "",
+         desc: str = "", extra: bool = True) -> dict:
+    d: dict[str, Any] = {"type": "object"}
+    if title:
+        d["title"] = title
+    if desc:
+        d["description"] = desc
+    d["properties"] = dict(props)
+    d["required"] = list(props) if required is None else required
+    if not extra:
+        d["additionalProperties"] = False
+    return d
+
+
+def _arr(items: dict, desc: str = "", n: int | None = None) -> dict:
+    d: dict[str, Any] = {"type": "array", "items": items}
+    if desc:
+        d["description"] = desc
+    if n is not None:
+        d["minItems"] = d["maxItems"] = n
+    return d
+
+
+_TIME = _obj({"sec": {"type": "integer", "minimum": 0},
+              "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+             title="time", desc="Loop clock [s + ns]")
+_DURATION = _obj({"sec": {"type": "integer"},
+                  "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+                 title="duration")
+_XYZ = _obj({"x": _num(), "y": _num(), "z": _num()}, title="foxglove.Vector3")
+_XY = _obj({"x": _num(), "y": _num()}, title="foxglove.Vector2")
+_QUAT = _obj({"x": _num(), "y": _num(), "z": _num(), "w": _num()}, title="foxglove.Quaternion")
+_POSE = _obj({"position": _XYZ, "orientation": _QUAT}, title="foxglove.Pose")
+_COLOR = _obj({k: {"type": "number", "minimum": 0, "maximum": 1} for k in "rgba"},
+              title="foxglove.Color")
+_VEC2 = _arr(_num(), n=2)
+_VEC2N = _arr(_nullable(), n=2)
+_VEC3 = _arr(_num(), n=3)
+_LINE = _obj({
+    "type": {"type": "integer", "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
+    "pose": _POSE, "thickness": _num("[m] unless scale_invariant"),
+    "scale_invariant": {"type": "boolean"}, "points": _arr(_XYZ), "color": _COLOR,
+    "colors": _arr(_COLOR), "indices": _arr({"type": "integer", "minimum": 0}),
+}, title="foxglove.LinePrimitive")
+_SPHERE = _obj({"pose": _POSE, "size": _XYZ, "color": _COLOR}, title="foxglove.SpherePrimitive")
+_KV = _obj({"key": {"type": "string"}, "value": {"type": "string"}}, title="foxglove.KeyValuePair")
+_ANY_ARRAY = {"type": "array", "description": "unused here: always empty"}
+_ENTITY = _obj({
+    "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
+    "lifetime": _DURATION, "frame_locked": {"type": "boolean"}, "metadata": _arr(_KV),
+    "arrows": _ANY_ARRAY, "cubes": _ANY_ARRAY, "spheres": _arr(_SPHERE),
+    "cylinders": _ANY_ARRAY, "lines": _arr(_LINE), "triangles": _ANY_ARRAY,
+    "texts": _ANY_ARRAY, "models": _ANY_ARRAY,
+}, title="foxglove.SceneEntity")
+_DELETION = _obj({"timestamp": _TIME,
+                  "type": {"type": "integer", "description": "0 MATCHING_ID, 1 ALL"},
+                  "id": {"type": "string"}}, title="foxglove.SceneEntityDeletion")
+
+SCHEMAS: dict[str, dict] = {
+    "foxglove.PoseInFrame": _obj({
+        "timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE,
+    }, title="foxglove.PoseInFrame", desc="A timestamped pose in a reference frame"),
+    "foxglove.LaserScan": _obj({
+        "timestamp": _TIME, "frame_id": {"type": "string"},
+        "pose": {**_POSE, "description": "Origin and 0-rad direction of the scan in frame_id"},
+        "start_angle": _num("Bearing of the first range [rad], counterclockwise about z"),
+        "end_angle": _num("Bearing of the last range [rad]"),
+        "ranges": _arr(_num(), "[m] at equally spaced bearings; 0 = no return"),
+        "intensities": _arr(_num(), "none from an RPLIDAR range scan: empty"),
+    }, title="foxglove.LaserScan", desc="One revolution of the planar LIDAR"),
+    "foxglove.Grid": _obj({
+        "timestamp": _TIME, "frame_id": {"type": "string"},
+        "pose": {**_POSE, "description": "Corner of cell (0, 0) in frame_id"},
+        "column_count": {"type": "integer", "minimum": 0, "description": "cells along x"},
+        "cell_size": _XY, "row_stride": {"type": "integer", "minimum": 0},
+        "cell_stride": {"type": "integer", "minimum": 0},
+        "fields": _arr(_obj({"name": {"type": "string"},
+                             "offset": {"type": "integer", "minimum": 0},
+                             "type": {"type": "integer", "description": "NumericType: 2 = INT8"}},
+                            title="foxglove.PackedElementField")),
+        "data": {"type": "string", "contentEncoding": "base64",
+                 "description": "int8 cells, rows along y (row-major, y-major)"},
+    }, title="foxglove.Grid", desc="The vessel's occupancy map (ROS values: -1 unknown, 0..100)"),
+    "foxglove.SceneUpdate": _obj({
+        "deletions": _arr(_DELETION), "entities": _arr(_ENTITY),
+    }, title="foxglove.SceneUpdate", desc="Planned path and waypoints"),
+    "foxglove.FrameTransform": _obj({
+        "timestamp": _TIME, "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"}, "translation": _XYZ, "rotation": _QUAT,
+    }, title="foxglove.FrameTransform", desc="Pose of child_frame_id in parent_frame_id"),
+    "foxglove.Log": _obj({
+        "timestamp": _TIME,
+        "level": {"type": "integer", "description": "1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},
+        "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
+        "line": {"type": "integer", "minimum": 0},
+    }, title="foxglove.Log", desc="The stack's events as log lines"),
+    "usv.Velocity": _obj({
+        "timestamp": _TIME, "frame_id": {"type": "string"},
+        "v_xy": {**_VEC2, "description": "world velocity [m/s]"},
+        "speed": _num("[m/s]"), "course": _num("atan2(v_y, v_x) [rad]"),
+        "uv": {**_VEC2, "description": "body velocity [u, v] [m/s]"},
+        "r": _num("yaw rate [rad/s]"), "source": {"type": "string"},
+        "age_s": _nullable("time since the last fresh position [s]"),
+    }, title="usv.Velocity", desc="The estimated velocity the controller uses"),
+    "usv.VelocityCommand": _obj({
+        "timestamp": _TIME, "mode": {"type": "string"},
+        "velocity_xy": {**_VEC2, "description": "guidance output, world [m/s]"},
+        "speed": _num("[m/s]"), "heading_d": _num("desired heading ψ_d [rad]"),
+        "source": {"type": "string", "description": "dw, los or hold"},
+        "reason": {"type": "string"},
+        "los": {"type": ["object", "null"], "properties": {
+            "velocity_xy": _VEC2, "chi_d": _num(), "cross_track_m": _num(),
+            "along_track_m": _num(), "index": {"type": "integer"}, "lookahead": _VEC2,
+            "reached": {"type": "boolean"}}},
+    }, required=["timestamp", "mode", "velocity_xy", "heading_d", "source"],
+        title="usv.VelocityCommand", desc="Guidance output, every guidance tick"),
+    "usv.Thrust": _obj({
+        "timestamp": _TIME, "thrust_n": {**_VEC3, "description": "thruster forces f [N]"},
+        "tau_body": {**_VEC3, "description": "commanded body force [X, Y, N]"},
+        "velocity_ref": {**_VEC2, "description": "reference-filtered velocity [m/s]"},
+    }, title="usv.Thrust", desc="Control output, every control tick"),
+    "usv.DWResult": _obj({
+        "timestamp": _TIME, "best": {"type": "integer", "description": "-1: none admissible"},
+        "n_candidates": {"type": "integer"},
+        "command": {**_VEC2, "description": "world velocity command [m/s]"},
+        "weights": _obj({"alpha": _num(), "gamma": _num(), "beta1": _num(), "beta2": _num(),
+                         "d_b_m": _num(), "offset_factor": _num()}),
+        "phases": _obj({"n_accel": {"type": "integer"}, "n_const": {"type": "integer"},
+                        "n_ext": {"type": "integer"}, "step_s": _num()}),
+        "candidates": _obj({
+            "acceleration": _arr(_VEC2), "velocity": _arr(_VEC2),
+            "tip": _arr(_VEC2, "end point of the evaluated phases"),
+            "heading_deg": _arr(_num()), "dist": _arr(_num()), "dist_path": _arr(_num()),
+            "d_v": _arr(_num()), "d_t": _arr(_num()), "speed": _arr(_num()),
+            "beta": _arr(_num()), "score": _arr(_nullable("null: not admissible")),
+            "admissible": _arr({"type": "boolean"}), "reason": _arr({"type": "integer"}),
+        }, desc="one entry per candidate, index = candidate"),
+        "reason_names": _arr({"type": "string"}),
+        "chosen": {"type": ["object", "null"], "properties": {
+            "index": {"type": "integer"}, "acceleration": _VEC2, "velocity": _VEC2,
+            "heading_deg": _num(), "dist_path": _num(), "speed": _num(), "beta": _num(),
+            "score": _num(), "heading_term": _num("α·heading"),
+            "dist_term": _num("β(dist)·dist"), "speed_term": _num("γ·speed"),
+            "trajectory": _arr(_VEC2, "predicted positions every step_s")}},
+    }, title="usv.DWResult", desc="Every Dynamic Window candidate and the choice (eq. 6.18)"),
+    "usv.Fusion": _obj({
+        "timestamp": _TIME, "valid": {"type": "boolean"}, "source": {"type": "string"},
+        "weights": {"type": "object", "additionalProperties": {"type": "number"}},
+        "heading_weights": {"type": "object", "additionalProperties": {"type": "number"}},
+        "health": {"type": "object", "additionalProperties": {"type": "object"}},
+        "fused": {**_arr(_nullable(), n=3), "description": "fused pose, null with no source"},
+        "sigma": {"type": ["array", "null"], "items": _nullable()},
+        "sigma_pos_m": _nullable(), "dead_reckoning": {"type": "boolean"},
+        "failsafe": {"type": "boolean"}, "reason": {"type": "string"},
+        "speed_scale": _num(),
+    }, required=["timestamp", "valid", "weights", "health", "dead_reckoning", "failsafe"],
+        title="usv.Fusion", desc="Fusion weights and source health, every fusion tick"),
+    "usv.Tracks": _obj({
+        "timestamp": _TIME,
+        "tracks": _arr(_obj({"id": {"type": ["integer", "string"]}, "position": _VEC2,
+                             "velocity": _VEC2N, "radius": _nullable("[m]"),
+                             "confirmed": {"type": "boolean"}, "hits": {"type": "integer"},
+                             "misses": {"type": "integer"}, "age_s": _nullable(),
+                             "t": _nullable(), "last_update_t": _nullable()},
+                            required=["id", "position", "velocity"])),
+    }, title="usv.Tracks", desc="Tracked moving obstacles (when the stack has a tracker)"),
+    "usv.Event": _obj({
+        "timestamp": _TIME, "kind": {"type": "string"}, "message": {"type": "string"},
+        "reason": {"type": "string", "description": "why, for a re-plan"},
+        "mode": {"type": "string"}, "replans": {"type": "integer"},
+    }, required=["timestamp", "kind", "message"], title="usv.Event",
+        desc="Goal set, plan, re-plan and why, goal reached, failsafe, source switching"),
+    "usv.Config": _obj({
+        "timestamp": _TIME, "run": {"type": "object"}, "config": {"type": "object"},
+        "recorder": {"type": "object"},
+    }, required=["timestamp", "config"], title="usv.Config",
+        desc="The run's configuration, once at the start"),
+}
+
+
+@dataclass(frozen=True)
+class Channel:
+    topic: str
+    schema: str
+    rate: str
+
+
+CHANNELS: tuple[Channel, ...] = (
+    Channel("/config", "usv.Config", "once at start"),
+    Channel("/tf", "foxglove.FrameTransform", "viewer->world once; world->vessel every control tick"),
+    Channel("/scan", "foxglove.LaserScan", "each scan (lidar.rate_hz, 10 Hz)"),
+    Channel("/pose/mocap", "foxglove.PoseInFrame", "each finite sample (mocap.rate_hz, 50 Hz)"),
+    Channel("/pose/slam", "foxglove.PoseInFrame", "each SLAM pose (10 Hz)"),
+    Channel("/pose/fused", "foxglove.PoseInFrame", "every control tick with a valid estimate"),
+    Channel("/pose/truth", "foxglove.PoseInFrame", "every control tick (simulator only)"),
+    Channel("/velocity", "usv.Velocity", "every control tick with a valid estimate"),
+    Channel("/cmd/velocity", "usv.VelocityCommand", "every guidance tick (5 Hz)"),
+    Channel("/cmd/thrust", "usv.Thrust", "every control tick (50 Hz)"),
+    Channel("/map", "foxglove.Grid", "on change, at most every map_period_s"),
+    Channel("/path", "foxglove.SceneUpdate", "on change of the route or waypoints"),
+    Channel("/dw", "usv.DWResult", "every guidance tick that ran the DW"),
+    Channel("/tracks", "usv.Tracks", "every guidance tick, when the stack tracks obstacles"),
+    Channel("/fusion", "usv.Fusion", "every fusion tick (fusion.rate_hz, 10 Hz)"),
+    Channel("/events", "usv.Event", "each stack event"),
+    Channel("/log", "foxglove.Log", "each stack event"),
+)
+
+# ------------------------------------------------------------------------------ helpers
+_VIEWER_Q = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
+"""world -> viewer: rotation π about (1, 1, 0)/√2, i.e. (x, y, z) -> (y, x, -z)."""
+_ZERO3 = {"x": 0.0, "y": 0.0, "z": 0.0}
+_IDENT_Q = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_EMPTY_ENTITY_LISTS = ("arrows", "cubes", "cylinders", "triangles", "texts", "models")
+_LEVELS = {"no_path": 3, "dw_none": 3, "source_out": 3, "dead_reckoning": 3,
+           "failsafe_stop": 4, "device_fault": 4}
+_REPLAN_WHY = re.compile(r"^\w+ \((?P<why>.*)\): \d+ nodes")
+
+
+def yaw_quaternion(psi: float) -> dict[str, float]:
+    """Orientation of heading ψ in the world frame (z down): ``(0, 0, sin ψ/2, cos ψ/2)``."""
+    h = 0.5 * float(psi)
+    return {"x": 0.0, "y": 0.0, "z": math.sin(h), "w": math.cos(h)}
+
+
+def _ns(t: float) -> int:
+    return max(0, int(round(float(t) * 1e9)))
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _f(x: Any, nd: int = 6) -> float | None:
+    """A finite float rounded to ``nd`` decimals, or None (JSON has no NaN/inf)."""
+    x = float(x)
+    return round(x, nd) if math.isfinite(x) else None
+
+
+def _lst(a: Any, nd: int = 6) -> list:
+    """An array as nested lists of rounded floats, None where not finite."""
+    a = np.asarray(a, dtype=float)
+    fin = np.isfinite(a)
+    r = np.round(a, nd)
+    if fin.all():
+        return r.tolist()
+    o = r.astype(object)
+    o[~fin] = None
+    return o.tolist()
+
+
+def _jsonable(v: Any) -> Any:
+    """Config/metadata values made JSON-safe (tuples -> lists, NaN/inf -> None, numpy)."""
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(float(v)) else None
+    if v is None or isinstance(v, str):
+        return v
+    if isinstance(getattr(v, "value", None), str):  # Enum
+        return v.value
+    return str(v)
+
+
+def _pose_msg(ns: int, eta, frame: str = "world") -> dict:
+    return {"timestamp": _stamp(ns), "frame_id": frame,
+            "pose": {"position": {"x": _f(eta[0]), "y": _f(eta[1]), "z": 0.0},
+                     "orientation": yaw_quaternion(eta[2])}}
+
+
+def _j(x: float) -> str:
+    """One number as JSON text (µ-resolution), ``null`` when not finite."""
+    return "%.6f" % x if math.isfinite(x) else "null"
+
+
+def _jstamp(ns: int) -> str:
+    return '{"sec":%d,"nsec":%d}' % (ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def _pose_json(ns: int, x: float, y: float, psi: float, frame: str = "world") -> bytes:
+    """``foxglove.PoseInFrame`` formatted directly: the 50 Hz channels are most of the file,
+    and ``json.dumps`` of nested dicts is what the writer thread would spend its time on."""
+    h = 0.5 * psi
+    return ('{"timestamp":%s,"frame_id":"%s","pose":{"position":{"x":%s,"y":%s,"z":0.0},'
+            '"orientation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}}'
+            % (_jstamp(ns), frame, _j(x), _j(y), _j(math.sin(h)), _j(math.cos(h)))).encode()
+
+
+def _copy(obj: Any, name: str, n: int) -> np.ndarray:
+    v = getattr(obj, name, None)
+    return np.zeros(n) if v is None else np.array(v, dtype=float)
+
+
+def _finite_pose(p) -> bool:
+    if p is None or len(p) < 3:
+        return False
+    return math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])
+
+
+# ------------------------------------------------------------------------------ items
+@dataclass(frozen=True)
+class _Control:
+    t: float
+    frame: Any            # SensorFrame (frozen; fresh arrays per read)
+    nav: Any              # NavEstimate (frozen; fresh arrays per estimate)
+    thrust: np.ndarray    # copies
+    tau: np.ndarray
+    v_ref: np.ndarray
+    truth: np.ndarray | None
+    fusion: Any           # (NavigationEstimate, FusionResult | None) on a fusion tick, else None
+
+
+@dataclass(frozen=True)
+class _Guidance:
+    t: float
+    mode: str
+    guidance: Any         # GuidanceOutput (frozen)
+    dw_cfg: Any           # DWConfig (frozen)
+    path: Any             # (Route | None, waypoints copy) when changed, else None
+    events: tuple         # new Events since the previous item (frozen)
+    replans: int
+    map: Any              # _MapLayers when due, else None
+    tracks: Any           # tuple of Track snapshots / dict copies, or None
+
+
+@dataclass(frozen=True)
+class _MapLayers:
+    t: float
+    prior: np.ndarray     # the a-priori map's data (never written in place)
+    sensor: np.ndarray    # copy
+    virtual: np.ndarray   # copy
+    resolution: float
+    origin: tuple[float, float]
+
+
+# ------------------------------------------------------------------------------ recorder
+class Recorder:
+    """Records one run to ``path`` (MCAP, JSON messages); see the module docstring.
+
+    ``queue_size``: items (one per control tick, one per guidance tick) the writer may lag
+    behind before new ones are dropped.  ``map_period_s``: least loop time between two
+    ``/map`` messages (the map changes with every scan).  ``run``: what to say about the run
+    in ``/config`` and the file's metadata (scenario, seed, ...).  The directory of ``path``
+    must exist: :class:`RecordingError` otherwise, raised here, before any run starts.
+    """
+
+    def __init__(self, path: str | Path, config: Any, *, queue_size: int = 20_000,
+                 map_period_s: float = 1.0, run: Mapping[str, Any] | None = None,
+                 compression: str = "zstd", chunk_size: int = 1 << 20) -> None:
+        p = Path(path)
+        if p.is_dir():
+            raise RecordingError(f"cannot record to {p}: it is a directory")
+        parent = p.parent if str(p.parent) else Path(".")
+        if not parent.is_dir():
+            raise RecordingError(f"cannot record to {p}: directory {parent} does not exist")
+        if compression not in ("zstd", "lz4", "none"):
+            raise RecordingError(f"compression must be zstd, lz4 or none, got {compression!r}")
+        if int(queue_size) < 1:
+            raise RecordingError("queue_size must be >= 1")
+        self.path = p
+        self.config = config
+        self.queue_size = int(queue_size)
+        self.map_period_s = float(map_period_s)
+        self.run_info = dict(run or {})
+        self.compression = compression
+        self.chunk_size = int(chunk_size)
+        self.dropped = 0
+        """Items the full queue refused (each a control or guidance tick's messages)."""
+        self.dropped_by_kind: Counter[str] = Counter()
+        self.counts: Counter[str] = Counter()
+        """Messages written, per topic (writer thread)."""
+        self.error: str | None = None
+        self._q: deque = deque()
+        self._stop = threading.Event()
+        self._go = threading.Event()
+        """Set: the writer may work; cleared by the producer before a guidance tick."""
+        self._go.set()
+        self.pace = True
+        """Pause the writer over guidance ticks (see :meth:`_pace`)."""
+        self._thread: threading.Thread | None = None
+        self._writer: Any = None
+        self._file: Any = None
+        self._ch: dict[str, int] = {}
+        self._started = False
+        self._accepting = False
+        self._summary: dict[str, Any] | None = None
+        self._lock = threading.Lock()
+        # producer-side state (the loop's thread)
+        self._n_events = 0
+        self._events_obj: Any = None
+        self._route: Any = None
+        self._wps: np.ndarray | None = None
+        self._map_key: Any = None
+        self._map_t = -math.inf
+        self._map_dirty = False
+        self._fusion_ticks: int | None = None
+        self._stack: Any = None
+        self._last_t = 0.0
+        # writer-side state
+        self._last_map: bytes | None = None
+        self._wall0 = 0.0
+
+    # ------------------------------------------------------------------ life cycle
+    def start(self) -> Recorder:
+        """Open the file, write schemas, channels, ``/config`` and the static frame; start
+        the writer thread.  Raises :class:`RecordingError` when the file cannot be made."""
+        if self._started:
+            return self
+        if self._summary is not None:
+            raise RecordingError(f"the recording {self.path} is closed; make a new Recorder")
+        try:
+            from mcap.writer import CompressionType, Writer
+        except ImportError as e:  # pragma: no cover - mcap is a dependency
+            raise RecordingError(f"recording needs the 'mcap' package ({e})") from None
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as e:
+            raise RecordingError(f"cannot record to {self.path}: {e.strerror or e}") from None
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}[self.compression]
+        w = Writer(self._file, chunk_size=self.chunk_size, compression=comp)
+        w.start(profile=PROFILE, library="usv-console recorder (mcap-python)")
+        schema_ids = {name: w.register_schema(name=name, encoding="jsonschema",
+                                              data=json.dumps(s, separators=(",", ":")).encode())
+                      for name, s in SCHEMAS.items()}
+        for c in CHANNELS:
+            self._ch[c.topic] = w.register_channel(topic=c.topic, message_encoding="json",
+                                                   schema_id=schema_ids[c.schema],
+                                                   metadata={"rate": c.rate})
+        self._writer = w
+        self._wall0 = time.time()
+        meta = {k: json.dumps(_jsonable(v)) if not isinstance(v, str) else v
+                for k, v in self.run_info.items()}
+        meta["started_unix_s"] = f"{self._wall0:.3f}"
+        w.add_metadata("usv-console.run", meta)
+        self._write("/config", 0, {
+            "timestamp": _stamp(0), "run": _jsonable(self.run_info),
+            "config": _jsonable(self.config.to_dict() if hasattr(self.config, "to_dict")
+                                else self.config),
+            "recorder": {"queue_size": self.queue_size, "map_period_s": self.map_period_s,
+                         "compression": self.compression, "started_unix_s": self._wall0,
+                         "frames": {"world": "x north, y east, z down (thesis basin frame)",
+                                    "vessel": "x forward, y starboard, z down",
+                                    "viewer": "x east, y north, z up: display frame"}},
+        })
+        self._write("/tf", 0, {"timestamp": _stamp(0), "parent_frame_id": "viewer",
+                               "child_frame_id": "world", "translation": dict(_ZERO3),
+                               "rotation": dict(_VIEWER_Q)})
+        self._started = True
+        self._accepting = True
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+        return self
+
+    def __enter__(self) -> Recorder:
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> dict[str, Any]:
+        """Drain the queue, finish the file, return the summary.  Harmless a second time."""
+        with self._lock:
+            if self._summary is not None:
+                return self._summary
+            self._accepting = False
+            if self._started:
+                if self._map_dirty and self._stack is not None:
+                    try:
+                        self._q.append(_Guidance(self._last_t, "", None, None, None, (), 0,
+                                                 self._map_layers(self._stack, self._last_t), None))
+                    except Exception as e:  # noqa: BLE001 - a last map is a nicety
+                        self.error = self.error or f"final map: {e}"
+                self._stop.set()
+                self._go.set()
+                if self._thread is not None:
+                    self._thread.join()
+                try:
+                    self._writer.finish()
+                except Exception as e:  # noqa: BLE001
+                    self.error = self.error or f"finishing the file: {e}"
+                finally:
+                    self._file.close()
+            self._stack = None
+            self._summary = self.summary()
+            return self._summary
+
+    def summary(self) -> dict[str, Any]:
+        """{path, messages: {topic: n}, total, dropped, dropped_by_kind, bytes, error}."""
+        size = self.path.stat().st_size if self._started and self.path.exists() else 0
+        return {"path": str(self.path),
+                "messages": {c.topic: int(self.counts.get(c.topic, 0)) for c in CHANNELS},
+                "total": int(sum(self.counts.values())), "dropped": int(self.dropped),
+                "dropped_by_kind": dict(self.dropped_by_kind), "bytes": int(size),
+                "error": self.error}
+
+    # ------------------------------------------------------------------ producer side
+    def _put(self, kind: str, item: Any) -> bool:
+        if not self._accepting:
+            return False
+        if len(self._q) >= self.queue_size:
+            self.dropped += 1
+            self.dropped_by_kind[kind] += 1
+            return False
+        self._q.append(item)
+        return True
+
+    def record_control(self, t: float, loop: Any, *, truth: Any = None) -> bool:
+        """After a control tick: sensor samples of ``loop.last_frame``, the estimate, the
+        thrust, ``truth`` (simulator pose) and, on a fusion tick, the fusion's state.
+        Never blocks; False when the item was dropped (or the recorder is not running)."""
+        if not self._accepting:
+            return False
+        st = loop.stack
+        self._stack = st
+        self._last_t = t
+        fusion = None
+        navr = getattr(st, "navigator", None)
+        if navr is not None:
+            n = navr.fusion_ticks
+            if n != self._fusion_ticks:
+                self._fusion_ticks = n
+                fusion = (st.nav, getattr(navr, "last_fusion", None))
+        # the stack's control outputs, as GNCStack.snapshot() copies them (3 + 3 + 2 floats)
+        ok = self._put("control", _Control(
+            float(t), loop.last_frame, st.nav, _copy(st, "_f", 3), _copy(st, "_tau", 3),
+            _copy(st, "_v_ref", 2), None if truth is None else np.array(truth, dtype=float),
+            fusion))
+        self._pace(t, loop)
+        return ok
+
+    def _pace(self, t: float, loop: Any) -> None:
+        """Pause the writer over the next tick if it is a guidance tick, else let it work."""
+        dt = getattr(loop, "dt_control", 0.0)
+        every = getattr(loop, "guidance_every", 0)
+        if not dt or not every or not self.pace:
+            return
+        guidance_next = (int(round(t / dt)) + 1) % every == 0
+        if guidance_next:
+            if self._go.is_set():
+                self._go.clear()
+        elif not self._go.is_set():
+            self._go.set()
+
+    def record_guidance(self, t: float, loop: Any) -> bool:
+        """After a guidance tick: the command, the DW result, path and map when changed,
+        new events.  Never blocks; False when dropped."""
+        if not self._accepting:
+            return False
+        st = loop.stack
+        self._stack = st
+        self._last_t = t
+        path = None
+        wps = st.waypoints
+        if st.route is not self._route or self._wps is None or not np.array_equal(wps, self._wps):
+            self._route = st.route
+            self._wps = np.array(wps)
+            path = (st.route, self._wps)
+        ev = st.events
+        if ev is not self._events_obj or len(ev) < self._n_events:  # the stack was reset
+            self._events_obj = ev
+            self._n_events = 0
+        new = tuple(ev[self._n_events:])
+        self._n_events = len(ev)
+        layers = None
+        w = st.world
+        key = (id(w.prior), w.version)
+        if key != self._map_key:
+            if t - self._map_t >= self.map_period_s or self._map_key is None \
+                    or key[0] != (self._map_key[0] if self._map_key else None):
+                layers = self._map_layers(st, t)
+                self._map_key = key
+                self._map_t = t
+                self._map_dirty = False
+            else:
+                self._map_dirty = True
+        tracks = None
+        raw = getattr(st, "tracks", None)
+        if raw is not None:  # frozen Track snapshots (console.gnc.tracking) or mappings
+            tracks = tuple(dict(o) if isinstance(o, Mapping) else o for o in raw)
+        ok = self._put("guidance", _Guidance(
+            float(t), st.mode.value if hasattr(st.mode, "value") else str(st.mode), st.guidance,
+            st.config.dw, path, new, int(st.replans), layers, tracks))
+        if not ok:  # let the next tick retry what this one would have carried
+            if path is not None:
+                self._route, self._wps = object(), None
+            self._n_events -= len(new)
+            if layers is not None:
+                self._map_dirty = True
+                self._map_key = ("dropped",)
+        return ok
+
+    def record_tick(self, t: float, loop: Any, *, guidance: bool, truth: Any = None) -> None:
+        """Both in the loop's order: the guidance part on guidance ticks, then the control part."""
+        if guidance:
+            self.record_guidance(t, loop)
+        self.record_control(t, loop, truth=truth)
+
+    @staticmethod
+    def _map_layers(st: Any, t: float) -> _MapLayers:
+        w = st.world
+        g = w.grid
+        return _MapLayers(float(t), w.prior.data, w.sensor.copy(), w.virtual.copy(),
+                          float(g.resolution), (float(g.origin[0]), float(g.origin[1])))
+
+    # ------------------------------------------------------------------ writer side
+    _POLL_S = 0.005
+
+    def _run(self) -> None:
+        q = self._q
+        go = self._go
+        half = max(1, self.queue_size // 2)
+        while True:
+            # Stand aside while the loop runs a guidance tick (unless the queue fills up):
+            # waiting on the event releases the GIL, so the tick does not wait for it.
+            if not go.is_set() and len(q) < half and not self._stop.is_set():
+                if not go.wait(0.2):
+                    # no tick for 0.2 s (a paused console, a stalled loop): catch up now
+                    while q and not go.is_set() and not self._stop.is_set():
+                        self._handle(q.popleft())
+                continue
+            try:
+                item = q.popleft()
+            except IndexError:
+                if self._stop.is_set():
+                    return
+                time.sleep(self._POLL_S)
+                continue
+            self._handle(item)
+
+    def _handle(self, item: Any) -> None:
+        try:
+            if isinstance(item, _Control):
+                self._on_control(item)
+            else:
+                self._on_guidance(item)
+        except Exception as e:  # noqa: BLE001 - a bad item must not stop the recording
+            if self.error is None:
+                self.error = f"{type(e).__name__}: {e}"
+
+    def _write(self, topic: str, ns: int, msg: dict) -> None:
+        self._raw(topic, ns, json.dumps(msg, separators=(",", ":"), allow_nan=False,
+                                        check_circular=False).encode())
+
+    def _raw(self, topic: str, ns: int, data: bytes) -> None:
+        self._writer.add_message(channel_id=self._ch[topic], log_time=ns, data=data,
+                                 publish_time=ns, sequence=self.counts[topic])
+        self.counts[topic] += 1
+
+    def _on_control(self, c: _Control) -> None:
+        ns = _ns(c.t)
+        fr = c.frame
+        if fr is not None:
+            if fr.scan_new and fr.scan is not None:
+                self._scan(fr)
+            if fr.pose_new and _finite_pose(fr.pose):
+                p, pns = fr.pose, _ns(fr.pose_t)
+                self._raw("/pose/mocap", pns, _pose_json(pns, float(p[0]), float(p[1]), float(p[2])))
+            if fr.slam_new and _finite_pose(fr.slam_pose):
+                p, pns = fr.slam_pose, _ns(fr.slam_t)
+                self._raw("/pose/slam", pns, _pose_json(pns, float(p[0]), float(p[1]), float(p[2])))
+        nav = c.nav
+        st = _jstamp(ns)
+        if nav is not None and nav.valid and _finite_pose(nav.eta):
+            x, y, psi = (float(v) for v in nav.eta[:3])
+            self._raw("/pose/fused", ns, _pose_json(ns, x, y, psi))
+            h = 0.5 * psi
+            self._raw("/tf", ns, (
+                '{"timestamp":%s,"parent_frame_id":"world","child_frame_id":"vessel",'
+                '"translation":{"x":%s,"y":%s,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}'
+                % (st, _j(x), _j(y), _j(math.sin(h)), _j(math.cos(h)))).encode())
+            vx, vy = float(nav.v_xy[0]), float(nav.v_xy[1])
+            cs, sn = math.cos(psi), math.sin(psi)
+            self._raw("/velocity", ns, (
+                '{"timestamp":%s,"frame_id":"world","v_xy":[%s,%s],"speed":%s,"course":%s,'
+                '"uv":[%s,%s],"r":%s,"source":%s,"age_s":%s}'
+                % (st, _j(vx), _j(vy), _j(math.hypot(vx, vy)), _j(math.atan2(vy, vx)),
+                   _j(cs * vx + sn * vy), _j(-sn * vx + cs * vy), _j(float(nav.r)),
+                   json.dumps(str(getattr(nav, "source", ""))), _j(float(nav.age_s)))).encode())
+        f, tau, vr = c.thrust, c.tau, c.v_ref
+        self._raw("/cmd/thrust", ns, (
+            '{"timestamp":%s,"thrust_n":[%s,%s,%s],"tau_body":[%s,%s,%s],"velocity_ref":[%s,%s]}'
+            % (st, _j(f[0]), _j(f[1]), _j(f[2]), _j(tau[0]), _j(tau[1]), _j(tau[2]),
+               _j(vr[0]), _j(vr[1]))).encode())
+        if c.truth is not None and _finite_pose(c.truth):
+            p = c.truth
+            self._raw("/pose/truth", ns, _pose_json(ns, float(p[0]), float(p[1]), float(p[2])))
+        if c.fusion is not None:
+            self._fusion(ns, *c.fusion)
+
+    def _scan(self, fr: Any) -> None:
+        ns = _ns(fr.scan_t)
+        r = np.asarray(fr.scan, dtype=float)
+        n = int(r.shape[0])
+        lc = getattr(self.config, "lidar", None)
+        mount = float(getattr(lc, "mount_angle_rad", 0.0))
+        ranges = np.round(np.where(np.isfinite(r), r, 0.0), 4).tolist()
+        self._write("/scan", ns, {
+            "timestamp": _stamp(ns), "frame_id": "vessel",
+            "pose": {"position": dict(_ZERO3), "orientation": yaw_quaternion(mount)},
+            "start_angle": 0.0, "end_angle": (n - 1) * 2.0 * math.pi / n if n else 0.0,
+            "ranges": ranges, "intensities": []})
+
+    def _fusion(self, ns: int, nav: Any, fr: Any) -> None:
+        if nav is None:
+            return
+        health = {str(k): _jsonable(v) for k, v in (getattr(nav, "health", None) or {}).items()}
+        fused = None if fr is None or getattr(fr, "eta", None) is None else _lst(fr.eta)
+        sigma = None if fr is None or getattr(fr, "sigma", None) is None else _lst(fr.sigma)
+        self._write("/fusion", ns, {
+            "timestamp": _stamp(ns), "valid": bool(nav.valid), "source": str(nav.source),
+            "weights": {str(k): _f(v) or 0.0 for k, v in (getattr(nav, "weights", None) or {}).items()},
+            "heading_weights": {str(k): _f(v) or 0.0
+                                for k, v in (getattr(fr, "heading_weights", None) or {}).items()},
+            "health": health, "fused": fused if fused is not None else [None, None, None],
+            "sigma": sigma, "sigma_pos_m": _f(getattr(nav, "sigma_pos_m", math.nan)),
+            "dead_reckoning": bool(getattr(nav, "dead_reckoning", False)),
+            "failsafe": bool(getattr(nav, "failsafe", False)),
+            "reason": str(getattr(nav, "reason", "") or ""),
+            "speed_scale": _f(getattr(nav, "speed_scale", 1.0)) or 0.0})
+
+    def _on_guidance(self, g: _Guidance) -> None:
+        ns = _ns(g.t)
+        for e in g.events:
+            self._event(e, g)
+        if g.map is not None:
+            self._map(g.map)
+        if g.path is not None:
+            self._path(ns, *g.path)
+        out = g.guidance
+        if out is None:
+            return
+        los = out.los
+        src = "dw" if out.dw is not None else ("los" if los is not None and np.any(out.velocity_xy)
+                                                 else "hold")
+        v = np.asarray(out.velocity_xy, dtype=float)
+        self._write("/cmd/velocity", ns, {
+            "timestamp": _stamp(ns), "mode": g.mode, "velocity_xy": _lst(v),
+            "speed": _f(math.hypot(v[0], v[1])), "heading_d": _f(out.heading_d), "source": src,
+            "reason": str(out.reason or ""),
+            "los": None if los is None else {
+                "velocity_xy": _lst(los.velocity_xy), "chi_d": _f(los.chi_d),
+                "cross_track_m": _f(los.cross_track_m), "along_track_m": _f(los.along_track_m),
+                "index": int(los.index), "lookahead": _lst(los.lookahead),
+                "reached": bool(los.reached)}})
+        if out.dw is not None:
+            self._dw(ns, out.dw, g.dw_cfg)
+        if g.tracks is not None:
+            self._write("/tracks", ns, {"timestamp": _stamp(ns),
+                                        "tracks": [_track_dict(o) for o in g.tracks]})
+
+    def _event(self, e: Any, g: _Guidance) -> None:
+        ns = _ns(e.t)
+        m = _REPLAN_WHY.match(e.message) if e.kind == "replan" else None
+        self._write("/events", ns, {"timestamp": _stamp(ns), "kind": e.kind, "message": e.message,
+                                    "reason": m.group("why") if m else "", "mode": g.mode,
+                                    "replans": g.replans})
+        self._write("/log", ns, {"timestamp": _stamp(ns), "level": _LEVELS.get(e.kind, 2),
+                                 "message": f"[{e.kind}] {e.message}", "name": "gnc",
+                                 "file": "", "line": 0})
+
+    def _map(self, m: _MapLayers) -> None:
+        d = np.array(m.prior, dtype=np.int8)
+        d[(m.sensor == 0) & (d < 0)] = 0               # seen free where the prior is unknown
+        d[(m.sensor > 50) | m.virtual] = 100           # sensor hits and visible virtual cells
+        raw = np.ascontiguousarray(d.T).tobytes()      # rows along y, columns along x
+        if raw == self._last_map:
+            return
+        self._last_map = raw
+        ns = _ns(m.t)
+        nx = int(d.shape[0])
+        self._write("/map", ns, {
+            "timestamp": _stamp(ns), "frame_id": "world",
+            "pose": {"position": {"x": m.origin[0], "y": m.origin[1], "z": 0.0},
+                     "orientation": dict(_IDENT_Q)},
+            "column_count": nx, "cell_size": {"x": m.resolution, "y": m.resolution},
+            "row_stride": nx, "cell_stride": 1,
+            "fields": [{"name": "occupancy", "offset": 0, "type": 2}],
+            "data": base64.b64encode(raw).decode("ascii")})
+
+    def _path(self, ns: int, route: Any, wps: np.ndarray) -> None:
+        stamp = _stamp(ns)
+        entities = []
+        deletions = []
+        if route is not None and len(route.points):
+            pts = [{"x": _f(p[0]), "y": _f(p[1]), "z": 0.0} for p in route.points]
+            entities.append(_entity(stamp, "path", lines=[{
+                "type": 0, "pose": {"position": dict(_ZERO3), "orientation": dict(_IDENT_Q)},
+                "thickness": 0.03, "scale_invariant": False, "points": pts,
+                "color": {"r": 0.1, "g": 0.7, "b": 0.2, "a": 1.0}, "colors": [], "indices": []}],
+                metadata=[{"key": "length_m", "value": f"{route.length_m:.3f}"},
+                          {"key": "nodes", "value": str(len(route.points))},
+                          {"key": "expanded", "value": str(route.expanded)}]))
+        else:
+            deletions.append({"timestamp": stamp, "type": 0, "id": "path"})
+        spheres = [{"pose": {"position": {"x": _f(w[0]), "y": _f(w[1]), "z": 0.0},
+                             "orientation": dict(_IDENT_Q)},
+                    "size": {"x": 0.15, "y": 0.15, "z": 0.15},
+                    "color": ({"r": 0.9, "g": 0.2, "b": 0.1, "a": 1.0} if i == len(wps) - 1
+                              else {"r": 1.0, "g": 0.6, "b": 0.0, "a": 1.0})}
+                   for i, w in enumerate(np.asarray(wps, dtype=float).reshape(-1, 2))]
+        entities.append(_entity(stamp, "waypoints", spheres=spheres))
+        self._write("/path", ns, {"deletions": deletions, "entities": entities})
+
+    def _dw(self, ns: int, r: Any, cfg: Any) -> None:
+        from console.gnc.dwa import REASON_NAMES
+
+        best = int(r.best)
+        tips = r.trajectories[:, r.end_index]
+        chosen = None
+        if best >= 0:
+            alpha = float(getattr(cfg, "alpha", math.nan))
+            gamma = float(getattr(cfg, "gamma", math.nan))
+            chosen = {
+                "index": best, "acceleration": _lst(r.accelerations[best]),
+                "velocity": _lst(r.velocities[best]), "heading_deg": _f(r.heading_deg[best], 4),
+                "dist_path": _f(r.dist_path[best]), "speed": _f(r.speed[best]),
+                "beta": _f(r.beta[best]), "score": _f(r.score[best], 4),
+                "heading_term": _f(alpha * r.heading_deg[best], 4),
+                "dist_term": _f(r.beta[best] * r.dist_path[best], 4),
+                "speed_term": _f(gamma * r.speed[best], 4),
+                "trajectory": _lst(r.trajectories[best], 4)}
+        self._write("/dw", ns, {
+            "timestamp": _stamp(ns), "best": best, "n_candidates": int(r.accelerations.shape[0]),
+            "command": _lst(r.command),
+            "weights": {k: _f(getattr(cfg, k, math.nan)) for k in
+                        ("alpha", "gamma", "beta1", "beta2", "d_b_m", "offset_factor")},
+            "phases": {"n_accel": int(r.n_accel), "n_const": int(r.n_const), "n_ext": int(r.n_ext),
+                       "step_s": _f(getattr(cfg, "step_s", math.nan))},
+            "candidates": {
+                "acceleration": _lst(r.accelerations, 5), "velocity": _lst(r.velocities, 5),
+                "tip": _lst(tips, 4), "heading_deg": _lst(r.heading_deg, 3),
+                "dist": _lst(r.dist, 4), "dist_path": _lst(r.dist_path, 4),
+                "d_v": _lst(r.d_v, 4), "d_t": _lst(r.d_t, 4), "speed": _lst(r.speed, 5),
+                "beta": _lst(r.beta, 4), "score": _lst(r.score, 4),
+                "admissible": np.asarray(r.admissible, dtype=bool).tolist(),
+                "reason": np.asarray(r.reason, dtype=int).tolist()},
+            "reason_names": list(REASON_NAMES), "chosen": chosen})
+
+
+def _entity(stamp: dict, eid: str, *, lines: list | None = None, spheres: list | None = None,
+            metadata: list | None = None) -> dict:
+    e: dict[str, Any] = {"timestamp": stamp, "frame_id": "world", "id": eid,
+                         "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+                         "metadata": metadata or [], "spheres": spheres or [], "lines": lines or []}
+    for k in _EMPTY_ENTITY_LISTS:
+        e[k] = []
+    return e
+
+
+def _track_dict(o: Any) -> dict:
+    """A tracked obstacle as ``{id, position, velocity, ...}`` from a mapping or an object
+    (:class:`console.gnc.tracking.Track`): the optional scalars are kept when present."""
+    get = o.get if isinstance(o, Mapping) else (lambda k, d=None: getattr(o, k, d))
+    pos = get("position", None)
+    if pos is None:
+        pos = get("center", (math.nan, math.nan))
+    vel = get("velocity", None)
+    tid = get("id", 0)
+    d: dict[str, Any] = {"id": tid if isinstance(tid, (int, str)) else str(tid),
+                         "position": _lst(pos)[:2],
+                         "velocity": _lst(vel)[:2] if vel is not None else [None, None]}
+    for k in ("radius", "age_s", "hits", "misses", "confirmed", "t", "last_update_t"):
+        v = get(k, None)
+        if isinstance(v, (bool, np.bool_)):
+            d[k] = bool(v)
+        elif isinstance(v, (int, np.integer)):
+            d[k] = int(v)
+        elif isinstance(v, (int, float, np.integer, np.floating)):
+            d[k] = _f(v)
+    return d

@@ -1,0 +1,305 @@
+"""Every run recorded to MCAP (console/recording.py, docs/recording.md)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import re
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mcap")
+from mcap.reader import make_reader  # noqa: E402
+
+from console.gnc.stack import GNCStack  # noqa: E402
+from console.loop import GNCLoop, SimClock  # noqa: E402
+from console.recording import CHANNELS, SCHEMAS, Recorder, RecordingError, yaw_quaternion  # noqa: E402
+from console.runner import run_scenario, virtual_source  # noqa: E402
+from sim.backend import SimBackend  # noqa: E402
+from sim.scenario import load_scenario  # noqa: E402
+
+SCENARIO = "thesis-7.2-sim-obstacle"
+T_LIMIT = 12.0
+SEED = 3
+EXPECTED = {c.topic: c.schema for c in CHANNELS}
+RUN_ONLY = {"wall_s", "loop_ms", "tick_parts_ms", "realtime_factor", "record"}
+"""Report keys that depend on the machine or on the recording itself."""
+
+
+def _short():
+    return replace(load_scenario(SCENARIO), time_limit_s=T_LIMIT)
+
+
+def _read(path):
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        chans = {cid: (c.topic, s.schemas[c.schema_id], c.message_encoding)
+                 for cid, c in s.channels.items()}
+        msgs: dict[str, list] = {c.topic: [] for c in s.channels.values()}
+        for _schema, channel, message in r.iter_messages():
+            msgs[channel.topic].append((message.log_time, json.loads(message.data)))
+        stats = {s.channels[cid].topic: n for cid, n in s.statistics.channel_message_counts.items()}
+    return chans, msgs, stats
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "run.mcap"
+    with_rec = run_scenario(_short(), seed=SEED, record=path)
+    plain = run_scenario(_short(), seed=SEED)
+    chans, msgs, stats = _read(path)
+    return {"path": path, "rec": with_rec.report, "plain": plain.report, "chans": chans,
+            "msgs": msgs, "stats": stats}
+
+
+def test_every_channel_with_its_schema(recorded):
+    chans = recorded["chans"]
+    got = {topic: schema.name for topic, schema, _enc in chans.values()}
+    assert got == EXPECTED
+    for topic, schema, enc in chans.values():
+        assert enc == "json", topic
+        assert schema.encoding == "jsonschema", topic
+        assert json.loads(schema.data) == SCHEMAS[schema.name]
+    for name in ("foxglove.LaserScan", "foxglove.PoseInFrame", "foxglove.Grid",
+                 "foxglove.SceneUpdate", "foxglove.FrameTransform"):
+        assert name in got.values()
+
+
+def test_counts_follow_the_rates(recorded):
+    rep, n = recorded["rec"], {k: len(v) for k, v in recorded["msgs"].items()}
+    t = rep["time_s"]
+    ctl, gdc = rep["ticks"]["control"], rep["ticks"]["guidance"]
+    assert t == pytest.approx(T_LIMIT, abs=0.05)              # a short run to its time limit
+    assert n["/config"] == 1
+    assert abs(n["/scan"] - 10 * t) <= 2                      # lidar 10 Hz
+    assert abs(n["/pose/mocap"] - 50 * t) <= 2                # mocap 50 Hz
+    assert abs(n["/pose/slam"] - 10 * t) <= 2                 # SLAM at the scan rate
+    assert n["/cmd/thrust"] == n["/pose/truth"] == ctl        # every control tick (50 Hz)
+    assert ctl - 30 <= n["/pose/fused"] <= ctl                # once the estimate is valid
+    assert n["/velocity"] == n["/pose/fused"]
+    assert n["/tf"] == n["/pose/fused"] + 1                   # + the static viewer -> world
+    assert n["/cmd/velocity"] == gdc and abs(gdc - 5 * t) <= 1  # guidance 5 Hz
+    assert gdc - 3 <= n["/dw"] <= gdc                         # the DW runs while following
+    assert abs(n["/fusion"] - 10 * t) <= 2                    # fusion 10 Hz
+    assert 1 <= n["/map"] <= t / 1.0 + 2                      # on change, at most 1 Hz
+    assert n["/path"] >= 1
+    assert n["/tracks"] in (0, gdc)                           # every tick, if the stack tracks
+    assert n["/events"] == n["/log"] == len(rep["events"])
+
+
+def test_summary_matches_the_file(recorded):
+    rec = recorded["rec"]["record"]
+    assert set(rec) == {"path", "messages", "dropped"}
+    assert rec["path"] == str(recorded["path"]) and rec["dropped"] == 0
+    read = {k: len(v) for k, v in recorded["msgs"].items()}
+    assert rec["messages"] == read
+    assert {k: v for k, v in recorded["stats"].items()} == {k: v for k, v in read.items() if v}
+
+
+def _check_required(schema: dict, value, where: str) -> None:
+    """Every required field present, recursively through objects and arrays."""
+    if schema.get("type") == "object" or "properties" in schema:
+        if value is None and "null" in schema.get("type", []):
+            return
+        assert isinstance(value, dict), where
+        for k in schema.get("required", []):
+            assert k in value, f"{where}.{k} missing"
+        for k, sub in schema.get("properties", {}).items():
+            if k in value:
+                _check_required(sub, value[k], f"{where}.{k}")
+    elif schema.get("type") == "array" and isinstance(value, list) and "items" in schema:
+        for i, v in enumerate(value[:3]):
+            _check_required(schema["items"], v, f"{where}[{i}]")
+
+
+def test_messages_decode_to_their_schemas(recorded):
+    chans = recorded["chans"]
+    jsonschema = None
+    try:
+        import jsonschema  # type: ignore[no-redef]
+    except ImportError:  # pragma: no cover - the hand check below still runs
+        pass
+    for topic, schema, _enc in chans.values():
+        msgs = recorded["msgs"][topic]
+        if not msgs:
+            continue
+        js = json.loads(schema.data)
+        for _t, m in (msgs[0], msgs[len(msgs) // 2], msgs[-1]):
+            _check_required(js, m, topic)
+            if jsonschema is not None:
+                jsonschema.validate(m, js)
+
+
+def test_message_contents(recorded):
+    msgs, rep = recorded["msgs"], recorded["rec"]
+    cfg = _short().config
+    # /config: the whole Config, once, at t = 0
+    t0, c = msgs["/config"][0]
+    assert t0 == 0 and c["config"]["dw"]["alpha"] == cfg.dw.alpha
+    assert c["run"]["scenario"] == SCENARIO and c["run"]["seed"] == SEED
+    # /scan: one range per beam, in the vessel frame, stamped with the scan time
+    t, s = msgs["/scan"][3]
+    assert s["frame_id"] == "vessel" and len(s["ranges"]) == cfg.lidar.beams
+    assert t == s["timestamp"]["sec"] * 10**9 + s["timestamp"]["nsec"]
+    assert all(r == 0 or cfg.lidar.range_min_m <= r <= cfg.lidar.range_max_m + 0.1 for r in s["ranges"])
+    # poses: world frame, unit yaw quaternion; the last fused pose is near the final truth
+    _, p = msgs["/pose/fused"][-1]
+    q = p["pose"]["orientation"]
+    assert p["frame_id"] == "world" and q["x"] == q["y"] == 0.0
+    assert math.isclose(q["z"] ** 2 + q["w"] ** 2, 1.0, abs_tol=1e-5)
+    psi = 2 * math.atan2(q["z"], q["w"])
+    fx, fy = rep["final_pose"][:2]
+    assert math.hypot(p["pose"]["position"]["x"] - fx, p["pose"]["position"]["y"] - fy) < 0.1
+    assert abs(math.remainder(psi - rep["final_pose"][2], 2 * math.pi)) < 0.1
+    # /tf: the static viewer -> world first, then world -> vessel
+    assert msgs["/tf"][0][1]["parent_frame_id"] == "viewer"
+    assert msgs["/tf"][1][1]["parent_frame_id"] == "world"
+    assert msgs["/tf"][1][1]["child_frame_id"] == "vessel"
+    # /map: base64 int8 cells, rows along y
+    _, g = msgs["/map"][-1]
+    grid = _short().prior_map
+    raw = np.frombuffer(base64.b64decode(g["data"]), dtype=np.int8)
+    nx, ny = grid.shape
+    assert g["column_count"] == nx and raw.size == nx * ny and g["row_stride"] == nx
+    cells = raw.reshape(ny, nx).T                      # back to data[ix, iy]
+    known = grid.data >= 0
+    assert np.all(cells[known & (grid.data > 50)] == 100)   # the prior's walls stay
+    # /path: a line strip through the route, and the goal
+    assert msgs["/path"][0][1]["deletions"][0]["id"] == "path"   # no route before the plan
+    u = next(m for _, m in msgs["/path"] if any(e["id"] == "path" for e in m["entities"]))
+    ents = {e["id"]: e for e in u["entities"]}
+    pts = ents["path"]["lines"][0]["points"]
+    assert ents["path"]["lines"][0]["type"] == 0 and len(pts) >= 2
+    goal = ents["waypoints"]["spheres"][-1]["pose"]["position"]
+    assert (goal["x"], goal["y"]) == pytest.approx(tuple(_short().goal), abs=1e-6)
+    # /dw: candidates, score parts, the choice
+    _, d = msgs["/dw"][-1]
+    n = d["n_candidates"]
+    assert len(d["candidates"]["score"]) == n and len(d["candidates"]["tip"]) == n
+    if d["best"] >= 0:
+        ch = d["chosen"]
+        assert ch["score"] == pytest.approx(ch["heading_term"] + ch["dist_term"] + ch["speed_term"],
+                                            abs=1e-2)
+        assert d["candidates"]["admissible"][d["best"]]
+    # /events: the stack's events in order
+    assert [m["kind"] for _, m in msgs["/events"]] == [e["kind"] for e in rep["events"]]
+    assert msgs["/events"][0][1]["kind"] == "mission"
+    # /fusion: weights and health of each source
+    _, fu = msgs["/fusion"][-1]
+    assert set(fu["weights"]) == {"mocap", "slam"} and set(fu["health"]) == {"mocap", "slam"}
+
+
+def _outcome(report: dict) -> dict:
+    out = {k: v for k, v in report.items() if k not in RUN_ONLY}
+    # event messages carry the planner's wall time ("..., 4.6 ms")
+    out["events"] = [{**e, "message": re.sub(r"[\d.]+ ms", "ms", e["message"])}
+                     for e in report["events"]]
+    return out
+
+
+def test_recording_does_not_change_the_run(recorded):
+    assert _outcome(recorded["rec"]) == _outcome(recorded["plain"])
+
+
+def test_yaw_quaternion():
+    q = yaw_quaternion(math.pi / 2)  # heading east: +90° about the world's down axis
+    assert (q["x"], q["y"]) == (0.0, 0.0)
+    assert q["z"] == pytest.approx(math.sqrt(0.5)) and q["w"] == pytest.approx(math.sqrt(0.5))
+
+
+def test_close_twice_is_harmless(tmp_path):
+    cfg = _short().config
+    r = Recorder(tmp_path / "a.mcap", cfg).start()
+    s1 = r.close()
+    s2 = r.close()
+    assert s1 == s2 and s1["messages"]["/config"] == 1 and s1["dropped"] == 0
+    with open(tmp_path / "a.mcap", "rb") as f:
+        assert make_reader(f).get_summary() is not None  # a finished, readable file
+    never = Recorder(tmp_path / "b.mcap", cfg)
+    assert never.close()["total"] == 0 and never.close() == never.close()
+    assert not never.record_control(0.0, None)  # not started: nothing taken
+
+
+def test_missing_directory_fails_before_the_run(tmp_path, monkeypatch):
+    def no_run(*a, **k):  # pragma: no cover - must not be reached
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(GNCLoop, "run", no_run)
+    bad = tmp_path / "nope" / "run.mcap"
+    with pytest.raises(RecordingError, match="does not exist"):
+        run_scenario(_short(), record=bad)
+    assert not bad.parent.exists()
+    with pytest.raises(RecordingError, match="directory"):
+        Recorder(tmp_path, _short().config)
+
+
+def _live_loop():
+    sc = _short()
+    cfg = sc.config
+    clock = SimClock()
+    backend = SimBackend(sc, cfg, clock, seed=0)
+    stack = GNCStack(cfg, sc.prior_map, virtual_source=virtual_source(sc))
+    stack.set_mission(sc.waypoints, 0.0)
+    loop = GNCLoop(stack, backend, clock, cfg)
+    for _ in range(3):
+        loop.step()
+    return loop
+
+
+def test_full_queue_drops_and_counts(tmp_path, monkeypatch):
+    loop = _live_loop()
+    slow = Recorder._handle
+
+    def handle(self, item):
+        time.sleep(0.02)
+        slow(self, item)
+
+    monkeypatch.setattr(Recorder, "_handle", handle)
+    r = Recorder(tmp_path / "q.mcap", loop.config, queue_size=4).start()
+    r.pace = False
+    taken = sum(r.record_control(0.04, loop) for _ in range(60))  # never waits: drops
+    s = r.close()
+    assert s["dropped"] == 60 - taken > 0 and s["dropped_by_kind"] == {"control": s["dropped"]}
+    assert s["messages"]["/cmd/thrust"] == taken
+
+
+def test_tracks_when_the_stack_has_them(tmp_path):
+    loop = _live_loop()
+    loop.stack.tracks = [{"id": 7, "position": np.array([5.0, 2.0]),
+                          "velocity": np.array([0.1, -0.1]), "radius": 0.3, "confirmed": True}]
+    r = Recorder(tmp_path / "t.mcap", loop.config).start()
+    assert r.record_guidance(0.0, loop)
+    assert r.close()["messages"]["/tracks"] == 1
+    _chans, msgs, _stats = _read(tmp_path / "t.mcap")
+    (_, m), = msgs["/tracks"]
+    assert m["tracks"] == [{"id": 7, "position": [5.0, 2.0], "velocity": [0.1, -0.1],
+                            "radius": 0.3, "confirmed": True}]
+
+
+def test_cli_record(tmp_path):
+    sc = tmp_path / "short.toml"
+    sc.write_text('name = "short"\ntime_limit_s = 3.0\n[map]\nbuiltin = "mclab"\n'
+                  '[start]\npose = [2.0, 3.2, 0.0]\n[goal]\nposition = [10.0, 3.2]\n')
+    out, rep = tmp_path / "run.mcap", tmp_path / "r.json"
+    p = subprocess.run([sys.executable, "-m", "console", "run", str(sc), "--record", str(out),
+                        "--report", str(rep)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(rep.read_text())
+    assert r["record"]["path"] == str(out) and r["record"]["messages"]["/scan"] >= 29
+    with open(out, "rb") as f:
+        counts = Counter(ch.topic for _s, ch, _m in make_reader(f).iter_messages())
+    assert {k: v for k, v in r["record"]["messages"].items() if v} == dict(counts)
+    p = subprocess.run([sys.executable, "-m", "console", "run", str(sc), "--record",
+                        str(tmp_path / "missing" / "x.mcap")], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 2 and p.stdout == ""
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "does not exist" in lines[0], p.stderr
