@@ -144,6 +144,19 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     out["dwa_step_ms"] = _median_ms(dw_step, rep * 20, warmup=3)
     out["dwa_candidates"] = dw_step().n_candidates
 
+    # ------------------------------------------------------------------ tracking, SLAM
+    say("obstacle tracker (360 beams, 3 moving boxes)")
+    from console.gnc import tracking
+
+    out["tracking_update_ms"] = tracking.bench_update_ms()
+    try:
+        from console.gnc import slam
+    except ImportError:  # pragma: no cover - SLAM not in this build
+        slam = None
+    if slam is not None and hasattr(slam, "bench_update_ms"):
+        say("SLAM update (360 beams, mclab)")
+        out["slam_update_ms"] = slam.bench_update_ms()
+
     # ------------------------------------------------------------------ full stack
     from console.runner import run_scenario
 

@@ -38,11 +38,27 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args.scenario, args.config)
     if args.seed is not None and args.seed < 0:
         raise CLIError("--seed must be >= 0")
-    if args.backend == "hardware":
-        raise CLIError("the hardware backend is not available yet in this version "
-                       "(RPLIDAR/Arduino/Qualisys I/O lands with the hardware issue)")
+    if args.record and args.backend == "hardware":
+        raise CLIError("--record is not available with --backend hardware yet")
     bar = ProgressBar(f"run {sc.name}")
-    result = run_scenario(sc, seed=args.seed, realtime=args.realtime, progress=bar)
+    if args.backend == "hardware":
+        from console.hardware_run import DevicesNotReady, run_on_hardware
+
+        devices = _devices(args, sc.config)
+        try:
+            result = run_on_hardware(sc, devices, progress=bar)
+        except DevicesNotReady as e:
+            bar.close()
+            raise CLIError(str(e)) from None
+    else:
+        from console.recording import RecordingError
+
+        try:
+            result = run_scenario(sc, seed=args.seed, realtime=args.realtime, progress=bar,
+                                  record=args.record)
+        except RecordingError as e:
+            bar.close()
+            raise CLIError(str(e)) from None
     bar.close()
     rep = result.report
     if args.trace:
@@ -60,13 +76,70 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _devices(args: argparse.Namespace, config) -> dict[str, str]:
+    """Device addresses: the command line over ``[hardware]`` of the config."""
+    from console.io.hardware import HardwareError, parse_qtm_address
+
+    hw = config.hardware
+    d = {"lidar": args.lidar or hw.lidar, "thrusters": args.thrusters or hw.thrusters,
+         "qtm": args.qtm or hw.qtm}
+    if getattr(args, "backend", "sim") == "hardware" and not any(d.values()):
+        raise CLIError("--backend hardware needs devices: --lidar DEV --thrusters DEV --qtm "
+                       "HOST:PORT (or [hardware] lidar/thrusters/qtm in the config); "
+                       "`usv-console emulate` provides emulated ones")
+    if d["qtm"]:
+        try:
+            parse_qtm_address(d["qtm"])
+        except HardwareError as e:
+            raise CLIError(str(e)) from None
+    return d
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from sim.emulators.world import EmulatedWorld
+
+    sc = _load(args.scenario or DEFAULT_SCENARIO, args.config)
+    stop = threading.Event()
+
+    def on_signal(signum, frame) -> None:  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    world = EmulatedWorld(sc, seed=args.seed or 0, qtm_port=args.qtm_port)
+    try:
+        a = world.addresses()
+        print(json.dumps({"lidar": a["lidar"], "thrusters": a["thrusters"], "qtm": a["qtm"]}),
+              flush=True)
+        print(f"usv-console: emulating {sc.name}: RPLIDAR, Arduino thruster board and QTM "
+              f"(body {world.body!r}) driven by the simulator — Ctrl-C to stop",
+              file=sys.stderr, flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        world.close()
+    return 0
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from console.server import serve
 
     scenario = args.scenario or DEFAULT_SCENARIO
     sc = _load(scenario, args.config)  # bad scenario/config: one line, exit 2, before any port opens
-    return serve(scenario=scenario, host=args.host, port=args.port,
-                 config=sc.config if args.config else None, backend=args.backend)
+    devices = _devices(args, sc.config)
+    from console.config import ServerConfig
+
+    server = sc.config.server if args.config else ServerConfig()  # --host/--port win over [server]
+    host = args.host if args.host is not None else server.host
+    port = args.port if args.port is not None else server.port
+    if not 1 <= port <= 65534:
+        raise CLIError(f"--port must be in [1, 65534] (the viewer uses port + 1), got {port}")
+    return serve(scenario=scenario, host=host, port=port,
+                 config=sc.config if args.config else None, backend=args.backend,
+                 devices=devices)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -96,6 +169,12 @@ def cmd_rplidar_decode(args: argparse.Namespace) -> int:
     return 2 if rc else 0
 
 
+def _device_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lidar", default=None, help="RPLIDAR serial device or URL (hardware)")
+    p.add_argument("--thrusters", default=None, help="Arduino thruster board serial device (hardware)")
+    p.add_argument("--qtm", default=None, help="Qualisys QTM RT server HOST:PORT (hardware)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="usv-console",
@@ -107,21 +186,36 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("serve", help="start the console on a backend (default: simulator)")
     s.add_argument("--backend", choices=["sim", "hardware"], default="sim")
     s.add_argument("--scenario", default=None, help=f"built-in name or TOML file (default {DEFAULT_SCENARIO})")
-    s.add_argument("--host", default="127.0.0.1")
-    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--host", default=None,
+                   help="bind address (default: [server] host, 127.0.0.1); any address but a "
+                        "loopback one needs a token (docs/security.md)")
+    s.add_argument("--port", type=int, default=None,
+                   help="API port (default: [server] port, 8000); the viewer uses port + 1")
     s.add_argument("--config", default=None, help="TOML configuration overrides")
+    _device_args(s)
     s.set_defaults(func=cmd_serve)
 
     r = sub.add_parser("run", help="run a scenario headless and write a JSON report")
     r.add_argument("scenario", help="built-in scenario name or scenario TOML file")
     r.add_argument("--report", help="write the JSON report here (default: print it)")
     r.add_argument("--trace", help="write one CSV row per guidance tick here")
-    r.add_argument("--record", help="record an MCAP log (not available yet)")
+    r.add_argument("--record", metavar="FILE.mcap",
+                   help="record every stream of the run to an MCAP file (docs/recording.md)")
     r.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     r.add_argument("--realtime", action="store_true", help="run at wall-clock speed")
     r.add_argument("--config", default=None, help="TOML configuration overrides")
     r.add_argument("--backend", choices=["sim", "hardware"], default="sim")
+    _device_args(r)
     r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("emulate", help="RPLIDAR + Arduino ptys and a QTM server, driven by "
+                                       "the simulator (for --backend hardware without hardware)")
+    e.add_argument("scenario", nargs="?", default=None,
+                   help=f"built-in name or TOML file (default {DEFAULT_SCENARIO})")
+    e.add_argument("--qtm-port", type=int, default=0, help="QTM server port (default: any free)")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--config", default=None, help="TOML configuration overrides")
+    e.set_defaults(func=cmd_emulate)
 
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
@@ -142,9 +236,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         args = parser.parse_args(["serve"] + (argv or []))
-    if getattr(args, "record", None):
-        print("usv-console: error: --record (MCAP) is not available yet", file=sys.stderr)
-        return 2
     try:
         return int(args.func(args) or 0)
     except CLIError as e:

@@ -192,6 +192,21 @@ class DWConfig:
     edge_candidates: int = 16
     """Past the thesis: this many extra candidates that reach exactly offset_factor * v_d in
     evenly spaced directions, so the grid's velocity step does not cap the cruise speed."""
+    predict_moving: bool = True
+    """Past the thesis (issue 8, docs/colregs.md): check every candidate against the tracked
+    obstacles' predicted positions along its own time axis, and keep their returns out of
+    the static map. False = the thesis' static-frame DW (each obstacle frozen where it was
+    last seen), for comparison."""
+    moving_margin_m: float = 0.15
+    """Extra clearance to a moving obstacle's predicted outline, on top of the hull [m]."""
+    moving_min_speed_mps: float = 0.04
+    """Tracks slower than this are left in the map as static obstacles [m/s]."""
+    colregs: bool = True
+    """Bias the choice by the COLREGS encounter (rules 13-17; needs ``predict_moving``)."""
+    colregs_weight: float = 40.0
+    """Score penalty (score units of eq. 6.18; the heading term spans 0-45 with the default
+    alpha) of a candidate that would pass a give-way or head-on target on the wrong side or
+    ahead of it (rules 14-16), or leave its course while standing on (rule 17)."""
     accel_phase_s: float = 2.0
     """Length of the constant-acceleration phase (ch. 6.3.4: "relatively high (2 seconds)")."""
     const_phase_s: float = 2.0
@@ -270,6 +285,101 @@ class LoopConfig:
     """Fixed physics step of the simulator [s]."""
 
 
+DEFAULT_THRUST_TABLE: tuple[tuple[float, float], ...] = (
+    (-2.5, 1100.0), (-2.0, 1180.0), (-1.0, 1330.0), (-0.5, 1410.0), (0.0, 1500.0),
+    (0.5, 1590.0), (1.0, 1670.0), (2.0, 1820.0), (2.5, 1900.0),
+)
+"""Thrust [N] → ESC pulse [µs], ±2.5 N ↔ 1100–1900 µs (DESIGN §3: the lab's table tops out
+at 2.565 N). A placeholder shape: put the lab's measured table in ``[hardware] thrust_table``."""
+
+
+@dataclass(frozen=True)
+class HardwareConfig:
+    """The devices of the real boat (thesis ch. 4, appendices A-C; issue 7; docs/hardware.md).
+
+    Device addresses may also come from the command line (``--lidar``, ``--thrusters``,
+    ``--qtm``), which wins over these."""
+
+    lidar: str = ""
+    """RPLIDAR serial device or pyserial URL ("" = none)."""
+    lidar_baudrate: int = 115200
+    """115200 (A1, A2M8) or 256000 (A2M12, A3)."""
+    lidar_motor: str = "dtr"
+    """How the LIDAR motor is driven: "dtr" (A1, A2 without the PWM board: DTR asserted stops
+    it) or "pwm" (SET_MOTOR_PWM 0xF0 with ``lidar_motor_pwm``)."""
+    lidar_motor_pwm: int = 660
+    """Motor PWM duty for ``lidar_motor = "pwm"`` (0..1023; Slamtec's default 660)."""
+    lidar_timeout_s: float = 1.0
+    """No revolution for this long: the LIDAR counts as lost (reported; the stack's scan
+    watchdog ``navigation.scan_timeout_s`` then stops the motors) [s]."""
+    thrusters: str = ""
+    """Arduino thruster board serial device or URL ("" = none)."""
+    thrusters_baudrate: int = 115200
+    thrust_table: tuple[tuple[float, float], ...] = DEFAULT_THRUST_TABLE
+    """(thrust N, pulse µs) pairs, strictly increasing thrust, interpolated and saturated."""
+    thruster_angles_deg: tuple[float, float, float] = (90.0, -30.0, -150.0)
+    """Servo azimuth of each thruster (eq. 6.23: fixed at α_i)."""
+    command_hz: float = 50.0
+    """Rate at which the thruster thread sends the newest command (also the heartbeat)."""
+    qtm: str = ""
+    """Qualisys QTM RT server "host:port" ("" = none; port defaults to 22223)."""
+    qtm_body: str = "saucer"
+    """Name of the vessel's 6-DOF body in QTM."""
+    mocap_to_world: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Rigid transform [dx, dy, dψ] from the Qualisys lab frame (after its z-up → z-down
+    flip) into the world/map frame, e.g. from the off-line grid search of ch. 5.1.3."""
+    reconnect_s: float = 1.0
+    """A lost device is re-opened every this long [s]."""
+
+    def __post_init__(self) -> None:
+        if self.lidar_baudrate not in (115200, 256000):
+            raise ConfigError(f"hardware.lidar_baudrate: must be 115200 or 256000, got "
+                              f"{self.lidar_baudrate}")
+        if self.lidar_motor not in ("dtr", "pwm"):
+            raise ConfigError(f"hardware.lidar_motor: must be 'dtr' or 'pwm', got {self.lidar_motor!r}")
+        if not 0 <= self.lidar_motor_pwm <= 1023:
+            raise ConfigError("hardware.lidar_motor_pwm: must be in [0, 1023]")
+        for name in ("lidar_timeout_s", "command_hz", "reconnect_s"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"hardware.{name}: must be > 0")
+        t = self.thrust_table
+        if len(t) < 2 or not all(t[i + 1][0] > t[i][0] for i in range(len(t) - 1)):
+            raise ConfigError("hardware.thrust_table: needs >= 2 (N, µs) pairs with strictly "
+                              "increasing thrust")
+        if not all(t[i + 1][1] >= t[i][1] for i in range(len(t) - 1)):
+            raise ConfigError("hardware.thrust_table: pulses must be non-decreasing")
+        if not all(800.0 <= us <= 2200.0 for _, us in t):
+            raise ConfigError("hardware.thrust_table: pulses must lie in [800, 2200] µs")
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """``usv-console serve``: where it listens and who may change anything (docs/security.md).
+    ``--host``/``--port`` on the command line win over host/port here."""
+
+    host: str = "127.0.0.1"
+    """Address of the API (``port``) and the viewer (``port + 1``).  Any address other than a
+    loopback one needs a token (generated and printed at start when none is configured)."""
+    port: int = 8000
+    token: str = field(default="", repr=False)
+    """Bearer token for commands (``Authorization: Bearer <token>``); "" = none configured.
+    The environment variable USV_CONSOLE_TOKEN wins over this.  A configured token is
+    required even on 127.0.0.1.  At least 16 characters."""
+    read_open: bool = True
+    """With a token required: reads (GET /api/..., the telemetry WebSocket, the viewer's
+    scene) stay open to anyone who can reach the console; false: they need the token too, and
+    the viewer listens on 127.0.0.1 only (viser streams the scene before anyone can log in)."""
+
+    def __post_init__(self) -> None:
+        if not self.host.strip():
+            raise ConfigError("server.host: must not be empty (0.0.0.0 = every interface)")
+        if not 1 <= self.port <= 65534:
+            raise ConfigError("server.port: must be in [1, 65534] (the viewer uses port + 1)")
+        t = self.token.strip()
+        if t and (len(t) < 16 or any(c.isspace() for c in t) or not t.isprintable()):
+            raise ConfigError("server.token: needs at least 16 characters and no spaces")
+
+
 @dataclass(frozen=True)
 class Config:
     vessel: VesselConfig = field(default_factory=VesselConfig)
@@ -285,6 +395,10 @@ class Config:
     observer: "ObserverConfig" = field(default_factory=lambda: ObserverConfig())
     fusion: "FusionConfig" = field(default_factory=lambda: FusionConfig())
     navigation: "NavigationConfig" = field(default_factory=lambda: NavigationConfig())
+    slam: "SlamConfig" = field(default_factory=lambda: SlamConfig())
+    tracking: "TrackingConfig" = field(default_factory=lambda: TrackingConfig())
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    server: ServerConfig = field(default_factory=ServerConfig)
 
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)
@@ -552,6 +666,9 @@ class NavigationConfig:
     reinit_jump_m: float = 0.5
     """When the fix returns after dead reckoning farther than this from the estimate, the
     main observer restarts at the fix instead of being pulled over [m]."""
+    scan_timeout_s: float = 1.5
+    """Once a LIDAR has delivered scans, none for this long is a device fault: failsafe stop
+    (the DW cannot see obstacles), resumed when scans return [s]."""
     model_thruster_lag: bool = True
     """Feed the observers the commanded force through the first-order thruster lag of
     ``vessel.thruster_time_constant_s`` (the force the thrusters produce), not the command."""
@@ -561,8 +678,254 @@ class NavigationConfig:
             raise ConfigError("navigation.estimator: must be 'observer' or 'finite_difference', "
                               f"got {self.estimator!r}")
         for name in ("dead_reckoning_s", "max_sigma_m", "source_timeout_s", "source_reinit_s",
-                     "reinit_jump_m"):
+                     "reinit_jump_m", "scan_timeout_s"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"navigation.{name}: must be > 0")
         if not 0.0 < self.slow_speed_fraction <= 1.0:
             raise ConfigError("navigation.slow_speed_fraction: must be in (0, 1]")
+
+
+# --------------------------------------------------------------------------------------
+# Obstacle tracking from the laser scan (issue 8; console.gnc.tracking, docs/tracking.md)
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Multi-target tracking of obstacles from the laser scan alone: static-map filtering,
+    clustering, a constant-velocity Kalman filter per track, χ² gating and global
+    nearest-neighbour association, N-of-K confirmation and M-miss deletion."""
+
+    static_tolerance_m: float = 0.15
+    """A scan point whose grid cell lies within this distance (cell centre to cell centre)
+    of an occupied cell of the a-priori map belongs to the map, not to an obstacle [m]."""
+    min_range_m: float = 0.3
+    """Points nearer than this to the sensor are the own hull or spray and are ignored (the
+    hull radius is 0.274 m, DESIGN §3) [m]."""
+    cluster_distance_m: float = 0.15
+    """Two points belong to the same cluster when closer than this, or than the adaptive
+    distance below if that is larger [m]."""
+    cluster_beam_factor: float = 2.5
+    """Adaptive linking distance = factor · range · beam_spacing_rad, so that an object far
+    away, whose points lie one beam spacing apart, stays one cluster even when a beam drops."""
+    beam_spacing_rad: float = 0.017453292519943295
+    """Angle between neighbouring beams (360 beams: 2π/360) [rad]."""
+    min_points: int = 2
+    """Clusters with fewer points are dropped (single-beam spray)."""
+    max_cluster_radius_m: float = 1.5
+    """Clusters larger than this (unmapped walls, the basin's edge) are not tracked [m]."""
+    min_radius_m: float = 0.05
+    """Lower bound of a cluster's (and so a track's) radius estimate [m]."""
+    center_push_fraction: float = 1.0
+    """The LIDAR sees only the near side: where the rectangle fitted to a cluster is thinner
+    than it is long, this fraction of the missing depth is filled in behind it, away from
+    the sensor, as if the obstacle were square (1.0 is exact for squares seen face- or
+    corner-on; docs/tracking.md)."""
+    accel_psd: float = 0.01
+    """q, power spectral density of the white-noise acceleration of the constant-velocity
+    model: Q = q [[dt³/3, dt²/2], [dt²/2, dt]] per axis [m²/s³]."""
+    measurement_std_m: float = 0.06
+    """Standard deviation of a cluster centre measurement, per axis [m] (covers the
+    aspect-dependent bias of the centre estimate, not only the 5-10 mm range noise)."""
+    init_speed_std_mps: float = 0.4
+    """Standard deviation of each velocity component of a new track (obstacles move up to
+    about the vessel's speed, 0.3-0.5 m/s) [m/s]."""
+    max_speed_mps: float = 1.5
+    """Tracks whose estimated speed exceeds this are dropped as mis-associations [m/s]."""
+    gate_probability: float = 0.99
+    """Gate: a cluster may update a track when its squared Mahalanobis distance is below the
+    χ²(2 dof) quantile of this probability (0.99 → 9.21)."""
+    confirm_hits: int = 3
+    """N: a tentative track is confirmed after N hits in the last K scans."""
+    confirm_window: int = 5
+    """K of the N-of-K confirmation rule (scans)."""
+    max_misses: int = 10
+    """M: a confirmed track is deleted after M consecutive scans without a cluster."""
+    tentative_max_misses: int = 2
+    """A tentative track is deleted after this many consecutive misses."""
+    occluded_miss_weight: float = 0.25
+    """A miss of a confirmed track whose angular width is at least half covered by returns
+    nearer than its near side (hidden behind another obstacle or the map) counts this much
+    towards ``max_misses`` (1.0: occlusion makes no difference)."""
+    occluded_noise_factor: float = 4.0
+    """A cluster with a nearer return just beside either end of its angular span is partly
+    hidden and its centre biased: its measurement std is multiplied by this (also for the
+    pieces of a split cluster)."""
+    split_margin_m: float = 0.1
+    """A cluster with points within (radius + this) of the predicted centres of two or more
+    confirmed tracks is two obstacles seen as one: it is split between them [m]."""
+    birth_exclusion_m: float = 0.15
+    """An unassociated cluster within (track radius + this) of a track's predicted centre
+    starts no new track (it is a fragment of that obstacle) [m]."""
+    max_tracks: int = 64
+    """At most this many tracks at once; further clusters start none."""
+
+    def __post_init__(self) -> None:
+        for name in ("cluster_distance_m", "beam_spacing_rad", "max_cluster_radius_m",
+                     "min_radius_m", "measurement_std_m", "init_speed_std_mps", "max_speed_mps",
+                     "occluded_noise_factor"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"tracking.{name}: must be > 0")
+        for name in ("static_tolerance_m", "min_range_m", "cluster_beam_factor",
+                     "center_push_fraction", "accel_psd", "birth_exclusion_m", "split_margin_m"):
+            if not getattr(self, name) >= 0.0:
+                raise ConfigError(f"tracking.{name}: must be >= 0")
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ConfigError("tracking.gate_probability: must be in (0, 1)")
+        if not 0.0 < self.occluded_miss_weight <= 1.0:
+            raise ConfigError("tracking.occluded_miss_weight: must be in (0, 1]")
+        if self.min_points < 1:
+            raise ConfigError("tracking.min_points: must be >= 1")
+        if not 1 <= self.confirm_hits <= self.confirm_window <= 32:
+            raise ConfigError("tracking: need 1 <= confirm_hits <= confirm_window <= 32")
+        for name in ("max_misses", "tentative_max_misses", "max_tracks"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"tracking.{name}: must be >= 1")
+
+
+# --------------------------------------------------------------------------------------
+# Hector-style scan-matching SLAM (ch. 3.3.1, eq. 3.10-3.20; DESIGN §4; docs/slam.md)
+# Appended after the loader like the navigation tables: ``Config`` refers to it through a
+# lambda and a string annotation.
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SlamConfig:
+    """Multi-resolution log-odds grid + Gauss-Newton scan matching (console.gnc.slam).
+
+    Defaults suit a LIDAR stream at 2-10 Hz (the RPLIDAR of ch. 4.1.2, or any laser whose
+    scans come at most a few decimetres apart).  The off-line runner (``usv-console slam``)
+    starts from the "sparse log" overrides of ``console.slam_offline.LOG_DEFAULTS`` because
+    the corrected CARMEN logs keep one scan per ~0.7 m / ~20° of motion.
+    """
+
+    resolution_m: float = 0.05
+    """Cell edge of the finest level [m] (hector_mapping map_resolution)."""
+    levels: int = 3
+    """Number of map levels; level k has cells 2^k times the finest (map_multi_res_levels)."""
+    size_m: float = 80.0
+    """Edge of the square map [m]; rounded up to whole coarsest cells.  A prior map decides
+    the grid's alignment but not its size: parts of a prior outside it are dropped."""
+    map_start: tuple[float, float] = (0.5, 0.5)
+    """Where the initial pose sits in the map, as fractions of its edge (map_start_x/y)."""
+    range_min_m: float = 0.15
+    """Returns nearer than this are ignored [m] (laser_min_dist; RPLIDAR minimum)."""
+    range_max_m: float = 30.0
+    """Returns at or beyond this count as no return [m] (laser_max_dist)."""
+    no_return_clear_m: float = 0.0
+    """A beam with no return clears free space up to this range; 0 = it changes nothing
+    (no return may be open water, glass or a dropout, so by default it is not evidence)."""
+    p_hit: float = 0.9
+    """Occupancy probability of one hit, the log-odds increment of an endpoint
+    (update_factor_occupied)."""
+    p_miss: float = 0.4
+    """Occupancy probability of one pass-through, the log-odds decrement of a cell a beam
+    crosses (update_factor_free)."""
+    logodds_max: float = 12.0
+    """Log-odds are clamped to ±this, so a cell can change its mind after a while."""
+    prior_logodds: float = 3.0
+    """Magnitude of the log-odds a prior map's occupied (+) and free (−) cells start at
+    (|l| = 3 ≈ p 0.95); unknown prior cells start at 0."""
+    map_update_distance_m: float = 0.05
+    """Map update only once the pose moved this far since the last update [m]
+    (map_update_distance_thresh; hector's default is 0.4 — at the vessel's 0.2 m/s an update
+    every 0.05 m averages the young map's rasterisation error away, docs/slam.md); the
+    first scan always updates."""
+    map_update_angle_rad: float = 0.05
+    """... or turned this much [rad] (map_update_angle_thresh)."""
+    iterations_coarse: int = 3
+    """Gauss-Newton iterations on every level but the finest (eq. 3.18)."""
+    iterations_fine: int = 5
+    """Gauss-Newton iterations on the finest level."""
+    max_step_rad: float = 0.2
+    """Largest heading change of one Gauss-Newton step [rad] (as hector's 0.2 clamp)."""
+    max_step_cells: float = 2.0
+    """Largest translation of one Gauss-Newton step, in cells of the level being matched;
+    bounds the step along a degenerate direction (a long featureless wall)."""
+    constant_velocity: bool = True
+    """Initial guess of a match = last pose + the motion between the last two poses
+    (scaled by the time stamps when given); False: the last pose."""
+    search_mode: str = "auto"
+    """Correlative pre-search on the coarsest level before Gauss-Newton: "never" (pure
+    Hector), "auto" (only when the plain match scores below ``search_score_min``) or
+    "always" (every scan; for sparse logs)."""
+    search_radius_m: float = 0.5
+    """Half edge of the square of translations the pre-search tries [m]."""
+    search_angle_rad: float = 0.35
+    """Half width of the heading window the pre-search tries [rad]."""
+    search_widen_max: float = 3.0
+    """After k consecutive rejected scans the pre-search runs (whatever search_mode says)
+    over (1 + k) times the window, at most this many times."""
+    search_candidates: int = 3
+    """Best distinct pre-search poses refined by Gauss-Newton; the best refined score wins."""
+    motion_prior_per_m: float = 0.05
+    """Pre-search ranking: a candidate's score (mean map probability, 0..1) is lowered by this
+    per metre it lies from the predicted pose, so that where the scan alone cannot tell
+    (a featureless corridor: shifting the scan back along it puts more endpoints on mapped
+    wall) the prediction decides.  A MAP estimate with a Laplace prior on the motion."""
+    motion_prior_per_rad: float = 0.05
+    """... and by this per radian of heading off the prediction."""
+    rank_contradiction_slack: float = 0.03
+    """Refined candidates are ranked first by the fraction of the scan contradicting the map
+    (beams through occupied cells, endpoints in free space); those within this of the least
+    go on, and of them the best score minus motion prior wins (docs/slam.md)."""
+    rank_level: int = 0
+    """Map level on which candidates are ranked by beam consistency (docs/slam.md)."""
+    rank_occupied_prob: float = 0.8
+    """A beam crossing a cell above this occupancy probability is inconsistent ..."""
+    rank_free_prob: float = 0.35
+    """An endpoint whose 3 × 3 cells are all below this occupancy probability lies in
+    confidently free space (two misses and more) and contradicts the map."""
+    rank_tolerance_m: float = 0.3
+    """... unless the cell lies within this distance (Chebyshev, in cells of the level)
+    of the endpoint's cell (grazing beams, a slightly misplaced endpoint) [m]."""
+    search_score_min: float = 0.55
+    """"auto": a plain match whose score (mean map probability at the endpoints) is below
+    this triggers the pre-search."""
+    min_points: int = 20
+    """Fewer valid returns than this: the scan is not matched (matched=False)."""
+    max_jump_m: float = 0.5
+    """Sanity guard: a match that moves farther than this from its initial guess is
+    rejected (matched=False, previous pose kept) [m].  With a pre-search the guard is at
+    least search_radius_m + one coarse cell."""
+    max_jump_rad: float = 0.5
+    """... or turns more than this [rad]; with a pre-search at least search_angle_rad + 0.05."""
+    min_score: float = 0.2
+    """Sanity guard: a match scoring below this is rejected (a diverged match puts its
+    endpoints into free space, score → 0; unseen space scores 0.5)."""
+    covariance_floor_m: float = 0.005
+    """Lower bound of the reported position std [m]; the heading floor is this / 1 m."""
+
+    def __post_init__(self) -> None:
+        for name in ("resolution_m", "size_m", "range_max_m", "p_hit", "p_miss",
+                     "logodds_max", "max_step_rad", "max_step_cells", "covariance_floor_m"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"slam.{name}: must be > 0")
+        if not 1 <= self.levels <= 6:
+            raise ConfigError(f"slam.levels: must be in [1, 6], got {self.levels}")
+        if not 0.5 < self.p_hit < 1.0:
+            raise ConfigError("slam.p_hit: must be in (0.5, 1)")
+        if not 0.5 < self.rank_occupied_prob < 1.0:
+            raise ConfigError("slam.rank_occupied_prob: must be in (0.5, 1)")
+        if not 0.0 < self.rank_free_prob < 0.5:
+            raise ConfigError("slam.rank_free_prob: must be in (0, 0.5)")
+        if self.rank_level < 0:
+            raise ConfigError("slam.rank_level: must be >= 0")
+        if not 0.0 < self.p_miss < 0.5:
+            raise ConfigError("slam.p_miss: must be in (0, 0.5)")
+        if not 0.0 <= self.range_min_m < self.range_max_m:
+            raise ConfigError("slam.range_min_m: must be in [0, range_max_m)")
+        if self.search_mode not in ("never", "auto", "always"):
+            raise ConfigError("slam.search_mode: must be 'never', 'auto' or 'always', "
+                              f"got {self.search_mode!r}")
+        if not self.search_widen_max >= 1.0:
+            raise ConfigError("slam.search_widen_max: must be >= 1")
+        if any(not 0.0 <= f <= 1.0 for f in self.map_start):
+            raise ConfigError("slam.map_start: fractions must be in [0, 1]")
+        for name in ("iterations_coarse", "iterations_fine", "search_candidates", "min_points"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"slam.{name}: must be >= 1")
+        for name in ("no_return_clear_m", "prior_logodds", "motion_prior_per_m", "rank_tolerance_m",
+                     "rank_contradiction_slack",
+                     "motion_prior_per_rad", "map_update_distance_m",
+                     "map_update_angle_rad", "search_radius_m", "search_angle_rad",
+                     "max_jump_m", "max_jump_rad"):
+            if not getattr(self, name) >= 0.0:
+                raise ConfigError(f"slam.{name}: must be >= 0")

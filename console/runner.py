@@ -62,10 +62,23 @@ def run_scenario(
     config: Config | None = None,
     realtime: bool = False,
     progress: Callable[[float, float], None] | None = None,
+    record: str | Path | None = None,
 ) -> RunResult:
-    """Run ``scenario`` to its goal, a collision, a dead end or its time limit."""
+    """Run ``scenario`` to its goal, a collision, a dead end or its time limit.
+
+    ``record``: write every stream of the run to this MCAP file (docs/recording.md); its
+    directory must exist (:class:`console.recording.RecordingError` before the run starts
+    otherwise).  The report then has ``record`` = {path, messages, dropped}.
+    """
     cfg = config or scenario.config
     seed = scenario.seed if seed is None else int(seed)
+    rec = None
+    if record is not None:
+        from console.recording import Recorder
+
+        rec = Recorder(record, cfg, run={"scenario": scenario.name, "seed": seed,
+                                         "source": str(scenario.source), "scenario_raw": scenario.raw,
+                                         "time_limit_s": scenario.time_limit_s})
     clock = WallClock() if realtime else SimClock()
     backend = SimBackend(scenario, cfg, clock, seed=seed)
     stack = GNCStack(cfg, scenario.prior_map, virtual_source=virtual_source(scenario))
@@ -94,6 +107,8 @@ def run_scenario(
         tick_ms["plan_ms"].append(tt.plan_ms)
         tick_ms["los_ms"].append(tt.los_ms)
         tick_ms["dw_ms"].append(tt.dw_ms)
+        if rec is not None:
+            rec.record_guidance(t, lp)
         if progress is not None:
             progress(t, scenario.time_limit_s)
 
@@ -130,11 +145,20 @@ def run_scenario(
             1.0 if valid else 0.0, 1.0 if getattr(nav, "dead_reckoning", False) else 0.0,
             1.0 if stack.mode == Mode.FAILSAFE else 0.0,
         ])
+        if rec is not None:
+            rec.record_control(t, loop, truth=truth)
         return backend.collided or stack.mode == Mode.REACHED
 
-    w0 = time.perf_counter()
-    stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
-    wall = time.perf_counter() - w0
+    rec_summary = None
+    if rec is not None:
+        rec.start()
+    try:
+        w0 = time.perf_counter()
+        stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
+        wall = time.perf_counter() - w0
+    finally:
+        if rec is not None:
+            rec_summary = rec.close()
     t_end = backend.t
 
     if backend.collided:
@@ -182,6 +206,11 @@ def run_scenario(
     }
     if backend.collided_at_s is not None:
         report["collided_at_s"] = _r(backend.collided_at_s, 3)
+    if rec_summary is not None:
+        report["record"] = {"path": rec_summary["path"], "messages": rec_summary["messages"],
+                            "dropped": rec_summary["dropped"]}
+        if rec_summary["error"]:
+            report["record"]["error"] = rec_summary["error"]
     return RunResult(report, header, rows, list(CONTROL_HEADER), ctrl_rows)
 
 

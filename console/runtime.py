@@ -185,6 +185,10 @@ class ConsoleSnapshot:
     hull_radius_m: float
     dw: DWConfig
     message: str = ""
+    devices: dict[str, dict] = field(default_factory=dict)
+    """Hardware backend: {device: {address, state, message, for_s, samples, reconnects}}."""
+    faults: tuple[str, ...] = ()
+    """Device faults holding the motors at zero (failsafe)."""
 
 
 # ------------------------------------------------------------------------------ runtime
@@ -197,8 +201,9 @@ class ConsoleRuntime:
     """Owns the scenario, backend, stack and worker thread of the live console."""
 
     def __init__(self, scenario: str | Scenario = "open-water", *, config: Config | None = None,
-                 seed: int = 0, speed: float = 1.0, hardware_factory: Callable[[], Any] | None = None,
-                 autostart: bool = True) -> None:
+                 seed: int = 0, speed: float = 1.0,
+                 hardware_factory: Callable[[Config, Any], Any] | None = None,
+                 backend: str = "sim", autostart: bool = True) -> None:
         self._user_config = config
         self.seed = int(seed)
         self.hardware_factory = hardware_factory
@@ -211,7 +216,12 @@ class ConsoleRuntime:
         self._seq = 0
         self._map_cache: MapLayers | None = None
         self._message = ""
-        self.backend_name = "sim"
+        if backend not in ("sim", "hardware"):
+            raise ValueError("backend must be 'sim' or 'hardware'")
+        if backend == "hardware" and hardware_factory is None:
+            raise ValueError("backend 'hardware' needs a hardware_factory")
+        self.backend_name = backend
+        self.backend: Any = None
         self._autostart = autostart
         self._error: BaseException | None = None
         self._ids = itertools.count(1)  # obstacle ids, unique over the runtime's life
@@ -234,7 +244,12 @@ class ConsoleRuntime:
             self._add_obstacle_now(o, "scenario")
         self.clock._t = 0.0
         self.clock.set_speed(self.clock.speed)
-        self.backend = SimBackend(self._sim_scenario(), cfg, self.clock, seed=self.seed)
+        if self.backend_name == "hardware":
+            self.clock.set_speed(1.0)
+            if self.backend is None or getattr(self.backend, "name", "") != "hardware":
+                self.backend = self.hardware_factory(cfg, self.clock)
+        else:
+            self.backend = SimBackend(self._sim_scenario(), cfg, self.clock, seed=self.seed)
         self.stack = GNCStack(cfg, sc.prior_map, virtual_source=self._virtual_mask)
         self.loop = GNCLoop(self.stack, self.backend, self.clock, cfg)
         self._virtual_world = self._build_virtual_world()
@@ -301,6 +316,9 @@ class ConsoleRuntime:
         if self._thread is not None:
             self._thread.join(timeout)
         self.clock.wake.clear()
+        close = getattr(self.backend, "close", None)
+        if close is not None:
+            close()
 
     @property
     def running(self) -> bool:
@@ -447,6 +465,8 @@ class ConsoleRuntime:
             history={k: np.asarray(v, dtype=float) for k, v in self._hist.items()},
             hull_radius_m=self.config.vessel.hull_radius_m, dw=self.config.dw,
             message=self._current_message(),
+            devices=(be.devices() if hasattr(be, "devices") else {}),
+            faults=tuple(getattr(st, "faults", ())),
         )
         self._snapshot = snap
 
@@ -629,6 +649,8 @@ class ConsoleRuntime:
         self._publish_soon()
 
     def set_speed(self, factor: float) -> None:
+        if self.backend_name == "hardware":
+            raise CommandError("the hardware backend runs in real time: speed is fixed at 1")
         if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not math.isfinite(factor) \
                 or not (factor == 0 or 0.1 <= factor <= 50):
             raise CommandError("speed must be 0 (as fast as possible) or a factor in [0.1, 50]")
@@ -664,16 +686,48 @@ class ConsoleRuntime:
         return sc.name
 
     def set_backend(self, name: str) -> None:
-        if name == "sim":
-            if self.backend_name == "sim":
-                return
-            raise CommandError("switching back to the simulator: reset the scenario")  # pragma: no cover
-        if name == "hardware":
-            if self.hardware_factory is None:
-                raise CommandError("no hardware backend is configured (RPLIDAR, thruster link and "
-                                   "Qualisys support lands with the hardware issue)")
-            raise CommandError("hardware backend switching is not implemented yet")  # pragma: no cover
-        raise CommandError("backend must be 'sim' or 'hardware'")
+        """Stop → swap → restart with the map (and mission) kept (DESIGN §1)."""
+        if name not in ("sim", "hardware"):
+            raise CommandError("backend must be 'sim' or 'hardware'")
+        if name == "hardware" and self.hardware_factory is None:
+            raise CommandError("no hardware devices configured: start with `usv-console serve "
+                               "--lidar DEV --thrusters DEV --qtm HOST:PORT` (or [hardware] in "
+                               "the config)")
+        if name == self.backend_name:
+            return
+
+        def apply() -> None:
+            from sim.backend import SimBackend
+
+            old = self.backend
+            try:
+                old.command(np.zeros(3))
+                old.stop()
+            except Exception:  # noqa: BLE001 - swapping out whatever state it is in
+                pass
+            if name == "hardware":
+                try:
+                    new = self.hardware_factory(self.config, self.clock)
+                except Exception as e:  # noqa: BLE001 - bad device set-up: refuse, keep the sim
+                    raise CommandError(f"hardware backend: {e}") from None
+                self.clock.set_speed(1.0)
+            else:
+                nav = self.stack.nav
+                start = nav.eta.copy() if nav is not None and nav.valid else self.scenario.start
+                sc = replace(self._sim_scenario(), start=tuple(float(v) for v in start))
+                new = SimBackend(sc, self.config, self.clock, seed=self.seed)
+                new.t = self.clock.now()
+                new._next_scan = new.t
+            close = getattr(old, "close", None)
+            if close is not None:
+                close()
+            self.backend = new
+            self.loop.backend = new
+            self.backend_name = name
+            self._message = f"backend switched to {name}"
+            self._message_wall = time.monotonic()
+
+        self._post(apply)
 
     def dw_config(self) -> DWConfig:
         """The DW parameters, including a patch the loop has not applied yet."""

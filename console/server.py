@@ -7,17 +7,25 @@
 
 The landing page at ``http://HOST:PORT/`` embeds the viewer, so one address is enough.
 Ctrl-C stops the thrusters first, then the loop, the viewer and the web server.
+
+Both servers bind to ``host`` (127.0.0.1 by default).  Any other address needs a token
+(:func:`console.api.auth.decide_auth`: ``USV_CONSOLE_TOKEN``, else ``[server] token``, else
+generated and printed with the URL); see docs/security.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import signal
 import sys
 import threading
 from importlib import resources
 from pathlib import Path
+from typing import Mapping
 
-from console.config import Config
+from console.api.auth import TOKEN_ENV, AuthConfigError, AuthPolicy, decide_auth
+from console.config import Config, ServerConfig
 
 
 def landing_html(viewer_url: str) -> str:
@@ -25,12 +33,31 @@ def landing_html(viewer_url: str) -> str:
     return text.replace("{viewer_url}", viewer_url).replace("{{", "{").replace("}}", "}")
 
 
+def hardware_factory(devices: dict[str, str] | None):
+    """A factory for the runtime's hardware backend, or None when no device is configured
+    (neither on the command line nor in the config: then switching to hardware is refused)."""
+    devices = {k: v for k, v in (devices or {}).items() if v}
+
+    def make(config: Config, clock):
+        from console.io.hardware import HardwareBackend
+
+        return HardwareBackend(config, clock, lidar=devices.get("lidar"),
+                               thrusters=devices.get("thrusters"), qtm=devices.get("qtm"))
+
+    return make
+
+
 class ConsoleServer:
     """Runtime + viewer + API, started and stopped together (also used by the tests)."""
 
     def __init__(self, *, scenario: str = "open-water", host: str = "127.0.0.1", port: int = 8000,
                  viewer_port: int | None = None, config: Config | None = None, speed: float = 1.0,
-                 seed: int = 0, quiet: bool = False) -> None:
+                 seed: int = 0, quiet: bool = False, backend: str = "sim",
+                 devices: dict[str, str] | None = None, token: str | None = None,
+                 read_open: bool | None = None, env: Mapping[str, str] | None = None) -> None:
+        """``token``/``read_open`` override ``config.server`` (``token`` also the environment's
+        USV_CONSOLE_TOKEN); ``env`` replaces ``os.environ`` (tests).  An unusable token raises
+        :class:`~console.api.auth.AuthConfigError` before any port opens."""
         import uvicorn
         import viser
 
@@ -38,17 +65,24 @@ class ConsoleServer:
         from console.runtime import ConsoleRuntime
         from console.web.scene import ConsoleView
 
+        settings = config.server if config is not None else ServerConfig()
+        self.auth = server_auth(host, settings, token=token, read_open=read_open, env=env)
         self.host = host
         self.port = int(port)
         self.viewer_port = int(viewer_port) if viewer_port is not None else self.port + 1
-        self.runtime = ConsoleRuntime(scenario, config=config, seed=seed, speed=speed)
-        self.viser = viser.ViserServer(host=host, port=self.viewer_port, verbose=False)
-        self.view = ConsoleView(self.runtime, self.viser)
-        shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        self.viewer_url = f"http://{shown_host}:{self.viewer_port}"
-        self.url = f"http://{shown_host}:{self.port}"
+        # read_open = false: viser streams the scene to every client before it can unlock, so
+        # the viewer is then reachable from this machine only
+        self.viewer_host = host if self.auth.read_open or not self.auth.required else "127.0.0.1"
+        self.runtime = ConsoleRuntime(scenario, config=config, seed=seed, speed=speed,
+                                      backend=backend, hardware_factory=hardware_factory(devices))
+        self.viser = viser.ViserServer(host=self.viewer_host, port=self.viewer_port, verbose=False)
+        self.viewer_port = int(self.viser.get_port())  # viser moves on when the port is taken
+        self.auth = dataclasses.replace(self.auth, ports=(self.port, self.viewer_port))
+        self.view = ConsoleView(self.runtime, self.viser, auth=self.auth)
+        self.viewer_url = f"http://{_shown_host(self.viewer_host)}:{self.viewer_port}"
+        self.url = f"http://{_shown_host(host)}:{self.port}"
         app = create_app(self.runtime, landing_html=landing_html(self.viewer_url),
-                         viewer_url=self.viewer_url)
+                         viewer_url=self.viewer_url, auth=self.auth)
         cfg = uvicorn.Config(app, host=host, port=self.port, log_level="warning" if quiet else "info",
                              access_log=False, lifespan="off")
         self.uvicorn = uvicorn.Server(cfg)
@@ -83,12 +117,60 @@ class ConsoleServer:
         self.viser.stop()
 
 
-def serve(*, scenario: str, host: str, port: int, config: Config | None, backend: str = "sim") -> int:
-    if backend != "sim":
-        print("usv-console: error: the hardware backend is not available yet "
-              "(RPLIDAR/Arduino/Qualisys I/O lands with the hardware issue)", file=sys.stderr)
+def _shown_host(host: str) -> str:
+    if host in ("0.0.0.0", "", "::"):
+        return "127.0.0.1"
+    return f"[{host}]" if ":" in host else host
+
+
+def server_auth(host: str, settings: ServerConfig, *, token: str | None = None,
+                read_open: bool | None = None, env: Mapping[str, str] | None = None
+                ) -> AuthPolicy:
+    """The access policy of a console bound to ``host`` (docs/security.md): an explicit
+    ``token``, else USV_CONSOLE_TOKEN, else ``settings.token``; with none, a non-loopback
+    console gets a generated one."""
+    env = os.environ if env is None else env
+    if token is not None:
+        env = {TOKEN_ENV: token}
+    return decide_auth(host, configured=settings.token, env=env,
+                       read_open=settings.read_open if read_open is None else read_open)
+
+
+def access_lines(srv: ConsoleServer) -> list[str]:
+    """What ``serve`` prints about access at start: a generated token in full (nobody else
+    knows it), a configured one never."""
+    a = srv.auth
+    if not a.required:
+        return [f"usv-console: listening on {srv.host} only: no token needed on this machine"]
+    lines = []
+    if a.generated:
+        lines.append(f"usv-console: listening on {srv.host} (not loopback): commands need this "
+                     f"token, generated now (set {TOKEN_ENV} or [server] token to choose one):")
+        lines.append(f"usv-console: token {a.token}")
+    else:
+        lines.append(f"usv-console: commands need the configured token ({TOKEN_ENV} or "
+                     "[server] token)")
+    lines.append("usv-console: send it as 'Authorization: Bearer <token>'; in the viewer, type it "
+                 "into 'token' and press 'unlock'")
+    if a.read_open:
+        lines.append("usv-console: reads (state, map, telemetry, the viewer's scene) stay open "
+                     "([server] read_open = true)")
+    else:
+        lines.append("usv-console: reads need the token too; the viewer listens on "
+                     f"{srv.viewer_host} only ([server] read_open = false)")
+    return lines
+
+
+def serve(*, scenario: str, host: str, port: int, config: Config | None, backend: str = "sim",
+          devices: dict[str, str] | None = None) -> int:
+    from console.io.hardware import HardwareError
+
+    try:
+        srv = ConsoleServer(scenario=scenario, host=host, port=port, config=config,
+                            backend=backend, devices=devices)
+    except (HardwareError, AuthConfigError) as e:
+        print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
-    srv = ConsoleServer(scenario=scenario, host=host, port=port, config=config)
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:  # noqa: ARG001
@@ -103,8 +185,10 @@ def serve(*, scenario: str, host: str, port: int, config: Config | None, backend
         srv.stop()
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
-    print(f"usv-console: console on the simulator ({srv.runtime.scenario.name}) at {srv.url}  "
+    where = "the simulator" if backend == "sim" else "the hardware backend"
+    print(f"usv-console: console on {where} ({srv.runtime.scenario.name}) at {srv.url}  "
           f"(viewer {srv.viewer_url}, REST API {srv.url}/docs) — Ctrl-C to stop", flush=True)
+    print("\n".join(access_lines(srv)), flush=True)
     try:
         while not stop.is_set():
             stop.wait(0.5)
@@ -116,4 +200,4 @@ def serve(*, scenario: str, host: str, port: int, config: Config | None, backend
     return 0
 
 
-__all__ = ["ConsoleServer", "landing_html", "serve", "Path"]
+__all__ = ["ConsoleServer", "access_lines", "landing_html", "serve", "server_auth", "Path"]

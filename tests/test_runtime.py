@@ -101,7 +101,7 @@ def test_scenario_switch_and_reset(rt):
 
 
 def test_hardware_backend_refused_with_a_reason(rt):
-    with pytest.raises(CommandError, match="no hardware backend"):
+    with pytest.raises(CommandError, match="no hardware devices configured"):
         rt.set_backend("hardware")
     with pytest.raises(CommandError):
         rt.set_backend("teleport")

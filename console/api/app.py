@@ -9,6 +9,12 @@ Every error response carries ``{"detail": "<one readable reason>"}`` — request
 errors too (FastAPI's default list of errors would echo the offending input, and an input of
 NaN would then fail to serialise).  Responses never contain NaN or ±inf: such values are
 ``null``.
+
+Access (docs/security.md, :mod:`console.api.auth`): with a token required, every command
+(any method but GET/HEAD/OPTIONS) needs ``Authorization: Bearer <token>`` and gets 401
+otherwise; reads follow ``read_open``; a browser command or WebSocket from a foreign
+``Origin`` gets 403.  The checks run in a middleware before routing, so a refused request
+changes nothing.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from console.api import schemas as S
+from console.api.auth import AuthMiddleware, AuthPolicy, add_openapi_security
 from console.gnc.grid import MapError, OccupancyGrid
 from console.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
 
@@ -532,8 +539,11 @@ def _default_landing(viewer_url: str | None) -> str:
 
 
 def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
-               viewer_url: str | None = None) -> FastAPI:
-    """The FastAPI app of the console around ``runtime`` (which the caller starts/stops)."""
+               viewer_url: str | None = None, auth: AuthPolicy | None = None) -> FastAPI:
+    """The FastAPI app of the console around ``runtime`` (which the caller starts/stops).
+
+    ``auth``: who may send commands and read (default: no token, the loopback console; the
+    same-origin checks apply either way)."""
     from sim.scenario import builtin_scenarios
 
     app = FastAPI(
@@ -546,6 +556,10 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     app.state.runtime = runtime
     app.add_middleware(BodyLimitMiddleware, default_limit=JSON_BODY_LIMIT,
                        limits={("PUT", "/api/map"): MAP_UPLOAD_LIMIT})
+    policy = auth if auth is not None else AuthPolicy()
+    app.state.auth = policy
+    # added last = outermost: token and Origin are checked before a body is even read
+    app.add_middleware(AuthMiddleware, policy=policy)
     states = _StateCache()
     maps = _MapCache()
     landing = landing_html if landing_html is not None else _default_landing(viewer_url)
@@ -739,7 +753,8 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     @app.websocket("/api/telemetry")
     async def telemetry(ws: WebSocket) -> None:
         """The state JSON at ``?hz=`` (1..20, default 10) a second; ``?pull=1``: one message
-        per text message the client sends (at most ``hz`` a second)."""
+        per text message the client sends (at most ``hz`` a second).  Where reads need the
+        token, send it as ``Authorization: Bearer`` or ``?token=`` (checked before this runs)."""
         await ws.accept()
         hz = TELEMETRY_HZ
         raw = ws.query_params.get("hz")
@@ -755,6 +770,7 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         pull = ws.query_params.get("pull", "0").lower() in ("1", "true", "yes")
         await stream_telemetry(ws, lambda: states.text(snap()), hz, pull=pull)
 
+    add_openapi_security(app, policy)
     return app
 
 

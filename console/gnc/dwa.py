@@ -99,6 +99,14 @@ REASON_INTERSECTS = 3
 """The trajectory (both extensions included) crosses a blocked cell or leaves the grid."""
 REASON_APPROACHING = 4
 """Escape mode only: the trajectory gets closer to an obstacle than the vessel already is."""
+RULE_NONE = 0
+"""No COLREGS constraint for this mover (also: overtaking / being overtaken — keep clear)."""
+RULE_GIVE_WAY = 1
+"""Head-on (rule 14) or crossing give-way (rules 15-16): pass astern, target to port."""
+RULE_STAND_ON = 2
+"""Crossing stand-on (rule 17a): keep course and speed."""
+RULE_HEAD_ON = 3
+"""Head-on (rule 14): alter course to starboard, pass port to port (side only)."""
 REASON_NAMES = ("ok", "outside window", "too fast for clearance", "intersects", "approaching")
 """``REASON_NAMES[code]``; the first failing check in this order gives the code."""
 
@@ -455,13 +463,26 @@ class DynamicWindow:
 
     def evaluate(self, *, position, velocity, target, desired_speed: float,
                  obstacles: np.ndarray, blocked: np.ndarray | None = None,
-                 resolution: float, origin, escape: bool = False) -> DWResult:
+                 resolution: float, origin, escape: bool = False,
+                 movers: np.ndarray | None = None,
+                 mover_rules: np.ndarray | None = None) -> DWResult:
         """Evaluate every candidate and choose one (see the module docstring).
 
         ``obstacles``: bool [nx, ny] of sensed + known occupied cells (not inflated), used
         by the distance function; ``blocked``: the locally inflated map for the intersection
         check (None -> ``obstacles``).  ``target`` is the LOS lookahead point, ``desired_speed``
         v_d [m/s], ``velocity`` the estimated world velocity V̂.
+
+        ``movers`` (past the thesis, issue 8): (K, 5) tracked moving obstacles [x, y, vx, vy,
+        radius] now; each is predicted at constant velocity along every candidate's own time
+        axis. A trajectory point closer than hull + radius + ``moving_margin_m`` to the
+        obstacle's predicted position at that point's time makes the candidate intersect, and
+        the predicted clearance enters ``dist``/``dist_path`` like the static distance.
+        ``mover_rules`` (K,) int8 COLREGS action per mover (:data:`RULE_NONE`,
+        :data:`RULE_GIVE_WAY` — pass astern, target on own port side —, :data:`RULE_HEAD_ON`
+        — target on own port side — and :data:`RULE_STAND_ON` — keep course and speed): a
+        candidate that breaks it loses
+        ``colregs_weight`` of score.
         """
         cfg = self.cfg
         res = float(resolution)
@@ -523,6 +544,21 @@ class DynamicWindow:
         d_v = np.minimum(np.minimum(dv_pts[1:n_c + 1], dv_pts[n_c + 1:]), dv_pts[0])
         d_t = np.minimum(np.minimum(dt_pts[1:n_c + 1], dt_pts[n_c + 1:]), dt_pts[0])
 
+        colregs_pen = np.zeros(n_c)
+        hit_moving = np.zeros(n_c, dtype=np.bool_)
+        if movers is not None and len(movers):
+            mv = np.asarray(movers, dtype=float).reshape(-1, 5)
+            d_mov = self._mover_clearance(traj, mv)                    # (N, K, T)
+            hit_moving = (d_mov < cfg.moving_margin_m).any(axis=(1, 2))
+            upto = self.end_index + 1
+            d_path = d_mov[:, :, 1:upto].min(axis=(1, 2)) if upto > 1 else d_mov[:, :, 0].min(axis=1)
+            d_now = d_mov[:, :, 0].min(axis=1)
+            dist_path = np.minimum(dist_path, d_path)
+            dist = np.minimum(dist, np.minimum(d_path, d_now))
+            if mover_rules is not None and cfg.colregs:
+                colregs_pen = cfg.colregs_weight * self._colregs_violation(
+                    traj, vel, v0, mv, np.asarray(mover_rules, dtype=np.int8).reshape(-1))
+
         # ---------------------------------------------------------- admissibility
         speed = np.hypot(vel[:, 0], vel[:, 1])
         acc_ok = np.hypot(acc[:, 0], acc[:, 1]) <= cfg.accel_max_mps2 * (1.0 + _TOL) + _TOL
@@ -531,6 +567,7 @@ class DynamicWindow:
         safe_speed = (np.abs(vel[:, 0]) <= v_safe + _TOL) & (np.abs(vel[:, 1]) <= v_safe + _TOL)
         intersects = np.empty(n_c, dtype=np.bool_)
         _intersect_kernel(traj, np.ascontiguousarray(blk), ox, oy, res, intersects)
+        intersects |= hit_moving
         admissible = in_window & safe_speed & ~intersects
         reason = np.full(n_c, REASON_OK, dtype=np.int8)
         if escape:
@@ -553,7 +590,7 @@ class DynamicWindow:
         theta = np.where(speed <= _TOL, 90.0, theta)
         heading = 180.0 - theta
         b = beta(dist_path, cfg)
-        g = cfg.alpha * heading + b * dist_path + cfg.gamma * speed
+        g = cfg.alpha * heading + b * dist_path + cfg.gamma * speed - colregs_pen
         score = np.where(admissible, g, -np.inf)
         if admissible.any():
             best = int(np.argmax(score))
@@ -570,6 +607,59 @@ class DynamicWindow:
             score=score, in_window=in_window, safe_speed=safe_speed, intersects=intersects,
             admissible=admissible, reason=reason, best=best, command=command,
         )
+
+    def _mover_clearance(self, traj: np.ndarray, mv: np.ndarray) -> np.ndarray:
+        """(N, K, T) distance from each trajectory point to each mover's predicted outline
+        at that point's time, minus the hull radius [m]."""
+        t = self._t                                                   # (T,)
+        cx = mv[:, 0:1] + mv[:, 2:3] * t[None, :]                     # (K, T)
+        cy = mv[:, 1:2] + mv[:, 3:4] * t[None, :]
+        dx = traj[:, None, :, 0] - cx[None, :, :]
+        dy = traj[:, None, :, 1] - cy[None, :, :]
+        return np.hypot(dx, dy) - mv[None, :, 4:5] - self.hull_radius_m
+
+    def _colregs_violation(self, traj: np.ndarray, vel: np.ndarray, v0: np.ndarray,
+                           mv: np.ndarray, rules: np.ndarray) -> np.ndarray:
+        """(N,) in [0, 1]: how much each candidate breaks the movers' COLREGS rules.
+
+        Give-way / head-on (rules 14-16): at the candidate's closest approach to the target
+        (over its whole predicted trajectory), the target must be on own port side, and the
+        vessel must not cross the target's course line ahead of it. Stand-on (rule 17a): the
+        change of velocity from V̂, relative to the cruise speed."""
+        n = traj.shape[0]
+        out = np.zeros(n)
+        t = self._t
+        for k in range(mv.shape[0]):
+            rule = int(rules[k]) if k < rules.shape[0] else RULE_NONE
+            if rule in (RULE_GIVE_WAY, RULE_HEAD_ON):
+                cx = mv[k, 0] + mv[k, 2] * t
+                cy = mv[k, 1] + mv[k, 3] * t
+                rx = cx[None, :] - traj[:, :, 0]                     # target rel. to own (N, T)
+                ry = cy[None, :] - traj[:, :, 1]
+                j = np.argmin(rx * rx + ry * ry, axis=1)
+                idx = np.arange(n)
+                # own velocity along the trajectory, finite differences (N, T-1) at j
+                jj = np.clip(j, 1, traj.shape[1] - 1)
+                ux = traj[idx, jj, 0] - traj[idx, jj - 1, 0]
+                uy = traj[idx, jj, 1] - traj[idx, jj - 1, 1]
+                # z-down frame: starboard of heading (ux, uy) is (-uy, ux); a target with a
+                # negative starboard component at CPA is on the port side
+                stbd = -uy * rx[idx, j] + ux * ry[idx, j]
+                wrong_side = stbd > 0.0
+                # crossing ahead: at the CPA the target is still *behind* the vessel's track
+                # crossing point, i.e. the vessel is ahead of the target along its course
+                tv = mv[k, 2:4]
+                sp = float(np.hypot(*tv))
+                ahead = np.zeros(n, dtype=bool)
+                if sp > 1e-6 and rule == RULE_GIVE_WAY:
+                    along = ((traj[idx, j, 0] - cx[j]) * tv[0] + (traj[idx, j, 1] - cy[j]) * tv[1]) / sp
+                    ahead = along > 0.0
+                out = np.maximum(out, np.where(wrong_side | ahead, 1.0, 0.0))
+            elif rule == RULE_STAND_ON:
+                sp = max(float(np.hypot(*v0)), 0.05)
+                dv = np.hypot(vel[:, 0] - v0[0], vel[:, 1] - v0[1]) / sp
+                out = np.maximum(out, np.clip(dv, 0.0, 1.0))
+        return out
 
     def warmup(self) -> None:
         """Compile (or load from the cache) the kernels with this window's array types."""

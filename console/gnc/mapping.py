@@ -114,10 +114,13 @@ class WorldModel:
 
     # ------------------------------------------------------------------ scans
     def insert_scan(self, pose: np.ndarray, ranges: np.ndarray, t: float,
-                    virtual_mask: np.ndarray | None = None) -> ScanStats:
+                    virtual_mask: np.ndarray | None = None,
+                    dynamic: np.ndarray | None = None) -> ScanStats:
         """Put one laser scan taken at ``pose`` into the sensor (and virtual) layer.
 
-        Beam i points at world angle ψ + mount + i·2π/N.  Returns counts for the log.
+        Beam i points at world angle ψ + mount + i·2π/N.  ``dynamic`` (bool per beam): returns
+        from tracked moving obstacles — their beams still free the cells up to the return,
+        but the return is not drawn as a static obstacle (issue 8). Returns counts for the log.
         """
         cfg = self.config
         lc = cfg.lidar
@@ -153,6 +156,8 @@ class WorldModel:
         hx = np.floor((pose[0] + rv * c - g.origin[0]) / res).astype(np.int64)
         hy = np.floor((pose[1] + rv * s - g.origin[1]) / res).astype(np.int64)
         ok = valid & (hx >= 0) & (hx < nx) & (hy >= 0) & (hy < ny)
+        if dynamic is not None:
+            ok &= ~np.asarray(dynamic, dtype=bool)
         hx, hy = hx[ok], hy[ok]
         self.sensor[hx, hy] = 100
         self.sensor_t[hx, hy] = t

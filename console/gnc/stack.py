@@ -28,6 +28,7 @@ from console.gnc.los import LOSGuidance, LOSOutput
 from console.gnc.mapping import WorldModel
 from console.gnc.navigation import Navigator
 from console.gnc.planner import PlanningError, plan
+from console.gnc.tracking import ObstacleTracker, Track
 from console.gnc.types import Event, SensorFrame
 
 VirtualSource = Callable[[float], "np.ndarray | None"]
@@ -99,7 +100,11 @@ class Snapshot:
     health: dict[str, dict] = field(default_factory=dict)
     """{source: {"ok", "reason", "weight", "age_s"}} from the fusion."""
     failsafe_stops: int = 0
-    """How often the motors were stopped because no position was left."""
+    """How often the motors were stopped (no position left, or a device fault)."""
+    faults: tuple[str, ...] = ()
+    """Device faults now: the backend's and the stack's own scan watchdog."""
+    tracks: tuple = ()
+    """Confirmed obstacle tracks (console.gnc.tracking.Track)."""
 
 
 def plan_route(
@@ -179,6 +184,9 @@ class GNCStack:
         self.los = LOSGuidance(config.los, min_speed_fraction=config.los.min_speed_fraction,
                                switch_on_pass=config.los.switch_on_pass)
         self.dw = DynamicWindow(config.dw, config.vessel.hull_radius_m)
+        self.tracker = ObstacleTracker(config.tracking)
+        self.tracks: list[Track] = []
+        """Confirmed obstacle tracks after the last scan (console.gnc.tracking)."""
         self.ref = ReferenceFilter(config.control.ref_cutoff_rad_s, dim=2)
         self.controller = VelocityHeadingController(config.control)
         self.allocator = ThrustAllocator(config.vessel)
@@ -210,6 +218,8 @@ class GNCStack:
         self.failsafe_stops = 0
         self._mode_before_failsafe = Mode.IDLE
         self._failsafe_latched = False
+        self.faults: tuple[str, ...] = ()
+        self._last_scan_seen_t: float | None = None
         self._source_ok: dict[str, bool] = {}
         self._dead_reckoning = False
         self._v_ref = np.zeros(2)
@@ -314,8 +324,39 @@ class GNCStack:
             return
         vmask = self.virtual_source(t) if self.virtual_source is not None else None
         for ts, pose, scan in self._pending_scans:
-            self.world.insert_scan(pose, scan, ts, vmask)
+            dynamic = self._track_scan(ts, pose, scan)
+            self.world.insert_scan(pose, scan, ts, vmask, dynamic)
         self._pending_scans.clear()
+
+    def _track_scan(self, ts: float, pose: np.ndarray, scan: np.ndarray) -> np.ndarray | None:
+        """Feed the scan's returns to the obstacle tracker; with ``dw.predict_moving`` return
+        the beams that hit a tracked *moving* obstacle (kept out of the static map)."""
+        cfg = self.config
+        r = np.asarray(scan, dtype=float)
+        n = r.shape[0]
+        ok = np.isfinite(r) & (r >= cfg.lidar.range_min_m) & (r <= cfg.lidar.range_max_m)
+        ang = pose[2] + cfg.lidar.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
+        idx = np.nonzero(ok)[0]
+        pts = np.stack([pose[0] + r[idx] * np.cos(ang[idx]), pose[1] + r[idx] * np.sin(ang[idx])], 1)
+        self.tracks = self.tracker.update(ts, pts, pose[:2], static=self.world.prior)
+        if not cfg.dw.predict_moving:
+            return None
+        movers = [tr for tr in self.tracks if tr.speed >= cfg.dw.moving_min_speed_mps]
+        if not movers or not idx.size:
+            return None
+        dyn = np.zeros(n, dtype=bool)
+        tol = cfg.tracking.static_tolerance_m + cfg.map.local_inflation_m
+        for tr in movers:
+            d = np.hypot(pts[:, 0] - tr.position[0], pts[:, 1] - tr.position[1])
+            dyn[idx[d <= tr.radius + tol]] = True
+        return dyn
+
+    def movers(self, t: float) -> np.ndarray:
+        """(K, 5) [x, y, vx, vy, radius] of the confirmed moving tracks, predicted to ``t``."""
+        dc = self.config.dw
+        rows = [np.r_[tr.predict(max(0.0, t - tr.t)), tr.velocity, tr.radius]
+                for tr in self.tracks if tr.speed >= dc.moving_min_speed_mps]
+        return np.array(rows, dtype=float).reshape(-1, 5)
 
     def guidance_tick(self, t: float) -> GuidanceOutput:
         """Map processing, (re-)planning, LOS and the Dynamic Window; sets the velocity command."""
@@ -327,7 +368,7 @@ class GNCStack:
         t1 = time.perf_counter()
         plan_ms = 0.0
         if self.mode == Mode.FAILSAFE and nav is not None and nav.valid \
-                and not getattr(nav, "dead_reckoning", False):
+                and not getattr(nav, "dead_reckoning", False) and not self.faults:
             self._resume(t)
         if nav is not None and nav.valid:
             if self.mode == Mode.WAITING:
@@ -405,9 +446,11 @@ class GNCStack:
             # would "intersect" and the DW would brake for ever.  Check against the hull
             # alone so the candidates that move away stay admissible.
             blocked_local = self.world.local_blocked(pos, margin_m=0.0)
+        movers = self.movers(t) if dc.predict_moving else None
         res = self.dw.evaluate(position=pos, velocity=nav.v_xy, target=target, desired_speed=speed,
                                obstacles=self.world.occupied(), blocked=blocked_local,
-                               resolution=g.resolution, origin=g.origin, escape=escape)
+                               resolution=g.resolution, origin=g.origin, escape=escape,
+                               movers=movers)
         reason = ""
         if res.best < 0:
             self.dw_none_ticks += 1
@@ -432,7 +475,7 @@ class GNCStack:
 
     def _resume(self, t: float) -> None:
         prev = self._mode_before_failsafe
-        self._event(t, "failsafe_resume", "position source healthy again: resuming "
+        self._event(t, "failsafe_resume", "position and devices healthy again: resuming "
                     + ("the mission from the current position" if prev in (Mode.FOLLOWING, Mode.NO_PATH)
                        else f"({prev.value})"))
         self.ref.reset()
@@ -461,15 +504,36 @@ class GNCStack:
         elif self._dead_reckoning and not dr and nav.valid:
             self._event(t, "position_back", "position fix again: dead reckoning over")
         self._dead_reckoning = dr
-        if nav.valid:
+        if nav.valid and not self.faults:
             self._failsafe_latched = False
         if getattr(nav, "failsafe", False) and self.mode not in (Mode.FAILSAFE, Mode.IDLE):
             self._enter_failsafe(t, getattr(nav, "reason", "") or "no position")
+
+    def _watch_devices(self, t: float, frame: SensorFrame) -> None:
+        """Device faults: the backend's own list plus a scan watchdog — once a LIDAR has
+        delivered scans, none for ``navigation.scan_timeout_s`` is a fault (the DW is blind)."""
+        faults = list(frame.faults)
+        if frame.scan_new and frame.scan is not None:
+            self._last_scan_seen_t = t
+        last = self._last_scan_seen_t
+        if last is not None and t - last > self.config.navigation.scan_timeout_s:
+            faults.append(f"lidar: no scan for {self.config.navigation.scan_timeout_s:g} s")
+        new = tuple(faults)
+        if new != self.faults:
+            old_dev = {f.split(":")[0] for f in self.faults}
+            new_dev = {f.split(":")[0] for f in new}
+            for f in new:
+                if f.split(":")[0] not in old_dev:
+                    self._event(t, "device_fault", f)
+            for d in sorted(old_dev - new_dev):
+                self._event(t, "device_ok", f"{d}: healthy again")
+        self.faults = new
 
     def estimate(self, t: float, frame: SensorFrame) -> NavEstimate:
         """Feed the newest measurements to the estimator (every control tick); queue scans
         for the next guidance tick's map processing."""
         pose = frame.pose if frame.pose_new else None
+        self._watch_devices(t, frame)
         if self.navigator is not None:
             slam = None
             if frame.slam_new:  # a new SLAM sample; None from the SLAM = "no pose" (NaN)
@@ -478,6 +542,8 @@ class GNCStack:
             self._watch_navigation(t, self.nav)
         else:
             self.nav = self.estimator.update(t, pose, self._tau_applied)
+        if self.faults and self.mode not in (Mode.FAILSAFE, Mode.IDLE):
+            self._enter_failsafe(t, "; ".join(self.faults))
         if frame.scan_new and frame.scan is not None and self.nav.valid:
             self._pending_scans.append((frame.scan_t, self.nav.eta.copy(), frame.scan))
             if len(self._pending_scans) > 20:
@@ -521,5 +587,6 @@ class GNCStack:
             times=self.times, events=tuple(self.events[-50:]),
             weights=dict(getattr(self.nav, "weights", None) or {}),
             health={k: dict(v) for k, v in (getattr(self.nav, "health", None) or {}).items()},
-            failsafe_stops=self.failsafe_stops,
+            failsafe_stops=self.failsafe_stops, faults=self.faults,
+            tracks=tuple(self.tracks),
         )

@@ -33,6 +33,9 @@ class SensorFrame:
     first one and while the SLAM reports no pose (dropout, lost track)."""
     slam_t: float = float("nan")
     slam_new: bool = False
+    faults: tuple[str, ...] = ()
+    """Device faults the backend reports now (e.g. "lidar: health error 0x8001", "thrusters:
+    link lost"); any fault stops the motors (failsafe) until it clears."""
 
 
 @dataclass(frozen=True)

@@ -516,10 +516,26 @@ class RPLidar:
         time.sleep(settle_s)
         self._flush_input()
 
-    def start_motor(self) -> bool:
+    def set_motor_pwm(self, pwm: int) -> None:
+        """SET_MOTOR_PWM (0xF0, u16 LE duty 0..1023): A2 with the PWM accessory board, A3."""
+        if not 0 <= int(pwm) <= 1023:
+            raise ValueError(f"motor PWM must be in [0, 1023], got {pwm}")
+        self._send(CMD_SET_MOTOR_PWM, int(pwm).to_bytes(2, "little"))
+
+    def start_motor(self, mode: str = "dtr", pwm: int = 660) -> bool:
+        """Run the motor: ``mode`` "dtr" clears DTR (A1; False if the port has no modem lines,
+        e.g. a pty), "pwm" sends SET_MOTOR_PWM ``pwm`` (and also clears DTR where it can)."""
+        if mode == "pwm":
+            self.modem.set_dtr(False)
+            self.set_motor_pwm(pwm)
+            return True
+        if mode != "dtr":
+            raise ValueError(f"motor mode must be 'dtr' or 'pwm', got {mode!r}")
         return self.modem.set_dtr(False)
 
-    def stop_motor(self) -> bool:
+    def stop_motor(self, mode: str = "dtr") -> bool:
+        if mode == "pwm":
+            self.set_motor_pwm(0)
         return self.modem.set_dtr(True)
 
     def _flush_input(self) -> None:

@@ -25,6 +25,7 @@ from typing import Sequence
 import numpy as np
 import serial
 
+from console.config import DEFAULT_THRUST_TABLE
 from console.io.rplidar import ModemLines, RplidarError
 
 SYNC = b"\xaa\x55"
@@ -50,12 +51,8 @@ PULSE_MIN_US = 1000
 PULSE_MAX_US = 2000
 DEFAULT_ANGLES_DEG = (90.0, -30.0, -150.0)
 
-# Thrust [N] → ESC pulse [µs]: monotone, ±2.5 N ↔ 1100–1900 µs, 1500 µs neutral. Replace it by
-# the lab's measured table (``ThrusterLink(..., table=...)``); interpolated linearly, saturated.
-DEFAULT_THRUST_TABLE: tuple[tuple[float, int], ...] = (
-    (-2.5, 1100), (-2.0, 1180), (-1.0, 1330), (-0.5, 1410), (0.0, 1500),
-    (0.5, 1590), (1.0, 1670), (2.0, 1820), (2.5, 1900),
-)
+# Thrust [N] → ESC pulse [µs]: the table lives in the config (``[hardware] thrust_table``);
+# this default is a placeholder shape (±2.5 N ↔ 1100–1900 µs) until the lab's table replaces it.
 
 
 class ThrusterLinkError(Exception):
@@ -189,6 +186,18 @@ def thrust_to_pulse(f_n, table=DEFAULT_THRUST_TABLE, neutral_us: int = NEUTRAL_U
     us = np.interp(np.nan_to_num(f, nan=0.0), tf, tus)
     us = np.where(np.isnan(f), neutral_us, us)
     return np.rint(us).astype(np.int64)
+
+
+def pulse_to_thrust(pulse_us, table=DEFAULT_THRUST_TABLE) -> np.ndarray:
+    """Pulse [µs] → thrust [N]: the inverse of :func:`thrust_to_pulse` (for emulators and
+    logs); pulses beyond the table saturate, a flat stretch maps to its mean thrust."""
+    tf, tus = _check_table(table)
+    us = np.asarray(pulse_us, dtype=float)
+    u, inv = np.unique(tus, return_inverse=True)
+    f = np.bincount(inv, weights=tf) / np.bincount(inv)
+    if u.shape[0] == 1:
+        return np.full(us.shape, float(f[0]))
+    return np.interp(us, u, f)
 
 
 # --------------------------------------------------------------------------------------

@@ -12,11 +12,18 @@ east = viser +x, up = viser +z).
 Map legend (after thesis fig. 7.5b): unknown grey, free white, occupied black, inflated
 light red, sensor-added cells blue, virtual obstacle cells magenta; the current laser hits are
 drawn on top as cyan points.
+
+Access (docs/security.md): with no token required (a loopback console), one shared control
+panel as before.  With a token required, the controls are per client: each viewer first gets a
+*token* field and an *unlock* button of its own, and only after the right token its own
+control panel; clicks on the scene of a locked client are refused.  Either way the viewer's
+*share* button is gone and a WebSocket from a page of another origin is closed.
 """
 
 from __future__ import annotations
 
 import collections
+import logging
 import math
 import threading
 import time
@@ -25,8 +32,11 @@ from typing import Any, Callable
 import numpy as np
 import viser
 
+from console.api.auth import AuthPolicy
 from console.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
 from console.web.viewframe import heading_wxyz, view_to_world, world_to_view
+
+log = logging.getLogger("console.web")
 
 __all__ = ["ConsoleView", "LEGEND", "CLASS_NAMES", "map_classes", "map_rgb", "map_placement",
            "ray_to_world", "CLICK_MODES"]
@@ -195,9 +205,21 @@ class ConsoleView:
     DW_STEP = 2
     """DW trajectories are drawn with every DW_STEP-th sample (phase boundaries kept)."""
 
-    def __init__(self, runtime: ConsoleRuntime, server: viser.ViserServer) -> None:
+    def __init__(self, runtime: ConsoleRuntime, server: viser.ViserServer,
+                 auth: AuthPolicy | None = None) -> None:
         self.runtime = runtime
         self.server = server
+        self.auth = auth if auth is not None else AuthPolicy()
+        """Who may use the controls (default: anyone — the loopback console)."""
+        self._panels: list[dict[str, Any]] = []
+        """Every control panel: the shared one, or one per unlocked client."""
+        self._unlocked: dict[int, dict[str, Any]] = {}
+        self._gates: dict[int, dict[str, Any]] = {}
+        self._order0 = 0.0
+        self._last_wrong_token = -math.inf
+        self._dw_sliders: dict[str, Any] = {}
+        self.unlock_refusals = 0
+        self.refused_origins = 0
         self.handles: dict[str, Any] = {}
         self.layers: dict[str, Any] = {}
         self.layer_checkboxes: dict[str, Any] = {}
@@ -231,6 +253,7 @@ class ConsoleView:
         snap = runtime.snapshot()
         self.home_xy = self._home_of(snap.map)
         self._camera_height = self._height_of(snap.map)
+        self._harden_viewer()
         self._build_scene(snap)
         self._build_gui(snap)
         self._set_camera()
@@ -311,76 +334,22 @@ class ConsoleView:
 
     # ----------------------------------------------------------------- GUI set-up
     def _build_gui(self, snap: ConsoleSnapshot) -> None:
+        """Shared part: status, message line, plots.  The controls (everything that changes
+        anything) go into one shared panel when no token is needed; with a token required,
+        each client gets a token field + *unlock* of its own, and its own controls once it
+        has unlocked them (docs/security.md)."""
         gui = self.server.gui
         h = self.handles
         h["status"] = gui.add_markdown("starting …")
         h["message"] = gui.add_markdown("")
-        h["stop"] = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
-                                   hint="zero the thrusters now (held until resume or a new goal)")
-        h["stop"].on_click(self._guarded(lambda ev: self._cmd_stop(ev)))
-        h["resume"] = gui.add_button("resume", color="green")
-        h["resume"].on_click(self._guarded(lambda ev: self._cmd_resume(ev)))
-
-        with gui.add_folder("Mission"):
-            h["click_mode"] = gui.add_dropdown("click mode", CLICK_MODES, initial_value=CLICK_MODES[0],
-                                               hint="what a click on the water does")
-            h["click_mode"].on_update(self._guarded(lambda ev: self._mark_dirty()))
-            h["start_mission"] = gui.add_button("start mission", hint="send the clicked waypoints")
-            h["start_mission"].on_click(self._guarded(lambda ev: self._cmd_start_mission(ev)))
-            h["clear"] = gui.add_button("clear", hint="forget the clicked waypoints")
-            h["clear"].on_click(self._guarded(lambda ev: self._cmd_clear(ev)))
-            h["obs_w"] = gui.add_number("obstacle size x (N) [m]", 0.7, min=0.05, max=10.0, step=0.05)
-            h["obs_h"] = gui.add_number("obstacle size y (E) [m]", 0.4, min=0.05, max=10.0, step=0.05)
-            h["obs_vx"] = gui.add_number("obstacle v_x (N) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
-            h["obs_vy"] = gui.add_number("obstacle v_y (E) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
-
-        with gui.add_folder("Run"):
-            h["pause"] = gui.add_button("pause" if not snap.paused else "start")
-            h["pause"].on_click(self._guarded(lambda ev: self._cmd_pause(ev)))
-            h["reset"] = gui.add_button("reset scenario")
-            h["reset"].on_click(self._guarded(lambda ev: self._cmd_reset(ev)))
-            from sim.scenario import builtin_scenarios
-
-            names = list(builtin_scenarios())
-            if snap.scenario not in names:
-                names.append(snap.scenario)
-            h["scenario"] = gui.add_dropdown("scenario", names, initial_value=snap.scenario)
-            h["scenario"].on_update(self._guarded(self._cmd_scenario))
-            h["backend"] = gui.add_dropdown("backend", ("sim", "hardware"), initial_value=snap.backend
-                                            if snap.backend in ("sim", "hardware") else "sim")
-            h["backend"].on_update(self._guarded(self._cmd_backend))
-            speeds = [_speed_label(s) for s in SPEEDS]
-            cur = _speed_label(snap.speed)
-            if cur not in speeds:
-                speeds.append(cur)
-            h["speed"] = gui.add_dropdown("speed", speeds, initial_value=cur)
-            h["speed"].on_update(self._guarded(self._cmd_speed))
-
-        dw = snap.dw
-        with gui.add_folder("Dynamic Window", expand_by_default=False):
-            h["dw_preset"] = gui.add_dropdown("preset", ("simulations", "experiments"),
-                                              initial_value=dw.preset if dw.preset in
-                                              ("simulations", "experiments") else "simulations")
-            h["dw_preset"].on_update(self._guarded(self._cmd_dw_preset))
-            self._dw_sliders = {
-                "alpha": gui.add_slider("α (heading)", 0.0, 1.0, 0.01, float(dw.alpha)),
-                "beta1": gui.add_slider("β1 (dist ≤ d_b)", 0.0, 400.0, 1.0, float(dw.beta1)),
-                "beta2": gui.add_slider("β2 (dist > d_b)", 0.0, 100.0, 0.1, float(dw.beta2)),
-                "gamma": gui.add_slider("γ (speed)", 0.0, 150.0, 1.0, float(dw.gamma)),
-                "w_v": gui.add_slider("w_v", 0.0, 1.0, 0.01, float(dw.w_v)),
-                "w_t": gui.add_slider("w_t = 1 − w_v", 0.0, 1.0, 0.01, float(dw.w_t), disabled=True),
-            }
-            for key, s in self._dw_sliders.items():
-                if key != "w_t":
-                    s.on_update(self._guarded(self._make_dw_cb(key)))
-        self._last_dw_cfg = dw
-
-        with gui.add_folder("Layers", expand_by_default=False):
-            for key, label in LAYERS:
-                cb = gui.add_checkbox(label, True)
-                cb.on_update(self._guarded(self._make_layer_cb(key)))
-                self.layer_checkboxes[key] = cb
-            gui.add_html(self._legend_html())
+        if self.auth.required:
+            self._order0 = float(h["message"].order)  # per-client items sort in right below
+        else:
+            self._build_controls(gui, snap, h)
+            self.layer_checkboxes = h["layers"]
+            self._dw_sliders = h["dw_sliders"]
+            self._panels.append(h)
+        self._last_dw_cfg = snap.dw
 
         with gui.add_folder("Plots"):
             xs = {"x": {"time": False, "auto": True}}
@@ -398,6 +367,233 @@ class ConsoleView:
                                         title="cross-track error [m]", scales=xs, aspect=1.6)
             h["plot_w"] = gui.add_uplot(z * 3, series(("mocap", "#00a0a0"), ("SLAM", "#9600c8")),
                                         title="fusion weights", scales=xs, aspect=1.6)
+        if self.auth.required:
+            with gui.add_folder("Legend", expand_by_default=False):
+                gui.add_html(self._legend_html())
+            self.server.on_client_connect(self._on_client_connect)
+            self.server.on_client_disconnect(self._on_client_disconnect)
+
+    def _build_controls(self, gui: Any, snap: ConsoleSnapshot, ctl: dict[str, Any],
+                        order: Callable[[], float | None] = lambda: None) -> dict[str, Any]:
+        """Every control that changes anything, into ``gui`` (the server's or one client's);
+        the handles go into ``ctl`` and its callbacks act through ``ctl`` only."""
+
+        def on(fn: Callable[[], None]) -> Callable[[Any], None]:
+            return self._guarded(lambda ev: fn(), ctl)
+
+        ctl["stop"] = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
+                                     hint="zero the thrusters now (held until resume or a new goal)",
+                                     order=order())
+        ctl["stop"].on_click(on(self._cmd_stop))
+        ctl["resume"] = gui.add_button("resume", color="green", order=order())
+        ctl["resume"].on_click(on(self._cmd_resume))
+
+        with gui.add_folder("Mission", order=order()):
+            ctl["click_mode"] = gui.add_dropdown("click mode", CLICK_MODES, initial_value=CLICK_MODES[0],
+                                                 hint="what a click on the water does")
+            ctl["click_mode"].on_update(on(self._mark_dirty))
+            ctl["start_mission"] = gui.add_button("start mission", hint="send the clicked waypoints")
+            ctl["start_mission"].on_click(on(self._cmd_start_mission))
+            ctl["clear"] = gui.add_button("clear", hint="forget the clicked waypoints")
+            ctl["clear"].on_click(on(self._cmd_clear))
+            ctl["obs_w"] = gui.add_number("obstacle size x (N) [m]", 0.7, min=0.05, max=10.0, step=0.05)
+            ctl["obs_h"] = gui.add_number("obstacle size y (E) [m]", 0.4, min=0.05, max=10.0, step=0.05)
+            ctl["obs_vx"] = gui.add_number("obstacle v_x (N) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
+            ctl["obs_vy"] = gui.add_number("obstacle v_y (E) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
+
+        with gui.add_folder("Run", order=order()):
+            ctl["pause"] = gui.add_button("pause" if not snap.paused else "start")
+            ctl["pause"].on_click(on(lambda: self._cmd_pause(ctl)))
+            ctl["reset"] = gui.add_button("reset scenario")
+            ctl["reset"].on_click(on(self._cmd_reset))
+            from sim.scenario import builtin_scenarios
+
+            names = list(builtin_scenarios())
+            if snap.scenario not in names:
+                names.append(snap.scenario)
+            ctl["scenario"] = gui.add_dropdown("scenario", names, initial_value=snap.scenario)
+            ctl["scenario"].on_update(on(lambda: self._cmd_scenario(ctl)))
+            ctl["backend"] = gui.add_dropdown("backend", ("sim", "hardware"), initial_value=snap.backend
+                                              if snap.backend in ("sim", "hardware") else "sim")
+            ctl["backend"].on_update(on(lambda: self._cmd_backend(ctl)))
+            speeds = [_speed_label(s) for s in SPEEDS]
+            cur = _speed_label(snap.speed)
+            if cur not in speeds:
+                speeds.append(cur)
+            ctl["speed"] = gui.add_dropdown("speed", speeds, initial_value=cur)
+            ctl["speed"].on_update(on(lambda: self._cmd_speed(ctl)))
+
+        dw = snap.dw
+        with gui.add_folder("Dynamic Window", expand_by_default=False, order=order()):
+            ctl["dw_preset"] = gui.add_dropdown("preset", ("simulations", "experiments"),
+                                                initial_value=dw.preset if dw.preset in
+                                                ("simulations", "experiments") else "simulations")
+            ctl["dw_preset"].on_update(on(lambda: self._cmd_dw_preset(ctl)))
+            sliders = {
+                "alpha": gui.add_slider("α (heading)", 0.0, 1.0, 0.01, float(dw.alpha)),
+                "beta1": gui.add_slider("β1 (dist ≤ d_b)", 0.0, 400.0, 1.0, float(dw.beta1)),
+                "beta2": gui.add_slider("β2 (dist > d_b)", 0.0, 100.0, 0.1, float(dw.beta2)),
+                "gamma": gui.add_slider("γ (speed)", 0.0, 150.0, 1.0, float(dw.gamma)),
+                "w_v": gui.add_slider("w_v", 0.0, 1.0, 0.01, float(dw.w_v)),
+                "w_t": gui.add_slider("w_t = 1 − w_v", 0.0, 1.0, 0.01, float(dw.w_t), disabled=True),
+            }
+            ctl["dw_sliders"] = sliders
+            for key, s in sliders.items():
+                if key != "w_t":
+                    s.on_update(self._guarded(self._make_dw_cb(key, ctl), ctl))
+
+        with gui.add_folder("Layers", expand_by_default=False, order=order()):
+            ctl["layers"] = {}
+            for key, label in LAYERS:
+                cb = gui.add_checkbox(label, bool(self.layers[key].visible))
+                cb.on_update(self._guarded(self._make_layer_cb(key, ctl), ctl))
+                ctl["layers"][key] = cb
+            gui.add_html(self._legend_html())
+        return ctl
+
+    # ----------------------------------------------------------------- per-client unlock
+    LOCK_NOTE = ("**Controls locked.** This console needs its token to change anything: "
+                 "type it below and press *unlock* (scripts: REST API with "
+                 "`Authorization: Bearer <token>`).")
+    LOCKED = "locked: type the console token and press 'unlock' first"
+    UNLOCK_RETRY_S = 1.0
+    """After a wrong token, every client waits this long before the next try (brute force
+    gets one guess a second, whatever the number of connections)."""
+
+    def _on_client_connect(self, client: Any) -> None:
+        try:
+            self._add_gate(client)
+        except Exception as e:  # noqa: BLE001 - a client's panel must not take the view down
+            self._notify(f"internal error: {type(e).__name__}: {e}", client, shared=False)
+
+    def _on_client_disconnect(self, client: Any) -> None:
+        with self._lock:
+            self._gates.pop(client.client_id, None)
+            ctl = self._unlocked.pop(client.client_id, None)
+            if ctl is not None:
+                self._panels = [p for p in self._panels if p is not ctl]
+
+    def _add_gate(self, client: Any) -> dict[str, Any]:
+        """The token field and *unlock* button of one (locked) client."""
+        with self._lock:
+            if client.client_id in self._unlocked or client.client_id in self._gates:
+                return self._gates.get(client.client_id, {})
+            gate: dict[str, Any] = {}
+            self._gates[client.client_id] = gate
+        o = self._order0
+        gate["note"] = client.gui.add_markdown(self.LOCK_NOTE, order=o + 0.001)
+        gate["token"] = client.gui.add_text("token", "", order=o + 0.002,
+                                            hint="the console token (printed when it started)")
+        gate["unlock"] = client.gui.add_button("unlock", icon=viser.Icon.LOCK_OPEN, order=o + 0.003)
+
+        def on_unlock(ev: Any) -> None:
+            try:
+                self.try_unlock(client, str(gate["token"].value))
+            except Exception as e:  # noqa: BLE001 - never raise into viser's threads
+                self._notify(f"internal error: {type(e).__name__}: {e}", client, shared=False)
+
+        gate["unlock"].on_click(on_unlock)
+        return gate
+
+    def try_unlock(self, client: Any, text: str) -> bool:
+        """Check ``text`` against the token; right: give ``client`` its controls."""
+        gate = self._gates.get(client.client_id)
+        if gate is not None and "token" in gate:
+            self._set_quiet(gate["token"], "value", "")  # the token does not stay in the field
+        now = time.monotonic()
+        with self._lock:
+            if client.client_id in self._unlocked:
+                return True
+            wait = self._last_wrong_token + self.UNLOCK_RETRY_S - now
+            ok = wait <= 0 and self.auth.check(text.strip() or None)
+            if wait <= 0 and not ok:
+                self._last_wrong_token = now
+        if not ok:
+            self.unlock_refusals += 1
+            self._notify("wrong token" if wait <= 0 else
+                         f"wait {max(wait, 0.1):.1f} s before the next try", client, shared=False)
+            return False
+        self.unlock(client)
+        return True
+
+    def unlock(self, client: Any) -> dict[str, Any]:
+        """Replace ``client``'s token field by its own control panel."""
+        with self._lock:
+            gate = self._gates.pop(client.client_id, None) or {}
+        for handle in gate.values():
+            try:
+                handle.remove()
+            except Exception:  # noqa: BLE001 - the client may have gone
+                pass
+        k = [0]
+
+        def order() -> float:
+            k[0] += 1
+            return self._order0 + 0.001 * k[0]
+
+        ctl: dict[str, Any] = {}
+        self._build_controls(client.gui, self.runtime.snapshot(), ctl, order)
+        with self._lock:
+            self._unlocked[client.client_id] = ctl
+            self._panels.append(ctl)
+        self._sync_dw_sliders(self.runtime.dw_config(), [ctl])
+        try:
+            client.add_notification("unlocked", "the controls of this viewer work now",
+                                    color="green", auto_close_seconds=4.0)
+        except Exception:  # noqa: BLE001
+            pass
+        return ctl
+
+    def _panel_for(self, client: Any) -> dict[str, Any] | None:
+        """The control panel a click of ``client`` acts through; None while it is locked."""
+        if not self.auth.required:
+            return self._panels[0] if self._panels else None
+        if client is None:
+            return None
+        with self._lock:
+            return self._unlocked.get(getattr(client, "client_id", None))
+
+    def _may_use(self, ctl: dict[str, Any] | None, client: Any) -> bool:
+        """May ``client`` act through panel ``ctl``?  Without a token: anyone.  With one: only
+        the client that unlocked it; ``client`` None is the server's own code (tests)."""
+        if ctl is None or not self.auth.required or client is None:
+            return True
+        with self._lock:
+            return self._unlocked.get(getattr(client, "client_id", None)) is ctl
+
+    # ----------------------------------------------------------------- viewer hardening
+    def _harden_viewer(self) -> None:
+        """What viser offers every client that the console must not: the *share* button (a
+        public tunnel to this viewer, on any client's request) goes, and a WebSocket from a
+        page of another origin is closed before it gets anything (code 1008)."""
+        try:
+            self.server.gui.configure_theme(show_share_button=False)
+        except Exception:  # noqa: BLE001 - cosmetic
+            pass
+        ws = getattr(self.server, "_websock_server", None)
+        try:
+            from viser import _messages
+
+            ws.unregister_handler(_messages.ShareUrlRequest)  # type: ignore[union-attr]
+        except Exception:  # noqa: BLE001 - not registered in this viser version
+            pass
+        if ws is None or not hasattr(ws, "on_client_connect") or not hasattr(ws, "_live_connections"):
+            log.warning("this viser version gives no access to the viewer's WebSocket "
+                        "handshake: its Origin is not checked")
+            return
+        ws.on_client_connect(self._check_origin)
+
+    async def _check_origin(self, conn: Any) -> None:
+        raw = self.server._websock_server._live_connections.get(conn.client_id)
+        request = getattr(raw, "request", None)
+        if raw is None or request is None:
+            return
+        origin = request.headers.get("Origin")
+        if self.auth.origin_allowed(origin, request.headers.get("Host"), "http"):
+            return
+        self.refused_origins += 1
+        log.warning("viewer: refused a WebSocket from Origin %r", origin)
+        await raw.close(1008, "cross-origin connection refused")
 
     @staticmethod
     def _legend_html() -> str:
@@ -413,19 +609,25 @@ class ConsoleView:
         return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(items) + "</div>"
 
     # ----------------------------------------------------------------- GUI callbacks
-    def _guarded(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
-        """GUI callbacks: skip programmatic syncs, turn refusals into a visible message, and
-        never let an exception escape into viser's threads."""
+    def _guarded(self, fn: Callable[[Any], None], ctl: dict[str, Any] | None = None
+                 ) -> Callable[[Any], None]:
+        """GUI callbacks: skip programmatic syncs, refuse a client that may not use panel
+        ``ctl``, turn refusals into a visible message, and never let an exception escape into
+        viser's threads."""
 
         def cb(event: Any) -> None:
             if getattr(self._sync, "on", False):
                 return
+            client = getattr(event, "client", None)
             try:
+                if not self._may_use(ctl, client):
+                    self._notify(self.LOCKED, client, shared=False)
+                    return
                 fn(event)
             except CommandError as e:
-                self._notify(str(e), getattr(event, "client", None))
+                self._notify(str(e), client)
             except Exception as e:  # noqa: BLE001 - the server thread must survive
-                self._notify(f"internal error: {type(e).__name__}: {e}", getattr(event, "client", None))
+                self._notify(f"internal error: {type(e).__name__}: {e}", client)
 
         return cb
 
@@ -437,13 +639,17 @@ class ConsoleView:
         finally:
             self._sync.on = False
 
-    def _notify(self, text: str, client: Any = None, *, error: bool = True) -> None:
-        """Show a command outcome in the panel (and as a client notification when known)."""
+    def _notify(self, text: str, client: Any = None, *, error: bool = True,
+                shared: bool = True) -> None:
+        """Show a command outcome in the panel (and as a client notification when known);
+        ``shared=False``: only to ``client`` (a locked client cannot write into everyone's
+        message line)."""
         msg = ("⚠ " if error else "✓ ") + text
-        with self._lock:
-            self.message = msg
         try:
-            self.handles["message"].content = msg
+            if shared:
+                with self._lock:
+                    self.message = msg
+                self.handles["message"].content = msg
             if client is not None and error:
                 client.add_notification("refused", text, color="red", auto_close_seconds=6.0)
         except Exception:  # noqa: BLE001 - a message must never take the view down
@@ -458,66 +664,82 @@ class ConsoleView:
     def _mark_dirty(self) -> None:
         self._dirty = True
 
-    def _make_layer_cb(self, key: str) -> Callable[[Any], None]:
+    def _panels_now(self) -> list[dict[str, Any]]:
+        with self._lock:
+            return list(self._panels)
+
+    def _make_layer_cb(self, key: str, ctl: dict[str, Any]) -> Callable[[Any], None]:
         def cb(ev: Any) -> None:
-            self.layers[key].visible = bool(self.layer_checkboxes[key].value)
+            value = bool(ctl["layers"][key].value)
+            self.layers[key].visible = value  # the scene is shared: so are its layers
+            for other in self._panels_now():
+                if other is not ctl:
+                    self._set_quiet(other["layers"][key], "value", value)
         return cb
 
-    def _cmd_stop(self, ev: Any) -> None:
+    def _cmd_stop(self) -> None:
         self.runtime.stop()
         self._notify("STOP: thrusters zeroed", error=False)
 
-    def _cmd_resume(self, ev: Any) -> None:
+    def _cmd_resume(self) -> None:
         self.runtime.resume()
         self._notify("resumed", error=False)
 
-    def _cmd_pause(self, ev: Any) -> None:
-        paused = self.handles["pause"].label == "pause"  # the label shows what a press does
+    def _cmd_pause(self, ctl: dict[str, Any]) -> None:
+        paused = ctl["pause"].label == "pause"  # the label shows what a press does
         self._touch("pause")
         self.runtime.set_paused(paused)
-        self._set_quiet(self.handles["pause"], "label", "start" if paused else "pause")
+        for p in self._panels_now():
+            self._set_quiet(p["pause"], "label", "start" if paused else "pause")
 
-    def _cmd_reset(self, ev: Any) -> None:
+    def _cmd_reset(self) -> None:
         self.runtime.reset()
         self._clear_view_state()
         self._notify("scenario reset", error=False)
 
-    def _cmd_scenario(self, ev: Any) -> None:
-        name = self.handles["scenario"].value
+    def _cmd_scenario(self, ctl: dict[str, Any]) -> None:
+        name = str(ctl["scenario"].value)
         self._touch("scenario")
         try:
-            self.runtime.load_scenario(name)
+            # built-in names only: a client can send any string as the dropdown's value
+            self.runtime.load_scenario(name, builtin_only=True)
         except CommandError:
-            self._set_quiet(self.handles["scenario"], "value", self.runtime.snapshot().scenario)
+            self._set_quiet(ctl["scenario"], "value", self.runtime.snapshot().scenario)
             raise
+        for p in self._panels_now():
+            if p is not ctl:
+                self._set_quiet(p["scenario"], "value", name)
         self._clear_view_state()
         self._notify(f"scenario {name} loaded", error=False)
 
-    def _cmd_backend(self, ev: Any) -> None:
-        name = self.handles["backend"].value
+    def _cmd_backend(self, ctl: dict[str, Any]) -> None:
+        name = str(ctl["backend"].value)
         try:
             self.runtime.set_backend(name)
         except CommandError:
-            self._set_quiet(self.handles["backend"], "value", self.runtime.snapshot().backend)
+            self._set_quiet(ctl["backend"], "value", self.runtime.snapshot().backend)
             raise
         self._notify(f"backend {name}", error=False)
 
-    def _cmd_speed(self, ev: Any) -> None:
-        label = self.handles["speed"].value
+    def _cmd_speed(self, ctl: dict[str, Any]) -> None:
+        label = str(ctl["speed"].value)
         self._touch("speed")
         factor = next((s for s in SPEEDS if _speed_label(s) == label), None)
         if factor is None:
-            factor = 0.0 if label == "max" else float(label.lstrip("×"))
+            try:
+                factor = 0.0 if label == "max" else float(label.lstrip("×"))
+            except ValueError:
+                raise CommandError(f"unknown speed {label!r}") from None
         self.runtime.set_speed(factor)
 
-    def _cmd_dw_preset(self, ev: Any) -> None:
+    def _cmd_dw_preset(self, ctl: dict[str, Any]) -> None:
         self._touch("dw")
-        cfg = self.runtime.patch_dw({"preset": self.handles["dw_preset"].value})
+        cfg = self.runtime.patch_dw({"preset": ctl["dw_preset"].value})
         self._sync_dw_sliders(cfg)
 
-    def _make_dw_cb(self, key: str) -> Callable[[Any], None]:
+    def _make_dw_cb(self, key: str, ctl: dict[str, Any]) -> Callable[[Any], None]:
         def cb(ev: Any) -> None:
-            v = float(self._dw_sliders[key].value)
+            v = float(ctl["dw_sliders"][key].value)
             self._touch("dw")
             changes: dict[str, Any] = {key: v}
             if key == "w_v":
@@ -530,14 +752,15 @@ class ConsoleView:
             self._sync_dw_sliders(cfg)
         return cb
 
-    def _sync_dw_sliders(self, cfg: Any) -> None:
+    def _sync_dw_sliders(self, cfg: Any, panels: list[dict[str, Any]] | None = None) -> None:
         self._last_dw_cfg = cfg
-        for key, s in self._dw_sliders.items():
-            self._set_quiet(s, "value", float(getattr(cfg, key)))
-        if cfg.preset in ("simulations", "experiments"):
-            self._set_quiet(self.handles["dw_preset"], "value", cfg.preset)
+        for p in self._panels_now() if panels is None else panels:
+            for key, s in p["dw_sliders"].items():
+                self._set_quiet(s, "value", float(getattr(cfg, key)))
+            if cfg.preset in ("simulations", "experiments"):
+                self._set_quiet(p["dw_preset"], "value", cfg.preset)
 
-    def _cmd_start_mission(self, ev: Any) -> None:
+    def _cmd_start_mission(self) -> None:
         with self._lock:
             wps = list(self.pending_waypoints)
         if not wps:
@@ -548,7 +771,7 @@ class ConsoleView:
         self._dirty = True
         self._notify(f"mission with {len(wps)} waypoint(s) sent", error=False)
 
-    def _cmd_clear(self, ev: Any) -> None:
+    def _cmd_clear(self) -> None:
         with self._lock:
             self.pending_waypoints.clear()
         self._dirty = True
@@ -586,8 +809,12 @@ class ConsoleView:
         if p is None:
             self._notify("click did not hit the water plane", client)
             return None
+        ctl = self._panel_for(client)
+        if ctl is None:
+            self._notify(self.LOCKED, client, shared=False)
+            return None
         x, y = float(p[0]), float(p[1])
-        mode = self.handles["click_mode"].value
+        mode = ctl["click_mode"].value
         try:
             if mode == "set goal":
                 g = self.runtime.set_goal(x, y)
@@ -595,8 +822,8 @@ class ConsoleView:
             elif mode == "add virtual obstacle":
                 oid = self.runtime.add_obstacle(
                     kind="box", center=(x, y),
-                    size=(float(self.handles["obs_w"].value), float(self.handles["obs_h"].value)),
-                    velocity=(float(self.handles["obs_vx"].value), float(self.handles["obs_vy"].value)),
+                    size=(float(ctl["obs_w"].value), float(ctl["obs_h"].value)),
+                    velocity=(float(ctl["obs_vx"].value), float(ctl["obs_vy"].value)),
                     virtual=True)
                 self._notify(f"virtual obstacle {oid} added at ({x:.2f}, {y:.2f})", error=False)
             elif mode == "remove obstacle":
@@ -934,17 +1161,11 @@ class ConsoleView:
     def _update_panels(self, snap: ConsoleSnapshot) -> None:
         h = self.handles
         h["status"].content = self.status_markdown(snap)
-        if not self._held("pause"):
-            self._set_quiet(h["pause"], "label", "start" if snap.paused else "pause")
-        if h["scenario"].value != snap.scenario and not self._held("scenario"):
-            if snap.scenario not in h["scenario"].options:
-                h["scenario"].options = tuple(h["scenario"].options) + (snap.scenario,)
-            self._set_quiet(h["scenario"], "value", snap.scenario)
-        sp = _speed_label(snap.speed)
-        if h["speed"].value != sp and not self._held("speed"):
-            if sp not in h["speed"].options:
-                h["speed"].options = tuple(h["speed"].options) + (sp,)
-            self._set_quiet(h["speed"], "value", sp)
+        for ctl in self._panels_now():
+            try:
+                self._sync_panel(ctl, snap)
+            except Exception:  # noqa: BLE001 - a client gone between listing and syncing
+                pass
         if snap.dw != self._last_dw_cfg and not self._held("dw"):
             self._sync_dw_sliders(snap.dw)
         hist = snap.history
@@ -957,6 +1178,20 @@ class ConsoleView:
             w = np.array(self._weights, dtype=float).reshape(-1, 3)
         if len(w) >= 2:
             h["plot_w"].data = (w[:, 0], w[:, 1], w[:, 2])
+
+    def _sync_panel(self, ctl: dict[str, Any], snap: ConsoleSnapshot) -> None:
+        """One control panel follows the snapshot (unless the operator just changed it)."""
+        if not self._held("pause"):
+            self._set_quiet(ctl["pause"], "label", "start" if snap.paused else "pause")
+        if ctl["scenario"].value != snap.scenario and not self._held("scenario"):
+            if snap.scenario not in ctl["scenario"].options:
+                ctl["scenario"].options = tuple(ctl["scenario"].options) + (snap.scenario,)
+            self._set_quiet(ctl["scenario"], "value", snap.scenario)
+        sp = _speed_label(snap.speed)
+        if ctl["speed"].value != sp and not self._held("speed"):
+            if sp not in ctl["speed"].options:
+                ctl["speed"].options = tuple(ctl["speed"].options) + (sp,)
+            self._set_quiet(ctl["speed"], "value", sp)
 
     @staticmethod
     def status_markdown(snap: ConsoleSnapshot) -> str:

@@ -123,6 +123,9 @@ void parseByte(uint8_t b) {
   }
 }
 
+const unsigned long READY_MS = 1000;
+unsigned long lastReadyMs = 0;
+
 void setup() {
   Serial.begin(115200);
   for (uint8_t i = 0; i < 3; i++) {
@@ -132,6 +135,7 @@ void setup() {
   }
   delay(100);
   Serial.print("READY thruster_link v1\n");
+  lastReadyMs = millis();
 }
 
 void loop() {
@@ -141,5 +145,11 @@ void loop() {
     setNeutral();
     uint8_t st[2] = {STATUS_TIMEOUT, lastSeq};
     sendFrame(T_STATUS, st, 2);
+  }
+  // Not driven: repeat the ready line, so a host that opens the port without resetting the
+  // board (a USB adapter without DTR, a reconnect) still sees one.
+  if (!armed && millis() - lastReadyMs >= READY_MS) {
+    Serial.print("READY thruster_link v1\n");
+    lastReadyMs = millis();
   }
 }

@@ -37,6 +37,9 @@ from console.io.thrusters import (
 )
 from sim.emulators.pty import PtyDevice
 
+READY_REPEAT_S = 1.0
+"""The ready line is repeated this often while the board is not armed (sketch: READY_MS)."""
+
 # parser states, as in the sketch
 _S_SYNC1, _S_SYNC2, _S_TYPE, _S_SEQ, _S_LEN, _S_PAYLOAD, _S_CHK = range(7)
 
@@ -72,6 +75,7 @@ class ArduinoEmulator(PtyDevice):
         self._armed = False
         self._lock = threading.Lock()
         self._t0 = time.monotonic()
+        self._ready_sent = 0.0
         self._start_pty()
 
     # ---- protocol (mirrors the sketch's parseByte / handleFrame)
@@ -156,9 +160,16 @@ class ArduinoEmulator(PtyDevice):
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            if not self.ready and time.monotonic() - self._t0 >= self.boot_delay:
+            now = time.monotonic()
+            if not self.ready and now - self._t0 >= self.boot_delay:
                 self.ready = True
                 self._write(READY_LINE)
+                self._ready_sent = now
+            elif self.ready and not self._armed and now - self._ready_sent >= READY_REPEAT_S:
+                # as the sketch: repeat the ready line while no host drives the board, so a
+                # host that opens the port later (a pty does not reset us) still sees one
+                self._write(READY_LINE)
+                self._ready_sent = now
             try:
                 r, _, _ = select.select([self._master], [], [], 0.005)
             except (OSError, ValueError):

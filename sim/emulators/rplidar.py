@@ -29,6 +29,7 @@ from console.io.rplidar import (
     CMD_GET_INFO,
     CMD_RESET,
     CMD_SCAN,
+    CMD_SET_MOTOR_PWM,
     CMD_STOP,
     SCAN_DESCRIPTOR,
     SYNC1,
@@ -106,6 +107,8 @@ class RplidarEmulator(PtyDevice):
         self.garbage_bytes_sent = 0
         self.dropped_bytes = 0
         self.requests: list[int] = []
+        self.motor_pwm: int | None = None
+        """The last SET_MOTOR_PWM duty received (None: never)."""
 
         self.scanning = False
         self._rx = bytearray()
@@ -174,7 +177,7 @@ class RplidarEmulator(PtyDevice):
             self._write(self._info_response())
         elif cmd == CMD_GET_HEALTH:
             self._write(self._health_response())
-        # other commands (SET_MOTOR_PWM, express scan, …) are ignored
+        # other commands (express scan, …) are ignored
 
     def _parse_requests(self) -> None:
         rx = self._rx
@@ -197,6 +200,8 @@ class RplidarEmulator(PtyDevice):
                 for b in frame[:-1]:
                     chk ^= b
                 if chk == frame[-1]:
+                    if cmd == CMD_SET_MOTOR_PWM and size == 2:
+                        self.motor_pwm = int.from_bytes(frame[3:5], "little")
                     self._handle(cmd)
             else:
                 del rx[:2]

@@ -1,0 +1,141 @@
+"""``usv-console run SCENARIO --backend hardware``: the scenario's map and goal, the devices'
+world (the real boat, or ``usv-console emulate``), in real time.
+
+The loop is the same :class:`console.loop.GNCLoop` as on the simulator; only the backend
+differs. The report has the keys of DESIGN.md §5; on hardware there is no simulated truth,
+so the clearance and the travelled distance come from the *estimated* pose against the
+a-priori map (``"truth": false`` in the report says so).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from console.config import Config
+from console.gnc.stack import GNCStack, Mode
+from console.io.hardware import HardwareBackend
+from console.loop import GNCLoop, WallClock
+from console.runner import REPORT_VERSION, RunResult, _r
+from sim.scenario import Scenario
+
+READY_TIMEOUT_S = 15.0
+
+
+def warmup(cfg: Config) -> None:
+    """Compile (or load from numba's cache) the planner and the DW before the boat moves, so
+    the first plan does not stall the real-time loop."""
+    from console.gnc import dwa, planner
+
+    planner.warmup()
+    dwa.warmup(cfg.dw, cfg.vessel.hull_radius_m)
+
+
+class DevicesNotReady(RuntimeError):
+    """A configured device did not come up; the message lists each device's state."""
+
+
+def run_on_hardware(
+    scenario: Scenario,
+    devices: dict[str, str],
+    *,
+    config: Config | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    ready_timeout_s: float = READY_TIMEOUT_S,
+    on_tick: Callable[[float, GNCLoop], None] | None = None,
+) -> RunResult:
+    cfg = config or scenario.config
+    warmup(cfg)
+    clock = WallClock()
+    backend = HardwareBackend(cfg, clock, lidar=devices.get("lidar") or None,
+                              thrusters=devices.get("thrusters") or None,
+                              qtm=devices.get("qtm") or None)
+    try:
+        if not backend.wait_ready(ready_timeout_s):
+            states = "; ".join(f"{n}: {d['state']}" + (f" ({d['message']})" if d["message"] else "")
+                               for n, d in backend.devices().items())
+            raise DevicesNotReady(f"devices not ready after {ready_timeout_s:g} s: {states}")
+        return _run(scenario, cfg, backend, clock, progress, on_tick)
+    finally:
+        backend.close()
+
+
+def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallClock,
+         progress, on_tick) -> RunResult:
+    from sim.backend import WallClearance
+
+    # the loop's t = 0 is now: re-base the clock after the (blocking) device start-up
+    clock._t0 = time.perf_counter()
+    stack = GNCStack(cfg, scenario.prior_map)
+    stack.set_mission(scenario.waypoints, 0.0)
+    loop = GNCLoop(stack, backend, clock, cfg)
+    walls = WallClearance(scenario.prior_map)
+    hull = cfg.vessel.hull_radius_m
+    header = ["t", "x", "y", "psi", "vx", "vy"]
+    rows: list[list[float]] = []
+    st: dict[str, Any] = {"dist": 0.0, "prev": None, "min_clear": float("inf"), "min_at": 0.0,
+                          "planned": None}
+
+    def on_guidance(t: float, lp: GNCLoop) -> None:
+        nav = stack.nav
+        if nav is None or not nav.valid:
+            return
+        eta = nav.eta
+        rows.append([round(t, 4), float(eta[0]), float(eta[1]), float(eta[2]),
+                     float(nav.v_xy[0]), float(nav.v_xy[1])])
+        if st["prev"] is not None:
+            st["dist"] += float(np.hypot(*(eta[:2] - st["prev"])))
+        st["prev"] = eta[:2].copy()
+        c = walls.distance(eta[:2]) - hull
+        if c < st["min_clear"]:
+            st["min_clear"], st["min_at"] = c, t
+        if stack.route is not None and st["planned"] is None:
+            st["planned"] = stack.route.length_m
+        if progress is not None:
+            progress(t, scenario.time_limit_s)
+        if on_tick is not None:
+            on_tick(t, lp)
+
+    def should_stop(t: float) -> bool:
+        return stack.mode == Mode.REACHED
+
+    w0 = time.perf_counter()
+    stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
+    wall = time.perf_counter() - w0
+    t_end = clock.now()
+    mode = stack.mode
+    outcome = {Mode.REACHED: "reached_goal", Mode.NO_PATH: "no_path",
+               Mode.FAILSAFE: "failsafe"}.get(mode, "time_limit")
+    nav = stack.nav
+    eta = nav.eta if nav is not None else np.full(3, np.nan)
+    goal = scenario.goal
+    report: dict[str, Any] = {
+        "scenario": scenario.name,
+        "seed": None,
+        "backend": "hardware",
+        "truth": False,
+        "devices": backend.devices(),
+        "outcome": outcome,
+        "reached_goal": outcome == "reached_goal",
+        "collided": bool(st["min_clear"] < 0.0),
+        "min_clearance_m": _r(st["min_clear"]),
+        "min_clearance_at_s": _r(st["min_at"], 3),
+        "time_s": _r(t_end, 3),
+        "path_length_m": _r(st["dist"]),
+        "planned_path_length_m": _r(st["planned"]) if st["planned"] is not None else None,
+        "replans": stack.replans,
+        "loop_ms": stats.guidance_ms_summary(),
+        "overruns": stats.overruns,
+        "wall_s": round(wall, 3),
+        "goal_error_m": _r(float(np.hypot(*(eta[:2] - goal)))),
+        "final_pose": [_r(eta[0]), _r(eta[1]), _r(eta[2])],
+        "time_limit_s": scenario.time_limit_s,
+        "ticks": {"control": stats.control_ticks, "guidance": stats.guidance_ticks},
+        "events": [{"t": round(e.t, 3), "kind": e.kind, "message": e.message} for e in stack.events],
+        "failsafe_stops": stack.failsafe_stops,
+        "faults": list(stack.faults),
+        "report_version": REPORT_VERSION,
+    }
+    return RunResult(report, header, rows)

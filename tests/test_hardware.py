@@ -1,0 +1,279 @@
+"""The hardware backend over the real protocols against the emulators (issue 7 items 3-5).
+
+Every test here runs in real time: pyserial on ptys for the RPLIDAR and the Arduino board,
+the official qtm-rt SDK against the QTM RT server emulator on loopback, all driven by the
+simulator (:class:`sim.emulators.world.EmulatedWorld`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from console.config import config_from_dict
+from console.gnc.stack import GNCStack, Mode
+from console.hardware_run import run_on_hardware, warmup
+from console.io.hardware import HardwareBackend, HardwareError, parse_qtm_address
+from console.io.thrusters import NEUTRAL_US
+from console.loop import GNCLoop, WallClock
+from console.runner import run_scenario
+from sim.emulators.world import EmulatedWorld
+from sim.scenario import scenario_from_dict
+
+SHORT = {
+    "name": "short-hw", "description": "4 m of open water", "time_limit_s": 40.0,
+    "map": {"builtin": "mclab", "known": True},
+    "start": {"pose": [2.0, 3.2, 0.0]}, "goal": {"position": [6.0, 3.2]},
+}
+LONG = dict(SHORT, name="long-hw", time_limit_s=120.0, goal={"position": [20.0, 3.2]})
+
+
+def _devices(world: EmulatedWorld) -> dict[str, str]:
+    host, port = world.qtm_address
+    return {"lidar": world.lidar_port, "thrusters": world.thrusters_port, "qtm": f"{host}:{port}"}
+
+
+class Harness:
+    """A hardware backend + stack + loop on the wall clock, stepped in a thread."""
+
+    def __init__(self, world: EmulatedWorld, cfg=None) -> None:
+        self.cfg = cfg or world.config
+        warmup(self.cfg)
+        self.clock = WallClock()
+        self.backend = HardwareBackend(self.cfg, self.clock, **_devices(world))
+        assert self.backend.wait_ready(15.0), self.backend.devices()
+        self.clock._t0 = time.perf_counter()
+        self.stack = GNCStack(self.cfg, world.scenario.prior_map)
+        self.stack.set_mission(world.scenario.waypoints, 0.0)
+        self.loop = GNCLoop(self.stack, self.backend, self.clock, self.cfg)
+        self._quit = threading.Event()
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self._quit.is_set():
+                self.loop.step()
+        except BaseException as e:  # noqa: BLE001 - reported by the test
+            self.error = e
+
+    def wait_for(self, cond, timeout: float, what: str) -> float:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if cond():
+                return time.monotonic() - t0
+            assert self.error is None, self.error
+            time.sleep(0.02)
+        raise AssertionError(f"timeout after {timeout} s waiting for {what}; mode "
+                             f"{self.stack.mode}, faults {self.stack.faults}, devices "
+                             f"{self.backend.devices()}")
+
+    def close(self) -> None:
+        self._quit.set()
+        self.thread.join(5.0)
+        self.backend.close()
+
+
+@pytest.fixture
+def short_world():
+    sc = scenario_from_dict(SHORT)
+    with EmulatedWorld(sc, seed=1) as w:
+        yield w
+
+
+def _moving(world: EmulatedWorld) -> bool:
+    ard = world.arduino
+    return ard is not None and any(abs(p - NEUTRAL_US) > 5 for p in ard.pulses)
+
+
+def test_parse_qtm_address():
+    assert parse_qtm_address("127.0.0.1:4000") == ("127.0.0.1", 4000)
+    assert parse_qtm_address("qtm.lab") == ("qtm.lab", 22223)
+    for bad in ("", "h:0", "h:x", ":80"):
+        with pytest.raises(HardwareError):
+            parse_qtm_address(bad)
+
+
+def test_no_device_is_a_clear_error():
+    with pytest.raises(HardwareError, match="no device"):
+        HardwareBackend(config_from_dict({}), WallClock())
+
+
+def test_mission_on_emulated_hardware_reaches_goal_like_the_simulator(short_world):
+    sc = short_world.scenario
+    sim = run_scenario(sc, seed=1).report
+    hw = run_on_hardware(sc, _devices(short_world)).report
+    truth = short_world.truth()
+    assert sim["reached_goal"] and hw["reached_goal"], (sim["outcome"], hw["outcome"], hw["events"])
+    assert hw["failsafe_stops"] == 0 and hw["faults"] == []
+    assert not truth["collided"]
+    # the simulated truth behind the devices ended where the sim-backend run ended
+    assert np.hypot(*(truth["eta"][:2] - np.array(sim["final_pose"][:2]))) < 0.4
+    assert np.hypot(*(truth["eta"][:2] - sc.goal)) < sc.config.los.goal_radius_m + 0.15
+    assert abs(hw["time_s"] - sim["time_s"]) < 0.35 * sim["time_s"]
+    assert hw["devices"]["lidar"]["samples"] > 50 and hw["devices"]["qtm"]["samples"] > 300
+
+
+def test_unplugging_the_lidar_stops_the_motors_and_replug_resumes():
+    sc = scenario_from_dict(LONG)
+    with EmulatedWorld(sc, seed=2) as world:
+        h = Harness(world)
+        try:
+            h.wait_for(lambda: _moving(world) and h.stack.mode == Mode.FOLLOWING, 15, "moving")
+            time.sleep(1.0)
+            t_unplug = time.monotonic()
+            world.unplug("lidar")
+            dt = h.wait_for(lambda: not _moving(world), 5.0, "neutral pulses")
+            assert h.stack.mode == Mode.FAILSAFE
+            assert any(f.startswith("lidar") for f in h.stack.faults), h.stack.faults
+            assert h.backend.devices()["lidar"]["state"] == "lost"
+            # the motors stay stopped while it is gone
+            time.sleep(1.0)
+            assert not _moving(world)
+            assert dt < h.cfg.navigation.scan_timeout_s + 1.0
+            world.replug("lidar")
+            h.wait_for(lambda: h.stack.mode == Mode.FOLLOWING and _moving(world), 10.0,
+                       "resume after replug")
+            assert h.backend.devices()["lidar"]["reconnects"] >= 1
+            kinds = [e.kind for e in h.stack.events]
+            assert "device_fault" in kinds and "failsafe_stop" in kinds and "failsafe_resume" in kinds
+            print(f"LIDAR unplugged -> neutral pulses after {dt:.2f} s "
+                  f"(total {time.monotonic() - t_unplug:.1f} s incl. replug)")
+        finally:
+            h.close()
+
+
+def test_thruster_board_unplugged_is_a_fault_and_comes_back():
+    sc = scenario_from_dict(LONG)
+    with EmulatedWorld(sc, seed=3) as world:
+        h = Harness(world)
+        try:
+            h.wait_for(lambda: _moving(world), 15, "moving")
+            world.unplug("thrusters")
+            h.wait_for(lambda: h.stack.mode == Mode.FAILSAFE, 5.0, "failsafe")
+            assert any(f.startswith("thrusters") for f in h.stack.faults)
+            # the loop keeps its rate while the link thread retries
+            n0 = h.loop._k
+            time.sleep(1.0)
+            assert h.loop._k - n0 > 35
+            world.replug("thrusters")
+            h.wait_for(lambda: h.backend.devices()["thrusters"]["state"] == "ok", 10.0,
+                       "thruster link back")
+            h.wait_for(lambda: h.stack.mode == Mode.FOLLOWING and _moving(world), 10.0, "resume")
+        finally:
+            h.close()
+
+
+def test_qtm_disconnect_dead_reckons_then_stops_then_resumes():
+    sc = scenario_from_dict(LONG)
+    with EmulatedWorld(sc, seed=4) as world:
+        h = Harness(world)
+        try:
+            h.wait_for(lambda: _moving(world) and h.stack.mode == Mode.FOLLOWING, 15, "moving")
+            world.unplug("qtm")
+            dr = h.cfg.navigation.dead_reckoning_s
+            dt = h.wait_for(lambda: h.stack.mode == Mode.FAILSAFE, dr + 3.0, "failsafe")
+            assert dt > 0.5 * dr  # dead reckoning first, as on the simulator
+            h.wait_for(lambda: not _moving(world), 2.0, "neutral pulses")
+            world.replug("qtm")
+            h.wait_for(lambda: h.stack.mode == Mode.FOLLOWING and _moving(world), 15.0, "resume")
+            assert h.backend.devices()["qtm"]["state"] == "ok"
+        finally:
+            h.close()
+
+
+def test_lidar_health_error_is_reported_and_blocks_the_mission(short_world):
+    short_world.lidar_emu.health = (2, 0x8001)
+    h = None
+    clock = WallClock()
+    be = HardwareBackend(short_world.config, clock, **_devices(short_world))
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 5.0:
+            d = be.devices()["lidar"]
+            if d["state"] == "error":
+                break
+            time.sleep(0.05)
+        assert d["state"] == "error" and "0x8001" in d["message"], d
+        assert any("0x8001" in f for f in be.read().faults)
+    finally:
+        be.close()
+    del h
+
+
+def test_pwm_motor_mode_and_config_thrust_table(short_world):
+    table = [[-2.0, 1200.0], [0.0, 1500.0], [2.0, 1800.0]]
+    cfg = config_from_dict({"hardware": {"lidar_motor": "pwm", "lidar_motor_pwm": 700,
+                                         "thrust_table": table}}, short_world.config)
+    clock = WallClock()
+    be = HardwareBackend(cfg, clock, **_devices(short_world))
+    try:
+        assert be.wait_ready(15.0), be.devices()
+        assert short_world.lidar_emu.motor_pwm == 700
+        be.command(np.array([1.0, -2.0, 5.0]))
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 3.0 and short_world.arduino.pulses != [1650, 1200, 1800]:
+            be.command(np.array([1.0, -2.0, 5.0]))
+            time.sleep(0.02)
+        assert short_world.arduino.pulses == [1650, 1200, 1800]
+        # a command that stops coming (the loop died) → zero thrust from the link thread
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0 and short_world.arduino.pulses != [1500] * 3:
+            time.sleep(0.02)
+        assert short_world.arduino.pulses == [1500] * 3
+        assert be.thrusters.stale_zeroed >= 1
+    finally:
+        be.close()
+
+
+def test_runtime_switches_sim_to_hardware_and_back(short_world):
+    from console.runtime import ConsoleRuntime
+    from console.server import hardware_factory
+
+    sc = replace(short_world.scenario, time_limit_s=600.0)
+    rt = ConsoleRuntime(sc, hardware_factory=hardware_factory(_devices(short_world)))
+    rt.start()
+    try:
+        time.sleep(0.5)
+        rt.set_backend("hardware")
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 15.0:
+            s = rt.snapshot()
+            if s.backend == "hardware" and s.devices and all(
+                    d["state"] == "ok" for d in s.devices.values()):
+                break
+            time.sleep(0.1)
+        assert s.backend == "hardware", s.message
+        assert set(s.devices) == {"lidar", "thrusters", "qtm"}
+        with pytest.raises(Exception, match="real time"):
+            rt.set_speed(5.0)
+        rt.set_backend("sim")
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 5.0 and rt.snapshot().backend != "sim":
+            time.sleep(0.05)
+        assert rt.snapshot().backend == "sim"
+        assert rt.snapshot().devices == {}
+        assert rt.error is None
+    finally:
+        rt.shutdown()
+
+
+def test_lidar_that_stops_sending_is_lost_and_stops_the_motors():
+    sc = scenario_from_dict(LONG)
+    with EmulatedWorld(sc, seed=5) as world:
+        h = Harness(world)
+        try:
+            h.wait_for(lambda: _moving(world) and h.stack.mode == Mode.FOLLOWING, 15, "moving")
+            world.lidar_emu.scanning = False  # the device stays plugged in but goes quiet
+            dt = h.wait_for(lambda: h.stack.mode == Mode.FAILSAFE, 5.0, "failsafe")
+            assert dt <= max(h.cfg.hardware.lidar_timeout_s, h.cfg.navigation.scan_timeout_s) + 1.0
+            h.wait_for(lambda: not _moving(world), 1.0, "neutral pulses")
+            # the driver re-opens the port and restarts the scan by itself
+            h.wait_for(lambda: h.stack.mode == Mode.FOLLOWING and _moving(world), 10.0, "resume")
+        finally:
+            h.close()
