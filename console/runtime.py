@@ -189,6 +189,9 @@ class ConsoleSnapshot:
     """Hardware backend: {device: {address, state, message, for_s, samples, reconnects}}."""
     faults: tuple[str, ...] = ()
     """Device faults holding the motors at zero (failsafe)."""
+    tracks: tuple = ()
+    """Confirmed obstacle tracks from the LIDAR (console.gnc.tracking.Track), at their own
+    time ``Track.t``."""
 
 
 # ------------------------------------------------------------------------------ runtime
@@ -467,6 +470,7 @@ class ConsoleRuntime:
             message=self._current_message(),
             devices=(be.devices() if hasattr(be, "devices") else {}),
             faults=tuple(getattr(st, "faults", ())),
+            tracks=tuple(getattr(st, "tracks", ())),
         )
         self._snapshot = snap
 

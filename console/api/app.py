@@ -159,6 +159,11 @@ def state_dict(s: ConsoleSnapshot) -> dict[str, Any]:
         "events": [{"t": _num(e.t), "kind": e.kind, "message": e.message}
                    for e in s.events[-EVENTS_IN_STATE:]],
         "message": s.message, "dw_best": int(s.dw_best), "dw": dw_dict(s.dw),
+        "faults": list(s.faults), "devices": _clean(s.devices),
+        "tracks": [{"id": int(tr.id), "t": _num(tr.t), "x": _num(tr.position[0]),
+                    "y": _num(tr.position[1]), "vx": _num(tr.velocity[0]),
+                    "vy": _num(tr.velocity[1]), "radius": _num(tr.radius)}
+                   for tr in s.tracks],
     }
 
 

@@ -136,6 +136,16 @@ class ObstacleOut(BaseModel):
     source: str
 
 
+class TrackOut(BaseModel):
+    id: int
+    t: OutNum = Field(description="Time of the track's state [s]")
+    x: OutNum
+    y: OutNum
+    vx: OutNum
+    vy: OutNum
+    radius: OutNum
+
+
 class StateOut(BaseModel):
     t: OutNum = Field(description="Simulated (or wall) time of the snapshot [s]")
     seq: int = Field(description="Snapshot sequence number; a gap means skipped snapshots")
@@ -162,6 +172,12 @@ class StateOut(BaseModel):
     message: str
     dw_best: int
     dw: dict[str, Any]
+    faults: list[str] = Field(default_factory=list,
+                              description="Device faults holding the motors at zero (failsafe)")
+    devices: dict[str, Any] = Field(default_factory=dict,
+                                    description="Hardware backend: each device's state")
+    tracks: list[TrackOut] = Field(default_factory=list,
+                                   description="Obstacle tracks from the LIDAR (issue 8)")
 
 
 class Ok(BaseModel):

@@ -139,6 +139,9 @@ C_DW_BEST = (255, 180, 0)
 C_OBST = (200, 100, 0)
 C_OBST_MAP = (90, 90, 90)
 C_VIRTUAL = LEGEND["virtual"]
+C_TRACK = (230, 0, 120)
+TRACK_PREDICT_S = 4.0
+"""A track's velocity arrow shows where it is predicted this many seconds on."""
 
 CLICK_MODES = ("set goal", "add virtual obstacle", "remove obstacle", "waypoints")
 LAYERS = (
@@ -605,7 +608,7 @@ class ConsoleView:
             sw(C_SCAN, "laser hits"), sw(C_PATH, "path"), sw(C_LOOKAHEAD, "lookahead"),
             sw(C_GOAL, "goal"), sw(C_DW_OK, "DW admissible"), sw(C_DW_BAD, "DW inadmissible"),
             sw(C_DW_BEST, "DW chosen"), sw(C_VESSEL, "vessel"), sw(C_MOCAP, "mocap"),
-            sw(C_TRUTH, "truth")]
+            sw(C_TRUTH, "truth"), sw(C_TRACK, "tracked obstacle (arrow: 4 s ahead)")]
         return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(items) + "</div>"
 
     # ----------------------------------------------------------------- GUI callbacks
@@ -1085,6 +1088,30 @@ class ConsoleView:
         self._yield()
         # --- obstacles
         self._draw_obstacles(snap)
+        self._draw_tracks(snap)
+
+    def _draw_tracks(self, snap: ConsoleSnapshot) -> None:
+        """Tracked obstacles (LIDAR only): a ring of the estimated size, an arrow to the
+        position predicted TRACK_PREDICT_S ahead, and the id as a label."""
+        segs, arrows = [], []
+        for tr in snap.tracks:
+            c = np.asarray(tr.position, dtype=float) + np.asarray(tr.velocity) * max(0.0, snap.t - tr.t)
+            segs.append(_polyline_segments(world_to_view(_circle(max(tr.radius, 0.1), 24, c), z=0.045)))
+            v = np.asarray(tr.velocity, dtype=float)
+            if np.hypot(*v) > 0.02:
+                arrows.append(world_to_view(np.stack([c, c + v * TRACK_PREDICT_S]), z=0.05))
+        self._lines("/tracks/outlines", np.concatenate(segs) if segs else np.zeros((0, 2, 3)),
+                    _rgb(C_TRACK), 2.0)
+        name = "/tracks/velocity"
+        if not arrows:
+            self._drop(name)
+            return
+        pts = np.stack(arrows).astype(np.float32)
+        col = np.broadcast_to(_rgb(C_TRACK), (len(arrows), 3)).copy()
+        if self._unchanged(name, pts, col) and name in self.handles:
+            return
+        self.handles[name] = self.server.scene.add_arrows(
+            name, pts, col, shaft_radius=0.015, head_radius=0.05, head_length=0.12)
 
     def _draw_dw(self, snap: ConsoleSnapshot) -> None:
         tr = snap.dw_trajectories
@@ -1231,6 +1258,15 @@ class ConsoleView:
             lines.append(f"navigation: {state}" + (f" (σ {sig:.3f} m)" if sig is not None else "")
                          + (f" · {nv['reason']}" if nv.get("reason") else "")
                          + f" · failsafe stops {nv.get('failsafe_stops', 0)}")
+        if snap.tracks:
+            lines.append(f"tracks: {len(snap.tracks)} — " + ", ".join(
+                f"#{tr.id} {np.hypot(*tr.velocity):.2f} m/s" for tr in snap.tracks[:4]))
+        if snap.devices:
+            lines.append("devices: " + " · ".join(
+                f"{n} {'✓' if d.get('state') == 'ok' else '✗ ' + str(d.get('state'))}"
+                for n, d in snap.devices.items()))
+        for f in snap.faults:
+            lines.append(f"⛔ fault: {f}")
         if snap.message:
             lines.append(f"⚠ {snap.message}")
         return "  \n".join(lines)
