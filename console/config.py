@@ -283,6 +283,10 @@ class LoopConfig:
     """Δt of table D.1: one guidance tick (map processing, planning, LOS)."""
     sim_dt_s: float = 0.005
     """Fixed physics step of the simulator [s]."""
+    rt_priority: int = 10
+    """Linux SCHED_FIFO priority (1-99) of the control-loop thread when it runs in real time
+    (console, hardware) and the process may (root or CAP_SYS_NICE): a browser or any other
+    program on the same computer then cannot delay a control tick. 0 = normal scheduling."""
 
 
 DEFAULT_THRUST_TABLE: tuple[tuple[float, float], ...] = (
@@ -415,6 +419,7 @@ _CHECKS: dict[str, typing.Callable[[Any], str | None]] = {
     "loop.control_hz": lambda v: None if v > 0 else "must be > 0",
     "loop.guidance_period_s": lambda v: None if v > 0 else "must be > 0",
     "loop.sim_dt_s": lambda v: None if 0 < v <= 0.05 else "must be in (0, 0.05]",
+    "loop.rt_priority": lambda v: None if 0 <= v <= 99 else "must be in [0, 99]",
     "lidar.beams": lambda v: None if v >= 8 else "must be >= 8",
     "vessel.thrust_max_n": lambda v: None if v > 0 else "must be > 0",
     "dw.accel_steps": lambda v: None if 3 <= v <= 41 else "must be in [3, 41]",

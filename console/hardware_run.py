@@ -17,7 +17,7 @@ import numpy as np
 from console.config import Config
 from console.gnc.stack import GNCStack, Mode
 from console.io.hardware import HardwareBackend
-from console.loop import GNCLoop, WallClock
+from console.loop import GNCLoop, WallClock, set_thread_realtime
 from console.runner import REPORT_VERSION, RunResult, _r
 from sim.scenario import Scenario
 
@@ -101,8 +101,12 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
     def should_stop(t: float) -> bool:
         return stack.mode == Mode.REACHED
 
+    scheduling = set_thread_realtime(cfg.loop.rt_priority)
     w0 = time.perf_counter()
-    stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
+    try:
+        stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
+    finally:
+        set_thread_realtime(0)
     wall = time.perf_counter() - w0
     t_end = clock.now()
     mode = stack.mode
@@ -128,6 +132,7 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
         "replans": stack.replans,
         "loop_ms": stats.guidance_ms_summary(),
         "overruns": stats.overruns,
+        "scheduling": scheduling,
         "wall_s": round(wall, 3),
         "goal_error_m": _r(float(np.hypot(*(eta[:2] - goal)))),
         "final_pose": [_r(eta[0]), _r(eta[1]), _r(eta[2])],

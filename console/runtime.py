@@ -28,7 +28,7 @@ from console.config import Config, DWConfig, config_from_dict, dw_preset
 from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import GNCStack, Mode
 from console.gnc.types import Event
-from console.loop import GNCLoop, percentiles
+from console.loop import GNCLoop, percentiles, set_thread_realtime
 from sim.obstacles import Obstacle, ObstacleWorld
 from sim.scenario import Scenario, load_scenario
 
@@ -83,7 +83,11 @@ class ConsoleClock:
             while True:
                 if self.wake.is_set():
                     return
-                wall_due = self._anchor_wall + (t - self._anchor_sim) / self._speed
+                # one read of each: the operator may change the speed (even to 0) meanwhile
+                speed, anchor_wall, anchor_sim = self._speed, self._anchor_wall, self._anchor_sim
+                if speed <= 0:
+                    break
+                wall_due = anchor_wall + (t - anchor_sim) / speed
                 dt = wall_due - time.perf_counter()
                 if dt <= 0:
                     break
@@ -225,6 +229,8 @@ class ConsoleRuntime:
             raise ValueError("backend 'hardware' needs a hardware_factory")
         self.backend_name = backend
         self.backend: Any = None
+        self.scheduling = "normal"
+        """How the loop thread is scheduled: "fifo:N" (real time) or "normal (why)"."""
         self._autostart = autostart
         self._error: BaseException | None = None
         self._ids = itertools.count(1)  # obstacle ids, unique over the runtime's life
@@ -343,9 +349,19 @@ class ConsoleRuntime:
                 self._message = str(e)
                 self._message_wall = time.monotonic()
 
+    def _scheduling(self) -> None:
+        """Real-time priority for the loop thread while it runs against the wall clock; normal
+        scheduling when it runs as fast as it can (speed 0), so it cannot starve the rest."""
+        want = self.config.loop.rt_priority if self.clock.speed > 0 else 0
+        if want != self._sched_want:
+            self._sched_want = want
+            self.scheduling = set_thread_realtime(want)
+
     def _run(self) -> None:
+        self._sched_want = -1
         try:
             while not self._quit.is_set():
+                self._scheduling()
                 self._drain(self.clock.now())
                 if self.clock.paused:
                     self.backend.command(np.zeros(3))
@@ -504,7 +520,8 @@ class ConsoleRuntime:
             "failsafe_stops": int(getattr(self.stack, "failsafe_stops", 0)),
         }
         out["loop"] = {"ok": self._error is None,
-                       "error": None if self._error is None else str(self._error)}
+                       "error": None if self._error is None else str(self._error),
+                       "scheduling": self.scheduling}
         return out
 
     def snapshot(self) -> ConsoleSnapshot:
