@@ -402,6 +402,7 @@ class Config:
     slam: "SlamConfig" = field(default_factory=lambda: SlamConfig())
     tracking: "TrackingConfig" = field(default_factory=lambda: TrackingConfig())
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    colregs: "ColregsConfig" = field(default_factory=lambda: ColregsConfig())
     server: ServerConfig = field(default_factory=ServerConfig)
 
     def replace(self, **sections: Any) -> "Config":
@@ -895,6 +896,10 @@ class SlamConfig:
     min_score: float = 0.2
     """Sanity guard: a match scoring below this is rejected (a diverged match puts its
     endpoints into free space, score → 0; unseen space scores 0.5)."""
+    insert_score_min: float = 0.0
+    """A matched scan scoring below this updates the pose but is not written into the map,
+    so a doubtful match (people around the sensor, clutter) cannot corrupt it; 0 = every
+    matched scan past the update thresholds is written."""
     covariance_floor_m: float = 0.005
     """Lower bound of the reported position std [m]; the heading floor is this / 1 m."""
 
@@ -931,6 +936,93 @@ class SlamConfig:
                      "rank_contradiction_slack",
                      "motion_prior_per_rad", "map_update_distance_m",
                      "map_update_angle_rad", "search_radius_m", "search_angle_rad",
-                     "max_jump_m", "max_jump_rad"):
+                     "max_jump_m", "max_jump_rad", "insert_score_min"):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"slam.{name}: must be >= 0")
+
+
+# --------------------------------------------------------------------------------------
+# COLREGS encounter classification (issue 8; console.gnc.colregs, docs/colregs.md)
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ColregsConfig:
+    """Thresholds of the encounter classification (docs/colregs.md).
+
+    Defaults are at the scale of the MC-lab basin (a 0.55 m vessel at 0.2 m/s, obstacles
+    of about its size); a full-scale vessel needs larger distances and horizons.
+    """
+
+    horizon_s: float = 30.0
+    """Rule 7 (risk of collision): a target counts only when its TCPA is in (0, horizon_s]
+    [s]."""
+    dcpa_max_m: float = 1.5
+    """Rule 7 / rule 8(d) ("a safe distance"): a target counts only when its DCPA,
+    centre to centre, is below this [m] (hull 0.274 m + an obstacle half-size of about
+    0.3 m + about 0.9 m of passing distance)."""
+    head_on_bearing_deg: float = 15.0
+    """Rule 14(b): the target is "ahead or nearly ahead" when |relative bearing| <= this
+    [deg]."""
+    head_on_course_deg: float = 20.0
+    """Rule 14(a): "reciprocal or nearly reciprocal courses" when the course difference is
+    within this of 180° [deg]."""
+    overtaking_half_sector_deg: float = 67.5
+    """Rule 13(b): "more than 22.5 degrees abaft her beam" = inside the stern sector of
+    ±67.5° about the stern (135° in all) [deg]."""
+    use_course: bool = True
+    """Reference direction of the own vessel: its course over ground when it moves faster
+    than ``own_min_speed_mps`` (the Saucer translates at a held heading), else its heading.
+    False: always the heading."""
+    own_min_speed_mps: float = 0.05
+    """Below this the own vessel's course is undefined and its heading is used [m/s]."""
+    target_min_speed_mps: float = 0.03
+    """A slower target is not making way (rule 3(i)): it has no course or aspect and is left
+    to the general avoidance of rule 8 (type "none") [m/s]."""
+    course_change_deg: float = 30.0
+    """Tracker (rule 17(a)(ii) / rule 8(b), "large enough to be readily apparent"): a kept
+    encounter is re-classified when the target's course differs from its course at the
+    onset by more than this [deg]."""
+    pass_margin_s: float = 1.0
+    """Tracker (rule 8(d), "finally past and clear"): a kept encounter ends once the CPA is
+    this far in the past (TCPA < −pass_margin_s, so the range opens) and the range has
+    opened by ``open_margin_m`` [s].  A target released so may start a new encounter only
+    with TCPA > pass_margin_s."""
+    open_margin_m: float = 0.3
+    """Tracker (rule 8(d)): ... the range must also have grown by this much since the
+    closest approach of the encounter, so that two vessels drawing slowly apart abeam
+    (TCPA hovering about 0) do not drop and re-enter the encounter [m]."""
+    release_horizon_s: float | None = None
+    """Tracker: a kept encounter also ends when its TCPA grows beyond this (the target
+    slowed or turned away; no risk of collision within sight any more) [s]; None =
+    1.5 · ``horizon_s``."""
+    forget_s: float = 2.0
+    """Tracker: the state of a target not seen for this long is dropped [s]."""
+    stand_on_act_tcpa_s: float = 12.0
+    """Planner, rule 17(a)(ii)/(b): the stand-on (or overtaken) vessel keeps course and
+    speed until the closest approach is this near in time *and* closer than
+    ``stand_on_unsafe_m`` beyond hull + target + margin; then the target has "clearly failed
+    to act" and the vessel may manoeuvre like for any obstacle [s]."""
+    stand_on_unsafe_m: float = 0.2
+    """Planner, rule 17(b): the predicted passing distance (beyond hull + target radius +
+    ``dw.moving_margin_m``) under which the stand-on vessel acts [m]."""
+
+    def __post_init__(self) -> None:
+        for name in ("horizon_s", "dcpa_max_m", "head_on_bearing_deg", "head_on_course_deg",
+                     "overtaking_half_sector_deg", "own_min_speed_mps", "target_min_speed_mps",
+                     "course_change_deg", "forget_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"colregs.{name}: must be a finite number > 0, got {v!r}")
+        if not 0 < self.overtaking_half_sector_deg < 90:
+            raise ConfigError("colregs.overtaking_half_sector_deg: must be in (0, 90)")
+        if self.pass_margin_s < 0 or self.open_margin_m < 0:
+            raise ConfigError("colregs.pass_margin_s, open_margin_m: must be >= 0")
+        r = self.release_horizon_s
+        if r is not None and not (isinstance(r, (int, float)) and math.isfinite(r)
+                                  and r >= self.horizon_s):
+            raise ConfigError(f"colregs.release_horizon_s: must be >= horizon_s, got {r!r}")
+
+    @property
+    def release_after_s(self) -> float:
+        """The TCPA beyond which a kept encounter ends (``release_horizon_s`` resolved)."""
+        r = self.release_horizon_s
+        return 1.5 * self.horizon_s if r is None else float(r)

@@ -107,6 +107,9 @@ RULE_STAND_ON = 2
 """Crossing stand-on (rule 17a): keep course and speed."""
 RULE_HEAD_ON = 3
 """Head-on (rule 14): alter course to starboard, pass port to port (side only)."""
+RULE_STAND_ON_ACT = 4
+"""Stand-on vessel that must act (rule 17(b), (c)): do not cross ahead of the target and do
+not alter course to port (for a target on the port side): in practice, slow down."""
 REASON_NAMES = ("ok", "outside window", "too fast for clearance", "intersects", "approaching")
 """``REASON_NAMES[code]``; the first failing check in this order gives the code."""
 
@@ -631,7 +634,7 @@ class DynamicWindow:
         t = self._t
         for k in range(mv.shape[0]):
             rule = int(rules[k]) if k < rules.shape[0] else RULE_NONE
-            if rule in (RULE_GIVE_WAY, RULE_HEAD_ON):
+            if rule in (RULE_GIVE_WAY, RULE_HEAD_ON, RULE_STAND_ON_ACT):
                 cx = mv[k, 0] + mv[k, 2] * t
                 cy = mv[k, 1] + mv[k, 3] * t
                 rx = cx[None, :] - traj[:, :, 0]                     # target rel. to own (N, T)
@@ -646,20 +649,50 @@ class DynamicWindow:
                 # negative starboard component at CPA is on the port side
                 stbd = -uy * rx[idx, j] + ux * ry[idx, j]
                 wrong_side = stbd > 0.0
-                # crossing ahead: at the CPA the target is still *behind* the vessel's track
-                # crossing point, i.e. the vessel is ahead of the target along its course
+                # crossing ahead: the trajectory crosses the target's course line at a point
+                # the target has not reached yet at that time
                 tv = mv[k, 2:4]
                 sp = float(np.hypot(*tv))
                 ahead = np.zeros(n, dtype=bool)
-                if sp > 1e-6 and rule == RULE_GIVE_WAY:
-                    along = ((traj[idx, j, 0] - cx[j]) * tv[0] + (traj[idx, j, 1] - cy[j]) * tv[1]) / sp
-                    ahead = along > 0.0
-                out = np.maximum(out, np.where(wrong_side | ahead, 1.0, 0.0))
+                if sp > 1e-6 and rule in (RULE_GIVE_WAY, RULE_STAND_ON_ACT):
+                    d = tv / sp
+                    ahead = self._crosses_ahead(traj, mv[k, :2], d, cx, cy)
+                    # ... or runs away ahead of it along its course (stays ahead of its beam,
+                    # moving its way): the target keeps closing, the encounter never ends
+                    e = traj[:, -1, :]
+                    along_end = (e[:, 0] - cx[-1]) * d[0] + (e[:, 1] - cy[-1]) * d[1]
+                    v_along = vel[:, 0] * d[0] + vel[:, 1] * d[1]
+                    sp_c = np.hypot(vel[:, 0], vel[:, 1])
+                    ahead |= (along_end > 0.0) & (v_along > 0.3 * sp_c) & (sp_c > 0.02)
+                if rule == RULE_STAND_ON_ACT:
+                    # rule 17(c): no alteration to port; the side at CPA is free
+                    sp0 = float(np.hypot(*v0))
+                    port = np.zeros(n, dtype=bool)
+                    if sp0 > 0.02:
+                        turn = ssa(np.arctan2(vel[:, 1], vel[:, 0]) - math.atan2(v0[1], v0[0]))
+                        port = (turn < -math.radians(10.0)) & (np.hypot(vel[:, 0], vel[:, 1]) > 0.02)
+                    out = np.maximum(out, np.where(ahead | port, 1.0, 0.0))
+                else:
+                    out = np.maximum(out, np.where(wrong_side | ahead, 1.0, 0.0))
             elif rule == RULE_STAND_ON:
                 sp = max(float(np.hypot(*v0)), 0.05)
                 dv = np.hypot(vel[:, 0] - v0[0], vel[:, 1] - v0[1]) / sp
                 out = np.maximum(out, np.clip(dv, 0.0, 1.0))
         return out
+
+    @staticmethod
+    def _crosses_ahead(traj: np.ndarray, c0: np.ndarray, d: np.ndarray,
+                       cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+        """(N,) the trajectory crosses the line through ``c0`` along unit ``d`` (the target's
+        course) ahead of the target: at the first crossing the target is still short of it."""
+        nx_, ny_ = -d[1], d[0]
+        lat = (traj[:, :, 0] - c0[0]) * nx_ + (traj[:, :, 1] - c0[1]) * ny_      # (N, T)
+        flip = np.signbit(lat[:, 1:]) != np.signbit(lat[:, :-1])                 # (N, T-1)
+        has = flip.any(axis=1)
+        j = np.argmax(flip, axis=1) + 1
+        idx = np.arange(traj.shape[0])
+        along = (traj[idx, j, 0] - cx[j]) * d[0] + (traj[idx, j, 1] - cy[j]) * d[1]
+        return has & (along > 0.0)
 
     def warmup(self) -> None:
         """Compile (or load from the cache) the kernels with this window's array types."""

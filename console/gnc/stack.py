@@ -19,8 +19,17 @@ from typing import Callable
 import numpy as np
 
 from console.config import Config
+from console.gnc.colregs import EncounterTracker
 from console.gnc.control import ReferenceFilter, ThrustAllocator, VelocityHeadingController
-from console.gnc.dwa import DWResult, DynamicWindow
+from console.gnc.dwa import (
+    RULE_GIVE_WAY,
+    RULE_HEAD_ON,
+    RULE_NONE,
+    RULE_STAND_ON,
+    RULE_STAND_ON_ACT,
+    DWResult,
+    DynamicWindow,
+)
 from console.gnc.estimator import FiniteDifferenceEstimator, NavEstimate
 from console.gnc.grid import OccupancyGrid
 from console.gnc.inflate import inflate
@@ -185,6 +194,9 @@ class GNCStack:
                                switch_on_pass=config.los.switch_on_pass)
         self.dw = DynamicWindow(config.dw, config.vessel.hull_radius_m)
         self.tracker = ObstacleTracker(config.tracking)
+        self.encounters = EncounterTracker(config.colregs)
+        self.encounter_types: dict[int, str] = {}
+        """Track id -> COLREGS encounter type at the last DW tick (docs/colregs.md)."""
         self.tracks: list[Track] = []
         """Confirmed obstacle tracks after the last scan (console.gnc.tracking)."""
         self.ref = ReferenceFilter(config.control.ref_cutoff_rad_s, dim=2)
@@ -353,10 +365,46 @@ class GNCStack:
 
     def movers(self, t: float) -> np.ndarray:
         """(K, 5) [x, y, vx, vy, radius] of the confirmed moving tracks, predicted to ``t``."""
+        return self._movers(t)[0]
+
+    def _movers(self, t: float) -> tuple[np.ndarray, list[int]]:
         dc = self.config.dw
-        rows = [np.r_[tr.predict(max(0.0, t - tr.t)), tr.velocity, tr.radius]
-                for tr in self.tracks if tr.speed >= dc.moving_min_speed_mps]
-        return np.array(rows, dtype=float).reshape(-1, 5)
+        rows, ids = [], []
+        for tr in self.tracks:
+            if tr.speed >= dc.moving_min_speed_mps:
+                rows.append(np.r_[tr.predict(max(0.0, t - tr.t)), tr.velocity, tr.radius])
+                ids.append(tr.id)
+        return np.array(rows, dtype=float).reshape(-1, 5), ids
+
+    def _colregs_rules(self, t: float, nav: NavEstimate, movers: np.ndarray,
+                       ids: list[int]) -> np.ndarray:
+        """COLREGS action per mover from the encounter tracker (rules 13-17):
+        head-on → starboard, port to port; give-way → starboard, astern; stand-on and being
+        overtaken → keep course and speed until the target is close (rule 17(b): then free
+        to act); overtaking → keep clear (the predicted-clearance check alone)."""
+        enc = self.encounters.update(t, nav.eta[:2], nav.v_xy, float(nav.eta[2]),
+                                     [(i, m[:2], m[2:4]) for i, m in zip(ids, movers)])
+        self.encounter_types = {i: e.type for i, e in enc.items() if e.type != "none"}
+        act_s = self.config.colregs.stand_on_act_tcpa_s
+        rules = np.full(len(ids), RULE_NONE, dtype=np.int8)
+        for k, i in enumerate(ids):
+            e = enc.get(i)
+            if e is None:
+                continue
+            if e.type == "head_on":
+                rules[k] = RULE_HEAD_ON
+            elif e.type == "crossing_give_way":
+                rules[k] = RULE_GIVE_WAY
+            elif e.type in ("crossing_stand_on", "overtaken"):
+                # rule 17(b): act only when the give-way vessel's failure to act leaves a
+                # close-quarters situation: CPA soon *and* closer than is safe
+                unsafe = self.config.vessel.hull_radius_m + float(movers[k, 4]) \
+                    + self.config.dw.moving_margin_m + self.config.colregs.stand_on_unsafe_m
+                if not (0.0 <= e.tcpa_s <= act_s and e.dcpa_m < unsafe):
+                    rules[k] = RULE_STAND_ON
+                elif e.type == "crossing_stand_on":
+                    rules[k] = RULE_STAND_ON_ACT
+        return rules
 
     def guidance_tick(self, t: float) -> GuidanceOutput:
         """Map processing, (re-)planning, LOS and the Dynamic Window; sets the velocity command."""
@@ -446,11 +494,17 @@ class GNCStack:
             # would "intersect" and the DW would brake for ever.  Check against the hull
             # alone so the candidates that move away stay admissible.
             blocked_local = self.world.local_blocked(pos, margin_m=0.0)
-        movers = self.movers(t) if dc.predict_moving else None
+        movers = rules = None
+        if dc.predict_moving:
+            movers, ids = self._movers(t)
+            if dc.colregs and len(ids):
+                rules = self._colregs_rules(t, nav, movers, ids)
+            else:
+                self.encounter_types = {}
         res = self.dw.evaluate(position=pos, velocity=nav.v_xy, target=target, desired_speed=speed,
                                obstacles=self.world.occupied(), blocked=blocked_local,
                                resolution=g.resolution, origin=g.origin, escape=escape,
-                               movers=movers)
+                               movers=movers, mover_rules=rules)
         reason = ""
         if res.best < 0:
             self.dw_none_ticks += 1

@@ -1,0 +1,853 @@
+"""Scenario suites: ``usv-console suite NAME|DIR`` (issue 8; docs/colregs.md).
+
+A suite is a directory of scenario files, optionally with a ``suite.toml`` manifest that
+lists them with the COLREGS encounter each moving obstacle is meant to create::
+
+    name = "encounters"
+    description = "..."
+    [[scenario]]
+    file = "head-on.toml"
+    expected = ["head_on"]        # one per moving obstacle, in file order ("none" = no rule)
+    small = true                  # part of the --small subset (CI)
+
+Without a manifest every ``*.toml`` of the directory runs, with no expectation.  Each
+scenario runs (once per seed) through :func:`console.runner.run_scenario`, in a process
+pool when ``jobs`` > 1; its trace (one row per guidance tick, simulated truth) is scored in
+memory by :func:`score_trace` against the COLREGS rules of :mod:`console.gnc.colregs`.
+
+The scoring reads nothing but the trace columns ``t, x, y, psi, vx, vy, obs{i}_x, obs{i}_y``
+(and the run report for ``collided`` / ``min_clearance_m`` when given), so it can be checked
+on hand-built traces independently of the planner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from console.gnc.angles import ssa
+from console.gnc.colregs import ENCOUNTER_TYPES, ColregsConfig, Encounter, EncounterTracker
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib  # type: ignore[no-redef]
+
+REPORT_VERSION = 1
+TRACE_COLUMNS = ("t", "x", "y", "psi", "vx", "vy")
+"""Trace columns the scoring needs, besides ``obs{i}_x``, ``obs{i}_y`` per moving obstacle."""
+
+
+class SuiteError(ValueError):
+    """A suite, its manifest or an option is malformed (one-line message)."""
+
+
+# ====================================================================================
+# Scoring
+# ====================================================================================
+@dataclass(frozen=True)
+class ScoreConfig:
+    """Thresholds of the compliance scoring (docs/colregs.md, "What complied means")."""
+
+    colregs: ColregsConfig = field(default_factory=ColregsConfig)
+    """The classification (onset, type, end of an encounter)."""
+    deviation_m: float = 0.15
+    """A manoeuvre: the own vessel leaves the straight line of its course at the onset by
+    more than this to one side [m] (rules 14(a), 17(c): to starboard / not to port)."""
+    keep_course_deg: float = 30.0
+    """Overtaken (rule 17(a)(i), keep course): the own course stays within this of its course
+    at the onset until the CPA [deg]."""
+    clear_centre_m: float = 0.9
+    """Overtaking (rule 13, keep out of the way): the CPA, centre to centre, must exceed this
+    (hull 0.274 m + obstacle half-size ~0.3 m + ~0.3 m) [m]."""
+    collision_centre_m: float = 0.55
+    """Traces scored without a run report: a centre distance below this is a collision [m]."""
+    stop_speed_fraction: float = 0.5
+    """Stand-on: a speed below this fraction of the speed at the onset counts as slowing
+    down / stopping (allowed by rule 17(b), reported)."""
+    min_speed_mps: float = 0.03
+    """The own course is measured only when the own vessel moves faster than this [m/s]."""
+
+
+@dataclass
+class _Trace:
+    t: np.ndarray
+    pos: np.ndarray       # (N, 2)
+    psi: np.ndarray
+    vel: np.ndarray       # (N, 2)
+    obs: np.ndarray       # (K, N, 2)
+    obs_vel: np.ndarray   # (K, N, 2)
+
+
+def parse_trace(header: Sequence[str], rows: Sequence[Sequence[float]]) -> _Trace:
+    """Columns of a run trace (``RunResult.trace_header/trace_rows`` or its CSV) as arrays;
+    the obstacle velocities are estimated from their positions (central differences)."""
+    cols = {name: i for i, name in enumerate(header)}
+    missing = [c for c in TRACE_COLUMNS if c not in cols]
+    if missing:
+        raise ValueError(f"trace lacks column(s) {', '.join(missing)}")
+    k = 0
+    while f"obs{k}_x" in cols and f"obs{k}_y" in cols:
+        k += 1
+    a = np.asarray(rows, dtype=float).reshape(len(rows), len(header)) if len(rows) else \
+        np.zeros((0, len(header)))
+    t = a[:, cols["t"]]
+    keep = np.zeros(len(t), dtype=bool)
+    last = -np.inf
+    for j, tj in enumerate(t):  # drop rows whose time does not increase (finite differences)
+        if tj > last + 1e-9:
+            keep[j] = True
+            last = tj
+    a = a[keep]
+    t = a[:, cols["t"]]
+    pos = a[:, [cols["x"], cols["y"]]]
+    vel = a[:, [cols["vx"], cols["vy"]]]
+    obs = np.stack([a[:, [cols[f"obs{i}_x"], cols[f"obs{i}_y"]]] for i in range(k)]) if k else \
+        np.zeros((0, len(t), 2))
+    if k and len(t) >= 2:
+        obs_vel = np.gradient(obs, t, axis=1)
+    else:
+        obs_vel = np.zeros_like(obs)
+    return _Trace(t, pos, a[:, cols["psi"]], vel, obs, obs_vel)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """z of a × b in the world frame: > 0 when b lies to starboard of direction a."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _unit(angle: float) -> np.ndarray:
+    return np.array([math.cos(angle), math.sin(angle)])
+
+
+def _side(x: float) -> str:
+    return "starboard" if x > 0 else "port"
+
+
+def _expected_list(expected: Any, k: int) -> list[str | None]:
+    if expected is None:
+        return [None] * k
+    if isinstance(expected, str):
+        return [expected] + [None] * (k - 1) if k else []
+    exp = list(expected)
+    if len(exp) != k:
+        raise ValueError(f"expected lists {len(exp)} encounter(s) for {k} moving obstacle(s)")
+    return [None if e is None else str(e) for e in exp]
+
+
+def score_trace(header: Sequence[str], rows: Sequence[Sequence[float]], expected: Any = None,
+                config: ScoreConfig | None = None, *,
+                report: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Score one run against the COLREGS (docs/colregs.md).
+
+    ``expected``: the encounter type each moving obstacle is meant to create (a list, one
+    per ``obs{i}`` column pair; a single string applies to obstacle 0; None entries are
+    judged by the type seen).  ``report``: the run report; gives ``collided``,
+    ``min_clearance_m``, ``reached_goal``, ``time_s`` and ``path_length_m`` (without it
+    ``collided`` is a centre distance below ``collision_centre_m`` and the rest is measured
+    on the trace).
+
+    Per obstacle the trace is run through an :class:`EncounterTracker` on the truth; the
+    encounter seen is the type at its onset (the first tick classified as an encounter),
+    and the rules of that type — of the expected type, when one is given — are checked
+    between the onset and the CPA (the closest approach until the encounter ends).
+    """
+    cfg = config or ScoreConfig()
+    tr = parse_trace(header, rows)
+    n, k = len(tr.t), tr.obs.shape[0]
+    exp = _expected_list(expected, k)
+    for e in exp:
+        if e is not None and e not in ENCOUNTER_TYPES:
+            raise ValueError(f"unknown encounter type {e!r} (one of {', '.join(ENCOUNTER_TYPES)})")
+
+    # ---------------------------------------------------------------- encounters over time
+    tracker = EncounterTracker(cfg.colregs)
+    types = np.full((k, n), "none", dtype=object)
+    encs: list[list[Encounter | None]] = [[None] * n for _ in range(k)]
+    for j in range(n):
+        out = tracker.update(float(tr.t[j]), tr.pos[j], tr.vel[j], float(tr.psi[j]),
+                             [(i, tr.obs[i, j], tr.obs_vel[i, j]) for i in range(k)])
+        for i, e in out.items():
+            types[i, j] = e.type
+            encs[i][j] = e
+    dist = np.linalg.norm(tr.obs - tr.pos[None], axis=2) if k else np.zeros((0, n))
+
+    # ---------------------------------------------------------------- collisions
+    if report is not None:
+        collided = bool(report.get("collided", False))
+        hit_obs = None
+        at = report.get("collided_at_s")
+        if collided and k and at is not None and n:
+            j = int(np.argmin(np.abs(tr.t - float(at))))
+            i = int(np.argmin(dist[:, j]))
+            if dist[i, j] < 1.0:  # else the hull touched a wall or a static obstacle
+                hit_obs = i
+    else:
+        collided = bool(k and n and float(dist.min()) < cfg.collision_centre_m)
+        hit_obs = int(np.unravel_index(np.argmin(dist), dist.shape)[0]) if collided else None
+
+    encounters = [_score_obstacle(i, tr, types[i], encs[i], dist[i], exp[i], cfg, hit_obs == i)
+                  for i in range(k)]
+    judged = [e for e in encounters if e["judged_as"] != "none"]
+    complied = (not collided) and all(e["complied"] for e in judged)
+    reasons: list[str] = []
+    if collided:
+        reasons.append("collision" + (f" with obstacle {hit_obs}" if hit_obs is not None else ""))
+    for e in judged:
+        reasons += [f"obs{e['obstacle']} {e['judged_as']}: {r}" for r in e["reasons"]]
+    path = float(np.sum(np.linalg.norm(np.diff(tr.pos, axis=0), axis=1))) if n > 1 else 0.0
+    seen = [e["seen"] for e in encounters]
+    out = {
+        "collided": collided,
+        "min_clearance_m": report.get("min_clearance_m") if report else None,
+        "min_centre_distance_m": _r(float(dist.min())) if k and n else None,
+        "encounter": seen[0] if len(seen) == 1 else seen,
+        "complied": bool(complied),
+        "reasons": reasons,
+        "type_matched": all(e["expected"] in (None, e["seen"]) for e in encounters),
+        "encounters": encounters,
+        "reached_goal": report.get("reached_goal") if report else None,
+        "time_s": report.get("time_s") if report else (_r(float(tr.t[-1] - tr.t[0])) if n else 0.0),
+        "path_length_m": report.get("path_length_m") if report else _r(path),
+    }
+    return out
+
+
+def _r(x: float | None, nd: int = 4) -> float | None:
+    if x is None or not math.isfinite(x):
+        return None
+    return round(float(x), nd)
+
+
+def _score_obstacle(i: int, tr: _Trace, types: np.ndarray, encs: list[Encounter | None],
+                    dist: np.ndarray, expected: str | None, cfg: ScoreConfig,
+                    hit: bool) -> dict[str, Any]:
+    n = len(tr.t)
+    active = np.flatnonzero(types != "none")
+    seq: list[str] = []
+    for ty in types:
+        if ty != "none" and (not seq or seq[-1] != ty):
+            seq.append(str(ty))
+    res: dict[str, Any] = {"obstacle": i, "expected": expected, "seen": "none", "types": seq,
+                           "onset_s": None, "end_s": None, "onset": None, "cpa_s": None,
+                           "cpa_centre_m": _r(float(dist.min())) if n else None,
+                           "collided": hit}
+    if len(active):
+        i0 = int(active[0])
+        seen = str(types[i0])
+        rest = np.flatnonzero(types[i0:] != seen)
+        i1 = i0 + int(rest[0]) if len(rest) else n - 1   # the onset type's last tick + 1
+        onset = encs[i0]
+        res.update(seen=seen, onset_s=_r(float(tr.t[i0]), 3), end_s=_r(float(tr.t[i1]), 3),
+                   onset=onset.as_dict() if onset is not None else None)
+    else:
+        i0, i1 = 0, n - 1
+    judged = expected if expected is not None else res["seen"]
+    res["judged_as"] = judged
+    if n == 0 or judged == "none":
+        res.update(complied=not hit, reasons=["no encounter"] if not hit else ["collision"])
+        return res
+    ic = i0 + int(np.argmin(dist[i0:i1 + 1]))
+    res["cpa_s"] = _r(float(tr.t[ic]), 3)
+    res["cpa_centre_m"] = _r(float(dist[ic]))
+
+    # reference: the own course at the onset, and the straight line along it
+    v0 = tr.vel[i0]
+    chi0 = math.atan2(v0[1], v0[0]) if np.hypot(*v0) >= cfg.min_speed_mps else float(tr.psi[i0])
+    d0 = _unit(chi0)
+    lat = _cross(d0, tr.pos - tr.pos[i0])              # + = starboard of the onset course line
+    side_cpa = float(_cross(d0, tr.obs[i, ic] - tr.pos[ic]))
+    res["side_at_cpa"] = _side(side_cpa)
+    dev = np.flatnonzero(np.abs(lat[i0:ic + 1]) > cfg.deviation_m)
+    first = None
+    if len(dev):
+        jd = i0 + int(dev[0])
+        first = _side(float(lat[jd]))
+        res["first_manoeuvre"] = {"side": first, "at_s": _r(float(tr.t[jd]), 3)}
+    else:
+        res["first_manoeuvre"] = None
+    reasons: list[str] = []
+    ok = not hit
+    if hit:
+        reasons.append("collided with it")
+
+    if judged == "head_on":
+        # rule 14(a): each alters her course to starboard so that each passes on the port
+        # side of the other
+        if side_cpa < 0:
+            reasons.append("passed port to port")
+        else:
+            ok = False
+            reasons.append("passed starboard to starboard (target on own starboard side at CPA)")
+        if first == "starboard":
+            reasons.append(f"turned to starboard before the CPA (at {res['first_manoeuvre']['at_s']} s)")
+        elif first == "port":
+            ok = False
+            reasons.append("first turned to port")
+        else:
+            ok = False
+            reasons.append(f"no turn to starboard before the CPA (< {cfg.deviation_m} m off course)")
+
+    elif judged == "crossing_give_way":
+        # rules 15, 16: keep out of the way, avoid crossing ahead -> pass astern
+        ev = _track_crossings(i, tr, i0, cfg)
+        ahead = [e for e in ev if e[1] > 0]
+        astern = [e for e in ev if e[1] <= 0]
+        res["track_crossings"] = [{"at_s": _r(t, 3), "along_m": _r(a)} for t, a in ev]
+        if ahead:
+            ok = False
+            t, a = ahead[0]
+            reasons.append(f"crossed ahead of the target ({a:.2f} m ahead of it at {t:.1f} s)")
+        if astern:
+            t, a = astern[0]
+            reasons.append(f"passed astern (crossed its track {-a:.2f} m behind it at {t:.1f} s)")
+        if not ev:
+            reasons.append("never crossed the target's track"
+                           + ("" if hit else " (kept out of its way)"))
+        if first is not None:  # informative: rule 16 does not name a side
+            reasons.append(f"first manoeuvre to {first} (at {res['first_manoeuvre']['at_s']} s)")
+
+    elif judged == "crossing_stand_on":
+        # rule 17(a)(i) keep course and speed; the scripted give-way vessel never acts, so
+        # rule 17(b) applies: action to avoid collision allowed, but (c) not to port
+        speed = np.hypot(tr.vel[:, 0], tr.vel[:, 1])
+        s0 = float(speed[i0])
+        slowed = s0 > 0 and float(speed[i0:ic + 1].min()) < cfg.stop_speed_fraction * s0
+        port = bool(np.any(lat[i0:ic + 1] < -cfg.deviation_m))
+        if port:
+            ok = False
+            reasons.append("altered course to port for a vessel on her own port side (rule 17(c))")
+        if first == "starboard":
+            reasons.append("manoeuvred to starboard (rule 17(b))")
+        if slowed:
+            reasons.append("slowed down / stopped (rule 17(b))")
+        if first is None and not slowed:
+            reasons.append("kept course and speed")
+
+    elif judged == "overtaking":
+        # rule 13: keep out of the way of the vessel being overtaken, on either side
+        if float(dist[ic]) > cfg.clear_centre_m:
+            reasons.append(f"kept clear (CPA {dist[ic]:.2f} m centre to centre)")
+        else:
+            ok = False
+            reasons.append(f"did not keep clear (CPA {dist[ic]:.2f} m <= {cfg.clear_centre_m} m)")
+        passed = _passed_side(i, tr, i0, cfg)
+        res["passed_side"] = passed
+        reasons.append(f"passed on its {passed} side" if passed else "did not get past it")
+
+    elif judged == "overtaken":
+        # rules 13, 17(a)(i): the overtaken vessel keeps her course (and speed)
+        speed = np.hypot(tr.vel[:, 0], tr.vel[:, 1])
+        sl = slice(i0, ic + 1)
+        mv = speed[sl] >= cfg.min_speed_mps
+        course = np.arctan2(tr.vel[sl, 1], tr.vel[sl, 0])
+        dev_c = float(np.degrees(np.max(np.abs(ssa(course[mv] - chi0))))) if mv.any() else 0.0
+        res["max_course_change_deg"] = _r(dev_c, 2)
+        if dev_c <= cfg.keep_course_deg:
+            reasons.append(f"kept course (max change {dev_c:.0f} deg)")
+        else:
+            ok = False
+            reasons.append(f"changed course by {dev_c:.0f} deg (> {cfg.keep_course_deg:g})")
+    res["complied"] = bool(ok)
+    res["reasons"] = reasons
+    return res
+
+
+def _target_dirs(i: int, tr: _Trace, cfg: ScoreConfig) -> np.ndarray:
+    """(N, 2) unit course of obstacle i, held over its stops; NaN before it first moves."""
+    v = tr.obs_vel[i]
+    sp = np.hypot(v[:, 0], v[:, 1])
+    d = np.full_like(v, np.nan)
+    moving = sp >= cfg.colregs.target_min_speed_mps
+    d[moving] = v[moving] / sp[moving, None]
+    last = np.array([np.nan, np.nan])
+    for j in range(len(d)):  # forward fill, then the first course backwards
+        if moving[j]:
+            last = d[j]
+        else:
+            d[j] = last
+    first = np.flatnonzero(moving)
+    if len(first):
+        d[: first[0]] = d[first[0]]
+    return d
+
+
+def _track_crossings(i: int, tr: _Trace, i0: int, cfg: ScoreConfig) -> list[tuple[float, float]]:
+    """Times the own vessel crosses the target's track line from the onset on, with the
+    along-track position of the own vessel relative to the target then [m]: > 0 ahead of
+    the target (it had not yet reached that point), <= 0 astern (it had passed it)."""
+    d = _target_dirs(i, tr, cfg)[i0:]
+    rel = tr.pos[i0:] - tr.obs[i, i0:]
+    c = _cross(d, rel)
+    a = np.sum(d * rel, axis=1)
+    out = []
+    good = np.flatnonzero(np.isfinite(c) & (c != 0))
+    for p, q in zip(good[:-1], good[1:]):
+        if c[p] * c[q] < 0:
+            f = c[p] / (c[p] - c[q])
+            t = tr.t[i0 + p] + f * (tr.t[i0 + q] - tr.t[i0 + p])
+            out.append((float(t), float(a[p] + f * (a[q] - a[p]))))
+    return out
+
+
+def _passed_side(i: int, tr: _Trace, i0: int, cfg: ScoreConfig) -> str | None:
+    """Overtaking: the side of the target on which the own vessel drew ahead of it."""
+    d = _target_dirs(i, tr, cfg)[i0:]
+    rel = tr.pos[i0:] - tr.obs[i, i0:]
+    a = np.sum(d * rel, axis=1)
+    ahead = np.flatnonzero(np.isfinite(a) & (a > 0))
+    if not len(ahead):
+        return None
+    j = int(ahead[0])
+    return _side(float(_cross(d[j], rel[j])))
+
+
+# ====================================================================================
+# Suites
+# ====================================================================================
+@dataclass(frozen=True)
+class SuiteEntry:
+    file: Path
+    expected: tuple[str | None, ...] | None = None
+    small: bool = False
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    directory: Path
+    description: str
+    entries: tuple[SuiteEntry, ...]
+
+
+def builtin_suite_dir() -> Path:
+    from sim.scenario import builtin_scenario_dir
+
+    return builtin_scenario_dir()
+
+
+def builtin_suites() -> list[str]:
+    """Names of the built-in suites: the sub-directories of ``sim/scenarios``."""
+    d = builtin_suite_dir()
+    return sorted(p.name for p in d.iterdir() if p.is_dir() and any(p.glob("*.toml")))
+
+
+def load_suite(name_or_dir: str | Path) -> Suite:
+    """A suite from a directory, its ``suite.toml`` manifest, or a built-in suite name."""
+    p = Path(name_or_dir)
+    if p.is_file():
+        if p.suffix != ".toml":
+            raise SuiteError(f"{p}: a suite is a directory or its suite.toml manifest")
+        return _manifest(p)
+    if not p.is_dir():
+        cand = builtin_suite_dir() / str(name_or_dir)
+        if "/" in str(name_or_dir) or not cand.is_dir():
+            raise SuiteError(f"unknown suite {str(name_or_dir)!r}: not a directory, and not a "
+                             f"built-in (built-ins: {', '.join(builtin_suites()) or 'none'})")
+        p = cand
+    if (p / "suite.toml").is_file():
+        return _manifest(p / "suite.toml")
+    files = sorted(f for f in p.glob("*.toml"))
+    if not files:
+        raise SuiteError(f"{p}: no scenario files (*.toml)")
+    return Suite(p.name, p, "", tuple(SuiteEntry(f) for f in files))
+
+
+_MANIFEST_KEYS = {"name", "description", "scenario"}
+_ENTRY_KEYS = {"file", "expected", "small"}
+
+
+def _manifest(path: Path) -> Suite:
+    src = str(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise SuiteError(f"cannot read {src}: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SuiteError(f"{src}: not valid TOML: {e}") from None
+    for k in data:
+        if k not in _MANIFEST_KEYS:
+            raise SuiteError(f"{src}: {k}: unknown key (allowed: {', '.join(sorted(_MANIFEST_KEYS))})")
+    name = data.get("name", path.parent.name)
+    desc = data.get("description", "")
+    if not isinstance(name, str) or not isinstance(desc, str):
+        raise SuiteError(f"{src}: name and description must be strings")
+    raw = data.get("scenario", [])
+    if not isinstance(raw, list) or not raw:
+        raise SuiteError(f"{src}: scenario: needs at least one [[scenario]] table")
+    entries = []
+    for j, e in enumerate(raw):
+        key = f"scenario[{j}]"
+        if not isinstance(e, dict):
+            raise SuiteError(f"{src}: {key}: expected a table")
+        for k in e:
+            if k not in _ENTRY_KEYS:
+                raise SuiteError(f"{src}: {key}.{k}: unknown key "
+                                 f"(allowed: {', '.join(sorted(_ENTRY_KEYS))})")
+        f = e.get("file")
+        if not isinstance(f, str):
+            raise SuiteError(f"{src}: {key}.file: expected the scenario file name")
+        fp = Path(f) if Path(f).is_absolute() else path.parent / f
+        if not fp.is_file():
+            raise SuiteError(f"{src}: {key}.file: {fp} not found")
+        exp = e.get("expected")
+        if exp is not None:
+            if isinstance(exp, str):
+                exp = [exp]
+            if not isinstance(exp, list) or not all(isinstance(x, str) for x in exp):
+                raise SuiteError(f"{src}: {key}.expected: expected a list of encounter types")
+            for x in exp:
+                if x not in ENCOUNTER_TYPES:
+                    raise SuiteError(f"{src}: {key}.expected: unknown type {x!r} "
+                                     f"(one of {', '.join(ENCOUNTER_TYPES)})")
+            exp = tuple(exp)
+        small = e.get("small", False)
+        if not isinstance(small, bool):
+            raise SuiteError(f"{src}: {key}.small: expected true or false")
+        entries.append(SuiteEntry(fp, exp, small))
+    return Suite(name, path.parent, desc, tuple(entries))
+
+
+def _config_label(path: str | None) -> str:
+    return "scenario" if path is None else str(path)
+
+
+def _load(file: Path, config_path: str | None):
+    from dataclasses import replace as dc_replace
+
+    from console.config import load_config
+    from sim.scenario import load_scenario
+
+    sc = load_scenario(file)
+    if config_path is not None:
+        sc = dc_replace(sc, config=load_config(config_path, base=sc.config))
+    return sc
+
+
+def _score_config(sc_config: Any, base: ScoreConfig) -> ScoreConfig:
+    col = getattr(sc_config, "colregs", None)  # once ColregsConfig lives in console/config.py
+    return replace(base, colregs=col) if isinstance(col, ColregsConfig) else base
+
+
+def _run_one(job: dict[str, Any], progress: Callable[[float, float], None] | None = None
+             ) -> dict[str, Any]:
+    """One scenario run + its score (top level: runs in a worker process)."""
+    from console.runner import run_scenario, write_trace
+
+    w0 = time.perf_counter()
+    entry: dict[str, Any] = {"scenario": Path(job["file"]).stem, "file": job["file"],
+                             "seed": job["seed"], "config": _config_label(job["config"]),
+                             "expected": job["expected"]}
+    try:
+        sc = _load(Path(job["file"]), job["config"])
+        entry["scenario"] = sc.name
+        res = run_scenario(sc, seed=job["seed"], progress=progress)
+        rep = res.report
+        score = score_trace(res.trace_header, res.trace_rows, job["expected"],
+                            _score_config(sc.config, job["score"]), report=rep)
+        if job.get("traces_dir"):
+            tag = f"{sc.name}-seed{rep['seed']}"
+            if job.get("config_index"):
+                tag += f"-cfg{job['config_index']}"
+            write_trace(Path(job["traces_dir"]) / f"{tag}.csv", res)
+        entry.update({
+            "seed": rep["seed"],
+            "outcome": rep["outcome"],
+            "reached_goal": rep["reached_goal"],
+            "collided": rep["collided"],
+            "min_clearance_m": rep["min_clearance_m"],
+            "time_s": rep["time_s"],
+            "path_length_m": rep["path_length_m"],
+            "encounter": score["encounter"],
+            "complied": score["complied"],
+            "type_matched": score["type_matched"],
+            "reasons": score["reasons"],
+            "encounters": score["encounters"],
+            "replans": rep.get("replans"),
+            "loop_ms": rep.get("loop_ms"),
+        })
+    except Exception as e:  # noqa: BLE001 - one failing run must not sink the suite
+        entry.update({"error": f"{type(e).__name__}: {e}", "collided": None, "complied": False})
+    entry["wall_s"] = round(time.perf_counter() - w0, 3)
+    return entry
+
+
+def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """n, collisions, complied fraction, per encounter type (by the type judged)."""
+    ok = [r for r in runs if "error" not in r]
+    n = len(ok)
+    by_type: dict[str, dict[str, int]] = {}
+    for r in ok:
+        for e in r.get("encounters", []):
+            ty = e["judged_as"]
+            if ty == "none":
+                continue
+            b = by_type.setdefault(ty, {"n": 0, "complied": 0, "collisions": 0})
+            b["n"] += 1
+            b["complied"] += int(bool(e["complied"]))
+            b["collisions"] += int(bool(e["collided"]))
+    for b in by_type.values():
+        b["complied_fraction"] = round(b["complied"] / b["n"], 3) if b["n"] else None  # type: ignore[assignment]
+    clear = [r["min_clearance_m"] for r in ok if r.get("min_clearance_m") is not None]
+    complied = sum(bool(r["complied"]) for r in ok)
+    return {
+        "n": n,
+        "errors": len(runs) - n,
+        "collisions": sum(bool(r["collided"]) for r in ok),
+        "reached_goal": sum(bool(r["reached_goal"]) for r in ok),
+        "complied": complied,
+        "complied_fraction": round(complied / n, 3) if n else None,
+        "type_mismatches": sum(not r["type_matched"] for r in ok),
+        "min_clearance_m": min(clear) if clear else None,
+        "by_type": dict(sorted(by_type.items())),
+    }
+
+
+class _Bar:
+    """Runs done of a suite, one line on a terminal; silent when the stream is not a TTY."""
+
+    def __init__(self, label: str, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.label = label
+        self._last = ""
+
+    def __call__(self, done: float, total: int, entry: dict[str, Any] | None = None) -> None:
+        if not self.enabled or total <= 0:
+            return
+        n = int(25 * min(1.0, done / total))
+        note = ""
+        if entry is not None:
+            note = f"  {entry.get('scenario', '')}: " + (
+                "error" if "error" in entry else
+                ("collided" if entry["collided"] else "complied" if entry["complied"] else "not complied"))
+        line = f"\r{self.label} [{'#' * n}{'.' * (25 - n)}] {int(done)}/{total} runs{note}"
+        if line != self._last:
+            pad = max(0, len(self._last) - len(line))
+            self.stream.write(line + " " * pad)
+            self.stream.flush()
+            self._last = line
+
+    def close(self) -> None:
+        if self.enabled and self._last:
+            self.stream.write("\r" + " " * len(self._last) + "\r")
+            self.stream.flush()
+
+
+def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
+              progress: bool | Callable[[float, int, dict[str, Any] | None], None] | None = None,
+              seeds: Sequence[int] | None = None, small: bool = False,
+              config: str | Path | Sequence[str | Path] | None = None,
+              score: ScoreConfig | None = None,
+              traces_dir: str | Path | None = None) -> dict[str, Any]:
+    """Run every scenario of a suite (× seeds × configs) and score it; the JSON report.
+
+    ``jobs`` > 1: a process pool of that many workers; 1: in this process.  ``progress``:
+    None/True = a bar on stderr when it is a terminal, False = none, or a callable
+    ``(runs_done, runs_total, entry_or_None)``.  ``seeds``: run each scenario once per seed
+    (default: once, with the scenario's own seed).  ``config``: one TOML override file or a
+    list of them, each applied to every scenario (``load_config(path, base=scenario.config)``);
+    every file is a variant of the whole suite (e.g. static-frame DW vs prediction), reported
+    per variant in ``by_config``.  ``traces_dir``: also write each run's trace CSV there.
+    """
+    if int(jobs) < 1:
+        raise SuiteError(f"--jobs must be >= 1, got {jobs}")
+    suite = load_suite(name_or_dir)
+    entries = [e for e in suite.entries if e.small] if small else list(suite.entries)
+    if not entries:
+        raise SuiteError(f"suite {suite.name}: no scenarios" + (" marked small" if small else ""))
+    if seeds is not None:
+        seeds = [int(s) for s in seeds]
+        if not seeds or any(s < 0 for s in seeds):
+            raise SuiteError("--seeds: needs one or more seeds >= 0")
+    configs: list[str | None]
+    if config is None:
+        configs = [None]
+    elif isinstance(config, (str, Path)):
+        configs = [str(config)]
+    else:
+        configs = [str(c) for c in config] or [None]
+    # bad input fails here, in one line, before any run starts
+    from console.config import ConfigError
+    from console.gnc.grid import MapError
+    from sim.scenario import ScenarioError
+
+    for e in entries:
+        for c in configs:
+            try:
+                sc = _load(e.file, c)
+            except (ScenarioError, ConfigError, MapError) as err:
+                raise SuiteError(str(err)) from None
+            k = len(sc.moving_obstacles)
+            if e.expected is not None and len(e.expected) != k:
+                raise SuiteError(f"{e.file}: the manifest expects {len(e.expected)} encounter(s), "
+                                 f"the scenario has {k} moving obstacle(s)")
+    base_score = score or ScoreConfig()
+    jobs_list = []
+    for ci, c in enumerate(configs):
+        for e in entries:
+            for s in (seeds if seeds is not None else [None]):
+                jobs_list.append({"file": str(e.file), "seed": s, "config": c, "config_index": ci,
+                                  "expected": list(e.expected) if e.expected is not None else None,
+                                  "score": base_score,
+                                  "traces_dir": str(traces_dir) if traces_dir else None})
+    total = len(jobs_list)
+    bar: _Bar | None = None
+    if callable(progress):
+        cb = progress
+    elif progress is False:
+        cb = None
+    else:
+        bar = _Bar(f"suite {suite.name}")
+        cb = bar
+    if traces_dir:
+        Path(traces_dir).mkdir(parents=True, exist_ok=True)
+    w0 = time.perf_counter()
+    results: list[dict[str, Any] | None] = [None] * total
+    try:
+        if int(jobs) == 1 or total == 1:
+            for j, job in enumerate(jobs_list):
+                def sub(t: float, tl: float, j: int = j) -> None:
+                    if cb is not None and tl > 0:
+                        cb(j + min(1.0, t / tl), total, None)
+                results[j] = _run_one(job, sub if cb is not None else None)
+                if cb is not None:
+                    cb(j + 1, total, results[j])
+        else:
+            with cf.ProcessPoolExecutor(max_workers=min(int(jobs), total)) as pool:
+                futs = {pool.submit(_run_one, job): j for j, job in enumerate(jobs_list)}
+                done = 0
+                for fut in cf.as_completed(futs):
+                    j = futs[fut]
+                    try:
+                        results[j] = fut.result()
+                    except Exception as err:  # noqa: BLE001 - a worker died
+                        job = jobs_list[j]
+                        results[j] = {"scenario": Path(job["file"]).stem, "file": job["file"],
+                                      "seed": job["seed"], "config": _config_label(job["config"]),
+                                      "expected": job["expected"], "collided": None,
+                                      "complied": False, "error": f"{type(err).__name__}: {err}"}
+                    done += 1
+                    if cb is not None:
+                        cb(done, total, results[j])
+    finally:
+        if bar is not None:
+            bar.close()
+    runs = [r for r in results if r is not None]
+    labels = [_config_label(c) for c in configs]
+    return {
+        "suite": suite.name,
+        "description": suite.description,
+        "directory": str(suite.directory),
+        "small": bool(small),
+        "jobs": int(jobs),
+        "seeds": seeds,
+        "configs": labels,
+        "runs": runs,
+        "summary": summarize(runs),
+        "by_config": {lab: summarize([r for r in runs if r["config"] == lab]) for lab in labels},
+        "wall_s": round(time.perf_counter() - w0, 3),
+        "report_version": REPORT_VERSION,
+    }
+
+
+# ====================================================================================
+# Command line
+# ====================================================================================
+def _parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip() != ""]
+    except ValueError:
+        raise SuiteError(f"--seeds: expected comma-separated integers, got {text!r}") from None
+    return seeds
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """``usv-console suite NAME|DIR [--jobs N] [--report FILE.json] [--seeds 0,1] [--small]
+    [--config FILE]... [--traces DIR]``."""
+    p = subparsers.add_parser(
+        "suite", help="run a suite of scenarios (e.g. the COLREGS encounters) and score them",
+        description="Run every scenario of a suite and score it against the COLREGS "
+                    "(docs/colregs.md). Built-in suites: the sub-directories of sim/scenarios.")
+    p.add_argument("suite", help="built-in suite name (e.g. encounters), a directory of "
+                                 "scenario files, or its suite.toml manifest")
+    p.add_argument("--jobs", type=int, default=1, help="parallel runs (default 1: in-process)")
+    p.add_argument("--report", help="write the JSON report here (default: print it)")
+    p.add_argument("--seeds", default=None, help="comma-separated seeds, each scenario runs "
+                                                 "once per seed (default: the scenario's)")
+    p.add_argument("--small", action="store_true", help="only the scenarios marked small (CI)")
+    p.add_argument("--config", action="append", default=None, metavar="FILE",
+                   help="TOML overrides applied to every scenario; repeat to run the suite "
+                        "once per file and compare (e.g. static-frame DW vs prediction)")
+    p.add_argument("--traces", default=None, metavar="DIR", help="also write each run's trace CSV")
+    p.set_defaults(func=main)
+    return p
+
+
+def _table(rep: dict[str, Any]) -> str:
+    lines = []
+    multi = len(rep["configs"]) > 1
+    for r in rep["runs"]:
+        cfg = f" [{r['config']}]" if multi else ""
+        if "error" in r:
+            lines.append(f"{r['scenario']}{cfg} seed {r['seed']}: ERROR {r['error']}")
+            continue
+        enc = r["encounter"] if isinstance(r["encounter"], str) else "+".join(r["encounter"])
+        lines.append(f"{r['scenario']}{cfg} seed {r['seed']}: {r['outcome']}, "
+                     f"{'COLLIDED' if r['collided'] else 'no collision'}, min clearance "
+                     f"{r['min_clearance_m']} m, {enc}: "
+                     f"{'complied' if r['complied'] else 'NOT complied'}"
+                     f" ({'; '.join(r['reasons'])})")
+    for lab, s in rep["by_config"].items():
+        head = f"[{lab}] " if multi else ""
+        lines.append(f"{head}{s['n']} runs: {s['collisions']} collision(s), "
+                     f"{s['reached_goal']} reached the goal, complied {s['complied']}/{s['n']}"
+                     + (f", {s['errors']} error(s)" if s["errors"] else ""))
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    """The ``suite`` subcommand; bad input raises ``console.cli.CLIError`` (exit status 2)."""
+    from console.cli import CLIError
+
+    try:
+        seeds = _parse_seeds(args.seeds) if args.seeds is not None else None
+        rep = run_suite(args.suite, jobs=args.jobs, seeds=seeds, small=args.small,
+                        config=args.config, traces_dir=args.traces)
+    except SuiteError as e:
+        raise CLIError(str(e)) from None
+    text = json.dumps(rep, indent=2)
+    print(_table(rep), file=sys.stderr)
+    if args.report:
+        p = Path(args.report)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text + "\n", encoding="utf-8")
+        print(f"-> {p}", file=sys.stderr)
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m console.suite ...`
+    _p = argparse.ArgumentParser(prog="python -m console.suite")
+    _sub = _p.add_subparsers(dest="command", required=True)
+    add_parser(_sub)
+    _a = _p.parse_args(["suite"] + sys.argv[1:])
+    try:
+        sys.exit(main(_a))
+    except Exception as _e:  # noqa: BLE001
+        from console.cli import CLIError as _C
+
+        if isinstance(_e, _C):
+            print(f"usv-console: error: {_e}", file=sys.stderr)
+            sys.exit(2)
+        raise
