@@ -149,13 +149,10 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     from console.gnc import tracking
 
     out["tracking_update_ms"] = tracking.bench_update_ms()
-    try:
-        from console.gnc import slam
-    except ImportError:  # pragma: no cover - SLAM not in this build
-        slam = None
-    if slam is not None and hasattr(slam, "bench_update_ms"):
-        say("SLAM update (360 beams, mclab)")
-        out["slam_update_ms"] = slam.bench_update_ms()
+    say("SLAM update (360 beams, mclab, scans from the simulated LIDAR)")
+    from console import slam_offline
+
+    out["slam_update_ms"] = slam_offline.bench_update_ms()
 
     # ------------------------------------------------------------------ full stack
     from console.runner import run_scenario

@@ -217,6 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--config", default=None, help="TOML configuration overrides")
     e.set_defaults(func=cmd_emulate)
 
+    from console import slam_offline, suite
+
+    suite.add_parser(sub)
+    slam_offline.add_parser(sub)
+
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
 
@@ -228,6 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.set_defaults(func=cmd_bench)
+
+    from console import replay, report, sweep  # issue #9: replay / report / sweep
+
+    for mod in (replay, report, sweep):
+        mod.add_parser(sub)
     return p
 
 
