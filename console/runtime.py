@@ -210,8 +210,15 @@ class ConsoleRuntime:
     def __init__(self, scenario: str | Scenario = "open-water", *, config: Config | None = None,
                  seed: int = 0, speed: float = 1.0,
                  hardware_factory: Callable[[Config, Any], Any] | None = None,
-                 backend: str = "sim", autostart: bool = True) -> None:
+                 backend: str = "sim", autostart: bool = True,
+                 backend_factory: Callable[[Scenario, Config, Any], Any] | None = None,
+                 replay_end: float | None = None) -> None:
+        """``backend_factory(scenario, config, clock)``: builds the backend on every set-up
+        in place of the simulator (a log replay: ``backend="replay"``, console/replay.py);
+        ``replay_end``: the log's length [s], where the clock pauses and seeks stop."""
         self._user_config = config
+        self.backend_factory = backend_factory
+        self.replay_end = None if replay_end is None else float(replay_end)
         self.seed = int(seed)
         self.hardware_factory = hardware_factory
         self.clock = ConsoleClock(speed)
@@ -223,7 +230,7 @@ class ConsoleRuntime:
         self._seq = 0
         self._map_cache: MapLayers | None = None
         self._message = ""
-        if backend not in ("sim", "hardware"):
+        if backend not in ("sim", "hardware") and backend_factory is None:
             raise ValueError("backend must be 'sim' or 'hardware'")
         if backend == "hardware" and hardware_factory is None:
             raise ValueError("backend 'hardware' needs a hardware_factory")
@@ -253,7 +260,9 @@ class ConsoleRuntime:
             self._add_obstacle_now(o, "scenario")
         self.clock._t = 0.0
         self.clock.set_speed(self.clock.speed)
-        if self.backend_name == "hardware":
+        if self.backend_factory is not None:
+            self.backend = self.backend_factory(sc, cfg, self.clock)
+        elif self.backend_name == "hardware":
             self.clock.set_speed(1.0)
             if self.backend is None or getattr(self.backend, "name", "") != "hardware":
                 self.backend = self.hardware_factory(cfg, self.clock)
@@ -363,6 +372,9 @@ class ConsoleRuntime:
             while not self._quit.is_set():
                 self._scheduling()
                 self._drain(self.clock.now())
+                if self.replay_end is not None and not self.clock.paused \
+                        and self.clock.now() >= self.replay_end:
+                    self.clock.set_paused(True)  # end of the log: stop the timeline there
                 if self.clock.paused:
                     self.backend.command(np.zeros(3))
                     self._publish()
@@ -465,7 +477,10 @@ class ConsoleRuntime:
             velocity_ref=st._v_ref.copy(),
             mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None
                         and np.all(np.isfinite(frame.pose)) else None),
-            slam_pose=(frame.slam_pose.copy() if frame is not None and getattr(frame, "slam_pose", None) is not None else None),
+            slam_pose=(st.slam_pose.copy() if self.config.navigation.slam == "hector"
+                       and st.slam_pose is not None else
+                       frame.slam_pose.copy() if frame is not None and frame.slam_pose is not None
+                       and self.config.navigation.slam == "backend" else None),
             truth_pose=(truth.eta.copy() if truth is not None else None),
             goal=(st.waypoints[-1].copy() if len(st.waypoints) else None),
             waypoints=st.waypoints.copy(),
@@ -688,9 +703,48 @@ class ConsoleRuntime:
 
         self._post(apply)
 
+    def seek(self, t: float) -> float:
+        """Jump to time ``t`` [s]: back in time, restart the stack at 0 and run it as fast as
+        possible up to ``t``; forward, run on from now (deterministic either way: the same
+        decisions as playing there).  A back seek keeps the current DW/LOS settings but not
+        obstacles added or missions set since the start.  Paused stays paused; of seeks queued
+        in a row only the last runs.  Returns ``t`` (clamped to the replay's end)."""
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
+            raise CommandError("seek: t must be a finite number of seconds >= 0")
+        if self.backend_name == "hardware":
+            raise CommandError("seek: the hardware backend cannot go back in time")
+        target = float(t) if self.replay_end is None else min(float(t), self.replay_end)
+        sc = self.scenario
+        self._seek_gen = gen = getattr(self, "_seek_gen", 0) + 1
+
+        def apply() -> None:
+            if gen != self._seek_gen:
+                return  # a newer seek is queued behind this one
+            cfg = self.config
+            self._stop_event.clear()
+            if target < self.clock.now() - 1e-9:
+                self._setup(sc)
+                if cfg is not self.config:
+                    self._apply_config(cfg)
+            speed = self.clock.speed
+            self.clock.set_speed(0.0)
+            try:
+                while self.loop._k * self.loop.dt_control <= target + 1e-9 and not self._quit.is_set():
+                    t_k, g_ms = self.loop.step(hold=self._stop_event.is_set)
+                    if g_ms is not None:
+                        self._record_history(t_k)
+            finally:
+                self.clock.set_speed(speed)
+            self._publish()
+
+        self._post(apply)
+        return target
+
     def load_scenario(self, name_or_file: str, *, builtin_only: bool = False) -> str:
         from sim.scenario import ScenarioError, builtin_scenarios
 
+        if self.backend_factory is not None:
+            raise CommandError(f"a {self.backend_name} console keeps its scenario")
         if builtin_only and name_or_file not in builtin_scenarios():
             raise CommandError(f"unknown scenario {name_or_file!r} (built-ins: "
                                f"{', '.join(builtin_scenarios())})")
@@ -708,6 +762,8 @@ class ConsoleRuntime:
 
     def set_backend(self, name: str) -> None:
         """Stop → swap → restart with the map (and mission) kept (DESIGN §1)."""
+        if self.backend_factory is not None:
+            raise CommandError(f"a {self.backend_name} console keeps its backend")
         if name not in ("sim", "hardware"):
             raise CommandError("backend must be 'sim' or 'hardware'")
         if name == "hardware" and self.hardware_factory is None:

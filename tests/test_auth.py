@@ -91,6 +91,7 @@ EXAMPLES = {
     ("POST", "/api/pause"): lambda rt: {"json": {"paused": True}},
     ("POST", "/api/speed"): lambda rt: {"json": {"factor": 2.0}},
     ("POST", "/api/reset"): lambda rt: {},
+    ("POST", "/api/seek"): lambda rt: {"json": {"t": 0.0}},
     ("PUT", "/api/map"): _map_upload,
     ("PATCH", "/api/config/dw"): lambda rt: {"json": {"alpha": 0.2}},
 }

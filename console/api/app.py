@@ -466,6 +466,14 @@ def _cmd(fn: Callable[..., Any], *args: Any, status: int = 422, **kw: Any) -> An
         raise HTTPException(status, str(e)) from None
 
 
+class SeekIn(S._Request):
+    t: S.Num = S.Field(description="Target time [s] >= 0 (clamped to a replay's end)")
+
+
+class SeekOut(S.BaseModel):
+    t: float
+
+
 _ERRORS = {422: {"model": S.Error, "description": "Refused: the reason is in `detail`"}}
 _ERRORS_404 = {**_ERRORS, 404: {"model": S.Error, "description": "No such obstacle"}}
 
@@ -696,6 +704,11 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     def post_reset() -> dict:
         _cmd(runtime.reset)
         return {"reset": True, "scenario": snap().scenario}
+
+    @app.post("/api/seek", response_model=SeekOut, responses=_ERRORS, tags=["control"])
+    def post_seek(body: SeekIn) -> dict:
+        """Jump to time ``t`` (a log replay's timeline; the simulator re-runs from 0)."""
+        return {"t": _cmd(runtime.seek, body.t)}
 
     # ---------------------------------------------------------------- map
     @app.get("/api/map", tags=["map"], responses={

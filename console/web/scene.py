@@ -391,6 +391,15 @@ class ConsoleView:
         ctl["resume"] = gui.add_button("resume", color="green", order=order())
         ctl["resume"].on_click(on(self._cmd_resume))
 
+        end = getattr(self.runtime, "replay_end", None)
+        if end is not None:  # log replay (console/replay.py): a timeline
+            with gui.add_folder("Timeline", order=order()):
+                ctl["timeline"] = gui.add_slider("t [s]", 0.0, max(0.1, round(float(end), 1)), 0.1,
+                                                 0.0, hint="drag to seek (re-runs the stack up to there)")
+                ctl["timeline"].on_update(on(lambda: self._cmd_seek(ctl)))
+                ctl["play"] = gui.add_button("play" if snap.paused else "pause")
+                ctl["play"].on_click(on(lambda: self._cmd_play(ctl)))
+
         with gui.add_folder("Mission", order=order()):
             ctl["click_mode"] = gui.add_dropdown("click mode", CLICK_MODES, initial_value=CLICK_MODES[0],
                                                  hint="what a click on the water does")
@@ -416,8 +425,8 @@ class ConsoleView:
                 names.append(snap.scenario)
             ctl["scenario"] = gui.add_dropdown("scenario", names, initial_value=snap.scenario)
             ctl["scenario"].on_update(on(lambda: self._cmd_scenario(ctl)))
-            ctl["backend"] = gui.add_dropdown("backend", ("sim", "hardware"), initial_value=snap.backend
-                                              if snap.backend in ("sim", "hardware") else "sim")
+            backends = ("sim", "hardware") if snap.backend in ("sim", "hardware") else (snap.backend,)
+            ctl["backend"] = gui.add_dropdown("backend", backends, initial_value=snap.backend)
             ctl["backend"].on_update(on(lambda: self._cmd_backend(ctl)))
             speeds = [_speed_label(s) for s in SPEEDS]
             cur = _speed_label(snap.speed)
@@ -694,6 +703,28 @@ class ConsoleView:
         self.runtime.set_paused(paused)
         for p in self._panels_now():
             self._set_quiet(p["pause"], "label", "start" if paused else "pause")
+
+    def _cmd_seek(self, ctl: dict[str, Any]) -> None:
+        t = float(ctl["timeline"].value)
+        self._touch("seek")
+        self.runtime.seek(t)
+        self._clear_view_state()
+        for p in self._panels_now():
+            if p is not ctl and "timeline" in p:
+                self._set_quiet(p["timeline"], "value", t)
+
+    def _cmd_play(self, ctl: dict[str, Any]) -> None:
+        paused = ctl["play"].label == "pause"  # the label shows what a press does
+        rt = self.runtime
+        if not paused and rt.replay_end is not None and rt.snapshot().t >= rt.replay_end - 1e-6:
+            rt.seek(0.0)  # play at the end: from the start again
+            self._clear_view_state()
+        self._touch("pause")
+        rt.set_paused(paused)
+        for p in self._panels_now():
+            self._set_quiet(p["pause"], "label", "start" if paused else "pause")
+            if "play" in p:
+                self._set_quiet(p["play"], "label", "play" if paused else "pause")
 
     def _cmd_reset(self) -> None:
         self.runtime.reset()
@@ -1210,6 +1241,11 @@ class ConsoleView:
         """One control panel follows the snapshot (unless the operator just changed it)."""
         if not self._held("pause"):
             self._set_quiet(ctl["pause"], "label", "start" if snap.paused else "pause")
+            if "play" in ctl:
+                self._set_quiet(ctl["play"], "label", "play" if snap.paused else "pause")
+        if "timeline" in ctl and not self._held("seek"):
+            hi = float(ctl["timeline"].max)
+            self._set_quiet(ctl["timeline"], "value", min(hi, round(float(snap.t), 1)))
         if ctl["scenario"].value != snap.scenario and not self._held("scenario"):
             if snap.scenario not in ctl["scenario"].options:
                 ctl["scenario"].options = tuple(ctl["scenario"].options) + (snap.scenario,)
