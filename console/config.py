@@ -672,6 +672,10 @@ class NavigationConfig:
     reinit_jump_m: float = 0.5
     """When the fix returns after dead reckoning farther than this from the estimate, the
     main observer restarts at the fix instead of being pulled over [m]."""
+    slam: str = "backend"
+    """The SLAM position source: "backend" (the backend's own: the simulator's simulated SLAM
+    pose, none on hardware), "hector" (console.gnc.slam on the LIDAR scans, in the loop; see
+    ``[slam]`` and docs/slam.md) or "off"."""
     scan_timeout_s: float = 1.5
     """Once a LIDAR has delivered scans, none for this long is a device fault: failsafe stop
     (the DW cannot see obstacles), resumed when scans return [s]."""
@@ -689,6 +693,8 @@ class NavigationConfig:
                 raise ConfigError(f"navigation.{name}: must be > 0")
         if not 0.0 < self.slow_speed_fraction <= 1.0:
             raise ConfigError("navigation.slow_speed_fraction: must be in (0, 1]")
+        if self.slam not in ("backend", "hector", "off"):
+            raise ConfigError(f"navigation.slam: must be 'backend', 'hector' or 'off', got {self.slam!r}")
 
 
 # --------------------------------------------------------------------------------------
@@ -802,6 +808,26 @@ class SlamConfig:
     the corrected CARMEN logs keep one scan per ~0.7 m / ~20° of motion.
     """
 
+    redeploy: bool = True
+    """In the loop (``navigation.slam = "hector"``): start on the a-priori map when the
+    scenario has one (thesis 5.1.4, 6.6.2: the map of an earlier SLAM run), at the first
+    fused pose; False: start on an empty map there."""
+    known_map_update_s: float = 5.0
+    """In the loop: every this long, unknown cells of the known (a-priori) map take the
+    redeployed SLAM map's value — only while both guards of ch. 6.6.2 hold: the SLAM–mocap
+    offset stays within ``offset_guard_m`` of its first value and neither fusion source is
+    switched out. 0 = never [s]."""
+    offset_guard_m: float = 0.15
+    """Guard 1 of the known-map update: largest drift of the SLAM–mocap offset [m]."""
+    degenerate_sigma_m: float = 0.05
+    """With an outside guess (``navigation_guess``): along a position direction whose σ from
+    the match's covariance exceeds this, the guess's value is kept (solution remapping) [m];
+    0 = never."""
+    navigation_guess: bool = True
+    """In the loop: start each match from the navigation's pose estimate at the scan (the
+    role odometry plays), not from the SLAM's own constant-velocity guess. Where the scan cannot fix a direction — the basin's middle,
+    its end walls beyond the LIDAR's 6 m — the SLAM then follows the vessel instead of
+    sticking where it was (docs/slam.md)."""
     resolution_m: float = 0.05
     """Cell edge of the finest level [m] (hector_mapping map_resolution)."""
     levels: int = 3

@@ -119,6 +119,8 @@ def run_scenario(
     src_err: dict[str, list[float]] = {"mocap": [], "slam": []}
     ctrl_rows: list[list[float]] = []
 
+    hector = cfg.navigation.slam == "hector"
+
     def should_stop(t: float) -> bool:
         # called after every control tick: the backend holds the command of this tick
         truth = backend.state.eta
@@ -133,7 +135,11 @@ def run_scenario(
         if fr is not None:
             if fr.pose_new and fr.pose is not None and np.all(np.isfinite(fr.pose)):
                 src_err["mocap"].append(float(np.hypot(*(fr.pose[:2] - truth[:2]))))
-            if fr.slam_new and fr.slam_pose is not None:
+            if hector:
+                # the in-loop SLAM's newest pose against the truth at its scan
+                if fr.scan_new and stack.slam_pose is not None and fr.scan_pose is not None:
+                    src_err["slam"].append(float(np.hypot(*(stack.slam_pose[:2] - fr.scan_pose[:2]))))
+            elif fr.slam_new and fr.slam_pose is not None:
                 src_err["slam"].append(float(np.hypot(*(fr.slam_pose[:2] - truth[:2]))))
         w = getattr(nav, "weights", None) or {}
         f = backend.f_cmd
@@ -202,6 +208,7 @@ def run_scenario(
                            for k, v in src_err.items()},
         "source_outages": _outages(stack),
         "failsafe_stops": stack.failsafe_stops,
+        "slam": _slam_summary(stack),
         "report_version": REPORT_VERSION,
     }
     if backend.collided_at_s is not None:
@@ -212,6 +219,18 @@ def run_scenario(
         if rec_summary["error"]:
             report["record"]["error"] = rec_summary["error"]
     return RunResult(report, header, rows, list(CONTROL_HEADER), ctrl_rows)
+
+
+def _slam_summary(stack: GNCStack) -> dict[str, Any]:
+    """Which SLAM fed the fusion and, for the in-loop one, its counters."""
+    mode = stack.config.navigation.slam
+    out: dict[str, Any] = {"source": mode}
+    sl = stack.slam
+    if sl is not None:
+        out.update({"scans": int(sl.scans), "map_updates": int(sl.map_updates),
+                    "redeployed": bool(sl.has_prior),
+                    "known_map_updates": int(stack.slam_map_updates)})
+    return out
 
 
 def _err_summary(sq: list[float], mx: float) -> dict[str, float | None]:

@@ -308,7 +308,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
 
     # ---------------------------------------------------------------- map
     m = _table(d, "map", src)
-    _check_keys(m, {"builtin", "file", "known"}, src, "map")
+    _check_keys(m, {"builtin", "file", "known", "slam_survey"}, src, "map")
     if ("builtin" in m) == ("file" in m):
         raise _err(src, "map", "give exactly one of builtin = NAME or file = PATH")
     try:
@@ -322,6 +322,9 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
     except MapError as e:
         raise _err(src, "map", str(e)) from None
     known = _bool(m.get("known", True), src, "map.known")
+    survey = _bool(m.get("slam_survey", False), src, "map.slam_survey")
+    if survey and not known:
+        raise _err(src, "map.slam_survey", "needs known = true (the survey *is* the known map)")
 
     # ---------------------------------------------------------------- start / goal
     st = _table(d, "start", src)
@@ -389,7 +392,11 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
 
     # ---------------------------------------------------------------- maps
     truth = grid
-    if known:
+    if survey:
+        from sim.slam_survey import survey_map
+
+        prior = survey_map(grid, cfg, seed=int(seed_v))
+    elif known:
         prior = grid.copy()
     else:
         prior = grid.with_data(np.full(grid.shape, -1, dtype=np.int8))

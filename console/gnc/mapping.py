@@ -98,6 +98,27 @@ class WorldModel:
         self._prior_global: np.ndarray | None = None
         self.version = 0
 
+    def extend_prior(self, values: np.ndarray) -> int:
+        """Fill the a-priori map's unknown cells from ``values`` (int8 ROS values on this
+        grid, −1 = no opinion); known cells are never changed. Returns the cells filled.
+        The sensor and virtual layers are kept (unlike :meth:`set_prior`)."""
+        v = np.asarray(values)
+        if v.shape != self.prior.shape:
+            raise ValueError(f"values shape {v.shape} != map shape {self.prior.shape}")
+        fill = (self.prior.data < 0) & (v >= 0)
+        n = int(fill.sum())
+        if not n:
+            return 0
+        d = self.prior.data.copy()
+        d[fill] = v[fill]
+        self.prior = self.prior.with_data(d)
+        self.grid = self.prior
+        self._prior_occ = self.prior.occupied()
+        self._prior_local = inflate(self._prior_occ, self._r_local_cells)
+        self._prior_global = None
+        self.version += 1
+        return n
+
     @property
     def prior_local(self) -> np.ndarray:
         """The a-priori obstacles with the DW's local inflation (precomputed)."""

@@ -877,13 +877,17 @@ class HectorSLAM:
         return lim_t, lim_r
 
     # ------------------------------------------------------------------ update
-    def update(self, angles: np.ndarray, ranges: np.ndarray, t: float | None = None
-               ) -> SlamResult:
+    def update(self, angles: np.ndarray, ranges: np.ndarray, t: float | None = None,
+               guess: np.ndarray | None = None) -> SlamResult:
         """Match one scan against the map, then (past the thresholds) add it to the map.
 
         ``angles``: sensor-frame beam angles including the mounting angle [rad];
         ``ranges``: [m], inf / NaN / <= 0 / beyond ``range_max_m`` = no return;
-        ``t``: scan time [s] (scales the constant-velocity prediction; optional).
+        ``t``: scan time [s] (scales the constant-velocity prediction; optional);
+        ``guess``: the initial pose of the match, from outside (e.g. the navigation's motion
+        since the last scan: the role odometry plays in a SLAM that has it) in place of the
+        constant-velocity prediction; optional. With it, a position direction the scan leaves
+        unconstrained (σ > ``degenerate_sigma_m``) keeps the guess's value.
         """
         cfg = self.cfg
         sx, sy, ok = scan_points(angles, ranges, cfg.range_min_m, cfg.range_max_m)
@@ -898,7 +902,12 @@ class HectorSLAM:
                               True, updated, self._score(self._pose, sx, sy), n_pts)
         if n_pts < cfg.min_points:
             return self._reject(n_pts, 0.0, 0)
-        guess = self._predict(t)
+        external = guess is not None and bool(np.all(np.isfinite(guess)))
+        if external:
+            guess = np.asarray(guess, dtype=np.float64).reshape(3).copy()
+            guess[2] = ssa(guess[2])
+        else:
+            guess = self._predict(t)
         pose, iters = self._match_from(guess, sx, sy)
         score = self._score(pose, sx, sy)
         radius, angle = self._window()
@@ -916,6 +925,17 @@ class HectorSLAM:
             pose, score, it2 = self._best_of(starts, sx, sy, prior=guess,
                                              window=(center, lim_t, lim_r))
             iters += it2
+        cov = None
+        if external and cfg.degenerate_sigma_m > 0.0:
+            # solution remapping (Zhang, Kaess & Singh 2016): along a direction the scan does
+            # not constrain (a corridor, the basin's middle) keep the outside guess, or the
+            # match sticks where the map was last written
+            cov = self._covariance(pose, sx, sy)
+            w, v = np.linalg.eigh(cov[:2, :2])
+            for k in range(2):
+                if w[k] > cfg.degenerate_sigma_m ** 2:
+                    d = v[:, k]
+                    pose[:2] += d * float(d @ (guess[:2] - pose[:2]))
         # the search window is around the last pose (or, while lost, the prediction)
         ref = self._pose if (searched and self._lost == 0) else guess
         jump_t = math.hypot(pose[0] - ref[0], pose[1] - ref[1])
@@ -932,8 +952,9 @@ class HectorSLAM:
             or abs(ssa(pose[2] - lp[2])) >= cfg.map_update_angle_rad)
         if moved and score >= cfg.insert_score_min:
             updated = self._integrate(pose, angles, ranges, ok, sx, sy)
-        return SlamResult(pose.copy(), self._covariance(pose, sx, sy), iters, True, updated,
-                          score, n_pts, searched)
+        if cov is None:
+            cov = self._covariance(pose, sx, sy)
+        return SlamResult(pose.copy(), cov, iters, True, updated, score, n_pts, searched)
 
     def _reject(self, n_pts: int, score: float, iters: int, searched: bool = False) -> SlamResult:
         self._lost += 1

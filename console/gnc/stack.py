@@ -37,6 +37,7 @@ from console.gnc.los import LOSGuidance, LOSOutput
 from console.gnc.mapping import WorldModel
 from console.gnc.navigation import Navigator
 from console.gnc.planner import PlanningError, plan
+from console.gnc.slam import HectorSLAM, SlamResult
 from console.gnc.tracking import ObstacleTracker, Track
 from console.gnc.types import Event, SensorFrame
 
@@ -195,6 +196,16 @@ class GNCStack:
         self.dw = DynamicWindow(config.dw, config.vessel.hull_radius_m)
         self.tracker = ObstacleTracker(config.tracking)
         self.encounters = EncounterTracker(config.colregs)
+        self.slam: HectorSLAM | None = None
+        """The in-loop SLAM (``navigation.slam = "hector"``), started at the first fix."""
+        self.slam_result: SlamResult | None = None
+        self.slam_pose: np.ndarray | None = None
+        """Newest in-loop SLAM pose (world frame), None before the first / while lost."""
+        self.slam_map_updates = 0
+        self._slam_offset0: np.ndarray | None = None
+        self._slam_offset: np.ndarray | None = None
+        self._last_known_update_t = 0.0
+        self._slam_t: float | None = None
         self.encounter_types: dict[int, str] = {}
         """Track id -> COLREGS encounter type at the last DW tick (docs/colregs.md)."""
         self.tracks: list[Track] = []
@@ -413,6 +424,7 @@ class GNCStack:
         hd = cfg.los.heading_rad
         t0 = time.perf_counter()
         self._process_scans(t)
+        self._update_known_map(t)
         t1 = time.perf_counter()
         plan_ms = 0.0
         if self.mode == Mode.FAILSAFE and nav is not None and nav.valid \
@@ -583,6 +595,92 @@ class GNCStack:
                 self._event(t, "device_ok", f"{d}: healthy again")
         self.faults = new
 
+    # ----------------------------------------------------------------- in-loop SLAM
+    def _slam_step(self, t: float, frame: SensorFrame) -> np.ndarray | None:
+        """Run the scan-matching SLAM on a new scan; the sample for the fusion (NaN when the
+        scan was rejected), or None when there is no new scan / no SLAM yet.
+
+        It starts at the first fused pose (or the first motion-capture pose), on the
+        a-priori map when there is one and ``slam.redeploy`` (thesis 5.1.4): so its frame
+        is the world frame from the start and no on-line frame conversion is needed."""
+        if not (frame.scan_new and frame.scan is not None):
+            return None
+        cfg = self.config
+        r = np.asarray(frame.scan, dtype=float)
+        n = r.shape[0]
+        angles = cfg.lidar.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
+        if self.slam is None:
+            start = None
+            if self.nav is not None and self.nav.valid:
+                start = self.nav.eta
+            elif frame.pose is not None and np.all(np.isfinite(frame.pose)):
+                start = frame.pose
+            if start is None:
+                return None
+            prior = self.world.prior if cfg.slam.redeploy and (self.world.prior.data >= 0).any() \
+                and self.world.prior.occupied().any() else None
+            self.slam = HectorSLAM(cfg.slam, initial_pose=np.asarray(start, float), prior=prior)
+            self._event(t, "slam_start", "SLAM started " + ("on the a-priori map" if prior is not None
+                                                             else "on an empty map")
+                        + f" at ({start[0]:.2f}, {start[1]:.2f}, {np.degrees(start[2]):.0f}°)")
+        ts = frame.scan_t if np.isfinite(frame.scan_t) else t
+        guess = None
+        nav = self.nav
+        if cfg.slam.navigation_guess and nav is not None and nav.valid:
+            # the navigation's estimate at the scan (the role odometry plays): what the scan
+            # cannot fix (the basin's middle, end walls beyond range) follows the vessel
+            dt = ts - (self._t_last_control if self._t_last_control is not None else ts)
+            guess = nav.eta + np.array([nav.v_xy[0] * dt, nav.v_xy[1] * dt,
+                                        float(getattr(nav, "r", 0.0)) * dt])
+        res = self.slam.update(angles, r, ts, guess=guess)
+        self._slam_t = ts
+        self.slam_result = res
+        if not res.matched:
+            self.slam_pose = None
+            return np.full(3, np.nan)
+        self.slam_pose = res.pose.copy()
+        if frame.pose is not None and np.all(np.isfinite(frame.pose)):
+            off = res.pose[:2] - frame.pose[:2]
+            self._slam_offset = off
+            if self._slam_offset0 is None:
+                self._slam_offset0 = off.copy()
+        return res.pose.copy()
+
+    def _update_known_map(self, t: float) -> None:
+        """Thesis 6.6.2: unknown cells of the known map from the redeployed SLAM map, while
+        the SLAM–mocap offset stays near its first value and no source is switched out."""
+        sc = self.config.slam
+        if self.slam is None or sc.known_map_update_s <= 0 \
+                or t - self._last_known_update_t < sc.known_map_update_s:
+            return
+        self._last_known_update_t = t
+        if self._slam_offset is None or self._slam_offset0 is None:
+            return
+        if float(np.hypot(*(self._slam_offset - self._slam_offset0))) > sc.offset_guard_m:
+            return
+        health = getattr(self.nav, "health", None) or {}
+        if not all(bool(h.get("ok")) for h in health.values()):
+            return
+        g = self.world.grid
+        nx, ny = g.shape
+        xs = g.origin[0] + (np.arange(nx) + 0.5) * g.resolution
+        ys = g.origin[1] + (np.arange(ny) + 0.5) * g.resolution
+        lo = self.slam.level_logodds(0)
+        res0 = float(self.slam._ress[0])
+        ix = np.floor((xs - self.slam.origin[0]) / res0).astype(np.int64)
+        iy = np.floor((ys - self.slam.origin[1]) / res0).astype(np.int64)
+        okx = (ix >= 0) & (ix < lo.shape[0])
+        oky = (iy >= 0) & (iy < lo.shape[1])
+        vals = np.full((nx, ny), -1, dtype=np.int8)
+        sub = lo[np.ix_(ix[okx], iy[oky])]
+        v = np.where(sub > 2.0, 100, np.where(sub < -2.0, 0, -1)).astype(np.int8)
+        vals[np.ix_(okx, oky)] = v
+        filled = self.world.extend_prior(vals)
+        if filled:
+            self.slam_map_updates += 1
+            self._event(t, "known_map_update", f"known map extended from the SLAM map: "
+                        f"{filled} unknown cells")
+
     def estimate(self, t: float, frame: SensorFrame) -> NavEstimate:
         """Feed the newest measurements to the estimator (every control tick); queue scans
         for the next guidance tick's map processing."""
@@ -590,7 +688,11 @@ class GNCStack:
         self._watch_devices(t, frame)
         if self.navigator is not None:
             slam = None
-            if frame.slam_new:  # a new SLAM sample; None from the SLAM = "no pose" (NaN)
+            mode = self.config.navigation.slam
+            if mode == "hector":
+                slam = self._slam_step(t, frame)
+            elif mode == "backend" and frame.slam_new:
+                # a new SLAM sample; None from the SLAM = "no pose" (NaN)
                 slam = frame.slam_pose if frame.slam_pose is not None else np.full(3, np.nan)
             self.nav = self.navigator.update_sources(t, pose, slam, self._tau_applied)
             self._watch_navigation(t, self.nav)
