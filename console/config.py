@@ -201,6 +201,10 @@ class DWConfig:
     """Extra clearance to a moving obstacle's predicted outline, on top of the hull [m]."""
     moving_min_speed_mps: float = 0.04
     """Tracks slower than this are left in the map as static obstacles [m/s]."""
+    projection_s: float = 3.0
+    """The projected obstacle areas (thesis 2.2.2): the local inflation and the re-planner's
+    node weighing grow along each moving track's predicted motion for this long [s];
+    0 = off."""
     colregs: bool = True
     """Bias the choice by the COLREGS encounter (rules 13-17; needs ``predict_moving``)."""
     colregs_weight: float = 40.0
@@ -404,6 +408,7 @@ class Config:
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
     colregs: "ColregsConfig" = field(default_factory=lambda: ColregsConfig())
     server: ServerConfig = field(default_factory=ServerConfig)
+    safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
 
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)
@@ -1052,3 +1057,82 @@ class ColregsConfig:
         """The TCPA beyond which a kept encounter ends (``release_horizon_s`` resolved)."""
         r = self.release_horizon_s
         return 1.5 * self.horizon_s if r is None else float(r)
+
+
+# --------------------------------------------------------------------------------------
+# The planner-independent safety layer (issue 10; console.safety, docs/reliability.md)
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The last line of defence between the controller and the thrusters
+    (``console.safety.SafetyMonitor`` in the loop, ``LoopWatchdog`` beside it).
+
+    The collision monitor follows Nav2's ``collision_monitor`` "approach" model with a stop
+    and a slowdown action: the hull is swept along the current velocity for ``horizon_s`` and
+    checked against the newest scan's points. The zones are set so that they only act when
+    the planner is about to hit something (the thesis scenarios keep >= 0.18 m of clearance
+    and never enter them)."""
+
+    enabled: bool = True
+    """False: commands pass unchanged (no checks, no collision monitor, no watchdog)."""
+    thrust_margin_n: float = 0.01
+    """A command with any |f_i| > ``vessel.thrust_max_n`` + this (or not finite, or not three
+    numbers) is refused: zero thrust and a latched stop [N]."""
+    collision_monitor: bool = True
+    """Run the collision monitor on the laser scan."""
+    horizon_s: float = 1.0
+    """How far ahead the hull is swept along the current velocity [s]."""
+    stop_clearance_m: float = 0.05
+    """Stop zone: a scan point the sweep brings nearer than this to the hull (beyond the
+    hull radius) stops the vessel and latches [m]."""
+    slow_clearance_m: float = 0.10
+    """Slow zone: nearer than this the speed along the motion is limited to
+    ``slow_speed_mps`` (the steering part of the command is kept); >= stop_clearance_m [m]."""
+    slow_speed_mps: float = 0.1
+    """Speed limit in the slow zone [m/s]."""
+    stop_action: str = "brake"
+    """In the stop zone: "brake" (a force against the velocity, ``brake_time_s``, until the
+    vessel is slower than ``still_mps``; the heading moment stays the controller's) or
+    "zero" (zero thrust: the vessel drifts to a stop on its damping)."""
+    brake_time_s: float = 0.5
+    """Braking force = mass · speed / this (saturated by the allocation) [s]."""
+    still_mps: float = 0.02
+    """Slower than this the vessel counts as standing still: the collision monitor does not
+    act (velocity noise next to a wall must not hold a stop) and braking ends [m/s]."""
+    min_range_m: float = 0.28
+    """Scan returns nearer than this to the sensor are the own hull or spray, ignored [m]."""
+    scan_max_age_s: float = 0.5
+    """Scan points older than this are not used (a LIDAR that stops is the stack's scan
+    watchdog's business: ``navigation.scan_timeout_s``) [s]."""
+    recovery: str = "healthy"
+    """How a latched stop ends: "healthy" (after ``healthy_s`` without any reason to stop)
+    or "operator" (only the operator's resume: ``POST /api/resume``, the GUI's resume)."""
+    healthy_s: float = 1.0
+    """The healthy interval of ``recovery = "healthy"`` [s]."""
+    loop_deadline_s: float = 0.5
+    """Console and hardware runtime: no completed loop tick for this long (the loop hangs,
+    its clock froze) and the watchdog thread zeroes the thrusters and latches a stop [s]."""
+    watchdog_check_s: float = 0.02
+    """How often the watchdog thread looks at the loop's heartbeat [s]."""
+
+    def __post_init__(self) -> None:
+        for name in ("horizon_s", "brake_time_s", "healthy_s", "loop_deadline_s",
+                     "watchdog_check_s", "scan_max_age_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"safety.{name}: must be a finite number > 0, got {v!r}")
+        for name in ("thrust_margin_n", "stop_clearance_m", "slow_clearance_m",
+                     "slow_speed_mps", "still_mps", "min_range_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"safety.{name}: must be a finite number >= 0, got {v!r}")
+        if self.slow_clearance_m < self.stop_clearance_m:
+            raise ConfigError("safety.slow_clearance_m: must be >= stop_clearance_m")
+        if self.stop_action not in ("brake", "zero"):
+            raise ConfigError(f"safety.stop_action: must be 'brake' or 'zero', got "
+                              f"{self.stop_action!r}")
+        if self.recovery not in ("healthy", "operator"):
+            raise ConfigError(f"safety.recovery: must be 'healthy' or 'operator', got "
+                              f"{self.recovery!r}")
+        if self.watchdog_check_s > self.loop_deadline_s:
+            raise ConfigError("safety.watchdog_check_s: must be <= loop_deadline_s")

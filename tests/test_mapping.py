@@ -124,3 +124,31 @@ def test_every_return_becomes_one_hit():
     # mid-basin the side walls are in range for about 2 x 116 beams; the ends are not
     assert st.hits == np.isfinite(scan).sum()
     assert 200 < st.hits < 260
+
+
+def test_projected_areas_follow_the_predicted_motion():
+    """Thesis 2.2.2: a moving track's area grows along its motion over dw.projection_s;
+    the DW's local inflation includes it, the hull-only escape check does not, and the
+    re-planner's node weighing sees it."""
+    cfg = Config()
+    g = OccupancyGrid(np.zeros((200, 80), dtype=np.int8), 0.1, (0.0, 0.0))
+    wm = WorldModel(g, cfg)
+    mover = np.array([[10.0, 4.0, 0.0, -0.5, 0.3]])  # moving -y at 0.5 m/s
+    wm.set_projected(mover, 3.0)
+    grow = 0.3 + cfg.vessel.hull_radius_m + cfg.map.local_inflation_m
+
+    def cell(x, y):
+        return tuple(g.world_to_cell(np.array([x, y])))
+
+    # along the predicted track, up to 1.5 m ahead (+ the grown radius), and not behind it
+    for y in (4.0, 3.0, 2.5, 2.5 - grow + 0.05):
+        assert wm.projected[cell(10.0, y)]
+    assert not wm.projected[cell(10.0, 2.5 - grow - 0.15)]
+    assert not wm.projected[cell(10.0, 4.0 + grow + 0.15)]
+    assert not wm.projected[cell(10.0 + grow + 0.15, 3.0)]
+    assert wm.local_blocked(np.array([10.0, 1.0]))[cell(10.0, 2.5)]
+    assert not wm.local_blocked(np.array([10.0, 1.0]), margin_m=0.0)[cell(10.0, 2.5)]
+    w = wm.local_weight(np.array([10.0, 1.0]))
+    assert w is not None and w[cell(10.0, 2.0)] > 0
+    wm.set_projected(np.zeros((0, 5)), 3.0)
+    assert not wm.projected.any() and wm.local_weight(np.array([10.0, 1.0])) is None

@@ -90,6 +90,9 @@ class WorldModel:
         self.sensor = np.full(shape, -1, dtype=np.int8)
         self.sensor_t = np.full(shape, -np.inf, dtype=np.float64)
         self.virtual = np.zeros(shape, dtype=bool)
+        self.projected = np.zeros(shape, dtype=bool)
+        """Projected obstacle areas (thesis 2.2.2): where tracked moving obstacles will be
+        within ``dw.projection_s``, already grown by their radius + hull + local inflation."""
         self._prior_occ = prior.occupied()
         cfg = self.config
         res = prior.resolution
@@ -212,6 +215,39 @@ class WorldModel:
         return (slice(max(0, c[0] - w), min(nx, c[0] + w + 1)),
                 slice(max(0, c[1] - w), min(ny, c[1] + w + 1)))
 
+    def set_projected(self, movers: np.ndarray, horizon_s: float) -> None:
+        """Projected areas of ``movers`` (K, 5) [x, y, vx, vy, radius]: for each, the cells
+        within radius + hull + local inflation of its track from now to ``horizon_s`` on."""
+        g = self.grid
+        out = np.zeros(g.shape, dtype=bool)
+        grow = self.config.vessel.hull_radius_m + self.config.map.local_inflation_m
+        res = g.resolution
+        nx, ny = g.shape
+        for m in np.asarray(movers, dtype=float).reshape(-1, 5):
+            p0 = m[:2]
+            p1 = m[:2] + m[2:4] * horizon_s
+            r = m[4] + grow
+            lo = np.minimum(p0, p1) - r
+            hi = np.maximum(p0, p1) + r
+            i0 = max(0, int((lo[0] - g.origin[0]) // res))
+            j0 = max(0, int((lo[1] - g.origin[1]) // res))
+            i1 = min(nx, int((hi[0] - g.origin[0]) // res) + 1)
+            j1 = min(ny, int((hi[1] - g.origin[1]) // res) + 1)
+            if i1 <= i0 or j1 <= j0:
+                continue
+            cx = g.origin[0] + (np.arange(i0, i1) + 0.5) * res
+            cy = g.origin[1] + (np.arange(j0, j1) + 0.5) * res
+            d = p1 - p0
+            L2 = float(d @ d)
+            X, Y = np.meshgrid(cx, cy, indexing="ij")
+            if L2 > 0:
+                u = np.clip(((X - p0[0]) * d[0] + (Y - p0[1]) * d[1]) / L2, 0.0, 1.0)
+            else:
+                u = np.zeros_like(X)
+            dist = np.hypot(X - (p0[0] + u * d[0]), Y - (p0[1] + u * d[1]))
+            out[i0:i1, j0:j1] |= dist <= r
+        self.projected = out
+
     def local_blocked(self, center_xy: np.ndarray, margin_m: float | None = None) -> np.ndarray:
         """Local inflation for the DW (ch. 6.6.2): inflated prior plus, within range of the
         vessel, the sensed obstacles inflated by hull radius + ``margin_m`` (default
@@ -233,6 +269,8 @@ class WorldModel:
         sub = self.sensed()[sx, sy]
         if sub.any():
             out[sx, sy] |= inflate(sub, r)
+        if margin_m is None and self.projected.any():
+            out |= self.projected  # already grown; not in the hull-only escape check
         return out
 
     def local_weight(self, center_xy: np.ndarray) -> np.ndarray | None:
@@ -245,7 +283,7 @@ class WorldModel:
         mc = self.config.map
         g = self.grid
         sx, sy = self._window(center_xy, mc.local_range_m)
-        sub = self.sensed()[sx, sy]
+        sub = (self.sensed() | self.projected)[sx, sy]
         if not sub.any():
             return None
         near = distance_transform_edt(~sub) * g.resolution <= mc.weigh_radius_m

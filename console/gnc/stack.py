@@ -271,6 +271,10 @@ class GNCStack:
     def _event(self, t: float, kind: str, message: str) -> None:
         self.events.append(Event(float(t), kind, message))
 
+    def add_event(self, t: float, kind: str, message: str) -> None:
+        """Record an event from outside the stack (the safety layer, the runtime)."""
+        self._event(t, kind, message)
+
     # ----------------------------------------------------------------- planning
     def _plan(self, t: float, kind: str, why: str = "") -> bool:
         assert self.nav is not None
@@ -425,6 +429,10 @@ class GNCStack:
         t0 = time.perf_counter()
         self._process_scans(t)
         self._update_known_map(t)
+        if cfg.dw.predict_moving and cfg.dw.projection_s > 0:
+            mv = self.movers(t)
+            if len(mv) or self.world.projected.any():
+                self.world.set_projected(mv, cfg.dw.projection_s)
         t1 = time.perf_counter()
         plan_ms = 0.0
         if self.mode == Mode.FAILSAFE and nav is not None and nav.valid \
@@ -449,7 +457,9 @@ class GNCStack:
                 blocked_local = self.world.local_blocked(pos)
                 sensed_blocked = None
                 if cfg.replan.blocked_path and self.world.sensed().any():
-                    sensed_blocked = blocked_local & ~self.world.prior_local
+                    # static sensed obstacles only: a mover's projected area crossing the
+                    # path is the DW's business, not a reason to re-plan
+                    sensed_blocked = blocked_local & ~self.world.prior_local & ~self.world.projected
                 why = self._replan_reason(t, los, sensed_blocked)
                 if why:
                     tp = time.perf_counter()
