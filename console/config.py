@@ -1068,8 +1068,8 @@ class SafetyConfig:
     (``console.safety.SafetyMonitor`` in the loop, ``LoopWatchdog`` beside it).
 
     The collision monitor follows Nav2's ``collision_monitor`` "approach" model with a stop
-    and a slowdown action: the hull is swept along the current velocity for ``horizon_s`` and
-    checked against the newest scan's points. The zones are set so that they only act when
+    and a slowdown action: the hull is swept along the current velocity and the acceleration
+    the command asks for, over ``horizon_s``, and checked against the newest scan's points. The zones are set so that they only act when
     the planner is about to hit something (the thesis scenarios keep >= 0.18 m of clearance
     and never enter them)."""
 
@@ -1081,7 +1081,7 @@ class SafetyConfig:
     collision_monitor: bool = True
     """Run the collision monitor on the laser scan."""
     horizon_s: float = 1.0
-    """How far ahead the hull is swept along the current velocity [s]."""
+    """How far ahead the hull is swept (current velocity + the commanded acceleration) [s]."""
     stop_clearance_m: float = 0.05
     """Stop zone: a scan point the sweep brings nearer than this to the hull (beyond the
     hull radius) stops the vessel and latches [m]."""

@@ -18,6 +18,7 @@ import numpy as np
 from console.config import Config
 from console.gnc.stack import GNCStack
 from console.gnc.types import SensorFrame
+from console.safety import SafetyMonitor
 
 
 class Backend(Protocol):
@@ -123,6 +124,10 @@ class GNCLoop:
         self.late = False
         """The last tick started more than one control period behind schedule."""
         self.last_frame: SensorFrame | None = None
+        self.safety = SafetyMonitor(config)
+        """Filters every thrust command before the backend (console/safety.py)."""
+        self.heartbeat = time.monotonic()
+        """``time.monotonic()`` at the end of the last tick, for the runtime's LoopWatchdog."""
 
     def step(self, *, drain: Callable[[float], None] | None = None,
              proceed: Callable[[], bool] | None = None,
@@ -137,6 +142,7 @@ class GNCLoop:
         self.clock.sleep_until(t)
         self.late = self.clock.now() - t > self.dt_control
         if proceed is not None and not proceed():
+            self.heartbeat = time.monotonic()
             return t, None
         if drain is not None:
             drain(t)
@@ -148,11 +154,18 @@ class GNCLoop:
             g0 = time.perf_counter()
             self.stack.guidance_tick(t)
             g_ms = (time.perf_counter() - g0) * 1e3
-        f = self.stack.control(t)
+        f_ctrl = self.stack.control(t)
+        f = self.safety.filter(t, f_ctrl, self.stack.nav, frame)
+        for e in self.safety.pop_events():
+            self.stack.add_event(e.t, e.kind, e.message)
         if hold is not None and hold():
             f = np.zeros(3)
+        if f is not f_ctrl:
+            # the observers model the force the thrusters are asked for, not the controller's
+            self.stack._tau_applied = self.stack.allocator.T @ f
         self.backend.command(f)
         self._k += 1
+        self.heartbeat = time.monotonic()
         return t, g_ms
 
     def run(

@@ -13,6 +13,7 @@ loop checks every control tick *and* zeroes the backend's thrust command at once
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 import queue
 import sys
@@ -29,6 +30,7 @@ from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import GNCStack, Mode
 from console.gnc.types import Event
 from console.loop import GNCLoop, percentiles, set_thread_realtime
+from console.safety import LoopWatchdog
 from sim.obstacles import Obstacle, ObstacleWorld
 from sim.scenario import Scenario, load_scenario
 
@@ -38,6 +40,8 @@ HISTORY_S = 60.0
 SWITCH_INTERVAL_S = 0.0005
 MESSAGE_S = 15.0
 """How long the refusal of a queued command stays in the snapshot's message [s]."""
+
+log = logging.getLogger("console.runtime")
 
 
 class CommandError(ValueError):
@@ -243,6 +247,8 @@ class ConsoleRuntime:
         self._ids = itertools.count(1)  # obstacle ids, unique over the runtime's life
         self._pending_ids: set[int] = set()
         self._pending_config: Config | None = None
+        self._watchdog: LoopWatchdog | None = None
+        """Zeroes the thrusters when the loop's heartbeat is late (console/safety.py)."""
         self._setup(scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
 
     # ----------------------------------------------------------------- set-up
@@ -270,6 +276,8 @@ class ConsoleRuntime:
             self.backend = SimBackend(self._sim_scenario(), cfg, self.clock, seed=self.seed)
         self.stack = GNCStack(cfg, sc.prior_map, virtual_source=self._virtual_mask)
         self.loop = GNCLoop(self.stack, self.backend, self.clock, cfg)
+        if self._watchdog is not None:
+            self._watchdog.deadline_s = cfg.safety.loop_deadline_s
         self._virtual_world = self._build_virtual_world()
         self._hist = {k: deque(maxlen=int(HISTORY_S * 5) + 1)
                       for k in ("t", "x", "y", "psi", "v_cmd_x", "v_cmd_y", "v_x", "v_y", "cross_track",
@@ -319,8 +327,26 @@ class ConsoleRuntime:
         # (default 5 ms) bounds how long the loop waits to get it back.
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self._quit.clear()
+        self.loop.heartbeat = time.monotonic()
+        sc = self.config.safety
+        if sc.enabled and self._watchdog is None:
+            self._watchdog = LoopWatchdog(lambda: self.loop.heartbeat, self._watchdog_stop,
+                                          deadline_s=sc.loop_deadline_s,
+                                          check_s=sc.watchdog_check_s,
+                                          on_trip=self._watchdog_trip)
         self._thread = threading.Thread(target=self._run, name="gnc-loop", daemon=True)
         self._thread.start()
+        if self._watchdog is not None:
+            self._watchdog.start()
+
+    def _watchdog_stop(self) -> None:
+        self.backend.stop()
+
+    def _watchdog_trip(self, age_s: float) -> None:
+        self.loop.safety.report_external(
+            "watchdog", f"GNC loop missed its deadline: no tick for {age_s:.2f} s "
+                        f"(> {self.config.safety.loop_deadline_s:g} s); the watchdog zeroed "
+                        "the thrusters")
 
     def shutdown(self, timeout: float = 5.0) -> None:
         """Motors stopped first, then the worker thread ends."""
@@ -329,6 +355,9 @@ class ConsoleRuntime:
             self.backend.stop()
         except Exception:  # noqa: BLE001 - shutting down whatever state it is in
             pass
+        if self._watchdog is not None:
+            self._watchdog.stop()
+            self._watchdog = None
         self._quit.set()
         self.clock.wake.set()
         if self._thread is not None:
@@ -377,6 +406,7 @@ class ConsoleRuntime:
                     self.clock.set_paused(True)  # end of the log: stop the timeline there
                 if self.clock.paused:
                     self.backend.command(np.zeros(3))
+                    self.loop.heartbeat = time.monotonic()
                     self._publish()
                     time.sleep(0.05)
                     continue
@@ -385,8 +415,17 @@ class ConsoleRuntime:
             self._error = e
             self._message = f"GNC loop stopped: {type(e).__name__}: {e}"
             try:
-                self.backend.command(np.zeros(3))
+                try:
+                    self.backend.command(np.zeros(3))
+                except Exception:  # noqa: BLE001 - e.g. the thruster link itself failed
+                    self.backend.stop()
             finally:
+                why = f"GNC loop raised {type(e).__name__}: {e}; thrusters zeroed, loop ended"
+                log.error(why)
+                try:
+                    self.stack.add_event(self.clock.now(), "safety_stop", why)
+                except Exception:  # noqa: BLE001 - reporting must not hide the first error
+                    pass
                 self._publish()
         finally:
             try:
@@ -498,12 +537,20 @@ class ConsoleRuntime:
             health=self._health(nav),
             history={k: np.asarray(v, dtype=float) for k, v in self._hist.items()},
             hull_radius_m=self.config.vessel.hull_radius_m, dw=self.config.dw,
-            message=self._current_message(),
+            message=self._current_message() or self._safety_message(),
             devices=(be.devices() if hasattr(be, "devices") else {}),
             faults=tuple(getattr(st, "faults", ())),
             tracks=tuple(getattr(st, "tracks", ())),
         )
         self._snapshot = snap
+
+    def _safety_message(self) -> str:
+        sm = self.loop.safety
+        if not sm.latched:
+            return ""
+        how = "press resume to go on" if sm.cfg.recovery == "operator" else \
+            f"resumes after {sm.cfg.healthy_s:g} s healthy, or press resume"
+        return f"SAFETY STOP: {sm.latched} ({how})"
 
     def _current_message(self) -> str:
         """The operator message; a refusal of a queued command fades after MESSAGE_S."""
@@ -537,6 +584,10 @@ class ConsoleRuntime:
         out["loop"] = {"ok": self._error is None,
                        "error": None if self._error is None else str(self._error),
                        "scheduling": self.scheduling}
+        safety = self.loop.safety.status()
+        wd = self._watchdog
+        safety["watchdog"] = wd.status() if wd is not None else {"running": False}
+        out["safety"] = safety
         return out
 
     def snapshot(self) -> ConsoleSnapshot:
@@ -676,7 +727,9 @@ class ConsoleRuntime:
         self._publish_soon()
 
     def resume(self) -> None:
+        """Clear the operator's STOP and a latched safety stop (console/safety.py)."""
         self._stop_event.clear()
+        self.loop.safety.request_clear()
         self._message = ""
         self._publish_soon()
 

@@ -13,9 +13,12 @@ Protocol (Slamtec "RPLIDAR Interface Protocol"):
   angle_q6 / 64 deg, measured clockwise seen from above (like ψ); distance = (b3 | b4 << 8) / 4
   mm, 0 = no return (``inf`` here, the project's convention).
 
-A node is rejected unless S ≠ !S, C = 1 and the angle is below 360°. After a rejected node
-the decoder resynchronises: it first tries the aligned position 5 bytes on (a single corrupted
-node), otherwise it scans byte by byte for a position where two consecutive valid nodes start.
+A node is rejected unless S ≠ !S, C = 1 and the angle is below 360°, and unless its angle
+continues the rotation (a small step from its neighbours; :class:`ScanDecoder`). After a
+rejected node the decoder resynchronises: it first tries the aligned position 5 bytes on (a
+single corrupted node), otherwise it scans byte by byte for a position where three
+consecutive valid, angle-continuous nodes start. Five random bytes pass the flag checks one
+time in six; the angle check is what keeps garbage from being decoded as a node.
 
 Motor: on the A1 (and an A2 without the PWM board) DTR asserted stops the motor, DTR cleared
 runs it. :class:`ModemLines` hides the modem-line control and tolerates ports without modem
@@ -183,6 +186,10 @@ def _valid_rows(arr: np.ndarray) -> np.ndarray:
     return (s != ns) & (c == 1) & (q6 < _ANGLE_Q6_MAX)
 
 
+def _angle_q6(arr: np.ndarray) -> np.ndarray:
+    return (arr[:, 1].astype(np.int32) >> 1) | (arr[:, 2].astype(np.int32) << 7)
+
+
 def _valid_at(buf: bytearray, p: int, n: int) -> bool:
     if p + NODE_LEN > n:
         return False
@@ -193,6 +200,19 @@ def _valid_at(buf: bytearray, p: int, n: int) -> bool:
     return ((b1 >> 1) | (buf[p + 2] << 7)) < _ANGLE_Q6_MAX
 
 
+def _q6_at(buf: bytearray, p: int) -> int:
+    return (buf[p + 1] >> 1) | (buf[p + 2] << 7)
+
+
+_CHUNK_NODES = (32, 2048)
+"""Nodes decoded per vectorised step: starts small after a rejection, doubles while every
+node is accepted (bounds the work per step on long buffers with frequent garbage)."""
+_HUNT_WINDOW = (64, 8192)
+"""Bytes searched per vectorised step while resynchronising: doubles while nothing is found."""
+_CHAIN = 3
+"""Consecutive valid, angle-continuous nodes that make a sync point while resynchronising."""
+
+
 class ScanDecoder:
     """Incremental decoder of the standard-scan node stream (after the descriptor).
 
@@ -200,17 +220,40 @@ class ScanDecoder:
     when a node with S = 1 arrives after at least one node. ``flush()`` ends the stream: it
     decides pending resynchronisation and returns the trailing partial revolution.
 
-    A node is accepted once one of the next two aligned nodes is valid too, so a live stream
-    lags by two nodes. Counters: ``valid_nodes``; ``rejected_nodes`` (aligned 5-byte
-    candidates that failed the check or were found misaligned); ``skipped_bytes`` (every byte discarded while resynchronising, including those of
-    rejected nodes and a truncated tail); ``revolutions``.
+    Besides the flag checks of the protocol (S ≠ !S, C = 1, angle < 360°), the decoder uses
+    the sensor's rotation: consecutive nodes of a real stream are a small step apart in angle
+    (``max_step_deg`` forward, at most ``back_deg`` backward, modulo 360°). Five random bytes
+    pass the flag checks one time in six, but are also continuous with their neighbour only
+    about one time in sixteen, so:
+
+    * a node is accepted when it is valid, continuous with the node before it (or, where the
+      angle jumped, followed by two nodes that continue from it: a real jump after lost
+      data) and confirmed by one of the next two nodes (valid and continuous with it); the
+      end of a flushed stream confirms anything;
+    * a rejected invalid node, or a valid one that does not fit the angles around it (garbage
+      of exactly node size), is first tried as a single bad node: the aligned node 5 bytes on
+      must continue from the last accepted one;
+    * a valid, continuous but unconfirmed node is checked for a sync point inside it (a
+      misaligned read after a truncated node), and otherwise kept;
+    * else the decoder hunts byte by byte (vectorised) for a chain of three valid nodes, each
+      continuous with the next.
+
+    A live stream therefore lags by two nodes. Counters: ``valid_nodes``; ``rejected_nodes``
+    (aligned 5-byte candidates that failed the checks or were found misaligned);
+    ``skipped_bytes`` (every byte discarded while resynchronising, including those of rejected
+    nodes and a truncated tail); ``revolutions``.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, max_step_deg: float = 10.0, back_deg: float = 2.0) -> None:
+        if not (0.0 < max_step_deg < 180.0 and 0.0 <= back_deg < 180.0):
+            raise ValueError("max_step_deg must be in (0, 180) and back_deg in [0, 180)")
+        self._fwd = int(round(max_step_deg * 64))
+        self._back = int(round(back_deg * 64))
         self._buf = bytearray()
         self._synced = True
         self._hint = 0
         self._tentative = False
+        self._last: int | None = None
         self._pending: list[np.ndarray] = []
         self.valid_nodes = 0
         self.rejected_nodes = 0
@@ -237,52 +280,66 @@ class ScanDecoder:
             revs.append(self._emit())
         return revs
 
+    # ---- angle continuity
+    def _cont(self, a, b):
+        """b follows a: a step of at most max_step forward or back_deg backward (mod 360°)."""
+        d = (np.asarray(b, dtype=np.int32) - np.asarray(a, dtype=np.int32)) % _ANGLE_Q6_MAX
+        return (d <= self._fwd) | (d >= _ANGLE_Q6_MAX - self._back)
+
+    def _cont1(self, a: int, b: int) -> bool:
+        d = (b - a) % _ANGLE_Q6_MAX
+        return d <= self._fwd or d >= _ANGLE_Q6_MAX - self._back
+
     # ---- internals
     def _process(self, final: bool) -> list[Revolution]:
         buf = self._buf
         n = len(buf)
         pos = 0
         revs: list[Revolution] = []
+        chunk = _CHUNK_NODES[0]
+        window = _HUNT_WINDOW[0]
         while True:
             if self._synced:
-                k = (n - pos) // NODE_LEN
-                if k == 0:
+                avail = (n - pos) // NODE_LEN
+                if avail == 0:
                     break
-                arr = np.frombuffer(bytes(buf[pos:pos + NODE_LEN * k]),
-                                    dtype=np.uint8).reshape(k, NODE_LEN)
-                ok = _valid_rows(arr)
-                # accept node i if valid and one of the next two is valid too (a valid-looking
-                # node followed by two invalid ones is a misaligned read, e.g. a truncated node)
-                nxt = np.concatenate([ok[1:], [final] * 2])
-                acc = ok & (nxt[:k] | nxt[1:k + 1])
-                if not final:
-                    acc = acc[:max(0, k - 2)]  # the last two still need their successors
-                m = acc.shape[0] if bool(acc.all()) else int(np.argmin(acc))
+                k = min(avail, chunk + 2)
+                at_end = final and k == avail  # nothing follows these nodes
+                m, k_dec, ok_m, cont_m = self._synced_step(buf, pos, k, at_end)
                 if m:
-                    self._take(arr[:m], revs)
+                    arr = np.frombuffer(bytes(buf[pos:pos + NODE_LEN * m]),
+                                        dtype=np.uint8).reshape(m, NODE_LEN)
+                    self._take(arr, revs)
+                    self._last = int(_angle_q6(arr[-1:])[0])
                     pos += NODE_LEN * m
-                if m < acc.shape[0]:
+                if m < k_dec:
+                    chunk = _CHUNK_NODES[0]
+                    window = _HUNT_WINDOW[0]
                     self.rejected_nodes += 1
                     self._synced = False
-                    if ok[m]:
-                        # valid-looking node, misaligned successors: decided while hunting
+                    if ok_m and cont_m:
+                        # valid-looking and continuous, but its successors do not confirm it:
+                        # decided while hunting (a misaligned read, or garbage follows)
                         self._tentative = True
                     else:
-                        # a corrupted node: try the aligned successor first
+                        # a corrupted node, or a node-sized piece of garbage: try the aligned
+                        # successor first
                         self._hint = NODE_LEN
                     continue
+                if k < avail:
+                    chunk = min(2 * chunk, _CHUNK_NODES[1])
+                    continue  # the next chunk (its first two nodes are this one's last two)
                 break
             # ---- resynchronising
             if self._tentative:
-                # The node at pos looks valid but its successors do not. If a sync point
-                # (two valid nodes) starts inside it, it was a misaligned read (e.g. the tail
-                # of a truncated node): drop it. Otherwise it is real and garbage follows it.
-                if n - pos < 4 + 2 * NODE_LEN and not final:
+                # The node at pos looks valid and fits the angles, but its successors do not.
+                # If a sync point starts inside it, it was a misaligned read (e.g. the tail of
+                # a truncated node): drop it. Otherwise it is real and garbage follows it.
+                if n - pos < (NODE_LEN - 1) + _CHAIN * NODE_LEN and not final:
                     break
                 self._tentative = False
-                q = next((pos + d for d in range(1, NODE_LEN)
-                          if _valid_at(buf, pos + d, n) and _valid_at(buf, pos + d + NODE_LEN, n)),
-                         None)
+                end = min(n, pos + NODE_LEN - 1 + _CHAIN * NODE_LEN)
+                q, _ = self._hunt(buf, pos + 1, end, final and end == n, max_start=pos + NODE_LEN)
                 if q is not None:
                     self.skipped_bytes += q - pos
                     pos = q
@@ -290,15 +347,20 @@ class ScanDecoder:
                     continue
                 arr = np.frombuffer(bytes(buf[pos:pos + NODE_LEN]), dtype=np.uint8)
                 self._take(arr.reshape(1, NODE_LEN), revs)
+                self._last = _q6_at(buf, pos)
                 pos += NODE_LEN
                 continue
             if self._hint:
                 h = self._hint
                 if n - pos < h + 2 * NODE_LEN and not final:
                     break  # need the aligned successor and its follower to decide
-                if _valid_at(buf, pos + h, n) and (
-                        _valid_at(buf, pos + h + NODE_LEN, n) or n - pos < h + 2 * NODE_LEN):
-                    pos += h
+                p = pos + h
+                fits = _valid_at(buf, p, n) and (self._last is None
+                                                 or self._cont1(self._last, _q6_at(buf, p)))
+                if fits and (n - p < 2 * NODE_LEN or (
+                        _valid_at(buf, p + NODE_LEN, n)
+                        and self._cont1(_q6_at(buf, p), _q6_at(buf, p + NODE_LEN)))):
+                    pos = p
                     self.skipped_bytes += h
                     self._synced = True
                     self._hint = 0
@@ -306,19 +368,83 @@ class ScanDecoder:
                 self._hint = 0
             if n - pos < NODE_LEN:
                 break
-            if _valid_at(buf, pos, n):
-                if n - pos < 2 * NODE_LEN:
-                    if not final:
-                        break
-                    self._synced = True
-                    continue
-                if _valid_at(buf, pos + NODE_LEN, n):
-                    self._synced = True
-                    continue
-            pos += 1
-            self.skipped_bytes += 1
+            end = min(n, pos + window)
+            q, decided = self._hunt(buf, pos, end, final and end == n)
+            if q is not None:
+                self.skipped_bytes += q - pos
+                pos = q
+                self._synced = True
+                continue
+            self.skipped_bytes += decided
+            pos += decided
+            if end < n:
+                window = min(2 * window, _HUNT_WINDOW[1])
+                continue
+            break
         del buf[:pos]
         return revs
+
+    def _synced_step(self, buf: bytearray, pos: int, k: int, at_end: bool
+                     ) -> tuple[int, int, bool, bool]:
+        """Decide the k aligned nodes at ``pos``: (accepted prefix m, nodes decided, the
+        first rejected node's flag validity and angle continuity)."""
+        arr = np.frombuffer(bytes(buf[pos:pos + NODE_LEN * k]), dtype=np.uint8).reshape(k, NODE_LEN)
+        ok = _valid_rows(arr)
+        q = _angle_q6(arr)
+        c = np.empty(k, dtype=bool)
+        c[0] = True if self._last is None else self._cont1(self._last, int(q[0]))
+        if k > 1:
+            c[1:] = self._cont(q[:-1], q[1:])
+        # beyond the end of a flushed stream everything counts as a confirmation
+        okx = np.concatenate([ok, [at_end, at_end]])
+        c1x = np.ones(k + 1, dtype=bool)
+        if k > 1:
+            c1x[:k - 1] = c[1:]
+        c2x = np.ones(k, dtype=bool)
+        if k > 2:
+            c2x[:k - 2] = self._cont(q[:-2], q[2:])
+        confirmed = (okx[1:k + 1] & c1x[:k]) | (okx[2:k + 2] & c2x)
+        jump_ok = okx[1:k + 1] & c1x[:k] & okx[2:k + 2] & c1x[1:k + 1]
+        acc = ok & (c | jump_ok) & confirmed
+        if not at_end:
+            acc = acc[:max(0, k - 2)]  # the last two still need their successors
+        k_dec = acc.shape[0]
+        m = k_dec if bool(acc.all()) else int(np.argmin(acc))
+        if m < k_dec:
+            return m, k_dec, bool(ok[m]), bool(c[m])
+        return m, k_dec, True, True
+
+    def _hunt(self, buf: bytearray, start: int, end: int, at_end: bool,
+              max_start: int | None = None) -> tuple[int | None, int]:
+        """First sync point in buf[start:end]: a chain of ``_CHAIN`` valid nodes, each
+        continuous with the next (nodes beyond ``end`` count as confirming when ``at_end``).
+        Returns (position or None, bytes from ``start`` that are decided not to be one)."""
+        L = end - start
+        P = L - (NODE_LEN - 1)  # candidate start offsets 0..P-1
+        if P <= 0:
+            return None, 0
+        a = np.frombuffer(bytes(buf[start:end]), dtype=np.uint8)
+        b0 = a[:P]
+        b1 = a[1:P + 1].astype(np.int32)
+        b2 = a[2:P + 2].astype(np.int32)
+        q = (b1 >> 1) | (b2 << 7)
+        ok = (((b0 ^ (b0 >> 1)) & 1) == 1) & ((b1 & 1) == 1) & (q < _ANGLE_Q6_MAX)
+        span = (_CHAIN - 1) * NODE_LEN
+        okx = np.concatenate([ok, np.full(span, at_end)])
+        qx = np.concatenate([q, np.zeros(span, dtype=np.int32)])
+        chain = ok.copy()
+        for j in range(1, _CHAIN):
+            o = j * NODE_LEN
+            beyond = np.arange(P) + o >= P
+            chain &= okx[o:o + P] & (self._cont(qx[o - NODE_LEN:o - NODE_LEN + P], qx[o:o + P])
+                                     | beyond)
+        limit = P if at_end else max(0, P - span)
+        if max_start is not None:
+            limit = min(limit, max_start - start)
+        hits = np.flatnonzero(chain[:limit])
+        if hits.shape[0]:
+            return start + int(hits[0]), int(hits[0])
+        return None, limit
 
     def _take(self, arr: np.ndarray, revs: list[Revolution]) -> None:
         self.valid_nodes += arr.shape[0]

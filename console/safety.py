@@ -1,0 +1,474 @@
+"""The safety layer: a last line of defence that does not trust the planner (issue 10 item 1).
+
+Two parts, both independent of A*, LOS and the Dynamic Window:
+
+* :class:`SafetyMonitor`, pure (no threads, no I/O): every thrust command passes through
+  :meth:`SafetyMonitor.filter` between the controller and the backend
+  (``console/loop.py``). It
+
+  - zeroes a command that is not three finite numbers within ±(``vessel.thrust_max_n`` +
+    ``safety.thrust_margin_n``) — a controller bug must not reach the motors;
+  - zeroes the command while the navigation has no valid estimate (the stack does so too;
+    this is the second, independent check);
+  - runs a *collision monitor* in the spirit of Nav2's ``collision_monitor`` (its
+    "approach" model with a stop and a slowdown action): the hull is swept along the path
+    the current velocity and the acceleration the command asks for (force / mass, damping
+    neglected) give over the next ``horizon_s`` seconds, and checked against the points of
+    the newest laser scan.  A point that the sweep brings nearer than
+    ``stop_clearance_m`` (hull to point) is a stop: the surge/sway force is replaced by a
+    braking force against the velocity (or zero thrust, ``stop_action = "zero"``) and the stop
+    *latches*.  Nearer than ``slow_clearance_m``: the force along the velocity is limited so
+    that the speed falls to ``slow_speed_mps``; the steering part of the command is kept.
+    Only approaching points count, so a vessel that moves away from an obstacle (or stands
+    still next to one with no command towards it) is never held, while a command that keeps
+    pushing towards an obstacle keeps a stop latched (no creeping closer stop by stop);
+  - latches every stop (bad command, collision, a loop that missed its deadline reported by
+    the :class:`LoopWatchdog`): thrust stays zero until the recovery the config asks for —
+    ``recovery = "healthy"``: ``healthy_s`` seconds without any reason to stop;
+    ``"operator"``: :meth:`SafetyMonitor.request_clear` (the console's *resume*).
+
+  Every stop, slowdown and recovery is an :class:`~console.gnc.types.Event`
+  (``safety_stop``, ``safety_slow``, ``safety_resume``) with the reason; the loop moves them
+  into the stack's event list (snapshot, report, console) and they are logged on the
+  ``console.safety`` logger.
+
+* :class:`LoopWatchdog`, a thread for the console and hardware runtimes: the loop cannot
+  stop the motors when it is stuck itself (a hung device call, a frozen clock, an endless
+  computation), so a separate thread zeroes the backend's thrust (``backend.stop()``) once
+  the loop's heartbeat is older than ``loop_deadline_s``, and reports the trip to the monitor,
+  which then latches.
+
+Parameters: :class:`console.config.SafetyConfig`. Figures: ``docs/reliability.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from typing import Any, Callable
+
+import numpy as np
+
+from console.config import Config
+from console.gnc.control import ThrustAllocator
+from console.gnc.types import Event, SensorFrame
+
+log = logging.getLogger("console.safety")
+
+OK = "ok"
+SLOW = "slow"
+STOP = "stop"
+LATCHED = "latched"
+
+_SLOW_EVENT_EVERY_S = 2.0
+"""A new ``safety_slow`` event at most this often (the zone is entered and left often)."""
+
+
+class SafetyMonitor:
+    """Filters each thrust command before the backend; see the module docstring."""
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.cfg = config.safety
+        self.hull_m = float(config.vessel.hull_radius_m)
+        self.f_max = float(config.vessel.thrust_max_n)
+        self.mass_kg = float(config.vessel.mass_kg[0])
+        self.mount_rad = float(config.lidar.mount_angle_rad)
+        self.range_max_m = float(config.lidar.range_max_m)
+        self.allocator = ThrustAllocator(config.vessel)
+        self._T = self.allocator.T
+        self._tau = np.linspace(0.0, self.cfg.horizon_s, 21)
+        self._external: deque[tuple[str, str]] = deque()
+        self._clear_requested = False
+        self.reset()
+
+    # ----------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Forget the scan, the latch and the counters (a new scenario)."""
+        self._points = np.zeros((0, 2))
+        self._points_t = -math.inf
+        self.latched: str = ""
+        """Reason of the latched stop ("" = not latched)."""
+        self.latched_kind = ""
+        self.latched_at: float | None = None
+        self._healthy_since: float | None = None
+        self.state = OK
+        self.events: list[Event] = []
+        self.stops = 0
+        self.slows = 0
+        self.invalid_commands = 0
+        self.watchdog_trips = 0
+        self.recoveries = 0
+        self.predicted_clearance_m = math.inf
+        """Predicted hull clearance of the last tick (inf: nothing approached)."""
+        self.min_predicted_clearance_m = math.inf
+        self.monitor_ms_max = 0.0
+        self._monitor_ms_sum = 0.0
+        self._monitor_n = 0
+        self._last_slow_event_t = -math.inf
+        self._external.clear()
+        self._clear_requested = False
+
+    def report_external(self, kind: str, message: str) -> None:
+        """Thread-safe: a stop found outside the loop (the :class:`LoopWatchdog`). It latches
+        at the loop's next tick."""
+        self._external.append((str(kind), str(message)))
+
+    def request_clear(self) -> None:
+        """Thread-safe: the operator's recovery (the console's *resume*); applied at the next
+        tick. Clears a latched stop whatever ``recovery`` says."""
+        self._clear_requested = True
+
+    def pop_events(self) -> list[Event]:
+        ev, self.events = self.events, []
+        return ev
+
+    def status(self) -> dict[str, Any]:
+        """For the snapshot's ``health["safety"]``."""
+        pc = self.predicted_clearance_m
+        mp = self.min_predicted_clearance_m
+        return {
+            "ok": self.state in (OK, SLOW),
+            "state": self.state,
+            "latched": bool(self.latched),
+            "reason": self.latched,
+            "recovery": self.cfg.recovery,
+            "stops": self.stops,
+            "slows": self.slows,
+            "invalid_commands": self.invalid_commands,
+            "watchdog_trips": self.watchdog_trips,
+            "recoveries": self.recoveries,
+            "predicted_clearance_m": round(pc, 4) if math.isfinite(pc) else None,
+            "min_predicted_clearance_m": round(mp, 4) if math.isfinite(mp) else None,
+            "monitor_ms_max": round(self.monitor_ms_max, 4),
+            "monitor_ms_mean": round(self._monitor_ms_sum / self._monitor_n, 4)
+            if self._monitor_n else 0.0,
+        }
+
+    # ----------------------------------------------------------------- events
+    def _event(self, t: float, kind: str, message: str) -> None:
+        self.events.append(Event(float(t), kind, message))
+        if kind == "safety_stop":
+            log.warning("t=%.2f s: %s", t, message)
+        else:
+            log.info("t=%.2f s: %s", t, message)
+
+    def _latch(self, t: float, kind: str, reason: str) -> None:
+        self._healthy_since = None
+        if self.latched:
+            return  # the same stop goes on; the first reason stays
+        self.latched = reason
+        self.latched_kind = kind
+        self.latched_at = float(t)
+        self.stops += 1
+        how = ("resume needs the operator" if self.cfg.recovery == "operator"
+               else f"resumes after {self.cfg.healthy_s:g} s without a reason to stop")
+        self._event(t, "safety_stop", f"safety stop: {reason} ({how})")
+
+    def _release(self, t: float, why: str) -> None:
+        self._event(t, "safety_resume", f"safety stop cleared ({why}): {self.latched}")
+        self.latched = ""
+        self.latched_kind = ""
+        self.latched_at = None
+        self._healthy_since = None
+        self.recoveries += 1
+
+    # ----------------------------------------------------------------- scan
+    def update_scan(self, frame: SensorFrame | None, nav: Any) -> None:
+        """Keep the newest scan's returns as world points (the pose of the navigation at the
+        scan), for the collision monitor."""
+        if frame is None or not frame.scan_new or frame.scan is None:
+            return
+        if nav is None or not getattr(nav, "valid", False):
+            return
+        r = np.asarray(frame.scan, dtype=float).ravel()
+        n = r.shape[0]
+        if n == 0:
+            self._points = np.zeros((0, 2))
+            return
+        eta = np.asarray(nav.eta, dtype=float)
+        ang = eta[2] + self.mount_rad + np.arange(n) * (2.0 * np.pi / n)
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(r) & (r >= self.cfg.min_range_m) & (r <= self.range_max_m)
+        rr = r[ok]
+        a = ang[ok]
+        pts = np.empty((rr.shape[0], 2))
+        pts[:, 0] = eta[0] + rr * np.cos(a)
+        pts[:, 1] = eta[1] + rr * np.sin(a)
+        self._points = pts
+        t = frame.scan_t if math.isfinite(frame.scan_t) else frame.t
+        self._points_t = float(t)
+
+    def predicted_clearance(self, pos: np.ndarray, v_xy: np.ndarray, t: float | None = None,
+                            accel_xy: np.ndarray | None = None) -> tuple[float, float]:
+        """(clearance, time) of the nearest approach of the swept hull to a scan point.
+
+        The hull centre moves on ``pos + v τ + ½ a τ²`` for τ in [0, horizon_s] (``a``: the
+        acceleration the command asks for, none by default), sampled every horizon/20; the
+        nearest distance of a scan point to that sweep minus the hull radius is the
+        clearance, reached at the returned time. ``(inf, inf)`` when nothing approaches: no
+        fresh scan, a sweep shorter than ``still_mps`` · horizon (standing still: velocity
+        noise next to an obstacle must not hold a stop), or a sweep that gets no nearer to
+        the points than the hull is now, by that much (moving away, sliding along a wall)."""
+        pts = self._points
+        if pts.shape[0] == 0:
+            return math.inf, math.inf
+        if t is not None and t - self._points_t > self.cfg.scan_max_age_s:
+            return math.inf, math.inf
+        v = np.asarray(v_xy, dtype=float)[:2]
+        tau = self._tau
+        path = tau[:, None] * v[None, :]
+        if accel_xy is not None:
+            path = path + (0.5 * tau * tau)[:, None] * np.asarray(accel_xy, dtype=float)[None, :2]
+        span = float(np.sqrt(np.max(np.einsum("ij,ij->i", path, path))))
+        still = self.cfg.still_mps * self.cfg.horizon_s
+        if not math.isfinite(span) or span < still:
+            return math.inf, math.inf
+        rel = pts - np.asarray(pos, dtype=float)[:2]
+        r2 = np.einsum("ij,ij->i", rel, rel)
+        reach = span + self.hull_m + self.cfg.slow_clearance_m + 0.05
+        near = r2 < reach * reach
+        if not near.any():
+            return math.inf, math.inf
+        now = math.sqrt(float(np.min(r2)))
+        rel = rel[near]
+        dx = rel[:, 0:1] - path[None, :, 0]
+        dy = rel[:, 1:2] - path[None, :, 1]
+        d2 = dx * dx + dy * dy
+        flat = int(np.argmin(d2))
+        nearest = math.sqrt(float(d2.flat[flat]))
+        if nearest > now - still:
+            return math.inf, math.inf  # no nearer than now: moving away or along
+        return nearest - self.hull_m, float(tau[flat % tau.shape[0]])
+
+    # ----------------------------------------------------------------- forces
+    def _world_to_body(self, fx: float, fy: float, psi: float) -> tuple[float, float]:
+        c, s = math.cos(psi), math.sin(psi)
+        return c * fx + s * fy, -s * fx + c * fy
+
+    def _with_force(self, f_ctrl: np.ndarray, force_world: np.ndarray, psi: float) -> np.ndarray:
+        """The controller's yaw moment with ``force_world`` [N] as the surge/sway force."""
+        tau = self._T @ f_ctrl
+        bx, by = self._world_to_body(float(force_world[0]), float(force_world[1]), psi)
+        return self.allocator.allocate(np.array([bx, by, tau[2]]))
+
+    def _brake(self, f_ctrl: np.ndarray | None, v: np.ndarray, psi: float) -> np.ndarray:
+        speed = float(np.hypot(v[0], v[1]))
+        if self.cfg.stop_action == "zero" or speed < self.cfg.still_mps or f_ctrl is None:
+            return np.zeros(3)
+        force = -self.mass_kg * np.asarray(v[:2], dtype=float) / self.cfg.brake_time_s
+        return self._with_force(np.zeros(3), force, psi)
+
+    def _limit_speed(self, f_ctrl: np.ndarray, v: np.ndarray, psi: float) -> np.ndarray:
+        """Keep the steering (force across the velocity), cap the push along it so the speed
+        falls to ``slow_speed_mps``."""
+        speed = float(np.hypot(v[0], v[1]))
+        vmax = self.cfg.slow_speed_mps
+        if speed <= vmax:
+            return f_ctrl
+        u = np.asarray(v[:2], dtype=float) / speed
+        tau = self._T @ f_ctrl
+        c, s = math.cos(psi), math.sin(psi)
+        fw = np.array([c * tau[0] - s * tau[1], s * tau[0] + c * tau[1]])
+        along = float(fw @ u)
+        cap = -self.mass_kg * (speed - vmax) / self.cfg.brake_time_s
+        if along <= cap:
+            return f_ctrl
+        fw = fw + (cap - along) * u
+        return self._with_force(f_ctrl, fw, psi)
+
+    # ----------------------------------------------------------------- the filter
+    def filter(self, t: float, f: Any, nav: Any, frame: SensorFrame | None = None) -> np.ndarray:
+        """The thrust to command (3,) [N] for the controller's ``f`` at loop time ``t``."""
+        cfg = self.cfg
+        if not cfg.enabled:
+            return f
+        self.update_scan(frame, nav)
+        while self._external:
+            kind, msg = self._external.popleft()
+            if kind == "watchdog":
+                self.watchdog_trips += 1
+            self._latch(t, kind, msg)
+        if self._clear_requested:
+            self._clear_requested = False
+            if self.latched:
+                self._release(t, "operator")
+        healthy = True
+        try:
+            fc = np.asarray(f, dtype=float)
+            good = fc.shape == (3,) and bool(np.all(np.isfinite(fc))) and \
+                float(np.max(np.abs(fc))) <= self.f_max + cfg.thrust_margin_n
+        except (TypeError, ValueError):
+            fc, good = None, False
+        if not good:
+            self.invalid_commands += 1
+            healthy = False
+            self._latch(t, "invalid_thrust", f"thrust command {_short(f)} is not three finite "
+                        f"numbers within ±{self.f_max + cfg.thrust_margin_n:g} N")
+            fc = None
+        valid = nav is not None and bool(getattr(nav, "valid", False))
+        v = np.zeros(2)
+        psi = 0.0
+        zone = OK
+        if valid:
+            v = np.asarray(nav.v_xy, dtype=float)[:2]
+            psi = float(nav.eta[2])
+            if not np.all(np.isfinite(v)) or not math.isfinite(psi):
+                valid = False
+        if valid and cfg.collision_monitor:
+            t0 = time.perf_counter()
+            acc = None
+            if fc is not None:
+                tau = self._T @ fc
+                c, s = math.cos(psi), math.sin(psi)
+                acc = np.array([c * tau[0] - s * tau[1], s * tau[0] + c * tau[1]]) / self.mass_kg
+            clr, at = self.predicted_clearance(np.asarray(nav.eta, dtype=float)[:2], v, t, acc)
+            ms = (time.perf_counter() - t0) * 1e3
+            self._monitor_ms_sum += ms
+            self._monitor_n += 1
+            if ms > self.monitor_ms_max:
+                self.monitor_ms_max = ms
+            self.predicted_clearance_m = clr
+            if clr < self.min_predicted_clearance_m:
+                self.min_predicted_clearance_m = clr
+            if clr < cfg.stop_clearance_m:
+                zone = STOP
+                healthy = False
+                self._latch(t, "collision", f"collision monitor: predicted clearance {clr:.3f} m "
+                            f"< {cfg.stop_clearance_m:g} m in {at:.2f} s at "
+                            f"{float(np.hypot(*v)):.2f} m/s (stop zone)")
+            elif clr < cfg.slow_clearance_m:
+                zone = SLOW
+        else:
+            self.predicted_clearance_m = math.inf
+        if self.latched:
+            if healthy:
+                if self._healthy_since is None:
+                    self._healthy_since = float(t)
+                if cfg.recovery == "healthy" and t - self._healthy_since >= cfg.healthy_s - 1e-9:
+                    self._release(t, f"healthy for {cfg.healthy_s:g} s")
+        if self.latched:
+            self.state = LATCHED if zone != STOP else STOP
+            if valid and self.latched_kind == "collision":
+                return self._brake(fc, v, psi)
+            return np.zeros(3)
+        if fc is None or not valid:
+            self.state = OK
+            return np.zeros(3)
+        if zone == SLOW:
+            out = self._limit_speed(fc, v, psi)
+            if out is not fc:
+                if self.state != SLOW:
+                    self.slows += 1
+                    if t - self._last_slow_event_t >= _SLOW_EVENT_EVERY_S:
+                        self._last_slow_event_t = float(t)
+                        self._event(t, "safety_slow", f"collision monitor: predicted clearance "
+                                    f"{self.predicted_clearance_m:.3f} m < "
+                                    f"{cfg.slow_clearance_m:g} m: speed limited to "
+                                    f"{cfg.slow_speed_mps:g} m/s (slow zone)")
+                self.state = SLOW
+                return out
+        self.state = OK
+        return fc
+
+
+def _short(f: Any) -> str:
+    try:
+        a = np.asarray(f, dtype=float).ravel()
+        if a.size <= 6:
+            return "[" + ", ".join(f"{x:.3g}" for x in a) + "]"
+        return f"array of {a.size}"
+    except (TypeError, ValueError):
+        return type(f).__name__
+
+
+class LoopWatchdog:
+    """A thread that stops the motors when the loop's heartbeat is older than the deadline.
+
+    ``heartbeat()`` returns the ``time.monotonic()`` of the loop's last completed tick;
+    ``stop_motors()`` zeroes the backend's thrust (``backend.stop()``: it only stores a zero
+    command and never waits); ``on_trip(age_s)`` is told once per trip (the runtime passes it
+    on to the :class:`SafetyMonitor`, which latches).  While the heartbeat stays old the
+    motors are zeroed again at every check.  Counters: ``trips``, ``last_trip_age_s``
+    (heartbeat age when it tripped) and ``trip_times`` (monotonic, the last 100).
+    """
+
+    def __init__(self, heartbeat: Callable[[], float], stop_motors: Callable[[], None], *,
+                 deadline_s: float = 0.5, check_s: float = 0.02,
+                 on_trip: Callable[[float], None] | None = None, name: str = "gnc-watchdog") -> None:
+        if not deadline_s > 0 or not check_s > 0:
+            raise ValueError("deadline_s and check_s must be > 0")
+        self.heartbeat = heartbeat
+        self.stop_motors = stop_motors
+        self.deadline_s = float(deadline_s)
+        self.check_s = float(check_s)
+        self.on_trip = on_trip
+        self.name = name
+        self.trips = 0
+        self.tripped = False
+        self.last_trip_age_s: float | None = None
+        self.trip_times: deque[float] = deque(maxlen=100)
+        self.errors = 0
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        if self.running:
+            return
+        self._quit.clear()
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> None:
+        self._quit.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def age_s(self) -> float:
+        try:
+            return time.monotonic() - float(self.heartbeat())
+        except Exception:  # noqa: BLE001 - no loop (yet): nothing to watch
+            return 0.0
+
+    def check(self) -> bool:
+        """One check (the thread calls this every ``check_s``); True while tripped."""
+        age = self.age_s()
+        if age > self.deadline_s:
+            try:
+                self.stop_motors()
+            except Exception:  # noqa: BLE001 - keep watching whatever the backend does
+                self.errors += 1
+            if not self.tripped:
+                self.tripped = True
+                self.trips += 1
+                self.last_trip_age_s = age
+                self.trip_times.append(time.monotonic())
+                log.warning("GNC loop missed its deadline: no tick for %.2f s > %.2f s; "
+                            "thrusters zeroed", age, self.deadline_s)
+                if self.on_trip is not None:
+                    try:
+                        self.on_trip(age)
+                    except Exception:  # noqa: BLE001
+                        self.errors += 1
+        elif self.tripped:
+            self.tripped = False
+        return self.tripped
+
+    def _run(self) -> None:
+        while not self._quit.wait(self.check_s):
+            self.check()
+
+    def status(self) -> dict[str, Any]:
+        return {"deadline_s": self.deadline_s, "heartbeat_age_s": round(self.age_s(), 3),
+                "tripped": self.tripped, "trips": self.trips,
+                "running": self.running}
+
+
+__all__ = ["LATCHED", "LoopWatchdog", "OK", "SLOW", "STOP", "SafetyMonitor"]
