@@ -565,36 +565,15 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _serve(log: McapLog, cfg: Any, args: argparse.Namespace) -> int:
-    import signal
 
     from console.api.auth import AuthConfigError
-    from console.server import access_lines
+    from console.server import run_until_signal
 
     try:
         srv = ReplayServer(log, host=args.host, port=args.port, config=cfg, speed=args.speed)
     except AuthConfigError as e:
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-
-    def on_signal(signum, frame) -> None:  # noqa: ARG001
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    srv.start()
-    try:
-        srv.wait_ready()
-    except (TimeoutError, RuntimeError) as e:
-        srv.stop()
-        print(f"usv-console: error: {e}", file=sys.stderr)
-        return 2
-    print(f"usv-console: replay of {log.path} ({log.scenario_name}, {srv.runtime.replay_end:.1f} s) "
-          f"at {srv.url}  (viewer {srv.viewer_url}) — Ctrl-C to stop", flush=True)
-    print("\n".join(access_lines(srv)), flush=True)  # type: ignore[arg-type]
-    try:
-        while not stop.is_set():
-            stop.wait(0.5)
-    finally:
-        srv.stop()
-    return 0
+    return run_until_signal(
+        srv, f"usv-console: replay of {log.path} ({log.scenario_name}, "
+             f"{srv.runtime.replay_end:.1f} s) at {srv.url}  (viewer {srv.viewer_url}) — Ctrl-C to stop")

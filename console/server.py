@@ -171,6 +171,16 @@ def serve(*, scenario: str, host: str, port: int, config: Config | None, backend
     except (HardwareError, AuthConfigError) as e:
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
+    where = "the simulator" if backend == "sim" else "the hardware backend"
+    return run_until_signal(
+        srv, f"usv-console: console on {where} ({srv.runtime.scenario.name}) at {srv.url}  "
+             f"(viewer {srv.viewer_url}, REST API {srv.url}/docs) — Ctrl-C to stop",
+        stop_message="usv-console: stopping: thrusters zeroed")
+
+
+def run_until_signal(srv, banner: str, stop_message: str | None = None) -> int:
+    """Start ``srv`` (a ConsoleServer), print ``banner`` and the access lines, and serve
+    until SIGINT/SIGTERM; a loop error is reported on stderr. 2 if it cannot start."""
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:  # noqa: ARG001
@@ -185,9 +195,7 @@ def serve(*, scenario: str, host: str, port: int, config: Config | None, backend
         srv.stop()
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
-    where = "the simulator" if backend == "sim" else "the hardware backend"
-    print(f"usv-console: console on {where} ({srv.runtime.scenario.name}) at {srv.url}  "
-          f"(viewer {srv.viewer_url}, REST API {srv.url}/docs) — Ctrl-C to stop", flush=True)
+    print(banner, flush=True)
     print("\n".join(access_lines(srv)), flush=True)
     try:
         while not stop.is_set():
@@ -195,9 +203,11 @@ def serve(*, scenario: str, host: str, port: int, config: Config | None, backend
             if srv.runtime.error is not None:
                 print(f"usv-console: {srv.runtime.snapshot().message}", file=sys.stderr)
     finally:
-        print("usv-console: stopping: thrusters zeroed", file=sys.stderr, flush=True)
+        if stop_message:
+            print(stop_message, file=sys.stderr, flush=True)
         srv.stop()
     return 0
 
 
-__all__ = ["ConsoleServer", "access_lines", "landing_html", "serve", "server_auth", "Path"]
+__all__ = ["ConsoleServer", "access_lines", "landing_html", "run_until_signal", "serve",
+           "server_auth", "Path"]
