@@ -243,9 +243,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
+        argv = ["serve"] + argv  # `usv-console --port 8100` = `usv-console serve --port 8100`
     args = parser.parse_args(argv)
     if args.command is None:
-        args = parser.parse_args(["serve"] + (argv or []))
+        args = parser.parse_args(["serve"])
     try:
         return int(args.func(args) or 0)
     except CLIError as e:

@@ -58,3 +58,11 @@ def test_help_and_scenarios():
     assert r.returncode == 0 and "run" in r.stdout and "bench" in r.stdout
     r = cli("scenarios")
     assert r.returncode == 0 and "open-water" in r.stdout and "known-static" in r.stdout
+
+
+def test_options_without_a_command_are_serve_options():
+    from console.cli import build_parser, main
+
+    assert build_parser().parse_args(["serve", "--port", "8100"]).port == 8100
+    # a bad scenario fails before any port opens, so this exercises the routing only
+    assert main(["--port", "8100", "--scenario", "no-such-scenario"]) == 2
