@@ -267,6 +267,10 @@ def test_loop_watchdog_zeroes_once_the_heartbeat_is_late():
             time.sleep(0.002)
         dt = stops[0] - stuck
         assert 0.2 <= dt < 0.2 + 0.1, dt
+        # the watchdog thread stops the backend first, then reports the trip: wait for it
+        t_wait = time.monotonic() + 0.5
+        while not trips and time.monotonic() < t_wait:
+            time.sleep(0.002)
         assert len(trips) == 1 and trips[0] >= 0.2
         time.sleep(0.1)
         assert len(stops) > 3 and wd.trips == 1  # held at zero while stuck, one trip
