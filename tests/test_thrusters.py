@@ -112,6 +112,40 @@ def test_open_waits_for_ready_and_send_thrust() -> None:
         assert link.port is None
 
 
+def test_unplugged_board_is_a_link_error_whatever_the_port_raises() -> None:
+    """Pulling the cable mid-run (the emulator closes its pty end): pyserial's write or its
+    flush (termios.tcdrain, EIO: a ``termios.error``, not an ``OSError``) fails; the link
+    reports ``ThrusterLinkError``, which the device thread turns into "lost" (CI found the
+    bare termios.error escaping and killing that thread)."""
+    emu = ArduinoEmulator()
+    link = ThrusterLink(emu.port, timeout=0.1)
+    link.open()
+    link.send_thrust(np.zeros(3))
+    emu.close()
+    with pytest.raises(ThrusterLinkError):
+        for _ in range(50):  # the first writes may still land in the kernel's buffer
+            link.send_thrust(np.array([1.0, 0.0, 0.0]))
+    link.close()
+    assert link.port is None
+
+
+def test_tcdrain_eio_on_flush_is_a_link_error(monkeypatch) -> None:
+    """The race CI hit: the write lands in the pty's buffer, then the cable goes and
+    pyserial's flush() fails in termios.tcdrain with EIO (``termios.error``)."""
+    termios = pytest.importorskip("termios")
+    with ArduinoEmulator() as emu:
+        link = ThrusterLink(emu.port, timeout=0.1)
+        link.open()
+
+        def tcdrain_eio() -> None:
+            raise termios.error(5, "Input/output error")
+
+        monkeypatch.setattr(link.port, "flush", tcdrain_eio)
+        with pytest.raises(ThrusterLinkError, match="Input/output error"):
+            link.send_thrust(np.zeros(3))
+        link.close()
+
+
 def test_open_without_ready_line_fails_clearly() -> None:
     with ArduinoEmulator(boot_delay=10.0) as emu:
         link = ThrusterLink(emu.port, ready_timeout=0.3)

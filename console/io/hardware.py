@@ -151,6 +151,10 @@ class LidarDevice(_Device):
                 if self._stop.is_set():
                     break
                 self._set(CONNECTING if first else LOST, str(e))
+            except Exception as e:  # noqa: BLE001 - whatever a dying port raises, it is lost
+                if self._stop.is_set():
+                    break
+                self._set(CONNECTING if first else LOST, f"{type(e).__name__}: {e}")
             finally:
                 if lid is not None:
                     try:
@@ -204,6 +208,9 @@ class ThrusterDevice(_Device):
             except ThrusterLinkError as e:
                 if not self._stop.is_set():
                     self._set(CONNECTING if first else LOST, str(e))
+            except Exception as e:  # noqa: BLE001 - whatever a dying port raises, it is lost
+                if not self._stop.is_set():
+                    self._set(CONNECTING if first else LOST, f"{type(e).__name__}: {e}")
             finally:
                 self.link = None
                 self.sent_thrust = np.zeros(3)

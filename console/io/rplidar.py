@@ -38,6 +38,14 @@ from typing import Iterator, TextIO
 import numpy as np
 import serial
 
+try:  # pyserial's POSIX flush() calls termios.tcdrain, whose error is not an OSError
+    import termios
+
+    PORT_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, termios.error)
+except ImportError:  # pragma: no cover - not POSIX
+    PORT_ERRORS = (serial.SerialException, OSError)
+"""What a serial port that vanished mid-use raises (an unplugged USB device, a closed pty)."""
+
 SYNC1 = 0xA5
 SYNC2 = 0x5A
 
@@ -547,7 +555,7 @@ class ModemLines:
         """Set DTR; False (and ``supported = False``) when the port has no modem lines."""
         try:
             self.port.dtr = bool(asserted)
-        except (OSError, serial.SerialException, NotImplementedError, AttributeError) as e:
+        except (*PORT_ERRORS, NotImplementedError, AttributeError) as e:
             eno = getattr(e, "errno", None)
             if isinstance(e, OSError) and eno is not None and eno not in self._TOLERATED:
                 raise RplidarError(f"cannot set DTR: {e}") from e
@@ -566,7 +574,7 @@ class RPLidar:
         self.timeout = timeout
         try:
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
-        except (serial.SerialException, OSError, ValueError) as e:
+        except (*PORT_ERRORS, ValueError) as e:
             raise RplidarError(f"cannot open {url}: {e}") from e
         self.modem = ModemLines(self.port)
         self.decoder = ScanDecoder()
@@ -584,7 +592,7 @@ class RPLidar:
         try:
             self.port.write(encode_request(cmd, payload))
             self.port.flush()
-        except (serial.SerialException, OSError) as e:
+        except PORT_ERRORS as e:
             raise RplidarError(f"write to {self.url} failed: {e}") from e
 
     def _read_exact(self, n: int, what: str) -> bytes:
@@ -597,7 +605,7 @@ class RPLidar:
                     data += chunk
                 elif time.monotonic() >= deadline:
                     break
-        except (serial.SerialException, OSError) as e:
+        except PORT_ERRORS as e:
             raise RplidarError(f"read from {self.url} failed: {e}") from e
         if len(data) < n:
             raise RplidarError(
@@ -667,7 +675,7 @@ class RPLidar:
     def _flush_input(self) -> None:
         try:
             self.port.reset_input_buffer()
-        except (serial.SerialException, OSError) as e:
+        except PORT_ERRORS as e:
             raise RplidarError(f"flush of {self.url} failed: {e}") from e
 
     def iter_revolutions(self, max_revolutions: int | None = None) -> Iterator[Revolution]:
@@ -679,7 +687,7 @@ class RPLidar:
         while max_revolutions is None or count < max_revolutions:
             try:
                 chunk = self.port.read(max(1, self.port.in_waiting))
-            except (serial.SerialException, OSError) as e:
+            except PORT_ERRORS as e:
                 raise RplidarError(f"read from {self.url} failed: {e}") from e
             now = time.monotonic()
             if not chunk:

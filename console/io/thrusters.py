@@ -26,7 +26,7 @@ import numpy as np
 import serial
 
 from console.config import DEFAULT_THRUST_TABLE
-from console.io.rplidar import ModemLines, RplidarError
+from console.io.rplidar import PORT_ERRORS, ModemLines, RplidarError
 
 SYNC = b"\xaa\x55"
 HEADER_LEN = 5  # AA 55 type seq len
@@ -253,7 +253,7 @@ class ThrusterLink:
         """Open the port and wait for the sketch's ready line (the board resets on open)."""
         try:
             self.port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0.02)
-        except (serial.SerialException, OSError, ValueError) as e:
+        except (*PORT_ERRORS, ValueError) as e:
             raise ThrusterLinkError(f"cannot open {self.url}: {e}") from e
         self.modem = ModemLines(self.port)
         try:
@@ -320,7 +320,7 @@ class ThrusterLink:
     def _read(self, n: int) -> bytes:
         try:
             return self.port.read(max(n, self.port.in_waiting))
-        except (serial.SerialException, OSError) as e:
+        except PORT_ERRORS as e:
             raise ThrusterLinkError(f"read from {self.url} failed: {e}") from e
 
     def _transact(self, ftype: int, payload: bytes) -> Ack:
@@ -336,7 +336,7 @@ class ThrusterLink:
             try:
                 self.port.write(frame)
                 self.port.flush()
-            except (serial.SerialException, OSError) as e:
+            except PORT_ERRORS as e:
                 raise ThrusterLinkError(f"write to {self.url} failed: {e}") from e
             self.sent += 1
             ack, problem = self._wait_ack(seq)
