@@ -38,16 +38,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args.scenario, args.config)
     if args.seed is not None and args.seed < 0:
         raise CLIError("--seed must be >= 0")
-    if args.record and args.backend == "hardware":
-        raise CLIError("--record is not available with --backend hardware yet")
     bar = ProgressBar(f"run {sc.name}")
     if args.backend == "hardware":
         from console.hardware_run import DevicesNotReady, run_on_hardware
+        from console.recording import RecordingError
 
         devices = _devices(args, sc.config)
         try:
-            result = run_on_hardware(sc, devices, progress=bar)
-        except DevicesNotReady as e:
+            result = run_on_hardware(sc, devices, progress=bar, record=args.record)
+        except (DevicesNotReady, RecordingError) as e:
             bar.close()
             raise CLIError(str(e)) from None
     else:
@@ -139,7 +138,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise CLIError(f"--port must be in [1, 65534] (the viewer uses port + 1), got {port}")
     return serve(scenario=scenario, host=host, port=port,
                  config=sc.config if args.config else None, backend=args.backend,
-                 devices=devices)
+                 devices=devices, recordings=args.recordings or server.recordings)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -192,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=None,
                    help="API port (default: [server] port, 8000); the viewer uses port + 1")
     s.add_argument("--config", default=None, help="TOML configuration overrides")
+    s.add_argument("--recordings", default=None, metavar="DIR",
+                   help="folder of the console's Record toggle (default out/recordings)")
     _device_args(s)
     s.set_defaults(func=cmd_serve)
 

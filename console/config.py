@@ -377,8 +377,13 @@ class ServerConfig:
     """With a token required: reads (GET /api/..., the telemetry WebSocket, the viewer's
     scene) stay open to anyone who can reach the console; false: they need the token too, and
     the viewer listens on 127.0.0.1 only (viser streams the scene before anyone can log in)."""
+    recordings: str = "out/recordings"
+    """Folder of the console's Record toggle (relative: to the directory the console started
+    in); made on the first recording.  ``--recordings DIR`` wins."""
 
     def __post_init__(self) -> None:
+        if not self.recordings.strip():
+            raise ConfigError("server.recordings: must not be empty")
         if not self.host.strip():
             raise ConfigError("server.host: must not be empty (0.0.0.0 = every interface)")
         if not 1 <= self.port <= 65534:

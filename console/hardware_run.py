@@ -10,6 +10,7 @@ a-priori map (``"truth": false`` in the report says so).
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -19,6 +20,7 @@ from console.gnc.stack import GNCStack, Mode
 from console.io.hardware import HardwareBackend
 from console.loop import GNCLoop, WallClock, set_thread_realtime
 from console.runner import REPORT_VERSION, RunResult, _r
+from console.safety import LoopWatchdog
 from sim.scenario import Scenario
 
 READY_TIMEOUT_S = 15.0
@@ -45,8 +47,25 @@ def run_on_hardware(
     progress: Callable[[float, float], None] | None = None,
     ready_timeout_s: float = READY_TIMEOUT_S,
     on_tick: Callable[[float, GNCLoop], None] | None = None,
+    record: str | Path | None = None,
 ) -> RunResult:
+    """Run ``scenario`` on the devices in real time.
+
+    ``record``: write the run to this MCAP file like ``run_scenario`` does (no ``/pose/truth``:
+    the hardware has no simulated truth; device faults are in ``/events``).  The recorder is
+    made, and its path checked, before any device is opened.  A :class:`LoopWatchdog` beside
+    the loop zeroes the thrusters when the loop misses ``safety.loop_deadline_s``.
+    """
     cfg = config or scenario.config
+    rec = None
+    if record is not None:
+        from console.recording import Recorder
+
+        rec = Recorder(record, cfg, run={"scenario": scenario.name, "seed": None,
+                                         "backend": "hardware", "devices": dict(devices),
+                                         "source": str(scenario.source),
+                                         "scenario_raw": scenario.raw,
+                                         "time_limit_s": scenario.time_limit_s})
     warmup(cfg)
     clock = WallClock()
     backend = HardwareBackend(cfg, clock, lidar=devices.get("lidar") or None,
@@ -57,13 +76,15 @@ def run_on_hardware(
             states = "; ".join(f"{n}: {d['state']}" + (f" ({d['message']})" if d["message"] else "")
                                for n, d in backend.devices().items())
             raise DevicesNotReady(f"devices not ready after {ready_timeout_s:g} s: {states}")
-        return _run(scenario, cfg, backend, clock, progress, on_tick)
+        return _run(scenario, cfg, backend, clock, progress, on_tick, rec)
     finally:
         backend.close()
+        if rec is not None:
+            rec.close()  # harmless after _run closed it; finishes the file on a device error
 
 
 def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallClock,
-         progress, on_tick) -> RunResult:
+         progress, on_tick, rec=None) -> RunResult:
     from sim.backend import WallClearance
 
     # the loop's t = 0 is now: re-base the clock after the (blocking) device start-up
@@ -99,14 +120,45 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
             on_tick(t, lp)
 
     def should_stop(t: float) -> bool:
+        if rec is not None:
+            rec.record_control(t, loop)
         return stack.mode == Mode.REACHED
 
+    def guidance(t: float, lp: GNCLoop) -> None:
+        if rec is not None:
+            rec.record_guidance(t, lp)
+        on_guidance(t, lp)
+
+    sc = cfg.safety
+    watchdog = None
+    if sc.enabled:
+        def trip(age_s: float) -> None:
+            loop.safety.report_external(
+                "watchdog", f"GNC loop missed its deadline: no tick for {age_s:.2f} s "
+                            f"(> {sc.loop_deadline_s:g} s); the watchdog zeroed the thrusters")
+
+        watchdog = LoopWatchdog(lambda: loop.heartbeat, backend.stop, deadline_s=sc.loop_deadline_s,
+                                check_s=sc.watchdog_check_s, on_trip=trip)
     scheduling = set_thread_realtime(cfg.loop.rt_priority)
+    rec_summary = None
     w0 = time.perf_counter()
     try:
-        stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=on_guidance)
+        if rec is not None:
+            rec.start()
+        loop.heartbeat = time.monotonic()
+        if watchdog is not None:
+            watchdog.start()
+        stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=guidance)
     finally:
         set_thread_realtime(0)
+        try:
+            backend.command(np.zeros(3))
+        except Exception:  # noqa: BLE001 - stopping whatever state the link is in
+            backend.stop()
+        if watchdog is not None:
+            watchdog.stop()
+        if rec is not None:
+            rec_summary = rec.close()
     wall = time.perf_counter() - w0
     t_end = clock.now()
     mode = stack.mode
@@ -141,6 +193,12 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
         "events": [{"t": round(e.t, 3), "kind": e.kind, "message": e.message} for e in stack.events],
         "failsafe_stops": stack.failsafe_stops,
         "faults": list(stack.faults),
+        "watchdog": watchdog.status() if watchdog is not None else {"running": False},
         "report_version": REPORT_VERSION,
     }
+    if rec_summary is not None:
+        report["record"] = {"path": rec_summary["path"], "messages": rec_summary["messages"],
+                            "dropped": rec_summary["dropped"]}
+        if rec_summary["error"]:
+            report["record"]["error"] = rec_summary["error"]
     return RunResult(report, header, rows)

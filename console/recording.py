@@ -425,7 +425,7 @@ class Recorder:
 
     def __init__(self, path: str | Path, config: Any, *, queue_size: int = 20_000,
                  map_period_s: float = 1.0, run: Mapping[str, Any] | None = None,
-                 compression: str = "zstd", chunk_size: int = 1 << 20) -> None:
+                 compression: str = "zstd", chunk_size: int = 1 << 20, t0: float = 0.0) -> None:
         p = Path(path)
         if p.is_dir():
             raise RecordingError(f"cannot record to {p}: it is a directory")
@@ -436,7 +436,12 @@ class Recorder:
             raise RecordingError(f"compression must be zstd, lz4 or none, got {compression!r}")
         if int(queue_size) < 1:
             raise RecordingError("queue_size must be >= 1")
+        if not (isinstance(t0, (int, float)) and math.isfinite(t0) and t0 >= 0):
+            raise RecordingError(f"t0 must be a finite time >= 0, got {t0!r}")
         self.path = p
+        self.t0 = float(t0)
+        """Loop time [s] that is 0 in the file: a console recording starts mid-run, and its
+        log starts at 0 like a headless one (samples older than t0 are stamped 0)."""
         self.config = config
         self.queue_size = int(queue_size)
         self.map_period_s = float(map_period_s)
@@ -458,6 +463,7 @@ class Recorder:
         """Pause the writer over guidance ticks (see :meth:`_pace`)."""
         self._thread: threading.Thread | None = None
         self._writer: Any = None
+        self._header_due = False
         self._file: Any = None
         self._ch: dict[str, int] = {}
         self._started = False
@@ -480,9 +486,14 @@ class Recorder:
         self._wall0 = 0.0
 
     # ------------------------------------------------------------------ life cycle
-    def start(self) -> Recorder:
+    def start(self, *, defer_header: bool = False) -> Recorder:
         """Open the file, write schemas, channels, ``/config`` and the static frame; start
-        the writer thread.  Raises :class:`RecordingError` when the file cannot be made."""
+        the writer thread.  Raises :class:`RecordingError` when the file cannot be made.
+
+        ``defer_header``: the writer thread writes ``/config``, the static frame and the
+        metadata just before the first item (or at close), so the caller may still set
+        :attr:`t0` and add to :attr:`run_info` until its first ``record_*`` call (the console
+        opens the file in an API thread and attaches it in the loop's)."""
         if self._started:
             return self
         if self._summary is not None:
@@ -508,6 +519,21 @@ class Recorder:
                                                    metadata={"rate": c.rate})
         self._writer = w
         self._wall0 = time.time()
+        self._header_due = True
+        if not defer_header:
+            self._write_header()
+        self._started = True
+        self._accepting = True
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+        return self
+
+    def _write_header(self) -> None:
+        """Metadata, ``/config`` and the static ``/tf`` (once)."""
+        if not self._header_due:
+            return
+        self._header_due = False
+        w = self._writer
         meta = {k: json.dumps(_jsonable(v)) if not isinstance(v, str) else v
                 for k, v in self.run_info.items()}
         meta["started_unix_s"] = f"{self._wall0:.3f}"
@@ -525,11 +551,6 @@ class Recorder:
         self._write("/tf", 0, {"timestamp": _stamp(0), "parent_frame_id": "viewer",
                                "child_frame_id": "world", "translation": dict(_ZERO3),
                                "rotation": dict(_VIEWER_Q)})
-        self._started = True
-        self._accepting = True
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
-        return self
 
     def __enter__(self) -> Recorder:
         return self.start()
@@ -555,6 +576,7 @@ class Recorder:
                 if self._thread is not None:
                     self._thread.join()
                 try:
+                    self._write_header()  # a deferred header with no item after it
                     self._writer.finish()
                 except Exception as e:  # noqa: BLE001
                     self.error = self.error or f"finishing the file: {e}"
@@ -563,6 +585,15 @@ class Recorder:
             self._stack = None
             self._summary = self.summary()
             return self._summary
+
+    def live_counts(self) -> dict[str, Any]:
+        """Safe from any thread while the writer runs: ``{total, dropped, bytes, error}``."""
+        total = sum(int(self.counts.get(c.topic, 0)) for c in CHANNELS)
+        try:
+            size = self.path.stat().st_size if self._started else 0
+        except OSError:
+            size = 0
+        return {"total": total, "dropped": int(self.dropped), "bytes": int(size), "error": self.error}
 
     def summary(self) -> dict[str, Any]:
         """{path, messages: {topic: n}, total, dropped, dropped_by_kind, bytes, error}."""
@@ -636,11 +667,13 @@ class Recorder:
             self._wps = np.array(wps)
             path = (st.route, self._wps)
         ev = st.events
-        if ev is not self._events_obj or len(ev) < self._n_events:  # the stack was reset
+        total = int(getattr(st, "events_total", len(ev)))  # counts events trimmed from ev
+        if ev is not self._events_obj or total < self._n_events:  # the stack was reset
             self._events_obj = ev
             self._n_events = 0
-        new = tuple(ev[self._n_events:])
-        self._n_events = len(ev)
+        unseen = min(total - self._n_events, len(ev))
+        new = tuple(ev[len(ev) - unseen:]) if unseen > 0 else ()
+        self._n_events = total
         layers = None
         w = st.world
         key = (id(w.prior), w.version)
@@ -682,8 +715,17 @@ class Recorder:
         return _MapLayers(float(t), w.prior.data, w.sensor.copy(), w.virtual.copy(),
                           float(g.resolution), (float(g.origin[0]), float(g.origin[1])))
 
+    def skip_events(self, stack: Any) -> None:
+        """Start the event cursor at ``stack``'s present: a recording that starts mid-run
+        does not copy the events from before it (loop thread, before the first record)."""
+        self._events_obj = stack.events
+        self._n_events = int(getattr(stack, "events_total", len(stack.events)))
+
     # ------------------------------------------------------------------ writer side
     _POLL_S = 0.005
+
+    def _ns(self, t: float) -> int:
+        return _ns(float(t) - self.t0)
 
     def _run(self) -> None:
         q = self._q
@@ -709,6 +751,8 @@ class Recorder:
 
     def _handle(self, item: Any) -> None:
         try:
+            if self._header_due:
+                self._write_header()
             if isinstance(item, _Control):
                 self._on_control(item)
             else:
@@ -727,16 +771,16 @@ class Recorder:
         self.counts[topic] += 1
 
     def _on_control(self, c: _Control) -> None:
-        ns = _ns(c.t)
+        ns = self._ns(c.t)
         fr = c.frame
         if fr is not None:
             if fr.scan_new and fr.scan is not None:
                 self._scan(fr)
             if fr.pose_new and _finite_pose(fr.pose):
-                p, pns = fr.pose, _ns(fr.pose_t)
+                p, pns = fr.pose, self._ns(fr.pose_t)
                 self._raw("/pose/mocap", pns, _pose_json(pns, float(p[0]), float(p[1]), float(p[2])))
             if fr.slam_new and _finite_pose(fr.slam_pose):
-                p, pns = fr.slam_pose, _ns(fr.slam_t)
+                p, pns = fr.slam_pose, self._ns(fr.slam_t)
                 self._raw("/pose/slam", pns, _pose_json(pns, float(p[0]), float(p[1]), float(p[2])))
         nav = c.nav
         st = _jstamp(ns)
@@ -768,7 +812,7 @@ class Recorder:
             self._fusion(ns, *c.fusion)
 
     def _scan(self, fr: Any) -> None:
-        ns = _ns(fr.scan_t)
+        ns = self._ns(fr.scan_t)
         r = np.asarray(fr.scan, dtype=float)
         n = int(r.shape[0])
         lc = getattr(self.config, "lidar", None)
@@ -799,7 +843,7 @@ class Recorder:
             "speed_scale": _f(getattr(nav, "speed_scale", 1.0)) or 0.0})
 
     def _on_guidance(self, g: _Guidance) -> None:
-        ns = _ns(g.t)
+        ns = self._ns(g.t)
         for e in g.events:
             self._event(e, g)
         if g.map is not None:
@@ -829,7 +873,7 @@ class Recorder:
                                         "tracks": [_track_dict(o) for o in g.tracks]})
 
     def _event(self, e: Any, g: _Guidance) -> None:
-        ns = _ns(e.t)
+        ns = self._ns(e.t)
         m = _REPLAN_WHY.match(e.message) if e.kind == "replan" else None
         self._write("/events", ns, {"timestamp": _stamp(ns), "kind": e.kind, "message": e.message,
                                     "reason": m.group("why") if m else "", "mode": g.mode,
@@ -846,7 +890,7 @@ class Recorder:
         if raw == self._last_map:
             return
         self._last_map = raw
-        ns = _ns(m.t)
+        ns = self._ns(m.t)
         nx = int(d.shape[0])
         self._write("/map", ns, {
             "timestamp": _stamp(ns), "frame_id": "world",

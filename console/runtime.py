@@ -21,6 +21,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -30,6 +31,7 @@ from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import GNCStack, Mode
 from console.gnc.types import Event
 from console.loop import GNCLoop, percentiles, set_thread_realtime
+from console.recordings import RecordingStore, RecordingStoreError
 from console.safety import LoopWatchdog
 from sim.obstacles import Obstacle, ObstacleWorld
 from sim.scenario import Scenario, load_scenario
@@ -200,6 +202,8 @@ class ConsoleSnapshot:
     tracks: tuple = ()
     """Confirmed obstacle tracks from the LIDAR (console.gnc.tracking.Track), at their own
     time ``Track.t``."""
+    recording: dict = field(default_factory=dict)
+    """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recordings.py)."""
 
 
 # ------------------------------------------------------------------------------ runtime
@@ -216,10 +220,12 @@ class ConsoleRuntime:
                  hardware_factory: Callable[[Config, Any], Any] | None = None,
                  backend: str = "sim", autostart: bool = True,
                  backend_factory: Callable[[Scenario, Config, Any], Any] | None = None,
-                 replay_end: float | None = None) -> None:
+                 replay_end: float | None = None,
+                 recordings: str | Path | RecordingStore | None = None) -> None:
         """``backend_factory(scenario, config, clock)``: builds the backend on every set-up
         in place of the simulator (a log replay: ``backend="replay"``, console/replay.py);
-        ``replay_end``: the log's length [s], where the clock pauses and seeks stop."""
+        ``replay_end``: the log's length [s], where the clock pauses and seeks stop;
+        ``recordings``: the folder the Record toggle writes to (default out/recordings)."""
         self._user_config = config
         self.backend_factory = backend_factory
         self.replay_end = None if replay_end is None else float(replay_end)
@@ -249,6 +255,17 @@ class ConsoleRuntime:
         self._pending_config: Config | None = None
         self._watchdog: LoopWatchdog | None = None
         """Zeroes the thrusters when the loop's heartbeat is late (console/safety.py)."""
+        self.recordings = recordings if isinstance(recordings, RecordingStore) else \
+            RecordingStore(recordings) if recordings is not None else RecordingStore()
+        self._rec: Any = None
+        """The recorder the loop thread feeds (set and cleared in the loop thread only)."""
+        self._rec_active: Any = None
+        """The recording the operator started (API side; guarded by _rec_lock)."""
+        self._rec_name: str | None = None
+        self._rec_t0 = 0.0
+        self._rec_last: dict[str, Any] | None = None
+        self._rec_lock = threading.Lock()
+        """Orders start/stop requests of API threads; the loop never takes it."""
         self._setup(scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
 
     # ----------------------------------------------------------------- set-up
@@ -256,6 +273,11 @@ class ConsoleRuntime:
         """Build backend, stack and loop for ``sc`` (worker thread or before it starts)."""
         from sim.backend import SimBackend
 
+        rec = getattr(self, "_rec", None)
+        if rec is not None:  # the run restarts at t = 0: that recording ends here
+            self._rec = None
+            threading.Thread(target=self._end_recording, args=(rec, "the run restarted"),
+                             name="mcap-close", daemon=True).start()
         cfg = sc.config
         if self._user_config is not None:
             cfg = config_from_dict({}, self._user_config)
@@ -359,6 +381,10 @@ class ConsoleRuntime:
             self._watchdog.stop()
             self._watchdog = None
         self._quit.set()
+        rec = self._rec_active
+        if rec is not None:
+            self._rec = None
+            self._end_recording(rec, "the console shut down")
         self.clock.wake.set()
         if self._thread is not None:
             self._thread.join(timeout)
@@ -436,10 +462,21 @@ class ConsoleRuntime:
     def _tick(self) -> None:
         t, g_ms = self.loop.step(proceed=lambda: not self._quit.is_set(),
                                  hold=self._stop_event.is_set)
+        if self._rec is not None:
+            self._record(t, g_ms is not None)
         if g_ms is not None:
             self._gms.append(g_ms)
             self._record_history(t)
             self._publish()
+
+    def _record(self, t: float, guidance: bool) -> None:
+        """Hand this tick to the recorder (loop thread; never blocks, see console/recording)."""
+        rec = self._rec
+        if rec is None:
+            return
+        state = getattr(self.backend, "state", None)  # the simulator's truth
+        eta = getattr(state, "eta", None)
+        rec.record_tick(t, self.loop, guidance=guidance, truth=eta)
 
     # ----------------------------------------------------------------- snapshot
     def _record_history(self, t: float) -> None:
@@ -541,6 +578,7 @@ class ConsoleRuntime:
             devices=(be.devices() if hasattr(be, "devices") else {}),
             faults=tuple(getattr(st, "faults", ())),
             tracks=tuple(getattr(st, "tracks", ())),
+            recording=self._recording_brief(),
         )
         self._snapshot = snap
 
@@ -698,6 +736,10 @@ class ConsoleRuntime:
             o2 = _shift_to(o, t)
             self.live.obstacles[oid] = (o2, "operator")
             self._rebuild_world()
+            dims = f"r {o.radius:g} m" if kind == "circle" else f"{sz[0]:g} x {sz[1]:g} m"
+            self._operator_event(f"obstacle {oid} added: {'virtual' if o.virtual else 'physical'} "
+                                 f"{kind} {dims} at ({c[0]:.2f}, {c[1]:.2f}), "
+                                 f"v ({v[0]:g}, {v[1]:g}) m/s")
 
         self._post(apply)
         return oid
@@ -713,6 +755,7 @@ class ConsoleRuntime:
             self.live.obstacles.pop(oid, None)
             self._rebuild_world()
             self.stack.world.reset_virtual()
+            self._operator_event(f"obstacle {oid} removed")
 
         self._post(apply)
 
@@ -724,6 +767,7 @@ class ConsoleRuntime:
         except Exception:  # noqa: BLE001 - the event still holds the loop's output at zero
             pass
         self._message = "STOP: thrusters zeroed; set a goal or press resume to go on"
+        self._post(lambda: self._operator_event("STOP pressed: thrusters zeroed and held"))
         self._publish_soon()
 
     def resume(self) -> None:
@@ -731,9 +775,12 @@ class ConsoleRuntime:
         self._stop_event.clear()
         self.loop.safety.request_clear()
         self._message = ""
+        self._post(lambda: self._operator_event("resume pressed"))
         self._publish_soon()
 
     def set_paused(self, paused: bool) -> None:
+        if bool(paused) != self.clock.paused:
+            self._post(lambda: self._operator_event("paused" if paused else "unpaused"))
         self.clock.set_paused(paused)
         self._publish_soon()
 
@@ -744,6 +791,8 @@ class ConsoleRuntime:
                 or not (factor == 0 or 0.1 <= factor <= 50):
             raise CommandError("speed must be 0 (as fast as possible) or a factor in [0.1, 50]")
         self.clock.set_speed(float(factor))
+        self._post(lambda: self._operator_event(
+            f"speed set to {'as fast as possible' if factor == 0 else f'x{factor:g}'}"))
         self._publish_soon()
 
     def reset(self) -> None:
@@ -761,13 +810,18 @@ class ConsoleRuntime:
         possible up to ``t``; forward, run on from now (deterministic either way: the same
         decisions as playing there).  A back seek keeps the current DW/LOS settings but not
         obstacles added or missions set since the start.  Paused stays paused; of seeks queued
-        in a row only the last runs.  Returns ``t`` (clamped to the replay's end)."""
+        in a row only the last runs.  Returns ``t``, clamped to the replay's end (a log) or to
+        the scenario's ``time_limit_s`` (the simulator), so no request can keep the loop
+        thread busy for longer than one whole run."""
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
             raise CommandError("seek: t must be a finite number of seconds >= 0")
         if self.backend_name == "hardware":
             raise CommandError("seek: the hardware backend cannot go back in time")
-        target = float(t) if self.replay_end is None else min(float(t), self.replay_end)
         sc = self.scenario
+        # A simulator seek runs the loop as fast as it can up to t in the loop thread, so t
+        # is bounded: by the log's end on a replay, by the scenario's time limit otherwise.
+        end = self.replay_end if self.replay_end is not None else float(sc.time_limit_s)
+        target = min(float(t), end)
         self._seek_gen = gen = getattr(self, "_seek_gen", 0) + 1
 
         def apply() -> None:
@@ -784,6 +838,8 @@ class ConsoleRuntime:
             try:
                 while self.loop._k * self.loop.dt_control <= target + 1e-9 and not self._quit.is_set():
                     t_k, g_ms = self.loop.step(hold=self._stop_event.is_set)
+                    if self._rec is not None:
+                        self._record(t_k, g_ms is not None)
                     if g_ms is not None:
                         self._record_history(t_k)
             finally:
@@ -854,6 +910,7 @@ class ConsoleRuntime:
             self.backend = new
             self.loop.backend = new
             self.backend_name = name
+            self._operator_event(f"backend switched to {name}")
             self._message = f"backend switched to {name}"
             self._message_wall = time.monotonic()
 
@@ -893,6 +950,8 @@ class ConsoleRuntime:
             self._apply_config(replace(self.config, dw=new.dw))
             if self._pending_config is new:
                 self._pending_config = None
+            self._operator_event("DW parameters changed: " + ", ".join(
+                f"{k}={v}" for k, v in sorted(changes.items())))
 
         self._post(apply)
         return new.dw
@@ -918,10 +977,124 @@ class ConsoleRuntime:
         def apply() -> None:
             self.stack.set_map(grid)
             self._map_cache = None  # the new map restarts the version count
+            self._operator_event(f"a-priori map replaced: {grid.shape[0]} x {grid.shape[1]} "
+                                 f"cells of {grid.resolution:g} m")
             if len(self.stack.waypoints):
                 self.stack.set_mission(self.stack.waypoints, self.clock.now())
 
         self._post(apply)
+
+    def _operator_event(self, message: str) -> None:
+        """An operator command, as an event of the stack (loop thread): the console's event
+        list, the snapshot and a recording's ``/events`` show it (kind ``operator``)."""
+        self.stack.add_event(self.clock.now(), "operator", message[:300])
+
+    # ----------------------------------------------------------------- recording
+    def _recording_brief(self) -> dict[str, Any]:
+        rec = self._rec_active
+        if rec is None:
+            return {"on": False, "name": None, "last": self._rec_last}
+        c = rec.live_counts()
+        return {"on": True, "name": self._rec_name, "since_t": round(self._rec_t0, 3),
+                "messages": c["total"], "dropped": c["dropped"], "last": self._rec_last}
+
+    def recording_status(self) -> dict[str, Any]:
+        """``{on, name, since_t, messages, dropped, bytes, error, last, folder}``; ``last`` is
+        the summary of the recording that ended last (None before the first)."""
+        rec = self._rec_active
+        d = self._recording_brief()
+        if rec is not None:
+            c = rec.live_counts()
+            d.update(bytes=c["bytes"], error=c["error"])
+        d["folder"] = str(self.recordings.folder)
+        return d
+
+    def start_recording(self) -> dict[str, Any]:
+        """The Record toggle on: a new MCAP file in the recordings folder, named by the
+        server; every stream of the loop from now on (docs/recording.md).  Refused while a
+        recording runs."""
+        from console.recording import Recorder, RecordingError
+
+        with self._rec_lock:
+            if self._rec_active is not None:
+                raise CommandError(f"already recording to {self._rec_name}")
+            try:
+                path = self.recordings.new_path(self.scenario.name)
+            except RecordingStoreError as e:
+                raise CommandError(str(e)) from None
+            sc = self.scenario
+            run = {"scenario": sc.name, "seed": self.seed, "backend": self.backend_name,
+                   "source": str(sc.source), "scenario_raw": sc.raw,
+                   "time_limit_s": sc.time_limit_s, "console": True}
+            t_req = float(self.clock.now())
+            try:
+                # the file is opened here; its header waits for the loop's first item
+                rec = Recorder(path, self.config, run=run, t0=t_req).start(defer_header=True)
+            except RecordingError as e:
+                raise CommandError(str(e)) from None
+            self._rec_active, self._rec_name, self._rec_t0 = rec, path.name, t_req
+
+            def apply() -> None:
+                if self._rec_active is not rec:
+                    return  # stopped before the loop got here
+                # loop thread, before the first item: t = 0 of the file is now, and the
+                # mission and pose are the ones the recording starts from
+                t0 = float(self.clock.now())
+                nav = self.stack.nav
+                rec.t0 = t0
+                rec.config = self.config
+                rec.run_info.update(
+                    t0_s=round(t0, 6),
+                    mission=np.asarray(self.stack.waypoints, dtype=float).round(6).tolist(),
+                    start_pose=(np.asarray(nav.eta, dtype=float).round(6).tolist()
+                                if nav is not None and nav.valid else None))
+                self._rec_t0 = t0
+                rec.skip_events(self.stack)
+                self._rec = rec
+                self.stack.add_event(t0, "recording", f"recording started: {path.name} "
+                                                      f"(console t = {t0:.2f} s is 0 in the file)")
+
+            self._post(apply)
+        log.info("recording to %s", path)
+        return self.recording_status()
+
+    def stop_recording(self) -> dict[str, Any]:
+        """The Record toggle off: the file is finished (summary, indexes) and listed."""
+        with self._rec_lock:
+            rec = self._rec_active
+            if rec is None:
+                raise CommandError("not recording")
+            done = threading.Event()
+
+            def apply() -> None:
+                if self._rec is rec:
+                    self.stack.add_event(self.clock.now(), "recording",
+                                         f"recording stopped: {self._rec_name}")
+                    rec.record_guidance(self.clock.now(), self.loop)  # carries that event
+                    self._rec = None
+                done.set()
+
+            self._post(apply)
+            done.wait(5.0)  # the loop drains commands at least every 0.05 s, paused or not
+            self._end_recording(rec, "")
+        return self.recording_status()
+
+    def _end_recording(self, rec: Any, why: str) -> None:
+        """Finish ``rec`` (any thread but the loop's: closing drains the writer's queue)."""
+        if self._rec is rec:
+            self._rec = None
+        s = rec.close()
+        name = Path(s["path"]).name
+        self._rec_last = {"name": name, "messages": s["total"], "dropped": s["dropped"],
+                          "bytes": s["bytes"], "error": s["error"], "why": why}
+        if self._rec_active is rec:
+            self._rec_active = None
+            self._rec_name = None
+        if why:
+            self._message = f"recording {name} ended: {why}"
+            self._message_wall = time.monotonic()
+        log.info("recording %s finished: %d messages, %d dropped%s", name, s["total"],
+                 s["dropped"], f" ({why})" if why else "")
 
     def _publish_soon(self) -> None:
         if not self.running:

@@ -54,7 +54,8 @@ class ConsoleServer:
                  viewer_port: int | None = None, config: Config | None = None, speed: float = 1.0,
                  seed: int = 0, quiet: bool = False, backend: str = "sim",
                  devices: dict[str, str] | None = None, token: str | None = None,
-                 read_open: bool | None = None, env: Mapping[str, str] | None = None) -> None:
+                 read_open: bool | None = None, env: Mapping[str, str] | None = None,
+                 recordings: str | None = None) -> None:
         """``token``/``read_open`` override ``config.server`` (``token`` also the environment's
         USV_CONSOLE_TOKEN); ``env`` replaces ``os.environ`` (tests).  An unusable token raises
         :class:`~console.api.auth.AuthConfigError` before any port opens."""
@@ -74,13 +75,16 @@ class ConsoleServer:
         # the viewer is then reachable from this machine only
         self.viewer_host = host if self.auth.read_open or not self.auth.required else "127.0.0.1"
         self.runtime = ConsoleRuntime(scenario, config=config, seed=seed, speed=speed,
-                                      backend=backend, hardware_factory=hardware_factory(devices))
+                                      backend=backend, hardware_factory=hardware_factory(devices),
+                                      recordings=recordings or (config.server.recordings
+                                                                if config is not None else None))
         self.viser = viser.ViserServer(host=self.viewer_host, port=self.viewer_port, verbose=False)
         self.viewer_port = int(self.viser.get_port())  # viser moves on when the port is taken
         self.auth = dataclasses.replace(self.auth, ports=(self.port, self.viewer_port))
         self.view = ConsoleView(self.runtime, self.viser, auth=self.auth)
         self.viewer_url = f"http://{_shown_host(self.viewer_host)}:{self.viewer_port}"
         self.url = f"http://{_shown_host(host)}:{self.port}"
+        self.view.api_url = self.url
         app = create_app(self.runtime, landing_html=landing_html(self.viewer_url),
                          viewer_url=self.viewer_url, auth=self.auth)
         cfg = uvicorn.Config(app, host=host, port=self.port, log_level="warning" if quiet else "info",
@@ -162,12 +166,12 @@ def access_lines(srv: ConsoleServer) -> list[str]:
 
 
 def serve(*, scenario: str, host: str, port: int, config: Config | None, backend: str = "sim",
-          devices: dict[str, str] | None = None) -> int:
+          devices: dict[str, str] | None = None, recordings: str | None = None) -> int:
     from console.io.hardware import HardwareError
 
     try:
         srv = ConsoleServer(scenario=scenario, host=host, port=port, config=config,
-                            backend=backend, devices=devices)
+                            backend=backend, devices=devices, recordings=recordings)
     except (HardwareError, AuthConfigError) as e:
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
@@ -197,11 +201,15 @@ def run_until_signal(srv, banner: str, stop_message: str | None = None) -> int:
         return 2
     print(banner, flush=True)
     print("\n".join(access_lines(srv)), flush=True)
+    reported = None
     try:
         while not stop.is_set():
             stop.wait(0.5)
-            if srv.runtime.error is not None:
-                print(f"usv-console: {srv.runtime.snapshot().message}", file=sys.stderr)
+            err = srv.runtime.error
+            if err is not None and err is not reported:  # once per error, not every 0.5 s
+                reported = err
+                print(f"usv-console: {srv.runtime.snapshot().message} (thrusters at zero; the "
+                      "view and the API stay up to look at it; Ctrl-C quits)", file=sys.stderr, flush=True)
     finally:
         if stop_message:
             print(stop_message, file=sys.stderr, flush=True)

@@ -92,18 +92,19 @@ EXAMPLES = {
     ("POST", "/api/speed"): lambda rt: {"json": {"factor": 2.0}},
     ("POST", "/api/reset"): lambda rt: {},
     ("POST", "/api/seek"): lambda rt: {"json": {"t": 0.0}},
+    ("POST", "/api/recording"): lambda rt: {"json": {"on": True}},
     ("PUT", "/api/map"): _map_upload,
     ("PATCH", "/api/config/dw"): lambda rt: {"json": {"alpha": 0.2}},
 }
 
 
-def _fill(path: str, oid: int) -> str:
-    return path.replace("{oid}", str(oid))
+def _fill(path: str, oid: int, name: str = "none.mcap") -> str:
+    return path.replace("{oid}", str(oid)).replace("{name}", name)
 
 
 @pytest.fixture
-def rt():
-    r = ConsoleRuntime("open-water", speed=0)
+def rt(tmp_path):
+    r = ConsoleRuntime("open-water", speed=0, recordings=tmp_path / "recordings")
     yield r
     r.shutdown()
 
@@ -200,10 +201,12 @@ def test_refused_before_the_body_is_read(rt):
 @pytest.mark.parametrize("read_open", [True, False])
 def test_reads_follow_read_open(rt, read_open):
     oid = rt.add_obstacle(kind="box", center=OBSTACLE_AT, virtual=True)
+    rt.start_recording()
+    name = rt.stop_recording()["last"]["name"]  # a file for GET /api/recordings/{name}
     assert "/api/state" in READS and "/api/map" in READS
     with _client(rt, AuthPolicy(token=TOKEN, read_open=read_open)) as c:
         for path in READS:
-            url = _fill(path, oid)
+            url = _fill(path, oid, name)
             r = c.get(url)
             if read_open:
                 assert r.status_code == 200, (url, r.status_code, r.text)

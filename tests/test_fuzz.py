@@ -52,8 +52,7 @@ def fuzz(n: int) -> settings:
 @pytest.fixture(scope="module", autouse=True)
 def _print_totals():
     yield
-    print("\nfuzz totals: " + json.dumps(TOTALS)
-          + f"; MCAP json errors escaping: {MCAP_KNOWN_ESCAPES['count']}")
+    print("\nfuzz totals: " + json.dumps(TOTALS))
 
 
 def _chunks(data: bytes, sizes: list[int]):
@@ -436,14 +435,8 @@ def mcap_bytes(tmp_path_factory) -> bytes:
     return p.read_bytes()
 
 
-MCAP_KNOWN_ESCAPES = {"count": 0}
-"""Open finding (docs/reliability.md): ``McapLog.messages`` decodes a message's JSON lazily and
-lets the ``json`` module's error out (a ``ValueError``, but not the documented ``LogError``)
-when a payload inside a readable file is corrupted. Counted, not failed, until it is fixed in
-console/logs/mcap_log.py."""
-
-
 def _mcap_read(p: Path) -> None:
+    """Open and decode every accessor; the only exception allowed out is ``LogError``."""
     from console.logs.mcap_log import LogError, read_log
 
     try:
@@ -451,16 +444,12 @@ def _mcap_read(p: Path) -> None:
     except LogError as e:
         assert str(e)
         return
-    try:
-        log.summary()
-        log.poses("/pose/fused")
-        log.scans()
-        log.events()
-        log.config()
-    except LogError as e:
-        assert str(e)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        MCAP_KNOWN_ESCAPES["count"] += 1
+    for access in (log.summary, lambda: log.poses("/pose/fused"), log.scans, log.events,
+                   log.config, log.maps, log.paths, lambda: log.table("/cmd/thrust")):
+        try:
+            access()
+        except LogError as e:
+            assert str(e)
 
 
 @fuzz(60)
@@ -595,11 +584,12 @@ CORE = ("scenario", "paused", "stopped", "speed", "goal", "waypoints", "dw", "ba
 
 
 @pytest.fixture(scope="module")
-def live_api():
+def live_api(tmp_path_factory):
     from console.api.app import create_app
     from console.runtime import ConsoleRuntime
 
-    rt = ConsoleRuntime("open-water", speed=1.0)
+    rt = ConsoleRuntime("open-water", speed=1.0,
+                        recordings=tmp_path_factory.mktemp("fuzz-recordings"))
     rt.start()
     ticks = {"n": 0, "late": 0, "wall0": 0.0}
     step = rt.loop.step
@@ -645,6 +635,7 @@ def _valid_bodies() -> dict[str, dict]:
         "/api/scenario": {"name": "open-water"},
         "/api/seek": {"t": 0.0},
         "/api/config/dw": {"alpha": 0.15},
+        "/api/recording": {"on": False},
     }
 
 
@@ -722,9 +713,12 @@ def test_api_bad_commands_refused_and_change_nothing(live_api, req):
 
 
 @fuzz(80)
-@given(which=st.sampled_from(["obstacle_get", "obstacle_delete", "map", "state_query"]),
+@given(which=st.sampled_from(["obstacle_get", "obstacle_delete", "map", "state_query",
+                              "recording_file"]),
        value=st.one_of(st.text(max_size=30), st.integers(-10**30, 10**30),
-                       st.sampled_from(["nan", "inf", "-1", "1e400", "%00", "..%2F..", "0x10"])))
+                       st.sampled_from(["nan", "inf", "-1", "1e400", "%00", "..%2F..", "0x10",
+                                        "../../etc/passwd", "..%2F..%2Fpyproject.toml",
+                                        "/etc/passwd", "20261216-093000-x.mcap"])))
 def test_api_bad_paths_and_queries(live_api, which, value):
     from urllib.parse import quote
 
@@ -737,6 +731,9 @@ def test_api_bad_paths_and_queries(live_api, which, value):
         r = c.delete(f"/api/obstacles/{v}")
     elif which == "map":
         r = c.get(f"/api/map?format={v}&scale={v}")
+    elif which == "recording_file":  # only names in the recordings folder's listing
+        r = c.get(f"/api/recordings/{v or 'x'}")
+        assert r.status_code == 404, (value, r.status_code)
     else:
         r = c.get(f"/api/state?{v}={v}")
     TOTALS["requests"] += 2
@@ -827,13 +824,15 @@ if HAVE_SCHEMATHESIS:
         from console.api.app import create_app
         from console.runtime import ConsoleRuntime
 
-        rt = ConsoleRuntime("open-water", speed=1.0)
+        rt = ConsoleRuntime("open-water", speed=1.0,
+                            recordings=Path(tempfile.mkdtemp(prefix="st-recordings-")))
         rt.start()
         _ST_RUNTIME.append(rt)
         app = create_app(rt)
         schema = schemathesis.openapi.from_asgi("/openapi.json", app)
-        # seek re-runs the simulator up to t as fast as it can: an unbounded t is a long
-        # (legitimate) job, not a fuzz target; the telemetry WebSocket is not in the spec
+        # seek re-runs the simulator up to t as fast as it can (t is clamped to the scenario's
+        # time limit, tested in test_api_seek_on_the_simulator_is_bounded): each example would
+        # be a whole run, so it is not a fuzz target; the telemetry WebSocket is not in the spec
         yield schema.exclude(path="/api/seek")
         rt.shutdown()
 

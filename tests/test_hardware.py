@@ -119,6 +119,44 @@ def test_mission_on_emulated_hardware_reaches_goal_like_the_simulator(short_worl
     assert hw["devices"]["lidar"]["samples"] > 50 and hw["devices"]["qtm"]["samples"] > 300
 
 
+def test_hardware_run_records_and_its_watchdog_stops_a_frozen_loop(short_world, tmp_path):
+    """``run --backend hardware --record``: the loop freezes once for 1.2 s mid-run; the
+    thrusters go neutral on the board, the loop watchdog trips and latches a safety stop,
+    the run recovers (``recovery = "healthy"``) and reaches the goal, and the recording
+    has the device streams, the events and no simulated truth."""
+    from console.logs.mcap_log import McapLog
+
+    sc = short_world.scenario
+    frozen: dict[str, float] = {}
+
+    def freeze_once(t: float, lp) -> None:
+        if frozen or t < 4.0 or not _moving(short_world):
+            return
+        t0 = time.monotonic()
+        frozen["t"] = t
+        while time.monotonic() - t0 < 1.2:  # the loop thread is stuck here
+            if "neutral_s" not in frozen and not _moving(short_world):
+                frozen["neutral_s"] = time.monotonic() - t0
+            time.sleep(0.01)
+
+    out = tmp_path / "hw.mcap"
+    rep = run_on_hardware(sc, _devices(short_world), on_tick=freeze_once, record=out).report
+    assert frozen and frozen["neutral_s"] < 1.0, frozen
+    assert rep["reached_goal"], (rep["outcome"], rep["events"])
+    assert rep["watchdog"]["trips"] == 1 and not rep["watchdog"]["running"], rep["watchdog"]
+    stops = [e for e in rep["events"] if e["kind"] == "safety_stop"]
+    assert len(stops) == 1 and "missed its deadline" in stops[0]["message"], rep["events"]
+    assert not short_world.truth()["collided"]
+    log = McapLog(out)
+    n = log.topics
+    assert rep["record"]["dropped"] == 0 and rep["record"]["messages"]["/scan"] == n["/scan"]
+    assert n["/scan"] > 20 and n["/pose/mocap"] > 300 and n["/cmd/thrust"] > 500
+    assert n["/pose/truth"] == 0  # the hardware has no simulated truth
+    assert log.run["backend"] == "hardware" and log.run["devices"]["qtm"]
+    kinds = [e["kind"] for e in log.events()]
+    assert "safety_stop" in kinds and "goal_reached" in kinds, kinds
+
+
 def test_unplugging_the_lidar_stops_the_motors_and_replug_resumes():
     sc = scenario_from_dict(LONG)
     with EmulatedWorld(sc, seed=2) as world:

@@ -271,6 +271,32 @@ def test_full_queue_drops_and_counts(tmp_path, monkeypatch):
     assert s["messages"]["/cmd/thrust"] == taken
 
 
+def test_events_stay_bounded_and_the_recorder_misses_none(tmp_path, monkeypatch):
+    """The stack trims its event list (a console runs for days); the recorder's cursor is
+    the stack's running total, so events trimmed between two ticks are still not lost and
+    none is written twice."""
+    import console.gnc.stack as stack_mod
+
+    monkeypatch.setattr(stack_mod, "EVENTS_KEPT", 10)
+    loop = _live_loop()
+    st = loop.stack
+    r = Recorder(tmp_path / "e.mcap", loop.config).start()
+    base = st.events_total
+    assert r.record_guidance(0.0, loop)
+    written = 0
+    for k in range(6):  # 6 ticks of 7 events: the list trims itself from 21 to 10 on the way
+        for j in range(7):
+            st.add_event(0.2 * k, "replan", f"e{k}.{j}")
+        written += 7
+        assert r.record_guidance(0.2 * (k + 1), loop)
+        assert len(st.events) <= 20
+    assert st.events_total == base + written
+    r.close()
+    _chans, msgs, _stats = _read(tmp_path / "e.mcap")
+    got = [m["message"] for _, m in msgs["/events"] if m["message"].startswith("e")]
+    assert got == [f"e{k}.{j}" for k in range(6) for j in range(7)]
+
+
 def test_tracks_when_the_stack_has_them(tmp_path):
     loop = _live_loop()
     loop.stack.tracks = [{"id": 7, "position": np.array([5.0, 2.0]),

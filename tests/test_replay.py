@@ -72,6 +72,42 @@ def test_log_errors(tmp_path):
         McapLog(bad)
 
 
+def _handmade_log(path, messages: dict[str, list[bytes]]):
+    """An MCAP with a valid ``/config`` and the given raw payloads per topic."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("usv.Raw", "jsonschema", b"{}")
+        topics = {"/config": [json.dumps({"config": {}, "run": {"scenario": "x"}}).encode()]}
+        topics.update(messages)
+        for topic, payloads in topics.items():
+            cid = w.register_channel(topic, "json", sid)
+            for i, data in enumerate(payloads):
+                w.add_message(cid, log_time=i, data=data, publish_time=i)
+        w.finish()
+    return McapLog(path)
+
+
+def test_log_errors_for_malformed_payloads_in_a_readable_file(tmp_path):
+    """A payload that is not JSON, not an object, or JSON of the wrong shape is a LogError
+    naming the topic, never a bare json/KeyError/TypeError (found by the fuzz in session 2)."""
+    log = _handmade_log(tmp_path / "a.mcap", {"/pose/fused": [b"\xff\xfe{"]})
+    with pytest.raises(LogError, match="/pose/fused.*not JSON"):
+        log.poses("/pose/fused")
+    log = _handmade_log(tmp_path / "b.mcap", {"/events": [b"[1, 2]"]})
+    with pytest.raises(LogError, match="not an object"):
+        log.events()
+    log = _handmade_log(tmp_path / "c.mcap", {"/pose/fused": [b'{"pose": 5}'],
+                                              "/map": [b'{"column_count": "x"}'],
+                                              "/scan": [b'{"ranges": [1, "a"]}']})
+    for access in (lambda: log.poses("/pose/fused"), log.maps, log.scans):
+        with pytest.raises(LogError, match="malformed message"):
+            access()
+    assert log.events() == []  # an absent topic is empty, not an error
+
+
 # ------------------------------------------------------------------------------ backend
 def test_log_backend_delivers_each_sample_once(log):
     clock = SimClock()
@@ -219,6 +255,32 @@ def test_api_seek(log):
             assert c.post("/api/seek", json={"t": -2.0}).status_code == 422
             assert c.post("/api/seek", json={"t": "3"}).status_code == 422
             assert c.post("/api/seek", json={}).status_code == 422
+    finally:
+        rt.shutdown()
+
+
+def test_api_seek_on_the_simulator_is_bounded():
+    """A simulator seek re-runs the loop in its own thread: t beyond the scenario's time limit
+    is clamped to it, so one request cannot keep the loop busy for ever."""
+    from fastapi.testclient import TestClient
+
+    from console.api.app import create_app
+    from console.runtime import ConsoleRuntime
+
+    sc = dataclasses.replace(load_scenario("open-water"), time_limit_s=4.0)
+    rt = ConsoleRuntime(sc, speed=0)
+    rt.start()
+    rt.set_paused(True)  # paused stays paused after a seek: the snapshot shows where it went
+    try:
+        with TestClient(create_app(rt)) as c:
+            t0 = time.monotonic()
+            r = c.post("/api/seek", json={"t": 1e300})
+            assert r.status_code == 200 and r.json() == {"t": 4.0}
+            deadline = time.monotonic() + 30.0
+            while rt.snapshot().t < 4.0 - 1e-6 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert rt.snapshot().t == pytest.approx(4.0, abs=0.05)
+            assert time.monotonic() - t0 < 30.0
     finally:
         rt.shutdown()
 

@@ -173,8 +173,8 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def live():
-    rt = ConsoleRuntime("known-static", speed=0)
+def live(tmp_path_factory):
+    rt = ConsoleRuntime("known-static", speed=0, recordings=tmp_path_factory.mktemp("rec"))
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     view = ConsoleView(rt, server)
     rt.start()
@@ -298,3 +298,25 @@ def test_dw_sliders_and_run_controls(live):
     assert "STOP" in view.message
     view.handles["resume"].value = True
     rt.wait_for(lambda s: not s.stopped, timeout=5)
+
+
+def test_record_button_toggles_a_recording(live):
+    rt, server, view, _ = live
+    h = view.handles
+    assert h["record"].label == "record"
+    h["record"].value = True  # a server-side press
+    assert view.message.startswith("✓") and "recording to" in view.message, view.message
+    assert h["record"].label == "stop recording" and h["record"].color == "red"
+    name = rt.recording_status()["name"]
+    t1 = rt.snapshot().t + 2.0
+    rt.wait_for(lambda s: s.t >= t1 and s.recording.get("messages", 0) > 0, timeout=30)
+    time.sleep(0.5)  # a frame of the view
+    assert f"● REC {name}" in h["status"].content and name in h["rec_note"].content
+    h["record"].value = True  # press again: stop
+    assert "saved" in view.message and h["record"].label == "record"
+    st = rt.recording_status()
+    assert not st["on"] and st["last"]["name"] == name and st["last"]["messages"] > 100
+    assert name in h["rec_note"].content
+    snap = rt.wait_for(lambda s: not s.recording.get("on"), timeout=10)
+    assert "● REC" not in view.status_markdown(snap)
+    assert (rt.recordings.folder / name).stat().st_size > 1000

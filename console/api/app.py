@@ -164,6 +164,7 @@ def state_dict(s: ConsoleSnapshot) -> dict[str, Any]:
                     "y": _num(tr.position[1]), "vx": _num(tr.velocity[0]),
                     "vy": _num(tr.velocity[1]), "radius": _num(tr.radius)}
                    for tr in s.tracks],
+        "recording": _clean(s.recording),
     }
 
 
@@ -467,7 +468,7 @@ def _cmd(fn: Callable[..., Any], *args: Any, status: int = 422, **kw: Any) -> An
 
 
 class SeekIn(S._Request):
-    t: S.Num = S.Field(description="Target time [s] >= 0 (clamped to a replay's end)")
+    t: S.Num = S.Field(description="Target time [s] >= 0; clamped to a replay's end or the scenario's time_limit_s")
 
 
 class SeekOut(S.BaseModel):
@@ -709,6 +710,43 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     def post_seek(body: SeekIn) -> dict:
         """Jump to time ``t`` (a log replay's timeline; the simulator re-runs from 0)."""
         return {"t": _cmd(runtime.seek, body.t)}
+
+    # ---------------------------------------------------------------- recording
+    @app.get("/api/recording", response_model=S.RecordingOut, tags=["recording"])
+    def get_recording() -> dict:
+        """Is the console recording, to which file, how many messages so far."""
+        return _clean(runtime.recording_status())
+
+    @app.post("/api/recording", response_model=S.RecordingOut, responses=_ERRORS, tags=["recording"])
+    def post_recording(body: S.RecordIn) -> dict:
+        """The Record toggle: every stream of the loop to a new MCAP file in the server's
+        recordings folder (its name is the server's choice: scenario and UTC time)."""
+        fn = runtime.start_recording if body.on else runtime.stop_recording
+        return _clean(_cmd(fn, status=409))
+
+    @app.get("/api/recordings", response_model=list[S.RecordingFile], tags=["recording"])
+    def list_recordings() -> list:
+        """The recordings folder, newest first; ``url`` downloads one."""
+        active = runtime.recording_status().get("name")
+        return [dict(d, url=f"/api/recordings/{d['name']}") for d in runtime.recordings.list(active)]
+
+    @app.get("/api/recordings/{name}", tags=["recording"], responses={
+        200: {"content": {"application/octet-stream": {}}, "description": "The MCAP file"},
+        404: {"model": S.Error, "description": "No such recording"},
+        409: {"model": S.Error, "description": "Still being written"}})
+    def get_recording_file(name: str) -> Response:
+        """One finished recording (opens in Foxglove, ``usv-console replay``/``report``)."""
+        from fastapi.responses import FileResponse
+
+        from console.recordings import RecordingStoreError
+
+        try:
+            path = runtime.recordings.path_of(name)
+        except RecordingStoreError as e:
+            raise HTTPException(404, str(e)) from None
+        if name == runtime.recording_status().get("name"):
+            raise HTTPException(409, f"{name} is still being written: stop the recording first")
+        return FileResponse(path, media_type="application/octet-stream", filename=name)
 
     # ---------------------------------------------------------------- map
     @app.get("/api/map", tags=["map"], responses={

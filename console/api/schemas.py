@@ -178,6 +178,8 @@ class StateOut(BaseModel):
                                     description="Hardware backend: each device's state")
     tracks: list[TrackOut] = Field(default_factory=list,
                                    description="Obstacle tracks from the LIDAR (issue 8)")
+    recording: dict[str, Any] = Field(default_factory=dict,
+                                      description="The Record toggle: on, name, messages, dropped")
 
 
 class Ok(BaseModel):
@@ -223,6 +225,40 @@ class PausedOut(BaseModel):
 
 class SpeedOut(BaseModel):
     speed: float
+
+
+class RecordIn(_Request):
+    on: StrictBool = Field(description="true: start recording (refused while one runs); "
+                                       "false: finish the running one")
+
+
+class RecordingLast(BaseModel):
+    name: str
+    messages: int
+    dropped: int
+    bytes: int
+    error: Optional[str] = None
+    why: str = Field("", description="Why it ended, when not by the toggle (e.g. a reset)")
+
+
+class RecordingOut(BaseModel):
+    on: bool
+    name: Optional[str] = Field(None, description="File name of the running recording")
+    since_t: Optional[float] = Field(None, description="Loop time it started at [s] (0 in the file)")
+    messages: Optional[int] = None
+    dropped: Optional[int] = Field(None, description="Ticks the full queue refused")
+    bytes: Optional[int] = None
+    error: Optional[str] = None
+    last: Optional[RecordingLast] = Field(None, description="The recording that ended last")
+    folder: str = Field(description="Where the console writes (chosen by the server)")
+
+
+class RecordingFile(BaseModel):
+    name: str
+    bytes: int
+    modified_unix_s: float
+    active: bool = Field(description="Still being written (download it once it is stopped)")
+    url: str
 
 
 class ResetOut(BaseModel):

@@ -55,6 +55,10 @@ class Mode(str, Enum):
                              # motors stopped until a source is healthy again
 
 
+EVENTS_KEPT = 2000
+"""Events a stack keeps in memory (it keeps between this and twice this).  A mission makes a
+handful; a console that runs for days would otherwise grow by ~2 kB a mission."""
+
 @dataclass(frozen=True)
 class Route:
     """A planned route: world points (n, 2), the grid cells behind them, cost in metres."""
@@ -233,6 +237,9 @@ class GNCStack:
         self.guidance: GuidanceOutput | None = None
         self.replans = 0
         self.events: list[Event] = []
+        """The newest events (at most 2·EVENTS_KEPT; trimmed to EVENTS_KEPT when full)."""
+        self.events_total = 0
+        """Events since the reset, trimmed ones included (a reader's cursor: see recording)."""
         self.times = TickTimes()
         self.dw_none_ticks = 0
         self._tau = np.zeros(3)
@@ -270,6 +277,9 @@ class GNCStack:
 
     def _event(self, t: float, kind: str, message: str) -> None:
         self.events.append(Event(float(t), kind, message))
+        self.events_total += 1
+        if len(self.events) > 2 * EVENTS_KEPT:  # a console runs mission after mission
+            del self.events[:-EVENTS_KEPT]
 
     def add_event(self, t: float, kind: str, message: str) -> None:
         """Record an event from outside the stack (the safety layer, the runtime)."""

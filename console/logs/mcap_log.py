@@ -74,6 +74,26 @@ def _to_s(ns: int) -> float:
     return ns * 1e-9
 
 
+def _checked(fn):
+    """Turn a message that parsed as JSON but does not have the recorder's shape (a missing
+    key, a string where a number belongs, a grid whose size does not divide) into
+    :class:`LogError`, like every other defect of the file."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return fn(self, *args, **kwargs)
+        except LogError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError,
+                OverflowError, base64.binascii.Error) as e:
+            what = f" {args[0]}" if args and isinstance(args[0], str) else ""
+            raise LogError(f"{self.path}: {fn.__name__}{what}: malformed message "
+                           f"({type(e).__name__}: {e})") from None
+    return wrapper
+
+
 class McapLog:
     """Every message of one recording, decoded per topic on demand."""
 
@@ -108,7 +128,8 @@ class McapLog:
         if not raw.get("/config"):
             raise LogError(f"{self.path}: no /config message: not a usv-console recording")
         self.header: dict = self.messages("/config")[0][1]
-        self.run: dict = dict(self.header.get("run") or {})
+        run = self.header.get("run")
+        self.run: dict = dict(run) if isinstance(run, dict) else {}
         self._config = None
         ends = [v[-1][0] for v in raw.values() if v]
         self.t_end = _to_s(max(ends)) if ends else 0.0
@@ -123,13 +144,28 @@ class McapLog:
     def messages(self, topic: str) -> list[tuple[int, dict]]:
         """``[(log_time_ns, message), ...]`` of one topic in time order (empty if absent)."""
         if topic not in self._decoded:
-            self._decoded[topic] = [(ns, json.loads(data)) for ns, data in self._raw.get(topic, ())]
+            out: list[tuple[int, dict]] = []
+            for i, (ns, data) in enumerate(self._raw.get(topic, ())):
+                try:
+                    msg = json.loads(data)
+                except (UnicodeDecodeError, ValueError) as e:  # JSONDecodeError is a ValueError
+                    raise LogError(
+                        f"{self.path}: message {i} on {topic} is not JSON ({type(e).__name__}: {e})"
+                    ) from None
+                if not isinstance(msg, dict):
+                    raise LogError(
+                        f"{self.path}: message {i} on {topic} is a JSON {type(msg).__name__}, "
+                        "not an object"
+                    )
+                out.append((ns, msg))
+            self._decoded[topic] = out
         return self._decoded[topic]
 
     def times(self, topic: str) -> np.ndarray:
         """Log times of a topic [s]."""
         return np.array([ns for ns, _ in self._raw.get(topic, ())], dtype=np.int64) * 1e-9
 
+    @_checked
     def table(self, topic: str) -> dict[str, np.ndarray]:
         """A topic as columns: ``t`` [s] plus one array per (flattened) field.
 
@@ -153,6 +189,7 @@ class McapLog:
         return out
 
     # ------------------------------------------------------------------ config, scenario
+    @_checked
     def config(self):
         """The run's :class:`~console.config.Config` (from ``/config``)."""
         if self._config is None:
@@ -170,6 +207,7 @@ class McapLog:
         s = self.run.get("seed")
         return int(s) if isinstance(s, (int, float)) and not isinstance(s, bool) else None
 
+    @_checked
     def scenario(self):
         """The run's scenario, rebuilt from the TOML table in ``/config`` (relative paths
         resolved against the original scenario file), with the run's time limit and config.
@@ -200,9 +238,22 @@ class McapLog:
             kw["time_limit_s"] = float(tl)
         if self.seed is not None:
             kw["seed"] = self.seed
+        # a console recording starts mid-run: the mission and pose at its start replace the
+        # scenario's own (its t = 0 is the console's t0_s)
+        mission = self.run.get("mission")
+        if isinstance(mission, list) and mission:
+            wps = np.array(mission, dtype=float).reshape(-1, 2)
+            if np.all(np.isfinite(wps)):
+                kw["waypoints"] = wps
+        start = self.run.get("start_pose")
+        if isinstance(start, list) and len(start) == 3:
+            p0 = np.array(start, dtype=float)
+            if np.all(np.isfinite(p0)):
+                kw["start"] = p0
         return replace(sc, **kw)
 
     # ------------------------------------------------------------------ sensors, poses
+    @_checked
     def poses(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
         """``(t (n,), pose (n, 3))`` of a ``foxglove.PoseInFrame`` topic; ψ from the quaternion."""
         msgs = self.messages(topic)
@@ -215,6 +266,7 @@ class McapLog:
             p[i, 2] = yaw_of(q) if q.get("z") is not None and q.get("w") is not None else math.nan
         return t, p
 
+    @_checked
     def scans(self) -> tuple[np.ndarray, np.ndarray]:
         """``(t (n,), ranges (n, beams))`` of ``/scan``: 0 in the file (no return) is ``inf``."""
         msgs = self.messages("/scan")
@@ -230,6 +282,7 @@ class McapLog:
         return t, r
 
     # ------------------------------------------------------------------ world model
+    @_checked
     def maps(self) -> list[MapFrame]:
         """Every ``/map`` message decoded (base64 int8, rows along y) into ``data[ix, iy]``."""
         out = []
@@ -241,6 +294,7 @@ class McapLog:
                                 (float(pos["x"]), float(pos["y"]))))
         return out
 
+    @_checked
     def final_map(self) -> MapFrame | None:
         """The last ``/map`` message (the recorder adds the final state at close)."""
         ms = self.messages("/map")
@@ -252,6 +306,7 @@ class McapLog:
         pos = m["pose"]["position"]
         return MapFrame(_to_s(ns), cells, float(m["cell_size"]["x"]), (float(pos["x"]), float(pos["y"])))
 
+    @_checked
     def paths(self) -> list[PathFrame]:
         """Every ``/path`` message: the route's points and the waypoints (goal last)."""
         out = []
@@ -274,6 +329,7 @@ class McapLog:
         """``[(t, /dw message), ...]``."""
         return [(_to_s(ns), m) for ns, m in self.messages("/dw")]
 
+    @_checked
     def events(self) -> list[dict]:
         """``/events`` as ``{t, kind, message, reason, mode, replans}``."""
         return [dict(m, t=_to_s(ns)) for ns, m in self.messages("/events")]

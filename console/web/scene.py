@@ -193,6 +193,9 @@ def _speed_label(s: float) -> str:
     return "max" if s == 0 else f"×{s:g}"
 
 
+REC_START = "record"
+REC_STOP = "stop recording"
+
 class ConsoleView:
     """The viser scene + GUI of the live console for one :class:`ConsoleRuntime`."""
 
@@ -214,6 +217,8 @@ class ConsoleView:
         self.server = server
         self.auth = auth if auth is not None else AuthPolicy()
         """Who may use the controls (default: anyone — the loopback console)."""
+        self.api_url = ""
+        """The REST API's base URL (the server sets it): download links of recordings."""
         self._panels: list[dict[str, Any]] = []
         """Every control panel: the shared one, or one per unlocked client."""
         self._unlocked: dict[int, dict[str, Any]] = {}
@@ -434,6 +439,16 @@ class ConsoleView:
                 speeds.append(cur)
             ctl["speed"] = gui.add_dropdown("speed", speeds, initial_value=cur)
             ctl["speed"].on_update(on(lambda: self._cmd_speed(ctl)))
+
+        with gui.add_folder("Recording", order=order()):
+            rec_on = bool(snap.recording.get("on"))
+            ctl["record"] = gui.add_button(REC_STOP if rec_on else REC_START,
+                                           color="red" if rec_on else None,
+                                           icon=viser.Icon.PLAYER_RECORD,
+                                           hint="record every stream of the loop to an MCAP file "
+                                                "(Foxglove, usv-console replay/report)")
+            ctl["record"].on_click(on(lambda: self._cmd_record(ctl)))
+            ctl["rec_note"] = gui.add_markdown(self.recording_markdown(snap.recording))
 
         dw = snap.dw
         with gui.add_folder("Dynamic Window", expand_by_default=False, order=order()):
@@ -725,6 +740,35 @@ class ConsoleView:
             self._set_quiet(p["pause"], "label", "start" if paused else "pause")
             if "play" in p:
                 self._set_quiet(p["play"], "label", "play" if paused else "pause")
+
+    def _cmd_record(self, ctl: dict[str, Any]) -> None:
+        start = ctl["record"].label == REC_START  # the label shows what a press does
+        self._touch("record")
+        st = self.runtime.start_recording() if start else self.runtime.stop_recording()
+        for p in self._panels_now():
+            self._set_quiet(p["record"], "label", REC_STOP if start else REC_START)
+            self._set_quiet(p["record"], "color", "red" if start else None)
+            p["rec_note"].content = self.recording_markdown(st)
+        if start:
+            self._notify(f"recording to {st.get('name')}", error=False)
+        else:
+            last = st.get("last") or {}
+            self._notify(f"recording {last.get('name')} saved: {last.get('messages', 0)} messages, "
+                         f"{last.get('dropped', 0)} dropped", error=False)
+
+    def recording_markdown(self, rec: dict[str, Any]) -> str:
+        """The Recording folder's note: what is being written, or a link to the last file."""
+        if rec.get("on"):
+            return (f"● **REC** `{rec.get('name')}`  \n{rec.get('messages', 0)} messages, "
+                    f"{rec.get('dropped', 0)} dropped")
+        last = rec.get("last")
+        if not last:
+            return "not recording"
+        name = str(last.get("name", ""))
+        link = f"[{name}]({self.api_url}/api/recordings/{name})" if self.api_url else f"`{name}`"
+        why = f" — ended: {last['why']}" if last.get("why") else ""
+        return (f"last: {link}  \n{last.get('messages', 0)} messages, {last.get('dropped', 0)} "
+                f"dropped, {last.get('bytes', 0) / 1e6:.1f} MB{why}")
 
     def _cmd_reset(self) -> None:
         self.runtime.reset()
@@ -1250,6 +1294,14 @@ class ConsoleView:
             if snap.scenario not in ctl["scenario"].options:
                 ctl["scenario"].options = tuple(ctl["scenario"].options) + (snap.scenario,)
             self._set_quiet(ctl["scenario"], "value", snap.scenario)
+        if "record" in ctl and not self._held("record"):
+            on = bool(snap.recording.get("on"))
+            if ctl["record"].label != (REC_STOP if on else REC_START):
+                self._set_quiet(ctl["record"], "label", REC_STOP if on else REC_START)
+                self._set_quiet(ctl["record"], "color", "red" if on else None)
+            note = self.recording_markdown(snap.recording)
+            if ctl["rec_note"].content != note:
+                ctl["rec_note"].content = note
         sp = _speed_label(snap.speed)
         if ctl["speed"].value != sp and not self._held("speed"):
             if sp not in ctl["speed"].options:
@@ -1301,6 +1353,9 @@ class ConsoleView:
             lines.append("devices: " + " · ".join(
                 f"{n} {'✓' if d.get('state') == 'ok' else '✗ ' + str(d.get('state'))}"
                 for n, d in snap.devices.items()))
+        if snap.recording.get("on"):
+            lines.append(f"● REC {snap.recording.get('name')} ({snap.recording.get('messages', 0)} "
+                         f"messages, {snap.recording.get('dropped', 0)} dropped)")
         for f in snap.faults:
             lines.append(f"⛔ fault: {f}")
         if snap.message:

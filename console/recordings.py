@@ -1,0 +1,82 @@
+"""The console's recordings folder: where the Record toggle writes, what the API lists and serves.
+
+The server chooses every path. A client starts and stops a recording and downloads a
+finished one *by name*; a name is only ever looked up in :attr:`RecordingStore.folder`'s
+listing (same pattern as the names this module makes, a regular file, not a link), so no
+request can read or write any other file (docs/security.md).
+
+Names: ``YYYYmmdd-HHMMSS-<scenario>.mcap`` (UTC), with ``-2``, ``-3`` … when a second
+recording starts within the same second.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DEFAULT_FOLDER", "NAME_RE", "RecordingStore", "RecordingStoreError"]
+
+DEFAULT_FOLDER = Path("out") / "recordings"
+"""Relative to the directory the console was started in."""
+
+NAME_RE = re.compile(r"^\d{8}-\d{6}(?:-\d{1,3})?-[a-z0-9][a-z0-9_.-]{0,63}\.mcap$")
+"""What :meth:`RecordingStore.new_path` makes, and all that :meth:`RecordingStore.path_of`
+accepts."""
+
+
+class RecordingStoreError(ValueError):
+    """A name that is not a recording of this folder, or a folder that cannot be made."""
+
+
+def _slug(name: str) -> str:
+    s = re.sub(r"[^a-z0-9_.-]+", "-", str(name).lower()).strip("-.")
+    return (s or "run")[:64]
+
+
+class RecordingStore:
+    """One folder of ``*.mcap`` recordings made by the console."""
+
+    def __init__(self, folder: str | Path = DEFAULT_FOLDER) -> None:
+        self.folder = Path(folder)
+
+    def new_path(self, scenario: str, now: float | None = None) -> Path:
+        """A fresh file name for a recording of ``scenario`` (the folder is made if needed)."""
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RecordingStoreError(f"cannot make the recordings folder {self.folder}: "
+                                      f"{e.strerror or e}") from None
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(time.time() if now is None else now))
+        slug = _slug(scenario)
+        for k in range(1, 1000):
+            name = f"{stamp}-{slug}.mcap" if k == 1 else f"{stamp}-{k}-{slug}.mcap"
+            p = self.folder / name
+            if not p.exists():
+                return p
+        raise RecordingStoreError("too many recordings started within one second")
+
+    def list(self, active: str | None = None) -> list[dict[str, Any]]:
+        """The folder's recordings, newest first: ``{name, bytes, modified_unix_s, active}``."""
+        if not self.folder.is_dir():
+            return []
+        out = []
+        for p in self.folder.iterdir():
+            if not NAME_RE.match(p.name) or p.is_symlink() or not p.is_file():
+                continue
+            st = p.stat()
+            out.append({"name": p.name, "bytes": int(st.st_size),
+                        "modified_unix_s": round(st.st_mtime, 3), "active": p.name == active})
+        out.sort(key=lambda d: (d["modified_unix_s"], d["name"]), reverse=True)
+        return out
+
+    def path_of(self, name: str) -> Path:
+        """The file of recording ``name``; :class:`RecordingStoreError` for anything else."""
+        if not isinstance(name, str) or not NAME_RE.match(name):
+            raise RecordingStoreError(f"no recording named {str(name)[:80]!r}: names look like "
+                                      "20261216-093000-open-water.mcap")
+        p = self.folder / name
+        if p.is_symlink() or not p.is_file():
+            raise RecordingStoreError(f"no recording named {name!r}")
+        return p

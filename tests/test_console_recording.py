@@ -1,0 +1,145 @@
+"""The console's Record toggle (issue #9, item 1): runtime, REST API and what the file holds.
+
+The runtime runs the simulator as fast as it can (speed 0) in its own thread, as in
+``usv-console serve``; the recordings go to a temporary folder the server chose.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mcap")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from console.api.app import create_app  # noqa: E402
+from console.logs.mcap_log import McapLog  # noqa: E402
+from console.recordings import NAME_RE, RecordingStore, RecordingStoreError  # noqa: E402
+from console.runtime import CommandError, ConsoleRuntime  # noqa: E402
+
+
+@pytest.fixture
+def rt(tmp_path):
+    r = ConsoleRuntime("open-water", speed=0, recordings=tmp_path / "rec")
+    r.start()
+    yield r
+    r.shutdown()
+
+
+def _run_for(rt, dt: float) -> None:
+    t1 = rt.snapshot().t + dt
+    rt.wait_for(lambda s: s.t >= t1, timeout=60.0)
+
+
+def test_record_toggle_writes_a_log_that_starts_at_zero(rt, tmp_path):
+    _run_for(rt, 3.0)
+    st = rt.start_recording()
+    assert st["on"] and NAME_RE.match(st["name"]) and st["folder"] == str(tmp_path / "rec")
+    with pytest.raises(CommandError, match="already recording"):
+        rt.start_recording()
+    t0 = st["since_t"]
+    assert t0 >= 3.0
+    oid = rt.add_obstacle(kind="circle", center=(14.0, 1.0), radius=0.3, virtual=True)
+    rt.patch_dw({"alpha": 0.2})
+    _run_for(rt, 6.0)
+    mid = rt.snapshot().recording
+    assert mid["on"] and mid["messages"] > 0
+    rt.remove_obstacle(oid)
+    _run_for(rt, 0.5)
+    out = rt.stop_recording()
+    assert not out["on"] and out["last"]["name"] == st["name"] and out["last"]["dropped"] == 0
+    with pytest.raises(CommandError, match="not recording"):
+        rt.stop_recording()
+    path = tmp_path / "rec" / st["name"]
+    log = McapLog(path)
+    n = log.topics
+    for topic in ("/scan", "/pose/mocap", "/pose/fused", "/pose/truth", "/cmd/thrust",
+                  "/cmd/velocity", "/dw", "/map", "/events", "/fusion"):
+        assert n[topic] > 0, (topic, n)
+    assert n["/cmd/thrust"] >= 5 * n["/cmd/velocity"] > 0
+    assert out["last"]["messages"] == sum(n.values())
+    # time 0 in the file is the console's t0: a 6.5 s recording, not a 9.5 s one
+    t_thrust = log.times("/cmd/thrust")
+    assert t_thrust[0] < 0.1 and 6.0 <= log.t_end <= 8.0, (t_thrust[0], log.t_end)
+    # t0: when the loop attached the recorder, just after the request
+    assert log.run["console"] is True and t0 <= log.run["t0_s"] < t0 + 1.0
+    assert len(log.run["mission"]) == 1 and log.run["start_pose"] is not None
+    # the rebuilt scenario starts where the recording did, on the console's mission
+    sc = log.scenario()
+    np.testing.assert_allclose(sc.start, log.run["start_pose"])
+    np.testing.assert_allclose(sc.waypoints, log.run["mission"])
+    # operator commands and the toggle itself are events, at file times
+    ev = log.events()
+    msgs = [e["message"] for e in ev]
+    kinds = [e["kind"] for e in ev]
+    assert msgs[0].startswith("recording started") and msgs[-1].startswith("recording stopped")
+    assert any(m.startswith(f"obstacle {oid} added: virtual circle") for m in msgs), msgs
+    assert any(m.startswith(f"obstacle {oid} removed") for m in msgs), msgs
+    assert any("DW parameters changed: alpha=0.2" in m for m in msgs), msgs
+    assert kinds.count("operator") >= 3
+    assert all(0.0 <= e["t"] <= log.t_end + 1e-6 for e in ev)
+    # no event from before the recording (the mission set at t = 0) was copied in
+    assert "mission" not in kinds
+
+
+def test_a_reset_ends_the_recording(rt, tmp_path):
+    _run_for(rt, 1.0)
+    name = rt.start_recording()["name"]
+    _run_for(rt, 1.0)
+    rt.reset()
+    deadline = time.monotonic() + 10.0
+    while rt.recording_status()["on"] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    st = rt.recording_status()
+    assert not st["on"] and st["last"]["name"] == name and "restarted" in st["last"]["why"]
+    assert McapLog(tmp_path / "rec" / name).topics["/scan"] > 0
+    assert "recording" in rt.snapshot().message
+
+
+def test_api_record_list_download(rt, tmp_path):
+    with TestClient(create_app(rt)) as c:
+        assert c.get("/api/recording").json()["on"] is False
+        assert c.get("/api/recordings").json() == []
+        r = c.post("/api/recording", json={"on": True})
+        assert r.status_code == 200, r.text
+        name = r.json()["name"]
+        assert c.post("/api/recording", json={"on": True}).status_code == 409
+        for bad in ({"on": "yes"}, {"on": 1}, {}, {"on": True, "path": "/tmp/x.mcap"}):
+            assert c.post("/api/recording", json=bad).status_code == 422, bad
+        (row,) = c.get("/api/recordings").json()
+        assert row["name"] == name and row["active"] and row["url"] == f"/api/recordings/{name}"
+        assert c.get(row["url"]).status_code == 409  # still being written
+        assert c.get("/api/state").json()["recording"]["on"] is True
+        _run_for(rt, 2.0)
+        r = c.post("/api/recording", json={"on": False})
+        assert r.status_code == 200 and r.json()["last"]["name"] == name
+        assert c.post("/api/recording", json={"on": False}).status_code == 409
+        f = c.get(f"/api/recordings/{name}")
+        assert f.status_code == 200 and f.content[:8] == b"\x89MCAP0\r\n"
+        assert f.headers["content-disposition"].endswith(f'"{name}"')
+        assert len(f.content) == (tmp_path / "rec" / name).stat().st_size
+        # only names of the folder's own recordings, never a path
+        (tmp_path / "secret.mcap").write_bytes(b"x")
+        for bad in ("..%2Fsecret.mcap", "secret.mcap", "%2E%2E", name.replace(".mcap", ".txt"),
+                    "20991231-000000-nope.mcap"):
+            assert c.get(f"/api/recordings/{bad}").status_code == 404, bad
+
+
+def test_store_names_and_refusals(tmp_path):
+    store = RecordingStore(tmp_path / "a" / "b")
+    p1 = store.new_path("Thesis 7.5.1: crossing!", now=0.0)
+    assert p1.parent.is_dir() and NAME_RE.match(p1.name) and "thesis-7.5.1-crossing" in p1.name
+    p1.write_bytes(b"")
+    p2 = store.new_path("Thesis 7.5.1: crossing!", now=0.0)
+    assert p2 != p1 and NAME_RE.match(p2.name)
+    (store.folder / "link.mcap").symlink_to(p1)
+    assert [d["name"] for d in store.list()] == [p1.name]
+    for bad in ("link.mcap", "../x.mcap", p2.name, "", 5):
+        with pytest.raises(RecordingStoreError):
+            store.path_of(bad)  # type: ignore[arg-type]
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    with pytest.raises(RecordingStoreError, match="cannot make"):
+        RecordingStore(blocked / "sub").new_path("x")
