@@ -666,14 +666,7 @@ class Recorder:
             self._route = st.route
             self._wps = np.array(wps)
             path = (st.route, self._wps)
-        ev = st.events
-        total = int(getattr(st, "events_total", len(ev)))  # counts events trimmed from ev
-        if ev is not self._events_obj or total < self._n_events:  # the stack was reset
-            self._events_obj = ev
-            self._n_events = 0
-        unseen = min(total - self._n_events, len(ev))
-        new = tuple(ev[len(ev) - unseen:]) if unseen > 0 else ()
-        self._n_events = total
+        new = self._new_events(st)
         layers = None
         w = st.world
         key = (id(w.prior), w.version)
@@ -700,6 +693,35 @@ class Recorder:
             if layers is not None:
                 self._map_dirty = True
                 self._map_key = ("dropped",)
+        return ok
+
+    def _new_events(self, st: Any) -> tuple:
+        """The stack's events since the last item (the cursor is the stack's running total,
+        so events the stack trimmed in between are not written twice)."""
+        ev = st.events
+        total = int(getattr(st, "events_total", len(ev)))  # counts events trimmed from ev
+        if ev is not self._events_obj or total < self._n_events:  # the stack was reset
+            self._events_obj = ev
+            self._n_events = 0
+        unseen = min(total - self._n_events, len(ev))
+        new = tuple(ev[len(ev) - unseen:]) if unseen > 0 else ()
+        self._n_events = total
+        return new
+
+    def record_events(self, t: float, loop: Any) -> bool:
+        """Only the stack's new events, between ticks (the console's last words before it
+        stops a recording); no command, DW or path message.  Never blocks."""
+        if not self._accepting:
+            return False
+        st = loop.stack
+        new = self._new_events(st)
+        if not new:
+            return True
+        ok = self._put("guidance", _Guidance(
+            float(t), st.mode.value if hasattr(st.mode, "value") else str(st.mode), None,
+            st.config.dw, None, new, int(st.replans), None, None))
+        if not ok:
+            self._n_events -= len(new)
         return ok
 
     def record_tick(self, t: float, loop: Any, *, guidance: bool, truth: Any = None) -> None:

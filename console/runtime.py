@@ -264,6 +264,8 @@ class ConsoleRuntime:
         self._rec_name: str | None = None
         self._rec_t0 = 0.0
         self._rec_last: dict[str, Any] | None = None
+        self._rec_from_k = 0
+        """The first loop tick the recorder gets (a guidance tick: file time 0)."""
         self._rec_lock = threading.Lock()
         """Orders start/stop requests of API threads; the loop never takes it."""
         self._setup(scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
@@ -472,7 +474,7 @@ class ConsoleRuntime:
     def _record(self, t: float, guidance: bool) -> None:
         """Hand this tick to the recorder (loop thread; never blocks, see console/recording)."""
         rec = self._rec
-        if rec is None:
+        if rec is None or self.loop._k <= self._rec_from_k:  # _k: the tick after this one
             return
         state = getattr(self.backend, "state", None)  # the simulator's truth
         eta = getattr(state, "eta", None)
@@ -1039,7 +1041,12 @@ class ConsoleRuntime:
                     return  # stopped before the loop got here
                 # loop thread, before the first item: t = 0 of the file is now, and the
                 # mission and pose are the ones the recording starts from
-                t0 = float(self.clock.now())
+                # t = 0 of the file is the loop's next guidance tick, so the file's ticks
+                # fall on the same grid as a re-simulation's (0, 0.2, 0.4 … s)
+                lp = self.loop
+                k0 = -(-lp._k // lp.guidance_every) * lp.guidance_every
+                t0 = k0 * lp.dt_control
+                self._rec_from_k = k0
                 nav = self.stack.nav
                 rec.t0 = t0
                 rec.config = self.config
@@ -1070,7 +1077,7 @@ class ConsoleRuntime:
                 if self._rec is rec:
                     self.stack.add_event(self.clock.now(), "recording",
                                          f"recording stopped: {self._rec_name}")
-                    rec.record_guidance(self.clock.now(), self.loop)  # carries that event
+                    rec.record_events(self.clock.now(), self.loop)  # carries that event
                     self._rec = None
                 done.set()
 

@@ -159,6 +159,21 @@ class Obstacle:
         dt = t - t0
         return np.array([x + vx * dt, y + vy * dt])
 
+    def shifted(self, dt: float) -> "Obstacle":
+        """The same motion seen from a clock that starts at ``dt``: ``shifted(dt).position(t)
+        == position(t + dt)`` for t >= 0 (a console recording's t = 0 is its console time
+        ``t0_s``)."""
+        if dt == 0.0 or not self.moving:
+            return self
+        from dataclasses import replace
+
+        c = self.position(dt)
+        v = self.velocity_at(dt)
+        later = tuple(VelocityChange(ch.at_s - dt, ch.velocity) for ch in self.changes
+                      if ch.at_s > dt)
+        return replace(self, center=(float(c[0]), float(c[1])),
+                       velocity=(float(v[0]), float(v[1])), changes=later)
+
     # ------------------------------------------------------------------ geometry
     def local_polygon(self) -> np.ndarray | None:
         """(k, 2) vertices relative to the current position (None for a circle)."""

@@ -62,7 +62,10 @@ def test_record_toggle_writes_a_log_that_starts_at_zero(rt, tmp_path):
     assert out["last"]["messages"] == sum(n.values())
     # time 0 in the file is the console's t0: a 6.5 s recording, not a 9.5 s one
     t_thrust = log.times("/cmd/thrust")
-    assert t_thrust[0] < 0.1 and 6.0 <= log.t_end <= 8.0, (t_thrust[0], log.t_end)
+    assert 6.0 <= log.t_end <= 8.0, log.t_end
+    # ... and it starts on a guidance tick: the file's ticks are on a re-simulation's grid
+    assert t_thrust[0] == 0.0 and log.times("/cmd/velocity")[0] == 0.0
+    np.testing.assert_allclose(np.diff(log.times("/cmd/velocity")), 0.2, atol=1e-6)
     # t0: when the loop attached the recorder, just after the request
     assert log.run["console"] is True and t0 <= log.run["t0_s"] < t0 + 1.0
     assert len(log.run["mission"]) == 1 and log.run["start_pose"] is not None
@@ -70,6 +73,12 @@ def test_record_toggle_writes_a_log_that_starts_at_zero(rt, tmp_path):
     sc = log.scenario()
     np.testing.assert_allclose(sc.start, log.run["start_pose"])
     np.testing.assert_allclose(sc.waypoints, log.run["mission"])
+    assert [o.name for o in sc.obstacles] == [o.name for o in rt.scenario.obstacles]
+    # re-simulation compares tick by tick (the stack starts afresh at the recorded pose)
+    from console.replay import resimulate
+
+    res = resimulate(log)
+    assert res.summary["compared"] >= 0.9 * n["/cmd/velocity"], res.summary
     # operator commands and the toggle itself are events, at file times
     ev = log.events()
     msgs = [e["message"] for e in ev]
@@ -143,3 +152,23 @@ def test_store_names_and_refusals(tmp_path):
     blocked.write_text("")
     with pytest.raises(RecordingStoreError, match="cannot make"):
         RecordingStore(blocked / "sub").new_path("x")
+
+
+def test_moving_obstacles_of_a_console_recording_are_where_they_were_at_t0(tmp_path):
+    rt = ConsoleRuntime("thesis-7.5.1-crossing", speed=0, recordings=tmp_path)
+    rt.start()
+    try:
+        _run_for(rt, 3.0)
+        name = rt.start_recording()["name"]
+        _run_for(rt, 1.0)
+        rt.stop_recording()
+        log = McapLog(tmp_path / name)
+        t0 = log.run["t0_s"]
+        live = [o for o in rt.scenario.obstacles if o.moving]
+        rebuilt = [o for o in log.scenario().obstacles if o.moving]
+        assert live and len(rebuilt) == len(live)
+        for a, b in zip(live, rebuilt):
+            for t in (0.0, 0.5, 10.0):
+                np.testing.assert_allclose(b.position(t), a.position(t0 + t), atol=1e-9)
+    finally:
+        rt.shutdown()

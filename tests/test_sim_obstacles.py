@@ -34,6 +34,19 @@ def test_position_with_velocity_changes() -> None:
     np.testing.assert_allclose(o.polygon(30.0).mean(axis=0), [2.0, 8.0])
 
 
+@pytest.mark.parametrize("dt", [0.0, 4.0, 10.0, 12.5, 25.0])
+def test_shifted_is_the_same_motion_on_a_later_clock(dt: float) -> None:
+    o = Obstacle.box((1.0, 2.0), (0.7, 0.4), velocity=(-0.1, 0.1),
+                     changes=(VelocityChange(20.0, (0.0, 0.5)), VelocityChange(10.0, (0.2, 0.0))))
+    s = o.shifted(dt)
+    for t in (0.0, 1.0, 7.5, 9.99, 10.0, 14.0, 30.0):
+        np.testing.assert_allclose(s.position(t), o.position(t + dt), atol=1e-12)
+        np.testing.assert_allclose(s.velocity_at(t + 1e-9), o.velocity_at(t + dt + 1e-9))
+    assert all(c.at_s > 0 for c in s.changes)
+    still = Obstacle.circle((3.0, 3.0), 0.5)
+    assert still.shifted(dt) is still
+
+
 def test_box_polygon_heading() -> None:
     o = Obstacle.box((0.0, 0.0), (2.0, 1.0), heading_rad=math.pi / 2)
     v = o.polygon(0.0)

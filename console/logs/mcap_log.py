@@ -239,7 +239,11 @@ class McapLog:
         if self.seed is not None:
             kw["seed"] = self.seed
         # a console recording starts mid-run: the mission and pose at its start replace the
-        # scenario's own (its t = 0 is the console's t0_s)
+        # scenario's own, and its t = 0 is the console's t0_s (moving obstacles are where
+        # they were then)
+        t0 = self.run.get("t0_s")
+        if isinstance(t0, (int, float)) and not isinstance(t0, bool) and math.isfinite(t0) and t0 > 0:
+            kw["obstacles"] = tuple(o.shifted(float(t0)) for o in sc.obstacles)
         mission = self.run.get("mission")
         if isinstance(mission, list) and mission:
             wps = np.array(mission, dtype=float).reshape(-1, 2)
