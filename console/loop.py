@@ -175,11 +175,12 @@ class GNCLoop:
         should_stop: Callable[[float], bool] | None = None,
         on_guidance: Callable[[float, "GNCLoop"], None] | None = None,
         drain: Callable[[float], None] | None = None,
+        hold: Callable[[], bool] | None = None,
     ) -> LoopStats:
         stats = self.stats
         try:
             while self._k * self.dt_control <= t_end + 1e-9:
-                t, g_ms = self.step(drain=drain)
+                t, g_ms = self.step(drain=drain, hold=hold)
                 if self.late:
                     stats.overruns += 1
                 if g_ms is not None:

@@ -242,6 +242,15 @@ SCHEMAS: dict[str, dict] = {
         "mode": {"type": "string"}, "replans": {"type": "integer"},
     }, required=["timestamp", "kind", "message"], title="usv.Event",
         desc="Goal set, plan, re-plan and why, goal reached, failsafe, source switching"),
+    "usv.OperatorCommand": _obj({
+        "timestamp": _TIME,
+        "tick": {"type": "integer", "description": "the command took effect before this "
+                                                   "control tick of the file (0 = the first)"},
+        "kind": {"type": "string", "enum": ["mission", "obstacle_add", "obstacle_remove",
+                                             "dw", "stop", "resume"]},
+        "args": {"type": "object"},
+    }, required=["timestamp", "tick", "kind", "args"], title="usv.OperatorCommand",
+        desc="What the console's operator changed, in a form re-simulation applies again"),
     "usv.Config": _obj({
         "timestamp": _TIME, "run": {"type": "object"}, "config": {"type": "object"},
         "recorder": {"type": "object"},
@@ -275,6 +284,7 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("/fusion", "usv.Fusion", "every fusion tick (fusion.rate_hz, 10 Hz)"),
     Channel("/events", "usv.Event", "each stack event"),
     Channel("/log", "foxglove.Log", "each stack event"),
+    Channel("/commands", "usv.OperatorCommand", "each operator command (console recordings)"),
 )
 
 # ------------------------------------------------------------------------------ helpers
@@ -400,6 +410,14 @@ class _Guidance:
     replans: int
     map: Any              # _MapLayers when due, else None
     tracks: Any           # tuple of Track snapshots / dict copies, or None
+
+
+@dataclass(frozen=True)
+class _Command:
+    t: float
+    tick: int
+    kind: str
+    args: dict
 
 
 @dataclass(frozen=True)
@@ -724,6 +742,14 @@ class Recorder:
             self._n_events -= len(new)
         return ok
 
+    def record_command(self, t: float, tick: int, kind: str, args: Mapping[str, Any]) -> bool:
+        """An operator command (``/commands``) that took effect before control tick ``tick``
+        of the file; ``args`` is made JSON-safe here (it is small).  Never blocks."""
+        if not self._accepting:
+            return False
+        return self._put("command", _Command(float(t), max(0, int(tick)), str(kind),
+                                             _jsonable(dict(args))))
+
     def record_tick(self, t: float, loop: Any, *, guidance: bool, truth: Any = None) -> None:
         """Both in the loop's order: the guidance part on guidance ticks, then the control part."""
         if guidance:
@@ -777,6 +803,10 @@ class Recorder:
                 self._write_header()
             if isinstance(item, _Control):
                 self._on_control(item)
+            elif isinstance(item, _Command):
+                ns = self._ns(item.t)
+                self._write("/commands", ns, {"timestamp": _stamp(ns), "tick": item.tick,
+                                              "kind": item.kind, "args": item.args})
             else:
                 self._on_guidance(item)
         except Exception as e:  # noqa: BLE001 - a bad item must not stop the recording

@@ -41,8 +41,9 @@ import numpy as np
 from console.gnc.types import SensorFrame
 from console.logs.mcap_log import LogError, McapLog
 
-__all__ = ["LogBackend", "ReplayServer", "ReplayStreams", "ResimResult", "add_parser",
-           "compare_ticks", "main", "replay_runtime", "resimulate"]
+__all__ = ["CommandCursor", "LogBackend", "ReplayServer", "ReplayStreams", "ResimResult",
+           "VirtualObstacles", "add_parser", "apply_to_stack", "compare_ticks", "main",
+           "recorded_obstacle", "replay_runtime", "resimulate"]
 
 TOL_NS = 1000
 """A sample is delivered at the first control tick at or after its time, within 1 µs (the
@@ -260,7 +261,6 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     """
     from console.gnc.stack import GNCStack
     from console.loop import GNCLoop, SimClock
-    from console.runner import virtual_source
 
     if not isinstance(log, McapLog):
         log = McapLog(log)
@@ -269,9 +269,20 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     streams = ReplayStreams(log, gaps=gaps)
     clock = SimClock()
     backend = LogBackend(streams, clock)
-    stack = GNCStack(cfg, sc.prior_map, virtual_source=virtual_source(sc))
-    stack.set_mission(sc.waypoints, 0.0)
+    virtual = VirtualObstacles(sc)
+    stack = GNCStack(cfg, sc.prior_map, virtual_source=virtual)
+    stack.set_mission(sc.waypoints, 0.0, route=start_route(log))
     loop = GNCLoop(stack, backend, clock, cfg)
+    # a console recording's operator commands, at the ticks they took effect before; the
+    # operator's DW changes only on the recorded configuration (another one is the question)
+    cursor = CommandCursor(log.commands())
+    held = [False]
+
+    def drain(t: float) -> None:
+        for c in cursor.due(loop._k):
+            apply_to_stack(c, stack, t, virtual=virtual, held=held, dw=config is None)
+            if c["kind"] == "resume":
+                loop.safety.request_clear()
     ticks: list[dict[str, Any]] = []
     t_end = streams.t_end
 
@@ -291,9 +302,10 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
             progress(t, t_end)
 
     w0 = time.perf_counter()
-    loop.run(t_end, on_guidance=on_guidance)
+    loop.run(t_end, on_guidance=on_guidance, drain=drain, hold=lambda: held[0])
     wall = time.perf_counter() - w0
     summary = compare_ticks(ticks, log, tol_v=tol_v)
+    summary["operator_commands"] = _kinds(c["kind"] for c in cursor.cmds)
     summary["wall_s"] = round(wall, 3)
     summary["same_config"] = config is None or _same_config(config, log.config())
     summary["replans"] = {"resim": stack.replans,
@@ -308,6 +320,115 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     summary["events"] = {"resim": _kinds(e["kind"] for e in events),
                          "recorded": _kinds(e["kind"] for e in log.events())}
     return ResimResult(ticks, summary, events, thr)
+
+
+# ------------------------------------------------------------------------------ commands
+def start_route(log: McapLog) -> np.ndarray | None:
+    """A console recording starts mid-mission: the route the vessel was following then
+    (the file's first ``/path``, written at t = 0), for the re-simulated stack to follow
+    instead of planning a new one from where the vessel happened to be.  None for a
+    recording that starts with its mission (a headless run)."""
+    if not log.run.get("console"):
+        return None
+    paths = log.paths()
+    if not paths or paths[0].t > 1e-6 or len(paths[0].points) < 2:
+        return None
+    return paths[0].points
+
+
+class CommandCursor:
+    """A console recording's ``/commands`` (``McapLog.commands()``), handed out by tick."""
+
+    def __init__(self, commands: list[dict]) -> None:
+        self.cmds = sorted(commands, key=lambda c: c["tick"])  # stable: file order per tick
+        self.i = 0
+
+    def due(self, k: int) -> list[dict]:
+        """The commands that took effect before control tick ``k`` and are not out yet."""
+        out = []
+        while self.i < len(self.cmds) and self.cmds[self.i]["tick"] <= k:
+            out.append(self.cmds[self.i])
+            self.i += 1
+        return out
+
+    def reset(self) -> None:
+        self.i = 0
+
+
+def recorded_obstacle(args: dict) -> Any:
+    """The obstacle of an ``obstacle_add`` command, on the file's clock: at ``center`` at
+    file time ``at_s``, constant velocity."""
+    from sim.obstacles import Obstacle
+
+    v = np.array(args.get("velocity") or (0.0, 0.0), dtype=float)
+    c = np.array(args["center"], dtype=float) - v * float(args.get("at_s") or 0.0)
+    kind = str(args.get("kind", "box"))
+    return Obstacle(kind=kind, center=(float(c[0]), float(c[1])),
+                    radius=float(args.get("radius") or 0.0) if kind == "circle" else 0.0,
+                    size=tuple(args.get("size") or (0.0, 0.0)) if kind == "box" else (0.0, 0.0),
+                    heading_rad=float(args.get("heading_rad") or 0.0),
+                    velocity=(float(v[0]), float(v[1])), virtual=bool(args.get("virtual", True)),
+                    name=str(args.get("name", "")))
+
+
+class VirtualObstacles:
+    """The stack's ``virtual_source``: the scenario's virtual obstacles plus those the
+    recording's operator added (physical ones are in the recorded scans already)."""
+
+    def __init__(self, scenario: Any) -> None:
+        self.grid = scenario.prior_map
+        self.fixed = [o for o in scenario.obstacles if o.virtual]
+        self.added: dict[int, Any] = {}
+        self._world: Any = None
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        from sim.obstacles import ObstacleWorld
+
+        obs = self.fixed + list(self.added.values())
+        self._world = ObstacleWorld(obs) if obs else None
+
+    def add(self, oid: int, o: Any) -> None:
+        self.added[int(oid)] = o
+        self._rebuild()
+
+    def remove(self, oid: int) -> None:
+        self.added.pop(int(oid), None)
+        self._rebuild()
+
+    def __call__(self, t: float) -> np.ndarray | None:
+        w = self._world
+        return None if w is None else w.rasterize(self.grid, t, which="virtual")
+
+
+def apply_to_stack(c: dict, stack: Any, t: float, *, virtual: VirtualObstacles,
+                   held: list[bool], dw: bool = True) -> None:
+    """One recorded operator command on a bare stack (re-simulation)."""
+    from dataclasses import replace
+
+    from console.runtime import dw_patched
+
+    kind, a = c["kind"], c["args"]
+    if kind == "mission":
+        sp = a.get("speed_mps")
+        if sp is not None:
+            stack.set_config(replace(stack.config, los=replace(stack.config.los,
+                                                               speed_mps=float(sp))), t)
+        held[0] = False
+        stack.set_mission(np.array(a["waypoints"], dtype=float).reshape(-1, 2), t)
+    elif kind == "obstacle_add":
+        if a.get("virtual", True):
+            virtual.add(a["id"], recorded_obstacle(a))
+    elif kind == "obstacle_remove":
+        if int(a["id"]) in virtual.added:
+            virtual.remove(a["id"])
+            stack.world.reset_virtual()
+    elif kind == "dw" and dw:
+        stack.set_config(replace(stack.config, dw=dw_patched(stack.config, a["changes"]).dw), t)
+    elif kind == "stop":
+        held[0] = True
+    elif kind == "resume":
+        held[0] = False
 
 
 def _same_config(a: Any, b: Any) -> bool:
@@ -436,7 +557,8 @@ def replay_runtime(log: McapLog | str | Path, *, config: Any = None, speed: floa
         return LogBackend(streams, clock)
 
     return ConsoleRuntime(sc, speed=speed, backend="replay", backend_factory=factory,
-                          replay_end=streams.t_end, autostart=autostart)
+                          replay_end=streams.t_end, autostart=autostart,
+                          commands=log.commands(), replay_dw=config is None)
 
 
 class ReplayServer:

@@ -221,11 +221,14 @@ class ConsoleRuntime:
                  backend: str = "sim", autostart: bool = True,
                  backend_factory: Callable[[Scenario, Config, Any], Any] | None = None,
                  replay_end: float | None = None,
-                 recordings: str | Path | RecordingStore | None = None) -> None:
+                 recordings: str | Path | RecordingStore | None = None,
+                 commands: list[dict] | None = None, replay_dw: bool = True) -> None:
         """``backend_factory(scenario, config, clock)``: builds the backend on every set-up
         in place of the simulator (a log replay: ``backend="replay"``, console/replay.py);
         ``replay_end``: the log's length [s], where the clock pauses and seeks stop;
-        ``recordings``: the folder the Record toggle writes to (default out/recordings)."""
+        ``recordings``: the folder the Record toggle writes to (default out/recordings);
+        ``commands``: a console recording's operator commands (``McapLog.commands()``),
+        applied again at their ticks (``replay_dw``: its DW changes too)."""
         self._user_config = config
         self.backend_factory = backend_factory
         self.replay_end = None if replay_end is None else float(replay_end)
@@ -266,6 +269,11 @@ class ConsoleRuntime:
         self._rec_last: dict[str, Any] | None = None
         self._rec_from_k = 0
         """The first loop tick the recorder gets (a guidance tick: file time 0)."""
+        from console.replay import CommandCursor
+
+        self._replay_cmds = CommandCursor(commands) if commands else None
+        self._replay_dw = bool(replay_dw)
+        self._replay_ids: dict[int, int] = {}
         self._rec_lock = threading.Lock()
         """Orders start/stop requests of API threads; the loop never takes it."""
         self._setup(scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
@@ -283,6 +291,9 @@ class ConsoleRuntime:
         cfg = sc.config
         if self._user_config is not None:
             cfg = config_from_dict({}, self._user_config)
+        if self._replay_cmds is not None:  # the timeline starts over: so do its commands
+            self._replay_cmds.reset()
+            self._replay_ids = {}
         self.scenario = sc
         self.config = cfg
         self.live = _Live()
@@ -462,6 +473,8 @@ class ConsoleRuntime:
                 pass
 
     def _tick(self) -> None:
+        if self._replay_cmds is not None:
+            self._replay_due()
         t, g_ms = self.loop.step(proceed=lambda: not self._quit.is_set(),
                                  hold=self._stop_event.is_set)
         if self._rec is not None:
@@ -697,6 +710,7 @@ class ConsoleRuntime:
                 self._apply_config(replace(self.config, los=replace(self.config.los, speed_mps=float(speed_mps))))
             self._stop_event.clear()
             self.stack.set_mission(arr, self.clock.now())
+            self._rec_command("mission", {"waypoints": arr.tolist(), "speed_mps": speed_mps})
 
         self._post(apply)
         self._message = ""
@@ -739,6 +753,11 @@ class ConsoleRuntime:
             self.live.obstacles[oid] = (o2, "operator")
             self._rebuild_world()
             dims = f"r {o.radius:g} m" if kind == "circle" else f"{sz[0]:g} x {sz[1]:g} m"
+            self._rec_command("obstacle_add", {
+                "id": oid, "kind": kind, "center": [float(c[0]), float(c[1])],
+                "at_s": t - self._rec_t0, "size": list(o.size), "radius": float(o.radius),
+                "heading_rad": float(o.heading_rad), "velocity": list(o.velocity),
+                "virtual": bool(o.virtual), "name": o.name})
             self._operator_event(f"obstacle {oid} added: {'virtual' if o.virtual else 'physical'} "
                                  f"{kind} {dims} at ({c[0]:.2f}, {c[1]:.2f}), "
                                  f"v ({v[0]:g}, {v[1]:g}) m/s")
@@ -757,6 +776,7 @@ class ConsoleRuntime:
             self.live.obstacles.pop(oid, None)
             self._rebuild_world()
             self.stack.world.reset_virtual()
+            self._rec_command("obstacle_remove", {"id": oid})
             self._operator_event(f"obstacle {oid} removed")
 
         self._post(apply)
@@ -769,7 +789,8 @@ class ConsoleRuntime:
         except Exception:  # noqa: BLE001 - the event still holds the loop's output at zero
             pass
         self._message = "STOP: thrusters zeroed; set a goal or press resume to go on"
-        self._post(lambda: self._operator_event("STOP pressed: thrusters zeroed and held"))
+        self._post(lambda: (self._rec_command("stop", {}),
+                            self._operator_event("STOP pressed: thrusters zeroed and held")))
         self._publish_soon()
 
     def resume(self) -> None:
@@ -777,7 +798,7 @@ class ConsoleRuntime:
         self._stop_event.clear()
         self.loop.safety.request_clear()
         self._message = ""
-        self._post(lambda: self._operator_event("resume pressed"))
+        self._post(lambda: (self._rec_command("resume", {}), self._operator_event("resume pressed")))
         self._publish_soon()
 
     def set_paused(self, paused: bool) -> None:
@@ -839,6 +860,8 @@ class ConsoleRuntime:
             self.clock.set_speed(0.0)
             try:
                 while self.loop._k * self.loop.dt_control <= target + 1e-9 and not self._quit.is_set():
+                    if self._replay_cmds is not None:
+                        self._replay_due()
                     t_k, g_ms = self.loop.step(hold=self._stop_event.is_set)
                     if self._rec is not None:
                         self._record(t_k, g_ms is not None)
@@ -925,26 +948,7 @@ class ConsoleRuntime:
     def patch_dw(self, changes: dict[str, Any]) -> DWConfig:
         """Change DW parameters live (``preset`` first, then the others); validated like a
         config file."""
-        from console.config import ConfigError
-
-        if not isinstance(changes, dict):
-            raise CommandError("expected an object of DW parameters")
-        base = self._pending_config or self.config
-        if "preset" in changes:
-            try:
-                base = replace(base, dw=dw_preset(changes["preset"]))
-            except ConfigError as e:
-                raise CommandError(str(e)) from None
-        try:
-            new = config_from_dict({"dw": {k: v for k, v in changes.items() if k != "preset"}}, base)
-        except ConfigError as e:
-            raise CommandError(str(e)) from None
-        if "preset" in changes:
-            new = replace(new, dw=replace(new.dw, preset=changes["preset"]))
-        if not math.isclose(new.dw.w_v + new.dw.w_t, 1.0, abs_tol=1e-6):
-            raise CommandError(f"w_v + w_t must be 1 (eq. 6.15), got {new.dw.w_v + new.dw.w_t:g}")
-        if new.dw.beta1 < new.dw.beta2:
-            raise CommandError("beta1 must be >= beta2 (eq. 6.20)")
+        new = dw_patched(self._pending_config or self.config, changes)
         self._pending_config = new
 
         def apply() -> None:
@@ -952,6 +956,7 @@ class ConsoleRuntime:
             self._apply_config(replace(self.config, dw=new.dw))
             if self._pending_config is new:
                 self._pending_config = None
+            self._rec_command("dw", {"changes": dict(changes)})
             self._operator_event("DW parameters changed: " + ", ".join(
                 f"{k}={v}" for k, v in sorted(changes.items())))
 
@@ -959,18 +964,8 @@ class ConsoleRuntime:
         return new.dw
 
     def _apply_config(self, cfg: Config) -> None:
-        from console.gnc.dwa import DynamicWindow
-        from console.gnc.los import LOSGuidance
-
         self.config = cfg
-        self.stack.config = cfg
-        self.stack.dw = DynamicWindow(cfg.dw, cfg.vessel.hull_radius_m)
-        if self.stack.los.cfg != cfg.los:
-            los = LOSGuidance(cfg.los, min_speed_fraction=cfg.los.min_speed_fraction,
-                              switch_on_pass=cfg.los.switch_on_pass)
-            if self.stack.route is not None:
-                los.set_path(self.stack.route.points, self.clock.now())
-            self.stack.los = los
+        self.stack.set_config(cfg, self.clock.now())
 
     def set_map(self, grid: OccupancyGrid) -> None:
         if grid.shape[0] * grid.shape[1] > 4096 * 4096:
@@ -985,6 +980,45 @@ class ConsoleRuntime:
                 self.stack.set_mission(self.stack.waypoints, self.clock.now())
 
         self._post(apply)
+
+    def _replay_due(self) -> None:
+        """A console recording's operator commands due before the next tick (loop thread)."""
+        from console.replay import recorded_obstacle
+
+        for c in self._replay_cmds.due(self.loop._k):
+            kind, a = c["kind"], c["args"]
+            now = self.clock.now()
+            if kind == "mission":
+                if a.get("speed_mps") is not None:
+                    self._apply_config(replace(self.config, los=replace(
+                        self.config.los, speed_mps=float(a["speed_mps"]))))
+                self._stop_event.clear()
+                self.stack.set_mission(np.array(a["waypoints"], dtype=float).reshape(-1, 2), now)
+            elif kind == "obstacle_add":
+                self._replay_ids[int(a["id"])] = self._add_obstacle_now(recorded_obstacle(a),
+                                                                        "operator")
+                self._rebuild_world()
+            elif kind == "obstacle_remove":
+                oid = self._replay_ids.pop(int(a["id"]), None)
+                if oid is not None:
+                    self.live.obstacles.pop(oid, None)
+                    self._rebuild_world()
+                    self.stack.world.reset_virtual()
+            elif kind == "dw" and self._replay_dw:
+                self._apply_config(replace(self.config, dw=dw_patched(self.config, a["changes"]).dw))
+            elif kind == "stop":
+                self._stop_event.set()
+            elif kind == "resume":
+                self._stop_event.clear()
+                self.loop.safety.request_clear()
+            self.stack.add_event(now, "operator", f"replayed from the recording: {kind}")
+
+    def _rec_command(self, kind: str, args: dict[str, Any]) -> None:
+        """A command into the running recording's ``/commands`` (loop thread), with the file
+        tick it takes effect before: the loop's next tick."""
+        rec = self._rec
+        if rec is not None:
+            rec.record_command(self.clock.now(), self.loop._k - self._rec_from_k, kind, args)
 
     def _operator_event(self, message: str) -> None:
         """An operator command, as an event of the stack (loop thread): the console's event
@@ -1130,6 +1164,31 @@ def _pair(v, what: str) -> tuple[float, float]:
     if not (math.isfinite(a) and math.isfinite(b)):
         raise CommandError(f"{what} must be finite")
     return a, b
+
+
+def dw_patched(base: Config, changes: Any) -> Config:
+    """``base`` with DW parameters changed (``preset`` first, then the others), validated
+    like a config file; :class:`CommandError` says what is wrong."""
+    from console.config import ConfigError
+
+    if not isinstance(changes, dict):
+        raise CommandError("expected an object of DW parameters")
+    if "preset" in changes:
+        try:
+            base = replace(base, dw=dw_preset(changes["preset"]))
+        except ConfigError as e:
+            raise CommandError(str(e)) from None
+    try:
+        new = config_from_dict({"dw": {k: v for k, v in changes.items() if k != "preset"}}, base)
+    except ConfigError as e:
+        raise CommandError(str(e)) from None
+    if "preset" in changes:
+        new = replace(new, dw=replace(new.dw, preset=changes["preset"]))
+    if not math.isclose(new.dw.w_v + new.dw.w_t, 1.0, abs_tol=1e-6):
+        raise CommandError(f"w_v + w_t must be 1 (eq. 6.15), got {new.dw.w_v + new.dw.w_t:g}")
+    if new.dw.beta1 < new.dw.beta2:
+        raise CommandError("beta1 must be >= beta2 (eq. 6.20)")
+    return new
 
 
 def _shift_to(o: Obstacle, t0: float) -> Obstacle:

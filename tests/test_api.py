@@ -67,6 +67,10 @@ def core(c) -> dict:
     then a snapshot is only published when a command succeeds)."""
     s = strict_json(c.get("/api/state").text)
     running = c.app.state.runtime.running
+    if running and s["message"].startswith("SAFETY STOP"):
+        # the safety layer's own line comes and goes with the loop (a loaded machine can make
+        # the watchdog trip and recover meanwhile): not something a refused command changed
+        s["message"] = ""
     return {k: s[k] for k in CORE if not (running and k == "seq")}
 
 

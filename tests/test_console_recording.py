@@ -6,6 +6,7 @@ The runtime runs the simulator as fast as it can (speed 0) in its own thread, as
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -154,10 +155,19 @@ def test_store_names_and_refusals(tmp_path):
         RecordingStore(blocked / "sub").new_path("x")
 
 
-def test_moving_obstacles_of_a_console_recording_are_where_they_were_at_t0(tmp_path):
-    rt = ConsoleRuntime("thesis-7.5.1-crossing", speed=0, recordings=tmp_path)
+@contextlib.contextmanager
+def _console(scenario: str, folder):
+    """A running console runtime (as fast as possible) recording into ``folder``."""
+    rt = ConsoleRuntime(scenario, speed=0, recordings=folder)
     rt.start()
     try:
+        yield rt
+    finally:
+        rt.shutdown()
+
+
+def test_moving_obstacles_of_a_console_recording_are_where_they_were_at_t0(tmp_path):
+    with _console("thesis-7.5.1-crossing", tmp_path) as rt:
         _run_for(rt, 3.0)
         name = rt.start_recording()["name"]
         _run_for(rt, 1.0)
@@ -166,9 +176,71 @@ def test_moving_obstacles_of_a_console_recording_are_where_they_were_at_t0(tmp_p
         t0 = log.run["t0_s"]
         live = [o for o in rt.scenario.obstacles if o.moving]
         rebuilt = [o for o in log.scenario().obstacles if o.moving]
-        assert live and len(rebuilt) == len(live)
-        for a, b in zip(live, rebuilt):
-            for t in (0.0, 0.5, 10.0):
-                np.testing.assert_allclose(b.position(t), a.position(t0 + t), atol=1e-9)
+    assert live and len(rebuilt) == len(live)
+    for a, b in zip(live, rebuilt):
+        for t in (0.0, 0.5, 10.0):
+            np.testing.assert_allclose(b.position(t), a.position(t0 + t), atol=1e-9)
+
+
+def test_operator_commands_are_recorded_and_replayed(tmp_path):
+    """Goal, virtual obstacle and DW change made during a recording are in ``/commands``
+    with the tick they took effect before; re-simulation and the console replay apply them
+    again at those ticks."""
+    from console.replay import replay_runtime, resimulate
+
+    with _console("open-water", tmp_path) as rt:
+        _run_for(rt, 2.0)
+        name = rt.start_recording()["name"]
+        _run_for(rt, 3.0)
+        rt.set_paused(True)  # the three commands land before one tick
+        rt.set_goal(12.0, 4.5)
+        oid = rt.add_obstacle(kind="circle", center=(8.0, 3.6), radius=0.3, virtual=True)
+        rt.patch_dw({"alpha": 0.2})
+        rt.set_paused(False)
+        _run_for(rt, 8.0)
+        rt.stop_recording()
+    log = McapLog(tmp_path / name)
+    cmds = log.commands()
+    assert [c["kind"] for c in cmds] == ["mission", "obstacle_add", "dw"]
+    assert len({c["tick"] for c in cmds}) == 1 and cmds[0]["tick"] > 100
+    assert cmds[0]["args"]["waypoints"] == [[12.0, 4.5]] and cmds[1]["args"]["id"] == oid
+    assert cmds[2]["args"] == {"changes": {"alpha": 0.2}}
+    t_cmd = cmds[0]["tick"] * 0.02
+    # re-simulation: the mission changes at the same tick, the route is re-planned
+    res = resimulate(log)
+    assert res.summary["operator_commands"] == {"dw": 1, "mission": 1, "obstacle_add": 1}
+    missions = [e for e in res.events if e["kind"] == "mission"]
+    assert len(missions) == 2 and missions[1]["t"] == pytest.approx(t_cmd, abs=1e-6)
+    assert "(12.00, 4.50)" in missions[1]["message"]
+    assert res.summary["agreement"]["mode"] >= 0.9, res.summary
+    # the stack starts afresh but follows the recorded route until the new goal
+    before = [tk for tk in res.ticks if 0.5 <= tk["t"] < t_cmd]
+    assert before and all(tk["dv"] < 1e-3 for tk in before), before[:3]
+    # the console replay applies them too
+    rp = replay_runtime(log, speed=0)
+    try:
+        rp.start()
+        s = rp.wait_for(lambda s: s.paused, timeout=60)
+        np.testing.assert_allclose(s.goal, [12.0, 4.5])
+        assert any(o.source == "operator" and o.kind == "circle" for o in s.obstacles)
+        assert rp.config.dw.alpha == pytest.approx(0.2)
+        assert any("replayed from the recording: mission" in e.message for e in s.events)
     finally:
-        rt.shutdown()
+        rp.shutdown()
+
+
+def test_given_route_is_checked_and_followed():
+    from console.config import config_from_dict
+    from console.gnc.stack import GNCStack, Mode
+    from sim.scenario import load_scenario
+
+    sc = load_scenario("open-water")
+    st = GNCStack(config_from_dict({}), sc.prior_map)
+    for bad in (np.zeros((1, 2)), np.array([[0.0, 0.0], [np.nan, 1.0]])):
+        with pytest.raises(ValueError, match="given route"):
+            st.set_mission(sc.waypoints, 0.0, route=bad)
+    st.set_mission(sc.waypoints, 0.0, route=np.array([[2.0, 3.2], [6.0, 3.2], [20.0, 3.2]]))
+    assert st.mode == Mode.WAITING and st.route is None
+    st._take_route(0.2, st._given_route)
+    assert st.mode == Mode.FOLLOWING and st.route.length_m == pytest.approx(18.0)
+    assert st.events[-1].message.startswith("plan (given route): 3 nodes, 18.00 m")

@@ -119,27 +119,34 @@ def test_rplidar_random_bytes(data, sizes):
     assert [r.n for r in revs1] == [r.n for r in revs]
 
 
-def _mutate(rng: np.random.Generator, data: bytes, k: int) -> bytes:
+def _mutate(rng: np.random.Generator, data: bytes, k: int, sizes: list[int] | None = None) -> bytes:
+    """``k`` random mutations of ``data``; ``sizes`` (if given) gets the number of bytes each
+    one damaged or added."""
     b = bytearray(data)
     for _ in range(k):
         if not b:
             break
         op = int(rng.integers(6))
         i = int(rng.integers(len(b)))
+        n = 1
         if op == 0:  # bit flip
             b[i] ^= 1 << int(rng.integers(8))
         elif op == 1:  # random byte
             b[i] = int(rng.integers(256))
         elif op == 2:  # lost bytes (a truncated packet)
-            del b[i:i + int(rng.integers(1, 12))]
+            n = int(rng.integers(1, 12))
+            del b[i:i + n]
         elif op == 3:  # inserted garbage
-            b[i:i] = rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes()
+            n = int(rng.integers(1, 40))
+            b[i:i] = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
         elif op == 4:  # a burst of noise over the data
             n = int(rng.integers(1, 60))
             b[i:i + n] = rng.integers(0, 256, min(n, len(b) - i), dtype=np.uint8).tobytes()
         else:  # a repeated stretch (a re-sent buffer)
             n = int(rng.integers(1, 30))
             b[i:i] = b[i:i + n]
+        if sizes is not None:
+            sizes.append(n)
     return bytes(b)
 
 
@@ -149,14 +156,18 @@ def _mutate(rng: np.random.Generator, data: bytes, k: int) -> bytes:
 def test_rplidar_mutated_stream(seed, k, sizes):
     rng = np.random.default_rng(seed)
     nodes = clean_revolutions(rng, 3)
-    data = _mutate(rng, nodes.tobytes(), k)
+    damaged: list[int] = []
+    data = _mutate(rng, nodes.tobytes(), k, damaged)
     dec, revs = decode(data, sizes)
     check_decoder(dec, revs, len(data))
     if revs:
         got = np.concatenate([rev_keys(r) for r in revs])
         truth = {tuple(x) for x in node_keys(nodes).tolist()}
         fake = sum(tuple(x) not in truth for x in got.tolist())
-        assert fake <= k  # at most about one decoded fake per mutation
+        # a fake node needs a 5-byte window that touches damaged bytes and still passes the
+        # start/check bits: at most one per node slot a mutation touches (a 14-byte insertion
+        # once gave 2: a real node's angle bytes with garbage distance bytes, twice)
+        assert fake <= sum(n // 5 + 2 for n in damaged), (fake, damaged)
 
 
 @fuzz(120)

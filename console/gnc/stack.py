@@ -233,6 +233,7 @@ class GNCStack:
         self.mode = Mode.IDLE
         self.waypoints = np.zeros((0, 2))
         self.route: Route | None = None
+        self._given_route: np.ndarray | None = None
         self.nav: NavEstimate | None = None
         self.guidance: GuidanceOutput | None = None
         self.replans = 0
@@ -259,17 +260,39 @@ class GNCStack:
         self._no_path_since = -np.inf
         self._last_dw_event_t = -np.inf
 
-    def set_mission(self, waypoints: np.ndarray, t: float = 0.0) -> None:
-        """Set a goal (one point) or waypoint list; the path is planned on the next tick."""
+    def set_mission(self, waypoints: np.ndarray, t: float = 0.0, *,
+                    route: np.ndarray | None = None) -> None:
+        """Set a goal (one point) or waypoint list; the path is planned on the next tick with
+        a position, or, with ``route`` (n, 2) given, that route is taken as it is (the
+        re-simulation of a recording that starts mid-mission follows the recorded route)."""
         wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         if len(wps) == 0 or not np.all(np.isfinite(wps)):
             raise ValueError("a mission needs at least one finite [x, y] waypoint")
+        given = None
+        if route is not None:
+            given = np.asarray(route, dtype=float).reshape(-1, 2)
+            if len(given) < 2 or not np.all(np.isfinite(given)):
+                raise ValueError("a given route needs at least two finite points")
+        self._given_route = given
         self.waypoints = wps
         self.route = None
         self.los.reset()
         self.mode = Mode.WAITING
         self._event(t, "mission", f"mission set: {len(wps)} waypoint(s), goal "
                     f"({wps[-1][0]:.2f}, {wps[-1][1]:.2f})")
+
+    def set_config(self, cfg: Config, t: float) -> None:
+        """New DW/LOS parameters mid-run (the console's live tuning, a re-simulated operator
+        command): a new Dynamic Window, and a new LOS on the current route when its section
+        changed; everything else keeps its state."""
+        self.config = cfg
+        self.dw = DynamicWindow(cfg.dw, cfg.vessel.hull_radius_m)
+        if self.los.cfg != cfg.los:
+            los = LOSGuidance(cfg.los, min_speed_fraction=cfg.los.min_speed_fraction,
+                              switch_on_pass=cfg.los.switch_on_pass)
+            if self.route is not None:
+                los.set_path(self.route.points, t)
+            self.los = los
 
     def set_map(self, grid: OccupancyGrid) -> None:
         """Replace the a-priori map (sensor and virtual layers start over)."""
@@ -312,6 +335,17 @@ class GNCStack:
         self._event(t, kind, f"{kind}{because}: {len(route.points)} nodes, {route.length_m:.2f} m, "
                     f"{route.expanded} expanded, {route.plan_ms:.1f} ms")
         return True
+
+    def _take_route(self, t: float, pts: np.ndarray) -> None:
+        """Follow ``pts`` as the route of the mission (set_mission's ``route``)."""
+        self._given_route = None
+        seg = np.diff(pts, axis=0)
+        length = float(np.hypot(seg[:, 0], seg[:, 1]).sum())
+        self.route = Route(pts, np.zeros((0, 2), dtype=np.int64), length, 0, 0.0)
+        self.los.set_path(pts, t)
+        self.mode = Mode.FOLLOWING
+        self._last_plan_t = t
+        self._event(t, "plan", f"plan (given route): {len(pts)} nodes, {length:.2f} m")
 
     def _path_blocked(self, los: LOSOutput, blocked_local: np.ndarray) -> str:
         """First point of the path ahead (within ``blocked_lookahead_m``) in a sensed obstacle."""
@@ -449,7 +483,9 @@ class GNCStack:
                 and not getattr(nav, "dead_reckoning", False) and not self.faults:
             self._resume(t)
         if nav is not None and nav.valid:
-            if self.mode == Mode.WAITING:
+            if self.mode == Mode.WAITING and self._given_route is not None:
+                self._take_route(t, self._given_route)
+            elif self.mode == Mode.WAITING:
                 self._plan(t, "plan")
             elif self.mode == Mode.NO_PATH and t - self._last_plan_t >= cfg.replan.retry_s:
                 self._plan(t, "replan", "retry after no path")

@@ -334,6 +334,20 @@ class McapLog:
         return [(_to_s(ns), m) for ns, m in self.messages("/dw")]
 
     @_checked
+    @_checked
+    def commands(self) -> list[dict]:
+        """``/commands`` (console recordings): ``{t, tick, kind, args}`` in file order, the
+        operator's commands as re-simulation applies them again (console/replay.py)."""
+        out = []
+        for ns, m in self.messages("/commands"):
+            tick, kind, args = m["tick"], m["kind"], m["args"]
+            if isinstance(tick, bool) or not isinstance(tick, int) or tick < 0 \
+                    or not isinstance(kind, str) or not isinstance(args, dict):
+                raise ValueError(f"bad /commands message {m!r:.120}")
+            out.append({"t": _to_s(ns), "tick": tick, "kind": kind, "args": args})
+        return out
+
+    @_checked
     def events(self) -> list[dict]:
         """``/events`` as ``{t, kind, message, reason, mode, replans}``."""
         return [dict(m, t=_to_s(ns)) for ns, m in self.messages("/events")]
