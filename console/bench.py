@@ -165,5 +165,19 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     say("full stack, headless open-water run")
     r = run_scenario(load_scenario("open-water"), seed=0).report
     out["sim_realtime_factor"] = r["realtime_factor"]
+    say("the same run recorded to MCAP (--record), side by side")
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        rr = run_scenario(load_scenario("open-water"), seed=0, record=Path(d) / "bench.mcap").report
+        size = (Path(d) / "bench.mcap").stat().st_size
+    out["recording"] = {
+        "scenario": "open-water", "wall_s": rr["wall_s"], "unrecorded_wall_s": r["wall_s"],
+        "overhead_pct": round(100.0 * (rr["wall_s"] / r["wall_s"] - 1.0), 1) if r["wall_s"] else None,
+        "guidance_p50_ms": rr["loop_ms"]["p50"], "unrecorded_guidance_p50_ms": r["loop_ms"]["p50"],
+        "guidance_p99_ms": rr["loop_ms"]["p99"], "unrecorded_guidance_p99_ms": r["loop_ms"]["p99"],
+        "messages": int(sum(rr["record"]["messages"].values())), "dropped": rr["record"]["dropped"],
+        "bytes": int(size)}
     out["machine"] = machine()
     return out

@@ -792,6 +792,8 @@ class Recorder:
                 item = q.popleft()
             except IndexError:
                 if self._stop.is_set():
+                    if q:  # items came in after the check: close() sets the stop after them
+                        continue
                     return
                 time.sleep(self._POLL_S)
                 continue
