@@ -819,7 +819,8 @@ class ConsoleRuntime:
         self._publish_soon()
 
     def reset(self) -> None:
-        """Restart the current scenario from its start."""
+        """Restart the current scenario from its start (after a loop error too: a new stack
+        and a new loop thread)."""
         sc = self.scenario
 
         def apply() -> None:
@@ -827,6 +828,18 @@ class ConsoleRuntime:
             self._setup(sc)
 
         self._post(apply)
+        self._restart_after_error()
+
+    def _restart_after_error(self) -> None:
+        """The loop thread ended on an error and the operator set the run up again: run the
+        new stack (the motors were zeroed and stay under the safety layer)."""
+        if self._error is None or self.running or self._quit.is_set():
+            return
+        why = f"{type(self._error).__name__}: {self._error}"
+        self._error = None
+        self.start()
+        self._message = f"loop restarted after: {why}"
+        self._message_wall = time.monotonic()
 
     def seek(self, t: float) -> float:
         """Jump to time ``t`` [s]: back in time, restart the stack at 0 and run it as fast as
@@ -892,6 +905,7 @@ class ConsoleRuntime:
             self._setup(sc)
 
         self._post(apply)
+        self._restart_after_error()
         return sc.name
 
     def set_backend(self, name: str) -> None:

@@ -208,8 +208,8 @@ def run_until_signal(srv, banner: str, stop_message: str | None = None) -> int:
             err = srv.runtime.error
             if err is not None and err is not reported:  # once per error, not every 0.5 s
                 reported = err
-                print(f"usv-console: {srv.runtime.snapshot().message} (thrusters at zero; the "
-                      "view and the API stay up to look at it; Ctrl-C quits)", file=sys.stderr, flush=True)
+                print(f"usv-console: {srv.runtime.snapshot().message} (thrusters at zero; "
+                      "reset or load a scenario to run again; Ctrl-C quits)", file=sys.stderr, flush=True)
     finally:
         if stop_message:
             print(stop_message, file=sys.stderr, flush=True)

@@ -815,7 +815,10 @@ def test_api_loop_kept_its_rate_under_the_fuzz(live_api):
     assert 0.9 * hz <= rate <= 1.1 * hz
     assert 0.9 <= ratio <= 1.1
     assert ticks["n"] / total >= 0.9 * hz  # over the whole API fuzz, too
-    assert rt.snapshot().health["safety"]["watchdog"]["trips"] == 0
+    wd = rt._watchdog
+    assert wd is not None and wd.trips == 0, (
+        f"the loop watchdog tripped {wd.trips} time(s): heartbeat age {wd.last_trip_age_s} s; "
+        f"at {[round(x - ticks['wall0'], 2) for x in wd.trip_times]} s from the fuzz's start")
 
 
 # ============================================================================== schemathesis

@@ -125,6 +125,11 @@ def test_loop_error_stops_the_motors():
     assert np.all(r.backend.f_cmd == 0)
     assert "injected fault" in r.snapshot().message
     assert r.snapshot().health["loop"]["ok"] is False
+    # the operator's reset builds a new stack and runs it: the loop is back
+    r.reset()
+    assert r.running and r.error is None
+    s = r.wait_for(lambda s: s.t > 1.0 and s.mode == "following", 10)
+    assert s.health["loop"]["ok"] is True and "restarted after: RuntimeError" in s.message
     r.shutdown()
 
 
