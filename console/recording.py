@@ -604,14 +604,17 @@ class Recorder:
             self._summary = self.summary()
             return self._summary
 
-    def live_counts(self) -> dict[str, Any]:
-        """Safe from any thread while the writer runs: ``{total, dropped, bytes, error}``."""
+    def live_counts(self, *, size: bool = True) -> dict[str, Any]:
+        """Safe from any thread while the writer runs: ``{total, dropped, bytes, error}``
+        (``size=False``: no ``bytes``, no stat of the file, for the loop's snapshot)."""
         total = sum(int(self.counts.get(c.topic, 0)) for c in CHANNELS)
-        try:
-            size = self.path.stat().st_size if self._started else 0
-        except OSError:
-            size = 0
-        return {"total": total, "dropped": int(self.dropped), "bytes": int(size), "error": self.error}
+        out = {"total": total, "dropped": int(self.dropped), "error": self.error}
+        if size:
+            try:
+                out["bytes"] = int(self.path.stat().st_size) if self._started else 0
+            except OSError:
+                out["bytes"] = 0
+        return out
 
     def summary(self) -> dict[str, Any]:
         """{path, messages: {topic: n}, total, dropped, dropped_by_kind, bytes, error}."""

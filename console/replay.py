@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ import numpy as np
 
 from console.gnc.types import SensorFrame
 from console.logs.mcap_log import LogError, McapLog
+from console.server import ConsoleServer
 
 __all__ = ["CommandCursor", "LogBackend", "ReplayServer", "ReplayStreams", "ResimResult",
            "VirtualObstacles", "add_parser", "apply_to_stack", "compare_ticks", "main",
@@ -561,65 +561,19 @@ def replay_runtime(log: McapLog | str | Path, *, config: Any = None, speed: floa
                           commands=log.commands(), replay_dw=config is None)
 
 
-class ReplayServer:
-    """The console (runtime + viser view + REST API) on a replay runtime.
-
-    Assembled like :class:`console.server.ConsoleServer` (which builds its own simulator
-    runtime), from the same parts; ``start``/``wait_ready``/``stop`` are that class's.
-    """
+class ReplayServer(ConsoleServer):
+    """The console (runtime + viser view + REST API) on a replay runtime: a
+    :class:`console.server.ConsoleServer` assembled around :func:`replay_runtime`."""
 
     def __init__(self, log: McapLog | str | Path, *, host: str = "127.0.0.1", port: int = 8000,
                  viewer_port: int | None = None, config: Any = None, speed: float = 1.0,
                  quiet: bool = False, token: str | None = None) -> None:
-        import dataclasses
-
-        import uvicorn
-        import viser
-
-        from console.api.app import create_app
         from console.config import ServerConfig
-        from console.server import landing_html, server_auth
-        from console.web.scene import ConsoleView
 
-        self.auth = server_auth(host, ServerConfig(), token=token)
-        self.host = host
-        self.port = int(port)
-        self.viewer_port = int(viewer_port) if viewer_port is not None else self.port + 1
-        self.viewer_host = host if self.auth.read_open or not self.auth.required else "127.0.0.1"
-        self.runtime = replay_runtime(log, config=config, speed=speed)
-        self.viser = viser.ViserServer(host=self.viewer_host, port=self.viewer_port, verbose=False)
-        self.viewer_port = int(self.viser.get_port())
-        self.auth = dataclasses.replace(self.auth, ports=(self.port, self.viewer_port))
-        self.view = ConsoleView(self.runtime, self.viser, auth=self.auth)
-        from console.server import _shown_host
-
-        self.viewer_url = f"http://{_shown_host(self.viewer_host)}:{self.viewer_port}"
-        self.url = f"http://{_shown_host(host)}:{self.port}"
-        app = create_app(self.runtime, landing_html=landing_html(self.viewer_url),
-                         viewer_url=self.viewer_url, auth=self.auth)
-        cfg = uvicorn.Config(app, host=host, port=self.port, log_level="warning" if quiet else "info",
-                             access_log=False, lifespan="off")
-        self.uvicorn = uvicorn.Server(cfg)
-        self.uvicorn.install_signal_handlers = lambda: None  # type: ignore[method-assign]
-        self._thread: threading.Thread | None = None
-
-    def start(self) -> None:
-        from console.server import ConsoleServer
-
-        ConsoleServer.start(self)  # type: ignore[arg-type]
-
-    def wait_ready(self, timeout: float = 15.0) -> None:
-        from console.server import ConsoleServer
-
-        ConsoleServer.wait_ready(self, timeout)  # type: ignore[arg-type]
-
-    def stop(self) -> None:
-        from console.server import ConsoleServer
-
-        ConsoleServer.stop(self)  # type: ignore[arg-type]
+        self._access(host, port, viewer_port, ServerConfig(), token=token)
+        self._assemble(replay_runtime(log, config=config, speed=speed), quiet=quiet)
 
 
-# ------------------------------------------------------------------------------ CLI
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "replay", help="open the console on a recorded run (timeline: play, pause, seek, speed), "

@@ -1040,24 +1040,23 @@ class ConsoleRuntime:
         self.stack.add_event(self.clock.now(), "operator", message[:300])
 
     # ----------------------------------------------------------------- recording
-    def _recording_brief(self) -> dict[str, Any]:
+    def _recording_brief(self, *, full: bool = False) -> dict[str, Any]:
+        """The snapshot's ``recording`` (every publish: no file stat); ``full`` adds the
+        file's size and the writer's error."""
         rec = self._rec_active
         if rec is None:
             return {"on": False, "name": None, "last": self._rec_last}
-        c = rec.live_counts()
-        return {"on": True, "name": self._rec_name, "since_t": round(self._rec_t0, 3),
-                "messages": c["total"], "dropped": c["dropped"], "last": self._rec_last}
+        c = rec.live_counts(size=full)
+        d = {"on": True, "name": self._rec_name, "since_t": round(self._rec_t0, 3),
+             "messages": c["total"], "dropped": c["dropped"], "last": self._rec_last}
+        if full:
+            d.update(bytes=c["bytes"], error=c["error"])
+        return d
 
     def recording_status(self) -> dict[str, Any]:
         """``{on, name, since_t, messages, dropped, bytes, error, last, folder}``; ``last`` is
         the summary of the recording that ended last (None before the first)."""
-        rec = self._rec_active
-        d = self._recording_brief()
-        if rec is not None:
-            c = rec.live_counts()
-            d.update(bytes=c["bytes"], error=c["error"])
-        d["folder"] = str(self.recordings.folder)
-        return d
+        return dict(self._recording_brief(full=True), folder=str(self.recordings.folder))
 
     def start_recording(self) -> dict[str, Any]:
         """The Record toggle on: a new MCAP file in the recordings folder, named by the

@@ -59,14 +59,18 @@ class ConsoleServer:
         """``token``/``read_open`` override ``config.server`` (``token`` also the environment's
         USV_CONSOLE_TOKEN); ``env`` replaces ``os.environ`` (tests).  An unusable token raises
         :class:`~console.api.auth.AuthConfigError` before any port opens."""
-        import uvicorn
-        import viser
-
-        from console.api.app import create_app
         from console.runtime import ConsoleRuntime
-        from console.web.scene import ConsoleView
 
         settings = config.server if config is not None else ServerConfig()
+        self._access(host, port, viewer_port, settings, token=token, read_open=read_open, env=env)
+        self._assemble(ConsoleRuntime(scenario, config=config, seed=seed, speed=speed,
+                                      backend=backend, hardware_factory=hardware_factory(devices),
+                                      recordings=recordings or settings.recordings), quiet=quiet)
+
+    def _access(self, host: str, port: int, viewer_port: int | None, settings: ServerConfig, *,
+                token: str | None = None, read_open: bool | None = None,
+                env: Mapping[str, str] | None = None) -> None:
+        """Addresses and the access policy (before any port opens)."""
         self.auth = server_auth(host, settings, token=token, read_open=read_open, env=env)
         self.host = host
         self.port = int(port)
@@ -74,21 +78,29 @@ class ConsoleServer:
         # read_open = false: viser streams the scene to every client before it can unlock, so
         # the viewer is then reachable from this machine only
         self.viewer_host = host if self.auth.read_open or not self.auth.required else "127.0.0.1"
-        self.runtime = ConsoleRuntime(scenario, config=config, seed=seed, speed=speed,
-                                      backend=backend, hardware_factory=hardware_factory(devices),
-                                      recordings=recordings or (config.server.recordings
-                                                                if config is not None else None))
+
+    def _assemble(self, runtime, *, quiet: bool) -> None:
+        """The viewer and the web server around ``runtime`` (a simulator, hardware or log
+        replay runtime: console/replay.py's ReplayServer assembles the same parts)."""
+        import uvicorn
+        import viser
+
+        from console.api.app import create_app
+        from console.web.scene import ConsoleView
+
+        self.runtime = runtime
         self.viser = viser.ViserServer(host=self.viewer_host, port=self.viewer_port, verbose=False)
         self.viewer_port = int(self.viser.get_port())  # viser moves on when the port is taken
         self.auth = dataclasses.replace(self.auth, ports=(self.port, self.viewer_port))
         self.view = ConsoleView(self.runtime, self.viser, auth=self.auth)
         self.viewer_url = f"http://{_shown_host(self.viewer_host)}:{self.viewer_port}"
-        self.url = f"http://{_shown_host(host)}:{self.port}"
+        self.url = f"http://{_shown_host(self.host)}:{self.port}"
         self.view.api_url = self.url
         app = create_app(self.runtime, landing_html=landing_html(self.viewer_url),
                          viewer_url=self.viewer_url, auth=self.auth)
-        cfg = uvicorn.Config(app, host=host, port=self.port, log_level="warning" if quiet else "info",
-                             access_log=False, lifespan="off")
+        cfg = uvicorn.Config(app, host=self.host, port=self.port,
+                             log_level="warning" if quiet else "info", access_log=False,
+                             lifespan="off")
         self.uvicorn = uvicorn.Server(cfg)
         self.uvicorn.install_signal_handlers = lambda: None  # type: ignore[method-assign]
         self._thread: threading.Thread | None = None

@@ -464,14 +464,8 @@ def run_sweep(spec: SweepSpec, *, jobs: int | None = None, dask: str | None = No
 
 # ------------------------------------------------------------------------------ results
 def _columns(rows: Iterable[dict[str, Any]]) -> list[str]:
-    cols: list[str] = []
-    seen: set[str] = set()
-    for r in rows:
-        for k in r:
-            if k not in seen:
-                seen.add(k)
-                cols.append(k)
-    return cols
+    """Every key of the rows, in first-seen order."""
+    return list(dict.fromkeys(k for r in rows for k in r))
 
 
 def write_table(rows: list[dict[str, Any]], path: str | Path) -> Path:

@@ -28,6 +28,8 @@ with warnings.catch_warnings():
     from starlette.testclient import WebSocketDenialResponse
     from starlette.websockets import WebSocketDisconnect
 
+from _helpers import free_port as _free_port
+
 from console.api.app import create_app, map_ros_files
 from console.api.auth import (
     MIN_TOKEN_CHARS,
@@ -384,10 +386,6 @@ def test_server_auth_precedence():
 viser = pytest.importorskip("viser")
 
 
-def _free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
 
 
 def _free_port_pair(host: str = "127.0.0.1") -> int:

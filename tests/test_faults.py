@@ -14,13 +14,13 @@ import time
 
 import numpy as np
 import pytest
+from _helpers import sim_loop
 
 from console.config import config_from_dict
 from console.gnc.dwa import DynamicWindow
 from console.gnc.stack import GNCStack, Mode
-from console.loop import GNCLoop, SimClock
+from console.loop import GNCLoop
 from console.runtime import ConsoleRuntime
-from sim.backend import SimBackend
 from sim.scenario import load_scenario, scenario_from_dict
 
 FIGURES: dict[str, float] = {}
@@ -146,12 +146,7 @@ def test_thruster_command_raises_the_watchdog_still_stops(moving_rt):
 # ------------------------------------------------------------------ headless, loop time
 def _headless(name="open-water", seed=0, cfg=None):
     sc = load_scenario(name)
-    cfg = cfg or sc.config
-    clock = SimClock()
-    be = SimBackend(sc, cfg, clock, seed=seed)
-    stack = GNCStack(cfg, sc.prior_map)
-    stack.set_mission(sc.waypoints, 0.0)
-    loop = GNCLoop(stack, be, clock, cfg)
+    loop, stack, be, clock = sim_loop(sc, cfg, seed=seed)
     while clock.now() < 5.0:
         loop.step()
     assert stack.mode == Mode.FOLLOWING and not _zero(be.f_cmd)
@@ -306,11 +301,7 @@ def test_blind_planner_driving_at_an_obstacle_is_stopped_short_of_it(speed):
         "start": {"pose": [2.0, 3.2, 0.0]}, "goal": {"position": [12.0, 3.2]},
         "obstacles": [{"kind": "box", "center": [6.0, 3.2], "size": [0.4, 2.0]}]})
     cfg = sc.config
-    clock = SimClock()
-    be = SimBackend(sc, cfg, clock, seed=0)
-    stack = GNCStack(cfg, sc.prior_map)
-    stack.set_mission(sc.waypoints, 0.0)
-    loop = GNCLoop(stack, be, clock, cfg)
+    loop, stack, be, clock = sim_loop(sc)
     vel = np.array([speed, 0.0])
 
     def blind(t):

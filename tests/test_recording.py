@@ -16,13 +16,12 @@ import numpy as np
 import pytest
 
 pytest.importorskip("mcap")
+from _helpers import sim_loop  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
-from console.gnc.stack import GNCStack  # noqa: E402
-from console.loop import GNCLoop, SimClock  # noqa: E402
+from console.loop import GNCLoop  # noqa: E402
 from console.recording import CHANNELS, SCHEMAS, Recorder, RecordingError, yaw_quaternion  # noqa: E402
 from console.runner import run_scenario, virtual_source  # noqa: E402
-from sim.backend import SimBackend  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 
 SCENARIO = "thesis-7.2-sim-obstacle"
@@ -243,12 +242,7 @@ def test_missing_directory_fails_before_the_run(tmp_path, monkeypatch):
 
 def _live_loop():
     sc = _short()
-    cfg = sc.config
-    clock = SimClock()
-    backend = SimBackend(sc, cfg, clock, seed=0)
-    stack = GNCStack(cfg, sc.prior_map, virtual_source=virtual_source(sc))
-    stack.set_mission(sc.waypoints, 0.0)
-    loop = GNCLoop(stack, backend, clock, cfg)
+    loop, *_ = sim_loop(sc, virtual_source=virtual_source(sc))
     for _ in range(3):
         loop.step()
     return loop

@@ -6,11 +6,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import socket
 import time
 
 import numpy as np
 import pytest
+from _helpers import free_port as _free_port
 
 from console.config import config_from_dict
 from console.logs.mcap_log import LogError, McapLog
@@ -285,12 +285,6 @@ def test_api_seek_on_the_simulator_is_bounded():
         rt.shutdown()
 
 
-def _free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def test_viewer_timeline_only_in_replay(log):

@@ -310,18 +310,13 @@ def test_safety_config_from_toml_dict_and_validation():
 
 # ------------------------------------------------------------------ in the loop and the console
 def test_loop_filters_the_controller_output_and_logs_the_event():
-    from console.gnc.stack import GNCStack
-    from console.loop import GNCLoop, SimClock
-    from sim.backend import SimBackend
+    from _helpers import sim_loop
+
     from sim.scenario import load_scenario
 
     sc = load_scenario("open-water")
     cfg = sc.config
-    clock = SimClock()
-    be = SimBackend(sc, cfg, clock, seed=0)
-    stack = GNCStack(cfg, sc.prior_map)
-    stack.set_mission(sc.waypoints, 0.0)
-    loop = GNCLoop(stack, be, clock, cfg)
+    loop, stack, be, clock = sim_loop(sc)
     for _ in range(200):
         loop.step()
     assert np.any(be.f_cmd != 0)

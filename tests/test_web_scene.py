@@ -7,12 +7,12 @@ synthetic rays fed to the click handler.
 from __future__ import annotations
 
 import math
-import socket
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import free_port as _free_port  # noqa: E402,I001
 
 from console.runtime import ConsoleRuntime, MapLayers
 from console.web import viewframe as vf
@@ -164,12 +164,6 @@ def test_landing_page_formats():
 
 
 # ------------------------------------------------------------------------------ live view
-def _free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.fixture(scope="module")

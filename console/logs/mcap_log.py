@@ -176,13 +176,7 @@ class McapLog:
         """
         msgs = self.messages(topic)
         rows = [_flatten(m) for _, m in msgs]
-        keys: list[str] = []
-        seen: set[str] = set()
-        for r in rows:
-            for k in r:
-                if k not in seen:
-                    seen.add(k)
-                    keys.append(k)
+        keys = list(dict.fromkeys(k for r in rows for k in r))  # first-seen order
         out: dict[str, np.ndarray] = {"t": np.array([ns for ns, _ in msgs], dtype=np.int64) * 1e-9}
         for k in keys:
             out[k] = _column([r.get(k) for r in rows])
