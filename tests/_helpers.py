@@ -3,11 +3,34 @@ puts this folder on sys.path for the test modules in it)."""
 
 from __future__ import annotations
 
+import os
 import socket
+from pathlib import Path
+
+import pytest
 
 from console.gnc.stack import GNCStack
 from console.loop import GNCLoop, SimClock
 from sim.backend import SimBackend
+
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def data_root() -> Path:
+    """The public test data: ``../shared/data`` beside the repository root (the layout of
+    every checkout and of CI's clone), or ``$USV_TEST_DATA`` when set."""
+    env = os.environ.get("USV_TEST_DATA")
+    return Path(env).resolve() if env else REPO_ROOT.parent / "shared" / "data"
+
+
+def data_file(*parts: str) -> Path:
+    """``data_root()/parts...``, or skip the test, naming the path looked for."""
+    path = data_root().joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"public test data absent: looked for {path} "
+                    f"(../shared/data beside the repository, or $USV_TEST_DATA)")
+    return path
 
 
 def free_port(host: str = "127.0.0.1") -> int:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import data_file
 
 from console.gnc.angles import ssa
 from console.gnc.grid import OccupancyGrid
@@ -17,14 +18,10 @@ from console.gnc.trajectory import RigidTransform, align_rigid, apply_rigid, ate
 from console.logs.carmen import CarmenError, flaser_angles, iter_flaser, read_carmen
 from console.slam_offline import add_parser, bench_update_ms, log_config, main, run_log
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "carmen"
-INTEL = DATA / "intel-corrected.log.gz"
 
 
 def need_intel() -> Path:
-    if not INTEL.is_file():
-        pytest.skip(f"Radish/CARMEN test data not present ({INTEL})")
-    return INTEL
+    return data_file("carmen", "intel-corrected.log.gz")
 
 
 def flaser(ranges, pose=(1.0, 2.0, 0.5), t=10.0, tail=True) -> str:

@@ -10,10 +10,10 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import data_file
 
 from console.gnc.planner import (
     PlanningError,
@@ -27,7 +27,6 @@ from console.gnc.planner import (
     warmup,
 )
 
-MOVINGAI = Path("/work/shared/data/movingai")
 
 KING = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
 KNIGHT = [(1, 2), (2, 1), (2, -1), (1, -2), (-1, -2), (-2, -1), (-2, 1), (-1, 2)]
@@ -361,9 +360,7 @@ def test_heuristics_give_the_same_cost():
 
 # ----------------------------------------------------------------- Moving AI benchmarks
 def _load_movingai(name):
-    if not MOVINGAI.is_dir():
-        pytest.skip(f"Moving AI benchmark folder {MOVINGAI} is absent")
-    lines = (MOVINGAI / name).read_text().splitlines()
+    lines = data_file("movingai", name).read_text().splitlines()
     assert lines[0].strip() == "type octile"
     h = int(lines[1].split()[1])
     w = int(lines[2].split()[1])
@@ -373,7 +370,7 @@ def _load_movingai(name):
     chars = np.array([list(r[:w]) for r in rows])  # chars[y, x]
     blocked = ~np.isin(chars, list(".GS"))
     scen = []
-    for line in (MOVINGAI / (name + ".scen")).read_text().splitlines()[1:]:
+    for line in data_file("movingai", name + ".scen").read_text().splitlines()[1:]:
         f = line.split("\t")
         if len(f) >= 9:
             scen.append((int(f[4]), int(f[5]), int(f[6]), int(f[7]), float(f[8])))

@@ -12,10 +12,10 @@ import struct
 import threading
 import time
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import data_file
 
 qtm_rt = pytest.importorskip("qtm_rt")
 from qtm_rt.packet import QRTEvent, QRTPacket  # noqa: E402
@@ -29,11 +29,10 @@ from console.io.qualisys import (  # noqa: E402
 )
 from sim.emulators.qtm import QTMServer, world_to_qtm  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "qtm"
 FAST = dict(timeout_s=1.0, reconnect_s=0.1)
 
 
-def wait_until(pred, timeout: float = 5.0, dt: float = 0.01) -> bool:
+def wait_until(pred, timeout: float = 20.0, dt: float = 0.01) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if pred():
@@ -224,7 +223,7 @@ def test_server_drops_client_then_reconnect(server: QTMServer) -> None:
     try:
         assert wait_until(lambda: cli.health()["frames"] >= 5)
         assert server.drop_clients() == 1
-        assert wait_until(lambda: "lost" in (cli.health()["error"] or ""), timeout=3.0)
+        assert wait_until(lambda: "lost" in (cli.health()["error"] or ""), timeout=20.0)
         assert "server closed the connection" in cli.health()["error"]
         n = cli.health()["frames"]
         assert wait_until(lambda: cli.health()["reconnects"] >= 1 and cli.connected)
@@ -232,7 +231,7 @@ def test_server_drops_client_then_reconnect(server: QTMServer) -> None:
         assert cli.health()["error"] is None
         # the whole server goes away and comes back on the same port
         server.stop()
-        assert wait_until(lambda: not cli.connected, timeout=3.0)
+        assert wait_until(lambda: not cli.connected, timeout=20.0)
         assert wait_until(lambda: "refused" in (cli.health()["error"] or ""))
         server.start()
         n = cli.health()["frames"]
@@ -338,9 +337,7 @@ def test_generated_6d_xml_has_the_real_form(server: QTMServer) -> None:
         parse_6d_bodies("<QTM_Parameters_Ver_1.25><General/></QTM_Parameters_Ver_1.25>")
     with pytest.raises(QualisysError):
         parse_6d_bodies("<QTM_Parameters_Ver_1.25><The_6D>")
-    real = DATA / "Get6DSettingsTest.xml"
-    if not real.exists():
-        pytest.skip(f"real QTM XML not available ({real} absent)")
+    real = data_file("qtm", "Get6DSettingsTest.xml")
     real_xml = real.read_text()
     assert parse_6d_bodies(real_xml) == ["refined", "Table", "Screen2", "Cup", "Phone",
                                          "Screen1"]

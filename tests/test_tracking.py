@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import data_file
 
 from console.config import ConfigError, LidarConfig, TrackingConfig, config_from_dict
 from console.gnc.grid import OccupancyGrid
@@ -27,7 +28,6 @@ from sim.lidar import Lidar
 from sim.maps import mclab
 from sim.obstacles import Obstacle, ObstacleWorld
 
-AIS_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ais"
 RATE_HZ = 10.0
 NOISY = LidarConfig(noise_std_m=0.01, dropout_prob=0.02)  # harsher than the defaults
 
@@ -370,9 +370,8 @@ def test_empty_scans_and_time_steps():
 
 
 # ------------------------------------------------------------------------------ AIS
-def _need_ais_data():
-    if not (AIS_DIR / "libais_typeexamples.nmea").exists():
-        pytest.skip(f"AIS samples not present at {AIS_DIR}")
+def _need_ais_data() -> Path:
+    return data_file("ais", "libais_typeexamples.nmea").parent
 
 
 def test_ais_matches_libais_decoding():
@@ -380,7 +379,7 @@ def test_ais_matches_libais_decoding():
     track at the right place (origin = the report itself → (0, 0)), with SOG/COG as
     velocity (x north, y east)."""
     pytest.importorskip("pyais")
-    _need_ais_data()
+    AIS_DIR = _need_ais_data()
     lines = (AIS_DIR / "libais_typeexamples.nmea").read_text().splitlines()
     ref = [json.loads(x) for x in (AIS_DIR / "libais_typeexamples.json").read_text().splitlines()]
     checked = 0
@@ -401,7 +400,7 @@ def test_ais_matches_libais_decoding():
 
 def test_ais_real_sample_file():
     pytest.importorskip("pyais")
-    _need_ais_data()
+    AIS_DIR = _need_ais_data()
     lines = (AIS_DIR / "pyais_nmea_data_sample.txt").read_text().splitlines()
     tracks = tracks_from_ais(lines, (50.0, 0.0), t=1.0)
     assert len(tracks) > 100
