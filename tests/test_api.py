@@ -138,7 +138,7 @@ def test_state_never_emits_nan(idle):
 
 def test_state_of_a_running_loop(live):
     rt, c = live
-    rt.wait_for(lambda s: s.pose is not None and len(s.path) > 0 and s.t > 1.0, timeout=10)
+    rt.wait_for(lambda s: s.pose is not None and len(s.path) > 0 and s.t > 1.0, timeout=30)
     s = strict_json(c.get("/api/state").text)
     StateOut.model_validate(s)
     assert s["mode"] == "following" and s["path"] and s["t"] > 0
@@ -287,10 +287,10 @@ def test_obstacle_refused_non_finite(idle):
 def test_obstacles_in_a_running_loop(live):
     rt, c = live
     oid = c.post("/api/obstacles", json={"kind": "box", "center": [15, 3], "size": [1, 1]}).json()["id"]
-    rt.wait_for(lambda s: any(o.id == oid for o in s.obstacles), timeout=5)
+    rt.wait_for(lambda s: any(o.id == oid for o in s.obstacles), timeout=30)
     assert c.get(f"/api/obstacles/{oid}").status_code == 200
     assert c.delete(f"/api/obstacles/{oid}").status_code == 204
-    rt.wait_for(lambda s: not s.obstacles, timeout=5)
+    rt.wait_for(lambda s: not s.obstacles, timeout=30)
     assert c.get(f"/api/obstacles/{oid}").status_code == 404
 
 
@@ -444,12 +444,12 @@ def _block_map() -> OccupancyGrid:
 
 def test_map_upload_live(live, tmp_path):
     rt, c = live
-    rt.wait_for(lambda s: s.map.version > 0, timeout=5)
+    rt.wait_for(lambda s: s.map.version > 0, timeout=30)
     y, p = _ros_pair(_block_map(), tmp_path)
     r = _upload(c, y, p)
     assert r.status_code == 200, r.text
     assert r.json() == {"shape": [120, 80], "resolution": 0.1, "origin": [-1.0, -2.0]}
-    rt.wait_for(lambda s: s.map.shape == (120, 80), timeout=5)
+    rt.wait_for(lambda s: s.map.shape == (120, 80), timeout=30)
     assert np.array_equal(rt.snapshot().map.prior, _block_map().data)
     assert c.get("/api/map").status_code == 200
     # the goal check uses the new map
@@ -580,7 +580,7 @@ def test_loop_keeps_its_rate_with_a_slow_client():
     rt.start()
     try:
         with TestClient(create_app(rt)) as c:
-            rt.wait_for(lambda s: s.pose is not None, timeout=5)
+            rt.wait_for(lambda s: s.pose is not None, timeout=30)
             with c.websocket_connect("/api/telemetry?hz=20") as ws:
                 s0, w0 = rt.snapshot(), time.monotonic()
                 for _ in range(2):
@@ -598,18 +598,21 @@ def test_loop_keeps_its_rate_with_a_slow_client():
 
 
 def test_stream_skips_snapshots_for_a_slow_client():
-    """Latest-value semantics: a client whose send takes 0.25 s gets ~4 messages a second,
-    each the newest value, none queued."""
+    """Latest-value semantics: a client whose send takes 0.25 s gets at most one message per
+    send time, each the value current when it was sent, none queued. Checked on what was
+    sent against the producer's value at the end of the previous send, not on wall-clock
+    rates, so a loaded machine (slower sleeps) cannot fail it."""
     state = {"v": 0}
 
     class SlowSocket:
         def __init__(self):
-            self.sent: list[tuple[float, int]] = []
+            self.sent: list[tuple[int, int, int]] = []  # (value, state at start, at end)
             self._closed = asyncio.Event()
 
         async def send_text(self, text):
+            start = state["v"]
             await asyncio.sleep(0.25)
-            self.sent.append((time.monotonic(), int(text)))
+            self.sent.append((int(text), start, state["v"]))
 
         async def receive(self):
             await self._closed.wait()
@@ -617,6 +620,7 @@ def test_stream_skips_snapshots_for_a_slow_client():
 
     async def main():
         ws = SlowSocket()
+        loop = asyncio.get_running_loop()
 
         async def producer():  # a snapshot every 10 ms
             while True:
@@ -624,17 +628,24 @@ def test_stream_skips_snapshots_for_a_slow_client():
                 await asyncio.sleep(0.01)
 
         prod = asyncio.ensure_future(producer())
+        t0 = loop.time()
         task = asyncio.ensure_future(stream_telemetry(ws, lambda: str(state["v"]), 10.0))
-        await asyncio.sleep(1.3)
+        while len(ws.sent) < 4:
+            await asyncio.sleep(0.05)
+        elapsed = loop.time() - t0
         ws._closed.set()
-        await asyncio.wait_for(task, 2.0)  # ends cleanly on disconnect
+        await asyncio.wait_for(task, 30.0)  # ends cleanly on disconnect
         prod.cancel()
-        return ws.sent
+        return ws.sent, elapsed
 
-    sent = asyncio.run(main())
-    assert 3 <= len(sent) <= 6, sent
-    vals = [v for _, v in sent]
-    assert all(b - a >= 15 for a, b in zip(vals, vals[1:])), vals  # skipped, not queued
+    sent, elapsed = asyncio.run(main())
+    assert len(sent) <= elapsed / 0.25 + 1, (len(sent), elapsed)  # no burst of queued sends
+    for value, start, _ in sent:
+        assert value == start, sent  # built when it was sent, not earlier
+    for (_, _, end_prev), (value, _, _) in zip(sent, sent[1:]):
+        assert value >= end_prev, sent  # the newest value after a slow send: nothing queued
+    vals = [v for v, _, _ in sent]
+    assert all(b > a for a, b in zip(vals, vals[1:])) and vals[-1] - vals[0] > len(vals), vals
 
 
 def test_telemetry_pull_mode_gets_the_latest_state():

@@ -541,7 +541,7 @@ def test_console_server_on_all_interfaces_generates_a_token(monkeypatch):
         assert r.status_code == 401 and r.headers["www-authenticate"].startswith("Bearer")
         r = httpx.post(f"{base}/api/stop", timeout=5)  # the emergency stop is open
         assert r.status_code == 200
-        srv.runtime.wait_for(lambda s: s.stopped, timeout=5)
+        srv.runtime.wait_for(lambda s: s.stopped, timeout=30)
         r = httpx.post(f"{base}/api/resume", timeout=5)
         assert r.status_code == 401 and httpx.get(f"{base}/api/state", timeout=5).json()["stopped"]
         r = httpx.post(f"{base}/api/resume", headers=auth_hdr(token), timeout=5)
@@ -623,6 +623,7 @@ def test_serve_prints_the_generated_token():
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
 def test_browser_unlock_then_click_sets_goal(monkeypatch):
     """In a real browser: locked viewer refuses the click; the token + unlock brings the

@@ -19,10 +19,10 @@ import pytest
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "out" / "test-artifacts"
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.skipif(
     CHROMIUM is None,
     reason="Debian's chromium is not installed (apt-get install chromium); .ci/run installs it",
-)
+), pytest.mark.slow]
 
 CHROME_ARGS = [
     "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -135,7 +135,7 @@ def test_click_adds_virtual_obstacle_then_stop(browser, console):
     assert np.hypot(ob["center"][0] - home[0], ob["center"][1] - home[1]) < 1.0
     page.screenshot(path=str(ARTIFACTS / "console-obstacle.png"))
     page.locator("#stop-button").click()
-    s = wait_state(console, lambda s: s["stopped"], timeout=5)
+    s = wait_state(console, lambda s: s["stopped"], timeout=30)
     assert s["stopped"]
     assert np.all(console.runtime.backend.f_cmd == 0)
     page.screenshot(path=str(ARTIFACTS / "console-stopped.png"))

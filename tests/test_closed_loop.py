@@ -29,6 +29,7 @@ def test_reaches_goal_without_collision(name, open_water):
     assert straight - 0.5 <= r["path_length_m"] <= 1.3 * r["planned_path_length_m"] + 1.0
 
 
+@pytest.mark.slow
 def test_known_static_goes_around_the_obstacles():
     sc = load_scenario("known-static")
     res = run_scenario(sc, seed=3)
@@ -39,6 +40,7 @@ def test_known_static_goes_around_the_obstacles():
     assert res.report["planned_path_length_m"] > float(np.hypot(*(sc.goal - sc.start[:2]))) + 0.3
 
 
+@pytest.mark.slow
 def test_same_seed_same_report():
     sc = load_scenario("known-static")
     a = run_scenario(sc, seed=7)

@@ -24,6 +24,7 @@ def _run(name_or_file: str, overrides: dict | None = None, seed: int = 0):
     return sc, r
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_crossing_passes_astern_with_prediction_where_the_static_dw_crosses_ahead(seed):
     """Thesis 7.5.1: the static-frame DW sees the box frozen each frame and crosses ahead of
@@ -58,6 +59,7 @@ def test_static_frame_option_keeps_moving_returns_in_the_map():
     assert r.report["replans"] >= 2
 
 
+@pytest.mark.slow
 def test_small_encounter_suite_has_no_collision_and_complies():
     rep = run_suite("encounters", jobs=2, small=True, progress=False)
     s = rep["summary"]

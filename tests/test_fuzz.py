@@ -706,6 +706,7 @@ def bad_request(draw):
     return path, raw
 
 
+@pytest.mark.xdist_group("fuzz-api")  # one runtime, in module order
 @fuzz(260)
 @given(req=bad_request())
 def test_api_bad_commands_refused_and_change_nothing(live_api, req):
@@ -723,6 +724,7 @@ def test_api_bad_commands_refused_and_change_nothing(live_api, req):
     assert rt.running and rt.error is None
 
 
+@pytest.mark.xdist_group("fuzz-api")  # one runtime, in module order
 @fuzz(80)
 @given(which=st.sampled_from(["obstacle_get", "obstacle_delete", "map", "state_query",
                               "recording_file"]),
@@ -755,6 +757,7 @@ def test_api_bad_paths_and_queries(live_api, which, value):
     assert rt.running
 
 
+@pytest.mark.xdist_group("fuzz-api")  # one runtime, in module order
 @fuzz(30)
 @given(yaml=st.binary(max_size=400), pgm=st.binary(max_size=400),
        ctype=st.sampled_from(["multipart/form-data; boundary=XyZ", "multipart/form-data",
@@ -776,6 +779,7 @@ def test_api_bad_map_uploads(live_api, yaml, pgm, ctype, framing):
     assert rt.running
 
 
+@pytest.mark.xdist_group("fuzz-api")  # one runtime, in module order
 def test_api_giant_bodies_get_413(live_api):
     rt, c, _ = live_api
     before = core_state(c)
@@ -788,6 +792,7 @@ def test_api_giant_bodies_get_413(live_api):
     assert core_state(c) == before
 
 
+@pytest.mark.xdist_group("fuzz-api")  # one runtime, in module order
 def test_api_loop_kept_its_rate_under_the_fuzz(live_api):
     """Runs after the fuzz tests above on the same runtime (module order)."""
     rt, c, ticks = live_api
@@ -852,6 +857,7 @@ if HAVE_SCHEMATHESIS:
 
     st_schema = schemathesis.pytest.from_fixture("api_schema")
 
+    @pytest.mark.slow
     @st_schema.parametrize()
     @settings(max_examples=20, deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
@@ -871,6 +877,7 @@ else:
         pass
 
 
+@pytest.mark.xdist_group("fuzz-api")  # one runtime, in module order
 def test_strict_json_of_the_state_under_fuzz(live_api):
     """The state never carries NaN/inf, whatever was sent before."""
     _, c, _ = live_api

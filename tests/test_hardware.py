@@ -104,6 +104,7 @@ def test_no_device_is_a_clear_error():
         HardwareBackend(config_from_dict({}), WallClock())
 
 
+@pytest.mark.slow
 def test_mission_on_emulated_hardware_reaches_goal_like_the_simulator(short_world):
     sc = short_world.scenario
     sim = run_scenario(sc, seed=1).report
@@ -119,6 +120,7 @@ def test_mission_on_emulated_hardware_reaches_goal_like_the_simulator(short_worl
     assert hw["devices"]["lidar"]["samples"] > 50 and hw["devices"]["qtm"]["samples"] > 300
 
 
+@pytest.mark.slow
 def test_hardware_run_records_and_its_watchdog_stops_a_frozen_loop(short_world, tmp_path):
     """``run --backend hardware --record``: the loop freezes once for 1.2 s mid-run; the
     thrusters go neutral on the board, the loop watchdog trips and latches a safety stop,

@@ -59,6 +59,7 @@ def _gap_scenario(gap_m: float, second_gap: bool):
     })
 
 
+@pytest.mark.slow
 def test_gap_narrower_than_hull_is_never_driven_through():
     sc = _gap_scenario(0.4, second_gap=False)
     r = run_scenario(sc, seed=0).report

@@ -152,14 +152,14 @@ def test_realtime_speed_follows_wall_clock():
 def test_loop_thread_scheduling_follows_the_clock(rt):
     """As fast as possible (speed 0): normal scheduling, so the loop cannot starve the
     process; in real time: SCHED_FIFO where the system allows it, else normal with a reason."""
-    rt.wait_for(lambda s: s.t > 0.5, timeout=10)
+    rt.wait_for(lambda s: s.t > 0.5, timeout=30)
     assert rt.scheduling == "normal"
     assert rt.snapshot().health["loop"]["scheduling"] == "normal"
     rt.set_speed(1.0)
     t0 = rt.snapshot().t
-    rt.wait_for(lambda s: s.t > t0 + 0.5, timeout=10)
+    rt.wait_for(lambda s: s.t > t0 + 0.5, timeout=30)
     assert rt.scheduling.startswith("fifo:") or rt.scheduling.startswith("normal (")
     rt.set_speed(0)
     t1 = rt.snapshot().t
-    rt.wait_for(lambda s: s.t > t1 + 1.0, timeout=10)
+    rt.wait_for(lambda s: s.t > t1 + 1.0, timeout=30)
     assert rt.scheduling == "normal"

@@ -65,6 +65,7 @@ def test_survey_map_matches_the_basin():
     assert occ[open_water].mean() < 0.005
 
 
+@pytest.mark.slow
 def test_thesis_setup_scenario_fuses_mocap_and_redeployed_slam():
     sc = load_scenario("thesis-setup")
     assert sc.config.navigation.slam == "hector"

@@ -26,6 +26,7 @@ import time
 import tracemalloc
 
 import numpy as np
+import pytest
 
 from console.runtime import CommandError, ConsoleRuntime
 
@@ -205,6 +206,7 @@ def soak(missions: int, seed: int = 0, *, warmup: int = 3, trace_from: int | Non
     return out
 
 
+@pytest.mark.slow
 def test_soak_many_missions_no_collision_memory_flat():
     r = soak(missions=12, seed=3, warmup=2, trace_from=10, max_dist_m=6.0)
     summary = {k: v for k, v in r.items() if k != "results"}

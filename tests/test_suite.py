@@ -310,6 +310,7 @@ def _cli(argv):
     return p.parse_args(argv)
 
 
+@pytest.mark.slow
 def test_small_suite_runs_in_parallel_and_writes_a_report(tmp_path):
     out = tmp_path / "r" / "suite.json"
     args = _cli(["suite", "encounters", "--small", "--jobs", "2", "--report", str(out)])

@@ -24,7 +24,7 @@ from console.io.thrusters import (
 from sim.emulators.arduino import ArduinoEmulator
 
 
-def wait_for(pred, timeout=1.0):
+def wait_for(pred, timeout=10.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if pred():

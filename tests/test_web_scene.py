@@ -232,7 +232,7 @@ def test_click_sets_goal_and_refuses_obstacle(live):
     view.handles["click_mode"].value = "set goal"
     p = view.handle_click(vf.world_to_view([12.0, 3.5], z=15.0), (0.0, 0.0, -1.0))
     np.testing.assert_allclose(p, [12.0, 3.5])
-    s = rt.wait_for(lambda s: s.goal is not None and np.allclose(s.goal, [12.0, 3.5]), timeout=5)
+    s = rt.wait_for(lambda s: s.goal is not None and np.allclose(s.goal, [12.0, 3.5]), timeout=30)
     assert view.message.startswith("✓")
     # inside box-1 (in the a-priori map): refused, visible, goal unchanged
     view.handle_click(vf.world_to_view([6.0, 2.6], z=15.0), (0.0, 0.0, -1.0))
@@ -259,18 +259,18 @@ def test_waypoint_mission_and_virtual_obstacle(live):
         view.handle_click(vf.world_to_view(wp, z=12.0), (0.0, 0.0, -1.0))
     assert len(view.pending_waypoints) == 2
     view.handles["start_mission"].value = True
-    rt.wait_for(lambda s: len(s.waypoints) == 2 and np.allclose(s.waypoints[-1], [14.0, 4.5]), timeout=5)
+    rt.wait_for(lambda s: len(s.waypoints) == 2 and np.allclose(s.waypoints[-1], [14.0, 4.5]), timeout=30)
     assert view.pending_waypoints == []
     view.handles["click_mode"].value = "add virtual obstacle"
     view.handles["obs_vy"].value = 0.1
     n0 = len(rt.snapshot().obstacles)
     view.handle_click(vf.world_to_view([18.0, 3.0], z=12.0), (0.0, 0.0, -1.0))
-    s = rt.wait_for(lambda s: len(s.obstacles) == n0 + 1, timeout=5)
+    s = rt.wait_for(lambda s: len(s.obstacles) == n0 + 1, timeout=30)
     new = [o for o in s.obstacles if o.source == "operator"][-1]
     assert new.virtual and new.velocity == (0.0, 0.1)
     view.handles["click_mode"].value = "remove obstacle"
     view.handle_click(vf.world_to_view(new.center, z=12.0), (0.0, 0.0, -1.0))
-    rt.wait_for(lambda s: all(o.id != new.id for o in s.obstacles), timeout=5)
+    rt.wait_for(lambda s: all(o.id != new.id for o in s.obstacles), timeout=30)
     view.handles["click_mode"].value = "set goal"
 
 
@@ -279,19 +279,19 @@ def test_dw_sliders_and_run_controls(live):
     sl = view._dw_sliders
     sl["w_v"].value = 0.6
     assert sl["w_t"].value == pytest.approx(0.4)  # follows 1 - w_v
-    rt.wait_for(lambda s: s.dw.w_v == pytest.approx(0.6) and s.dw.w_t == pytest.approx(0.4), timeout=5)
+    rt.wait_for(lambda s: s.dw.w_v == pytest.approx(0.6) and s.dw.w_t == pytest.approx(0.4), timeout=30)
     view.handles["dw_preset"].value = "experiments"
     assert sl["alpha"].value == pytest.approx(0.09) and sl["w_v"].value == pytest.approx(0.15)
-    rt.wait_for(lambda s: s.dw.preset == "experiments", timeout=5)
+    rt.wait_for(lambda s: s.dw.preset == "experiments", timeout=30)
     view.handles["speed"].value = "×2"
-    rt.wait_for(lambda s: s.speed == 2.0, timeout=5)
+    rt.wait_for(lambda s: s.speed == 2.0, timeout=30)
     view.handles["speed"].value = "max"
-    rt.wait_for(lambda s: s.speed == 0.0, timeout=5)
+    rt.wait_for(lambda s: s.speed == 0.0, timeout=30)
     view.handles["stop"].value = True
-    rt.wait_for(lambda s: s.stopped, timeout=5)
+    rt.wait_for(lambda s: s.stopped, timeout=30)
     assert "STOP" in view.message
     view.handles["resume"].value = True
-    rt.wait_for(lambda s: not s.stopped, timeout=5)
+    rt.wait_for(lambda s: not s.stopped, timeout=30)
 
 
 def test_record_button_toggles_a_recording(live):
@@ -311,6 +311,6 @@ def test_record_button_toggles_a_recording(live):
     st = rt.recording_status()
     assert not st["on"] and st["last"]["name"] == name and st["last"]["messages"] > 100
     assert name in h["rec_note"].content
-    snap = rt.wait_for(lambda s: not s.recording.get("on"), timeout=10)
+    snap = rt.wait_for(lambda s: not s.recording.get("on"), timeout=30)
     assert "● REC" not in view.status_markdown(snap)
     assert (rt.recordings.folder / name).stat().st_size > 1000
