@@ -111,7 +111,8 @@ def test_mission_on_emulated_hardware_reaches_goal_like_the_simulator(short_worl
     hw = run_on_hardware(sc, _devices(short_world)).report
     truth = short_world.truth()
     assert sim["reached_goal"] and hw["reached_goal"], (sim["outcome"], hw["outcome"], hw["events"])
-    assert hw["failsafe_stops"] == 0 and hw["faults"] == []
+    assert hw["failsafe_stops"] == 0 and hw["faults"] == [], [
+        e for e in hw["events"] if e["kind"] not in ("plan", "replan")]
     assert not truth["collided"]
     # the simulated truth behind the devices ended where the sim-backend run ended
     assert np.hypot(*(truth["eta"][:2] - np.array(sim["final_pose"][:2]))) < 0.4
