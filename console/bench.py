@@ -62,6 +62,39 @@ def random_grid(n: int, frac: float, seed: int = 0) -> np.ndarray:
     return g
 
 
+def tracking_update_ms(repeat: int = 200, seed: int = 0) -> float:
+    """Median wall time [ms] of one :meth:`ObstacleTracker.update`: 360 beams of the
+    simulated LIDAR in the mclab basin, three moving boxes in view, the a-priori map as the
+    static mask.  The scans are made first; only the tracker is timed."""
+    from console.config import LidarConfig
+    from console.gnc.tracking import ObstacleTracker
+    from sim.lidar import Lidar
+    from sim.maps import mclab
+    from sim.obstacles import Obstacle, ObstacleWorld
+
+    grid = mclab()
+    world = ObstacleWorld([
+        Obstacle.box((8.0, 1.5), (0.5, 0.5), velocity=(0.3, 0.1)),
+        Obstacle.box((12.0, 4.5), (0.6, 0.4), velocity=(-0.2, -0.1)),
+        Obstacle.circle((10.0, 5.0), 0.3, velocity=(0.0, -0.25)),
+    ])
+    lidar = Lidar(LidarConfig(), static=grid, world=world)
+    rng = np.random.default_rng(seed)
+    scans = []
+    for k in range(repeat + 20):
+        tk = 0.1 * k
+        pose = np.array([9.0 + 0.1 * tk, 3.2, 0.05 * tk])
+        scans.append((tk, lidar.points(pose, lidar.scan(pose, tk, rng)), pose[:2].copy()))
+    tr = ObstacleTracker()
+    times = []
+    for k, (tk, pts, s) in enumerate(scans):
+        t0 = time.perf_counter()
+        tr.update(tk, pts, s, grid)
+        if k >= 20:  # after the tracks are confirmed and the static mask is cached
+            times.append((time.perf_counter() - t0) * 1e3)
+    return round(float(np.median(times)), 4)
+
+
 def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     from console.config import Config
     from console.gnc import planner
@@ -146,9 +179,7 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
 
     # ------------------------------------------------------------------ tracking, SLAM
     say("obstacle tracker (360 beams, 3 moving boxes)")
-    from console.gnc import tracking
-
-    out["tracking_update_ms"] = tracking.bench_update_ms()
+    out["tracking_update_ms"] = tracking_update_ms()
     say("SLAM update (360 beams, mclab, scans from the simulated LIDAR)")
     from console import slam_offline
 

@@ -8,13 +8,10 @@ import sys
 from pathlib import Path
 
 from console.config import ConfigError, load_config
+from console.errors import CLIError  # noqa: F401 - re-exported for callers of console.cli
 from console.gnc.grid import MapError
 
 DEFAULT_SCENARIO = "open-water"
-
-
-class CLIError(Exception):
-    """Bad input on the command line: printed as one line, exit status 2."""
 
 
 def _load(scenario: str, config_path: str | None):

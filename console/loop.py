@@ -15,6 +15,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from console.clocks import Clock, SimClock, WallClock  # noqa: F401 - re-exported
 from console.config import Config
 from console.gnc.stack import GNCStack
 from console.gnc.types import SensorFrame
@@ -27,11 +28,6 @@ class Backend(Protocol):
     def read(self) -> SensorFrame: ...
     def command(self, thrust: np.ndarray) -> None: ...
     def stop(self) -> None: ...
-
-
-class Clock(Protocol):
-    def now(self) -> float: ...
-    def sleep_until(self, t: float) -> None: ...
 
 
 def set_thread_realtime(priority: int) -> str:
@@ -51,35 +47,6 @@ def set_thread_realtime(priority: int) -> str:
         return "normal"
     except (PermissionError, OSError) as e:
         return f"normal ({e.strerror or e})"
-
-
-class SimClock:
-    """Simulated time: ``sleep_until`` jumps straight to ``t``."""
-
-    def __init__(self, t0: float = 0.0) -> None:
-        self._t = float(t0)
-
-    def now(self) -> float:
-        return self._t
-
-    def sleep_until(self, t: float) -> None:
-        if t > self._t:
-            self._t = float(t)
-
-
-class WallClock:
-    """Wall time since construction (monotonic); ``sleep_until`` sleeps."""
-
-    def __init__(self) -> None:
-        self._t0 = time.perf_counter()
-
-    def now(self) -> float:
-        return time.perf_counter() - self._t0
-
-    def sleep_until(self, t: float) -> None:
-        dt = t - self.now()
-        if dt > 0:
-            time.sleep(dt)
 
 
 def percentiles(values, nd: int = 4) -> dict[str, float]:

@@ -37,13 +37,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from console.commands import CommandCursor, apply
 from console.gnc.types import SensorFrame
 from console.logs.mcap_log import LogError, McapLog
 from console.server import ConsoleServer
 
-__all__ = ["CommandCursor", "LogBackend", "ReplayServer", "ReplayStreams", "ResimResult",
-           "VirtualObstacles", "add_parser", "apply_to_stack", "compare_ticks", "main",
-           "recorded_obstacle", "replay_runtime", "resimulate"]
+__all__ = ["LogBackend", "ReplayServer", "ReplayStreams", "ResimResult", "ResimTarget",
+           "VirtualObstacles", "add_parser", "compare_ticks", "main", "replay_runtime",
+           "resimulate"]
 
 TOL_NS = 1000
 """A sample is delivered at the first control tick at or after its time, within 1 µs (the
@@ -276,13 +277,12 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     # a console recording's operator commands, at the ticks they took effect before; the
     # operator's DW changes only on the recorded configuration (another one is the question)
     cursor = CommandCursor(log.commands())
-    held = [False]
+    target = ResimTarget(stack, loop, virtual, dw=config is None)
 
     def drain(t: float) -> None:
-        for c in cursor.due(loop._k):
-            apply_to_stack(c, stack, t, virtual=virtual, held=held, dw=config is None)
-            if c["kind"] == "resume":
-                loop.safety.request_clear()
+        target.t = t
+        for cmd in cursor.due(loop._k):
+            apply(cmd, target)
     ticks: list[dict[str, Any]] = []
     t_end = streams.t_end
 
@@ -302,10 +302,10 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
             progress(t, t_end)
 
     w0 = time.perf_counter()
-    loop.run(t_end, on_guidance=on_guidance, drain=drain, hold=lambda: held[0])
+    loop.run(t_end, on_guidance=on_guidance, drain=drain, hold=lambda: target.held)
     wall = time.perf_counter() - w0
     summary = compare_ticks(ticks, log, tol_v=tol_v)
-    summary["operator_commands"] = _kinds(c["kind"] for c in cursor.cmds)
+    summary["operator_commands"] = _kinds(c.KIND for _, c in cursor.items)
     summary["wall_s"] = round(wall, 3)
     summary["same_config"] = config is None or _same_config(config, log.config())
     summary["replans"] = {"resim": stack.replans,
@@ -334,41 +334,6 @@ def start_route(log: McapLog) -> np.ndarray | None:
     if not paths or paths[0].t > 1e-6 or len(paths[0].points) < 2:
         return None
     return paths[0].points
-
-
-class CommandCursor:
-    """A console recording's ``/commands`` (``McapLog.commands()``), handed out by tick."""
-
-    def __init__(self, commands: list[dict]) -> None:
-        self.cmds = sorted(commands, key=lambda c: c["tick"])  # stable: file order per tick
-        self.i = 0
-
-    def due(self, k: int) -> list[dict]:
-        """The commands that took effect before control tick ``k`` and are not out yet."""
-        out = []
-        while self.i < len(self.cmds) and self.cmds[self.i]["tick"] <= k:
-            out.append(self.cmds[self.i])
-            self.i += 1
-        return out
-
-    def reset(self) -> None:
-        self.i = 0
-
-
-def recorded_obstacle(args: dict) -> Any:
-    """The obstacle of an ``obstacle_add`` command, on the file's clock: at ``center`` at
-    file time ``at_s``, constant velocity."""
-    from sim.obstacles import Obstacle
-
-    v = np.array(args.get("velocity") or (0.0, 0.0), dtype=float)
-    c = np.array(args["center"], dtype=float) - v * float(args.get("at_s") or 0.0)
-    kind = str(args.get("kind", "box"))
-    return Obstacle(kind=kind, center=(float(c[0]), float(c[1])),
-                    radius=float(args.get("radius") or 0.0) if kind == "circle" else 0.0,
-                    size=tuple(args.get("size") or (0.0, 0.0)) if kind == "box" else (0.0, 0.0),
-                    heading_rad=float(args.get("heading_rad") or 0.0),
-                    velocity=(float(v[0]), float(v[1])), virtual=bool(args.get("virtual", True)),
-                    name=str(args.get("name", "")))
 
 
 class VirtualObstacles:
@@ -401,34 +366,65 @@ class VirtualObstacles:
         return None if w is None else w.rasterize(self.grid, t, which="virtual")
 
 
-def apply_to_stack(c: dict, stack: Any, t: float, *, virtual: VirtualObstacles,
-                   held: list[bool], dw: bool = True) -> None:
-    """One recorded operator command on a bare stack (re-simulation)."""
-    from dataclasses import replace
+class ResimTarget:
+    """How re-simulation carries out a recorded command (console/commands.py ``apply``) on a
+    bare stack: virtual obstacles through :class:`VirtualObstacles` (physical ones are in
+    the recorded scans), STOP as a held output, DW changes only on the recorded
+    configuration (``dw``); timeline controls are not re-simulated."""
 
-    from console.runtime import dw_patched
+    replaying = True
 
-    kind, a = c["kind"], c["args"]
-    if kind == "mission":
-        sp = a.get("speed_mps")
-        if sp is not None:
-            stack.set_config(replace(stack.config, los=replace(stack.config.los,
-                                                               speed_mps=float(sp))), t)
-        held[0] = False
-        stack.set_mission(np.array(a["waypoints"], dtype=float).reshape(-1, 2), t)
-    elif kind == "obstacle_add":
-        if a.get("virtual", True):
-            virtual.add(a["id"], recorded_obstacle(a))
-    elif kind == "obstacle_remove":
-        if int(a["id"]) in virtual.added:
-            virtual.remove(a["id"])
-            stack.world.reset_virtual()
-    elif kind == "dw" and dw:
-        stack.set_config(replace(stack.config, dw=dw_patched(stack.config, a["changes"]).dw), t)
-    elif kind == "stop":
-        held[0] = True
-    elif kind == "resume":
-        held[0] = False
+    def __init__(self, stack: Any, loop: Any, virtual: VirtualObstacles, *, dw: bool) -> None:
+        self.stack, self.loop, self.virtual, self.dw = stack, loop, virtual, dw
+        self.held = False
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None:
+        from dataclasses import replace
+
+        st = self.stack
+        if speed_mps is not None:
+            st.set_config(replace(st.config, los=replace(st.config.los,
+                                                         speed_mps=float(speed_mps))), self.t)
+        self.held = False
+        st.set_mission(waypoints, self.t)
+
+    def do_add_obstacle(self, cmd: Any) -> None:
+        if cmd.virtual:
+            self.virtual.add(cmd.id, cmd.obstacle(t_center=cmd.at_s or 0.0))
+
+    def do_remove_obstacle(self, oid: int) -> None:
+        if int(oid) in self.virtual.added:
+            self.virtual.remove(oid)
+            self.stack.world.reset_virtual()
+
+    def do_patch_dw(self, changes: dict[str, Any]) -> None:
+        from dataclasses import replace
+
+        from console.runtime import dw_patched
+
+        if self.dw:
+            st = self.stack
+            st.set_config(replace(st.config, dw=dw_patched(st.config, changes).dw), self.t)
+
+    def do_stop(self, seq: int) -> None:
+        self.held = True
+
+    def do_resume(self) -> None:
+        self.held = False
+        self.loop.safety.request_clear()
+
+    def do_map(self, grid: Any) -> None:
+        st = self.stack
+        st.set_map(grid)
+        if len(st.waypoints):
+            st.set_mission(st.waypoints, self.t)
+
+    def do_control(self, cmd: Any) -> None:  # pragma: no cover - apply() skips these
+        pass
 
 
 def _same_config(a: Any, b: Any) -> bool:
@@ -607,7 +603,7 @@ def _config_for(log: McapLog, path: str | None):
 def main(args: argparse.Namespace) -> int:
     import json
 
-    from console.cli import CLIError
+    from console.errors import CLIError
     from console.config import ConfigError
 
     try:

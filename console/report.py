@@ -744,7 +744,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from console.cli import CLIError
+    from console.errors import CLIError
 
     if not 30 <= args.dpi <= 600:
         raise CLIError("--dpi must be in [30, 600]")

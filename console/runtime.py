@@ -26,6 +26,29 @@ from typing import Any, Callable
 
 import numpy as np
 
+from console.commands import (
+    AddObstacle,
+    Command,
+    CommandContext,
+    CommandCursor,
+    CommandError,
+    LoadScenario,
+    Pause,
+    PatchDW,
+    RemoveObstacle,
+    Reset,
+    Resume,
+    Seek,
+    SetMission,
+    SetSpeed,
+    Stop,
+    SwitchBackend,
+    UploadMap,
+    apply,
+    check_free,
+    check_xy,
+    validate,
+)
 from console.config import Config, DWConfig, config_from_dict, dw_preset
 from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import GNCStack, Mode
@@ -44,10 +67,6 @@ MESSAGE_S = 15.0
 """How long the refusal of a queued command stays in the snapshot's message [s]."""
 
 log = logging.getLogger("console.runtime")
-
-
-class CommandError(ValueError):
-    """An operator command that cannot be carried out; the message says why."""
 
 
 # ------------------------------------------------------------------------------ clock
@@ -203,6 +222,9 @@ class ConsoleSnapshot:
     """Confirmed obstacle tracks from the LIDAR (console.gnc.tracking.Track), at their own
     time ``Track.t``."""
     recording: dict = field(default_factory=dict)
+    applied_seq: int = 0
+    """The sequence number of the last operator command the loop applied (or refused):
+    a script that sent command n waits until this is >= n (console/commands.py)."""
     """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recordings.py)."""
 
 
@@ -235,7 +257,7 @@ class ConsoleRuntime:
         self.seed = int(seed)
         self.hardware_factory = hardware_factory
         self.clock = ConsoleClock(speed)
-        self._cmds: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._cmds: queue.SimpleQueue[tuple[int, Command | Callable[[], None]]] = queue.SimpleQueue()
         self._stop_event = threading.Event()
         self._quit = threading.Event()
         self._thread: threading.Thread | None = None
@@ -256,6 +278,15 @@ class ConsoleRuntime:
         self._ids = itertools.count(1)  # obstacle ids, unique over the runtime's life
         self._pending_ids: set[int] = set()
         self._pending_config: Config | None = None
+        self._submit_lock = threading.Lock()
+        """Orders submitting API threads (sequence number = queue order); never the loop's."""
+        self._seq_given = 0
+        self.applied_seq = 0
+        """The sequence number of the last command the loop has applied (or refused)."""
+        self._applying = 0
+        self._stop_seq = 0
+        self._seek_gen = 0
+        self._refused: dict[int, str] = {}
         self._watchdog: LoopWatchdog | None = None
         """Zeroes the thrusters when the loop's heartbeat is late (console/safety.py)."""
         self.recordings = recordings if isinstance(recordings, RecordingStore) else \
@@ -269,9 +300,8 @@ class ConsoleRuntime:
         self._rec_last: dict[str, Any] | None = None
         self._rec_from_k = 0
         """The first loop tick the recorder gets (a guidance tick: file time 0)."""
-        from console.replay import CommandCursor
-
         self._replay_cmds = CommandCursor(commands) if commands else None
+        self._replay_target = _ReplayTarget(self)
         self._replay_dw = bool(replay_dw)
         self._replay_ids: dict[int, int] = {}
         self._rec_lock = threading.Lock()
@@ -413,18 +443,6 @@ class ConsoleRuntime:
     @property
     def error(self) -> BaseException | None:
         return self._error
-
-    def _drain(self, t: float) -> None:
-        while True:
-            try:
-                fn = self._cmds.get_nowait()
-            except queue.Empty:
-                return
-            try:
-                fn()
-            except CommandError as e:
-                self._message = str(e)
-                self._message_wall = time.monotonic()
 
     def _scheduling(self) -> None:
         """Real-time priority for the loop thread while it runs against the wall clock; normal
@@ -593,7 +611,7 @@ class ConsoleRuntime:
             devices=(be.devices() if hasattr(be, "devices") else {}),
             faults=tuple(getattr(st, "faults", ())),
             tracks=tuple(getattr(st, "tracks", ())),
-            recording=self._recording_brief(),
+            recording=self._recording_brief(), applied_seq=self.applied_seq,
         )
         self._snapshot = snap
 
@@ -649,185 +667,151 @@ class ConsoleRuntime:
         return s
 
     # ----------------------------------------------------------------- validation
-    def _check_xy(self, x: float, y: float, what: str = "goal") -> np.ndarray:
-        if not (isinstance(x, (int, float)) and isinstance(y, (int, float))) or isinstance(x, bool):
-            raise CommandError(f"{what}: x and y must be numbers")
-        p = np.array([float(x), float(y)])
-        if not np.all(np.isfinite(p)):
-            raise CommandError(f"{what}: x and y must be finite numbers")
-        m = self.snapshot().map
-        nx, ny = m.shape
-        x0, y0 = m.origin
-        x1, y1 = x0 + nx * m.resolution, y0 + ny * m.resolution
-        if not (x0 <= p[0] < x1 and y0 <= p[1] < y1):
-            raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is outside the map "
-                               f"x [{x0:g}, {x1:g}), y [{y0:g}, {y1:g})")
-        return p
-
-    def _check_free(self, p: np.ndarray, what: str = "goal") -> None:
-        m = self.snapshot().map
-        c = np.floor((p - np.asarray(m.origin)) / m.resolution).astype(int)
-        if m.occupied()[c[0], c[1]]:
-            raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside an obstacle")
-        for o in self.snapshot().obstacles:
-            if o.polygon and _inside(p, np.asarray(o.polygon)):
-                raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside obstacle {o.id}")
-
     # ----------------------------------------------------------------- commands
-    def _post(self, fn: Callable[[], None]) -> None:
-        self._cmds.put(fn)
+    def _context(self) -> CommandContext:
+        live = self.live.obstacles
+        return CommandContext(
+            snapshot=self.snapshot(), backend=self.backend_name,
+            fixed_backend=self.backend_factory is not None,
+            hardware_available=self.hardware_factory is not None,
+            known_obstacles=frozenset(live) | frozenset(self._pending_ids),
+            removable=frozenset(k for k, (o, _) in live.items() if not o.in_map)
+            | frozenset(self._pending_ids),
+            obstacles_live=len(live) + len(self._pending_ids))
+
+    def submit(self, cmd: Command) -> int:
+        """Check ``cmd`` against the latest snapshot (a refusal raises :class:`CommandError`
+        and changes nothing), give it the next sequence number and queue it for the loop;
+        returns the number. STOP also zeroes the thrusters at once, from this thread."""
+        cmd = validate(cmd, self._context())
+        with self._submit_lock:  # numbers in queue order
+            self._seq_given += 1
+            seq = self._seq_given
+            self._accepted(cmd, seq)
+            self._cmds.put((seq, cmd))
         if not self.running:  # not started (tests, or paused set-up): apply now
             self._drain(self.clock.now())
             self._publish()
+        return seq
 
+    def _accepted(self, cmd: Command, seq: int) -> None:
+        """What a command does in the caller's thread, before the loop applies it."""
+        if isinstance(cmd, Stop):
+            self._stop_seq = seq
+            self._stop_event.set()
+            try:
+                self.backend.command(np.zeros(3))
+            except Exception:  # noqa: BLE001 - the event still holds the loop's output at zero
+                pass
+            self._message = "STOP: thrusters zeroed; set a goal or press resume to go on"
+        elif isinstance(cmd, Resume):
+            self._stop_event.clear()
+            self.loop.safety.request_clear()
+            self._message = ""
+        elif isinstance(cmd, SetMission):
+            self._message = ""
+        elif isinstance(cmd, AddObstacle):
+            self._pending_ids.add(cmd.id)
+        elif isinstance(cmd, Pause):
+            self.clock.set_paused(cmd.paused)
+        elif isinstance(cmd, SetSpeed):
+            self.clock.set_speed(cmd.factor)
+        elif isinstance(cmd, Seek):
+            self._seek_gen = seq
+        elif isinstance(cmd, PatchDW):
+            self._pending_config = dw_patched(self._pending_config or self.config,
+                                              dict(cmd.changes))
+        if isinstance(cmd, (Stop, Resume, Pause, SetSpeed)):
+            self._publish_soon()
+
+    def _post(self, fn: Callable[[], None]) -> None:
+        """An internal step for the loop thread (recording start/stop), queued in order."""
+        self._cmds.put((0, fn))
+        if not self.running:
+            self._drain(self.clock.now())
+            self._publish()
+
+    def _drain(self, t: float) -> None:
+        while True:
+            try:
+                seq, item = self._cmds.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                if isinstance(item, Command):
+                    self._applying = seq
+                    apply(item, self, seq)
+                else:
+                    item()
+            except CommandError as e:
+                self._message = str(e)
+                self._message_wall = time.monotonic()
+                if seq:
+                    self._refused[seq] = str(e)
+                    while len(self._refused) > 100:
+                        self._refused.pop(next(iter(self._refused)))
+            finally:
+                if seq:
+                    self.applied_seq = seq
+
+    def command_outcome(self, seq: int) -> str | None:
+        """``"queued"``, ``"applied"`` or ``"refused: why"`` for command ``seq`` (the last 100
+        refusals are kept); None for a number never given out."""
+        if not 0 < seq <= self._seq_given:
+            return None
+        if seq > self.applied_seq:
+            return "queued"
+        why = self._refused.get(seq)
+        return "applied" if why is None else f"refused: {why}"
+
+    # the console's command methods: the API and the view call these
     def set_goal(self, x: float, y: float) -> np.ndarray:
-        p = self._check_xy(x, y)
-        self._check_free(p)
+        p = check_xy(self.snapshot(), x, y)
+        check_free(self.snapshot(), p)
         return self.set_mission([p])[0]
 
     def set_mission(self, waypoints, speed_mps: float | None = None) -> np.ndarray:
         try:
-            wps = [tuple(w) for w in waypoints]
+            wps = tuple(tuple(w) for w in waypoints)
         except TypeError:
             raise CommandError("waypoints must be a list of [x, y]") from None
-        if not 1 <= len(wps) <= 100:
-            raise CommandError("a mission needs 1 to 100 waypoints")
-        pts = []
-        for i, w in enumerate(wps):
-            if len(w) != 2:
-                raise CommandError(f"waypoint {i}: expected [x, y]")
-            p = self._check_xy(w[0], w[1], f"waypoint {i}")
-            self._check_free(p, f"waypoint {i}")
-            pts.append(p)
-        if speed_mps is not None:
-            if isinstance(speed_mps, bool) or not isinstance(speed_mps, (int, float)) \
-                    or not math.isfinite(speed_mps) or not 0.01 <= speed_mps <= 1.0:
-                raise CommandError("speed_mps must be a number in [0.01, 1.0] m/s")
-        arr = np.array(pts)
-
-        def apply() -> None:
-            if speed_mps is not None:
-                self._apply_config(replace(self.config, los=replace(self.config.los, speed_mps=float(speed_mps))))
-            self._stop_event.clear()
-            self.stack.set_mission(arr, self.clock.now())
-            self._rec_command("mission", {"waypoints": arr.tolist(), "speed_mps": speed_mps})
-
-        self._post(apply)
-        self._message = ""
-        return arr
+        cmd = validate(SetMission(wps, speed_mps), self._context())
+        self.submit(cmd)
+        return np.array(cmd.waypoints)
 
     def add_obstacle(self, *, kind: str = "box", center=(0.0, 0.0), size=(0.7, 0.4), radius: float = 0.3,
                      heading_rad: float = 0.0, velocity=(0.0, 0.0), virtual: bool = True,
                      name: str = "") -> int:
-        if kind not in ("box", "circle"):
-            raise CommandError("kind must be 'box' or 'circle'")
-        c = self._check_xy(*_pair(center, "center"), what="obstacle center")
-        v = _pair(velocity, "velocity")
-        if not all(math.isfinite(x) and abs(x) <= 2.0 for x in v):
-            raise CommandError("velocity components must be finite and within ±2 m/s")
-        sz = _pair(size, "size")
-        if kind == "box" and not all(math.isfinite(s) and 0.05 <= s <= 10.0 for s in sz):
-            raise CommandError("box size must be within [0.05, 10] m")
-        if kind == "circle" and not (isinstance(radius, (int, float)) and math.isfinite(radius)
-                                     and 0.05 <= radius <= 5.0):
-            raise CommandError("circle radius must be within [0.05, 5] m")
-        if not (isinstance(heading_rad, (int, float)) and math.isfinite(heading_rad)):
-            raise CommandError("heading_rad must be a finite number")
-        snap = self.snapshot()
-        if snap.pose is not None and np.hypot(*(snap.pose[:2] - c)) < snap.hull_radius_m + 0.05 + (
-                radius if kind == "circle" else 0.5 * math.hypot(*sz)) and not virtual:
-            raise CommandError("a physical obstacle cannot be placed on the vessel")
-        if len(self.live.obstacles) + len(self._pending_ids) >= 200:
-            raise CommandError("too many obstacles (200)")
-        o = Obstacle(kind=kind, center=tuple(c), radius=float(radius) if kind == "circle" else 0.0,
-                     size=tuple(sz) if kind == "box" else (0.0, 0.0), heading_rad=float(heading_rad),
-                     velocity=tuple(v), virtual=bool(virtual), name=str(name)[:64])
+        cmd = AddObstacle(id=0, kind=kind, center=center, size=size, radius=radius,
+                          heading_rad=heading_rad, velocity=velocity, virtual=virtual, name=name)
+        cmd = validate(cmd, self._context())
         oid = next(self._ids)  # itertools.count is atomic under the GIL
-        self._pending_ids.add(oid)
-
-        def apply() -> None:
-            self._pending_ids.discard(oid)
-            t = self.clock.now()
-            # an obstacle added at time t starts at `center` at time t
-            o2 = _shift_to(o, t)
-            self.live.obstacles[oid] = (o2, "operator")
-            self._rebuild_world()
-            dims = f"r {o.radius:g} m" if kind == "circle" else f"{sz[0]:g} x {sz[1]:g} m"
-            self._rec_command("obstacle_add", {
-                "id": oid, "kind": kind, "center": [float(c[0]), float(c[1])],
-                "at_s": t - self._rec_t0, "size": list(o.size), "radius": float(o.radius),
-                "heading_rad": float(o.heading_rad), "velocity": list(o.velocity),
-                "virtual": bool(o.virtual), "name": o.name})
-            self._operator_event(f"obstacle {oid} added: {'virtual' if o.virtual else 'physical'} "
-                                 f"{kind} {dims} at ({c[0]:.2f}, {c[1]:.2f}), "
-                                 f"v ({v[0]:g}, {v[1]:g}) m/s")
-
-        self._post(apply)
+        self.submit(replace(cmd, id=oid))
         return oid
 
     def remove_obstacle(self, oid: int) -> None:
-        if oid not in self.live.obstacles and oid not in self._pending_ids:
-            raise CommandError(f"no obstacle with id {oid}")
-        entry = self.live.obstacles.get(oid)
-        if entry is not None and entry[0].in_map:
-            raise CommandError(f"obstacle {oid} is part of the a-priori map; load another map to remove it")
-
-        def apply() -> None:  # queued after the add, so a pending obstacle exists by now
-            self.live.obstacles.pop(oid, None)
-            self._rebuild_world()
-            self.stack.world.reset_virtual()
-            self._rec_command("obstacle_remove", {"id": oid})
-            self._operator_event(f"obstacle {oid} removed")
-
-        self._post(apply)
+        self.submit(RemoveObstacle(oid))
 
     def stop(self) -> None:
-        """STOP: thrusters to zero at once, and held there until a new mission or resume."""
-        self._stop_event.set()
-        try:
-            self.backend.command(np.zeros(3))
-        except Exception:  # noqa: BLE001 - the event still holds the loop's output at zero
-            pass
-        self._message = "STOP: thrusters zeroed; set a goal or press resume to go on"
-        self._post(lambda: (self._rec_command("stop", {}),
-                            self._operator_event("STOP pressed: thrusters zeroed and held")))
-        self._publish_soon()
+        """STOP: thrusters to zero at once, and held there until a new mission or resume
+        sent after it (a command queued before the STOP does not undo it)."""
+        self.submit(Stop())
 
     def resume(self) -> None:
         """Clear the operator's STOP and a latched safety stop (console/safety.py)."""
-        self._stop_event.clear()
-        self.loop.safety.request_clear()
-        self._message = ""
-        self._post(lambda: (self._rec_command("resume", {}), self._operator_event("resume pressed")))
-        self._publish_soon()
+        self.submit(Resume())
 
     def set_paused(self, paused: bool) -> None:
         if bool(paused) != self.clock.paused:
-            self._post(lambda: self._operator_event("paused" if paused else "unpaused"))
-        self.clock.set_paused(paused)
-        self._publish_soon()
+            self.submit(Pause(bool(paused)))
 
     def set_speed(self, factor: float) -> None:
-        if self.backend_name == "hardware":
-            raise CommandError("the hardware backend runs in real time: speed is fixed at 1")
-        if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not math.isfinite(factor) \
-                or not (factor == 0 or 0.1 <= factor <= 50):
-            raise CommandError("speed must be 0 (as fast as possible) or a factor in [0.1, 50]")
-        self.clock.set_speed(float(factor))
-        self._post(lambda: self._operator_event(
-            f"speed set to {'as fast as possible' if factor == 0 else f'x{factor:g}'}"))
-        self._publish_soon()
+        self.submit(SetSpeed(factor))
 
     def reset(self) -> None:
         """Restart the current scenario from its start (after a loop error too: a new stack
         and a new loop thread)."""
-        sc = self.scenario
-
-        def apply() -> None:
-            self._stop_event.clear()
-            self._setup(sc)
-
-        self._post(apply)
+        self.submit(Reset())
         self._restart_after_error()
 
     def _restart_after_error(self) -> None:
@@ -849,42 +833,12 @@ class ConsoleRuntime:
         in a row only the last runs.  Returns ``t``, clamped to the replay's end (a log) or to
         the scenario's ``time_limit_s`` (the simulator), so no request can keep the loop
         thread busy for longer than one whole run."""
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
-            raise CommandError("seek: t must be a finite number of seconds >= 0")
-        if self.backend_name == "hardware":
-            raise CommandError("seek: the hardware backend cannot go back in time")
-        sc = self.scenario
+        cmd = validate(Seek(t), self._context())
         # A simulator seek runs the loop as fast as it can up to t in the loop thread, so t
         # is bounded: by the log's end on a replay, by the scenario's time limit otherwise.
-        end = self.replay_end if self.replay_end is not None else float(sc.time_limit_s)
-        target = min(float(t), end)
-        self._seek_gen = gen = getattr(self, "_seek_gen", 0) + 1
-
-        def apply() -> None:
-            if gen != self._seek_gen:
-                return  # a newer seek is queued behind this one
-            cfg = self.config
-            self._stop_event.clear()
-            if target < self.clock.now() - 1e-9:
-                self._setup(sc)
-                if cfg is not self.config:
-                    self._apply_config(cfg)
-            speed = self.clock.speed
-            self.clock.set_speed(0.0)
-            try:
-                while self.loop._k * self.loop.dt_control <= target + 1e-9 and not self._quit.is_set():
-                    if self._replay_cmds is not None:
-                        self._replay_due()
-                    t_k, g_ms = self.loop.step(hold=self._stop_event.is_set)
-                    if self._rec is not None:
-                        self._record(t_k, g_ms is not None)
-                    if g_ms is not None:
-                        self._record_history(t_k)
-            finally:
-                self.clock.set_speed(speed)
-            self._publish()
-
-        self._post(apply)
+        end = self.replay_end if self.replay_end is not None else float(self.scenario.time_limit_s)
+        target = min(cmd.t, end)
+        self.submit(Seek(target))
         return target
 
     def load_scenario(self, name_or_file: str, *, builtin_only: bool = False) -> str:
@@ -899,61 +853,15 @@ class ConsoleRuntime:
             sc = load_scenario(name_or_file)
         except ScenarioError as e:
             raise CommandError(str(e)) from None
-
-        def apply() -> None:
-            self._stop_event.clear()
-            self._setup(sc)
-
-        self._post(apply)
+        self.submit(LoadScenario(sc.name, sc))
         self._restart_after_error()
         return sc.name
 
     def set_backend(self, name: str) -> None:
         """Stop → swap → restart with the map (and mission) kept (DESIGN §1)."""
-        if self.backend_factory is not None:
-            raise CommandError(f"a {self.backend_name} console keeps its backend")
-        if name not in ("sim", "hardware"):
-            raise CommandError("backend must be 'sim' or 'hardware'")
-        if name == "hardware" and self.hardware_factory is None:
-            raise CommandError("no hardware devices configured: start with `usv-console serve "
-                               "--lidar DEV --thrusters DEV --qtm HOST:PORT` (or [hardware] in "
-                               "the config)")
-        if name == self.backend_name:
-            return
-
-        def apply() -> None:
-            from sim.backend import SimBackend
-
-            old = self.backend
-            try:
-                old.command(np.zeros(3))
-                old.stop()
-            except Exception:  # noqa: BLE001 - swapping out whatever state it is in
-                pass
-            if name == "hardware":
-                try:
-                    new = self.hardware_factory(self.config, self.clock)
-                except Exception as e:  # noqa: BLE001 - bad device set-up: refuse, keep the sim
-                    raise CommandError(f"hardware backend: {e}") from None
-                self.clock.set_speed(1.0)
-            else:
-                nav = self.stack.nav
-                start = nav.eta.copy() if nav is not None and nav.valid else self.scenario.start
-                sc = replace(self._sim_scenario(), start=tuple(float(v) for v in start))
-                new = SimBackend(sc, self.config, self.clock, seed=self.seed)
-                new.t = self.clock.now()
-                new._next_scan = new.t
-            close = getattr(old, "close", None)
-            if close is not None:
-                close()
-            self.backend = new
-            self.loop.backend = new
-            self.backend_name = name
-            self._operator_event(f"backend switched to {name}")
-            self._message = f"backend switched to {name}"
-            self._message_wall = time.monotonic()
-
-        self._post(apply)
+        cmd = validate(SwitchBackend(name), self._context())
+        if cmd.name != self.backend_name:
+            self.submit(cmd)
 
     def dw_config(self) -> DWConfig:
         """The DW parameters, including a patch the loop has not applied yet."""
@@ -962,19 +870,8 @@ class ConsoleRuntime:
     def patch_dw(self, changes: dict[str, Any]) -> DWConfig:
         """Change DW parameters live (``preset`` first, then the others); validated like a
         config file."""
-        new = dw_patched(self._pending_config or self.config, changes)
-        self._pending_config = new
-
-        def apply() -> None:
-            # only the DW section changes, on top of whatever the loop's config is now
-            self._apply_config(replace(self.config, dw=new.dw))
-            if self._pending_config is new:
-                self._pending_config = None
-            self._rec_command("dw", {"changes": dict(changes)})
-            self._operator_event("DW parameters changed: " + ", ".join(
-                f"{k}={v}" for k, v in sorted(changes.items())))
-
-        self._post(apply)
+        new = dw_patched(self._pending_config or self.config, changes)  # refusal: nothing queued
+        self.submit(PatchDW(tuple(changes.items())))
         return new.dw
 
     def _apply_config(self, cfg: Config) -> None:
@@ -982,57 +879,175 @@ class ConsoleRuntime:
         self.stack.set_config(cfg, self.clock.now())
 
     def set_map(self, grid: OccupancyGrid) -> None:
-        if grid.shape[0] * grid.shape[1] > 4096 * 4096:
-            raise CommandError("map too large (at most 4096 x 4096 cells)")
+        self.submit(UploadMap(grid))
 
-        def apply() -> None:
-            self.stack.set_map(grid)
-            self._map_cache = None  # the new map restarts the version count
-            self._operator_event(f"a-priori map replaced: {grid.shape[0]} x {grid.shape[1]} "
-                                 f"cells of {grid.resolution:g} m")
-            if len(self.stack.waypoints):
-                self.stack.set_mission(self.stack.waypoints, self.clock.now())
+    # CommandTarget (console/commands.py): how the live console carries a command out (loop
+    # thread); a console replay uses _ReplayTarget below, a re-simulation console/replay.py
+    replaying = False
 
-        self._post(apply)
+    def now(self) -> float:
+        return self.clock.now()
+
+    def _clear_stop(self, seq: int) -> None:
+        """A mission, reset, seek or new scenario goes on from a STOP only if it was sent after
+        the STOP (a command queued before it must not undo it)."""
+        if seq > self._stop_seq:
+            self._stop_event.clear()
+
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None:
+        if speed_mps is not None:
+            self._apply_config(replace(self.config, los=replace(self.config.los,
+                                                                speed_mps=float(speed_mps))))
+        self._clear_stop(seq)
+        self.stack.set_mission(waypoints, self.clock.now())
+        self._rec_command(SetMission(tuple(map(tuple, waypoints.tolist())), speed_mps))
+
+    def do_add_obstacle(self, cmd: AddObstacle) -> None:
+        oid = cmd.id
+        self._pending_ids.discard(oid)
+        t = self.clock.now()
+        # an obstacle added at time t starts at `center` at time t
+        o = cmd.obstacle(t_center=t)
+        self.live.obstacles[oid] = (o, "operator")
+        self._rebuild_world()
+        dims = f"r {o.radius:g} m" if o.kind == "circle" else f"{o.size[0]:g} x {o.size[1]:g} m"
+        self._rec_command(replace(cmd, at_s=t - self._rec_t0))
+        c, v = cmd.center, cmd.velocity
+        self._operator_event(f"obstacle {oid} added: {'virtual' if o.virtual else 'physical'} "
+                             f"{o.kind} {dims} at ({c[0]:.2f}, {c[1]:.2f}), "
+                             f"v ({v[0]:g}, {v[1]:g}) m/s")
+
+    def do_remove_obstacle(self, oid: int) -> None:  # queued after the add: it exists by now
+        self.live.obstacles.pop(oid, None)
+        self._rebuild_world()
+        self.stack.world.reset_virtual()
+        self._rec_command(RemoveObstacle(oid))
+        self._operator_event(f"obstacle {oid} removed")
+
+    def do_patch_dw(self, changes: dict[str, Any]) -> None:
+        # only the DW section changes, on top of whatever the loop's config is now
+        new = dw_patched(self.config, changes)
+        self._apply_config(replace(self.config, dw=new.dw))
+        pending = self._pending_config
+        if pending is not None and pending.dw == new.dw:
+            self._pending_config = None
+        self._rec_command(PatchDW(tuple(sorted(changes.items()))))
+        self._operator_event("DW parameters changed: " + ", ".join(
+            f"{k}={v}" for k, v in sorted(changes.items())))
+
+    def do_stop(self, seq: int) -> None:
+        self._rec_command(Stop())
+        self._operator_event("STOP pressed: thrusters zeroed and held")
+
+    def do_resume(self) -> None:
+        self._rec_command(Resume())
+        self._operator_event("resume pressed")
+
+    def do_map(self, grid: OccupancyGrid) -> None:
+        self.stack.set_map(grid)
+        self._map_cache = None  # the new map restarts the version count
+        self._rec_command(UploadMap(grid))
+        self._operator_event(f"a-priori map replaced: {grid.shape[0]} x {grid.shape[1]} "
+                             f"cells of {grid.resolution:g} m")
+        if len(self.stack.waypoints):
+            self.stack.set_mission(self.stack.waypoints, self.clock.now())
+
+    def do_control(self, cmd: Command) -> None:
+        if isinstance(cmd, Pause):
+            self._rec_command(cmd)
+            self._operator_event("paused" if cmd.paused else "unpaused")
+        elif isinstance(cmd, SetSpeed):
+            self._rec_command(cmd)
+            f = cmd.factor
+            self._operator_event(f"speed set to {'as fast as possible' if f == 0 else f'x{f:g}'}")
+        elif isinstance(cmd, Reset):
+            self._clear_stop(self._applying)
+            self._setup(self.scenario)
+        elif isinstance(cmd, LoadScenario):
+            self._clear_stop(self._applying)
+            self._setup(cmd.scenario if cmd.scenario is not None else load_scenario(cmd.name))
+        elif isinstance(cmd, Seek):
+            self._do_seek(cmd.t, self._applying)
+        elif isinstance(cmd, SwitchBackend):
+            self._do_backend(cmd.name)
+
+    def _do_seek(self, target: float, seq: int) -> None:
+        if seq != self._seek_gen:
+            return  # a newer seek is queued behind this one
+        cfg = self.config
+        self._clear_stop(seq)
+        if target < self.clock.now() - 1e-9:
+            self._setup(self.scenario)
+            if cfg is not self.config:
+                self._apply_config(cfg)
+        speed = self.clock.speed
+        self.clock.set_speed(0.0)
+        try:
+            while self.loop._k * self.loop.dt_control <= target + 1e-9 and not self._quit.is_set():
+                if self._replay_cmds is not None:
+                    self._replay_due()
+                t_k, g_ms = self.loop.step(hold=self._stop_event.is_set)
+                if self._rec is not None:
+                    self._record(t_k, g_ms is not None)
+                if g_ms is not None:
+                    self._record_history(t_k)
+        finally:
+            self.clock.set_speed(speed)
+        self._publish()
+
+    def _do_backend(self, name: str) -> None:
+        from sim.backend import SimBackend
+
+        if name == self.backend_name:
+            return
+        old = self.backend
+        try:
+            old.command(np.zeros(3))
+            old.stop()
+        except Exception:  # noqa: BLE001 - swapping out whatever state it is in
+            pass
+        if name == "hardware":
+            try:
+                new = self.hardware_factory(self.config, self.clock)
+            except Exception as e:  # noqa: BLE001 - bad device set-up: refuse, keep the sim
+                raise CommandError(f"hardware backend: {e}") from None
+            self.clock.set_speed(1.0)
+        else:
+            nav = self.stack.nav
+            start = nav.eta.copy() if nav is not None and nav.valid else self.scenario.start
+            sc = replace(self._sim_scenario(), start=tuple(float(v) for v in start))
+            new = SimBackend(sc, self.config, self.clock, seed=self.seed)
+            new.t = self.clock.now()
+            new._next_scan = new.t
+        close = getattr(old, "close", None)
+        if close is not None:
+            close()
+        self.backend = new
+        self.loop.backend = new
+        self.backend_name = name
+        self._rec_command(SwitchBackend(name))
+        self._operator_event(f"backend switched to {name}")
+        self._message = f"backend switched to {name}"
+        self._message_wall = time.monotonic()
 
     def _replay_due(self) -> None:
-        """A console recording's operator commands due before the next tick (loop thread)."""
-        from console.replay import recorded_obstacle
+        """A console recording's operator commands due before the next tick (loop thread),
+        through the same :func:`console.commands.apply` as the live ones."""
+        target = self._replay_target
+        for cmd in self._replay_cmds.due(self.loop._k):
+            apply(cmd, target)
+            if cmd.REPLAYED:
+                self.stack.add_event(self.clock.now(), "operator",
+                                     f"replayed from the recording: {cmd.KIND}")
 
-        for c in self._replay_cmds.due(self.loop._k):
-            kind, a = c["kind"], c["args"]
-            now = self.clock.now()
-            if kind == "mission":
-                if a.get("speed_mps") is not None:
-                    self._apply_config(replace(self.config, los=replace(
-                        self.config.los, speed_mps=float(a["speed_mps"]))))
-                self._stop_event.clear()
-                self.stack.set_mission(np.array(a["waypoints"], dtype=float).reshape(-1, 2), now)
-            elif kind == "obstacle_add":
-                self._replay_ids[int(a["id"])] = self._add_obstacle_now(recorded_obstacle(a),
-                                                                        "operator")
-                self._rebuild_world()
-            elif kind == "obstacle_remove":
-                oid = self._replay_ids.pop(int(a["id"]), None)
-                if oid is not None:
-                    self.live.obstacles.pop(oid, None)
-                    self._rebuild_world()
-                    self.stack.world.reset_virtual()
-            elif kind == "dw" and self._replay_dw:
-                self._apply_config(replace(self.config, dw=dw_patched(self.config, a["changes"]).dw))
-            elif kind == "stop":
-                self._stop_event.set()
-            elif kind == "resume":
-                self._stop_event.clear()
-                self.loop.safety.request_clear()
-            self.stack.add_event(now, "operator", f"replayed from the recording: {kind}")
-
-    def _rec_command(self, kind: str, args: dict[str, Any]) -> None:
+    def _rec_command(self, cmd: Command) -> None:
         """A command into the running recording's ``/commands`` (loop thread), with the file
         tick it takes effect before: the loop's next tick."""
         rec = self._rec
         if rec is not None:
-            rec.record_command(self.clock.now(), self.loop._k - self._rec_from_k, kind, args)
+            d = cmd.to_dict()
+            rec.record_command(self.clock.now(), self.loop._k - self._rec_from_k, d["kind"],
+                               d["args"])
 
     def _operator_event(self, message: str) -> None:
         """An operator command, as an event of the stack (loop thread): the console's event
@@ -1166,19 +1181,6 @@ class ConsoleRuntime:
             time.sleep(0.02)
 
 
-def _pair(v, what: str) -> tuple[float, float]:
-    try:
-        a, b = v
-    except (TypeError, ValueError):
-        raise CommandError(f"{what} must be [x, y]") from None
-    if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in (a, b)):
-        raise CommandError(f"{what} must be two numbers")
-    a, b = float(a), float(b)
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise CommandError(f"{what} must be finite")
-    return a, b
-
-
 def dw_patched(base: Config, changes: Any) -> Config:
     """``base`` with DW parameters changed (``preset`` first, then the others), validated
     like a config file; :class:`CommandError` says what is wrong."""
@@ -1204,24 +1206,62 @@ def dw_patched(base: Config, changes: Any) -> Config:
     return new
 
 
-def _shift_to(o: Obstacle, t0: float) -> Obstacle:
-    """The obstacle placed at ``o.center`` at time ``t0`` with constant velocity."""
-    if t0 <= 0 or not o.moving:
-        return o
-    c = np.asarray(o.center) - np.asarray(o.velocity) * t0
-    return replace(o, center=(float(c[0]), float(c[1])))
+class _ReplayTarget:
+    """How a console replay carries out a recorded command (console/commands.py ``apply``):
+    obstacles on the file's clock under ids of this console, DW changes only while the
+    replay runs the recorded configuration, timeline controls not at all."""
 
+    replaying = True
 
-def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
-    x, y = p
-    inside = False
-    n = len(poly)
-    for i in range(n):
-        x1, y1 = poly[i]
-        x2, y2 = poly[(i + 1) % n]
-        if (y1 > y) != (y2 > y) and x < (x2 - x1) * (y - y1) / (y2 - y1) + x1:
-            inside = not inside
-    return inside
+    def __init__(self, rt: ConsoleRuntime) -> None:
+        self.rt = rt
+
+    def now(self) -> float:
+        return self.rt.clock.now()
+
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None:
+        rt = self.rt
+        if speed_mps is not None:
+            rt._apply_config(replace(rt.config, los=replace(rt.config.los,
+                                                            speed_mps=float(speed_mps))))
+        rt._stop_event.clear()
+        rt.stack.set_mission(waypoints, rt.clock.now())
+
+    def do_add_obstacle(self, cmd: AddObstacle) -> None:
+        rt = self.rt
+        rt._replay_ids[cmd.id] = rt._add_obstacle_now(cmd.obstacle(t_center=cmd.at_s or 0.0),
+                                                      "operator")
+        rt._rebuild_world()
+
+    def do_remove_obstacle(self, oid: int) -> None:
+        rt = self.rt
+        mine = rt._replay_ids.pop(oid, None)
+        if mine is not None:
+            rt.live.obstacles.pop(mine, None)
+            rt._rebuild_world()
+            rt.stack.world.reset_virtual()
+
+    def do_patch_dw(self, changes: dict[str, Any]) -> None:
+        rt = self.rt
+        if rt._replay_dw:
+            rt._apply_config(replace(rt.config, dw=dw_patched(rt.config, changes).dw))
+
+    def do_stop(self, seq: int) -> None:
+        self.rt._stop_event.set()
+
+    def do_resume(self) -> None:
+        self.rt._stop_event.clear()
+        self.rt.loop.safety.request_clear()
+
+    def do_map(self, grid: OccupancyGrid) -> None:
+        rt = self.rt
+        rt.stack.set_map(grid)
+        rt._map_cache = None
+        if len(rt.stack.waypoints):
+            rt.stack.set_mission(rt.stack.waypoints, rt.clock.now())
+
+    def do_control(self, cmd: Command) -> None:  # pragma: no cover - apply() skips these
+        pass
 
 
 __all__ = ["CommandError", "ConsoleClock", "ConsoleRuntime", "ConsoleSnapshot", "MapLayers",

@@ -817,7 +817,7 @@ def _table(rep: dict[str, Any]) -> str:
 
 def main(args: argparse.Namespace) -> int:
     """The ``suite`` subcommand; bad input raises ``console.cli.CLIError`` (exit status 2)."""
-    from console.cli import CLIError
+    from console.errors import CLIError
 
     try:
         seeds = _parse_seeds(args.seeds) if args.seeds is not None else None
@@ -845,7 +845,7 @@ if __name__ == "__main__":  # pragma: no cover - `python -m console.suite ...`
     try:
         sys.exit(main(_a))
     except Exception as _e:  # noqa: BLE001
-        from console.cli import CLIError as _C
+        from console.errors import CLIError as _C
 
         if isinstance(_e, _C):
             print(f"usv-console: error: {_e}", file=sys.stderr)

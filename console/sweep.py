@@ -550,7 +550,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from console.cli import CLIError
+    from console.errors import CLIError
 
     try:
         spec = load_spec(args.spec)

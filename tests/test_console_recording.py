@@ -200,15 +200,21 @@ def test_operator_commands_are_recorded_and_replayed(tmp_path):
         _run_for(rt, 8.0)
         rt.stop_recording()
     log = McapLog(tmp_path / name)
-    cmds = log.commands()
-    assert [c["kind"] for c in cmds] == ["mission", "obstacle_add", "dw"]
-    assert len({c["tick"] for c in cmds}) == 1 and cmds[0]["tick"] > 100
+    every = log.commands()
+    # every command kind is recorded (console/commands.py); pause is a timeline control that
+    # replay and re-simulation do not apply again
+    assert [c["kind"] for c in every] == ["pause", "mission", "obstacle_add", "dw", "pause"]
+    assert [c["args"] for c in every if c["kind"] == "pause"] == [{"paused": True},
+                                                                  {"paused": False}]
+    cmds = [c for c in every if c["kind"] != "pause"]
+    assert len({c["tick"] for c in every}) == 1 and cmds[0]["tick"] > 100
     assert cmds[0]["args"]["waypoints"] == [[12.0, 4.5]] and cmds[1]["args"]["id"] == oid
     assert cmds[2]["args"] == {"changes": {"alpha": 0.2}}
     t_cmd = cmds[0]["tick"] * 0.02
     # re-simulation: the mission changes at the same tick, the route is re-planned
     res = resimulate(log)
-    assert res.summary["operator_commands"] == {"dw": 1, "mission": 1, "obstacle_add": 1}
+    assert res.summary["operator_commands"] == {"dw": 1, "mission": 1, "obstacle_add": 1,
+                                                "pause": 2}
     missions = [e for e in res.events if e["kind"] == "mission"]
     assert len(missions) == 2 and missions[1]["t"] == pytest.approx(t_cmd, abs=1e-6)
     assert "(12.00, 4.50)" in missions[1]["message"]

@@ -146,7 +146,8 @@ def state_dict(s: ConsoleSnapshot) -> dict[str, Any]:
         p = np.asarray(s.pose, dtype=float)
         pose = {"x": _num(p[0]), "y": _num(p[1]), "psi": _num(p[2])}
     return {
-        "t": _num(s.t), "seq": int(s.seq), "scenario": s.scenario, "backend": s.backend,
+        "t": _num(s.t), "seq": int(s.seq), "applied_seq": int(s.applied_seq),
+        "scenario": s.scenario, "backend": s.backend,
         "mode": s.mode, "paused": bool(s.paused), "stopped": bool(s.stopped),
         "speed": _num(s.speed), "pose": pose,
         "velocity": _vel(s.velocity), "velocity_cmd": _vel(s.velocity_cmd),

@@ -149,6 +149,8 @@ class TrackOut(BaseModel):
 class StateOut(BaseModel):
     t: OutNum = Field(description="Simulated (or wall) time of the snapshot [s]")
     seq: int = Field(description="Snapshot sequence number; a gap means skipped snapshots")
+    applied_seq: int = Field(description="Sequence number of the last operator command the "
+                                         "loop has applied or refused (console/commands.py)")
     scenario: str
     backend: str
     mode: str

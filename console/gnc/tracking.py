@@ -45,7 +45,6 @@ __all__ = [
     "Cluster",
     "ObstacleTracker",
     "Track",
-    "bench_update_ms",
     "chi2_gate",
     "cluster_points",
     "predict_positions",
@@ -844,38 +843,3 @@ def tracks_from_ais(messages: Iterable[str | bytes | tuple[float, str | bytes]],
             radius=float(sizes.get(mmsi, default_radius_m)), hits=int(rep["n"]), misses=0,
             age_s=float(rep["t"] - rep["first"]), confirmed=True, last_update_t=rep["t"]))
     return out
-
-
-# ------------------------------------------------------------------------------ bench
-def bench_update_ms(repeat: int = 200, seed: int = 0) -> float:
-    """Median wall time [ms] of one :meth:`ObstacleTracker.update`: 360 beams of the
-    simulated LIDAR in the mclab basin, three moving boxes in view, the a-priori map as the
-    static mask.  The scans are made first; only the tracker is timed."""
-    import time
-
-    from console.config import LidarConfig
-    from sim.lidar import Lidar
-    from sim.maps import mclab
-    from sim.obstacles import Obstacle, ObstacleWorld
-
-    grid = mclab()
-    world = ObstacleWorld([
-        Obstacle.box((8.0, 1.5), (0.5, 0.5), velocity=(0.3, 0.1)),
-        Obstacle.box((12.0, 4.5), (0.6, 0.4), velocity=(-0.2, -0.1)),
-        Obstacle.circle((10.0, 5.0), 0.3, velocity=(0.0, -0.25)),
-    ])
-    lidar = Lidar(LidarConfig(), static=grid, world=world)
-    rng = np.random.default_rng(seed)
-    scans = []
-    for k in range(repeat + 20):
-        tk = 0.1 * k
-        pose = np.array([9.0 + 0.1 * tk, 3.2, 0.05 * tk])
-        scans.append((tk, lidar.points(pose, lidar.scan(pose, tk, rng)), pose[:2].copy()))
-    tr = ObstacleTracker()
-    times = []
-    for k, (tk, pts, s) in enumerate(scans):
-        t0 = time.perf_counter()
-        tr.update(tk, pts, s, grid)
-        if k >= 20:  # after the tracks are confirmed and the static mask is cached
-            times.append((time.perf_counter() - t0) * 1e3)
-    return round(float(np.median(times)), 4)

@@ -27,7 +27,7 @@ import numpy as np
 
 from console.config import Config
 from console.io.thrusters import pulse_to_thrust
-from console.loop import WallClock
+from console.clocks import WallClock
 from sim.backend import SimBackend
 from sim.emulators.arduino import ArduinoEmulator
 from sim.emulators.rplidar import RplidarEmulator

@@ -1,0 +1,508 @@
+"""Typed operator commands: one shape from the API to the loop, the recording and replay.
+
+Every operator action is a frozen :class:`Command` of one kind (``SetMission``,
+``AddObstacle``, ``Stop`` …). The same object is
+
+* checked once in the caller's thread (:func:`validate`, against the latest snapshot — a bad
+  command raises :class:`CommandError` and changes nothing),
+* given a sequence number and queued by the runtime (console/runtime.py),
+* carried out by :func:`apply` on a :class:`CommandTarget` in the loop thread — the live
+  console's runtime, or a re-simulation's bare stack (console/replay.py),
+* written into a recording as :meth:`Command.to_dict` and read back by :func:`from_dict`,
+  so a replay and a re-simulation run the recorded commands through the same ``apply``.
+
+The recorded shape is ``{"kind": str, "args": {...}}``; the kinds and argument names of the
+recordings made before these types existed (``mission``, ``obstacle_add``,
+``obstacle_remove``, ``dw``, ``stop``, ``resume``) are unchanged, so those files decode too.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+import zlib
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from console.gnc.grid import OccupancyGrid
+
+MAX_WAYPOINTS = 100
+MAX_OBSTACLES = 200
+MAX_MAP_CELLS = 4096 * 4096
+SPEED_RANGE = (0.1, 50.0)
+"""Simulation speed factors an operator may set (0 = as fast as possible)."""
+
+
+class CommandError(ValueError):
+    """An operator command that cannot be carried out; the message says why."""
+
+
+# ------------------------------------------------------------------------------ types
+_KINDS: dict[str, type[Command]] = {}
+
+
+def _kind(name: str):
+    def register(cls):
+        cls.KIND = name
+        _KINDS[name] = cls
+        return cls
+    return register
+
+
+@dataclass(frozen=True)
+class Command:
+    """One operator command. ``KIND`` is its name in recordings and events."""
+
+    KIND: ClassVar[str] = ""
+    REPLAYED: ClassVar[bool] = True
+    """Whether a replay / re-simulation applies it again (timeline controls are not)."""
+
+    def args(self) -> dict[str, Any]:
+        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.KIND, "args": self.args()}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return v
+
+
+@_kind("mission")
+@dataclass(frozen=True)
+class SetMission(Command):
+    """Follow ``waypoints`` [(x, y) m] from where the vessel is; ``speed_mps`` sets the LOS
+    speed (None: keep it)."""
+
+    waypoints: tuple[tuple[float, float], ...]
+    speed_mps: float | None = None
+
+
+@_kind("obstacle_add")
+@dataclass(frozen=True)
+class AddObstacle(Command):
+    """A box or circle at ``center`` moving with ``velocity``. ``at_s``: the time (on the
+    recording's clock) at which it is at ``center``; None = when it is applied."""
+
+    id: int
+    kind: str
+    center: tuple[float, float]
+    size: tuple[float, float] = (0.0, 0.0)
+    radius: float = 0.0
+    heading_rad: float = 0.0
+    velocity: tuple[float, float] = (0.0, 0.0)
+    virtual: bool = True
+    name: str = ""
+    at_s: float | None = None
+
+    def obstacle(self, t_center: float = 0.0):
+        """The obstacle, placed so that it is at ``center`` at time ``t_center``."""
+        from sim.obstacles import Obstacle
+
+        v = np.array(self.velocity, dtype=float)
+        c = np.array(self.center, dtype=float) - v * float(t_center)
+        return Obstacle(kind=self.kind, center=(float(c[0]), float(c[1])),
+                        radius=float(self.radius) if self.kind == "circle" else 0.0,
+                        size=tuple(self.size) if self.kind == "box" else (0.0, 0.0),
+                        heading_rad=float(self.heading_rad), velocity=(float(v[0]), float(v[1])),
+                        virtual=bool(self.virtual), name=str(self.name))
+
+
+@_kind("obstacle_remove")
+@dataclass(frozen=True)
+class RemoveObstacle(Command):
+    id: int
+
+
+@_kind("stop")
+@dataclass(frozen=True)
+class Stop(Command):
+    """Thrusters to zero and held there until an explicit :class:`Resume`."""
+
+
+@_kind("resume")
+@dataclass(frozen=True)
+class Resume(Command):
+    """Clear the operator's STOP and a latched safety stop."""
+
+
+@_kind("pause")
+@dataclass(frozen=True)
+class Pause(Command):
+    REPLAYED: ClassVar[bool] = False
+    paused: bool
+
+
+@_kind("speed")
+@dataclass(frozen=True)
+class SetSpeed(Command):
+    REPLAYED: ClassVar[bool] = False
+    factor: float
+
+
+@_kind("dw")
+@dataclass(frozen=True)
+class PatchDW(Command):
+    """DW parameters changed live (``preset`` first, then the others)."""
+
+    changes: tuple[tuple[str, Any], ...]
+
+    def args(self) -> dict[str, Any]:
+        return {"changes": {k: _plain(v) for k, v in self.changes}}
+
+
+@_kind("map")
+@dataclass(frozen=True)
+class UploadMap(Command):
+    """A new a-priori map (the mission is planned again on it)."""
+
+    grid: OccupancyGrid
+
+    def args(self) -> dict[str, Any]:
+        g = self.grid
+        data = np.ascontiguousarray(g.data, dtype=np.int8)
+        return {"shape": list(data.shape), "resolution": float(g.resolution),
+                "origin": [float(g.origin[0]), float(g.origin[1])],
+                "data_zlib_b64": base64.b64encode(zlib.compress(data.tobytes(), 6)).decode()}
+
+
+@_kind("backend")
+@dataclass(frozen=True)
+class SwitchBackend(Command):
+    REPLAYED: ClassVar[bool] = False
+    name: str
+
+
+@_kind("scenario")
+@dataclass(frozen=True)
+class LoadScenario(Command):
+    REPLAYED: ClassVar[bool] = False
+    name: str
+    scenario: Any = None
+    """The loaded :class:`sim.scenario.Scenario` (not recorded)."""
+
+    def args(self) -> dict[str, Any]:
+        return {"name": self.name}
+
+
+@_kind("seek")
+@dataclass(frozen=True)
+class Seek(Command):
+    REPLAYED: ClassVar[bool] = False
+    t: float
+
+
+@_kind("reset")
+@dataclass(frozen=True)
+class Reset(Command):
+    REPLAYED: ClassVar[bool] = False
+
+
+COMMAND_TYPES: tuple[type[Command], ...] = tuple(_KINDS.values())
+
+
+# ------------------------------------------------------------------------------ decoding
+def from_dict(d: Any) -> Command:
+    """The command of a recorded ``{"kind", "args"}``; :class:`CommandError` on any other
+    shape (an unknown kind, missing or extra arguments, wrong types)."""
+    if not isinstance(d, dict) or not isinstance(d.get("kind"), str) \
+            or not isinstance(d.get("args"), dict):
+        raise CommandError(f"not a command: {d!r:.120}")
+    kind, a = d["kind"], d["args"]
+    cls = _KINDS.get(kind)
+    if cls is None:
+        raise CommandError(f"unknown command kind {kind!r}")
+    try:
+        if cls is SetMission:
+            wps = tuple((float(x), float(y)) for x, y in a["waypoints"])
+            sp = a.get("speed_mps")
+            return SetMission(wps, None if sp is None else float(sp))
+        if cls is AddObstacle:
+            return AddObstacle(
+                id=int(a["id"]), kind=str(a.get("kind", "box")), center=_pair(a["center"]),
+                size=_pair(a.get("size") or (0.0, 0.0)), radius=float(a.get("radius") or 0.0),
+                heading_rad=float(a.get("heading_rad") or 0.0),
+                velocity=_pair(a.get("velocity") or (0.0, 0.0)),
+                virtual=bool(a.get("virtual", True)), name=str(a.get("name", "")),
+                at_s=None if a.get("at_s") is None else float(a["at_s"]))
+        if cls is RemoveObstacle:
+            return RemoveObstacle(int(a["id"]))
+        if cls is PatchDW:
+            ch = a["changes"]
+            if not isinstance(ch, dict):
+                raise TypeError("changes must be an object")
+            return PatchDW(tuple(sorted(ch.items())))
+        if cls is UploadMap:
+            shape = tuple(int(n) for n in a["shape"])
+            if len(shape) != 2 or shape[0] * shape[1] > MAX_MAP_CELLS or min(shape) < 1:
+                raise ValueError(f"bad map shape {shape}")
+            raw = zlib.decompressobj().decompress(base64.b64decode(a["data_zlib_b64"]),
+                                                  shape[0] * shape[1] + 1)
+            data = np.frombuffer(raw, dtype=np.int8).reshape(shape).copy()
+            return UploadMap(OccupancyGrid(data, float(a["resolution"]),
+                                           _pair(a["origin"])))
+        if cls is LoadScenario:
+            return LoadScenario(str(a["name"]))
+        if cls is SwitchBackend:
+            return SwitchBackend(str(a["name"]))
+        if cls is Pause:
+            return Pause(bool(a["paused"]))
+        if cls is SetSpeed:
+            return SetSpeed(float(a["factor"]))
+        if cls is Seek:
+            return Seek(float(a["t"]))
+        if a:
+            raise ValueError(f"unexpected arguments {sorted(a)}")
+        return cls()
+    except (KeyError, TypeError, ValueError) as e:
+        raise CommandError(f"bad {kind} command: {type(e).__name__}: {e}") from None
+
+
+def _pair(v: Any) -> tuple[float, float]:
+    x, y = v
+    return float(x), float(y)
+
+
+class CommandCursor:
+    """A recording's ``/commands`` (``McapLog.commands()``: ``{t, tick, kind, args}``),
+    decoded once and handed out by tick."""
+
+    def __init__(self, recorded: list[dict]) -> None:
+        rows = sorted(recorded, key=lambda c: c["tick"])  # stable: file order per tick
+        self.items: list[tuple[int, Command]] = [(int(c["tick"]), from_dict(c)) for c in rows]
+        self.i = 0
+
+    def due(self, k: int) -> list[Command]:
+        """The commands that took effect before control tick ``k`` and are not out yet."""
+        out = []
+        while self.i < len(self.items) and self.items[self.i][0] <= k:
+            out.append(self.items[self.i][1])
+            self.i += 1
+        return out
+
+    def reset(self) -> None:
+        self.i = 0
+
+
+# ------------------------------------------------------------------------------ checks
+@dataclass(frozen=True)
+class CommandContext:
+    """What :func:`validate` checks a command against (taken in the caller's thread)."""
+
+    snapshot: Any
+    """The latest published snapshot (map, obstacles, pose)."""
+    backend: str = "sim"
+    fixed_backend: bool = False
+    """A replay console, or a console on one backend only: scenario and backend stay."""
+    hardware_available: bool = False
+    known_obstacles: frozenset[int] = frozenset()
+    removable: frozenset[int] = frozenset()
+    """Ids of obstacles the operator may remove (not part of the a-priori map)."""
+    obstacles_live: int = 0
+
+
+def _number(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise CommandError(f"{what} must be a finite number")
+    return float(v)
+
+
+def check_xy(snapshot: Any, x: Any, y: Any, what: str = "goal") -> np.ndarray:
+    """A point in the map (finite, inside its bounds)."""
+    if not (isinstance(x, (int, float)) and isinstance(y, (int, float))) or isinstance(x, bool) \
+            or isinstance(y, bool):
+        raise CommandError(f"{what}: x and y must be numbers")
+    p = np.array([float(x), float(y)])
+    if not np.all(np.isfinite(p)):
+        raise CommandError(f"{what}: x and y must be finite numbers")
+    m = snapshot.map
+    nx, ny = m.shape
+    x0, y0 = m.origin
+    x1, y1 = x0 + nx * m.resolution, y0 + ny * m.resolution
+    if not (x0 <= p[0] < x1 and y0 <= p[1] < y1):
+        raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is outside the map "
+                           f"x [{x0:g}, {x1:g}), y [{y0:g}, {y1:g})")
+    return p
+
+
+def check_free(snapshot: Any, p: np.ndarray, what: str = "goal") -> None:
+    """Not inside an occupied cell of the map, nor inside a known obstacle's outline."""
+    m = snapshot.map
+    c = np.floor((p - np.asarray(m.origin)) / m.resolution).astype(int)
+    if m.occupied()[c[0], c[1]]:
+        raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside an obstacle")
+    for o in snapshot.obstacles:
+        if o.polygon and inside_polygon(p, np.asarray(o.polygon)):
+            raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside obstacle {o.id}")
+
+
+def inside_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
+    """Even-odd rule."""
+    x, y = p
+    inside = False
+    n = len(poly)
+    for i in range(n):
+        x1, y1 = poly[i]
+        x2, y2 = poly[(i + 1) % n]
+        if (y1 > y) != (y2 > y) and x < (x2 - x1) * (y - y1) / (y2 - y1) + x1:
+            inside = not inside
+    return inside
+
+
+def validate(cmd: Command, ctx: CommandContext) -> Command:
+    """``cmd`` checked against ``ctx``; returns it normalised (floats, tuples) or raises
+    :class:`CommandError` with the reason."""
+    snap = ctx.snapshot
+    if isinstance(cmd, SetMission):
+        try:
+            wps = [tuple(w) for w in cmd.waypoints]
+        except TypeError:
+            raise CommandError("waypoints must be a list of [x, y]") from None
+        if not 1 <= len(wps) <= MAX_WAYPOINTS:
+            raise CommandError(f"a mission needs 1 to {MAX_WAYPOINTS} waypoints")
+        pts = []
+        for i, w in enumerate(wps):
+            if len(w) != 2:
+                raise CommandError(f"waypoint {i}: expected [x, y]")
+            p = check_xy(snap, w[0], w[1], f"waypoint {i}")
+            check_free(snap, p, f"waypoint {i}")
+            pts.append((float(p[0]), float(p[1])))
+        sp = cmd.speed_mps
+        if sp is not None:
+            if isinstance(sp, bool) or not isinstance(sp, (int, float)) \
+                    or not math.isfinite(sp) or not 0.01 <= sp <= 1.0:
+                raise CommandError("speed_mps must be a number in [0.01, 1.0] m/s")
+            sp = float(sp)
+        return SetMission(tuple(pts), sp)
+    if isinstance(cmd, AddObstacle):
+        if cmd.kind not in ("box", "circle"):
+            raise CommandError("kind must be 'box' or 'circle'")
+        c = check_xy(snap, *_pair_of(cmd.center, "center"), what="obstacle center")
+        v = _pair_of(cmd.velocity, "velocity")
+        if not all(math.isfinite(x) and abs(x) <= 2.0 for x in v):
+            raise CommandError("velocity components must be finite and within ±2 m/s")
+        sz = _pair_of(cmd.size, "size")
+        if cmd.kind == "box" and not all(math.isfinite(s) and 0.05 <= s <= 10.0 for s in sz):
+            raise CommandError("box size must be within [0.05, 10] m")
+        r = cmd.radius
+        if cmd.kind == "circle" and not (isinstance(r, (int, float)) and not isinstance(r, bool)
+                                         and math.isfinite(r) and 0.05 <= r <= 5.0):
+            raise CommandError("circle radius must be within [0.05, 5] m")
+        h = _number(cmd.heading_rad, "heading_rad")
+        if snap.pose is not None and not cmd.virtual and np.hypot(*(snap.pose[:2] - c)) < \
+                snap.hull_radius_m + 0.05 + (r if cmd.kind == "circle" else 0.5 * math.hypot(*sz)):
+            raise CommandError("a physical obstacle cannot be placed on the vessel")
+        if ctx.obstacles_live >= MAX_OBSTACLES:
+            raise CommandError(f"too many obstacles ({MAX_OBSTACLES})")
+        return AddObstacle(
+            id=int(cmd.id), kind=cmd.kind, center=(float(c[0]), float(c[1])),
+            size=tuple(sz) if cmd.kind == "box" else (0.0, 0.0),
+            radius=float(r) if cmd.kind == "circle" else 0.0, heading_rad=h,
+            velocity=tuple(v), virtual=bool(cmd.virtual), name=str(cmd.name)[:64],
+            at_s=cmd.at_s)
+    if isinstance(cmd, RemoveObstacle):
+        if cmd.id not in ctx.known_obstacles:
+            raise CommandError(f"no obstacle with id {cmd.id}")
+        if cmd.id not in ctx.removable:
+            raise CommandError(f"obstacle {cmd.id} is part of the a-priori map; load another "
+                               "map to remove it")
+        return cmd
+    if isinstance(cmd, SetSpeed):
+        if ctx.backend == "hardware":
+            raise CommandError("the hardware backend runs in real time: speed is fixed at 1")
+        f = cmd.factor
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) \
+                or not (f == 0 or SPEED_RANGE[0] <= f <= SPEED_RANGE[1]):
+            raise CommandError("speed must be 0 (as fast as possible) or a factor in "
+                               f"[{SPEED_RANGE[0]:g}, {SPEED_RANGE[1]:g}]")
+        return SetSpeed(float(f))
+    if isinstance(cmd, Seek):
+        t = cmd.t
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
+            raise CommandError("seek: t must be a finite number of seconds >= 0")
+        if ctx.backend == "hardware":
+            raise CommandError("seek: the hardware backend cannot go back in time")
+        return Seek(float(t))
+    if isinstance(cmd, UploadMap):
+        if cmd.grid.shape[0] * cmd.grid.shape[1] > MAX_MAP_CELLS:
+            raise CommandError("map too large (at most 4096 x 4096 cells)")
+        return cmd
+    if isinstance(cmd, SwitchBackend):
+        if ctx.fixed_backend:
+            raise CommandError(f"a {ctx.backend} console keeps its backend")
+        if cmd.name not in ("sim", "hardware"):
+            raise CommandError("backend must be 'sim' or 'hardware'")
+        if cmd.name == "hardware" and not ctx.hardware_available:
+            raise CommandError("no hardware devices configured: start with `usv-console serve "
+                               "--lidar DEV --thrusters DEV --qtm HOST:PORT` (or [hardware] in "
+                               "the config)")
+        return cmd
+    if isinstance(cmd, LoadScenario):
+        if ctx.fixed_backend:
+            raise CommandError(f"a {ctx.backend} console keeps its scenario")
+        return cmd
+    if isinstance(cmd, Pause):
+        return Pause(bool(cmd.paused))
+    if isinstance(cmd, (Stop, Resume, Reset, PatchDW)):
+        return cmd
+    raise CommandError(f"unknown command {type(cmd).__name__}")
+
+
+def _pair_of(v: Any, what: str) -> tuple[float, float]:
+    try:
+        a, b = v
+    except (TypeError, ValueError):
+        raise CommandError(f"{what} must be [x, y]") from None
+    if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in (a, b)):
+        raise CommandError(f"{what} must be two numbers")
+    a, b = float(a), float(b)
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise CommandError(f"{what} must be finite")
+    return a, b
+
+
+# ------------------------------------------------------------------------------ applying
+class CommandTarget(Protocol):
+    """What :func:`apply` acts on, in the loop thread: the live console's runtime, or a
+    re-simulation's bare stack (console/replay.py). ``replaying`` targets get only the
+    commands with ``REPLAYED`` set."""
+
+    replaying: bool
+
+    def now(self) -> float: ...
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None: ...
+    def do_add_obstacle(self, cmd: AddObstacle) -> None: ...
+    def do_remove_obstacle(self, oid: int) -> None: ...
+    def do_patch_dw(self, changes: dict[str, Any]) -> None: ...
+    def do_stop(self, seq: int) -> None: ...
+    def do_resume(self) -> None: ...
+    def do_map(self, grid: OccupancyGrid) -> None: ...
+    def do_control(self, cmd: Command) -> None: ...
+    """Pause, speed, seek, reset, scenario and backend: the console's timeline and set-up."""
+
+
+def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
+    """Carry ``cmd`` out on ``target`` (loop thread). ``seq``: its sequence number (a STOP
+    is only undone by a later command that explicitly resumes)."""
+    if target.replaying and not cmd.REPLAYED:
+        return
+    if isinstance(cmd, SetMission):
+        target.do_mission(np.array(cmd.waypoints, dtype=float).reshape(-1, 2), cmd.speed_mps, seq)
+    elif isinstance(cmd, AddObstacle):
+        target.do_add_obstacle(cmd)
+    elif isinstance(cmd, RemoveObstacle):
+        target.do_remove_obstacle(cmd.id)
+    elif isinstance(cmd, PatchDW):
+        target.do_patch_dw(dict(cmd.changes))
+    elif isinstance(cmd, Stop):
+        target.do_stop(seq)
+    elif isinstance(cmd, Resume):
+        target.do_resume()
+    elif isinstance(cmd, UploadMap):
+        target.do_map(cmd.grid)
+    else:
+        target.do_control(cmd)
