@@ -21,6 +21,11 @@ from console.gnc.dwa import (
     REASON_NAMES,
     REASON_OK,
     REASON_WINDOW,
+    CRITICS,
+    RULE_GIVE_WAY,
+    RULE_HEAD_ON,
+    RULE_STAND_ON,
+    RULE_STAND_ON_ACT,
     DWResult,
     DynamicWindow,
     beta,
@@ -290,6 +295,147 @@ def test_score_parts_recomputed():
     assert np.array_equal(r.chosen_trajectory(), r.trajectories[r.best])
 
 
+# ----------------------------------------------------------------------------- critics
+CRITIC_NAMES = ("heading", "distance", "velocity", "colregs")
+
+
+def assert_score_decomposes(r: DWResult, cfg: DWConfig) -> None:
+    """G is the weighted sum of the recorded terms for every candidate (admissible or not),
+    the score is G masked by ``admissible`` alone, and the choice is its arg-max."""
+    assert tuple(r.terms) == CRITIC_NAMES == tuple(c.name for c in CRITICS)
+    assert tuple(r.weights) == CRITIC_NAMES
+    n = r.n_candidates
+    for k in CRITIC_NAMES:
+        assert r.terms[k].shape == (n,) and np.all(np.isfinite(r.terms[k])), k
+        assert isinstance(r.weights[k], float), k
+    rebuilt = sum(r.weights[k] * r.terms[k] for k in CRITIC_NAMES)
+    assert np.all(np.isfinite(r.total))              # every candidate scored, none hidden
+    assert np.allclose(r.total, rebuilt, rtol=1e-12, atol=1e-12)
+    assert np.allclose(sum(r.weighted_terms().values()), r.total, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(r.score, np.where(r.admissible, r.total, -np.inf))
+    best = int(np.argmax(np.where(r.admissible, rebuilt, -np.inf))) if r.admissible.any() else -1
+    assert r.best == best
+    # the terms are what eq. 6.18-6.19 (and the COLREGS penalty) say, weights from cfg
+    assert r.weights["heading"] == cfg.alpha and r.weights["velocity"] == cfg.gamma
+    assert r.weights["distance"] == 1.0
+    assert r.weights["colregs"] == (cfg.colregs_weight if cfg.colregs else 0.0)
+    assert np.array_equal(r.terms["distance"], beta(r.dist_path, cfg) * r.dist_path)
+    assert np.allclose(r.terms["velocity"], np.hypot(*r.velocities.T))
+    assert np.all(r.terms["colregs"] <= 0.0) and np.all(r.terms["colregs"] >= -1.0)
+    # bit for bit the expression the window used before the critics
+    old = (cfg.alpha * r.heading_deg + r.beta * r.dist_path + cfg.gamma * r.speed
+           - (cfg.colregs_weight if cfg.colregs else 0.0) * -r.terms["colregs"])
+    assert np.array_equal(r.total, old)
+
+
+def random_state(rng, grid):
+    p = np.array([4.0, 4.0]) + rng.uniform(-0.5, 0.5, size=2)
+    ix, iy = np.floor(p / RES).astype(int)
+    grid[ix - 4:ix + 5, iy - 4:iy + 5] = False
+    blocked = inflate_disk(grid, HULL + 0.05)
+    ang = rng.uniform(-math.pi, math.pi)
+    v0 = rng.uniform(0.0, 0.15) * np.array([math.cos(ang), math.sin(ang)])
+    tgt = p + rng.uniform(0.5, 3.0) * np.array([math.cos(ang + rng.uniform(-2, 2)),
+                                                 math.sin(ang + rng.uniform(-2, 2))])
+    return p, v0, tgt, blocked
+
+
+def random_cfg(rng) -> DWConfig:
+    return dataclasses.replace(cfg_of(PRESETS[rng.integers(0, 2)]),
+                               accel_steps=int(rng.integers(5, 14)),
+                               edge_candidates=int(rng.integers(0, 20)))
+
+
+def test_score_decomposes_static_obstacles():
+    admissible = inadmissible = 0
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        cfg = random_cfg(rng)
+        grid = random_layout(rng)
+        p, v0, tgt, blocked = random_state(rng, grid)
+        r = DynamicWindow(cfg, HULL).evaluate(
+            position=p, velocity=v0, target=tgt, desired_speed=float(rng.uniform(0.05, 0.3)),
+            obstacles=grid, blocked=blocked, resolution=RES, origin=(0.0, 0.0),
+            escape=bool(seed % 5 == 0))
+        assert_score_decomposes(r, cfg)
+        assert np.all(np.isposinf(r.dist_moving))    # no movers: no prediction
+        assert np.all(r.terms["colregs"] == 0.0)
+        admissible += int(r.admissible.sum())
+        inadmissible += int((~r.admissible).sum())
+    assert admissible > 0 and inadmissible > 0       # both kinds were decomposed
+
+
+def random_movers(rng, p, k):
+    ang = rng.uniform(-math.pi, math.pi, size=k)
+    rng_m = rng.uniform(0.8, 2.5, size=k)
+    xy = p + rng_m[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    heading = ang + math.pi + rng.uniform(-0.6, 0.6, size=k)      # roughly towards us
+    v = rng.uniform(0.05, 0.2, size=k)[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
+    return np.column_stack([xy, v, rng.uniform(0.1, 0.3, size=k)])
+
+
+def test_score_decomposes_with_moving_obstacles():
+    bound = 0
+    for seed in range(20):
+        rng = np.random.default_rng(100 + seed)
+        cfg = random_cfg(rng)
+        grid = random_layout(rng)
+        p, v0, tgt, blocked = random_state(rng, grid)
+        mv = random_movers(rng, p, int(rng.integers(1, 4)))
+        dw = DynamicWindow(cfg, HULL)
+        kw = dict(position=p, velocity=v0, target=tgt, desired_speed=0.2, obstacles=grid,
+                  blocked=blocked, resolution=RES, origin=(0.0, 0.0))
+        r = dw.evaluate(**kw, movers=mv)
+        assert_score_decomposes(r, cfg)
+        assert np.all(np.isfinite(r.dist_moving))
+        static = dw.evaluate(**kw)
+        # the prediction enters the distance critic through dist_path = min(static, moving)
+        assert np.array_equal(r.dist_path, np.minimum(static.dist_path, r.dist_moving))
+        assert np.array_equal(r.terms["heading"], static.terms["heading"])
+        assert np.array_equal(r.terms["velocity"], static.terms["velocity"])
+        assert np.all(r.terms["colregs"] == 0.0)     # movers without rules: no COLREGS term
+        bound += int((r.dist_moving < static.dist_path).sum())
+    assert bound > 0                                 # the movers changed some distance terms
+
+
+def encounter(rule: int):
+    """Own vessel at (5, 5) making 0.12 m/s along +x to a target at (9, 5), one mover."""
+    p, v0, tgt = np.array([5.0, 5.0]), np.array([0.12, 0.0]), np.array([9.0, 5.0])
+    if rule == RULE_HEAD_ON:
+        mv = [7.0, 5.05, -0.12, 0.0, 0.2]        # dead ahead, reciprocal course
+    elif rule in (RULE_GIVE_WAY, RULE_STAND_ON_ACT):
+        mv = [6.5, 3.5, 0.0, 0.12, 0.2]          # crossing from one side
+    else:
+        mv = [6.5, 6.5, 0.0, -0.12, 0.2]
+    return p, v0, tgt, np.array([mv])
+
+
+@pytest.mark.parametrize("rule", [RULE_HEAD_ON, RULE_GIVE_WAY, RULE_STAND_ON, RULE_STAND_ON_ACT])
+def test_score_decomposes_with_colregs(rule):
+    cfg = cfg_of("simulations")
+    assert cfg.colregs and cfg.colregs_weight > 0
+    p, v0, tgt, mv = encounter(rule)
+    grid = np.zeros((140, 100), bool)
+    kw = dict(position=p, velocity=v0, target=tgt, desired_speed=0.2, obstacles=grid,
+              blocked=grid, resolution=RES, origin=(0.0, 0.0), movers=mv)
+    r = DynamicWindow(cfg, HULL).evaluate(**kw, mover_rules=np.array([rule], np.int8))
+    assert_score_decomposes(r, cfg)
+    c = r.terms["colregs"]
+    assert np.any(c < 0.0) and np.any(c == 0.0)      # the term is active for some candidates
+    assert r.weights["colregs"] == cfg.colregs_weight
+    # the same encounter without the rule: only the COLREGS term moves
+    r0 = DynamicWindow(cfg, HULL).evaluate(**kw)
+    for k in ("heading", "distance", "velocity"):
+        assert np.array_equal(r.terms[k], r0.terms[k]), k
+    assert np.allclose(r.total - r0.total, cfg.colregs_weight * c, rtol=1e-12, atol=1e-9)
+    # switched off: the critic is still there, with weight 0 and no values
+    off = dataclasses.replace(cfg, colregs=False)
+    r_off = DynamicWindow(off, HULL).evaluate(**kw, mover_rules=np.array([rule], np.int8))
+    assert_score_decomposes(r_off, off)
+    assert r_off.weights["colregs"] == 0.0 and np.all(r_off.terms["colregs"] == 0.0)
+    assert np.array_equal(r_off.total, r0.total)
+
+
 # ----------------------------------------------------------------------------- intersections
 def random_layout(rng, n=80):
     grid = np.zeros((n, n), bool)
@@ -479,14 +625,20 @@ def test_presets_shapes_and_determinism(name):
     for f in ("accelerations", "velocities"):
         assert getattr(r1, f).shape == (n, 2)
     for f in ("d_v", "d_t", "dist", "heading_deg", "speed", "beta", "score", "in_window",
-              "safe_speed", "intersects", "admissible", "reason"):
+              "safe_speed", "intersects", "admissible", "reason", "dist_moving", "total"):
         assert getattr(r1, f).shape == (n,), f
+    for k, v in r1.terms.items():
+        assert v.shape == (n,), k
     assert r1.command.shape == (2,)
     assert r1.admissible.dtype == np.bool_
     for f in dataclasses.fields(DWResult):
         a, b = getattr(r1, f.name), getattr(r2, f.name)
         if isinstance(a, np.ndarray):
             assert np.array_equal(a, b), f.name
+        elif isinstance(a, dict):  # terms (arrays) and weights (floats) per critic
+            assert list(a) == list(b), f.name
+            for k in a:
+                assert np.array_equal(a[k], b[k]), (f.name, k)
         else:
             assert a == b, f.name
     assert np.all(r1.trajectories[:, 0] == np.array(kw["position"]))

@@ -44,7 +44,13 @@ One evaluation, step by step
 5. *Score* (eq. 6.18-6.19): ``G = α heading + β(dist) dist + γ speed`` with
    ``heading = 180 - θ`` [deg], θ the angle between ``v_c`` (the velocity at the tip) and
    the direction from the tip (the end point) to the LOS target, ``speed = |v_c|`` and the
-   step function β of eq. 6.19.  The admissible candidate with the highest G wins (the
+   step function β of eq. 6.19; past the thesis, ``- colregs_weight * violation``.  Each
+   term is a named :class:`Critic` (:data:`CRITICS`: ``heading``, ``distance``,
+   ``velocity``, ``colregs``); ``DWResult.terms[name]`` holds its per-candidate value,
+   ``DWResult.weights[name]`` its weight, and ``G = DWResult.total`` is
+   :func:`weighted_sum` of the two for every candidate, admissible or not.
+   ``DWResult.score`` is G where admissible and ``-inf`` elsewhere (the admissible mask is
+   kept apart from every term).  The admissible candidate with the highest G wins (the
    lowest index on a tie); its velocity divided by ``offset_factor`` is the command.  With
    no admissible candidate the command is zero (brake / hold).
 
@@ -66,6 +72,7 @@ The distance and intersection kernels are compiled with numba (``cache=True``); 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,8 +88,12 @@ __all__ = [
     "REASON_INTERSECTS",
     "REASON_APPROACHING",
     "REASON_NAMES",
+    "CRITICS",
+    "Critic",
+    "CriticInputs",
     "DWResult",
     "DynamicWindow",
+    "weighted_sum",
     "candidate_accelerations",
     "quadrant_mask",
     "beta",
@@ -149,14 +160,24 @@ class DWResult:
     dist_path: np.ndarray
     """(N,) the same over the trajectory's own points (mid and end) only: used in the score
     (eq. 6.18-6.19), so that near an obstacle the candidates that move away score higher."""
-    heading_deg: np.ndarray
-    """(N,) 180 - θ [deg]."""
-    speed: np.ndarray
-    """(N,) |v_c| [m/s]."""
+    dist_moving: np.ndarray
+    """(N,) predicted clearance to the tracked moving obstacles over the trajectory's own
+    points (min over movers and over t = step_s ... tip, hull and mover radius subtracted)
+    [m]; +inf without movers.  Already folded into ``dist_path`` (the minimum of the two):
+    the "prediction" is an input of the distance critic, not an additive term."""
     beta: np.ndarray
-    """(N,) β(dist) (eq. 6.19)."""
+    """(N,) β(dist_path) (eq. 6.19)."""
+    terms: dict[str, np.ndarray]
+    """Per-critic (N,) values, in :data:`CRITICS` order: ``heading`` 180 - θ [deg],
+    ``distance`` β(dist_path) dist_path [m], ``velocity`` |v_c| [m/s], ``colregs``
+    -violation in [-1, 0] (zeros without COLREGS rules)."""
+    weights: dict[str, float]
+    """Weight of each critic (same keys): α, 1, γ, ``colregs_weight`` (0 when off)."""
+    total: np.ndarray
+    """(N,) G (eq. 6.18) = Σ_k weights[k] terms[k] (:func:`weighted_sum`) for *every*
+    candidate, admissible or not."""
     score: np.ndarray
-    """(N,) G (eq. 6.18); -inf where not admissible."""
+    """(N,) ``total`` where admissible, -inf elsewhere: what the choice maximises."""
     in_window: np.ndarray
     """(N,) bool, eq. 6.17."""
     safe_speed: np.ndarray
@@ -175,6 +196,20 @@ class DWResult:
     @property
     def n_candidates(self) -> int:
         return int(self.accelerations.shape[0])
+
+    @property
+    def heading_deg(self) -> np.ndarray:
+        """(N,) 180 - θ [deg]: the ``heading`` critic's values."""
+        return self.terms["heading"]
+
+    @property
+    def speed(self) -> np.ndarray:
+        """(N,) |v_c| [m/s]: the ``velocity`` critic's values."""
+        return self.terms["velocity"]
+
+    def weighted_terms(self) -> dict[str, np.ndarray]:
+        """weights[k] * terms[k] per critic: the parts that add up to ``total``."""
+        return {k: self.weights[k] * v for k, v in self.terms.items()}
 
     def chosen_trajectory(self) -> np.ndarray | None:
         """(T, 2) trajectory of the chosen candidate, or None when none was admissible."""
@@ -241,6 +276,75 @@ def beta(dist, cfg: DWConfig) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         far = cfg.beta1 * d_b / d + cfg.beta2
     return np.where(d <= d_b, float(cfg.beta1), far)
+
+
+# --------------------------------------------------------------------------------------
+# Critics (eq. 6.18-6.19; past the thesis: COLREGS)
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class CriticInputs:
+    """What the critics read, one row per candidate."""
+
+    velocities: np.ndarray
+    """(N, 2) v_c [m/s]."""
+    speed: np.ndarray
+    """(N,) |v_c| [m/s]."""
+    tips: np.ndarray
+    """(N, 2) end points (``end_index``) [m]."""
+    target: np.ndarray
+    """(2,) LOS target [m]."""
+    dist_path: np.ndarray
+    """(N,) distance over the trajectory's own points, movers included [m]."""
+    beta: np.ndarray
+    """(N,) β(dist_path) (eq. 6.19)."""
+    colregs_violation: np.ndarray
+    """(N,) in [0, 1] (:meth:`DynamicWindow._colregs_violation`); zeros without rules."""
+
+
+@dataclass(frozen=True)
+class Critic:
+    """One named objective term: per-candidate values (higher is better) and a weight."""
+
+    name: str
+    unit: str
+    equation: str
+    weight: Callable[[DWConfig], float]
+    values: Callable[[CriticInputs], np.ndarray]
+
+
+def _heading_values(c: CriticInputs) -> np.ndarray:
+    """180 - θ [deg]: θ between v_c and the direction from the tip to the target; 90 for
+    v_c = 0, θ = 0 with the tip on the target."""
+    to_t = c.target - c.tips
+    ang = ssa(np.arctan2(to_t[:, 1], to_t[:, 0]) - np.arctan2(c.velocities[:, 1], c.velocities[:, 0]))
+    theta = np.degrees(np.abs(ang))
+    theta = np.where(np.hypot(to_t[:, 0], to_t[:, 1]) <= _TOL, 0.0, theta)
+    theta = np.where(c.speed <= _TOL, 90.0, theta)
+    return 180.0 - theta
+
+
+CRITICS: tuple[Critic, ...] = (
+    Critic("heading", "deg", "eq. 6.18, α·(180 - θ)", lambda cfg: cfg.alpha, _heading_values),
+    # β of eq. 6.19 depends on the candidate's own dist: it is part of the value, weight 1
+    Critic("distance", "m", "eq. 6.18-6.19, β(dist)·dist", lambda cfg: 1.0,
+           lambda c: c.beta * c.dist_path),
+    Critic("velocity", "m/s", "eq. 6.18, γ·|v_c|", lambda cfg: cfg.gamma, lambda c: c.speed),
+    Critic("colregs", "1", "past the thesis (docs/colregs.md), -colregs_weight·violation",
+           lambda cfg: cfg.colregs_weight if cfg.colregs else 0.0,
+           lambda c: -c.colregs_violation),
+)
+"""The score's terms, in summation order (the order of eq. 6.18)."""
+
+
+def weighted_sum(terms: Mapping[str, np.ndarray], weights: Mapping[str, float]) -> np.ndarray:
+    """Σ_k weights[k] terms[k], added in the order of ``terms`` (G of eq. 6.18)."""
+    total = None
+    for name, values in terms.items():
+        part = weights[name] * values
+        total = part if total is None else total + part
+    if total is None:
+        raise ValueError("no critic terms")
+    return total
 
 
 # --------------------------------------------------------------------------------------
@@ -547,7 +651,8 @@ class DynamicWindow:
         d_v = np.minimum(np.minimum(dv_pts[1:n_c + 1], dv_pts[n_c + 1:]), dv_pts[0])
         d_t = np.minimum(np.minimum(dt_pts[1:n_c + 1], dt_pts[n_c + 1:]), dt_pts[0])
 
-        colregs_pen = np.zeros(n_c)
+        violation = np.zeros(n_c)
+        dist_moving = np.full(n_c, np.inf)
         hit_moving = np.zeros(n_c, dtype=np.bool_)
         if movers is not None and len(movers):
             mv = np.asarray(movers, dtype=float).reshape(-1, 5)
@@ -556,10 +661,11 @@ class DynamicWindow:
             upto = self.end_index + 1
             d_path = d_mov[:, :, 1:upto].min(axis=(1, 2)) if upto > 1 else d_mov[:, :, 0].min(axis=1)
             d_now = d_mov[:, :, 0].min(axis=1)
+            dist_moving = d_path
             dist_path = np.minimum(dist_path, d_path)
             dist = np.minimum(dist, np.minimum(d_path, d_now))
             if mover_rules is not None and cfg.colregs:
-                colregs_pen = cfg.colregs_weight * self._colregs_violation(
+                violation = self._colregs_violation(
                     traj, vel, v0, mv, np.asarray(mover_rules, dtype=np.int8).reshape(-1))
 
         # ---------------------------------------------------------- admissibility
@@ -586,14 +692,12 @@ class DynamicWindow:
         reason[~in_window] = REASON_WINDOW
 
         # ---------------------------------------------------------- score
-        to_t = tgt - end
-        ang = ssa(np.arctan2(to_t[:, 1], to_t[:, 0]) - np.arctan2(vel[:, 1], vel[:, 0]))
-        theta = np.degrees(np.abs(ang))
-        theta = np.where(np.hypot(to_t[:, 0], to_t[:, 1]) <= _TOL, 0.0, theta)
-        theta = np.where(speed <= _TOL, 90.0, theta)
-        heading = 180.0 - theta
         b = beta(dist_path, cfg)
-        g = cfg.alpha * heading + b * dist_path + cfg.gamma * speed - colregs_pen
+        inp = CriticInputs(velocities=vel, speed=speed, tips=end, target=tgt,
+                           dist_path=dist_path, beta=b, colregs_violation=violation)
+        terms = {c.name: c.values(inp) for c in CRITICS}
+        weights = {c.name: float(c.weight(cfg)) for c in CRITICS}
+        g = weighted_sum(terms, weights)
         score = np.where(admissible, g, -np.inf)
         if admissible.any():
             best = int(np.argmax(score))
@@ -606,8 +710,8 @@ class DynamicWindow:
             accelerations=acc, velocities=vel, trajectories=traj,
             n_accel=self.n_accel, n_const=self.n_const, n_ext=self.n_ext,
             mid_index=self.mid_index, end_index=self.end_index,
-            d_v=d_v, d_t=d_t, dist=dist, dist_path=dist_path, heading_deg=heading, speed=speed, beta=b,
-            score=score, in_window=in_window, safe_speed=safe_speed, intersects=intersects,
+            d_v=d_v, d_t=d_t, dist=dist, dist_path=dist_path, dist_moving=dist_moving, beta=b,
+            terms=terms, weights=weights, total=g, score=score, in_window=in_window, safe_speed=safe_speed, intersects=intersects,
             admissible=admissible, reason=reason, best=best, command=command,
         )
 
