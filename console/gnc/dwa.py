@@ -169,7 +169,7 @@ class DWResult:
     """(N,) β(dist_path) (eq. 6.19)."""
     terms: dict[str, np.ndarray]
     """Per-critic (N,) values, in :data:`CRITICS` order: ``heading`` 180 - θ [deg],
-    ``distance`` β(dist_path) dist_path [m], ``velocity`` |v_c| [m/s], ``colregs``
+    ``distance`` β(dist_path) dist_path [score units], ``velocity`` |v_c| [m/s], ``colregs``
     -violation in [-1, 0] (zeros without COLREGS rules)."""
     weights: dict[str, float]
     """Weight of each critic (same keys): α, 1, γ, ``colregs_weight`` (0 when off)."""
@@ -326,7 +326,7 @@ def _heading_values(c: CriticInputs) -> np.ndarray:
 CRITICS: tuple[Critic, ...] = (
     Critic("heading", "deg", "eq. 6.18, α·(180 - θ)", lambda cfg: cfg.alpha, _heading_values),
     # β of eq. 6.19 depends on the candidate's own dist: it is part of the value, weight 1
-    Critic("distance", "m", "eq. 6.18-6.19, β(dist)·dist", lambda cfg: 1.0,
+    Critic("distance", "score (β [1/m] · dist [m])", "eq. 6.18-6.19, β(dist)·dist", lambda cfg: 1.0,
            lambda c: c.beta * c.dist_path),
     Critic("velocity", "m/s", "eq. 6.18, γ·|v_c|", lambda cfg: cfg.gamma, lambda c: c.speed),
     Critic("colregs", "1", "past the thesis (docs/colregs.md), -colregs_weight·violation",
