@@ -196,7 +196,8 @@ SCHEMAS: dict[str, dict] = {
         "n_candidates": {"type": "integer"},
         "command": {**_VEC2, "description": "world velocity command [m/s]"},
         "weights": _obj({"alpha": _num(), "gamma": _num(), "beta1": _num(), "beta2": _num(),
-                         "d_b_m": _num(), "offset_factor": _num()}),
+                         "d_b_m": _num(), "offset_factor": _num(),
+                         "colregs_weight": _num("0 when dw.colregs is off")}),
         "phases": _obj({"n_accel": {"type": "integer"}, "n_const": {"type": "integer"},
                         "n_ext": {"type": "integer"}, "step_s": _num()}),
         "candidates": _obj({
@@ -204,7 +205,9 @@ SCHEMAS: dict[str, dict] = {
             "tip": _arr(_VEC2, "end point of the evaluated phases"),
             "heading_deg": _arr(_num()), "dist": _arr(_num()), "dist_path": _arr(_num()),
             "d_v": _arr(_num()), "d_t": _arr(_num()), "speed": _arr(_num()),
-            "beta": _arr(_num()), "score": _arr(_nullable("null: not admissible")),
+            "beta": _arr(_num()),
+            "colregs": _arr(_num("COLREGS critic: -violation in [-1, 0]")),
+            "score": _arr(_nullable("null: not admissible")),
             "admissible": _arr({"type": "boolean"}), "reason": _arr({"type": "integer"}),
         }, desc="one entry per candidate, index = candidate"),
         "reason_names": _arr({"type": "string"}),
@@ -213,6 +216,7 @@ SCHEMAS: dict[str, dict] = {
             "heading_deg": _num(), "dist_path": _num(), "speed": _num(), "beta": _num(),
             "score": _num(), "heading_term": _num("α·heading"),
             "dist_term": _num("β(dist)·dist"), "speed_term": _num("γ·speed"),
+            "colregs_term": _num("colregs_weight·(-violation)"),
             "trajectory": _arr(_VEC2, "predicted positions every step_s")}},
     }, title="usv.DWResult", desc="Every Dynamic Window candidate and the choice (eq. 6.18)"),
     "usv.Fusion": _obj({
@@ -989,22 +993,23 @@ class Recorder:
         tips = r.trajectories[:, r.end_index]
         chosen = None
         if best >= 0:
-            alpha = float(getattr(cfg, "alpha", math.nan))
-            gamma = float(getattr(cfg, "gamma", math.nan))
+            part = r.weighted_terms()          # the critics' weighted values: they sum to G
             chosen = {
                 "index": best, "acceleration": _lst(r.accelerations[best]),
                 "velocity": _lst(r.velocities[best]), "heading_deg": _f(r.heading_deg[best], 4),
                 "dist_path": _f(r.dist_path[best]), "speed": _f(r.speed[best]),
                 "beta": _f(r.beta[best]), "score": _f(r.score[best], 4),
-                "heading_term": _f(alpha * r.heading_deg[best], 4),
-                "dist_term": _f(r.beta[best] * r.dist_path[best], 4),
-                "speed_term": _f(gamma * r.speed[best], 4),
+                "heading_term": _f(part["heading"][best], 4),
+                "dist_term": _f(part["distance"][best], 4),
+                "speed_term": _f(part["velocity"][best], 4),
+                "colregs_term": _f(part["colregs"][best], 4),
                 "trajectory": _lst(r.trajectories[best], 4)}
         self._write("/dw", ns, {
             "timestamp": _stamp(ns), "best": best, "n_candidates": int(r.accelerations.shape[0]),
             "command": _lst(r.command),
-            "weights": {k: _f(getattr(cfg, k, math.nan)) for k in
-                        ("alpha", "gamma", "beta1", "beta2", "d_b_m", "offset_factor")},
+            "weights": {**{k: _f(getattr(cfg, k, math.nan)) for k in
+                           ("alpha", "gamma", "beta1", "beta2", "d_b_m", "offset_factor")},
+                        "colregs_weight": _f(r.weights["colregs"])},
             "phases": {"n_accel": int(r.n_accel), "n_const": int(r.n_const), "n_ext": int(r.n_ext),
                        "step_s": _f(getattr(cfg, "step_s", math.nan))},
             "candidates": {
@@ -1012,7 +1017,8 @@ class Recorder:
                 "tip": _lst(tips, 4), "heading_deg": _lst(r.heading_deg, 3),
                 "dist": _lst(r.dist, 4), "dist_path": _lst(r.dist_path, 4),
                 "d_v": _lst(r.d_v, 4), "d_t": _lst(r.d_t, 4), "speed": _lst(r.speed, 5),
-                "beta": _lst(r.beta, 4), "score": _lst(r.score, 4),
+                "beta": _lst(r.beta, 4), "colregs": _lst(r.terms["colregs"], 4),
+                "score": _lst(r.score, 4),
                 "admissible": np.asarray(r.admissible, dtype=bool).tolist(),
                 "reason": np.asarray(r.reason, dtype=int).tolist()},
             "reason_names": list(REASON_NAMES), "chosen": chosen})

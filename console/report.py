@@ -488,6 +488,8 @@ def fig_map_detail(d: _Data, Figure: Any) -> Any:
     if ch:
         parts = (f" — G = {score:.1f} = heading {ch.get('heading_term', 0):.1f} + dist "
                  f"{ch.get('dist_term', 0):.1f} + speed {ch.get('speed_term', 0):.1f}")
+        if ch.get("colregs_term"):            # recordings before the critics have none
+            parts += f" + COLREGS {ch['colregs_term']:.1f}"
     ax.set_title(f"Dynamic Window at t = {t:.1f} s (closest approach){parts}", fontsize=10)
     fig.legend(*ax.get_legend_handles_labels(), loc="outside right upper", fontsize=8)
     return fig

@@ -187,6 +187,10 @@ def test_message_contents(recorded):
         ch = d["chosen"]
         assert ch["score"] == pytest.approx(ch["heading_term"] + ch["dist_term"] + ch["speed_term"],
                                             abs=1e-2)
+        assert ch["score"] == pytest.approx(ch["heading_term"] + ch["dist_term"] + ch["speed_term"]
+                                            + ch["colregs_term"], abs=1e-2)
+        assert ch["colregs_term"] == pytest.approx(
+            d["weights"]["colregs_weight"] * d["candidates"]["colregs"][d["best"]], abs=1e-3)
         assert d["candidates"]["admissible"][d["best"]]
     # /events: the stack's events in order
     assert [m["kind"] for _, m in msgs["/events"]] == [e["kind"] for e in rep["events"]]
@@ -206,6 +210,44 @@ def _outcome(report: dict) -> dict:
 
 def test_recording_does_not_change_the_run(recorded):
     assert _outcome(recorded["rec"]) == _outcome(recorded["plain"])
+
+
+def test_dw_message_rebuilds_every_score_with_colregs():
+    """/dw keeps the COLREGS critic: each admissible candidate's score is the sum of its
+    recorded parts in a head-on encounter, where the COLREGS term is not zero."""
+    from console.config import DWConfig
+    from console.gnc.dwa import RULE_HEAD_ON, DynamicWindow
+
+    cfg = DWConfig()
+    grid = np.zeros((140, 100), bool)
+    r = DynamicWindow(cfg, 0.274).evaluate(
+        position=(5.0, 5.0), velocity=(0.12, 0.0), target=(9.0, 5.0), desired_speed=0.2,
+        obstacles=grid, blocked=grid, resolution=0.1, origin=(0.0, 0.0),
+        movers=np.array([[7.0, 5.05, -0.12, 0.0, 0.2]]),
+        mover_rules=np.array([RULE_HEAD_ON], np.int8))
+    out = []
+
+    class _Sink:
+        def _write(self, topic, ns, msg):
+            out.append((topic, json.loads(json.dumps(msg, allow_nan=False))))
+
+    Recorder._dw(_Sink(), 0, r, cfg)
+    (topic, d), = out
+    assert topic == "/dw" and d["best"] == r.best >= 0
+    _check_required(SCHEMAS["usv.DWResult"], d, topic)
+    c, w = d["candidates"], d["weights"]
+    assert w["colregs_weight"] == cfg.colregs_weight
+    assert any(v < 0 for v in c["colregs"])
+    rebuilt = [w["alpha"] * h + b * dp + w["gamma"] * sp + w["colregs_weight"] * cr
+               for h, b, dp, sp, cr in zip(c["heading_deg"], c["beta"], c["dist_path"], c["speed"],
+                                          c["colregs"])]
+    for n, ok in enumerate(c["admissible"]):
+        assert (c["score"][n] is None) == (not ok)
+        if ok:
+            assert c["score"][n] == pytest.approx(rebuilt[n], abs=0.05), n
+    ch = d["chosen"]
+    assert ch["score"] == pytest.approx(ch["heading_term"] + ch["dist_term"] + ch["speed_term"]
+                                        + ch["colregs_term"], abs=1e-2)
 
 
 def test_yaw_quaternion():
