@@ -316,7 +316,8 @@ def _heading_values(c: CriticInputs) -> np.ndarray:
     """180 - θ [deg]: θ between v_c and the direction from the tip to the target; 90 for
     v_c = 0, θ = 0 with the tip on the target."""
     to_t = c.target - c.tips
-    ang = ssa(np.arctan2(to_t[:, 1], to_t[:, 0]) - np.arctan2(c.velocities[:, 1], c.velocities[:, 0]))
+    v = c.velocities
+    ang = ssa(np.arctan2(to_t[:, 1], to_t[:, 0]) - np.arctan2(v[:, 1], v[:, 0]))
     theta = np.degrees(np.abs(ang))
     theta = np.where(np.hypot(to_t[:, 0], to_t[:, 1]) <= _TOL, 0.0, theta)
     theta = np.where(c.speed <= _TOL, 90.0, theta)
@@ -326,8 +327,8 @@ def _heading_values(c: CriticInputs) -> np.ndarray:
 CRITICS: tuple[Critic, ...] = (
     Critic("heading", "deg", "eq. 6.18, α·(180 - θ)", lambda cfg: cfg.alpha, _heading_values),
     # β of eq. 6.19 depends on the candidate's own dist: it is part of the value, weight 1
-    Critic("distance", "score (β [1/m] · dist [m])", "eq. 6.18-6.19, β(dist)·dist", lambda cfg: 1.0,
-           lambda c: c.beta * c.dist_path),
+    Critic("distance", "score (β [1/m] · dist [m])", "eq. 6.18-6.19, β(dist)·dist",
+           lambda cfg: 1.0, lambda c: c.beta * c.dist_path),
     Critic("velocity", "m/s", "eq. 6.18, γ·|v_c|", lambda cfg: cfg.gamma, lambda c: c.speed),
     Critic("colregs", "1", "past the thesis (docs/colregs.md), -colregs_weight·violation",
            lambda cfg: cfg.colregs_weight if cfg.colregs else 0.0,
@@ -588,8 +589,8 @@ class DynamicWindow:
         ``mover_rules`` (K,) int8 COLREGS action per mover (:data:`RULE_NONE`,
         :data:`RULE_GIVE_WAY` — pass astern, target on own port side —, :data:`RULE_HEAD_ON`
         — target on own port side — and :data:`RULE_STAND_ON` — keep course and speed): a
-        candidate that breaks it loses
-        ``colregs_weight`` of score.
+        candidate that breaks it loses up to ``colregs_weight`` of score (the ``colregs``
+        critic, ``DWResult.terms["colregs"]``).
         """
         cfg = self.cfg
         res = float(resolution)
@@ -711,7 +712,8 @@ class DynamicWindow:
             n_accel=self.n_accel, n_const=self.n_const, n_ext=self.n_ext,
             mid_index=self.mid_index, end_index=self.end_index,
             d_v=d_v, d_t=d_t, dist=dist, dist_path=dist_path, dist_moving=dist_moving, beta=b,
-            terms=terms, weights=weights, total=g, score=score, in_window=in_window, safe_speed=safe_speed, intersects=intersects,
+            terms=terms, weights=weights, total=g, score=score,
+            in_window=in_window, safe_speed=safe_speed, intersects=intersects,
             admissible=admissible, reason=reason, best=best, command=command,
         )
 
