@@ -36,6 +36,10 @@ class WallClock:
     def now(self) -> float:
         return time.perf_counter() - self._t0
 
+    def restart(self) -> None:
+        """t = 0 is now (after a blocking start-up)."""
+        self._t0 = time.perf_counter()
+
     def sleep_until(self, t: float) -> None:
         dt = t - self.now()
         if dt > 0:

@@ -88,7 +88,7 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
     from sim.backend import WallClearance
 
     # the loop's t = 0 is now: re-base the clock after the (blocking) device start-up
-    clock._t0 = time.perf_counter()
+    clock.restart()
     stack = GNCStack(cfg, scenario.prior_map)
     stack.set_mission(scenario.waypoints, 0.0)
     loop = GNCLoop(stack, backend, clock, cfg)

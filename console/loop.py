@@ -129,7 +129,7 @@ class GNCLoop:
             f = np.zeros(3)
         if f is not f_ctrl:
             # the observers model the force the thrusters are asked for, not the controller's
-            self.stack._tau_applied = self.stack.allocator.T @ f
+            self.stack.thrust_overridden(f)
         self.backend.command(f)
         self._k += 1
         self.heartbeat = time.monotonic()

@@ -93,6 +93,11 @@ class ConsoleClock:
     def paused(self) -> bool:
         return self._paused
 
+    def reset(self) -> None:
+        """Back to t = 0 (a new run), speed and pause kept."""
+        self._t = 0.0
+        self.set_speed(self._speed)
+
     def set_speed(self, speed: float) -> None:
         self._anchor_wall = time.perf_counter()
         self._anchor_sim = self._t
@@ -329,8 +334,7 @@ class ConsoleRuntime:
         self.live = _Live()
         for o in sc.obstacles:
             self._add_obstacle_now(o, "scenario")
-        self.clock._t = 0.0
-        self.clock.set_speed(self.clock.speed)
+        self.clock.reset()
         if self.backend_factory is not None:
             self.backend = self.backend_factory(sc, cfg, self.clock)
         elif self.backend_name == "hardware":
@@ -378,10 +382,7 @@ class ConsoleRuntime:
 
         if isinstance(self.backend, SimBackend):
             sc = self._sim_scenario()
-            self.backend.scenario = sc
-            self.backend.world = sc.world()
-            self.backend.physical = ObstacleWorld([o for o in sc.obstacles if not o.virtual])
-            self.backend.lidar.world = self.backend.physical
+            self.backend.set_obstacles(sc)
         self._virtual_world = self._build_virtual_world()
 
     # ----------------------------------------------------------------- thread
@@ -583,7 +584,7 @@ class ConsoleRuntime:
             stopped=self._stop_event.is_set(), speed=self.clock.speed,
             pose=pose, velocity=(nav.v_xy.copy() if nav is not None else np.zeros(2)),
             velocity_cmd=(g.velocity_xy.copy() if g is not None else np.zeros(2)),
-            velocity_ref=st._v_ref.copy(),
+            velocity_ref=st.velocity_ref,
             mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None
                         and np.all(np.isfinite(frame.pose)) else None),
             slam_pose=(st.slam_pose.copy() if self.config.navigation.slam == "hector"
@@ -1017,8 +1018,7 @@ class ConsoleRuntime:
             start = nav.eta.copy() if nav is not None and nav.valid else self.scenario.start
             sc = replace(self._sim_scenario(), start=tuple(float(v) for v in start))
             new = SimBackend(sc, self.config, self.clock, seed=self.seed)
-            new.t = self.clock.now()
-            new._next_scan = new.t
+            new.start_at(self.clock.now())
         close = getattr(old, "close", None)
         if close is not None:
             close()

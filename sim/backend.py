@@ -115,6 +115,20 @@ class SimBackend:
         self._sample_sensors()
         self._update_clearance()
 
+    def set_obstacles(self, scenario: Scenario) -> None:
+        """The operator changed the obstacle set: ``scenario``'s obstacles are the world from
+        now on (the LIDAR sees the physical ones); the vessel's state is kept."""
+        self.scenario = scenario
+        self.world = scenario.world()
+        self.physical = ObstacleWorld([o for o in scenario.obstacles if not o.virtual])
+        self.lidar.world = self.physical
+
+    def start_at(self, t: float) -> None:
+        """Continue a run from time ``t`` (a backend swapped in mid-run): the simulator's
+        clock and its next LIDAR scan start there."""
+        self.t = float(t)
+        self._next_scan = self.t
+
     # ----------------------------------------------------------------- physics
     def _sample_sensors(self) -> None:
         t = self.t

@@ -304,6 +304,16 @@ class GNCStack:
         if len(self.events) > 2 * EVENTS_KEPT:  # a console runs mission after mission
             del self.events[:-EVENTS_KEPT]
 
+    @property
+    def velocity_ref(self) -> np.ndarray:
+        """The reference filter's output (eq. 6.25) of the last control tick, a copy."""
+        return self._v_ref.copy()
+
+    def thrust_overridden(self, f: np.ndarray) -> None:
+        """The safety layer (or a STOP) replaced this tick's thrust with ``f``: the observers
+        model the force the thrusters are asked for, not the controller's."""
+        self._tau_applied = self.allocator.T @ f
+
     def add_event(self, t: float, kind: str, message: str) -> None:
         """Record an event from outside the stack (the safety layer, the runtime)."""
         self._event(t, kind, message)
