@@ -1181,7 +1181,8 @@ def _pair(v, what: str) -> tuple[float, float]:
 
 def dw_patched(base: Config, changes: Any) -> Config:
     """``base`` with DW parameters changed (``preset`` first, then the others), validated
-    like a config file; :class:`CommandError` says what is wrong."""
+    like a config file (bounds and relational rules of console.config); :class:`CommandError`
+    names the field (``dw.extension_s``), the value and the allowed range."""
     from console.config import ConfigError
 
     if not isinstance(changes, dict):
@@ -1197,10 +1198,6 @@ def dw_patched(base: Config, changes: Any) -> Config:
         raise CommandError(str(e)) from None
     if "preset" in changes:
         new = replace(new, dw=replace(new.dw, preset=changes["preset"]))
-    if not math.isclose(new.dw.w_v + new.dw.w_t, 1.0, abs_tol=1e-6):
-        raise CommandError(f"w_v + w_t must be 1 (eq. 6.15), got {new.dw.w_v + new.dw.w_t:g}")
-    if new.dw.beta1 < new.dw.beta2:
-        raise CommandError("beta1 must be >= beta2 (eq. 6.20)")
     return new
 
 

@@ -94,9 +94,7 @@ class ThrustAllocator:
     """
 
     def __init__(self, cfg: VesselConfig) -> None:
-        if not cfg.thrust_max_n > 0:
-            raise ValueError(f"thrust_max_n must be > 0, got {cfg.thrust_max_n}")
-        self.cfg = cfg
+        self.cfg = cfg  # thrust_max_n in (0, 100]: validated by console.config
         self.T = thrust_matrix(cfg)
         self.T_inv = np.linalg.inv(self.T)
         self.f_max = float(cfg.thrust_max_n)

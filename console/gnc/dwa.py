@@ -189,9 +189,7 @@ class DWResult:
 def candidate_accelerations(cfg: DWConfig) -> np.ndarray:
     """(N, 2) accelerations of the grid ``accel_steps^2`` over [-a_max, a_max]^2 with
     ``|a| <= a_max`` (eq. 6.17, first part).  (0, 0) is always one of them."""
-    n = int(cfg.accel_steps)
-    if n < 2:
-        raise ValueError(f"accel_steps must be >= 2, got {n}")
+    n = int(cfg.accel_steps)  # >= 3: bounded in console.config
     a_max = float(cfg.accel_max_mps2)
     k = np.arange(n) - (n - 1) / 2.0                 # symmetric integer/half-integer steps
     unit = k / ((n - 1) / 2.0)                        # in [-1, 1]
@@ -406,11 +404,7 @@ class DynamicWindow:
     """
 
     def __init__(self, cfg: DWConfig, hull_radius_m: float):
-        if not (cfg.step_s > 0):
-            raise ValueError(f"step_s must be > 0, got {cfg.step_s}")
-        if not (0 < cfg.offset_factor <= 1):
-            raise ValueError(f"offset_factor must be in (0, 1], got {cfg.offset_factor}")
-        self.cfg = cfg
+        self.cfg = cfg  # validated by console.config: step_s in [0.01, 0.5], offset_factor in (0, 1]
         self.hull_radius_m = float(hull_radius_m)
         self.accelerations = candidate_accelerations(cfg)
         self.accelerations.setflags(write=False)

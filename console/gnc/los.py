@@ -117,10 +117,7 @@ class LOSGuidance:
     def __init__(
         self, cfg: LOSConfig, *, min_speed_fraction: float = 0.25, switch_on_pass: bool = True
     ) -> None:
-        if not cfg.lookahead_m > 0:
-            raise ValueError(f"lookahead_m must be > 0, got {cfg.lookahead_m}")
-        if cfg.switch_radius_m < 0 or cfg.goal_radius_m < 0:
-            raise ValueError("switch_radius_m and goal_radius_m must be >= 0")
+        # cfg is validated by console.config (lookahead_m > 0, radii >= 0)
         if not 0.0 <= min_speed_fraction <= 1.0:
             raise ValueError(f"min_speed_fraction must be in [0, 1], got {min_speed_fraction}")
         self.cfg = cfg
