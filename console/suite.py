@@ -35,12 +35,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from console.gnc.angles import ssa
+from console.config import ConfigError, parse_toml
 from console.gnc.colregs import ENCOUNTER_TYPES, ColregsConfig, Encounter, EncounterTracker
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib  # type: ignore[no-redef]
 
 REPORT_VERSION = 1
 TRACE_COLUMNS = ("t", "x", "y", "psi", "vx", "vy")
@@ -469,11 +465,11 @@ _ENTRY_KEYS = {"file", "expected", "small"}
 def _manifest(path: Path) -> Suite:
     src = str(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = parse_toml(path.read_text(encoding="utf-8"), src)
     except (OSError, UnicodeDecodeError) as e:
         raise SuiteError(f"cannot read {src}: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SuiteError(f"{src}: not valid TOML: {e}") from None
+    except ConfigError as e:
+        raise SuiteError(str(e)) from None
     for k in data:
         if k not in _MANIFEST_KEYS:
             raise SuiteError(f"{src}: {k}: unknown key (allowed: {', '.join(sorted(_MANIFEST_KEYS))})")
@@ -677,7 +673,6 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
     else:
         configs = [str(c) for c in config] or [None]
     # bad input fails here, in one line, before any run starts
-    from console.config import ConfigError
     from console.gnc.grid import MapError
     from sim.scenario import ScenarioError
 

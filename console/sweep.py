@@ -61,13 +61,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from console.config import ConfigError, parse_toml
+
 __all__ = ["Objective", "SweepError", "SweepSpec", "add_parser", "best_settings", "load_spec",
            "main", "make_tasks", "run_one", "run_sweep", "write_table"]
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - python < 3.11
-    import tomli as tomllib  # type: ignore[no-redef]
 
 METRICS = ("outcome", "reached_goal", "collided", "min_clearance_m", "time_s", "path_length_m",
            "planned_path_length_m", "replans", "dw_no_admissible_ticks", "failsafe_stops",
@@ -224,7 +221,7 @@ def _range(v: Any, where: str) -> tuple[float, float]:
 def spec_from_dict(d: dict[str, Any], *, source: str = "<dict>", base_dir: Path | None = None
                    ) -> SweepSpec:
     """Validate a parsed spec (see the module docstring); every error names the key."""
-    from console.config import ConfigError, config_from_dict
+    from console.config import config_from_dict
 
     src = source
     unknown = set(d) - _TOP_KEYS
@@ -310,13 +307,13 @@ def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a spec file; scenario files and record_dir are relative to it."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = parse_toml(p.read_text(encoding="utf-8"), str(p))
     except FileNotFoundError:
         raise SweepError(f"sweep spec not found: {p}") from None
     except OSError as e:
         raise SweepError(f"cannot read {p}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"{p}: not valid TOML: {e}") from None
+    except ConfigError as e:
+        raise SweepError(str(e)) from None
     return spec_from_dict(data, source=str(p), base_dir=p.parent)
 
 
