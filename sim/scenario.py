@@ -39,20 +39,42 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from console.config import Config, ConfigError, config_from_dict
+from console.config import Bound, Config, ConfigError, check_number, config_from_dict, parse_toml
 from console.gnc.grid import MapError, OccupancyGrid
 from sim.maps import builtin_map
 from sim.obstacles import Obstacle, ObstacleWorld, VelocityChange
 from sim.slam_sim import SlamFaults, SlamJump
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib  # type: ignore[no-redef]
 
 
 class ScenarioError(ValueError):
     """A scenario is malformed; the message is one line naming the file and the key."""
+
+
+# Bounds of the scenario's own numbers (docs/decisions.md, "Config bounds"): the basin is
+# tens of metres, its obstacles are pushed by hand, and the run and everything it draws
+# per tick must stay finite.  [config] is bounded by console.config.
+COORD_M = Bound(-1e4, 1e4)
+"""Any x, y in the world frame [m] (start and goals must also lie inside the map)."""
+ANGLE_RAD = Bound(-2 * math.pi, 2 * math.pi)
+SIZE_M = Bound(0.0, 100.0, "lo")
+"""Circle radius, box width and height [m]."""
+SPEED_MPS = Bound(-10.0, 10.0)
+"""Each component of an obstacle's velocity [m/s] (the vessel does 0.2)."""
+TIME_S = Bound(0.0, 86400.0)
+"""Any time within a run: velocity changes, sensor-fault intervals, SLAM jumps [s]."""
+TIME_LIMIT_S = Bound(0.0, 86400.0, "lo")
+"""Simulated length of a run: one day at most (a run goes 7x real time headless) [s]."""
+NOISE_M = Bound(0.0, 10.0)
+NOISE_RAD = Bound(0.0, math.pi)
+DRIFT_MPS = Bound(-1.0, 1.0)
+OFFSET_M = Bound(-100.0, 100.0)
+MAX_OBSTACLES = 256
+"""Each one is rasterised into the map every tick."""
+MAX_POLYGON_POINTS = 256
+MAX_WAYPOINTS = 1000
+MAX_EVENTS = 1000
+"""Velocity changes of one obstacle; intervals of one sensor-fault list; SLAM jumps."""
 
 
 @dataclass(frozen=True)
@@ -124,23 +146,32 @@ def _table(d: Mapping[str, Any], key: str, src: str, prefix: str = "", required:
     return v
 
 
-def _number(v: Any, src: str, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(src, key, f"expected a number, got {type(v).__name__}")
-    x = float(v)
-    if not math.isfinite(x):
-        raise _err(src, key, f"must be finite, got {v!r}")
-    if positive and x <= 0:
-        raise _err(src, key, f"must be > 0, got {v!r}")
-    if nonneg and x < 0:
-        raise _err(src, key, f"must be >= 0, got {v!r}")
-    return x
+def _number(v: Any, src: str, key: str, bound: Bound) -> float:
+    try:
+        return check_number(v, bound, key)
+    except ConfigError as e:
+        raise ScenarioError(f"{src}: {e}") from None
 
 
-def _vec(v: Any, n: int, src: str, key: str) -> tuple[float, ...]:
+def _vec(v: Any, n: int, src: str, key: str, *bounds: Bound) -> tuple[float, ...]:
+    """``n`` numbers, the i-th within ``bounds[i]`` (the last bound repeats)."""
     if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise _err(src, key, f"expected a list of {n} numbers, got {v!r}")
-    return tuple(_number(x, src, f"{key}[{i}]") for i, x in enumerate(v))
+        raise _err(src, key, f"expected a list of {n} numbers, got {_short(v)}")
+    return tuple(_number(x, src, f"{key}[{i}]", bounds[min(i, len(bounds) - 1)])
+                 for i, x in enumerate(v))
+
+
+def _list(v: Any, src: str, key: str, max_len: int, what: str) -> list:
+    if not isinstance(v, list):
+        raise _err(src, key, f"expected {what}, got {_short(v)}")
+    if len(v) > max_len:
+        raise _err(src, key, f"at most {max_len} entries, got {len(v)}")
+    return v
+
+
+def _short(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
 
 
 def _bool(v: Any, src: str, key: str) -> bool:
@@ -176,9 +207,11 @@ def _parse_obstacle(d: Any, src: str, key: str) -> Obstacle:
         if "points" not in d:
             raise _err(src, f"{key}.points", "a polygon needs points = [[x, y], ...]")
         raw = d["points"]
-        if not isinstance(raw, list) or len(raw) < 3:
-            raise _err(src, f"{key}.points", "needs at least 3 [x, y] points")
-        pts = np.array([_vec(p, 2, src, f"{key}.points[{i}]") for i, p in enumerate(raw)])
+        if not isinstance(raw, list) or not 3 <= len(raw) <= MAX_POLYGON_POINTS:
+            n = len(raw) if isinstance(raw, list) else _short(raw)
+            raise _err(src, f"{key}.points",
+                       f"needs 3 to {MAX_POLYGON_POINTS} [x, y] points, got {n}")
+        pts = np.array([_vec(p, 2, src, f"{key}.points[{i}]", COORD_M) for i, p in enumerate(raw)])
         if "center" in d:
             raise _err(src, f"{key}.center", "a polygon is placed by its points; drop center")
         c = pts.mean(axis=0)
@@ -193,30 +226,27 @@ def _parse_obstacle(d: Any, src: str, key: str) -> Obstacle:
     else:
         if "center" not in d:
             raise _err(src, f"{key}.center", f"a {kind} needs center = [x, y]")
-        center = _vec(d["center"], 2, src, f"{key}.center")  # type: ignore[assignment]
+        center = _vec(d["center"], 2, src, f"{key}.center", COORD_M)  # type: ignore[assignment]
         if "points" in d:
             raise _err(src, f"{key}.points", f"not used by a {kind}")
         if kind == "circle":
             if "radius" not in d:
                 raise _err(src, f"{key}.radius", "a circle needs radius")
-            radius = _number(d["radius"], src, f"{key}.radius", positive=True)
+            radius = _number(d["radius"], src, f"{key}.radius", SIZE_M)
             for k in ("size", "heading"):
                 if k in d:
                     raise _err(src, f"{key}.{k}", "not used by a circle")
         else:
             if "size" not in d:
                 raise _err(src, f"{key}.size", "a box needs size = [w, h]")
-            size = _vec(d["size"], 2, src, f"{key}.size")  # type: ignore[assignment]
-            if min(size) <= 0:
-                raise _err(src, f"{key}.size", "sizes must be > 0")
-            heading = _number(d.get("heading", 0.0), src, f"{key}.heading")
+            size = _vec(d["size"], 2, src, f"{key}.size", SIZE_M)  # type: ignore[assignment]
+            heading = _number(d.get("heading", 0.0), src, f"{key}.heading", ANGLE_RAD)
             if "radius" in d:
                 raise _err(src, f"{key}.radius", "not used by a box")
-    velocity = _vec(d.get("velocity", [0.0, 0.0]), 2, src, f"{key}.velocity")
+    velocity = _vec(d.get("velocity", [0.0, 0.0]), 2, src, f"{key}.velocity", SPEED_MPS)
     changes = []
-    raw_changes = d.get("changes", [])
-    if not isinstance(raw_changes, list):
-        raise _err(src, f"{key}.changes", "expected [[obstacles.changes]] tables")
+    raw_changes = _list(d.get("changes", []), src, f"{key}.changes", MAX_EVENTS,
+                        "[[obstacles.changes]] tables")
     for j, ch in enumerate(raw_changes):
         ck = f"{key}.changes[{j}]"
         if not isinstance(ch, dict):
@@ -224,8 +254,8 @@ def _parse_obstacle(d: Any, src: str, key: str) -> Obstacle:
         _check_keys(ch, {"at_s", "velocity"}, src, ck)
         if "at_s" not in ch or "velocity" not in ch:
             raise _err(src, ck, "needs at_s and velocity")
-        at = _number(ch["at_s"], src, f"{ck}.at_s", nonneg=True)
-        changes.append(VelocityChange(at, _vec(ch["velocity"], 2, src, f"{ck}.velocity")))  # type: ignore[arg-type]
+        at = _number(ch["at_s"], src, f"{ck}.at_s", TIME_S)
+        changes.append(VelocityChange(at, _vec(ch["velocity"], 2, src, f"{ck}.velocity", SPEED_MPS)))  # type: ignore[arg-type]
     changes.sort(key=lambda c: c.at_s)
     in_map = _bool(d.get("in_map", False), src, f"{key}.in_map")
     virtual = _bool(d.get("virtual", False), src, f"{key}.virtual")
@@ -238,11 +268,10 @@ def _parse_obstacle(d: Any, src: str, key: str) -> Obstacle:
 
 
 def _intervals(v: Any, src: str, key: str) -> tuple[tuple[float, float], ...]:
-    if not isinstance(v, list):
-        raise _err(src, key, f"expected a list of [t0, t1] intervals, got {v!r}")
+    _list(v, src, key, MAX_EVENTS, "a list of [t0, t1] intervals")
     out = []
     for i, iv in enumerate(v):
-        t0, t1 = _vec(iv, 2, src, f"{key}[{i}]")
+        t0, t1 = _vec(iv, 2, src, f"{key}[{i}]", TIME_S)
         if t0 < 0 or t1 <= t0:
             raise _err(src, f"{key}[{i}]", f"need 0 <= t0 < t1, got [{t0:g}, {t1:g}]")
         out.append((t0, t1))
@@ -262,13 +291,12 @@ def _parse_sensors(d: Mapping[str, Any], src: str) -> SensorFaults:
     _check_keys(sl, _SLAM_KEYS, src, "sensors.slam")
     base = SlamFaults()
     enabled = _bool(sl.get("enabled", base.enabled), src, "sensors.slam.enabled")
-    noise_m = _number(sl.get("noise_m", base.noise_m), src, "sensors.slam.noise_m", nonneg=True)
-    noise_rad = _number(sl.get("noise_rad", base.noise_rad), src, "sensors.slam.noise_rad", nonneg=True)
-    drift = _vec(sl.get("drift_mps", list(base.drift_mps)), 2, src, "sensors.slam.drift_mps")
+    noise_m = _number(sl.get("noise_m", base.noise_m), src, "sensors.slam.noise_m", NOISE_M)
+    noise_rad = _number(sl.get("noise_rad", base.noise_rad), src, "sensors.slam.noise_rad", NOISE_RAD)
+    drift = _vec(sl.get("drift_mps", list(base.drift_mps)), 2, src, "sensors.slam.drift_mps", DRIFT_MPS)
     dropouts = _intervals(sl.get("dropouts", []), src, "sensors.slam.dropouts")
-    raw_jumps = sl.get("jumps", [])
-    if not isinstance(raw_jumps, list):
-        raise _err(src, "sensors.slam.jumps", "expected [[sensors.slam.jumps]] tables")
+    raw_jumps = _list(sl.get("jumps", []), src, "sensors.slam.jumps", MAX_EVENTS,
+                      "[[sensors.slam.jumps]] tables")
     jumps = []
     for j, jd in enumerate(raw_jumps):
         jk = f"sensors.slam.jumps[{j}]"
@@ -277,8 +305,9 @@ def _parse_sensors(d: Mapping[str, Any], src: str) -> SensorFaults:
         _check_keys(jd, {"at_s", "offset"}, src, jk)
         if "at_s" not in jd or "offset" not in jd:
             raise _err(src, jk, "needs at_s and offset = [dx, dy, dpsi]")
-        at = _number(jd["at_s"], src, f"{jk}.at_s", nonneg=True)
-        jumps.append(SlamJump(at, _vec(jd["offset"], 3, src, f"{jk}.offset")))  # type: ignore[arg-type]
+        at = _number(jd["at_s"], src, f"{jk}.at_s", TIME_S)
+        jumps.append(SlamJump(at, _vec(jd["offset"], 3, src, f"{jk}.offset", OFFSET_M, OFFSET_M,
+                                       ANGLE_RAD)))  # type: ignore[arg-type]
     jumps.sort(key=lambda x: x.at_s)
     slam = SlamFaults(enabled=enabled, noise_m=noise_m, noise_rad=noise_rad,
                       drift_mps=drift, dropouts=dropouts, jumps=tuple(jumps))  # type: ignore[arg-type]
@@ -295,7 +324,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
     _check_keys(d, _TOP_KEYS, src, "")
     name = _str(d.get("name", Path(source).stem), src, "name")
     description = _str(d.get("description", ""), src, "description")
-    time_limit = _number(d.get("time_limit_s", 300.0), src, "time_limit_s", positive=True)
+    time_limit = _number(d.get("time_limit_s", 300.0), src, "time_limit_s", TIME_LIMIT_S)
     seed_v = d.get("seed", 0)
     if isinstance(seed_v, bool) or not isinstance(seed_v, int) or seed_v < 0:
         raise _err(src, "seed", f"expected a non-negative integer, got {seed_v!r}")
@@ -331,25 +360,24 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
     _check_keys(st, {"pose"}, src, "start")
     if "pose" not in st:
         raise _err(src, "start.pose", "missing (pose = [x, y, psi])")
-    start = np.array(_vec(st["pose"], 3, src, "start.pose"))
+    start = np.array(_vec(st["pose"], 3, src, "start.pose", COORD_M, COORD_M, ANGLE_RAD))
     g = _table(d, "goal", src)
     _check_keys(g, {"position", "waypoints"}, src, "goal")
     if ("position" in g) == ("waypoints" in g):
         raise _err(src, "goal", "give exactly one of position = [x, y] or waypoints = [[x, y], ...]")
     if "position" in g:
-        wps = np.array([_vec(g["position"], 2, src, "goal.position")])
+        wps = np.array([_vec(g["position"], 2, src, "goal.position", COORD_M)])
         wkey = ["goal.position"]
     else:
         raw = g["waypoints"]
-        if not isinstance(raw, list) or not raw:
-            raise _err(src, "goal.waypoints", "needs at least one [x, y]")
-        wps = np.array([_vec(p, 2, src, f"goal.waypoints[{i}]") for i, p in enumerate(raw)])
+        if not isinstance(raw, list) or not 1 <= len(raw) <= MAX_WAYPOINTS:
+            raise _err(src, "goal.waypoints", f"needs 1 to {MAX_WAYPOINTS} [x, y], got "
+                       f"{len(raw) if isinstance(raw, list) else _short(raw)}")
+        wps = np.array([_vec(p, 2, src, f"goal.waypoints[{i}]", COORD_M) for i, p in enumerate(raw)])
         wkey = [f"goal.waypoints[{i}]" for i in range(len(wps))]
 
     # ---------------------------------------------------------------- obstacles
-    raw_obs = d.get("obstacles", [])
-    if not isinstance(raw_obs, list):
-        raise _err(src, "obstacles", "expected [[obstacles]] tables")
+    raw_obs = _list(d.get("obstacles", []), src, "obstacles", MAX_OBSTACLES, "[[obstacles]] tables")
     obstacles = tuple(_parse_obstacle(o, src, f"obstacles[{i}]") for i, o in enumerate(raw_obs))
     sensors = _parse_sensors(d, src)
 
@@ -447,7 +475,7 @@ def load_scenario(name_or_file: str | Path, *, base_config: Config | None = None
     except (OSError, UnicodeDecodeError) as e:
         raise ScenarioError(f"cannot read scenario {path}: {e}") from None
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{src}: not valid TOML: {e}") from None
+        data = parse_toml(text, src)
+    except ConfigError as e:
+        raise ScenarioError(str(e)) from None
     return scenario_from_dict(data, source=src, base_dir=path.parent, base_config=base_config)

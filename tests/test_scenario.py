@@ -124,3 +124,46 @@ def test_not_toml_and_unknown_name(tmp_path):
         load_scenario(p)
     with pytest.raises(ScenarioError, match="unknown scenario"):
         load_scenario("no-such-scenario")
+
+
+def _polygon(n):
+    pts = ", ".join(f"[{5.0 + 0.5 * np.cos(2 * np.pi * i / n):.6f}, {1.5 + 0.5 * np.sin(2 * np.pi * i / n):.6f}]"
+                    for i in range(n))
+    return f"[[obstacles]]\nkind = 'polygon'\npoints = [{pts}]\n"
+
+
+_CIRCLE = "[[obstacles]]\nkind = 'circle'\ncenter = [5.0, 1.5]\nradius = 0.2\n"
+
+
+@pytest.mark.parametrize("mutate, needle", [
+    (lambda s: s.replace("time_limit_s = 60.0", "time_limit_s = 1e9"),
+     "time_limit_s: must be <= 86400 (allowed range (0, 86400]), got 1000000000.0"),
+    (lambda s: s + _polygon(200_000), "obstacles[0].points: needs 3 to 256 [x, y] points, got 200000"),
+    (lambda s: s + _CIRCLE * 257, "obstacles: at most 256 entries, got 257"),
+    (lambda s: s + _CIRCLE.replace("0.2", "1e308"), "obstacles[0].radius: must be <= 100"),
+    (lambda s: s + _CIRCLE.replace("[5.0, 1.5]", "[5.0, 1e308]"), "obstacles[0].center[1]: must be <= 10000"),
+    (lambda s: s + _CIRCLE + "velocity = [1e9, 0.0]\n", "obstacles[0].velocity[0]: must be <= 10"),
+    (lambda s: s + _CIRCLE + "[[obstacles.changes]]\nat_s = -1.0\nvelocity = [0.0, 0.0]\n",
+     "obstacles[0].changes[0].at_s: must be >= 0"),
+    (lambda s: s.replace("pose = [2.0, 3.0, 0.0]", "pose = [2.0, 3.0, 1e300]"), "start.pose[2]: must be <= 2pi"),
+    (lambda s: s.replace("position = [10.0, 3.0]", "waypoints = [" + "[10.0, 3.0], " * 1001 + "]"),
+     "goal.waypoints: needs 1 to 1000 [x, y], got 1001"),
+    (lambda s: s + "[sensors]\nmocap_freezes = [" + "[1.0, 2.0], " * 1001 + "]\n",
+     "sensors.mocap_freezes: at most 1000 entries, got 1001"),
+    (lambda s: s + "[sensors.slam]\nnoise_m = 1e308\n", "sensors.slam.noise_m: must be <= 10"),
+    (lambda s: s + "[sensors.slam]\ndrift_mps = [0.0, nan]\n", "sensors.slam.drift_mps[1]: must be a finite number"),
+    (lambda s: s + "[config.dw]\nextension_s = 1e9\n", "config: dw.extension_s: must be <= 10"),
+    (lambda s: s + "[config.loop]\ncontrol_hz = 1e9\n", "config: loop.control_hz: must be <= 200"),
+    (lambda s: s + "[config.vessel]\nthrust_max_n = 1e308\n", "config: vessel.thrust_max_n: must be <= 100"),
+    (lambda s: s + "x = " + "[" * 100_000 + "]" * 100_000 + "\n", "not valid TOML: nested deeper than 16"),
+])
+def test_scenario_numbers_are_bounded(tmp_path, mutate, needle):
+    import time
+
+    p = write(tmp_path, mutate(textwrap.dedent(BASE)))
+    t0 = time.monotonic()
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(p)
+    msg = str(e.value)
+    assert needle in msg and "\n" not in msg, msg
+    assert time.monotonic() - t0 < 5.0
