@@ -658,6 +658,9 @@ def config_from_dict(data: Mapping[str, Any], base: Config | None = None) -> Con
 MAX_TOML_DEPTH = 16
 """Deepest nesting of tables and arrays a configuration, scenario, suite or sweep file may
 have (the deepest real one, a scenario's ``[[obstacles]]`` velocity changes, has 6)."""
+MAX_TOML_CHARS = 4 * 1024 * 1024
+"""Longest file parse_toml reads: the largest scenario the bounds allow (256 polygons of 256
+points) is about 2 MB; tomllib needs seconds for every few MB."""
 
 
 def parse_toml(text: str, where: str) -> dict[str, Any]:
@@ -665,6 +668,9 @@ def parse_toml(text: str, where: str) -> dict[str, Any]:
     than :data:`MAX_TOML_DEPTH` (tomllib recurses, so 100 000 ``[`` would crash it, and deep
     tables would crash what walks them), is a one-line :class:`ConfigError`
     ``"<where>: not valid TOML: ..."``."""
+    if len(text) > MAX_TOML_CHARS:
+        raise ConfigError(f"{where}: too large ({len(text) / 2**20:.1f} MiB; at most "
+                          f"{MAX_TOML_CHARS / 2**20:g} MiB)")
     too_deep = ConfigError(f"{where}: not valid TOML: nested deeper than {MAX_TOML_DEPTH} "
                            "tables or arrays")
     # Before tomllib: it recurses into nested arrays and inline tables, and a key of 100 000

@@ -534,6 +534,27 @@ def test_dw_config_refused(idle, body):
     assert c.get("/api/config/dw").json() == before
 
 
+@pytest.mark.parametrize("body, needle", [
+    ({"extension_s": 200000}, "dw.extension_s: must be <= 10 (allowed range [0, 10]), got 200000"),
+    ({"alpha": -5}, "dw.alpha: must be >= 0"),
+    ({"gamma": -5}, "dw.gamma: must be >= 0"),
+    ({"beta1": 1e12}, "dw.beta1: must be <= 10000"),
+    ({"colregs_weight": 1e12}, "dw.colregs_weight: must be <= 10000"),
+    ({"w_v": -5, "w_t": 6}, "dw.w_v: must be >= 0"),
+    ({"accel_steps": 2}, "dw.accel_steps: must be >= 3 (allowed range [3, 41])"),
+    ({"edge_candidates": 10**6}, "dw.edge_candidates: must be <= 64"),
+    ({"step_s": 0.01, "const_phase_s": 10.0, "extension_s": 10.0},
+     "dw.extension_s: (accel_phase_s + const_phase_s + extension_s) / step_s must be <= 1000"),
+    ({"preset": "experiments", "extension_s": 1e9}, "dw.extension_s"),
+])
+def test_dw_config_out_of_bounds_names_the_field(idle, body, needle):
+    rt, c = idle
+    before = c.get("/api/config/dw").json()
+    detail = refused(c, "PATCH", "/api/config/dw", json=body)
+    assert needle in detail, detail
+    assert c.get("/api/config/dw").json() == before and rt.dw_config() == rt.config.dw
+
+
 def test_dw_config_refused_non_finite(idle):
     rt, c = idle
     refused(c, "PATCH", "/api/config/dw", content='{"gamma": NaN}', headers=JSON_HDR)

@@ -66,3 +66,46 @@ def test_options_without_a_command_are_serve_options():
     assert build_parser().parse_args(["serve", "--port", "8100"]).port == 8100
     # a bad scenario fails before any port opens, so this exercises the routing only
     assert main(["--port", "8100", "--scenario", "no-such-scenario"]) == 2
+
+
+_REPORTED = [  # (config file or None, scenario addition, the field path in the message)
+    ("[dw]\nextension_s = 1e9\n", "", "dw.extension_s: must be <= 10"),
+    ("[loop]\ncontrol_hz = 1e9\n", "", "loop.control_hz: must be <= 200"),
+    ("[lidar]\nbeams = 100000000\n", "", "lidar.beams: must be <= 2048"),
+    ("[vessel]\nmass_kg = [1e-300, 9.51, 0.116]\n", "", "vessel.mass_kg[0]: must be >= 0.01"),
+    ("[planner]\ninflation_radius_m = 1e308\n", "", "planner.inflation_radius_m: must be <= 5"),
+    ("[vessel]\nthrust_max_n = 1e308\n", "", "vessel.thrust_max_n: must be <= 100"),
+    ("x = " + "[" * 100_000 + "]" * 100_000 + "\n", "", "not valid TOML: nested deeper than 16"),
+    ("[" + ".".join(["a"] * 100_000) + "]\n", "", "not valid TOML: nested deeper than 16"),
+    (None, "[config.dw]\nextension_s = 1e9\n", "config: dw.extension_s: must be <= 10"),
+    (None, "[config.vessel]\nthrust_max_n = 1e308\n", "config: vessel.thrust_max_n: must be <= 100"),
+    (None, "[[obstacles]]\nkind = 'polygon'\npoints = ["
+     + ", ".join(f"[{4.0 + 1e-5 * i}, {1.0 + (i % 2) * 0.5}]" for i in range(200_000)) + "]\n",
+     "obstacles[0].points: needs 3 to 256 [x, y] points, got 200000"),
+    (None, "x = " + "{a = " * 100_000 + "1" + "}" * 100_000 + "\n", "not valid TOML: nested deeper"),
+]
+
+
+@pytest.mark.parametrize("config, extra, needle", _REPORTED,
+                         ids=[n.split(":")[0] + ("" if c is None else " (config)")
+                              for c, _, n in _REPORTED])
+def test_reported_bad_numbers_exit_2_quickly_with_the_field_path(tmp_path, config, extra, needle):
+    import time
+
+    from sim.scenario import builtin_scenarios
+
+    sc = tmp_path / "s.toml"
+    base = builtin_scenarios()["open-water"].read_text()
+    sc.write_text(extra + "\n" + base if extra.startswith("x =") else base + "\n" + extra)
+    args = ["run", str(sc)]
+    if config is not None:
+        c = tmp_path / "bad.toml"
+        c.write_text(config)
+        args = ["run", "open-water", "--config", str(c)]
+    t0 = time.monotonic()
+    r = cli(*args, timeout=60)
+    assert time.monotonic() - t0 < 20  # no hang: python start-up plus well under a second
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert r.stdout == ""

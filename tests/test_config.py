@@ -239,3 +239,10 @@ def test_nesting_scan_skips_strings_and_comments():
             "points = [[1.5, 2.5], [3.5, 4.5]]\n")
     d = C.parse_toml(text, "t")
     assert d["a"].count(".") == 19 and d["b"].startswith("[[[") and d["points"][1] == [3.5, 4.5]
+
+
+def test_huge_toml_file_is_refused_before_parsing(tmp_path):
+    p = tmp_path / "huge.toml"
+    p.write_text("# " + "x" * C.MAX_TOML_CHARS + "\n")
+    with pytest.raises(ConfigError, match=r"too large \(4\.0 MiB; at most 4 MiB\)"):
+        load_config(p)
