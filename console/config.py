@@ -11,6 +11,12 @@ section of ``DESIGN.md``) it comes from.  A configuration is a tree of frozen da
 
 An unknown key or a value of the wrong type raises :class:`ConfigError` naming the key
 (``planner.neighbours: expected int, got str``).  Values not given keep their defaults.
+
+Every number declares its allowed interval beside it (:func:`bounded`), modes are
+``Literal[...]``; :func:`validate` checks them, and the relational rules of :data:`_RULES`,
+whenever a table is built, so a file, a scenario's ``[config]`` and an API patch are all
+refused the same way: ``dw.extension_s: must be <= 10 (allowed range [0, 10]), got 1e9``.
+How the bounds were chosen: docs/decisions.md, "Config bounds".
 """
 
 from __future__ import annotations
