@@ -127,7 +127,7 @@ def test_not_toml_and_unknown_name(tmp_path):
 
 
 def _polygon(n):
-    pts = ", ".join(f"[{5.0 + 0.5 * np.cos(2 * np.pi * i / n):.6f}, {1.5 + 0.5 * np.sin(2 * np.pi * i / n):.6f}]"
+    pts = ", ".join(f"[{5.0 + 0.5 * np.cos(2 * np.pi * i / n):.3f}, {1.5 + 0.5 * np.sin(2 * np.pi * i / n):.3f}]"
                     for i in range(n))
     return f"[[obstacles]]\nkind = 'polygon'\npoints = [{pts}]\n"
 
@@ -166,4 +166,6 @@ def test_scenario_numbers_are_bounded(tmp_path, mutate, needle):
         load_scenario(p)
     msg = str(e.value)
     assert needle in msg and "\n" not in msg, msg
-    assert time.monotonic() - t0 < 5.0
+    # no hang; the 3 MB polygon file is the slowest: tomllib needs 1-3 s for it (more on a
+    # loaded machine), the checks after it a few ms
+    assert time.monotonic() - t0 < 15.0
