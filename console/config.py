@@ -45,7 +45,7 @@ class ConfigError(ValueError):
 # --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bound:
-    """The allowed interval of a number: ``[lo, hi]``, ``(lo, hi]``, ``[lo, hi)`` or ``(lo, hi)``."""
+    """The allowed interval of a number: [lo, hi], (lo, hi], [lo, hi) or (lo, hi)."""
 
     lo: float
     hi: float
@@ -72,8 +72,8 @@ def _num(x: float) -> str:
 
 def check_number(v: Any, bound: Bound, key: str, *, integer: bool = False) -> float:
     """``v`` as a float if it is a finite number (an int when ``integer``) inside ``bound``;
-    else :class:`ConfigError` ``"<key>: must be in [lo, hi], got <v>"``.  Scenario files
-    check their own numbers with it too (sim.scenario)."""
+    else :class:`ConfigError` ``"<key>: must be >= lo (allowed range [lo, hi]), got <v>"``.
+    Scenario files check their own numbers with it too (sim.scenario)."""
     if isinstance(v, bool) or not isinstance(v, int if integer else (int, float)):
         raise ConfigError(f"{key}: expected {'int' if integer else 'a number'}, "
                           f"got {type(v).__name__}")
@@ -167,6 +167,7 @@ def _check_value(v: Any, tp: Any, md: Mapping[str, Any], key: str,
 
 
 _HINTS: dict[type, dict[str, Any]] = {}
+_PLANS: dict[type, tuple[str, list[tuple[str, Any, Mapping[str, Any]]], list[tuple]]] = {}
 
 
 def _hints(cls: type) -> dict[str, Any]:
@@ -176,12 +177,18 @@ def _hints(cls: type) -> dict[str, Any]:
     return h
 
 
-def _section_path(cls: type) -> str:
-    """The dotted path of a section class in :class:`Config` (``DWConfig`` -> ``dw``)."""
-    for name, tp in _hints(Config).items():
-        if tp is cls:
-            return name
-    return cls.__name__
+def _plan(cls: type) -> tuple[str, list[tuple[str, Any, Mapping[str, Any]]], list[tuple]]:
+    """Once per table class: its dotted path in :class:`Config` (``DWConfig`` -> ``dw``), its
+    fields to check (name, type hint, metadata; sub-tables check themselves) and its rules."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        path = next((n for n, tp in _hints(Config).items() if tp is cls), cls.__name__)
+        hints = _hints(cls)
+        checks = [(f.name, hints[f.name], f.metadata) for f in dataclasses.fields(cls)
+                  if not dataclasses.is_dataclass(hints[f.name])]
+        plan = _PLANS[cls] = (path if cls is not Config else "", checks,
+                              [r for r in _RULES if r[0] is cls])
+    return plan
 
 
 class _Validated:
@@ -196,17 +203,12 @@ class _Validated:
 def validate(obj: Any, prefix: str | None = None) -> None:
     """Check one config table: field types, declared bounds, then its relational rules.
     :class:`ConfigError` names ``section.field``, the value and what is allowed."""
-    cls = type(obj)
-    prefix = _section_path(cls) if prefix is None else prefix
-    hints = _hints(cls)
-    for f in dataclasses.fields(cls):
-        tp = hints[f.name]
-        if dataclasses.is_dataclass(tp):
-            continue  # a sub-table checked itself when it was built
-        key = f"{prefix}.{f.name}" if prefix else f.name
-        _check_value(getattr(obj, f.name), tp, f.metadata, key)
-    for rule_cls, name, ok, msg in _RULES:
-        if rule_cls is cls and not ok(obj):
+    path, checks, rules = _plan(type(obj))
+    prefix = path if prefix is None else prefix
+    for name, tp, md in checks:
+        _check_value(getattr(obj, name), tp, md, f"{prefix}.{name}" if prefix else name)
+    for _, name, ok, msg in rules:
+        if not ok(obj):
             key = f"{prefix}.{name}" if prefix else name
             raise ConfigError(f"{key}: " + msg.format(c=obj))
 
@@ -751,7 +753,8 @@ class ObserverConfig(_Validated):
     """K3, bias-injection gain (eq. 6.28) [N/(m s), N/(m s), N m/(rad s)]."""
     k4_n_per_m: tuple[float, float, float] = bounded((5.0, 5.0, 0.5), 0.0, 10000.0)
     """K4, velocity-injection gain (eq. 6.29) [N/m, N/m, N m/rad]."""
-    bias_time_constant_s: tuple[float, float, float] = bounded((10.0, 10.0, 10.0), 0.0, 10000.0, excl="lo")
+    bias_time_constant_s: tuple[float, float, float] = bounded((10.0, 10.0, 10.0), 0.0, 10000.0,
+                                                               excl="lo")
     """T, bias time constants (eq. 6.26 prints T = diag(0.1, 0.1, 0.1), read as
     T⁻¹ = 0.1 1/s; see docs/navigation.md) [s]."""
     max_step_s: float = bounded(0.02, 0.0, 0.1, excl="lo")
@@ -803,7 +806,8 @@ class FusionConfig(_Validated):
     """Lower bound of a source's heading std [rad]."""
     prior_sigma_m: tuple[float, ...] = bounded((0.001, 0.02), 0.0, 100.0, excl="lo", length=(1, 8))
     """Position std of each source (order of ``sources``) until residuals arrive [m]."""
-    prior_sigma_rad: tuple[float, ...] = bounded((0.002, 0.02), 0.0, math.pi, excl="lo", length=(1, 8))
+    prior_sigma_rad: tuple[float, ...] = bounded((0.002, 0.02), 0.0, math.pi, excl="lo",
+                                                 length=(1, 8))
     """Heading std of each source until residuals arrive [rad]."""
     residual_is_variance: bool = False
     """True: use the mean absolute residual itself as the variance (the thesis' literal

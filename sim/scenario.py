@@ -255,7 +255,8 @@ def _parse_obstacle(d: Any, src: str, key: str) -> Obstacle:
         if "at_s" not in ch or "velocity" not in ch:
             raise _err(src, ck, "needs at_s and velocity")
         at = _number(ch["at_s"], src, f"{ck}.at_s", TIME_S)
-        changes.append(VelocityChange(at, _vec(ch["velocity"], 2, src, f"{ck}.velocity", SPEED_MPS)))  # type: ignore[arg-type]
+        v = _vec(ch["velocity"], 2, src, f"{ck}.velocity", SPEED_MPS)
+        changes.append(VelocityChange(at, v))  # type: ignore[arg-type]
     changes.sort(key=lambda c: c.at_s)
     in_map = _bool(d.get("in_map", False), src, f"{key}.in_map")
     virtual = _bool(d.get("virtual", False), src, f"{key}.virtual")
@@ -292,8 +293,10 @@ def _parse_sensors(d: Mapping[str, Any], src: str) -> SensorFaults:
     base = SlamFaults()
     enabled = _bool(sl.get("enabled", base.enabled), src, "sensors.slam.enabled")
     noise_m = _number(sl.get("noise_m", base.noise_m), src, "sensors.slam.noise_m", NOISE_M)
-    noise_rad = _number(sl.get("noise_rad", base.noise_rad), src, "sensors.slam.noise_rad", NOISE_RAD)
-    drift = _vec(sl.get("drift_mps", list(base.drift_mps)), 2, src, "sensors.slam.drift_mps", DRIFT_MPS)
+    noise_rad = _number(sl.get("noise_rad", base.noise_rad), src, "sensors.slam.noise_rad",
+                        NOISE_RAD)
+    drift = _vec(sl.get("drift_mps", list(base.drift_mps)), 2, src, "sensors.slam.drift_mps",
+                 DRIFT_MPS)
     dropouts = _intervals(sl.get("dropouts", []), src, "sensors.slam.dropouts")
     raw_jumps = _list(sl.get("jumps", []), src, "sensors.slam.jumps", MAX_EVENTS,
                       "[[sensors.slam.jumps]] tables")
@@ -373,7 +376,8 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
         if not isinstance(raw, list) or not 1 <= len(raw) <= MAX_WAYPOINTS:
             raise _err(src, "goal.waypoints", f"needs 1 to {MAX_WAYPOINTS} [x, y], got "
                        f"{len(raw) if isinstance(raw, list) else _short(raw)}")
-        wps = np.array([_vec(p, 2, src, f"goal.waypoints[{i}]", COORD_M) for i, p in enumerate(raw)])
+        wps = np.array([_vec(p, 2, src, f"goal.waypoints[{i}]", COORD_M)
+                        for i, p in enumerate(raw)])
         wkey = [f"goal.waypoints[{i}]" for i in range(len(wps))]
 
     # ---------------------------------------------------------------- obstacles

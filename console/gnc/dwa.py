@@ -404,7 +404,7 @@ class DynamicWindow:
     """
 
     def __init__(self, cfg: DWConfig, hull_radius_m: float):
-        self.cfg = cfg  # validated by console.config: step_s in [0.01, 0.5], offset_factor in (0, 1]
+        self.cfg = cfg  # console.config bounds it: step_s in [0.01, 0.5], offset_factor (0, 1]
         self.hull_radius_m = float(hull_radius_m)
         self.accelerations = candidate_accelerations(cfg)
         self.accelerations.setflags(write=False)
