@@ -646,10 +646,13 @@ def test_browser_unlock_then_click_sets_goal(monkeypatch):
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=args)
             page = b.new_page(viewport={"width": 1280, "height": 800})
+            # a software-rendered WebGL page on two busy cores can take tens of seconds to
+            # answer; every action returns as soon as the page does
+            page.set_default_timeout(120_000)
             page.goto(srv.viewer_url, wait_until="domcontentloaded")
             canvas = page.locator("canvas").first
-            canvas.wait_for(state="visible", timeout=30000)
-            page.get_by_role("button", name="unlock").wait_for(timeout=30000)
+            canvas.wait_for(state="visible")
+            page.get_by_role("button", name="unlock").wait_for()
             assert page.get_by_label("click mode").count() == 0
             box = canvas.bounding_box()
             page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
@@ -659,12 +662,12 @@ def test_browser_unlock_then_click_sets_goal(monkeypatch):
             page.locator("input.mantine-TextInput-input").last.fill(TOKEN)
             time.sleep(0.5)
             page.get_by_role("button", name="unlock").click()
-            page.get_by_label("click mode").first.wait_for(timeout=15000)
+            page.get_by_label("click mode").first.wait_for()
             time.sleep(0.5)
             page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
             t0 = time.monotonic()
             while (np.allclose(srv.runtime.snapshot().goal, goal0)
-                   and time.monotonic() - t0 < 15):
+                   and time.monotonic() - t0 < 60):
                 time.sleep(0.2)
             home = srv.view.home_xy
             np.testing.assert_allclose(srv.runtime.snapshot().goal, home, atol=0.5)

@@ -83,12 +83,19 @@ def wait_state(console, pred, timeout=20.0) -> dict:
         time.sleep(0.2)
 
 
+BROWSER_TIMEOUT_MS = 120_000
+"""Bound of every page action: a software-rendered WebGL page on two busy cores can take tens
+of seconds to answer a click (the actions return as soon as the page does)."""
+
+
 def open_console(browser, console):
     page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.set_default_timeout(BROWSER_TIMEOUT_MS)
     page.goto(console.url + "/", wait_until="domcontentloaded")
     frame = page.frame_locator("#viewer")
-    frame.locator("canvas").first.wait_for(state="visible", timeout=30000)
-    time.sleep(2.0)  # let the scene arrive over the viewer's websocket
+    frame.locator("canvas").first.wait_for(state="visible")
+    # the scene and the GUI arrive over the viewer's websocket: wait for the GUI's controls
+    frame.get_by_label("click mode").first.wait_for(state="visible")
     return page, frame
 
 
@@ -99,11 +106,18 @@ def click_canvas_at_home(page, frame):
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
 
 
-def select_click_mode(frame, label: str):
-    """Pick a click mode in the viewer's GUI dropdown, as an operator would."""
+def select_click_mode(frame, label: str, console=None):
+    """Pick a click mode in the viewer's GUI dropdown, as an operator would; with
+    ``console``, wait until the server has the choice (a click on the water acts by it)."""
     frame.get_by_label("click mode").first.click()
     frame.get_by_role("option", name=label).first.click()
-    time.sleep(0.5)
+    if console is None:
+        time.sleep(0.5)
+        return
+    t0 = time.monotonic()
+    while console.view.handles["click_mode"].value != label:
+        assert time.monotonic() - t0 < 60, "the click mode did not reach the server"
+        time.sleep(0.05)
 
 
 def test_click_sets_goal_and_path_appears(browser, console):
@@ -126,7 +140,7 @@ def test_click_sets_goal_and_path_appears(browser, console):
 def test_click_adds_virtual_obstacle_then_stop(browser, console):
     page, frame = open_console(browser, console)
     n0 = len(state(console)["obstacles"])
-    select_click_mode(frame, "add virtual obstacle")
+    select_click_mode(frame, "add virtual obstacle", console)
     click_canvas_at_home(page, frame)
     s = wait_state(console, lambda s: len(s["obstacles"]) == n0 + 1)
     ob = s["obstacles"][-1]
