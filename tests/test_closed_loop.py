@@ -49,8 +49,12 @@ def test_same_seed_same_report():
     rb = {k: v for k, v in b.report.items() if k not in WALL_KEYS}
     assert ra == rb
     assert a.trace_rows == b.trace_rows
-    c = run_scenario(sc, seed=8)
-    assert c.trace_rows != a.trace_rows  # the seed does reach the sensors
+    # the seed does reach the sensors: another seed differs within the first 10 s already
+    from dataclasses import replace
+
+    c = run_scenario(replace(sc, time_limit_s=10.0), seed=8)
+    assert 10 < len(c.trace_rows) < len(a.trace_rows)
+    assert c.trace_rows != a.trace_rows[:len(c.trace_rows)]
 
 
 def test_trace_has_moving_obstacle_columns():
