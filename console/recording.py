@@ -48,6 +48,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from console.gnc.types import Scan
+
 __all__ = ["CHANNELS", "SCHEMAS", "Recorder", "RecordingError", "yaw_quaternion"]
 
 PROFILE = ""
@@ -874,14 +876,15 @@ class Recorder:
 
     def _scan(self, fr: Any) -> None:
         ns = self._ns(fr.scan_t)
-        r = np.asarray(fr.scan, dtype=float)
-        n = int(r.shape[0])
-        lc = getattr(self.config, "lidar", None)
-        mount = float(getattr(lc, "mount_angle_rad", 0.0))
+        # the scan's own angles: its first beam's body angle (the mount) as the sensor pose,
+        # beams from 0 evenly over the revolution (foxglove.LaserScan)
+        scan = Scan.of(fr.scan, getattr(self.config, "lidar", None), fr.scan_t)
+        r = scan.ranges
+        n = scan.n
         ranges = np.round(np.where(np.isfinite(r), r, 0.0), 4).tolist()
         self._write("/scan", ns, {
             "timestamp": _stamp(ns), "frame_id": "vessel",
-            "pose": {"position": dict(_ZERO3), "orientation": yaw_quaternion(mount)},
+            "pose": {"position": dict(_ZERO3), "orientation": yaw_quaternion(scan.start_rad)},
             "start_angle": 0.0, "end_angle": (n - 1) * 2.0 * math.pi / n if n else 0.0,
             "ranges": ranges, "intensities": []})
 

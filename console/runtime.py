@@ -52,7 +52,7 @@ from console.commands import (
 from console.config import Config, DWConfig, config_from_dict, dw_preset
 from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import GNCStack, Mode
-from console.gnc.types import Event
+from console.gnc.types import Event, Scan
 from console.loop import GNCLoop, percentiles, set_thread_realtime
 from console.recordings import RecordingStore, RecordingStoreError
 from console.safety import LoopWatchdog
@@ -557,11 +557,7 @@ class ConsoleRuntime:
         pose = nav.eta.copy() if nav is not None and nav.valid else None
         scan_xy = np.zeros((0, 2))
         if frame is not None and frame.scan is not None and pose is not None:
-            r = frame.scan
-            n = r.shape[0]
-            ang = pose[2] + self.config.lidar.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
-            ok = np.isfinite(r)
-            scan_xy = np.stack([pose[0] + r[ok] * np.cos(ang[ok]), pose[1] + r[ok] * np.sin(ang[ok])], 1)
+            scan_xy = Scan.of(frame.scan, self.config.lidar).points(pose)
         dw = g.dw if g is not None else None
         route = st.route
         obstacles = []

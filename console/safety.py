@@ -54,7 +54,7 @@ import numpy as np
 
 from console.config import Config
 from console.gnc.control import ThrustAllocator
-from console.gnc.types import Event, SensorFrame
+from console.gnc.types import Event, Scan, SensorFrame
 
 log = logging.getLogger("console.safety")
 
@@ -76,7 +76,6 @@ class SafetyMonitor:
         self.hull_m = float(config.vessel.hull_radius_m)
         self.f_max = float(config.vessel.thrust_max_n)
         self.mass_kg = float(config.vessel.mass_kg[0])
-        self.mount_rad = float(config.lidar.mount_angle_rad)
         self.range_max_m = float(config.lidar.range_max_m)
         self.allocator = ThrustAllocator(config.vessel)
         self._T = self.allocator.T
@@ -184,21 +183,12 @@ class SafetyMonitor:
             return
         if nav is None or not getattr(nav, "valid", False):
             return
-        r = np.asarray(frame.scan, dtype=float).ravel()
-        n = r.shape[0]
-        if n == 0:
+        scan = Scan.of(frame.scan, self.config.lidar, frame.scan_t)
+        if scan.n == 0:
             self._points = np.zeros((0, 2))
             return
         eta = np.asarray(nav.eta, dtype=float)
-        ang = eta[2] + self.mount_rad + np.arange(n) * (2.0 * np.pi / n)
-        with np.errstate(invalid="ignore"):
-            ok = np.isfinite(r) & (r >= self.cfg.min_range_m) & (r <= self.range_max_m)
-        rr = r[ok]
-        a = ang[ok]
-        pts = np.empty((rr.shape[0], 2))
-        pts[:, 0] = eta[0] + rr * np.cos(a)
-        pts[:, 1] = eta[1] + rr * np.sin(a)
-        self._points = pts
+        self._points = scan.points(eta, scan.within(self.cfg.min_range_m, self.range_max_m))
         t = frame.scan_t if math.isfinite(frame.scan_t) else frame.t
         self._points_t = float(t)
 

@@ -31,6 +31,7 @@ from scipy.ndimage import distance_transform_edt
 from console.config import Config
 from console.gnc.grid import OCCUPIED_THRESHOLD, OccupancyGrid
 from console.gnc.inflate import inflate
+from console.gnc.types import Scan
 
 
 @numba.njit(cache=True)
@@ -137,27 +138,28 @@ class WorldModel:
         self.version += 1
 
     # ------------------------------------------------------------------ scans
-    def insert_scan(self, pose: np.ndarray, ranges: np.ndarray, t: float,
+    def insert_scan(self, pose: np.ndarray, scan: Scan | np.ndarray, t: float,
                     virtual_mask: np.ndarray | None = None,
                     dynamic: np.ndarray | None = None) -> ScanStats:
         """Put one laser scan taken at ``pose`` into the sensor (and virtual) layer.
 
-        Beam i points at world angle ψ + mount + i·2π/N.  ``dynamic`` (bool per beam): returns
-        from tracked moving obstacles — their beams still free the cells up to the return,
-        but the return is not drawn as a static obstacle (issue 8). Returns counts for the log.
+        The beams point where the :class:`Scan` says (a bare array of ranges: as mounted by
+        ``config.lidar``).  ``dynamic`` (bool per beam): returns from tracked moving
+        obstacles — their beams still free the cells up to the return, but the return is not
+        drawn as a static obstacle (issue 8). Returns counts for the log.
         """
         cfg = self.config
         lc = cfg.lidar
         g = self.grid
         res = g.resolution
         nx, ny = g.shape
-        ranges = np.asarray(ranges, dtype=float)
-        n = ranges.shape[0]
-        ang = pose[2] + lc.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
+        scan = Scan.of(scan, lc, t)
+        ranges = scan.ranges
+        ang = scan.angles(pose[2])
         c, s = np.cos(ang), np.sin(ang)
         # the hull hides the LIDAR's own surroundings (ch. 6.6.3: min range = hull radius)
         r_min = max(lc.range_min_m, cfg.vessel.hull_radius_m)
-        valid = np.isfinite(ranges) & (ranges >= r_min) & (ranges <= lc.range_max_m)
+        valid = scan.within(r_min, lc.range_max_m)
         reach = np.where(valid, ranges, lc.range_max_m)  # no return: free out to max range
 
         # samples along every beam at half a cell, up to (not into) the hit cell; LidarUpdate

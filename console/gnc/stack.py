@@ -39,7 +39,7 @@ from console.gnc.navigation import Navigator
 from console.gnc.planner import PlanningError, plan
 from console.gnc.slam import HectorSLAM, SlamResult
 from console.gnc.tracking import ObstacleTracker, Track
-from console.gnc.types import Event, SensorFrame
+from console.gnc.types import Event, Scan, SensorFrame
 
 VirtualSource = Callable[[float], "np.ndarray | None"]
 """``f(t) -> bool mask [nx, ny]`` of the virtual obstacles' cells at time t (or None)."""
@@ -255,7 +255,7 @@ class GNCStack:
         self._dead_reckoning = False
         self._v_ref = np.zeros(2)
         self._t_last_control: float | None = None
-        self._pending_scans: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._pending_scans: list[tuple[float, np.ndarray, Scan]] = []
         self._last_plan_t = -np.inf
         self._no_path_since = -np.inf
         self._last_dw_event_t = -np.inf
@@ -399,16 +399,14 @@ class GNCStack:
             self.world.insert_scan(pose, scan, ts, vmask, dynamic)
         self._pending_scans.clear()
 
-    def _track_scan(self, ts: float, pose: np.ndarray, scan: np.ndarray) -> np.ndarray | None:
+    def _track_scan(self, ts: float, pose: np.ndarray, scan: Scan) -> np.ndarray | None:
         """Feed the scan's returns to the obstacle tracker; with ``dw.predict_moving`` return
         the beams that hit a tracked *moving* obstacle (kept out of the static map)."""
         cfg = self.config
-        r = np.asarray(scan, dtype=float)
-        n = r.shape[0]
-        ok = np.isfinite(r) & (r >= cfg.lidar.range_min_m) & (r <= cfg.lidar.range_max_m)
-        ang = pose[2] + cfg.lidar.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
+        n = scan.n
+        ok = scan.within(cfg.lidar.range_min_m, cfg.lidar.range_max_m)
         idx = np.nonzero(ok)[0]
-        pts = np.stack([pose[0] + r[idx] * np.cos(ang[idx]), pose[1] + r[idx] * np.sin(ang[idx])], 1)
+        pts = scan.points(pose, ok)
         self.tracks = self.tracker.update(ts, pts, pose[:2], static=self.world.prior)
         if not cfg.dw.predict_moving:
             return None
@@ -662,9 +660,7 @@ class GNCStack:
         if not (frame.scan_new and frame.scan is not None):
             return None
         cfg = self.config
-        r = np.asarray(frame.scan, dtype=float)
-        n = r.shape[0]
-        angles = cfg.lidar.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
+        scan = Scan.of(frame.scan, cfg.lidar, frame.scan_t)
         if self.slam is None:
             start = None
             if self.nav is not None and self.nav.valid:
@@ -688,7 +684,7 @@ class GNCStack:
             dt = ts - (self._t_last_control if self._t_last_control is not None else ts)
             guess = nav.eta + np.array([nav.v_xy[0] * dt, nav.v_xy[1] * dt,
                                         float(getattr(nav, "r", 0.0)) * dt])
-        res = self.slam.update(angles, r, ts, guess=guess)
+        res = self.slam.update(scan.angles(), scan.ranges, ts, guess=guess)
         self._slam_t = ts
         self.slam_result = res
         if not res.matched:
@@ -757,7 +753,8 @@ class GNCStack:
         if self.faults and self.mode not in (Mode.FAILSAFE, Mode.IDLE):
             self._enter_failsafe(t, "; ".join(self.faults))
         if frame.scan_new and frame.scan is not None and self.nav.valid:
-            self._pending_scans.append((frame.scan_t, self.nav.eta.copy(), frame.scan))
+            self._pending_scans.append((frame.scan_t, self.nav.eta.copy(),
+                                        Scan.of(frame.scan, self.config.lidar, frame.scan_t)))
             if len(self._pending_scans) > 20:
                 del self._pending_scans[0]
         return self.nav

@@ -2,9 +2,108 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from console.config import LidarConfig
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """One LIDAR revolution that knows where its beams point (DESIGN.md §2).
+
+    Beam i points at body angle ``start_rad + i·increment_rad`` (the mounting angle
+    ``LidarConfig.mount_angle_rad`` is folded into ``start_rad``), i.e. at world angle
+    ``ψ + start_rad + i·increment_rad`` for vessel heading ψ: every consumer takes the angles
+    and the world points from here instead of recomputing ``ψ + mount + arange(n)·2π/n``.
+    The expressions are the ones those consumers used, so the numbers are bit-identical.
+
+    ``ranges`` [m] (n,): ``inf`` = no return. The array is not copied (the producers hand
+    over a fresh one per revolution); do not write into it.
+
+    ``blind`` is the hook for the LIDAR's blind sector (the mast occluding part of the
+    revolution): body-frame sectors ``(from_rad, to_rad)`` whose beams see nothing real.
+    Not implemented yet — it must be empty, :attr:`seen` is all true. When it is, a beam
+    outside :attr:`seen` is neither a return (:attr:`valid`) nor free space: consumers that
+    treat "no return" as free (the map's LidarUpdate, the SLAM's no-return clearing) must
+    skip those beams.
+    """
+
+    ranges: np.ndarray
+    t: float = math.nan
+    """Time of the revolution [s] (the frame's ``scan_t``); NaN when unknown."""
+    start_rad: float = 0.0
+    """Body-frame angle of beam 0 [rad], positive as ψ: the mounting angle."""
+    increment_rad: float = math.nan
+    """Angle between neighbouring beams [rad]; NaN (the default) = a full revolution,
+    2π/n."""
+    blind: tuple[tuple[float, float], ...] = ()
+    """Blind sectors (body frame, [rad]): a hook, must be empty for now."""
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.ranges, dtype=float).reshape(-1)
+        object.__setattr__(self, "ranges", r)
+        if math.isnan(self.increment_rad):
+            n = r.shape[0]
+            object.__setattr__(self, "increment_rad", 2 * np.pi / n if n else 0.0)
+        if self.blind:
+            raise NotImplementedError("Scan.blind: blind sectors are not implemented yet")
+
+    @classmethod
+    def of(cls, ranges: Scan | np.ndarray, lidar: LidarConfig | None = None,
+           t: float = math.nan) -> Scan:
+        """``ranges`` as a :class:`Scan` of a full revolution from a LIDAR configured as
+        ``lidar`` (its ``mount_angle_rad``; none = 0); a :class:`Scan` is returned as it is.
+        For callers that still hold a bare array of ranges."""
+        if isinstance(ranges, Scan):
+            return ranges
+        mount = 0.0 if lidar is None else float(lidar.mount_angle_rad)
+        return cls(ranges, float(t), mount)
+
+    @property
+    def n(self) -> int:
+        """Number of beams."""
+        return int(self.ranges.shape[0])
+
+    @cached_property
+    def _offsets(self) -> np.ndarray:
+        return np.arange(self.n) * self.increment_rad
+
+    def angles(self, psi: float | None = None) -> np.ndarray:
+        """(n,) beam angles [rad]: in the body frame, or in the world frame for heading
+        ``psi`` (``ψ + start + i·increment``, not wrapped)."""
+        if psi is None:
+            return self.start_rad + self._offsets
+        return psi + self.start_rad + self._offsets
+
+    @property
+    def seen(self) -> np.ndarray:
+        """(n,) bool: beams outside the blind sectors (all of them while ``blind`` is empty)."""
+        return np.ones(self.n, dtype=bool)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(n,) bool: beams with a return (finite range)."""
+        return np.isfinite(self.ranges)
+
+    def within(self, range_min: float, range_max: float) -> np.ndarray:
+        """(n,) bool: returns with ``range_min <= r <= range_max``."""
+        r = self.ranges
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(r) & (r >= range_min) & (r <= range_max)
+
+    def points(self, pose: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """(m, 2) world points of the returns in ``mask`` (default :attr:`valid`) of the
+        scan taken at vessel pose ``pose`` = [x, y, ψ], in beam order."""
+        ok = self.valid if mask is None else mask
+        r = self.ranges[ok]
+        a = self.angles(pose[2])[ok]
+        return np.stack([pose[0] + r * np.cos(a), pose[1] + r * np.sin(a)], 1)
 
 
 @dataclass(frozen=True)
@@ -22,8 +121,10 @@ class SensorFrame:
     """(3,) motion-capture pose [x, y, psi] in the world frame."""
     pose_t: float = float("nan")
     pose_new: bool = False
-    scan: np.ndarray | None = None
-    """(beams,) ranges [m], ``inf`` where the beam saw nothing."""
+    scan: Scan | None = None
+    """The newest revolution: ranges [m] (``inf`` where the beam saw nothing) and where its
+    beams point. Consumers accept a bare (beams,) array too (``Scan.of(scan, config.lidar)``),
+    for callers that build frames by hand."""
     scan_t: float = float("nan")
     scan_new: bool = False
     scan_pose: np.ndarray | None = None
