@@ -33,14 +33,17 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from console.commands import CommandCursor, apply
-from console.gnc.types import SensorFrame
+from console.gnc.types import Scan, SensorFrame
 from console.logs.mcap_log import LogError, McapLog
 from console.server import ConsoleServer
+
+if TYPE_CHECKING:
+    from console.config import LidarConfig
 
 __all__ = ["LogBackend", "ReplayServer", "ReplayStreams", "ResimResult", "ResimTarget",
            "VirtualObstacles", "add_parser", "compare_ticks", "main", "replay_runtime",
@@ -107,6 +110,8 @@ class ReplayStreams:
         self.thrust_t_ns = np.array([ns for ns, _ in thr], dtype=np.int64)
         self.thrust = np.array([[math.nan if v is None else v for v in m["thrust_n"]] for _, m in thr],
                                dtype=float).reshape(-1, 3)
+        self.lidar = cfg.lidar
+        """The recording's LIDAR configuration (its mounting angle)."""
         st, ranges = log.scans()
         self.scan = _Stream((np.round(st * 1e9)).astype(np.int64), [r for r in ranges])
         mt, mp = log.poses("/pose/mocap")
@@ -143,12 +148,16 @@ class LogBackend:
     (``*_new`` True), else repeats the last one (``*_new`` False), as the simulator does.
     ``command(f)`` records ``(t, f)`` in :attr:`thrust_log`.  :attr:`state` is the recorded
     ground truth at the clock's time (simulator logs), for the console's truth ghost.
+    The scans are :class:`Scan` s of a LIDAR mounted as ``lidar`` says (default: the
+    recording's configuration; a re-simulation passes the configuration it runs with).
     """
 
     name = "replay"
 
-    def __init__(self, log: McapLog | ReplayStreams, clock: Any, *, gaps: str = "auto") -> None:
+    def __init__(self, log: McapLog | ReplayStreams, clock: Any, *, gaps: str = "auto",
+                 lidar: LidarConfig | None = None) -> None:
         self.streams = log if isinstance(log, ReplayStreams) else ReplayStreams(log, gaps=gaps)
+        self.lidar = lidar if lidar is not None else self.streams.lidar
         self.clock = clock
         self.thrust_log: list[tuple[float, np.ndarray]] = []
         self.f_cmd = np.zeros(3)
@@ -178,7 +187,10 @@ class LogBackend:
         if j == i:
             return False
         self._i[key] = j
-        self._last[key] = (int(stream.t_ns[j - 1]), stream.values[j - 1])
+        ns, value = int(stream.t_ns[j - 1]), stream.values[j - 1]
+        if key == "scan":
+            value = Scan.of(value, self.lidar, ns * 1e-9)
+        self._last[key] = (ns, value)
         return True
 
     def read(self) -> SensorFrame:
@@ -269,7 +281,7 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     sc = log.scenario()
     streams = ReplayStreams(log, gaps=gaps)
     clock = SimClock()
-    backend = LogBackend(streams, clock)
+    backend = LogBackend(streams, clock, lidar=cfg.lidar)
     virtual = VirtualObstacles(sc)
     stack = GNCStack(cfg, sc.prior_map, virtual_source=virtual)
     stack.set_mission(sc.waypoints, 0.0, route=start_route(log))
@@ -550,7 +562,7 @@ def replay_runtime(log: McapLog | str | Path, *, config: Any = None, speed: floa
     streams = ReplayStreams(log, gaps=gaps)
 
     def factory(scenario: Any, cfg: Any, clock: Any) -> LogBackend:
-        return LogBackend(streams, clock)
+        return LogBackend(streams, clock, lidar=cfg.lidar)
 
     return ConsoleRuntime(sc, speed=speed, backend="replay", backend_factory=factory,
                           replay_end=streams.t_end, autostart=autostart,

@@ -294,13 +294,13 @@ def bench_update_ms(repeat: int = 300, seed: int = 0) -> float:
     n = int(repeat) + 20
     k = np.arange(n)
     truth = np.column_stack([1.0 + 0.02 * k, 1.5 + 0.3 * np.sin(0.01 * k), 0.3 * np.sin(0.02 * k)])
-    scans = [lid.scan(p, 0.1 * i, rng) for i, p in enumerate(truth)]
-    angles = lid.beam_angles() + lid.cfg.mount_angle_rad
+    scans = [lid.read(p, 0.1 * i, rng) for i, p in enumerate(truth)]
+    angles = scans[0].angles()  # the same beams every revolution
     slam = HectorSLAM(initial_pose=truth[0])
     ts = []
-    for i, r in enumerate(scans):
+    for i, scan in enumerate(scans):
         t0 = time.perf_counter()
-        slam.update(angles, r, 0.1 * i)
+        slam.update(angles, scan.ranges, 0.1 * i)
         if i >= 20:
             ts.append((time.perf_counter() - t0) * 1e3)
     return round(float(np.median(ts)), 4)

@@ -12,7 +12,7 @@ import numpy as np
 
 from console.config import Config
 from console.gnc.grid import OccupancyGrid
-from console.gnc.types import SensorFrame
+from console.gnc.types import Scan, SensorFrame
 from sim.lidar import Lidar
 from sim.mocap import MotionCapture
 from sim.obstacles import ObstacleWorld
@@ -103,7 +103,7 @@ class SimBackend:
         self._pose: np.ndarray | None = None
         self._pose_t = float("nan")
         self._pose_new = False
-        self._scan: np.ndarray | None = None
+        self._scan: Scan | None = None
         self._scan_t = float("nan")
         self._scan_new = False
         self._scan_pose: np.ndarray | None = None
@@ -129,7 +129,7 @@ class SimBackend:
             self._slam_t = sl.t
             self._slam_new = True
         if t + 1e-12 >= self._next_scan:
-            self._scan = self.lidar.scan(self.state.eta, t, self._rng_lidar)
+            self._scan = self.lidar.read(self.state.eta, t, self._rng_lidar)
             self._scan_t = t
             self._scan_pose = self.state.eta.copy()
             self._scan_new = True

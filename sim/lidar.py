@@ -25,6 +25,7 @@ import numpy as np
 
 from console.config import LidarConfig
 from console.gnc.grid import OCCUPIED_THRESHOLD, OccupancyGrid
+from console.gnc.types import Scan
 from sim.obstacles import ObstacleWorld
 
 _EMPTY_SOLID = np.zeros((0, 0), dtype=np.uint8)
@@ -185,7 +186,7 @@ class Lidar:
 
     def world_angles(self, pose: np.ndarray) -> np.ndarray:
         """World-frame angle of every beam for vessel pose η = [x, y, ψ]."""
-        return float(pose[2]) + self.cfg.mount_angle_rad + self.beam_angles()
+        return Scan.of(np.empty(int(self.cfg.beams)), self.cfg).angles(float(pose[2]))
 
     def warmup(self) -> None:
         warmup()
@@ -222,10 +223,13 @@ class Lidar:
                 r[rng.random(n) < self.cfg.dropout_prob] = np.inf
         return r
 
-    def points(self, pose: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    def read(
+        self, pose: np.ndarray, t: float, rng: np.random.Generator | None = None
+    ) -> Scan:
+        """:meth:`scan` as a :class:`Scan` (its beams' angles included): what the sensor
+        delivers to the GNC stack."""
+        return Scan.of(self.scan(pose, t, rng), self.cfg, t)
+
+    def points(self, pose: np.ndarray, ranges: np.ndarray | Scan) -> np.ndarray:
         """World coordinates (M, 2) of the valid (finite) returns of a scan taken at pose."""
-        r = np.asarray(ranges, dtype=float)
-        ok = np.isfinite(r)
-        a = self.world_angles(pose)[ok]
-        rr = r[ok]
-        return np.column_stack([pose[0] + rr * np.cos(a), pose[1] + rr * np.sin(a)])
+        return Scan.of(ranges, self.cfg).points(pose)

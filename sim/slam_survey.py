@@ -75,16 +75,14 @@ def _survey(data: bytes, shape: tuple[int, int], res: float, origin: tuple[float
     lidar = Lidar(lidar_cfg, truth)
     path = _densify(survey_path(truth, lanes=lanes), SURVEY_STEP_M)
     heading = 0.0
-    n = int(lidar_cfg.beams)
-    angles = lidar_cfg.mount_angle_rad + np.arange(n) * (2 * np.pi / n)
     pose0 = np.array([path[0, 0], path[0, 1], heading])
     slam = HectorSLAM(slam_cfg, initial_pose=pose0)
     for k, p in enumerate(path):
         pose = np.array([p[0], p[1], heading])
-        ranges = lidar.scan(pose, 0.0, rng)
+        scan = lidar.read(pose, 0.0, rng)
         # the motion-capture pose (mm noise) as the match's motion guess
         guess = pose + np.array([rng.normal(0, 0.001), rng.normal(0, 0.001), rng.normal(0, 0.002)])
-        slam.update(angles, ranges, k * 0.25, guess=guess)
+        slam.update(scan.angles(), scan.ranges, k * 0.25, guess=guess)
     # resample the finest level onto the scenario's grid
     lo = slam.level_logodds(0)
     r0 = float(slam_cfg.resolution_m)

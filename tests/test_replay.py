@@ -120,7 +120,7 @@ def test_log_backend_delivers_each_sample_once(log):
         n["pose"] += f.pose_new and np.all(np.isfinite(f.pose))
         n["slam"] += f.slam_new and f.slam_pose is not None
         if f.scan_new:
-            assert f.scan_t <= f.t + 1e-6 and f.scan.shape == (360,)
+            assert f.scan_t <= f.t + 1e-6 and f.scan.ranges.shape == (360,)
         be.command(np.array([0.1 * k, 0.0, -0.1]))
         k += 1
         clock.sleep_until(k * 0.02)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from console.config import Config, HardwareConfig
-from console.gnc.types import SensorFrame
+from console.gnc.types import Scan, SensorFrame
 from console.io.rplidar import RPLidar, RplidarError, resample_360
 from console.io.thrusters import ThrusterLink, ThrusterLinkError
 
@@ -292,6 +292,8 @@ class HardwareBackend:
         self.thrusters = ThrusterDevice(thrusters, hw, self._stop) if thrusters else None
         self.mocap = MocapDevice(qtm, hw, self._stop) if qtm else None
         self._last_scan_seq = 0
+        self._scan: tuple[tuple, Scan] | None = None
+        """(the lidar's ``latest`` it was made of, the Scan): one Scan per revolution."""
         self._last_pose_seq = 0
         self._started = False
         self.start()
@@ -363,10 +365,13 @@ class HardwareBackend:
         if self.lidar is not None:
             ls = self.lidar.latest
             if ls is not None:
-                scan = ls[1]
                 scan_t = self._loop_time(ls[0])
                 scan_new = ls[2] != self._last_scan_seq
                 self._last_scan_seq = ls[2]
+                if self._scan is None or self._scan[0] is not ls:
+                    # resampled in the sensor frame (resample_360): mounted as configured
+                    self._scan = (ls, Scan.of(ls[1], self.config.lidar, scan_t))
+                scan = self._scan[1]
         faults = tuple(f for f in (d.fault() for d in (self.lidar, self.thrusters)
                                    if d is not None) if f)
         return SensorFrame(t=t, pose=pose, pose_t=pose_t, pose_new=pose_new, scan=scan,

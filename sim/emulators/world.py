@@ -139,7 +139,7 @@ class EmulatedWorld:
                 fr = self.sim.read()
             self.thrust = f
             if fr.scan_new and fr.scan is not None:
-                self._scan = fr.scan.copy()
+                self._scan = fr.scan.ranges.copy()  # sensor frame, as the RPLIDAR sends
             if fr.pose_new:
                 pose = None if fr.pose is None or not np.all(np.isfinite(fr.pose)) else \
                     tuple(float(v) for v in fr.pose)
