@@ -206,3 +206,8 @@ def test_scans_round_trip_through_a_recording(tmp_path):
     # a re-simulation with another mounting angle sees the beams where that one says
     other = LogBackend(log, SimClock(), lidar=LidarConfig(mount_angle_rad=0.1))
     assert other.read().scan.start_rad == 0.1
+
+
+def test_repr_is_short():
+    s = Scan(np.array([1.0, np.inf, 2.0]), 0.5, 0.1)
+    assert repr(s) == f"Scan(n=3, returns=2, t=0.5, start_rad=0.1, increment_rad={2 * np.pi / 3!r})"

@@ -13,7 +13,7 @@ if TYPE_CHECKING:
     from console.config import LidarConfig
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class Scan:
     """One LIDAR revolution that knows where its beams point (DESIGN.md §2).
 
@@ -64,6 +64,11 @@ class Scan:
             return ranges
         mount = 0.0 if lidar is None else float(lidar.mount_angle_rad)
         return cls(ranges, float(t), mount)
+
+    def __repr__(self) -> str:
+        return (f"Scan(n={self.n}, returns={int(self.valid.sum())}, t={self.t!r}, "
+                f"start_rad={self.start_rad!r}, increment_rad={self.increment_rad!r}"
+                + (f", blind={self.blind!r})" if self.blind else ")"))
 
     @property
     def n(self) -> int:
