@@ -13,7 +13,7 @@ from console.config import Config, LidarConfig
 from console.gnc.types import Scan, SensorFrame
 from sim.lidar import Lidar
 
-MOUNTS = (0.0, -0.0, math.pi / 2, -0.3, 1e-3, math.radians(-15.0), 2.5 * math.pi)
+MOUNTS = (0.0, -0.0, math.pi / 2, -0.3, 1e-3, math.radians(-15.0), 1.9 * math.pi)
 BEAMS = (1, 7, 90, 360, 720, 1000)
 
 
