@@ -435,7 +435,7 @@ class ResimTarget:
         if len(st.waypoints):
             st.set_mission(st.waypoints, self.t)
 
-    def do_control(self, cmd: Any) -> None:  # pragma: no cover - apply() skips these
+    def do_control(self, cmd: Any, seq: int) -> None:  # pragma: no cover - apply() skips
         pass
 
 

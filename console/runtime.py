@@ -288,7 +288,6 @@ class ConsoleRuntime:
         self._seq_given = 0
         self.applied_seq = 0
         """The sequence number of the last command the loop has applied (or refused)."""
-        self._applying = 0
         self._stop_seq = 0
         self._seek_gen = 0
         self._refused: dict[int, str] = {}
@@ -680,11 +679,14 @@ class ConsoleRuntime:
         """Check ``cmd`` against the latest snapshot (a refusal raises :class:`CommandError`
         and changes nothing), give it the next sequence number and queue it for the loop;
         returns the number. STOP also zeroes the thrusters at once, from this thread."""
-        cmd = validate(cmd, self._context())
+        return self._enqueue(validate(cmd, self._context()))
+
+    def _enqueue(self, cmd: Command) -> int:
+        """Queue an already validated ``cmd`` under the next sequence number."""
         with self._submit_lock:  # numbers in queue order
-            self._seq_given += 1
-            seq = self._seq_given
-            self._accepted(cmd, seq)
+            seq = self._seq_given + 1
+            self._accepted(cmd, seq)  # a refusal here takes no number
+            self._seq_given = seq
             self._cmds.put((seq, cmd))
         if not self.running:  # not started (tests, or paused set-up): apply now
             self._drain(self.clock.now())
@@ -736,7 +738,6 @@ class ConsoleRuntime:
                 return
             try:
                 if isinstance(item, Command):
-                    self._applying = seq
                     apply(item, self, seq)
                 else:
                     item()
@@ -773,7 +774,7 @@ class ConsoleRuntime:
         except TypeError:
             raise CommandError("waypoints must be a list of [x, y]") from None
         cmd = validate(SetMission(wps, speed_mps), self._context())
-        self.submit(cmd)
+        self._enqueue(cmd)
         return np.array(cmd.waypoints)
 
     def add_obstacle(self, *, kind: str = "box", center=(0.0, 0.0), size=(0.7, 0.4), radius: float = 0.3,
@@ -783,7 +784,7 @@ class ConsoleRuntime:
                           heading_rad=heading_rad, velocity=velocity, virtual=virtual, name=name)
         cmd = validate(cmd, self._context())
         oid = next(self._ids)  # itertools.count is atomic under the GIL
-        self.submit(replace(cmd, id=oid))
+        self._enqueue(replace(cmd, id=oid))
         return oid
 
     def remove_obstacle(self, oid: int) -> None:
@@ -835,7 +836,7 @@ class ConsoleRuntime:
         # is bounded: by the log's end on a replay, by the scenario's time limit otherwise.
         end = self.replay_end if self.replay_end is not None else float(self.scenario.time_limit_s)
         target = min(cmd.t, end)
-        self.submit(Seek(target))
+        self._enqueue(Seek(target))
         return target
 
     def load_scenario(self, name_or_file: str, *, builtin_only: bool = False) -> str:
@@ -858,7 +859,7 @@ class ConsoleRuntime:
         """Stop → swap → restart with the map (and mission) kept (DESIGN §1)."""
         cmd = validate(SwitchBackend(name), self._context())
         if cmd.name != self.backend_name:
-            self.submit(cmd)
+            self._enqueue(cmd)
 
     def dw_config(self) -> DWConfig:
         """The DW parameters, including a patch the loop has not applied yet."""
@@ -867,9 +868,10 @@ class ConsoleRuntime:
     def patch_dw(self, changes: dict[str, Any]) -> DWConfig:
         """Change DW parameters live (``preset`` first, then the others); validated like a
         config file."""
-        new = dw_patched(self._pending_config or self.config, changes)  # refusal: nothing queued
-        self.submit(PatchDW(tuple(changes.items())))
-        return new.dw
+        if not isinstance(changes, dict):
+            raise CommandError("expected an object of DW parameters")
+        self.submit(PatchDW(tuple(changes.items())))  # checked when accepted: refusal, no queue
+        return self.dw_config()
 
     def _apply_config(self, cfg: Config) -> None:
         self.config = cfg
@@ -949,7 +951,7 @@ class ConsoleRuntime:
         if len(self.stack.waypoints):
             self.stack.set_mission(self.stack.waypoints, self.clock.now())
 
-    def do_control(self, cmd: Command) -> None:
+    def do_control(self, cmd: Command, seq: int) -> None:
         if isinstance(cmd, Pause):
             self._rec_command(cmd)
             self._operator_event("paused" if cmd.paused else "unpaused")
@@ -958,13 +960,13 @@ class ConsoleRuntime:
             f = cmd.factor
             self._operator_event(f"speed set to {'as fast as possible' if f == 0 else f'x{f:g}'}")
         elif isinstance(cmd, Reset):
-            self._clear_stop(self._applying)
+            self._clear_stop(seq)
             self._setup(self.scenario)
         elif isinstance(cmd, LoadScenario):
-            self._clear_stop(self._applying)
+            self._clear_stop(seq)
             self._setup(cmd.scenario if cmd.scenario is not None else load_scenario(cmd.name))
         elif isinstance(cmd, Seek):
-            self._do_seek(cmd.t, self._applying)
+            self._do_seek(cmd.t, seq)
         elif isinstance(cmd, SwitchBackend):
             self._do_backend(cmd.name)
 
@@ -1253,7 +1255,7 @@ class _ReplayTarget:
         if len(rt.stack.waypoints):
             rt.stack.set_mission(rt.stack.waypoints, rt.clock.now())
 
-    def do_control(self, cmd: Command) -> None:  # pragma: no cover - apply() skips these
+    def do_control(self, cmd: Command, seq: int) -> None:  # pragma: no cover - apply() skips
         pass
 
 
