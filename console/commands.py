@@ -167,7 +167,7 @@ class UploadMap(Command):
         data = np.ascontiguousarray(g.data, dtype=np.int8)
         return {"shape": list(data.shape), "resolution": float(g.resolution),
                 "origin": [float(g.origin[0]), float(g.origin[1])],
-                "data_zlib_b64": base64.b64encode(zlib.compress(data.tobytes(), 6)).decode()}
+                "data_zlib_b64": base64.b64encode(zlib.compress(data.tobytes(), 1)).decode()}
 
 
 @_kind("backend")

@@ -63,6 +63,9 @@ SPEEDS = (1.0, 2.0, 5.0, 0.0)
 """Simulation speed factors offered to the operator; 0 = as fast as possible."""
 HISTORY_S = 60.0
 SWITCH_INTERVAL_S = 0.0005
+RECORDED_MAP_CELLS = 1024 * 1024
+"""Largest uploaded map a recording's /commands carries (compressed in the loop thread: a
+1024² map takes milliseconds, a 4096² one would stall the loop)."""
 MESSAGE_S = 15.0
 """How long the refusal of a queued command stays in the snapshot's message [s]."""
 
@@ -945,7 +948,11 @@ class ConsoleRuntime:
     def do_map(self, grid: OccupancyGrid) -> None:
         self.stack.set_map(grid)
         self._map_cache = None  # the new map restarts the version count
-        self._rec_command(UploadMap(grid))
+        if grid.data.size <= RECORDED_MAP_CELLS:
+            self._rec_command(UploadMap(grid))
+        elif self._rec is not None:
+            self._operator_event(f"map upload not recorded: {grid.shape[0]} x {grid.shape[1]} "
+                                 f"cells is over the {RECORDED_MAP_CELLS} cells a recording takes")
         self._operator_event(f"a-priori map replaced: {grid.shape[0]} x {grid.shape[1]} "
                              f"cells of {grid.resolution:g} m")
         if len(self.stack.waypoints):
