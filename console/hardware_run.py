@@ -9,6 +9,7 @@ a-priori map (``"truth": false`` in the report says so).
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -20,7 +21,7 @@ from console.gnc.stack import GNCStack, Mode
 from console.io.hardware import HardwareBackend
 from console.loop import GNCLoop, WallClock, set_thread_realtime
 from console.runner import REPORT_VERSION, RunResult, _r
-from console.safety import LoopWatchdog
+from console.safety import LoopWatchdog, watchdog_priority
 from sim.scenario import Scenario
 
 READY_TIMEOUT_S = 15.0
@@ -135,10 +136,13 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
         def trip(age_s: float) -> None:
             loop.safety.report_external(
                 "watchdog", f"GNC loop missed its deadline: no tick for {age_s:.2f} s "
-                            f"(> {sc.loop_deadline_s:g} s); the watchdog zeroed the thrusters")
+                            f"(> {sc.loop_deadline_s:g} s); the watchdog zeroed the thrusters"
+                            + watchdog.trip_note())
 
         watchdog = LoopWatchdog(lambda: loop.heartbeat, backend.stop, deadline_s=sc.loop_deadline_s,
-                                check_s=sc.watchdog_check_s, on_trip=trip)
+                                check_s=sc.watchdog_check_s, on_trip=trip,
+                                rt_priority=watchdog_priority(cfg.loop.rt_priority))
+        watchdog.watched = threading.current_thread()
     scheduling = set_thread_realtime(cfg.loop.rt_priority)
     rec_summary = None
     w0 = time.perf_counter()

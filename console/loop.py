@@ -8,14 +8,14 @@ headless runs as fast as the CPU allows (deterministic under a seed).
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
 
-from console.clocks import Clock, SimClock, WallClock  # noqa: F401 - re-exported
+from console.clocks import (Clock, SimClock, WallClock,  # noqa: F401 - re-exported
+                            set_thread_realtime)
 from console.config import Config
 from console.gnc.stack import GNCStack
 from console.gnc.types import SensorFrame
@@ -28,25 +28,6 @@ class Backend(Protocol):
     def read(self) -> SensorFrame: ...
     def command(self, thrust: np.ndarray) -> None: ...
     def stop(self) -> None: ...
-
-
-def set_thread_realtime(priority: int) -> str:
-    """Give the *calling* thread SCHED_FIFO ``priority`` (Linux), or normal scheduling with 0.
-
-    Returns what it got: "fifo:N", "normal", or "normal (reason)" when the system refused
-    (no privilege, not Linux). Never raises: real-time scheduling is a bonus, not a need.
-    """
-    setter = getattr(os, "sched_setscheduler", None)
-    if setter is None:
-        return "normal (no sched_setscheduler on this system)"
-    try:
-        if priority > 0:
-            setter(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-            return f"fifo:{int(priority)}"
-        setter(0, os.SCHED_OTHER, os.sched_param(0))
-        return "normal"
-    except (PermissionError, OSError) as e:
-        return f"normal ({e.strerror or e})"
 
 
 def percentiles(values, nd: int = 4) -> dict[str, float]:

@@ -55,7 +55,7 @@ from console.gnc.stack import GNCStack, Mode
 from console.gnc.types import Event, Scan
 from console.loop import GNCLoop, percentiles, set_thread_realtime
 from console.recordings import RecordingStore, RecordingStoreError
-from console.safety import LoopWatchdog
+from console.safety import LoopWatchdog, watchdog_priority
 from sim.obstacles import Obstacle, ObstacleWorld
 from sim.scenario import Scenario, load_scenario
 
@@ -401,9 +401,13 @@ class ConsoleRuntime:
             self._watchdog = LoopWatchdog(lambda: self.loop.heartbeat, self._watchdog_stop,
                                           deadline_s=sc.loop_deadline_s,
                                           check_s=sc.watchdog_check_s,
-                                          on_trip=self._watchdog_trip)
+                                          on_trip=self._watchdog_trip,
+                                          rt_priority=watchdog_priority(
+                                              self.config.loop.rt_priority))
         self._thread = threading.Thread(target=self._run, name="gnc-loop", daemon=True)
         self._thread.start()
+        if self._watchdog is not None:
+            self._watchdog.watched = self._thread
         if self._watchdog is not None:
             self._watchdog.start()
 
@@ -414,7 +418,7 @@ class ConsoleRuntime:
         self.loop.safety.report_external(
             "watchdog", f"GNC loop missed its deadline: no tick for {age_s:.2f} s "
                         f"(> {self.config.safety.loop_deadline_s:g} s); the watchdog zeroed "
-                        "the thrusters")
+                        "the thrusters" + self._watchdog.trip_note())
 
     def shutdown(self, timeout: float = 5.0) -> None:
         """Motors stopped first, then the worker thread ends."""

@@ -45,13 +45,17 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import sys
 import threading
 import time
+import traceback
 from collections import deque
 from typing import Any, Callable
 
 import numpy as np
 
+from console.clocks import start_thread
 from console.config import Config
 from console.gnc.control import ThrustAllocator
 from console.gnc.types import Event, Scan, SensorFrame
@@ -384,11 +388,17 @@ class LoopWatchdog:
     on to the :class:`SafetyMonitor`, which latches).  While the heartbeat stays old the
     motors are zeroed again at every check.  Counters: ``trips``, ``last_trip_age_s``
     (heartbeat age when it tripped) and ``trip_times`` (monotonic, the last 100).
+
+    ``watched`` (set by whoever runs the loop) is the loop's thread: at a trip the watchdog
+    records where that thread was (``last_trip_where``, innermost frames first) so a stall can
+    be traced to its cause. ``rt_priority`` > 0 runs the watchdog at SCHED_FIFO: it must sit
+    *above* a real-time loop, or a runaway loop would starve the thread meant to catch it.
     """
 
     def __init__(self, heartbeat: Callable[[], float], stop_motors: Callable[[], None], *,
                  deadline_s: float = 0.5, check_s: float = 0.02,
-                 on_trip: Callable[[float], None] | None = None, name: str = "gnc-watchdog") -> None:
+                 on_trip: Callable[[float], None] | None = None, name: str = "gnc-watchdog",
+                 rt_priority: int = 0) -> None:
         if not deadline_s > 0 or not check_s > 0:
             raise ValueError("deadline_s and check_s must be > 0")
         self.heartbeat = heartbeat
@@ -401,6 +411,9 @@ class LoopWatchdog:
         self.tripped = False
         self.last_trip_age_s: float | None = None
         self.trip_times: deque[float] = deque(maxlen=100)
+        self.last_trip_where: str | None = None
+        self.watched: threading.Thread | None = None
+        self.rt_priority = int(rt_priority)
         self.errors = 0
         self._quit = threading.Event()
         self._thread: threading.Thread | None = None
@@ -413,8 +426,7 @@ class LoopWatchdog:
         if self.running:
             return
         self._quit.clear()
-        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
-        self._thread.start()
+        self._thread = start_thread(self._run, name=self.name, rt_priority=self.rt_priority)
 
     def stop(self, timeout: float = 1.0) -> None:
         self._quit.set()
@@ -440,8 +452,10 @@ class LoopWatchdog:
                 self.trips += 1
                 self.last_trip_age_s = age
                 self.trip_times.append(time.monotonic())
+                self.last_trip_where = self.where()
                 log.warning("GNC loop missed its deadline: no tick for %.2f s > %.2f s; "
-                            "thrusters zeroed", age, self.deadline_s)
+                            "thrusters zeroed; the loop thread was in %s", age,
+                            self.deadline_s, self.last_trip_where or "(unknown)")
                 if self.on_trip is not None:
                     try:
                         self.on_trip(age)
@@ -451,6 +465,23 @@ class LoopWatchdog:
             self.tripped = False
         return self.tripped
 
+    def trip_note(self) -> str:
+        """"; the loop thread was in …" for the last trip's event message ("" if unknown)."""
+        return f"; the loop thread was in {self.last_trip_where}" if self.last_trip_where else ""
+
+    def where(self, depth: int = 5) -> str | None:
+        """Where the watched thread is now: its innermost ``depth`` frames as
+        ``file:line function``, innermost first (None without a live watched thread)."""
+        th = self.watched
+        if th is None or th.ident is None or not th.is_alive():
+            return None
+        frame = sys._current_frames().get(th.ident)
+        if frame is None:
+            return None
+        stack = traceback.extract_stack(frame)[-depth:]
+        return " < ".join(f"{os.path.basename(f.filename)}:{f.lineno} {f.name}"
+                          for f in reversed(stack))
+
     def _run(self) -> None:
         while not self._quit.wait(self.check_s):
             self.check()
@@ -458,7 +489,12 @@ class LoopWatchdog:
     def status(self) -> dict[str, Any]:
         return {"deadline_s": self.deadline_s, "heartbeat_age_s": round(self.age_s(), 3),
                 "tripped": self.tripped, "trips": self.trips,
-                "running": self.running}
+                "last_trip_where": self.last_trip_where, "running": self.running}
 
 
-__all__ = ["LATCHED", "LoopWatchdog", "OK", "SLOW", "STOP", "SafetyMonitor"]
+def watchdog_priority(loop_priority: int) -> int:
+    """The watchdog's SCHED_FIFO priority: one above a real-time loop's (0 for a normal loop)."""
+    return min(99, int(loop_priority) + 1) if loop_priority > 0 else 0
+
+
+__all__ = ["LATCHED", "LoopWatchdog", "OK", "SLOW", "STOP", "SafetyMonitor", "watchdog_priority"]

@@ -149,6 +149,9 @@ def test_hardware_run_records_and_its_watchdog_stops_a_frozen_loop(short_world, 
     assert rep["watchdog"]["trips"] == 1 and not rep["watchdog"]["running"], rep["watchdog"]
     stops = [e for e in rep["events"] if e["kind"] == "safety_stop"]
     assert len(stops) == 1 and "missed its deadline" in stops[0]["message"], rep["events"]
+    # the watchdog says where the loop thread was stuck: in this test's freeze
+    assert "the loop thread was in test_hardware.py" in stops[0]["message"], stops[0]
+    assert "freeze_once" in stops[0]["message"], stops[0]
     assert not short_world.truth()["collided"]
     log = McapLog(out)
     n = log.topics
@@ -318,3 +321,47 @@ def test_lidar_that_stops_sending_is_lost_and_stops_the_motors():
             h.wait_for(lambda: h.stack.mode == Mode.FOLLOWING and _moving(world), 10.0, "resume")
         finally:
             h.close()
+
+
+def _fifo_priority(th: threading.Thread) -> int:
+    """The SCHED_FIFO priority of a running thread (0 when it runs at normal priority)."""
+    import os
+
+    tid = th.native_id
+    if os.sched_getscheduler(tid) != os.SCHED_FIFO:
+        return 0
+    return os.sched_getparam(tid).sched_priority
+
+
+def test_device_and_emulator_threads_run_just_below_the_loop():
+    """An overloaded SCHED_FIFO loop must not starve the threads that feed it (the
+    motion-capture stream went stale under load, docs/reliability.md §6): every device
+    thread of the backend and every thread of the emulated world runs one priority below
+    the loop; with the loop at normal priority they all stay normal."""
+    import os
+
+    from console.clocks import set_thread_realtime
+
+    probe = set_thread_realtime(1)
+    set_thread_realtime(0)
+    if not probe.startswith("fifo"):
+        pytest.skip(f"this system refuses SCHED_FIFO: {probe}")
+    sc = scenario_from_dict(SHORT)
+    for loop_prio, want in ((10, 9), (0, 0)):
+        cfg = replace(sc.config, loop=replace(sc.config.loop, rt_priority=loop_prio))
+        with EmulatedWorld(sc, cfg, seed=0) as world:
+            backend = HardwareBackend(cfg, WallClock(), **_devices(world))
+            try:
+                assert backend.wait_ready(15.0), backend.devices()
+                threads = {
+                    "world": world._thread, "lidar emulator": world.lidar_emu._thread,
+                    "arduino emulator": world.arduino._thread, "qtm emulator": world.qtm._thread,
+                    "lidar reader": backend.lidar.thread,
+                    "thruster writer": backend.thrusters.thread,
+                    "qtm client": backend.mocap.client._thread,
+                }
+                got = {k: _fifo_priority(th) for k, th in threads.items()}
+                assert got == {k: want for k in threads}, (loop_prio, got)
+                assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the caller is untouched
+            finally:
+                backend.close()

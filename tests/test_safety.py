@@ -283,6 +283,53 @@ def test_loop_watchdog_zeroes_once_the_heartbeat_is_late():
     assert not wd.running
 
 
+def test_the_watchdog_says_where_the_loop_was_stuck_and_sits_above_it():
+    """At a trip the watchdog records the watched thread's innermost frames (the cause of a
+    stall, in the event message); at a real-time loop priority it runs one above the loop."""
+    import os
+    import threading
+
+    from console.clocks import set_thread_realtime
+    from console.safety import watchdog_priority
+
+    assert watchdog_priority(10) == 11 and watchdog_priority(99) == 99
+    assert watchdog_priority(0) == 0
+    release = threading.Event()
+    beat = [time.monotonic()]
+
+    def stuck_in_a_long_call() -> None:
+        release.wait(5.0)
+
+    th = threading.Thread(target=stuck_in_a_long_call, daemon=True)
+    th.start()
+    fifo = set_thread_realtime(1).startswith("fifo")
+    set_thread_realtime(0)
+    wd = LoopWatchdog(lambda: beat[0], lambda: None, deadline_s=0.05, check_s=0.01,
+                      rt_priority=watchdog_priority(10) if fifo else 0)
+    wd.watched = th
+    assert wd.trip_note() == ""
+    wd.start()
+    try:
+        t_end = time.monotonic() + 3.0
+        while wd.trips == 0 and time.monotonic() < t_end:
+            time.sleep(0.005)
+        assert wd.trips == 1
+        where = wd.last_trip_where
+        assert where is not None and "test_safety.py" in where and "stuck_in_a_long_call" in where, where
+        assert "threading.py" in where.split(" < ")[0]  # innermost first: in Event.wait
+        assert wd.trip_note().startswith("; the loop thread was in ")
+        assert wd.status()["last_trip_where"] == where
+        if fifo:
+            assert os.sched_getscheduler(wd._thread.native_id) == os.SCHED_FIFO
+            assert os.sched_getparam(wd._thread.native_id).sched_priority == 11
+    finally:
+        release.set()
+        wd.stop()
+        th.join(1.0)
+    wd.watched = th  # a thread that ended: nowhere to point at
+    assert wd.where() is None
+
+
 def test_a_failing_stop_does_not_kill_the_watchdog():
     calls = []
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from console.clocks import device_priority, start_thread
 from console.config import Config, HardwareConfig
 from console.gnc.types import Scan, SensorFrame
 from console.io.rplidar import RPLidar, RplidarError, resample_360
@@ -237,11 +238,11 @@ class MocapDevice(_Device):
         self._R = np.array([[c, -s], [s, c]])
         self._o = np.array(o, dtype=float)
 
-    def start(self) -> None:
+    def start(self, rt_priority: int = 0) -> None:
         from console.io.qualisys import QualisysClient
 
         self.client = QualisysClient(self.host, self.port, self.hw.qtm_body,
-                                     reconnect_s=self.hw.reconnect_s)
+                                     reconnect_s=self.hw.reconnect_s, rt_priority=rt_priority)
         self.client.start()
 
     def poll(self) -> None:
@@ -296,6 +297,8 @@ class HardwareBackend:
         """(the lidar's ``latest`` it was made of, the Scan): one Scan per revolution."""
         self._last_pose_seq = 0
         self._started = False
+        self.rt_priority = device_priority(config.loop.rt_priority)
+        """The device threads' SCHED_FIFO priority: one below the loop's (0: normal)."""
         self.start()
 
     # ---------------------------------------------------------------- lifecycle
@@ -305,10 +308,10 @@ class HardwareBackend:
         self._started = True
         for dev in (self.lidar, self.thrusters):
             if dev is not None:
-                dev.thread = threading.Thread(target=dev.run, name=f"hw-{dev.name}", daemon=True)
-                dev.thread.start()
+                dev.thread = start_thread(dev.run, name=f"hw-{dev.name}",
+                                          rt_priority=self.rt_priority)
         if self.mocap is not None:
-            self.mocap.start()
+            self.mocap.start(rt_priority=self.rt_priority)
 
     def close(self) -> None:
         """Zero thrust, stop every device thread and close the ports."""

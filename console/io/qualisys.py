@@ -41,6 +41,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from console.clocks import start_thread
 from console.gnc.angles import ssa
 
 try:  # the SDK is a hard dependency of the hardware backend only
@@ -194,7 +195,7 @@ class QualisysClient:
     def __init__(self, host: str, port: int = DEFAULT_PORT, body: str | None = None, *,
                  version: str = DEFAULT_VERSION, timeout_s: float = 2.0,
                  reconnect_s: float = 1.0, frames: str = "allframes",
-                 queue_len: int = 256) -> None:
+                 queue_len: int = 256, rt_priority: int = 0) -> None:
         if not body or not isinstance(body, str):
             raise QualisysError("QualisysClient needs the name of the QTM 6D body to track")
         if not timeout_s > 0 or not reconnect_s >= 0:
@@ -210,6 +211,8 @@ class QualisysClient:
         self.reconnect_s = float(reconnect_s)
         self.frames_arg = str(frames)
         self.queue_len = int(queue_len)
+        self.rt_priority = int(rt_priority)
+        """SCHED_FIFO priority of the streaming thread (0: normal), see clocks.device_priority."""
 
         self._lock = threading.Lock()
         self._queue: collections.deque[MocapSample] = collections.deque()
@@ -253,9 +256,8 @@ class QualisysClient:
             self._reset_counters()
             self._state = "starting"
         self._ready.clear()
-        self._thread = threading.Thread(target=self._thread_main, name="qualisys-client",
-                                        daemon=True)
-        self._thread.start()
+        self._thread = start_thread(self._thread_main, name="qualisys-client",
+                                    rt_priority=self.rt_priority)
         return self
 
     def stop(self, timeout_s: float = 2.0) -> None:

@@ -48,7 +48,8 @@ class ArduinoEmulator(PtyDevice):
     _thread_name = "arduino-emulator"
 
     def __init__(self, boot_delay: float = 0.1, watchdog_s: float = 0.5,
-                 drop_ack_every: int = 0, corrupt_every: int = 0) -> None:
+                 drop_ack_every: int = 0, corrupt_every: int = 0, rt_priority: int = 0) -> None:
+        self.rt_priority = int(rt_priority)
         self.boot_delay = float(boot_delay)
         self.watchdog_s = float(watchdog_s)
         self.drop_ack_every = int(drop_ack_every)

@@ -6,6 +6,8 @@ import os
 import threading
 import tty
 
+from console.clocks import start_thread
+
 
 class PtyDevice:
     """A device on a pseudo-terminal: the host opens :attr:`port` like a serial device.
@@ -16,6 +18,8 @@ class PtyDevice:
     """
 
     _thread_name = "pty-device"
+    rt_priority = 0
+    """SCHED_FIFO priority of the device thread (0: normal); set before ``_start_pty``."""
 
     def _start_pty(self) -> None:
         self._stop = threading.Event()
@@ -23,8 +27,8 @@ class PtyDevice:
         tty.setraw(self._slave)
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
-        self._thread = threading.Thread(target=self._run, name=self._thread_name, daemon=True)
-        self._thread.start()
+        self._thread = start_thread(self._run, name=self._thread_name,
+                                    rt_priority=self.rt_priority)
 
     def _run(self) -> None:  # pragma: no cover - always overridden
         raise NotImplementedError

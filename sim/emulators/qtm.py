@@ -43,6 +43,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from console.clocks import start_thread
+
 # packet types
 P_ERROR = 0
 P_COMMAND = 1
@@ -360,7 +362,10 @@ class QTMServer:
 
     def __init__(self, bodies: Sequence[str], host: str = "127.0.0.1", port: int = 0, *,
                  frequency_hz: float = 50.0, height_m: float = 0.0,
-                 qtm_version: str = "QTM Version is 2.17 (build 4000)") -> None:
+                 qtm_version: str = "QTM Version is 2.17 (build 4000)",
+                 rt_priority: int = 0) -> None:
+        self.rt_priority = int(rt_priority)
+        """SCHED_FIFO priority of the server's thread (0: normal)."""
         names = [str(b) for b in bodies]
         if len(set(names)) != len(names):
             raise ValueError(f"body names must be unique: {names}")
@@ -409,8 +414,7 @@ class QTMServer:
                 self._shutdown(loop)
 
         self._loop = loop
-        self._thread = threading.Thread(target=main, name="qtm-emulator", daemon=True)
-        self._thread.start()
+        self._thread = start_thread(main, name="qtm-emulator", rt_priority=self.rt_priority)
         ready.wait(timeout=5.0)
         if failure:
             self._thread.join(timeout=1.0)

@@ -87,7 +87,9 @@ class RplidarEmulator(PtyDevice):
         serial: bytes = bytes(range(16)),
         health: tuple[int, int] = (0, 0),
         chunks_per_revolution: int = 10,
+        rt_priority: int = 0,
     ) -> None:
+        self.rt_priority = int(rt_priority)
         self.scan_source = scan_source or (lambda: np.full(360, 2.0))
         self.rate_hz = float(rate_hz)
         self.jitter_deg = float(jitter_deg)

@@ -27,7 +27,7 @@ import numpy as np
 
 from console.config import Config
 from console.io.thrusters import pulse_to_thrust
-from console.clocks import WallClock
+from console.clocks import WallClock, device_priority, start_thread
 from sim.backend import SimBackend
 from sim.emulators.arduino import ArduinoEmulator
 from sim.emulators.rplidar import RplidarEmulator
@@ -48,6 +48,10 @@ class EmulatedWorld:
         self.clock = WallClock()
         self.sim = SimBackend(scenario, cfg, self.clock, seed=seed)
         self.body = cfg.hardware.qtm_body
+        self.rt_priority = device_priority(cfg.loop.rt_priority)
+        """The emulators' and the physics thread's SCHED_FIFO priority (0: normal): the world
+        behind the devices keeps its time while the host under test is overloaded, as a
+        real basin does."""
         self._lock = threading.Lock()  # guards self.sim between the physics and pty threads
         self._stop = threading.Event()
         self._scan = np.full(cfg.lidar.beams, np.inf)
@@ -57,12 +61,11 @@ class EmulatedWorld:
         self.arduino: ArduinoEmulator | None = None
         self._make_lidar()
         self._make_arduino()
-        self.qtm = QTMServer([self.body], port=qtm_port)
+        self.qtm = QTMServer([self.body], port=qtm_port, rt_priority=self.rt_priority)
         self.qtm_address = self.qtm.start()
         self.published = 0
         self.thrust = np.zeros(3)
-        self._thread = threading.Thread(target=self._run, name="emulated-world", daemon=True)
-        self._thread.start()
+        self._thread = start_thread(self._run, name="emulated-world", rt_priority=self.rt_priority)
 
     # ---------------------------------------------------------------- devices
     def _link(self, name: str, target: str) -> str:
@@ -76,11 +79,12 @@ class EmulatedWorld:
 
     def _make_lidar(self) -> None:
         self.lidar_emu = RplidarEmulator(scan_source=self._scan_source,
-                                         rate_hz=self.config.lidar.rate_hz, jitter_deg=0.0)
+                                         rate_hz=self.config.lidar.rate_hz, jitter_deg=0.0,
+                                         rt_priority=self.rt_priority)
         self._link("lidar", self.lidar_emu.port)
 
     def _make_arduino(self) -> None:
-        self.arduino = ArduinoEmulator(boot_delay=0.1)
+        self.arduino = ArduinoEmulator(boot_delay=0.1, rt_priority=self.rt_priority)
         self._link("thrusters", self.arduino.port)
 
     @property
