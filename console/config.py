@@ -132,8 +132,6 @@ def _check_value(v: Any, tp: Any, md: Mapping[str, Any], key: str,
             raise ConfigError(f"{key}: declares no bound")
         check_number(v, bound, key, integer=tp is int)
         return
-    if origin is Literal:  # the type of the listed values; which ones: validate()
-        return _coerce(value, type(typing.get_args(tp)[0]), key)
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(v, tuple):

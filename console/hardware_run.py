@@ -17,9 +17,10 @@ from typing import Any, Callable
 import numpy as np
 
 from console.config import Config
-from console.gnc.stack import GNCStack, Mode
+from console.gnc.stack import Mode
 from console.io.hardware import HardwareBackend
 from console.loop import GNCLoop, WallClock, set_thread_realtime
+from console.session import Session
 from console.runner import REPORT_VERSION, RunResult, _r
 from console.safety import LoopWatchdog, watchdog_priority
 from sim.scenario import Scenario
@@ -90,9 +91,8 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
 
     # the loop's t = 0 is now: re-base the clock after the (blocking) device start-up
     clock.restart()
-    stack = GNCStack(cfg, scenario.prior_map)
-    stack.set_mission(scenario.waypoints, 0.0)
-    loop = GNCLoop(stack, backend, clock, cfg)
+    session = Session.build(scenario, backend=backend, clock=clock, config=cfg)
+    stack, loop = session.stack, session.loop
     walls = WallClearance(scenario.prior_map)
     hull = cfg.vessel.hull_radius_m
     header = ["t", "x", "y", "psi", "vx", "vy"]
@@ -101,7 +101,8 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
                           "planned": None}
 
     def on_guidance(t: float, lp: GNCLoop) -> None:
-        nav = stack.nav
+        snap = lp.snapshot  # the stack as this tick left it
+        nav = snap.nav
         if nav is None or not nav.valid:
             return
         eta = nav.eta
@@ -113,8 +114,8 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
         c = walls.distance(eta[:2]) - hull
         if c < st["min_clear"]:
             st["min_clear"], st["min_at"] = c, t
-        if stack.route is not None and st["planned"] is None:
-            st["planned"] = stack.route.length_m
+        if snap.route is not None and st["planned"] is None:
+            st["planned"] = snap.route.length_m
         if progress is not None:
             progress(t, scenario.time_limit_s)
         if on_tick is not None:
@@ -123,7 +124,7 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
     def should_stop(t: float) -> bool:
         if rec is not None:
             rec.record_control(t, loop)
-        return stack.mode == Mode.REACHED
+        return loop.snapshot.mode == Mode.REACHED
 
     def guidance(t: float, lp: GNCLoop) -> None:
         if rec is not None:

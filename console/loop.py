@@ -17,7 +17,7 @@ import numpy as np
 from console.clocks import (Clock, SimClock, WallClock,  # noqa: F401 - re-exported
                             set_thread_realtime)
 from console.config import Config
-from console.gnc.stack import GNCStack
+from console.gnc.stack import GNCStack, Snapshot
 from console.gnc.types import SensorFrame
 from console.safety import SafetyMonitor
 
@@ -76,6 +76,16 @@ class GNCLoop:
         """Filters every thrust command before the backend (console/safety.py)."""
         self.heartbeat = time.monotonic()
         """``time.monotonic()`` at the end of the last tick, for the runtime's LoopWatchdog."""
+        self.snapshot: Snapshot = stack.snapshot()
+        """The stack as the last tick left it: one immutable :class:`Snapshot`, published at
+        the end of every tick. The runtime, the recorder and the runners read this, never
+        the stack's working state."""
+
+    def publish(self) -> Snapshot:
+        """Publish the stack's state now (the loop does after every tick; the runtime also
+        after commands applied while the timeline is paused)."""
+        self.snapshot = snap = self.stack.snapshot()
+        return snap
 
     def step(self, *, drain: Callable[[float], None] | None = None,
              proceed: Callable[[], bool] | None = None,
@@ -113,6 +123,7 @@ class GNCLoop:
             self.stack.thrust_overridden(f)
         self.backend.command(f)
         self._k += 1
+        self.publish()
         self.heartbeat = time.monotonic()
         return t, g_ms
 

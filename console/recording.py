@@ -381,11 +381,6 @@ def _pose_json(ns: int, x: float, y: float, psi: float, frame: str = "world") ->
             % (_jstamp(ns), frame, _j(x), _j(y), _j(math.sin(h)), _j(math.cos(h)))).encode()
 
 
-def _copy(obj: Any, name: str, n: int) -> np.ndarray:
-    v = getattr(obj, name, None)
-    return np.zeros(n) if v is None else np.array(v, dtype=float)
-
-
 def _finite_pose(p) -> bool:
     if p is None or len(p) < 3:
         return False
@@ -648,21 +643,16 @@ class Recorder:
         Never blocks; False when the item was dropped (or the recorder is not running)."""
         if not self._accepting:
             return False
-        st = loop.stack
-        self._stack = st
+        snap = loop.snapshot  # what the loop published after this tick (immutable)
+        self._stack = loop.stack
         self._last_t = t
         fusion = None
-        navr = getattr(st, "navigator", None)
-        if navr is not None:
-            n = navr.fusion_ticks
-            if n != self._fusion_ticks:
-                self._fusion_ticks = n
-                fusion = (st.nav, getattr(navr, "last_fusion", None))
-        # the stack's control outputs, as GNCStack.snapshot() copies them (3 + 3 + 2 floats)
+        if snap.fusion_ticks and snap.fusion_ticks != self._fusion_ticks:
+            self._fusion_ticks = snap.fusion_ticks
+            fusion = (snap.nav, snap.fusion)
         ok = self._put("control", _Control(
-            float(t), loop.last_frame, st.nav, _copy(st, "_f", 3), _copy(st, "_tau", 3),
-            _copy(st, "_v_ref", 2), None if truth is None else np.array(truth, dtype=float),
-            fusion))
+            float(t), loop.last_frame, snap.nav, snap.thrust, snap.tau_body, snap.velocity_ref,
+            None if truth is None else np.array(truth, dtype=float), fusion))
         self._pace(t, loop)
         return ok
 
@@ -684,15 +674,18 @@ class Recorder:
         new events.  Never blocks; False when dropped."""
         if not self._accepting:
             return False
+        snap = loop.snapshot  # what the loop published after this tick (immutable)
         st = loop.stack
         self._stack = st
         self._last_t = t
         path = None
-        wps = st.waypoints
-        if st.route is not self._route or self._wps is None or not np.array_equal(wps, self._wps):
-            self._route = st.route
-            self._wps = np.array(wps)
-            path = (st.route, self._wps)
+        wps = snap.waypoints
+        if snap.route is not self._route or self._wps is None or not np.array_equal(wps, self._wps):
+            self._route = snap.route
+            self._wps = wps
+            path = (snap.route, self._wps)
+        # events are a stream: read through the stack's running total (a snapshot holds only
+        # the newest); the map layers are big: read only when the map's version moved
         new = self._new_events(st)
         layers = None
         w = st.world
@@ -706,13 +699,11 @@ class Recorder:
                 self._map_dirty = False
             else:
                 self._map_dirty = True
-        tracks = None
-        raw = getattr(st, "tracks", None)
-        if raw is not None:  # frozen Track snapshots (console.gnc.tracking) or mappings
-            tracks = tuple(dict(o) if isinstance(o, Mapping) else o for o in raw)
+        # frozen Track snapshots (console.gnc.tracking) or mappings
+        tracks = tuple(dict(o) if isinstance(o, Mapping) else o for o in snap.tracks)
         ok = self._put("guidance", _Guidance(
-            float(t), st.mode.value if hasattr(st.mode, "value") else str(st.mode), st.guidance,
-            st.config.dw, path, new, int(st.replans), layers, tracks))
+            float(t), snap.mode.value, snap.guidance, st.config.dw, path, new,
+            int(snap.replans), layers, tracks))
         if not ok:  # let the next tick retry what this one would have carried
             if path is not None:
                 self._route, self._wps = object(), None

@@ -272,8 +272,8 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     |Δ velocity command| and ``match``); ``summary`` = counts, agreement fractions, the
     largest differences and the first time the decisions part (see :func:`compare_ticks`).
     """
-    from console.gnc.stack import GNCStack
     from console.loop import GNCLoop, SimClock
+    from console.session import Session
 
     if not isinstance(log, McapLog):
         log = McapLog(log)
@@ -283,9 +283,9 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     clock = SimClock()
     backend = LogBackend(streams, clock, lidar=cfg.lidar)
     virtual = VirtualObstacles(sc)
-    stack = GNCStack(cfg, sc.prior_map, virtual_source=virtual)
-    stack.set_mission(sc.waypoints, 0.0, route=start_route(log))
-    loop = GNCLoop(stack, backend, clock, cfg)
+    session = Session.build(sc, backend=backend, clock=clock, config=cfg,
+                            virtual_source=virtual, route=start_route(log))
+    stack, loop = session.stack, session.loop
     # a console recording's operator commands, at the ticks they took effect before; the
     # operator's DW changes only on the recorded configuration (another one is the question)
     cursor = CommandCursor(log.commands())

@@ -25,8 +25,8 @@ import numpy as np
 
 from console.config import Config
 from console.gnc.stack import GNCStack, Mode
-from console.loop import GNCLoop, SimClock, WallClock, percentiles
-from sim.backend import SimBackend
+from console.loop import GNCLoop, percentiles
+from console.session import Session
 from sim.scenario import Scenario
 
 REPORT_VERSION = 1
@@ -79,11 +79,9 @@ def run_scenario(
         rec = Recorder(record, cfg, run={"scenario": scenario.name, "seed": seed,
                                          "source": str(scenario.source), "scenario_raw": scenario.raw,
                                          "time_limit_s": scenario.time_limit_s})
-    clock = WallClock() if realtime else SimClock()
-    backend = SimBackend(scenario, cfg, clock, seed=seed)
-    stack = GNCStack(cfg, scenario.prior_map, virtual_source=virtual_source(scenario))
-    stack.set_mission(scenario.waypoints, 0.0)
-    loop = GNCLoop(stack, backend, clock, cfg)
+    session = Session.simulated(scenario, seed=seed, config=cfg, realtime=realtime,
+                                virtual_source=virtual_source(scenario))
+    backend, stack, loop = session.backend, session.stack, session.loop
 
     moving = scenario.moving_obstacles
     header = ["t", "x", "y", "psi", "vx", "vy"]
@@ -100,9 +98,10 @@ def run_scenario(
             p = o.position(t)
             row += [float(p[0]), float(p[1])]
         rows.append(row)
-        if stack.route is not None and not planned_length:
-            planned_length.append(stack.route.length_m)
-        tt = stack.times
+        snap = lp.snapshot
+        if snap.route is not None and not planned_length:
+            planned_length.append(snap.route.length_m)
+        tt = snap.times
         tick_ms["map_ms"].append(tt.map_ms)
         tick_ms["plan_ms"].append(tt.plan_ms)
         tick_ms["los_ms"].append(tt.los_ms)
@@ -124,7 +123,8 @@ def run_scenario(
     def should_stop(t: float) -> bool:
         # called after every control tick: the backend holds the command of this tick
         truth = backend.state.eta
-        nav = stack.nav
+        snap = loop.snapshot  # the stack as this tick left it
+        nav = snap.nav
         valid = nav is not None and nav.valid
         if valid:
             e = float(np.hypot(nav.eta[0] - truth[0], nav.eta[1] - truth[1]))
@@ -137,8 +137,8 @@ def run_scenario(
                 src_err["mocap"].append(float(np.hypot(*(fr.pose[:2] - truth[:2]))))
             if hector:
                 # the in-loop SLAM's newest pose against the truth at its scan
-                if fr.scan_new and stack.slam_pose is not None and fr.scan_pose is not None:
-                    src_err["slam"].append(float(np.hypot(*(stack.slam_pose[:2] - fr.scan_pose[:2]))))
+                if fr.scan_new and snap.slam_pose is not None and fr.scan_pose is not None:
+                    src_err["slam"].append(float(np.hypot(*(snap.slam_pose[:2] - fr.scan_pose[:2]))))
             elif fr.slam_new and fr.slam_pose is not None:
                 src_err["slam"].append(float(np.hypot(*(fr.slam_pose[:2] - truth[:2]))))
         w = getattr(nav, "weights", None) or {}
@@ -149,11 +149,11 @@ def run_scenario(
             float(f[0]), float(f[1]), float(f[2]),
             float(w.get("mocap", 0.0)), float(w.get("slam", 0.0)),
             1.0 if valid else 0.0, 1.0 if getattr(nav, "dead_reckoning", False) else 0.0,
-            1.0 if stack.mode == Mode.FAILSAFE else 0.0,
+            1.0 if snap.mode == Mode.FAILSAFE else 0.0,
         ])
         if rec is not None:
             rec.record_control(t, loop, truth=truth)
-        return backend.collided or stack.mode == Mode.REACHED
+        return backend.collided or snap.mode == Mode.REACHED
 
     rec_summary = None
     if rec is not None:

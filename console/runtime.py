@@ -51,9 +51,10 @@ from console.commands import (
 )
 from console.config import Config, DWConfig, config_from_dict, dw_preset
 from console.gnc.grid import OccupancyGrid
-from console.gnc.stack import GNCStack, Mode
+from console.gnc.stack import Mode
 from console.gnc.types import Event, Scan
-from console.loop import GNCLoop, percentiles, set_thread_realtime
+from console.loop import percentiles, set_thread_realtime
+from console.session import Session
 from console.recordings import RecordingStore, RecordingStoreError
 from console.safety import LoopWatchdog, watchdog_priority
 from sim.obstacles import Obstacle, ObstacleWorld
@@ -345,8 +346,10 @@ class ConsoleRuntime:
                 self.backend = self.hardware_factory(cfg, self.clock)
         else:
             self.backend = SimBackend(self._sim_scenario(), cfg, self.clock, seed=self.seed)
-        self.stack = GNCStack(cfg, sc.prior_map, virtual_source=self._virtual_mask)
-        self.loop = GNCLoop(self.stack, self.backend, self.clock, cfg)
+        # the mission is set below, once the virtual world the stack asks exists
+        session = Session.build(sc, backend=self.backend, clock=self.clock, config=cfg,
+                                virtual_source=self._virtual_mask, mission=False)
+        self.stack, self.loop = session.stack, session.loop
         if self._watchdog is not None:
             self._watchdog.deadline_s = cfg.safety.loop_deadline_s
         self._virtual_world = self._build_virtual_world()
@@ -520,7 +523,7 @@ class ConsoleRuntime:
 
     # ----------------------------------------------------------------- snapshot
     def _record_history(self, t: float) -> None:
-        st = self.stack
+        st = self.loop.snapshot  # published by the tick just run
         g = st.guidance
         nav = st.nav
         h = self._hist
@@ -555,7 +558,9 @@ class ConsoleRuntime:
         return m
 
     def _publish(self) -> None:
-        st = self.stack
+        # the stack as one immutable snapshot (again: commands may have changed it since the
+        # tick, and a paused timeline has no tick); everything below reads that, not the stack
+        st = self.loop.publish()
         be = self.backend
         t = self.clock.now()
         nav = st.nav
@@ -589,13 +594,13 @@ class ConsoleRuntime:
             velocity_ref=st.velocity_ref,
             mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None
                         and np.all(np.isfinite(frame.pose)) else None),
-            slam_pose=(st.slam_pose.copy() if self.config.navigation.slam == "hector"
+            slam_pose=(st.slam_pose if self.config.navigation.slam == "hector"
                        and st.slam_pose is not None else
                        frame.slam_pose.copy() if frame is not None and frame.slam_pose is not None
                        and self.config.navigation.slam == "backend" else None),
             truth_pose=(truth.eta.copy() if truth is not None else None),
             goal=(st.waypoints[-1].copy() if len(st.waypoints) else None),
-            waypoints=st.waypoints.copy(),
+            waypoints=st.waypoints,
             path=(route.points.copy() if route is not None else np.zeros((0, 2))),
             lookahead=(np.asarray(g.los.lookahead).copy() if g is not None and g.los is not None else None),
             cross_track_m=(float(g.los.cross_track_m) if g is not None and g.los is not None else 0.0),
@@ -612,8 +617,8 @@ class ConsoleRuntime:
             hull_radius_m=self.config.vessel.hull_radius_m, dw=self.config.dw,
             message=self._current_message() or self._safety_message(),
             devices=(be.devices() if hasattr(be, "devices") else {}),
-            faults=tuple(getattr(st, "faults", ())),
-            tracks=tuple(getattr(st, "tracks", ())),
+            faults=tuple(st.faults),
+            tracks=st.tracks,
             recording=self._recording_brief(), applied_seq=self.applied_seq,
         )
         self._snapshot = snap

@@ -9,9 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from console.gnc.stack import GNCStack
-from console.loop import GNCLoop, SimClock
-from sim.backend import SimBackend
+from console.session import Session
 
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -43,9 +41,5 @@ def free_port(host: str = "127.0.0.1") -> int:
 def sim_loop(sc, cfg=None, *, seed: int = 0, virtual_source=None):
     """The headless closed loop of ``usv-console run`` on scenario ``sc``, mission set, not
     stepped yet: ``(loop, stack, backend, clock)``."""
-    cfg = cfg or sc.config
-    clock = SimClock()
-    be = SimBackend(sc, cfg, clock, seed=seed)
-    stack = GNCStack(cfg, sc.prior_map, virtual_source=virtual_source)
-    stack.set_mission(sc.waypoints, 0.0)
-    return GNCLoop(stack, be, clock, cfg), stack, be, clock
+    s = Session.simulated(sc, seed=seed, config=cfg, virtual_source=virtual_source)
+    return s.loop, s.stack, s.backend, s.clock

@@ -174,3 +174,40 @@ def test_an_import_cycle_is_caught(tmp_path):
         "console/cli.py": "from console import runtime\n",
     })
     assert cycles(import_graph(root)) == [["console.replay", "console.runtime", "console.server"]]
+
+
+# ------------------------------------------------------------------ one session assembly
+ASSEMBLED_IN = "console/session.py"
+ASSEMBLY = ("GNCStack", "GNCLoop")
+
+
+def assembly_sites(root: Path) -> list[str]:
+    """``file:line Name(`` for every call that builds a stack or a loop outside
+    ``console/session.py`` (the one place a run is put together, issue 16 item 2)."""
+    out = []
+    for pkg in PACKAGES:
+        for p in sorted((root / pkg).rglob("*.py")):
+            rel = p.relative_to(root).as_posix()
+            if rel == ASSEMBLED_IN:
+                continue
+            for node in ast.walk(ast.parse(p.read_text(), str(p))):
+                if isinstance(node, ast.Call):
+                    f = node.func
+                    name = f.id if isinstance(f, ast.Name) else \
+                        f.attr if isinstance(f, ast.Attribute) else None
+                    if name in ASSEMBLY:
+                        out.append(f"{rel}:{node.lineno} {name}(")
+    return out
+
+
+def test_stack_and_loop_are_built_only_by_the_session():
+    assert (REPO_ROOT / ASSEMBLED_IN).exists()
+    assert assembly_sites(REPO_ROOT) == []
+
+
+def test_a_second_assembly_is_caught(tmp_path):
+    root = _tree(tmp_path, {
+        ASSEMBLED_IN: "def build():\n    return GNCLoop(GNCStack(cfg), be, clock, cfg)\n",
+        "console/runner.py": "import console.gnc.stack as s\n\ndef run():\n    st = s.GNCStack(c)\n",
+    })
+    assert assembly_sites(root) == ["console/runner.py:4 GNCStack("]

@@ -324,6 +324,7 @@ def test_events_stay_bounded_and_the_recorder_misses_none(tmp_path, monkeypatch)
         for j in range(7):
             st.add_event(0.2 * k, "replan", f"e{k}.{j}")
         written += 7
+        loop.publish()  # as a tick would: the recorder reads what the loop published
         assert r.record_guidance(0.2 * (k + 1), loop)
         assert len(st.events) <= 20
     assert st.events_total == base + written
@@ -337,6 +338,7 @@ def test_tracks_when_the_stack_has_them(tmp_path):
     loop = _live_loop()
     loop.stack.tracks = [{"id": 7, "position": np.array([5.0, 2.0]),
                           "velocity": np.array([0.1, -0.1]), "radius": 0.3, "confirmed": True}]
+    loop.publish()
     r = Recorder(tmp_path / "t.mcap", loop.config).start()
     assert r.record_guidance(0.0, loop)
     assert r.close()["messages"]["/tracks"] == 1

@@ -14,7 +14,7 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -119,6 +119,14 @@ class Snapshot:
     """Device faults now: the backend's and the stack's own scan watchdog."""
     tracks: tuple = ()
     """Confirmed obstacle tracks (console.gnc.tracking.Track)."""
+    slam_pose: np.ndarray | None = None
+    """The stack's own (Hector) SLAM pose of the last scan, a copy; None without one."""
+    events_total: int = 0
+    """Events ever added (``events`` holds the newest): a reader's cursor into the stream."""
+    fusion_ticks: int = 0
+    """Fusion updates so far (eq. 6.32 runs at its own rate); 0 without the navigator."""
+    fusion: Any = None
+    """The navigator's last :class:`FusionResult` (frozen), None without one."""
 
 
 def plan_route(
@@ -808,4 +816,8 @@ class GNCStack:
             health={k: dict(v) for k, v in (getattr(self.nav, "health", None) or {}).items()},
             failsafe_stops=self.failsafe_stops, faults=self.faults,
             tracks=tuple(self.tracks),
+            slam_pose=None if self.slam_pose is None else self.slam_pose.copy(),
+            events_total=self.events_total,
+            fusion_ticks=self.navigator.fusion_ticks if self.navigator is not None else 0,
+            fusion=self.navigator.last_fusion if self.navigator is not None else None,
         )
