@@ -15,7 +15,7 @@ DEFAULT_SCENARIO = "open-water"
 
 
 def _load(scenario: str, config_path: str | None):
-    from sim.scenario import ScenarioError, load_scenario
+    from console.missions.scenario import ScenarioError, load_scenario
 
     try:
         sc = load_scenario(scenario)
@@ -30,15 +30,15 @@ def _load(scenario: str, config_path: str | None):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from console.runner import ProgressBar, run_scenario, write_trace
+    from console.apps.runner import ProgressBar, run_scenario, write_trace
 
     sc = _load(args.scenario, args.config)
     if args.seed is not None and args.seed < 0:
         raise CLIError("--seed must be >= 0")
     bar = ProgressBar(f"run {sc.name}")
     if args.backend == "hardware":
-        from console.hardware_run import DevicesNotReady, run_on_hardware
-        from console.recording import RecordingError
+        from console.apps.hardware_run import DevicesNotReady, run_on_hardware
+        from console.recording.writer import RecordingError
 
         devices = _devices(args, sc.config)
         try:
@@ -47,7 +47,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             bar.close()
             raise CLIError(str(e)) from None
     else:
-        from console.recording import RecordingError
+        from console.recording.writer import RecordingError
 
         try:
             result = run_scenario(sc, seed=args.seed, realtime=args.realtime, progress=bar,
@@ -121,7 +121,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from console.server import serve
+    from console.apps.server import serve
 
     scenario = args.scenario or DEFAULT_SCENARIO
     sc = _load(scenario, args.config)  # bad scenario/config: one line, exit 2, before any port opens
@@ -139,7 +139,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    from sim.scenario import builtin_scenarios, load_scenario
+    from console.missions.scenario import builtin_scenarios, load_scenario
 
     for name, path in builtin_scenarios().items():
         sc = load_scenario(path)
@@ -148,7 +148,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from console.bench import run_bench
+    from console.apps.bench import run_bench
 
     res = run_bench(quick=args.quick, progress=not args.json)
     if args.json:
@@ -215,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--config", default=None, help="TOML configuration overrides")
     e.set_defaults(func=cmd_emulate)
 
-    from console import slam_offline, suite
+    from console.apps import slam_offline, suite
 
     suite.add_parser(sub)
     slam_offline.add_parser(sub)
@@ -232,7 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.set_defaults(func=cmd_bench)
 
-    from console import replay, report, sweep  # issue #9: replay / report / sweep
+    from console.apps import replay, sweep  # issue #9: replay / report / sweep
+    from console.recording import report
 
     for mod in (replay, report, sweep):
         mod.add_parser(sub)

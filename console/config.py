@@ -73,7 +73,7 @@ def _num(x: float) -> str:
 def check_number(v: Any, bound: Bound, key: str, *, integer: bool = False) -> float:
     """``v`` as a float if it is a finite number (an int when ``integer``) inside ``bound``;
     else :class:`ConfigError` ``"<key>: must be >= lo (allowed range [lo, hi]), got <v>"``.
-    Scenario files check their own numbers with it too (sim.scenario)."""
+    Scenario files check their own numbers with it too (console.missions.scenario)."""
     if isinstance(v, bool) or not isinstance(v, int if integer else (int, float)):
         raise ConfigError(f"{key}: expected {'int' if integer else 'a number'}, "
                           f"got {type(v).__name__}")
@@ -936,7 +936,7 @@ class SlamConfig(_Validated):
 
     Defaults suit a LIDAR stream at 2-10 Hz (the RPLIDAR of ch. 4.1.2, or any laser whose
     scans come at most a few decimetres apart).  The off-line runner (``usv-console slam``)
-    starts from the "sparse log" overrides of ``console.slam_offline.LOG_DEFAULTS`` because
+    starts from the "sparse log" overrides of ``console.apps.slam_offline.LOG_DEFAULTS`` because
     the corrected CARMEN logs keep one scan per ~0.7 m / ~20° of motion.
     """
 
@@ -1134,12 +1134,12 @@ class ColregsConfig(_Validated):
 
 
 # --------------------------------------------------------------------------------------
-# The planner-independent safety layer (issue 10; console.safety, docs/reliability.md)
+# The planner-independent safety layer (issue 10; console.runtime.safety, docs/reliability.md)
 # --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SafetyConfig(_Validated):
     """The last line of defence between the controller and the thrusters
-    (``console.safety.SafetyMonitor`` in the loop, ``LoopWatchdog`` beside it).
+    (``console.runtime.safety.SafetyMonitor`` in the loop, ``LoopWatchdog`` beside it).
 
     The collision monitor follows Nav2's ``collision_monitor`` "approach" model with a stop
     and a slowdown action: the hull is swept along the current velocity and the acceleration

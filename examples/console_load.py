@@ -46,8 +46,8 @@ def main() -> None:
                     help="pin Chromium to the last CPU and this process to the others")
     args = ap.parse_args()
 
-    from console.runtime import ConsoleRuntime
-    from console.server import ConsoleServer
+    from console.live.runtime import ConsoleRuntime
+    from console.apps.server import ConsoleServer
 
     rt = ConsoleRuntime(args.scenario, speed=1.0)
     rt.start()

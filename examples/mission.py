@@ -34,7 +34,7 @@ def start_in_process() -> tuple[str, Callable[[], None]]:
     import uvicorn
 
     from console.api.app import create_app
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     runtime = ConsoleRuntime("open-water", speed=1.0)
     runtime.start()

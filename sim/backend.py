@@ -2,7 +2,7 @@
 
 Physics advances lazily to the clock's time on every ``read()``/``command()``, in fixed
 steps of ``loop.sim_dt_s``; sensors sample at their own rates on that time axis.  Under a
-:class:`console.loop.SimClock` a run is deterministic for a seed; under a wall clock the
+:class:`console.runtime.loop.SimClock` a run is deterministic for a seed; under a wall clock the
 same code runs in real time for the console.
 """
 
@@ -15,8 +15,8 @@ from console.gnc.grid import OccupancyGrid
 from console.gnc.types import Scan, SensorFrame
 from sim.lidar import Lidar
 from sim.mocap import MotionCapture
-from sim.obstacles import ObstacleWorld
-from sim.scenario import Scenario
+from console.missions.obstacles import ObstacleWorld
+from console.missions.scenario import Scenario
 from sim.slam_sim import SimulatedSlam
 from sim.vessel import VesselModel, VesselState
 

@@ -26,7 +26,7 @@ import numpy as np
 from console.config import LidarConfig
 from console.gnc.grid import OCCUPIED_THRESHOLD, OccupancyGrid
 from console.gnc.types import Scan
-from sim.obstacles import ObstacleWorld
+from console.missions.obstacles import ObstacleWorld
 
 _EMPTY_SOLID = np.zeros((0, 0), dtype=np.uint8)
 _EMPTY_SEGS = np.zeros((0, 4))

@@ -20,39 +20,15 @@ caller's generator, so a run is deterministic for a seed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from console.gnc.angles import ssa
+from console.missions.scenario import SlamFaults, SlamJump  # the scenario file's spec
 from sim.sampling import SampleGrid
 
 __all__ = ["SlamJump", "SlamFaults", "SlamSample", "SimulatedSlam"]
-
-
-@dataclass(frozen=True)
-class SlamJump:
-    """A persistent offset [dx, dy, dψ] added to the SLAM pose from ``at_s`` on."""
-
-    at_s: float
-    offset: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class SlamFaults:
-    """Parameters of the simulated SLAM (scenario ``[sensors.slam]``)."""
-
-    enabled: bool = True
-    """False: the vessel has no SLAM pose at all (``slam_pose`` stays None)."""
-    noise_m: float = 0.02
-    """Standard deviation of the x and y noise [m]."""
-    noise_rad: float = 0.01
-    """Standard deviation of the heading noise [rad]."""
-    drift_mps: tuple[float, float] = (0.0, 0.0)
-    """Constant drift velocity of the position error [m/s]."""
-    dropouts: tuple[tuple[float, float], ...] = ()
-    """Half-open intervals [t0, t1) with no pose [s]."""
-    jumps: tuple[SlamJump, ...] = field(default_factory=tuple)
 
 
 @dataclass(frozen=True)

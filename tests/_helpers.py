@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from console.session import Session
+from console.runtime.session import Session
 
 
 REPO_ROOT = Path(__file__).resolve().parents[1]

@@ -19,8 +19,8 @@ def _warm_numba() -> float:
     from dataclasses import replace
 
     from console.gnc import slam
-    from console.runner import run_scenario
-    from sim.scenario import load_scenario
+    from console.apps.runner import run_scenario
+    from console.missions.scenario import load_scenario
 
     t0 = time.perf_counter()
     # a short closed-loop run with a moving obstacle: planner, DW, map processing, the

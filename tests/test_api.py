@@ -25,8 +25,8 @@ with warnings.catch_warnings():
 from console.api.app import JSON_BODY_LIMIT, create_app, map_rgb, stream_telemetry
 from console.api.schemas import StateOut
 from console.gnc.grid import OccupancyGrid
-from console.runtime import ConsoleRuntime
-from sim.maps import empty, mclab
+from console.live.runtime import ConsoleRuntime
+from console.missions.maps import empty, mclab
 
 WALL = (10.0, -0.05)          # a wall cell of the mclab map
 FREE = (10.0, 3.0)            # open water

@@ -20,10 +20,34 @@ PACKAGES = ("console", "sim")
 CONTRACTS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
     ("console.gnc", "only", ("console.gnc", "console.config"),
      "the GNC core is pure: arrays and config in, results out"),
-    ("console.api", "not", ("console.io",), "the API does not drive devices"),
-    ("console.web", "not", ("console.io",), "the view does not drive devices"),
-    ("sim", "only", ("sim", "console.config", "console.clocks", "console.gnc", "console.io"),
-     "the simulator builds on the core and the device protocols, never on the runtime"),
+    ("console.missions", "only", ("console.missions", "console.gnc", "console.config"),
+     "the mission and obstacle model is shared by the simulator, the hardware and the "
+     "console: it builds on the core only"),
+    ("console.clocks", "only", ("console.clocks",),
+     "the clocks are a leaf the simulator and the drivers may use"),
+    ("console.runtime", "not", ("console.apps", "console.api", "console.web", "console.io",
+                                "console.live", "console.recording"),
+     "the run-time layer gets its backend handed in; recordings and the console build on it"),
+    ("console.live", "not", ("console.apps", "console.api", "console.web", "console.io"),
+     "the live console gets its device backend from the application (a factory)"),
+    *(("console.runtime." + m, "not", ("sim",),
+       "the loop, its safety layer and the commands run the same on every backend; only the "
+       "session's simulator shortcut and the live console (whose default backend is the "
+       "simulator) name the simulator")
+      for m in ("loop", "safety", "commands")),
+    ("console.recording", "not", ("console.apps", "console.api", "console.web",
+                                  "console.io", "console.live"),
+     "recording, replay and reports work on logs, not on devices or the web"),
+    ("console.io", "only", ("console.io", "console.gnc", "console.config",
+                            "console.clocks"),
+     "the device drivers build on the core's types and the clocks only"),
+    ("console.api", "not", ("console.io", "console.apps"),
+     "the API does not drive devices or start applications"),
+    ("console.web", "not", ("console.io", "console.apps"), "the view does not drive devices"),
+    ("sim", "only", ("sim", "console.config", "console.clocks", "console.gnc",
+                     "console.io", "console.missions"),
+     "the simulator builds on the core, the missions and the device protocols, never on "
+     "the runtime"),
 )
 
 
@@ -71,6 +95,14 @@ def import_graph(root: Path) -> dict[str, dict[str, int]]:
     return graph
 
 
+EXCEPTIONS: dict[tuple[str, str], str] = {
+    ("console.missions.scenario", "sim.slam_survey"):
+        "a scenario with [map] survey = true has its prior map made by a simulated survey "
+        "run (inside a function, only for such scenarios); the hardware has no use for it",
+}
+"""(module, import) pairs a contract lets through, each with its reason (keep this short)."""
+
+
 def _under(name: str, prefix: str) -> bool:
     return name == prefix or name.startswith(prefix + ".")
 
@@ -82,6 +114,8 @@ def violations(graph: dict[str, dict[str, int]]) -> list[str]:
             if not _under(mod, gov):
                 continue
             for dep, line in deps.items():
+                if (mod, dep) in EXCEPTIONS:
+                    continue
                 hit = any(_under(dep, p) for p in prefixes)
                 if (rule == "only" and not hit) or (rule == "not" and hit):
                     out.append(f"{mod}:{line} imports {dep} ({gov}: {why})")
@@ -158,8 +192,17 @@ def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
     ({"console/web/scene.py": "import console.io.rplidar\n", "console/io/__init__.py": "",
       "console/io/rplidar.py": ""}, "console.web.scene:1 imports console.io.rplidar"),
     # the simulator importing the runtime
-    ({"sim/emulators/world.py": "from console.loop import WallClock\n",
-      "console/loop.py": ""}, "sim.emulators.world:1 imports console.loop"),
+    ({"sim/emulators/world.py": "from console.runtime.loop import WallClock\n",
+      "console/runtime/loop.py": ""}, "sim.emulators.world:1 imports console.runtime.loop"),
+    # the mission model importing the simulator
+    ({"console/missions/scenario.py": "from sim.slam_sim import SlamFaults\n",
+      "sim/slam_sim.py": ""}, "console.missions.scenario:1 imports sim.slam_sim"),
+    # the loop reaching for the simulator inside a function
+    ({"console/runtime/loop.py": "def f():\n    from sim.backend import SimBackend\n",
+      "sim/backend.py": ""}, "console.runtime.loop:2 imports sim.backend"),
+    # the live runtime importing a device driver
+    ({"console/live/runtime.py": "from console.io.hardware import HardwareBackend\n",
+      "console/io/hardware.py": ""}, "console.live.runtime:1 imports console.io.hardware"),
 ])
 def test_a_forbidden_import_is_caught(tmp_path, files, expect):
     found = violations(import_graph(_tree(tmp_path, files)))
@@ -177,13 +220,13 @@ def test_an_import_cycle_is_caught(tmp_path):
 
 
 # ------------------------------------------------------------------ one session assembly
-ASSEMBLED_IN = "console/session.py"
+ASSEMBLED_IN = "console/runtime/session.py"
 ASSEMBLY = ("GNCStack", "GNCLoop")
 
 
 def assembly_sites(root: Path) -> list[str]:
     """``file:line Name(`` for every call that builds a stack or a loop outside
-    ``console/session.py`` (the one place a run is put together, issue 16 item 2)."""
+    ``console/runtime/session.py`` (the one place a run is put together, issue 16 item 2)."""
     out = []
     for pkg in PACKAGES:
         for p in sorted((root / pkg).rglob("*.py")):

@@ -43,7 +43,7 @@ from console.api.auth import (
     is_loopback,
 )
 from console.config import Config, ConfigError, ServerConfig, config_from_dict
-from console.runtime import ConsoleRuntime
+from console.live.runtime import ConsoleRuntime
 
 TOKEN = "correct-horse-battery-staple-42"
 ROOT = Path(__file__).resolve().parents[1]
@@ -369,7 +369,7 @@ def test_server_config_section():
 
 
 def test_server_auth_precedence():
-    from console.server import server_auth
+    from console.apps.server import server_auth
 
     s = ServerConfig(token=TOKEN, read_open=False)
     assert server_auth("127.0.0.1", s, env={}).check(TOKEN)
@@ -523,7 +523,7 @@ def _viser_ws(port: int, origin: str | None):
 def test_console_server_on_all_interfaces_generates_a_token(monkeypatch):
     from websockets.exceptions import ConnectionClosed
 
-    from console.server import ConsoleServer, access_lines
+    from console.apps.server import ConsoleServer, access_lines
 
     monkeypatch.delenv(TOKEN_ENV, raising=False)
     port = _free_port_pair("0.0.0.0")
@@ -561,7 +561,7 @@ def test_console_server_on_all_interfaces_generates_a_token(monkeypatch):
 def test_console_server_loopback_needs_no_token(monkeypatch):
     from websockets.exceptions import ConnectionClosed
 
-    from console.server import ConsoleServer, access_lines
+    from console.apps.server import ConsoleServer, access_lines
 
     monkeypatch.delenv(TOKEN_ENV, raising=False)
     port = _free_port_pair()
@@ -631,7 +631,7 @@ def test_browser_unlock_then_click_sets_goal(monkeypatch):
     pytest.importorskip("playwright")
     from playwright.sync_api import sync_playwright
 
-    from console.server import ConsoleServer
+    from console.apps.server import ConsoleServer
 
     monkeypatch.delenv(TOKEN_ENV, raising=False)
     port = _free_port_pair()

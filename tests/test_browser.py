@@ -48,7 +48,7 @@ def free_port_pair() -> int:
 
 @pytest.fixture(scope="module")
 def console():
-    from console.server import ConsoleServer
+    from console.apps.server import ConsoleServer
 
     port = free_port_pair()
     srv = ConsoleServer(scenario="open-water", port=port, quiet=True, speed=1.0)

@@ -16,7 +16,7 @@ from console.gnc.angles import ssa
 from console.gnc.grid import OccupancyGrid
 from console.gnc.trajectory import RigidTransform, align_rigid, apply_rigid, ate
 from console.logs.carmen import CarmenError, flaser_angles, iter_flaser, read_carmen
-from console.slam_offline import add_parser, bench_update_ms, log_config, main, run_log
+from console.apps.slam_offline import add_parser, bench_update_ms, log_config, main, run_log
 
 
 

@@ -92,7 +92,7 @@ _REPORTED = [  # (config file or None, scenario addition, the field path in the 
 def test_reported_bad_numbers_exit_2_quickly_with_the_field_path(tmp_path, config, extra, needle):
     import time
 
-    from sim.scenario import builtin_scenarios
+    from console.missions.scenario import builtin_scenarios
 
     sc = tmp_path / "s.toml"
     base = builtin_scenarios()["open-water"].read_text()

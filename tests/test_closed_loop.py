@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from console.runner import run_scenario
-from sim.scenario import load_scenario
+from console.apps.runner import run_scenario
+from console.missions.scenario import load_scenario
 
 WALL_KEYS = {"loop_ms", "wall_s", "realtime_factor", "events", "tick_parts_ms"}
 
@@ -61,7 +61,7 @@ def test_trace_has_moving_obstacle_columns():
     sc = load_scenario("thesis-7.3-static")
     from dataclasses import replace
 
-    from sim.obstacles import Obstacle
+    from console.missions.obstacles import Obstacle
 
     mover = Obstacle(kind="circle", center=(12.0, 1.0), radius=0.2, velocity=(0.0, 0.05))
     sc2 = replace(sc, obstacles=sc.obstacles + (mover,), time_limit_s=5.0)

@@ -1,5 +1,5 @@
 """The planner with obstacle prediction and the COLREGS bias (issue 8 items 2-3), scored by
-console.suite from the simulated truth (the scoring is tested on hand-built traces in
+console.apps.suite from the simulated truth (the scoring is tested on hand-built traces in
 tests/test_suite.py, so it is checked independently of the planner)."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ from dataclasses import replace
 import pytest
 
 from console.config import config_from_dict
-from console.runner import run_scenario
-from console.suite import run_suite, score_trace
-from sim.scenario import builtin_scenario_dir, load_scenario
+from console.apps.runner import run_scenario
+from console.apps.suite import run_suite, score_trace
+from console.missions.scenario import builtin_scenario_dir, load_scenario
 
 STATIC = {"dw": {"predict_moving": False}}
 

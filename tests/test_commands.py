@@ -1,4 +1,4 @@
-"""Typed operator commands (console/commands.py): one shape from the API to the loop, the
+"""Typed operator commands (console/runtime/commands.py): one shape from the API to the loop, the
 recording, the console replay and re-simulation."""
 
 from __future__ import annotations
@@ -8,13 +8,14 @@ import pytest
 
 pytest.importorskip("mcap")
 
-import console.replay as replay_mod  # noqa: E402
-import console.runtime as runtime_mod  # noqa: E402
-from console import commands as C  # noqa: E402
+import console.live.replay as live_replay  # noqa: E402
+import console.recording.replay as replay_mod  # noqa: E402
+import console.live.runtime as runtime_mod  # noqa: E402
+from console.runtime import commands as C  # noqa: E402
 from console.gnc.grid import OccupancyGrid  # noqa: E402
-from console.logs.mcap_log import McapLog  # noqa: E402
-from console.runtime import CommandError, ConsoleRuntime  # noqa: E402
-from sim.maps import mclab  # noqa: E402
+from console.recording.reader import McapLog  # noqa: E402
+from console.live.runtime import CommandError, ConsoleRuntime  # noqa: E402
+from console.missions.maps import mclab  # noqa: E402
 
 
 def _examples() -> list[C.Command]:
@@ -147,7 +148,7 @@ def test_a_recorded_session_with_every_command_kind_replays_through_the_same_app
     assert sorted(k for k, t in applied if t == "ResimTarget" and k in replayed) == replayed
     assert res.summary["operator_commands"]["map"] == 1
     applied.clear()
-    rp = replay_mod.replay_runtime(log, speed=0)
+    rp = live_replay.replay_runtime(log, speed=0)
     try:
         rp.start()
         rp.wait_for(lambda s: s.paused, timeout=120)

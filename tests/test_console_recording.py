@@ -16,9 +16,9 @@ pytest.importorskip("mcap")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from console.api.app import create_app  # noqa: E402
-from console.logs.mcap_log import McapLog  # noqa: E402
-from console.recordings import NAME_RE, RecordingStore, RecordingStoreError  # noqa: E402
-from console.runtime import CommandError, ConsoleRuntime  # noqa: E402
+from console.recording.reader import McapLog  # noqa: E402
+from console.recording.store import NAME_RE, RecordingStore, RecordingStoreError  # noqa: E402
+from console.live.runtime import CommandError, ConsoleRuntime  # noqa: E402
 
 
 @pytest.fixture
@@ -76,7 +76,7 @@ def test_record_toggle_writes_a_log_that_starts_at_zero(rt, tmp_path):
     np.testing.assert_allclose(sc.waypoints, log.run["mission"])
     assert [o.name for o in sc.obstacles] == [o.name for o in rt.scenario.obstacles]
     # re-simulation compares tick by tick (the stack starts afresh at the recorded pose)
-    from console.replay import resimulate
+    from console.recording.replay import resimulate
 
     res = resimulate(log)
     assert res.summary["compared"] >= 0.9 * n["/cmd/velocity"], res.summary
@@ -186,7 +186,8 @@ def test_operator_commands_are_recorded_and_replayed(tmp_path):
     """Goal, virtual obstacle and DW change made during a recording are in ``/commands``
     with the tick they took effect before; re-simulation and the console replay apply them
     again at those ticks."""
-    from console.replay import replay_runtime, resimulate
+    from console.live.replay import replay_runtime
+    from console.recording.replay import resimulate
 
     with _console("open-water", tmp_path) as rt:
         _run_for(rt, 2.0)
@@ -201,7 +202,7 @@ def test_operator_commands_are_recorded_and_replayed(tmp_path):
         rt.stop_recording()
     log = McapLog(tmp_path / name)
     every = log.commands()
-    # every command kind is recorded (console/commands.py); pause is a timeline control that
+    # every command kind is recorded (console/runtime/commands.py); pause is a timeline control that
     # replay and re-simulation do not apply again
     assert [c["kind"] for c in every] == ["pause", "mission", "obstacle_add", "dw", "pause"]
     assert [c["args"] for c in every if c["kind"] == "pause"] == [{"paused": True},
@@ -239,7 +240,7 @@ def test_operator_commands_are_recorded_and_replayed(tmp_path):
 def test_given_route_is_checked_and_followed():
     from console.config import config_from_dict
     from console.gnc.stack import GNCStack, Mode
-    from sim.scenario import load_scenario
+    from console.missions.scenario import load_scenario
 
     sc = load_scenario("open-water")
     st = GNCStack(config_from_dict({}), sc.prior_map)

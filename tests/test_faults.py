@@ -19,9 +19,9 @@ from _helpers import sim_loop
 from console.config import config_from_dict
 from console.gnc.dwa import DynamicWindow
 from console.gnc.stack import GNCStack, Mode
-from console.loop import GNCLoop
-from console.runtime import ConsoleRuntime
-from sim.scenario import load_scenario, scenario_from_dict
+from console.runtime.loop import GNCLoop
+from console.live.runtime import ConsoleRuntime
+from console.missions.scenario import load_scenario, scenario_from_dict
 
 FIGURES: dict[str, float] = {}
 
@@ -223,10 +223,10 @@ def test_all_position_sources_lost_stop_after_dead_reckoning():
 
 # ------------------------------------------------------------------ emulated hardware
 def test_dropped_thruster_link_board_watchdog_zeroes_the_motors():
-    from console.hardware_run import warmup
+    from console.apps.hardware_run import warmup
     from console.io.hardware import HardwareBackend
     from console.io.thrusters import NEUTRAL_US
-    from console.loop import WallClock
+    from console.runtime.loop import WallClock
     from sim.emulators.world import EmulatedWorld
 
     sc = scenario_from_dict({

@@ -438,8 +438,8 @@ def test_carmen_loader_binary_and_gzip_garbage(data):
 def mcap_bytes(tmp_path_factory) -> bytes:
     from dataclasses import replace
 
-    from console.runner import run_scenario
-    from sim.scenario import load_scenario
+    from console.apps.runner import run_scenario
+    from console.missions.scenario import load_scenario
 
     p = tmp_path_factory.mktemp("mcap") / "run.mcap"
     run_scenario(replace(load_scenario("open-water"), time_limit_s=1.0), seed=0, record=p)
@@ -448,7 +448,7 @@ def mcap_bytes(tmp_path_factory) -> bytes:
 
 def _mcap_read(p: Path) -> None:
     """Open and decode every accessor; the only exception allowed out is ``LogError``."""
-    from console.logs.mcap_log import LogError, read_log
+    from console.recording.reader import LogError, read_log
 
     try:
         log = read_log(p)
@@ -477,7 +477,7 @@ def test_mcap_loader_mutated(mcap_bytes, seed, k, cut):
 @given(muts=_text_mutations(), name=st.sampled_from(["known-static", "thesis-7.5.1-crossing",
                                                      "nav-slam-jump"]))
 def test_scenario_loader_mutated(muts, name):
-    from sim.scenario import ScenarioError, builtin_scenarios, load_scenario
+    from console.missions.scenario import ScenarioError, builtin_scenarios, load_scenario
 
     text = builtin_scenarios()[name].read_text(encoding="utf-8")
     p = _write("s.toml", _apply_text(text, muts))
@@ -499,7 +499,7 @@ json_values = st.recursive(
                                              "obstacles", "sensors", "seed", "config"]),
                             json_values, max_size=6))
 def test_scenario_from_random_tables(data):
-    from sim.scenario import ScenarioError, scenario_from_dict
+    from console.missions.scenario import ScenarioError, scenario_from_dict
 
     TOTALS["loader_inputs"] += 1
     base = {"name": "f", "map": {"builtin": "mclab"}, "start": {"pose": [2.0, 3.0, 0.0]},
@@ -597,7 +597,7 @@ CORE = ("scenario", "paused", "stopped", "speed", "goal", "waypoints", "dw", "ba
 @pytest.fixture(scope="module")
 def live_api(tmp_path_factory):
     from console.api.app import create_app
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     rt = ConsoleRuntime("open-water", speed=1.0,
                         recordings=tmp_path_factory.mktemp("fuzz-recordings"))
@@ -823,7 +823,8 @@ def test_api_loop_kept_its_rate_under_the_fuzz(live_api):
     wd = rt._watchdog
     assert wd is not None and wd.trips == 0, (
         f"the loop watchdog tripped {wd.trips} time(s): heartbeat age {wd.last_trip_age_s} s; "
-        f"at {[round(x - ticks['wall0'], 2) for x in wd.trip_times]} s from the fuzz's start")
+        f"at {[round(x - ticks['wall0'], 2) for x in wd.trip_times]} s from the fuzz's start"
+        f"{wd.trip_note()}")
 
 
 # ============================================================================== schemathesis
@@ -841,7 +842,7 @@ if HAVE_SCHEMATHESIS:
     @pytest.fixture(scope="module")
     def api_schema():
         from console.api.app import create_app
-        from console.runtime import ConsoleRuntime
+        from console.live.runtime import ConsoleRuntime
 
         rt = ConsoleRuntime("open-water", speed=1.0,
                             recordings=Path(tempfile.mkdtemp(prefix="st-recordings-")))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from console.gnc.grid import MapError, OccupancyGrid
-from sim.maps import MCLAB_WIDTH_M, builtin_map, mclab
+from console.missions.maps import MCLAB_WIDTH_M, builtin_map, mclab
 
 
 def test_world_cell_round_trip():

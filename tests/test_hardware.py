@@ -16,13 +16,13 @@ import pytest
 
 from console.config import config_from_dict
 from console.gnc.stack import GNCStack, Mode
-from console.hardware_run import run_on_hardware, warmup
+from console.apps.hardware_run import run_on_hardware, warmup
 from console.io.hardware import HardwareBackend, HardwareError, parse_qtm_address
 from console.io.thrusters import NEUTRAL_US
-from console.loop import GNCLoop, WallClock
-from console.runner import run_scenario
+from console.runtime.loop import GNCLoop, WallClock
+from console.apps.runner import run_scenario
 from sim.emulators.world import EmulatedWorld
-from sim.scenario import scenario_from_dict
+from console.missions.scenario import scenario_from_dict
 
 SHORT = {
     "name": "short-hw", "description": "4 m of open water", "time_limit_s": 40.0,
@@ -127,7 +127,7 @@ def test_hardware_run_records_and_its_watchdog_stops_a_frozen_loop(short_world, 
     thrusters go neutral on the board, the loop watchdog trips and latches a safety stop,
     the run recovers (``recovery = "healthy"``) and reaches the goal, and the recording
     has the device streams, the events and no simulated truth."""
-    from console.logs.mcap_log import McapLog
+    from console.recording.reader import McapLog
 
     sc = short_world.scenario
     frozen: dict[str, float] = {}
@@ -276,8 +276,8 @@ def test_pwm_motor_mode_and_config_thrust_table(short_world):
 
 
 def test_runtime_switches_sim_to_hardware_and_back(short_world):
-    from console.runtime import ConsoleRuntime
-    from console.server import hardware_factory
+    from console.live.runtime import ConsoleRuntime
+    from console.apps.server import hardware_factory
 
     sc = replace(short_world.scenario, time_limit_s=600.0)
     rt = ConsoleRuntime(sc, hardware_factory=hardware_factory(_devices(short_world)))

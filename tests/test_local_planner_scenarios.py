@@ -5,8 +5,8 @@ driven through."""
 import numpy as np
 import pytest
 
-from console.runner import run_scenario
-from sim.scenario import load_scenario, scenario_from_dict
+from console.apps.runner import run_scenario
+from console.missions.scenario import load_scenario, scenario_from_dict
 
 THESIS = [
     "thesis-7.2-sim-obstacle",

@@ -6,8 +6,8 @@ from console.config import Config
 from console.gnc.grid import OccupancyGrid
 from console.gnc.mapping import WorldModel
 from sim.lidar import Lidar
-from sim.maps import mclab
-from sim.obstacles import Obstacle, ObstacleWorld
+from console.missions.maps import mclab
+from console.missions.obstacles import Obstacle, ObstacleWorld
 
 CFG = Config()
 

@@ -14,8 +14,8 @@ from console.gnc.estimator import FiniteDifferenceEstimator
 from console.gnc.navigation import Navigator
 from console.gnc.stack import GNCStack, Mode
 from console.gnc.types import SensorFrame
-from console.runner import CONTROL_HEADER, run_scenario
-from sim.scenario import ScenarioError, SensorFaults, load_scenario, scenario_from_dict
+from console.apps.runner import CONTROL_HEADER, run_scenario
+from console.missions.scenario import ScenarioError, SensorFaults, load_scenario, scenario_from_dict
 from sim.slam_sim import SimulatedSlam, SlamFaults, SlamJump
 
 COL = {k: i for i, k in enumerate(CONTROL_HEADER)}

@@ -1,4 +1,4 @@
-"""Every run recorded to MCAP (console/recording.py, docs/recording.md)."""
+"""Every run recorded to MCAP (console/recording/writer.py, docs/recording.md)."""
 
 from __future__ import annotations
 
@@ -19,10 +19,10 @@ pytest.importorskip("mcap")
 from _helpers import sim_loop  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
-from console.loop import GNCLoop  # noqa: E402
-from console.recording import CHANNELS, SCHEMAS, Recorder, RecordingError, yaw_quaternion  # noqa: E402
-from console.runner import run_scenario, virtual_source  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from console.runtime.loop import GNCLoop  # noqa: E402
+from console.recording.writer import CHANNELS, SCHEMAS, Recorder, RecordingError, yaw_quaternion  # noqa: E402
+from console.apps.runner import run_scenario, virtual_source  # noqa: E402
+from console.missions.scenario import load_scenario  # noqa: E402
 
 SCENARIO = "thesis-7.2-sim-obstacle"
 T_LIMIT = 12.0

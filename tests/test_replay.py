@@ -13,12 +13,13 @@ import pytest
 from _helpers import free_port as _free_port
 
 from console.config import config_from_dict
-from console.logs.mcap_log import LogError, McapLog
-from console.loop import SimClock
-from console.replay import LogBackend, ReplayStreams, _fill_gaps, replay_runtime, resimulate
-from console.runner import run_scenario
-from console.runtime import CommandError
-from sim.scenario import load_scenario
+from console.recording.reader import LogError, McapLog
+from console.runtime.loop import SimClock
+from console.live.replay import replay_runtime
+from console.recording.replay import LogBackend, ReplayStreams, _fill_gaps, resimulate
+from console.apps.runner import run_scenario
+from console.live.runtime import CommandError
+from console.missions.scenario import load_scenario
 
 SCENARIO = "thesis-7.5.1-crossing"
 T_LIMIT = 42.0  # the box crosses at ~32 s: the DW has to act before the cut
@@ -265,7 +266,7 @@ def test_api_seek_on_the_simulator_is_bounded():
     from fastapi.testclient import TestClient
 
     from console.api.app import create_app
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     sc = dataclasses.replace(load_scenario("open-water"), time_limit_s=4.0)
     rt = ConsoleRuntime(sc, speed=0)
@@ -313,7 +314,7 @@ def test_viewer_timeline_only_in_replay(log):
         server.stop()
         rt.shutdown()
     # the live console has no timeline
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     rt2 = ConsoleRuntime("open-water", speed=0)
     server2 = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
@@ -327,7 +328,7 @@ def test_viewer_timeline_only_in_replay(log):
 
 def test_sim_console_seek_replays_the_scenario():
     """Seek on the simulator console: the same run up to t (deterministic under the seed)."""
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     rt = ConsoleRuntime("open-water", speed=0, seed=2)
     try:

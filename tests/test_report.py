@@ -11,9 +11,9 @@ import pytest
 
 pytest.importorskip("matplotlib", reason="reports need matplotlib (extra 'report')")
 
-from console.report import FIGURES, ReportError, write_report  # noqa: E402
-from console.runner import run_scenario  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from console.recording.report import FIGURES, ReportError, write_report  # noqa: E402
+from console.apps.runner import run_scenario  # noqa: E402
+from console.missions.scenario import load_scenario  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

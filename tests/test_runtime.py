@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from console.runtime import CommandError, ConsoleRuntime
+from console.live.runtime import CommandError, ConsoleRuntime
 
 
 @pytest.fixture

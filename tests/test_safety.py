@@ -1,4 +1,4 @@
-"""The planner-independent safety layer (console/safety.py): the thrust filter, the collision
+"""The planner-independent safety layer (console/runtime/safety.py): the thrust filter, the collision
 monitor, latching and recovery, the loop watchdog, and how the loop and the console use them."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 from console.config import Config, ConfigError, SafetyConfig, config_from_dict
 from console.gnc.estimator import NavEstimate
 from console.gnc.types import SensorFrame
-from console.safety import LATCHED, OK, SLOW, STOP, LoopWatchdog, SafetyMonitor
+from console.runtime.safety import LATCHED, OK, SLOW, STOP, LoopWatchdog, SafetyMonitor
 
 DT = 0.02
 GOOD = np.array([0.5, -0.5, 0.2])
@@ -290,7 +290,7 @@ def test_the_watchdog_says_where_the_loop_was_stuck_and_sits_above_it():
     import threading
 
     from console.clocks import set_thread_realtime
-    from console.safety import watchdog_priority
+    from console.runtime.safety import watchdog_priority
 
     assert watchdog_priority(10) == 11 and watchdog_priority(99) == 99
     assert watchdog_priority(0) == 0
@@ -359,7 +359,7 @@ def test_safety_config_from_toml_dict_and_validation():
 def test_loop_filters_the_controller_output_and_logs_the_event():
     from _helpers import sim_loop
 
-    from sim.scenario import load_scenario
+    from console.missions.scenario import load_scenario
 
     sc = load_scenario("open-water")
     cfg = sc.config
@@ -382,7 +382,7 @@ def test_loop_filters_the_controller_output_and_logs_the_event():
 
 
 def test_console_snapshot_shows_safety_and_resume_clears_it():
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     rt = ConsoleRuntime("open-water", speed=0,
                         config=config_from_dict({"safety": {"recovery": "operator"}}))
@@ -405,7 +405,7 @@ def test_console_snapshot_shows_safety_and_resume_clears_it():
 
 
 def test_console_watchdog_runs_with_the_worker():
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     rt = ConsoleRuntime("open-water", speed=1.0)
     rt.start()
@@ -418,3 +418,26 @@ def test_console_watchdog_runs_with_the_worker():
         rt.shutdown()
     assert rt._watchdog is None
     assert threading.active_count() >= 1
+
+
+def test_garbage_collections_are_timed_for_the_watchdog():
+    """A full collection stops every thread: GCPauses times them, and a trip's note names the
+    longest one of the stall (the first suspect when the loop misses its deadline)."""
+    import gc
+
+    from console.runtime.safety import GCPauses
+
+    gcp = GCPauses.install()
+    assert GCPauses.install() is gcp  # one per process
+    n0 = gcp.collections
+    junk = [[i] for i in range(200_000)]  # something to scan
+    gc.collect()
+    del junk
+    assert gcp.collections > n0
+    dt, gen = gcp.recent(5.0)
+    assert dt > 0 and gen == 2 and gcp.longest[0] >= dt
+    wd = LoopWatchdog(lambda: 0.0, lambda: None, deadline_s=0.05, check_s=0.01)
+    assert wd.check() is True  # heartbeat 0: stale at once
+    assert wd.last_trip_gc is not None
+    wd.last_trip_gc = (0.25, 2)
+    assert "longest garbage collection in that time 0.250 s (generation 2)" in wd.trip_note()

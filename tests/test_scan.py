@@ -114,7 +114,7 @@ def test_the_blind_sector_hook():
 # ------------------------------------------------------------------------------ consumers
 def test_a_bare_array_and_a_scan_build_the_same_map():
     from console.gnc.mapping import WorldModel
-    from sim.maps import builtin_map
+    from console.missions.maps import builtin_map
 
     grid = builtin_map("mclab")
     cfg = Config().replace(lidar=LidarConfig(mount_angle_rad=0.7))
@@ -128,9 +128,9 @@ def test_a_bare_array_and_a_scan_build_the_same_map():
 
 
 def test_sensor_frames_carry_scans_from_the_simulator():
-    from console.loop import SimClock
+    from console.runtime.loop import SimClock
     from sim.backend import SimBackend
-    from sim.scenario import load_scenario
+    from console.missions.scenario import load_scenario
 
     sc = load_scenario("open-water")
     cfg = sc.config.replace(lidar=dataclasses.replace(sc.config.lidar, mount_angle_rad=0.25))
@@ -144,7 +144,7 @@ def test_sensor_frames_carry_scans_from_the_simulator():
 
 # ------------------------------------------------------------------------------ recording
 def _scan_messages(cfg: Config, frame: SensorFrame, tmp_path) -> list[dict]:
-    from console.recording import Recorder
+    from console.recording.writer import Recorder
 
     rec = Recorder(tmp_path / "unused.mcap", cfg)
     out: list[dict] = []
@@ -154,7 +154,7 @@ def _scan_messages(cfg: Config, frame: SensorFrame, tmp_path) -> list[dict]:
 
 
 def test_the_recorded_scan_format_is_unchanged(tmp_path):
-    from console.recording import yaw_quaternion
+    from console.recording.writer import yaw_quaternion
 
     mount = math.radians(30.0)
     cfg = Config().replace(lidar=LidarConfig(mount_angle_rad=mount))
@@ -173,11 +173,11 @@ def test_the_recorded_scan_format_is_unchanged(tmp_path):
 
 def test_scans_round_trip_through_a_recording(tmp_path):
     pytest.importorskip("mcap")
-    from console.logs.mcap_log import McapLog
-    from console.loop import SimClock
-    from console.replay import LogBackend
-    from console.runner import run_scenario
-    from sim.scenario import load_scenario
+    from console.recording.reader import McapLog
+    from console.runtime.loop import SimClock
+    from console.recording.replay import LogBackend
+    from console.apps.runner import run_scenario
+    from console.missions.scenario import load_scenario
 
     sc = load_scenario("thesis-7.3-static")
     cfg = sc.config.replace(lidar=dataclasses.replace(sc.config.lidar, mount_angle_rad=-0.6))

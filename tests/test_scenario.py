@@ -3,7 +3,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from sim.scenario import ScenarioError, builtin_scenarios, load_scenario
+from console.missions.scenario import ScenarioError, builtin_scenarios, load_scenario
 
 BASE = """
 name = "t"
@@ -71,7 +71,7 @@ virtual = true
 
 
 def test_waypoints_and_relative_map_file(tmp_path):
-    from sim.maps import mclab
+    from console.missions.maps import mclab
 
     mclab().save(tmp_path / "maps" / "lab")
     p = write(tmp_path, BASE.replace('builtin = "mclab"', 'file = "maps/lab.yaml"\nknown = false')

@@ -11,7 +11,7 @@ import pytest
 from console.config import LidarConfig
 from console.gnc.grid import OccupancyGrid
 from sim.lidar import Lidar, warmup
-from sim.obstacles import Obstacle, ObstacleWorld
+from console.missions.obstacles import Obstacle, ObstacleWorld
 
 CFG = LidarConfig()
 

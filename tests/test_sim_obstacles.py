@@ -1,4 +1,4 @@
-"""sim.obstacles: motion, signed distance and rasterisation of scenario obstacles."""
+"""console.missions.obstacles: motion, signed distance and rasterisation of scenario obstacles."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from console.gnc.grid import OccupancyGrid
-from sim.obstacles import Obstacle, ObstacleWorld, VelocityChange
+from console.missions.obstacles import Obstacle, ObstacleWorld, VelocityChange
 
 
 def grid(n: int = 100, res: float = 0.1, origin: tuple[float, float] = (0.0, 0.0)) -> OccupancyGrid:

@@ -13,7 +13,7 @@ from console.gnc.angles import ssa
 from console.gnc.grid import OccupancyGrid
 from console.gnc.slam import HectorSLAM, _accumulate, scan_points, warmup
 from sim.lidar import Lidar
-from sim.maps import mclab
+from console.missions.maps import mclab
 
 LIDAR = LidarConfig()  # RPLIDAR: 360 beams, 0.15-6 m, 5 mm noise
 BAGS = [(4.0, 3.2), (8.0, 0.4), (12.0, 3.2), (16.0, 6.0), (20.0, 3.2)]

@@ -11,9 +11,9 @@ import pytest
 
 from console.config import config_from_dict
 from console.gnc.grid import OCCUPIED_THRESHOLD
-from console.runner import run_scenario
-from sim.maps import mclab
-from sim.scenario import load_scenario, scenario_from_dict
+from console.apps.runner import run_scenario
+from console.missions.maps import mclab
+from console.missions.scenario import load_scenario, scenario_from_dict
 from sim.slam_survey import survey_map
 
 HECTOR = {"navigation": {"slam": "hector"}}
@@ -90,7 +90,7 @@ def test_known_map_is_extended_from_the_slam_map_while_the_guards_hold():
     sc = scenario_from_dict(UNKNOWN)
     assert (sc.prior_map.data < 0).all()
     from console.gnc.stack import GNCStack
-    from console.loop import GNCLoop, SimClock
+    from console.runtime.loop import GNCLoop, SimClock
     from sim.backend import SimBackend
 
     def run(overrides):
@@ -125,7 +125,7 @@ def test_navigation_slam_mode_is_checked(bad):
 
 
 def test_slam_pose_in_the_console_snapshot():
-    from console.runtime import ConsoleRuntime
+    from console.live.runtime import ConsoleRuntime
 
     rt = ConsoleRuntime(_with(load_scenario("open-water"), HECTOR), speed=0)
     rt.start()

@@ -28,7 +28,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from console.runtime import CommandError, ConsoleRuntime
+from console.live.runtime import CommandError, ConsoleRuntime
 
 BASIN = (1.2, 23.3, 1.0, 5.4)
 """Where goals go: the open MC-lab basin (x 0..24.5, y 0..6.4 m) minus a margin [m]."""

@@ -1,4 +1,4 @@
-"""Scenario suites and COLREGS scoring (console/suite.py, sim/scenarios/encounters)."""
+"""Scenario suites and COLREGS scoring (console/apps/suite.py, sim/scenarios/encounters)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from console.runner import RunResult, write_trace
-from console.suite import (
+from console.apps.runner import RunResult, write_trace
+from console.apps.suite import (
     ScoreConfig,
     SuiteError,
     add_parser,
@@ -21,7 +21,7 @@ from console.suite import (
     score_trace,
     summarize,
 )
-from sim.scenario import load_scenario
+from console.missions.scenario import load_scenario
 
 DT = 0.2
 

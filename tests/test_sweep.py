@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from console.sweep import (
+from console.apps.sweep import (
     Objective,
     SweepError,
     best_settings,

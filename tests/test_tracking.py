@@ -25,8 +25,8 @@ from console.gnc.tracking import (
     tracks_from_ais,
 )
 from sim.lidar import Lidar
-from sim.maps import mclab
-from sim.obstacles import Obstacle, ObstacleWorld
+from console.missions.maps import mclab
+from console.missions.obstacles import Obstacle, ObstacleWorld
 
 RATE_HZ = 10.0
 NOISY = LidarConfig(noise_std_m=0.01, dropout_prob=0.02)  # harsher than the defaults

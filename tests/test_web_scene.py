@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from _helpers import free_port as _free_port  # noqa: E402,I001
 
-from console.runtime import ConsoleRuntime, MapLayers
+from console.live.runtime import ConsoleRuntime, MapLayers
 from console.web import viewframe as vf
 from console.web.scene import (
     CLASS_NAMES,

@@ -2,7 +2,7 @@
 
 The API never touches the GNC loop's state: it *reads* ``runtime.snapshot()`` (one atomic
 reference) and *calls* the runtime's command methods, which validate in the caller's thread
-and queue the change for the loop.  A :class:`~console.runtime.CommandError` becomes a 4xx
+and queue the change for the loop.  A :class:`~console.live.runtime.CommandError` becomes a 4xx
 with ``{"detail": reason}`` and changes nothing.
 
 Every error response carries ``{"detail": "<one readable reason>"}`` — request validation
@@ -42,7 +42,7 @@ from starlette.websockets import WebSocketDisconnect
 from console.api import schemas as S
 from console.api.auth import AuthMiddleware, AuthPolicy, add_openapi_security
 from console.gnc.grid import MapError, OccupancyGrid
-from console.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
+from console.live.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
 
 log = logging.getLogger("console.api")
 
@@ -559,7 +559,7 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
 
     ``auth``: who may send commands and read (default: no token, the loopback console; the
     same-origin checks apply either way)."""
-    from sim.scenario import builtin_scenarios
+    from console.missions.scenario import builtin_scenarios
 
     app = FastAPI(
         title="usv-console API",
@@ -739,7 +739,7 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         """One finished recording (opens in Foxglove, ``usv-console replay``/``report``)."""
         from fastapi.responses import FileResponse
 
-        from console.recordings import RecordingStoreError
+        from console.recording.store import RecordingStoreError
 
         try:
             path = runtime.recordings.path_of(name)

@@ -3,7 +3,7 @@
 Request models are strict: numbers must be JSON numbers (no ``"1.5"`` strings, no booleans),
 NaN and ±inf are refused, and unknown keys are an error rather than silently ignored.  Range
 checks that depend on the live state (inside the map, not inside an obstacle, ...) are the
-runtime's (:mod:`console.runtime`); the models only pin down shapes and types.
+runtime's (:mod:`console.live.runtime`); the models only pin down shapes and types.
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ class StateOut(BaseModel):
     t: OutNum = Field(description="Simulated (or wall) time of the snapshot [s]")
     seq: int = Field(description="Snapshot sequence number; a gap means skipped snapshots")
     applied_seq: int = Field(description="Sequence number of the last operator command the "
-                                         "loop has applied or refused (console/commands.py)")
+                                         "loop has applied or refused (console/runtime/commands.py)")
     scenario: str
     backend: str
     mode: str

@@ -178,6 +178,8 @@ def read_pgm(path: Path) -> np.ndarray:
         raise MapError(f"map image not found: {path}") from None
     except OSError as e:
         raise MapError(f"cannot read map image {path}: {e.strerror}") from None
+    except ValueError:  # a path the OS cannot take (an embedded NUL byte)
+        raise MapError(f"cannot read map image {str(path)!r}: not a valid path") from None
     magic = raw[:2]
     if magic not in (b"P5", b"P2"):
         raise MapError(f"{path}: not a PGM image (expected P5 or P2 header)")
@@ -232,6 +234,8 @@ def load_map_yaml(path: str | Path) -> OccupancyGrid:
         raise MapError(f"map file not found: {path}") from None
     except (OSError, UnicodeDecodeError) as e:
         raise MapError(f"cannot read map file {path}: {e}") from None
+    except ValueError:  # a path the OS cannot take (an embedded NUL byte)
+        raise MapError(f"cannot read map file {str(path)!r}: not a valid path") from None
     meta = _parse_simple_yaml(text, path)
     if "image" not in meta or not isinstance(meta["image"], str) or not meta["image"]:
         raise MapError(f"{path}: missing key 'image'")

@@ -1,6 +1,6 @@
 """The GNC stack: estimation -> world model -> guidance -> control, one object, no I/O.
 
-The loop (``console/loop.py``) calls :meth:`GNCStack.estimate` and :meth:`GNCStack.control`
+The loop (``console/runtime/loop.py``) calls :meth:`GNCStack.estimate` and :meth:`GNCStack.control`
 at the control rate (50 Hz) and :meth:`GNCStack.guidance_tick` every guidance period
 (Δt = 0.2 s, table D.1).  A guidance tick is the thesis' "exploration_pathplanner"
 iteration without its drawing: map processing (ch. 6.6.2), planning and re-planning

@@ -33,7 +33,7 @@ import numpy as np
 import viser
 
 from console.api.auth import AuthPolicy
-from console.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
+from console.live.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
 from console.web.viewframe import heading_wxyz, view_to_world, world_to_view
 
 log = logging.getLogger("console.web")
@@ -397,7 +397,7 @@ class ConsoleView:
         ctl["resume"].on_click(on(self._cmd_resume))
 
         end = getattr(self.runtime, "replay_end", None)
-        if end is not None:  # log replay (console/replay.py): a timeline
+        if end is not None:  # log replay (console/recording/replay.py): a timeline
             with gui.add_folder("Timeline", order=order()):
                 ctl["timeline"] = gui.add_slider("t [s]", 0.0, max(0.1, round(float(end), 1)), 0.1,
                                                  0.0, hint="drag to seek (re-runs the stack up to there)")
@@ -423,7 +423,7 @@ class ConsoleView:
             ctl["pause"].on_click(on(lambda: self._cmd_pause(ctl)))
             ctl["reset"] = gui.add_button("reset scenario")
             ctl["reset"].on_click(on(self._cmd_reset))
-            from sim.scenario import builtin_scenarios
+            from console.missions.scenario import builtin_scenarios
 
             names = list(builtin_scenarios())
             if snap.scenario not in names:

@@ -31,7 +31,7 @@ from console.clocks import WallClock, device_priority, start_thread
 from sim.backend import SimBackend
 from sim.emulators.arduino import ArduinoEmulator
 from sim.emulators.rplidar import RplidarEmulator
-from sim.scenario import Scenario
+from console.missions.scenario import Scenario
 
 PHYSICS_HZ = 200.0
 

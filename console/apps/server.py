@@ -1,6 +1,6 @@
 """``usv-console serve``: one process, three parts (DESIGN.md §1).
 
-* a :class:`console.runtime.ConsoleRuntime` whose worker thread runs the GNC loop;
+* a :class:`console.live.runtime.ConsoleRuntime` whose worker thread runs the GNC loop;
 * a ``viser.ViserServer`` with the :class:`console.web.scene.ConsoleView` (3D/2D view and
   GUI panels) on ``port + 1``;
 * uvicorn serving the FastAPI app (REST API, telemetry WebSocket, landing page) on ``port``.
@@ -59,7 +59,7 @@ class ConsoleServer:
         """``token``/``read_open`` override ``config.server`` (``token`` also the environment's
         USV_CONSOLE_TOKEN); ``env`` replaces ``os.environ`` (tests).  An unusable token raises
         :class:`~console.api.auth.AuthConfigError` before any port opens."""
-        from console.runtime import ConsoleRuntime
+        from console.live.runtime import ConsoleRuntime
 
         settings = config.server if config is not None else ServerConfig()
         self._access(host, port, viewer_port, settings, token=token, read_open=read_open, env=env)
@@ -81,7 +81,7 @@ class ConsoleServer:
 
     def _assemble(self, runtime, *, quiet: bool) -> None:
         """The viewer and the web server around ``runtime`` (a simulator, hardware or log
-        replay runtime: console/replay.py's ReplayServer assembles the same parts)."""
+        replay runtime: console/apps/replay.py's ReplayServer assembles the same parts)."""
         import uvicorn
         import viser
 

@@ -4,7 +4,7 @@ Two parts, both independent of A*, LOS and the Dynamic Window:
 
 * :class:`SafetyMonitor`, pure (no threads, no I/O): every thrust command passes through
   :meth:`SafetyMonitor.filter` between the controller and the backend
-  (``console/loop.py``). It
+  (``console/runtime/loop.py``). It
 
   - zeroes a command that is not three finite numbers within ±(``vessel.thrust_max_n`` +
     ``safety.thrust_margin_n``) — a controller bug must not reach the motors;
@@ -30,7 +30,7 @@ Two parts, both independent of A*, LOS and the Dynamic Window:
   Every stop, slowdown and recovery is an :class:`~console.gnc.types.Event`
   (``safety_stop``, ``safety_slow``, ``safety_resume``) with the reason; the loop moves them
   into the stack's event list (snapshot, report, console) and they are logged on the
-  ``console.safety`` logger.
+  ``console.runtime.safety`` logger.
 
 * :class:`LoopWatchdog`, a thread for the console and hardware runtimes: the loop cannot
   stop the motors when it is stuck itself (a hung device call, a frozen clock, an endless
@@ -43,6 +43,7 @@ Parameters: :class:`console.config.SafetyConfig`. Figures: ``docs/reliability.md
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -60,7 +61,7 @@ from console.config import Config
 from console.gnc.control import ThrustAllocator
 from console.gnc.types import Event, Scan, SensorFrame
 
-log = logging.getLogger("console.safety")
+log = logging.getLogger("console.runtime.safety")
 
 OK = "ok"
 SLOW = "slow"
@@ -412,6 +413,9 @@ class LoopWatchdog:
         self.last_trip_age_s: float | None = None
         self.trip_times: deque[float] = deque(maxlen=100)
         self.last_trip_where: str | None = None
+        self.last_trip_gc: tuple[float, int] | None = None
+        """The longest garbage collection during the stall that tripped (s, generation), when
+        :class:`GCPauses` is installed."""
         self.watched: threading.Thread | None = None
         self.rt_priority = int(rt_priority)
         self.errors = 0
@@ -453,6 +457,8 @@ class LoopWatchdog:
                 self.last_trip_age_s = age
                 self.trip_times.append(time.monotonic())
                 self.last_trip_where = self.where()
+                gcp = GCPauses._installed
+                self.last_trip_gc = gcp.recent(age + self.check_s) if gcp is not None else None
                 log.warning("GNC loop missed its deadline: no tick for %.2f s > %.2f s; "
                             "thrusters zeroed; the loop thread was in %s", age,
                             self.deadline_s, self.last_trip_where or "(unknown)")
@@ -467,7 +473,11 @@ class LoopWatchdog:
 
     def trip_note(self) -> str:
         """"; the loop thread was in …" for the last trip's event message ("" if unknown)."""
-        return f"; the loop thread was in {self.last_trip_where}" if self.last_trip_where else ""
+        note = f"; the loop thread was in {self.last_trip_where}" if self.last_trip_where else ""
+        if self.last_trip_gc is not None and self.last_trip_gc[0] > 0:
+            dt, gen = self.last_trip_gc
+            note += f"; longest garbage collection in that time {dt:.3f} s (generation {gen})"
+        return note
 
     def where(self, depth: int = 5) -> str | None:
         """Where the watched thread is now: its innermost ``depth`` frames as
@@ -490,6 +500,49 @@ class LoopWatchdog:
         return {"deadline_s": self.deadline_s, "heartbeat_age_s": round(self.age_s(), 3),
                 "tripped": self.tripped, "trips": self.trips,
                 "last_trip_where": self.last_trip_where, "running": self.running}
+
+
+class GCPauses:
+    """The interpreter's garbage collections, timed (``gc.callbacks``): a full collection
+    holds the GIL and stops every Python thread, the loop's too, so it is the first suspect
+    of a stall. ``recent(window_s)`` gives the longest pause that ended in the last
+    ``window_s`` as ``(seconds, generation)``; ``longest`` the longest ever; one instance per
+    process (:meth:`install`), cheap enough to stay on (two ``perf_counter`` calls a pass)."""
+
+    _installed: "GCPauses | None" = None
+
+    def __init__(self, keep: int = 256) -> None:
+        self._t0 = 0.0
+        self.pauses: deque[tuple[float, float, int]] = deque(maxlen=keep)
+        """(monotonic end, duration s, generation) of the latest collections."""
+        self.longest = (0.0, -1)
+        self.collections = 0
+
+    @classmethod
+    def install(cls) -> "GCPauses":
+        if cls._installed is None:
+            cls._installed = cls()
+            gc.callbacks.append(cls._installed._callback)
+        return cls._installed
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        dt = time.perf_counter() - self._t0
+        gen = int(info.get("generation", -1))
+        self.collections += 1
+        self.pauses.append((time.monotonic(), dt, gen))
+        if dt > self.longest[0]:
+            self.longest = (dt, gen)
+
+    def recent(self, window_s: float) -> tuple[float, int]:
+        t_min = time.monotonic() - window_s
+        best = (0.0, -1)
+        for t, dt, gen in list(self.pauses):
+            if t >= t_min and dt > best[0]:
+                best = (dt, gen)
+        return best
 
 
 def watchdog_priority(loop_priority: int) -> int:

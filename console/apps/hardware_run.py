@@ -1,7 +1,7 @@
 """``usv-console run SCENARIO --backend hardware``: the scenario's map and goal, the devices'
 world (the real boat, or ``usv-console emulate``), in real time.
 
-The loop is the same :class:`console.loop.GNCLoop` as on the simulator; only the backend
+The loop is the same :class:`console.runtime.loop.GNCLoop` as on the simulator; only the backend
 differs. The report has the keys of DESIGN.md §5; on hardware there is no simulated truth,
 so the clearance and the travelled distance come from the *estimated* pose against the
 a-priori map (``"truth": false`` in the report says so).
@@ -9,6 +9,7 @@ a-priori map (``"truth": false`` in the report says so).
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from pathlib import Path
@@ -19,11 +20,11 @@ import numpy as np
 from console.config import Config
 from console.gnc.stack import Mode
 from console.io.hardware import HardwareBackend
-from console.loop import GNCLoop, WallClock, set_thread_realtime
-from console.session import Session
-from console.runner import REPORT_VERSION, RunResult, _r
-from console.safety import LoopWatchdog, watchdog_priority
-from sim.scenario import Scenario
+from console.runtime.loop import GNCLoop, WallClock, set_thread_realtime
+from console.runtime.session import Session
+from console.apps.runner import REPORT_VERSION, RunResult, _r
+from console.runtime.safety import GCPauses, LoopWatchdog, watchdog_priority
+from console.missions.scenario import Scenario
 
 READY_TIMEOUT_S = 15.0
 
@@ -61,7 +62,7 @@ def run_on_hardware(
     cfg = config or scenario.config
     rec = None
     if record is not None:
-        from console.recording import Recorder
+        from console.recording.writer import Recorder
 
         rec = Recorder(record, cfg, run={"scenario": scenario.name, "seed": None,
                                          "backend": "hardware", "devices": dict(devices),
@@ -144,6 +145,8 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
                                 check_s=sc.watchdog_check_s, on_trip=trip,
                                 rt_priority=watchdog_priority(cfg.loop.rt_priority))
         watchdog.watched = threading.current_thread()
+    GCPauses.install()
+    gc.freeze()  # see ConsoleRuntime.start: collections scan only what came after start-up
     scheduling = set_thread_realtime(cfg.loop.rt_priority)
     rec_summary = None
     w0 = time.perf_counter()

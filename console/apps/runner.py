@@ -2,7 +2,7 @@
 
 One run = a :class:`sim.backend.SimBackend` in the scenario's world, a
 :class:`console.gnc.stack.GNCStack` on the scenario's a-priori map, and the
-:class:`console.loop.GNCLoop` on a simulated clock (or the wall clock with ``realtime``).
+:class:`console.runtime.loop.GNCLoop` on a simulated clock (or the wall clock with ``realtime``).
 The report is the JSON of DESIGN.md §5, plus the navigation figures of issue 4:
 ``pose_error_m`` ({rms, max} per control tick of the position the controller used against
 the simulated truth, over the ticks with a valid estimate), ``source_error_m`` (the same for
@@ -25,9 +25,9 @@ import numpy as np
 
 from console.config import Config
 from console.gnc.stack import GNCStack, Mode
-from console.loop import GNCLoop, percentiles
-from console.session import Session
-from sim.scenario import Scenario
+from console.runtime.loop import GNCLoop, percentiles
+from console.runtime.session import Session
+from console.missions.scenario import Scenario
 
 REPORT_VERSION = 1
 
@@ -67,14 +67,14 @@ def run_scenario(
     """Run ``scenario`` to its goal, a collision, a dead end or its time limit.
 
     ``record``: write every stream of the run to this MCAP file (docs/recording.md); its
-    directory must exist (:class:`console.recording.RecordingError` before the run starts
+    directory must exist (:class:`console.recording.writer.RecordingError` before the run starts
     otherwise).  The report then has ``record`` = {path, messages, dropped}.
     """
     cfg = config or scenario.config
     seed = scenario.seed if seed is None else int(seed)
     rec = None
     if record is not None:
-        from console.recording import Recorder
+        from console.recording.writer import Recorder
 
         rec = Recorder(record, cfg, run={"scenario": scenario.name, "seed": seed,
                                          "source": str(scenario.source), "scenario_raw": scenario.raw,
@@ -249,7 +249,7 @@ def _outages(stack: GNCStack) -> dict[str, dict[str, float]]:
 
 def virtual_source(scenario: Scenario):
     """The scenario's virtual obstacles as the stack's ``f(t) -> bool mask`` (or None)."""
-    from sim.obstacles import ObstacleWorld
+    from console.missions.obstacles import ObstacleWorld
 
     virt = [o for o in scenario.obstacles if o.virtual]
     if not virt:

@@ -12,6 +12,7 @@ loop checks every control tick *and* zeroes the backend's thrust command at once
 
 from __future__ import annotations
 
+import gc
 import itertools
 import logging
 import math
@@ -26,12 +27,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from console.commands import (
+from console.runtime.commands import (
     AddObstacle,
     Command,
     CommandContext,
     CommandCursor,
     CommandError,
+    dw_patched,
     LoadScenario,
     Pause,
     PatchDW,
@@ -49,16 +51,16 @@ from console.commands import (
     check_xy,
     validate,
 )
-from console.config import Config, DWConfig, config_from_dict, dw_preset
+from console.config import Config, DWConfig, config_from_dict
 from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import Mode
 from console.gnc.types import Event, Scan
-from console.loop import percentiles, set_thread_realtime
-from console.session import Session
-from console.recordings import RecordingStore, RecordingStoreError
-from console.safety import LoopWatchdog, watchdog_priority
-from sim.obstacles import Obstacle, ObstacleWorld
-from sim.scenario import Scenario, load_scenario
+from console.runtime.loop import percentiles, set_thread_realtime
+from console.runtime.session import Session
+from console.recording.store import RecordingStore, RecordingStoreError
+from console.runtime.safety import GCPauses, LoopWatchdog, watchdog_priority
+from console.missions.obstacles import Obstacle, ObstacleWorld
+from console.missions.scenario import Scenario, load_scenario
 
 SPEEDS = (1.0, 2.0, 5.0, 0.0)
 """Simulation speed factors offered to the operator; 0 = as fast as possible."""
@@ -70,7 +72,7 @@ RECORDED_MAP_CELLS = 1024 * 1024
 MESSAGE_S = 15.0
 """How long the refusal of a queued command stays in the snapshot's message [s]."""
 
-log = logging.getLogger("console.runtime")
+log = logging.getLogger("console.live.runtime")
 
 
 # ------------------------------------------------------------------------------ clock
@@ -233,8 +235,8 @@ class ConsoleSnapshot:
     recording: dict = field(default_factory=dict)
     applied_seq: int = 0
     """The sequence number of the last operator command the loop applied (or refused):
-    a script that sent command n waits until this is >= n (console/commands.py)."""
-    """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recordings.py)."""
+    a script that sent command n waits until this is >= n (console/runtime/commands.py)."""
+    """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recording/store.py)."""
 
 
 # ------------------------------------------------------------------------------ runtime
@@ -255,7 +257,7 @@ class ConsoleRuntime:
                  recordings: str | Path | RecordingStore | None = None,
                  commands: list[dict] | None = None, replay_dw: bool = True) -> None:
         """``backend_factory(scenario, config, clock)``: builds the backend on every set-up
-        in place of the simulator (a log replay: ``backend="replay"``, console/replay.py);
+        in place of the simulator (a log replay: ``backend="replay"``, console/recording/replay.py);
         ``replay_end``: the log's length [s], where the clock pauses and seeks stop;
         ``recordings``: the folder the Record toggle writes to (default out/recordings);
         ``commands``: a console recording's operator commands (``McapLog.commands()``),
@@ -296,7 +298,7 @@ class ConsoleRuntime:
         self._seek_gen = 0
         self._refused: dict[int, str] = {}
         self._watchdog: LoopWatchdog | None = None
-        """Zeroes the thrusters when the loop's heartbeat is late (console/safety.py)."""
+        """Zeroes the thrusters when the loop's heartbeat is late (console/runtime/safety.py)."""
         self.recordings = recordings if isinstance(recordings, RecordingStore) else \
             RecordingStore(recordings) if recordings is not None else RecordingStore()
         self._rec: Any = None
@@ -397,6 +399,11 @@ class ConsoleRuntime:
         # The view and the web server share the GIL with the loop; a short switch interval
         # (default 5 ms) bounds how long the loop waits to get it back.
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+        # A full garbage collection stops every thread, the loop's too, for as long as it
+        # scans: what is alive at start-up (modules, the stack, compiled code) goes to the
+        # permanent generation, so a collection scans only what came after (and is timed).
+        GCPauses.install()
+        gc.freeze()
         self._quit.clear()
         self.loop.heartbeat = time.monotonic()
         sc = self.config.safety
@@ -808,7 +815,7 @@ class ConsoleRuntime:
         self.submit(Stop())
 
     def resume(self) -> None:
-        """Clear the operator's STOP and a latched safety stop (console/safety.py)."""
+        """Clear the operator's STOP and a latched safety stop (console/runtime/safety.py)."""
         self.submit(Resume())
 
     def set_paused(self, paused: bool) -> None:
@@ -852,7 +859,7 @@ class ConsoleRuntime:
         return target
 
     def load_scenario(self, name_or_file: str, *, builtin_only: bool = False) -> str:
-        from sim.scenario import ScenarioError, builtin_scenarios
+        from console.missions.scenario import ScenarioError, builtin_scenarios
 
         if self.backend_factory is not None:
             raise CommandError(f"a {self.backend_name} console keeps its scenario")
@@ -892,8 +899,8 @@ class ConsoleRuntime:
     def set_map(self, grid: OccupancyGrid) -> None:
         self.submit(UploadMap(grid))
 
-    # CommandTarget (console/commands.py): how the live console carries a command out (loop
-    # thread); a console replay uses _ReplayTarget below, a re-simulation console/replay.py
+    # CommandTarget (console/runtime/commands.py): how the live console carries a command out (loop
+    # thread); a console replay uses _ReplayTarget below, a re-simulation console/recording/replay.py
     replaying = False
 
     def now(self) -> float:
@@ -1046,7 +1053,7 @@ class ConsoleRuntime:
 
     def _replay_due(self) -> None:
         """A console recording's operator commands due before the next tick (loop thread),
-        through the same :func:`console.commands.apply` as the live ones."""
+        through the same :func:`console.runtime.commands.apply` as the live ones."""
         target = self._replay_target
         for cmd in self._replay_cmds.due(self.loop._k):
             apply(cmd, target)
@@ -1091,7 +1098,7 @@ class ConsoleRuntime:
         """The Record toggle on: a new MCAP file in the recordings folder, named by the
         server; every stream of the loop from now on (docs/recording.md).  Refused while a
         recording runs."""
-        from console.recording import Recorder, RecordingError
+        from console.recording.writer import Recorder, RecordingError
 
         with self._rec_lock:
             if self._rec_active is not None:
@@ -1195,30 +1202,8 @@ class ConsoleRuntime:
             time.sleep(0.02)
 
 
-def dw_patched(base: Config, changes: Any) -> Config:
-    """``base`` with DW parameters changed (``preset`` first, then the others), validated
-    like a config file (bounds and relational rules of console.config); :class:`CommandError`
-    names the field (``dw.extension_s``), the value and the allowed range."""
-    from console.config import ConfigError
-
-    if not isinstance(changes, dict):
-        raise CommandError("expected an object of DW parameters")
-    if "preset" in changes:
-        try:
-            base = replace(base, dw=dw_preset(changes["preset"]))
-        except ConfigError as e:
-            raise CommandError(str(e)) from None
-    try:
-        new = config_from_dict({"dw": {k: v for k, v in changes.items() if k != "preset"}}, base)
-    except ConfigError as e:
-        raise CommandError(str(e)) from None
-    if "preset" in changes:
-        new = replace(new, dw=replace(new.dw, preset=changes["preset"]))
-    return new
-
-
 class _ReplayTarget:
-    """How a console replay carries out a recorded command (console/commands.py ``apply``):
+    """How a console replay carries out a recorded command (console/runtime/commands.py ``apply``):
     obstacles on the file's clock under ids of this console, DW changes only while the
     replay runs the recorded configuration, timeline controls not at all."""
 

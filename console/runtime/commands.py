@@ -5,9 +5,9 @@ Every operator action is a frozen :class:`Command` of one kind (``SetMission``,
 
 * checked once in the caller's thread (:func:`validate`, against the latest snapshot — a bad
   command raises :class:`CommandError` and changes nothing),
-* given a sequence number and queued by the runtime (console/runtime.py),
+* given a sequence number and queued by the runtime (console/live/runtime.py),
 * carried out by :func:`apply` on a :class:`CommandTarget` in the loop thread — the live
-  console's runtime, or a re-simulation's bare stack (console/replay.py),
+  console's runtime, or a re-simulation's bare stack (console/recording/replay.py),
 * written into a recording as :meth:`Command.to_dict` and read back by :func:`from_dict`,
   so a replay and a re-simulation run the recorded commands through the same ``apply``.
 
@@ -21,11 +21,12 @@ from __future__ import annotations
 import base64
 import math
 import zlib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
+from console.config import Config, config_from_dict, dw_preset
 from console.gnc.grid import OccupancyGrid
 
 MAX_WAYPOINTS = 100
@@ -101,7 +102,7 @@ class AddObstacle(Command):
 
     def obstacle(self, t_center: float = 0.0):
         """The obstacle, placed so that it is at ``center`` at time ``t_center``."""
-        from sim.obstacles import Obstacle
+        from console.missions.obstacles import Obstacle
 
         v = np.array(self.velocity, dtype=float)
         c = np.array(self.center, dtype=float) - v * float(t_center)
@@ -183,7 +184,7 @@ class LoadScenario(Command):
     REPLAYED: ClassVar[bool] = False
     name: str
     scenario: Any = None
-    """The loaded :class:`sim.scenario.Scenario` (not recorded)."""
+    """The loaded :class:`console.missions.scenario.Scenario` (not recorded)."""
 
     def args(self) -> dict[str, Any]:
         return {"name": self.name}
@@ -468,7 +469,7 @@ def _pair_of(v: Any, what: str) -> tuple[float, float]:
 # ------------------------------------------------------------------------------ applying
 class CommandTarget(Protocol):
     """What :func:`apply` acts on, in the loop thread: the live console's runtime, or a
-    re-simulation's bare stack (console/replay.py). ``replaying`` targets get only the
+    re-simulation's bare stack (console/recording/replay.py). ``replaying`` targets get only the
     commands with ``REPLAYED`` set."""
 
     replaying: bool
@@ -506,3 +507,25 @@ def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
         target.do_map(cmd.grid)
     else:
         target.do_control(cmd, seq)
+
+
+def dw_patched(base: Config, changes: Any) -> Config:
+    """``base`` with DW parameters changed (``preset`` first, then the others), validated
+    like a config file (bounds and relational rules of console.config); :class:`CommandError`
+    names the field (``dw.extension_s``), the value and the allowed range."""
+    from console.config import ConfigError
+
+    if not isinstance(changes, dict):
+        raise CommandError("expected an object of DW parameters")
+    if "preset" in changes:
+        try:
+            base = replace(base, dw=dw_preset(changes["preset"]))
+        except ConfigError as e:
+            raise CommandError(str(e)) from None
+    try:
+        new = config_from_dict({"dw": {k: v for k, v in changes.items() if k != "preset"}}, base)
+    except ConfigError as e:
+        raise CommandError(str(e)) from None
+    if "preset" in changes:
+        new = replace(new, dw=replace(new.dw, preset=changes["preset"]))
+    return new

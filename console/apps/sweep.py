@@ -338,8 +338,8 @@ def make_tasks(spec: SweepSpec) -> list[dict[str, Any]]:
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
     """Run one task of :func:`make_tasks` (in a worker process) and return its table row."""
     from console.config import config_from_dict
-    from console.runner import run_scenario
-    from sim.scenario import load_scenario
+    from console.apps.runner import run_scenario
+    from console.missions.scenario import load_scenario
 
     row: dict[str, Any] = {"run": task["run"], "setting": task["setting"],
                            "scenario": task["scenario"], "seed": task["seed"]}

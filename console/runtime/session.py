@@ -1,9 +1,9 @@
 """One run's assembly: scenario + config + clock + backend → GNC stack + loop (issue 16 item 2).
 
 Every way of running the stack builds it here, so they cannot drift apart: the headless
-runner (``usv-console run``, :mod:`console.runner`), the hardware run
-(:mod:`console.hardware_run`), the console (:class:`console.runtime.ConsoleRuntime`),
-re-simulation of a recording (:func:`console.replay.resimulate`) and the tests.
+runner (``usv-console run``, :mod:`console.apps.runner`), the hardware run
+(:mod:`console.apps.hardware_run`), the console (:class:`console.live.runtime.ConsoleRuntime`),
+re-simulation of a recording (:func:`console.recording.replay.resimulate`) and the tests.
 
 What a session does *not* decide: which backend (simulator, devices, a log) and which clock
 (simulated or wall time) — the caller hands those in; :meth:`Session.simulated` is the
@@ -22,7 +22,7 @@ import numpy as np
 from console.clocks import Clock, SimClock, WallClock
 from console.config import Config
 from console.gnc.stack import GNCStack
-from console.loop import Backend, GNCLoop
+from console.runtime.loop import Backend, GNCLoop
 
 BackendFactory = Callable[[Any, Config, Clock], Backend]
 """``(scenario, config, clock) -> backend``: how a session makes its backend when it is not
@@ -34,7 +34,7 @@ class Session:
     """The parts of one run, built together by :meth:`build`."""
 
     scenario: Any
-    """The :class:`sim.scenario.Scenario` (map, mission, obstacles, time limit)."""
+    """The :class:`console.missions.scenario.Scenario` (map, mission, obstacles, time limit)."""
     config: Config
     clock: Clock
     backend: Backend

@@ -19,7 +19,7 @@ from console.clocks import (Clock, SimClock, WallClock,  # noqa: F401 - re-expor
 from console.config import Config
 from console.gnc.stack import GNCStack, Snapshot
 from console.gnc.types import SensorFrame
-from console.safety import SafetyMonitor
+from console.runtime.safety import SafetyMonitor
 
 
 class Backend(Protocol):
@@ -73,7 +73,7 @@ class GNCLoop:
         """The last tick started more than one control period behind schedule."""
         self.last_frame: SensorFrame | None = None
         self.safety = SafetyMonitor(config)
-        """Filters every thrust command before the backend (console/safety.py)."""
+        """Filters every thrust command before the backend (console/runtime/safety.py)."""
         self.heartbeat = time.monotonic()
         """``time.monotonic()`` at the end of the last tick, for the runtime's LoopWatchdog."""
         self.snapshot: Snapshot = stack.snapshot()

@@ -11,7 +11,7 @@ lists them with the COLREGS encounter each moving obstacle is meant to create::
     small = true                  # part of the --small subset (CI)
 
 Without a manifest every ``*.toml`` of the directory runs, with no expectation.  Each
-scenario runs (once per seed) through :func:`console.runner.run_scenario`, in a process
+scenario runs (once per seed) through :func:`console.apps.runner.run_scenario`, in a process
 pool when ``jobs`` > 1; its trace (one row per guidance tick, simulated truth) is scored in
 memory by :func:`score_trace` against the COLREGS rules of :mod:`console.gnc.colregs`.
 
@@ -426,7 +426,7 @@ class Suite:
 
 
 def builtin_suite_dir() -> Path:
-    from sim.scenario import builtin_scenario_dir
+    from console.missions.scenario import builtin_scenario_dir
 
     return builtin_scenario_dir()
 
@@ -521,7 +521,7 @@ def _load(file: Path, config_path: str | None):
     from dataclasses import replace as dc_replace
 
     from console.config import load_config
-    from sim.scenario import load_scenario
+    from console.missions.scenario import load_scenario
 
     sc = load_scenario(file)
     if config_path is not None:
@@ -537,7 +537,7 @@ def _score_config(sc_config: Any, base: ScoreConfig) -> ScoreConfig:
 def _run_one(job: dict[str, Any], progress: Callable[[float, float], None] | None = None
              ) -> dict[str, Any]:
     """One scenario run + its score (top level: runs in a worker process)."""
-    from console.runner import run_scenario, write_trace
+    from console.apps.runner import run_scenario, write_trace
 
     w0 = time.perf_counter()
     entry: dict[str, Any] = {"scenario": Path(job["file"]).stem, "file": job["file"],
@@ -674,7 +674,7 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
         configs = [str(c) for c in config] or [None]
     # bad input fails here, in one line, before any run starts
     from console.gnc.grid import MapError
-    from sim.scenario import ScenarioError
+    from console.missions.scenario import ScenarioError
 
     for e in entries:
         for c in configs:
@@ -832,8 +832,8 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-if __name__ == "__main__":  # pragma: no cover - `python -m console.suite ...`
-    _p = argparse.ArgumentParser(prog="python -m console.suite")
+if __name__ == "__main__":  # pragma: no cover - `python -m console.apps.suite ...`
+    _p = argparse.ArgumentParser(prog="python -m console.apps.suite")
     _sub = _p.add_subparsers(dest="command", required=True)
     add_parser(_sub)
     _a = _p.parse_args(["suite"] + sys.argv[1:])

@@ -285,7 +285,7 @@ def bench_update_ms(repeat: int = 300, seed: int = 0) -> float:
     from console.config import LidarConfig
     from console.gnc.slam import HectorSLAM, warmup
     from sim.lidar import Lidar
-    from sim.maps import mclab
+    from console.missions.maps import mclab
 
     warmup()
     lid = Lidar(LidarConfig(), static=mclab())
@@ -307,7 +307,7 @@ def bench_update_ms(repeat: int = 300, seed: int = 0) -> float:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    p = argparse.ArgumentParser(prog="python -m console.slam_offline")
+    p = argparse.ArgumentParser(prog="python -m console.apps.slam_offline")
     add_parser(p.add_subparsers(dest="command", required=True))
     a = p.parse_args()
     sys.exit(a.func(a))

@@ -10,7 +10,7 @@ docs/recording.md into arrays with the loop clock in seconds:
   the file has 0 (no return);
 * :meth:`McapLog.table` — any topic as a column table ``{field: array}``: nested objects are
   flattened into dotted names (``los.cross_track_m``), lists of numbers become 2-D columns,
-  ``null`` becomes NaN; it is what :mod:`console.report` plots from;
+  ``null`` becomes NaN; it is what :mod:`console.recording.report` plots from;
 * :meth:`McapLog.maps`, :meth:`McapLog.paths`, :meth:`McapLog.dw`, :meth:`McapLog.events`;
 * :meth:`McapLog.config` (the run's :class:`~console.config.Config` from ``/config``) and
   :meth:`McapLog.scenario` (the run's scenario rebuilt from the TOML table the recorder kept).
@@ -208,7 +208,7 @@ class McapLog:
         Falls back to loading it by name.  Raises :class:`LogError` when neither works."""
         from dataclasses import replace
 
-        from sim.scenario import (
+        from console.missions.scenario import (
             ScenarioError,
             builtin_scenario_dir,
             load_scenario,
@@ -331,7 +331,7 @@ class McapLog:
     @_checked
     def commands(self) -> list[dict]:
         """``/commands`` (console recordings): ``{t, tick, kind, args}`` in file order, the
-        operator's commands as re-simulation applies them again (console/replay.py)."""
+        operator's commands as re-simulation applies them again (console/recording/replay.py)."""
         out = []
         for ns, m in self.messages("/commands"):
             tick, kind, args = m["tick"], m["kind"], m["args"]

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from console.logs.mcap_log import LogError, MapFrame, McapLog
+from console.recording.reader import LogError, MapFrame, McapLog
 
 __all__ = ["FIGURES", "ReportError", "add_parser", "main", "write_report"]
 

@@ -69,8 +69,8 @@ def tracking_update_ms(repeat: int = 200, seed: int = 0) -> float:
     from console.config import LidarConfig
     from console.gnc.tracking import ObstacleTracker
     from sim.lidar import Lidar
-    from sim.maps import mclab
-    from sim.obstacles import Obstacle, ObstacleWorld
+    from console.missions.maps import mclab
+    from console.missions.obstacles import Obstacle, ObstacleWorld
 
     grid = mclab()
     world = ObstacleWorld([
@@ -100,8 +100,8 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     from console.gnc import planner
     from console.gnc.stack import blocked_mask
     from sim.lidar import Lidar
-    from sim.maps import mclab
-    from sim.scenario import load_scenario
+    from console.missions.maps import mclab
+    from console.missions.scenario import load_scenario
 
     def say(msg: str) -> None:
         if progress:
@@ -146,7 +146,7 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     # ------------------------------------------------------------------ LIDAR
     say("LIDAR scan")
     sc = load_scenario("known-static")
-    from sim.obstacles import ObstacleWorld
+    from console.missions.obstacles import ObstacleWorld
 
     lidar = Lidar(cfg.lidar, sc.truth_map, ObstacleWorld([o for o in sc.obstacles if not o.virtual]))
     rng = np.random.default_rng(0)
@@ -181,12 +181,12 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     say("obstacle tracker (360 beams, 3 moving boxes)")
     out["tracking_update_ms"] = tracking_update_ms()
     say("SLAM update (360 beams, mclab, scans from the simulated LIDAR)")
-    from console import slam_offline
+    from console.apps import slam_offline
 
     out["slam_update_ms"] = slam_offline.bench_update_ms()
 
     # ------------------------------------------------------------------ full stack
-    from console.runner import run_scenario
+    from console.apps.runner import run_scenario
 
     say("full stack, headless thesis-7.6-virtual run (map processing + DW + LOS + re-plan)")
     r = run_scenario(load_scenario("thesis-7.6-virtual"), seed=0).report

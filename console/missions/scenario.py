@@ -41,9 +41,8 @@ import numpy as np
 
 from console.config import Bound, Config, ConfigError, check_number, config_from_dict, parse_toml
 from console.gnc.grid import MapError, OccupancyGrid
-from sim.maps import builtin_map
-from sim.obstacles import Obstacle, ObstacleWorld, VelocityChange
-from sim.slam_sim import SlamFaults, SlamJump
+from console.missions.maps import builtin_map
+from console.missions.obstacles import Obstacle, ObstacleWorld, VelocityChange
 
 
 
@@ -75,6 +74,31 @@ MAX_POLYGON_POINTS = 256
 MAX_WAYPOINTS = 1000
 MAX_EVENTS = 1000
 """Velocity changes of one obstacle; intervals of one sensor-fault list; SLAM jumps."""
+
+
+@dataclass(frozen=True)
+class SlamJump:
+    """A persistent offset [dx, dy, dψ] added to the SLAM pose from ``at_s`` on."""
+
+    at_s: float
+    offset: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SlamFaults:
+    """Parameters of the simulated SLAM (scenario ``[sensors.slam]``)."""
+
+    enabled: bool = True
+    """False: the vessel has no SLAM pose at all (``slam_pose`` stays None)."""
+    noise_m: float = 0.02
+    """Standard deviation of the x and y noise [m]."""
+    noise_rad: float = 0.01
+    """Standard deviation of the heading noise [rad]."""
+    drift_mps: tuple[float, float] = (0.0, 0.0)
+    """Constant drift velocity of the position error [m/s]."""
+    dropouts: tuple[tuple[float, float], ...] = ()
+    """Half-open intervals [t0, t1) with no pose [s]."""
+    jumps: tuple[SlamJump, ...] = field(default_factory=tuple)
 
 
 @dataclass(frozen=True)

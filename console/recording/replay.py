@@ -3,10 +3,10 @@
 Two uses of one backend:
 
 * **Console replay.**  :class:`LogBackend` implements the ``Backend`` protocol of
-  :mod:`console.loop` on a recording: ``read()`` returns the log's ``/scan``, ``/pose/mocap``
+  :mod:`console.runtime.loop` on a recording: ``read()`` returns the log's ``/scan``, ``/pose/mocap``
   and ``/pose/slam`` samples as they were delivered at the clock's time, ``command()``
   records the thrust.  ``usv-console replay FILE.mcap`` opens the usual console
-  (:class:`ReplayServer`) with this backend in place of the simulator and a timeline (play,
+  (:class:`console.apps.replay.ReplayServer`) with this backend in place of the simulator and a timeline (play,
   pause, speed, seek).  The GNC stack runs live on the recorded sensors, so the console shows
   the decisions the stack makes now, over the sensor data of then.
 
@@ -27,9 +27,7 @@ a hardware backend are not recorded either.
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,17 +35,15 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from console.commands import CommandCursor, apply
+from console.runtime.commands import CommandCursor, apply, dw_patched
 from console.gnc.types import Scan, SensorFrame
-from console.logs.mcap_log import LogError, McapLog
-from console.server import ConsoleServer
+from console.recording.reader import McapLog
 
 if TYPE_CHECKING:
     from console.config import LidarConfig
 
-__all__ = ["LogBackend", "ReplayServer", "ReplayStreams", "ResimResult", "ResimTarget",
-           "VirtualObstacles", "add_parser", "compare_ticks", "main", "replay_runtime",
-           "resimulate"]
+__all__ = ["LogBackend", "ReplayStreams", "ResimResult", "ResimTarget", "VirtualObstacles",
+           "compare_ticks", "resimulate"]
 
 TOL_NS = 1000
 """A sample is delivered at the first control tick at or after its time, within 1 µs (the
@@ -141,7 +137,7 @@ class _TruthState:
 
 
 class LogBackend:
-    """A ``Backend`` (console/loop.py) that plays a recording back on the loop's clock.
+    """A ``Backend`` (console/runtime/loop.py) that plays a recording back on the loop's clock.
 
     ``read()`` delivers, for each of ``/scan``, ``/pose/mocap`` and ``/pose/slam``, the
     newest sample whose time is at or before the clock's time and that was not delivered yet
@@ -272,8 +268,8 @@ def resimulate(log: McapLog | str | Path, config: Any = None, *, gaps: str = "au
     |Δ velocity command| and ``match``); ``summary`` = counts, agreement fractions, the
     largest differences and the first time the decisions part (see :func:`compare_ticks`).
     """
-    from console.loop import GNCLoop, SimClock
-    from console.session import Session
+    from console.runtime.loop import GNCLoop, SimClock
+    from console.runtime.session import Session
 
     if not isinstance(log, McapLog):
         log = McapLog(log)
@@ -360,7 +356,7 @@ class VirtualObstacles:
         self._rebuild()
 
     def _rebuild(self) -> None:
-        from sim.obstacles import ObstacleWorld
+        from console.missions.obstacles import ObstacleWorld
 
         obs = self.fixed + list(self.added.values())
         self._world = ObstacleWorld(obs) if obs else None
@@ -379,7 +375,7 @@ class VirtualObstacles:
 
 
 class ResimTarget:
-    """How re-simulation carries out a recorded command (console/commands.py ``apply``) on a
+    """How re-simulation carries out a recorded command (console/runtime/commands.py ``apply``) on a
     bare stack: virtual obstacles through :class:`VirtualObstacles` (physical ones are in
     the recorded scans), STOP as a held output, DW changes only on the recorded
     configuration (``dw``); timeline controls are not re-simulated."""
@@ -416,7 +412,6 @@ class ResimTarget:
     def do_patch_dw(self, changes: dict[str, Any]) -> None:
         from dataclasses import replace
 
-        from console.runtime import dw_patched
 
         if self.dw:
             st = self.stack
@@ -546,118 +541,3 @@ def compare_ticks(ticks: list[dict[str, Any]], log: McapLog, *, tol_v: float = 1
 
 
 # ------------------------------------------------------------------------------ console replay
-def replay_runtime(log: McapLog | str | Path, *, config: Any = None, speed: float = 1.0,
-                   gaps: str = "auto", autostart: bool = True):
-    """A :class:`console.runtime.ConsoleRuntime` driven by the log (backend ``"replay"``):
-    the stack runs on the recorded sensors, the timeline ends at the log's last tick."""
-    from dataclasses import replace
-
-    from console.runtime import ConsoleRuntime
-
-    if not isinstance(log, McapLog):
-        log = McapLog(log)
-    sc = log.scenario()
-    if config is not None:
-        sc = replace(sc, config=config)
-    streams = ReplayStreams(log, gaps=gaps)
-
-    def factory(scenario: Any, cfg: Any, clock: Any) -> LogBackend:
-        return LogBackend(streams, clock, lidar=cfg.lidar)
-
-    return ConsoleRuntime(sc, speed=speed, backend="replay", backend_factory=factory,
-                          replay_end=streams.t_end, autostart=autostart,
-                          commands=log.commands(), replay_dw=config is None)
-
-
-class ReplayServer(ConsoleServer):
-    """The console (runtime + viser view + REST API) on a replay runtime: a
-    :class:`console.server.ConsoleServer` assembled around :func:`replay_runtime`."""
-
-    def __init__(self, log: McapLog | str | Path, *, host: str = "127.0.0.1", port: int = 8000,
-                 viewer_port: int | None = None, config: Any = None, speed: float = 1.0,
-                 quiet: bool = False, token: str | None = None) -> None:
-        from console.config import ServerConfig
-
-        self._access(host, port, viewer_port, ServerConfig(), token=token)
-        self._assemble(replay_runtime(log, config=config, speed=speed), quiet=quiet)
-
-
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "replay", help="open the console on a recorded run (timeline: play, pause, seek, speed), "
-                       "or re-simulate it with another config (--resim)")
-    p.add_argument("file", metavar="FILE.mcap", help="a recording (usv-console run … --record)")
-    p.add_argument("--config", default=None,
-                   help="TOML overrides on top of the recording's own configuration")
-    p.add_argument("--resim", action="store_true",
-                   help="no console: re-simulate the decisions headless and compare them with "
-                        "the recorded ones")
-    p.add_argument("--out", default=None, metavar="FILE.json",
-                   help="--resim: write the comparison (summary and every tick) here")
-    p.add_argument("--gaps", choices=["auto", "nan", "skip"], default="auto",
-                   help="empty sensor slots: NaN samples (simulator logs) or nothing")
-    p.add_argument("--host", default="127.0.0.1", help="console bind address")
-    p.add_argument("--port", type=int, default=8000, help="API port; the viewer uses port + 1")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="replay speed factor (0 = as fast as possible)")
-    p.set_defaults(func=main)
-    return p
-
-
-def _config_for(log: McapLog, path: str | None):
-    if not path:
-        return None
-    from console.config import load_config
-
-    return load_config(path, base=log.config())
-
-
-def main(args: argparse.Namespace) -> int:
-    import json
-
-    from console.errors import CLIError
-    from console.config import ConfigError
-
-    try:
-        log = McapLog(args.file)
-        cfg = _config_for(log, args.config)
-        log.scenario()
-    except (LogError, ConfigError) as e:
-        raise CLIError(str(e)) from None
-    if args.resim:
-        from console.runner import ProgressBar
-
-        bar = ProgressBar(f"resim {log.scenario_name}")
-        res = resimulate(log, cfg, gaps=args.gaps, progress=bar)
-        bar.close()
-        s = res.summary
-        if args.out:
-            p = Path(args.out)
-            p.parent.mkdir(parents=True, exist_ok=True)
-            p.write_text(json.dumps(res.to_dict(), indent=1) + "\n", encoding="utf-8")
-        print(json.dumps(s, indent=2))
-        verdict = ("identical decisions" if s["identical"] else
-                   f"{s['matching']}/{s['compared']} ticks agree; first divergence at "
-                   f"{s['first_divergence_s']} s ({s['first_divergence']})")
-        print(f"usv-console: resim of {log.scenario_name}: {verdict}", file=sys.stderr)
-        return 0
-    if not 1 <= args.port <= 65534:
-        raise CLIError(f"--port must be in [1, 65534], got {args.port}")
-    if not (args.speed == 0 or 0.1 <= args.speed <= 50):
-        raise CLIError("--speed must be 0 or in [0.1, 50]")
-    return _serve(log, cfg, args)
-
-
-def _serve(log: McapLog, cfg: Any, args: argparse.Namespace) -> int:
-
-    from console.api.auth import AuthConfigError
-    from console.server import run_until_signal
-
-    try:
-        srv = ReplayServer(log, host=args.host, port=args.port, config=cfg, speed=args.speed)
-    except AuthConfigError as e:
-        print(f"usv-console: error: {e}", file=sys.stderr)
-        return 2
-    return run_until_signal(
-        srv, f"usv-console: replay of {log.path} ({log.scenario_name}, "
-             f"{srv.runtime.replay_end:.1f} s) at {srv.url}  (viewer {srv.viewer_url}) — Ctrl-C to stop")
