@@ -528,7 +528,7 @@ class ServerConfig(_Validated):
     """Address of the API (``port``) and the viewer (``port + 1``).  Any address other than a
     loopback one needs a token (generated and printed at start when none is configured)."""
     port: int = bounded(8000, 1, 65534)
-    token: str = field(default="", repr=False)
+    token: str = field(default="", repr=False, metadata={"secret": True})
     """Bearer token for commands (``Authorization: Bearer <token>``); "" = none configured.
     The environment variable USV_CONSOLE_TOKEN wins over this.  A configured token is
     required even on 127.0.0.1.  At least 16 characters."""
@@ -566,8 +566,32 @@ class Config(_Validated):
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+    def to_dict(self, *, secrets: bool = False) -> dict[str, Any]:
+        """The configuration as plain data. Secrets (fields declared with ``secret``
+        metadata: ``server.token``) come out as "" unless ``secrets=True``: this is what
+        recordings, reports and API answers are made of, and a secret never enters them."""
+        d = dataclasses.asdict(self)
+        if not secrets:
+            for section, name in SECRET_FIELDS:
+                if d.get(section, {}).get(name):
+                    d[section][name] = ""
+        return d
+
+
+SECRET_KEYS = frozenset({"token"})
+"""Keys whose value is a secret wherever they appear in plain data (see :func:`redact`)."""
+
+
+def redact(obj: Any) -> Any:
+    """``obj`` (plain data: dicts, lists, scalars) with the value of every key in
+    :data:`SECRET_KEYS` replaced by "" at any depth — for recording headers and reports
+    that carry a scenario's raw ``[config]`` table or a config dict."""
+    if isinstance(obj, dict):
+        return {k: ("" if k in SECRET_KEYS and obj[k] not in ("", None) else redact(v))
+                for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(redact(v) for v in obj)
+    return obj
 
 
 # --------------------------------------------------------------------------------------
@@ -1260,3 +1284,12 @@ _RULES: tuple[tuple[type, str, typing.Callable[[Any], bool], str], ...] = (
      "sim_dt_s * vessel.linear_damping / vessel.mass_kg must be <= 1 on every axis (a stable "
      "RK4 step), got sim_dt_s = {c.loop.sim_dt_s:g}"),
 )
+
+
+SECRET_FIELDS: tuple[tuple[str, str], ...] = tuple(
+    (sec.name, f.name)
+    for sec in dataclasses.fields(Config)
+    for f in dataclasses.fields(sec.type if isinstance(sec.type, type) else
+                                typing.get_type_hints(Config)[sec.name])
+    if f.metadata.get("secret"))
+"""(section, field) of every secret of :class:`Config` (``("server", "token")``)."""

@@ -234,14 +234,15 @@ def test_openapi_declares_the_bearer_token(rt):
 def test_loopback_without_token_works_as_before(rt):
     pol = decide_auth("127.0.0.1", env={})
     assert not pol.required
-    with _client(rt, pol) as c:
+    # as a client of a loopback console: by a loopback name (any other Host is refused)
+    with TestClient(create_app(rt, auth=pol), base_url="http://127.0.0.1:8000") as c:
         assert c.post("/api/goal", json={"x": FREE[0], "y": FREE[1]}).status_code == 200
         assert c.post("/api/stop").status_code == 200
         assert c.post("/api/resume").status_code == 200
         assert c.get("/api/state").status_code == 200
         # a token sent anyway is not in the way
         assert c.post("/api/stop", headers=auth_hdr("anything")).status_code == 200
-        with c.websocket_connect("/api/telemetry") as ws:
+        with c.websocket_connect("ws://127.0.0.1:8000/api/telemetry") as ws:
             assert '"scenario"' in ws.receive_text()
 
 
@@ -677,3 +678,31 @@ def test_browser_unlock_then_click_sets_goal(monkeypatch):
             b.close()
     finally:
         srv.stop()
+
+
+# ------------------------------------------------------------------------------ DNS rebinding
+def test_a_loopback_console_refuses_a_foreign_host_on_reads_too(rt):
+    """DNS rebinding (issue 17 item 11): a page of ``rebind.attacker.example`` whose name
+    now resolves to 127.0.0.1 is same-origin to the browser and sends no Origin on a GET, so
+    only its Host gives it away. A loopback console answers only to loopback names, for
+    every request and for the telemetry socket; a console bound elsewhere is unaffected."""
+    from starlette.testclient import WebSocketDenialResponse
+    from starlette.websockets import WebSocketDisconnect
+
+    lo = AuthPolicy(loopback_origins=True, ports=(8000, 8001))
+    before = _state(rt)
+    with TestClient(create_app(rt, auth=lo), base_url="http://rebind.attacker.example:8000") as c:
+        for path in ("/api/state", "/api/map", "/api/recordings", "/"):
+            r = c.get(path)
+            assert r.status_code == 403 and "DNS-rebinding" in r.json()["detail"], (path, r.text)
+        assert c.post("/api/goal", json={"x": 5.0, "y": 3.0}).status_code == 403
+        with pytest.raises((WebSocketDisconnect, WebSocketDenialResponse)):
+            with c.websocket_connect("ws://rebind.attacker.example:8000/api/telemetry") as ws:
+                ws.receive_text()
+    assert _state(rt)[1:] == before[1:]
+    for base in ("http://127.0.0.1:8000", "http://localhost:8000", "http://[::1]:8000"):
+        with TestClient(create_app(rt, auth=lo), base_url=base) as c:
+            assert c.get("/api/state").status_code == 200, base
+    lan = AuthPolicy(token=TOKEN, ports=(8000, 8001))  # bound to the lab network
+    with TestClient(create_app(rt, auth=lan), base_url="http://boat.local:8000") as c:
+        assert c.get("/api/state").status_code == 200

@@ -23,7 +23,9 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import json
+import logging
 import os
+import re
 import secrets
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -46,6 +48,41 @@ READ_PREFIXES = ("/api/",)
 ``/healthz`` and the OpenAPI pages stay open)."""
 REALM = "usv-console"
 _HTTP_METHODS = frozenset({"GET", "HEAD", "OPTIONS", "POST", "PUT", "PATCH", "DELETE", "TRACE"})
+
+
+_TOKEN_IN_TEXT = re.compile(r"(?i)(token=|bearer\s+)[^\s&\"'<>]+")
+
+
+def redact_text(text: str) -> str:
+    """``text`` with every ``token=…`` (a query string) and ``Bearer …`` value replaced."""
+    return _TOKEN_IN_TEXT.sub(r"\1<redacted>", text)
+
+
+class RedactTokens(logging.Filter):
+    """A logging filter that rewrites a record whose message carries a token: uvicorn logs
+    a WebSocket handshake with its query string (``/api/telemetry?token=…``), right or
+    wrong guesses alike, and a token must never reach a log line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        try:
+            msg = record.getMessage()
+        except Exception:  # noqa: BLE001 - a malformed record is logging's business
+            return True
+        clean = redact_text(msg)
+        if clean != msg:
+            record.msg, record.args = clean, ()
+        return True
+
+
+LOGGERS_TO_REDACT = ("uvicorn", "uvicorn.error", "uvicorn.access", "websockets.server")
+
+
+def install_log_redaction() -> None:
+    """Put :class:`RedactTokens` on the web server's loggers (once; idempotent)."""
+    for name in LOGGERS_TO_REDACT:
+        lg = logging.getLogger(name)
+        if not any(isinstance(f, RedactTokens) for f in lg.filters):
+            lg.addFilter(RedactTokens())
 
 
 class AuthConfigError(ValueError):
@@ -211,6 +248,8 @@ def _headers(scope: Mapping[str, Any]) -> dict[str, str]:
 MISSING_TOKEN = ("this console needs a token to {what}: send the header "
                  "'Authorization: Bearer <token>' (docs/security.md)")
 WRONG_TOKEN = "wrong token"
+FOREIGN_HOST = ("Host {host!r} is not this console: a console on loopback answers only to "
+                "localhost, 127.0.0.1 or [::1] (a DNS-rebinding guard, docs/security.md)")
 FOREIGN_ORIGIN = ("cross-origin request refused: Origin {origin!r} is not this console "
                   "(docs/security.md)")
 
@@ -240,9 +279,25 @@ class AuthMiddleware:
                 return
         await self.app(scope, receive, send)
 
+    def _host_refusal(self, h: dict[str, str]) -> tuple[int, str, dict[str, str]] | None:
+        """A loopback console refuses every request (reads too) whose ``Host`` is another
+        name: a page of ``rebind.attacker.example`` re-pointed at 127.0.0.1 is same-origin to
+        the browser, so only the Host it sends gives it away. No Host (HTTP/1.0, a script):
+        allowed (DNS rebinding needs a browser, and every browser sends one)."""
+        host = h.get("host")
+        if not self.policy.loopback_origins or host is None:
+            return None
+        hp = _host_hostport(host, "http")
+        if hp is not None and is_loopback(hp[0]):
+            return None
+        return 403, FOREIGN_HOST.format(host=host[:100]), {}
+
     def _http_refusal(self, scope: dict) -> tuple[int, str, dict[str, str]] | None:
         p = self.policy
         h = _headers(scope)
+        refusal = self._host_refusal(h)
+        if refusal is not None:
+            return refusal
         command = scope["method"] not in SAFE_METHODS
         if command and not p.origin_allowed(h.get("origin"), h.get("host"),
                                             scope.get("scheme", "http")):
@@ -257,6 +312,9 @@ class AuthMiddleware:
     def _ws_refusal(self, scope: dict) -> tuple[int, str, dict[str, str]] | None:
         p = self.policy
         h = _headers(scope)
+        refusal = self._host_refusal(h)
+        if refusal is not None:
+            return refusal
         if not p.origin_allowed(h.get("origin"), h.get("host"), scope.get("scheme", "ws")):
             return 403, FOREIGN_ORIGIN.format(origin=h.get("origin")), {}
         if not p.required or p.read_open:

@@ -24,7 +24,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Mapping
 
-from console.api.auth import TOKEN_ENV, AuthConfigError, AuthPolicy, decide_auth
+from console.api.auth import (TOKEN_ENV, AuthConfigError, AuthPolicy, decide_auth,
+                              install_log_redaction)
 from console.config import Config, ServerConfig
 
 
@@ -98,6 +99,7 @@ class ConsoleServer:
         self.view.api_url = self.url
         app = create_app(self.runtime, landing_html=landing_html(self.viewer_url),
                          viewer_url=self.viewer_url, auth=self.auth)
+        install_log_redaction()  # uvicorn logs WebSocket paths with their ?token=
         cfg = uvicorn.Config(app, host=self.host, port=self.port,
                              log_level="warning" if quiet else "info", access_log=False,
                              lifespan="off")

@@ -127,7 +127,10 @@ class McapLog:
         self._decoded: dict[str, list[tuple[int, dict]]] = {}
         if not raw.get("/config"):
             raise LogError(f"{self.path}: no /config message: not a usv-console recording")
-        self.header: dict = self.messages("/config")[0][1]
+        # a recording made before secrets were left out may carry a token: never handed on
+        from console.config import redact
+
+        self.header: dict = redact(self.messages("/config")[0][1])
         run = self.header.get("run")
         self.run: dict = dict(run) if isinstance(run, dict) else {}
         self._config = None

@@ -48,6 +48,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from console.config import redact
 from console.gnc.types import Scan
 
 __all__ = ["CHANNELS", "SCHEMAS", "Recorder", "RecordingError", "yaw_quaternion"]
@@ -553,14 +554,15 @@ class Recorder:
             return
         self._header_due = False
         w = self._writer
+        run = redact(self.run_info)  # a scenario's raw [config] may name a token
         meta = {k: json.dumps(_jsonable(v)) if not isinstance(v, str) else v
-                for k, v in self.run_info.items()}
+                for k, v in run.items()}
         meta["started_unix_s"] = f"{self._wall0:.3f}"
         w.add_metadata("usv-console.run", meta)
         self._write("/config", 0, {
-            "timestamp": _stamp(0), "run": _jsonable(self.run_info),
+            "timestamp": _stamp(0), "run": _jsonable(run),
             "config": _jsonable(self.config.to_dict() if hasattr(self.config, "to_dict")
-                                else self.config),
+                                else redact(self.config)),
             "recorder": {"queue_size": self.queue_size, "map_period_s": self.map_period_s,
                          "compression": self.compression, "started_unix_s": self._wall0,
                          "frames": {"world": "x north, y east, z down (thesis basin frame)",
