@@ -138,6 +138,12 @@ def test_click_sets_goal_and_path_appears(browser, console):
 
 
 def test_click_adds_virtual_obstacle_then_stop(browser, console):
+    # the goal test before sent the boat to the map's centre, where this test clicks; an
+    # obstacle on the vessel is refused (issue 17), so the run starts over: the boat at its
+    # start, the centre clear
+    console.runtime.reset()
+    console.runtime.wait_for(lambda s: s.t < 5.0 and s.pose is not None
+                             and np.hypot(*(s.pose[:2] - console.view.home_xy)) > 3.0, 60)
     page, frame = open_console(browser, console)
     n0 = len(state(console)["obstacles"])
     select_click_mode(frame, "add virtual obstacle", console)

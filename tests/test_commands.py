@@ -155,3 +155,61 @@ def test_a_recorded_session_with_every_command_kind_replays_through_the_same_app
     finally:
         rp.shutdown()
     assert sorted(k for k, t in applied if t == "_ReplayTarget" and k in replayed) == replayed
+
+
+def test_a_replay_is_read_only_and_no_obstacle_lands_on_the_vessel(tmp_path):
+    """Issue 17: a replay console took goals and obstacles and then showed failsafe stops
+    that never happened; an obstacle, virtual or not, could be put on the vessel itself (the
+    DW then brakes for ever while the mode says "following"). Both are refused with the
+    reason, and nothing changes."""
+    from _helpers import sim_loop
+
+    from console.missions.scenario import load_scenario
+    from console.recording.writer import Recorder
+
+    sc = load_scenario("open-water")
+    loop, _st, be, _clock = sim_loop(sc)
+    out = tmp_path / "short.mcap"
+    rec = Recorder(out, sc.config, run={"scenario": sc.name, "seed": 0,
+                                        "source": str(sc.source), "scenario_raw": sc.raw,
+                                        "time_limit_s": sc.time_limit_s}).start()
+    for _ in range(150):
+        t, g_ms = loop.step()
+        rec.record_tick(t, loop, guidance=g_ms is not None, truth=be.state.eta)
+    rec.close()
+    rp = live_replay.replay_runtime(out, speed=0)
+    try:
+        before = (rp.snapshot().goal.copy(), len(rp.snapshot().obstacles), rp.dw_config())
+        refused = {
+            "mission": lambda: rp.set_goal(10.0, 3.0),
+            "obstacle_add": lambda: rp.add_obstacle(kind="circle", center=(8.0, 1.2),
+                                                    radius=0.3, virtual=True),
+            "dw": lambda: rp.patch_dw({"alpha": 0.2}),
+            "stop": rp.stop, "resume": rp.resume, "map": lambda: rp.set_map(mclab()),
+        }
+        for kind, call in refused.items():
+            with pytest.raises(CommandError, match=f"a replay is read-only: {kind}"):
+                call()
+        rp.set_paused(True)  # the timeline's own controls still work
+        rp.set_speed(2.0)
+        rp.wait_for(lambda s: s.paused and s.speed == 2.0, timeout=30)
+        s = rp.snapshot()
+        assert (s.goal.tolist(), len(s.obstacles), rp.dw_config()) == \
+            (before[0].tolist(), before[1], before[2])
+    finally:
+        rp.shutdown()
+    rt = ConsoleRuntime("open-water", speed=1.0, recordings=tmp_path / "rec")
+    rt.start()
+    try:
+        rt.wait_for(lambda s: s.pose is not None, timeout=60)
+        pose = rt.snapshot().pose
+        n0 = len(rt.snapshot().obstacles)
+        for virtual in (True, False):
+            with pytest.raises(CommandError, match="cannot be placed on the vessel"):
+                rt.add_obstacle(kind="circle", center=(float(pose[0]) + 0.1, float(pose[1])),
+                                radius=0.2, virtual=virtual)
+        assert len(rt.snapshot().obstacles) == n0
+        rt.add_obstacle(kind="circle", center=(float(pose[0]) + 3.0, float(pose[1])),
+                        radius=0.2, virtual=True)  # clear of the hull: taken
+    finally:
+        rt.shutdown()

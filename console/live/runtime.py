@@ -692,7 +692,8 @@ class ConsoleRuntime:
             known_obstacles=frozenset(live) | frozenset(self._pending_ids),
             removable=frozenset(k for k, (o, _) in live.items() if not o.in_map)
             | frozenset(self._pending_ids),
-            obstacles_live=len(live) + len(self._pending_ids))
+            obstacles_live=len(live) + len(self._pending_ids),
+            read_only=self.backend_name == "replay")
 
     def submit(self, cmd: Command) -> int:
         """Check ``cmd`` against the latest snapshot (a refusal raises :class:`CommandError`

@@ -304,6 +304,9 @@ class CommandContext:
     removable: frozenset[int] = frozenset()
     """Ids of obstacles the operator may remove (not part of the a-priori map)."""
     obstacles_live: int = 0
+    read_only: bool = False
+    """A replay console: the recording's own commands are applied by the replay; the
+    operator may move along the timeline (pause, speed, seek, reset) and nothing else."""
 
 
 def _number(v: Any, what: str) -> float:
@@ -354,10 +357,21 @@ def inside_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
     return inside
 
 
+READ_ONLY_REFUSED: tuple[type, ...] = (SetMission, AddObstacle, RemoveObstacle, Stop, Resume,
+                                        PatchDW, UploadMap)
+"""Command types a replay console refuses: all but the timeline's (pause, speed, seek,
+reset). The recorded ones are applied by the replay itself, past ``validate``."""
+
+
 def validate(cmd: Command, ctx: CommandContext) -> Command:
     """``cmd`` checked against ``ctx``; returns it normalised (floats, tuples) or raises
     :class:`CommandError` with the reason."""
     snap = ctx.snapshot
+    if ctx.read_only and isinstance(cmd, READ_ONLY_REFUSED):
+        raise CommandError(
+            f"a replay is read-only: {cmd.KIND} would change what the recording shows (the "
+            "recorded commands are applied at their ticks); pause, speed, seek and reset move "
+            "along the timeline")
     if isinstance(cmd, SetMission):
         try:
             wps = [tuple(w) for w in cmd.waypoints]
@@ -394,9 +408,14 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
                                          and math.isfinite(r) and 0.05 <= r <= 5.0):
             raise CommandError("circle radius must be within [0.05, 5] m")
         h = _number(cmd.heading_rad, "heading_rad")
-        if snap.pose is not None and not cmd.virtual and np.hypot(*(snap.pose[:2] - c)) < \
+        if snap.pose is not None and np.hypot(*(snap.pose[:2] - c)) < \
                 snap.hull_radius_m + 0.05 + (r if cmd.kind == "circle" else 0.5 * math.hypot(*sz)):
-            raise CommandError("a physical obstacle cannot be placed on the vessel")
+            # a virtual one too: the DW would brake for ever inside it while the mode still
+            # says "following" (issue 17)
+            raise CommandError(
+                f"an obstacle cannot be placed on the vessel: its centre ({c[0]:.2f}, "
+                f"{c[1]:.2f}) is within reach of the hull at ({snap.pose[0]:.2f}, "
+                f"{snap.pose[1]:.2f}); place it clear of the boat")
         if ctx.obstacles_live >= MAX_OBSTACLES:
             raise CommandError(f"too many obstacles ({MAX_OBSTACLES})")
         return AddObstacle(
