@@ -365,3 +365,52 @@ def test_device_and_emulator_threads_run_just_below_the_loop():
                 assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the caller is untouched
             finally:
                 backend.close()
+
+
+@pytest.mark.slow
+def test_sigterm_zeroes_the_thrusters_before_the_hardware_run_exits(tmp_path):
+    """``usv-console run --backend hardware`` ended by SIGTERM (a service manager, kill)
+    commands neutral pulses itself, at once, before the process goes: the board's own 0.5 s
+    watchdog is not what stops the boat (issue 17 item 12)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from _helpers import REPO_ROOT
+
+    sc = scenario_from_dict(LONG)
+    path = tmp_path / "long.toml"
+    path.write_text('name = "long-hw"\ntime_limit_s = 120.0\n[map]\nbuiltin = "mclab"\n'
+                    'known = true\n[start]\npose = [2.0, 3.2, 0.0]\n[goal]\n'
+                    'position = [20.0, 3.2]\n')
+    with EmulatedWorld(sc, seed=3) as world:
+        d = _devices(world)
+        env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "console", "run", str(path), "--backend", "hardware",
+             "--lidar", d["lidar"], "--thrusters", d["thrusters"], "--qtm", d["qtm"]],
+            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            t0 = time.monotonic()
+            while not _moving(world) and time.monotonic() - t0 < 120 and proc.poll() is None:
+                time.sleep(0.02)
+            assert _moving(world), proc.communicate(timeout=10)
+            time.sleep(1.0)  # under way
+            assert _moving(world)
+            timeouts0 = world.arduino.timeouts
+            proc.send_signal(signal.SIGTERM)
+            t_sig = time.monotonic()
+            while _moving(world) and time.monotonic() - t_sig < 5.0:
+                time.sleep(0.005)
+            neutral_s = time.monotonic() - t_sig
+            rc = proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert not _moving(world)
+        # neutral by the host's command, not by the board timing out on a dead host
+        assert world.arduino.timeouts == timeouts0, (neutral_s, world.arduino.timeout_times)
+        assert neutral_s < 0.4, neutral_s
+        assert rc == 128 + signal.SIGTERM, (rc, proc.stderr.read().decode()[-2000:])

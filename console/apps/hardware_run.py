@@ -9,7 +9,9 @@ a-priori map (``"truth": false`` in the report says so).
 
 from __future__ import annotations
 
+import contextlib
 import gc
+import signal
 import threading
 import time
 from pathlib import Path
@@ -70,6 +72,33 @@ def run_on_hardware(
                                          "scenario_raw": scenario.raw,
                                          "time_limit_s": scenario.time_limit_s})
     warmup(cfg)
+    with _terminated_like_interrupted():
+        return _devices_run(scenario, cfg, devices, ready_timeout_s, progress, on_tick, rec)
+
+
+@contextlib.contextmanager
+def _terminated_like_interrupted():
+    """SIGTERM (a service manager, ``kill``) ends the run the way Ctrl-C does: by an
+    exception in the loop's thread, so every ``finally`` on the way out commands zero thrust
+    and closes the ports; the exit status is 128 + 15. Without it the process died at once
+    and the board went neutral only by its own 0.5 s watchdog (issue 17 item 12). Only the
+    main thread can take signals; elsewhere (a test's thread) nothing is installed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum: int, frame: Any) -> None:  # noqa: ARG001
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _devices_run(scenario: Scenario, cfg: Config, devices: dict[str, str],
+                 ready_timeout_s: float, progress, on_tick, rec) -> RunResult:
     clock = WallClock()
     backend = HardwareBackend(cfg, clock, lidar=devices.get("lidar") or None,
                               thrusters=devices.get("thrusters") or None,
