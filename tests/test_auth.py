@@ -451,6 +451,11 @@ def test_viewer_controls_locked_until_unlocked(viewer):
         assert rt.snapshot() is snap0
     assert any("locked" in body for _, body in a.notes)
     assert "locked" not in view.message  # not written into everyone's message line
+    # nor a click that misses the water (a ray pointing up): issue 17 item 15
+    msg0 = view.message
+    up = (_ray(FREE)[0], (0.0, 0.0, 1.0))
+    assert view.handle_click(*up, client=b) is None
+    assert view.message == msg0 and "water plane" not in view.message
     # wrong token, then the right one too soon: refused; after the hold-off: unlocked
     assert not view.try_unlock(a, "wrong-wrong-wrong-wrong")
     assert not view.try_unlock(a, TOKEN)

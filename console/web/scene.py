@@ -883,13 +883,13 @@ class ConsoleView:
     def handle_click(self, ray_origin, ray_direction, client: Any = None) -> np.ndarray | None:
         """A click on the canvas: intersect the ray (viewer frame) with the water plane and act
         by the click mode.  Returns the clicked world point (None if the ray misses)."""
-        p = ray_to_world(ray_origin, ray_direction)
-        if p is None:
-            self._notify("click did not hit the water plane", client)
-            return None
         ctl = self._panel_for(client)
-        if ctl is None:
+        if ctl is None:  # a locked client writes nothing into the shared message line
             self._notify(self.LOCKED, client, shared=False)
+            return None
+        p = ray_to_world(ray_origin, ray_direction)
+        if p is None:  # a miss is this client's business only
+            self._notify("click did not hit the water plane", client, shared=client is None)
             return None
         x, y = float(p[0]), float(p[1])
         mode = ctl["click_mode"].value
