@@ -1,5 +1,6 @@
 """The console runtime: the GNC loop in a worker thread, commands in, snapshots out."""
 
+import json
 import time
 
 import numpy as np
@@ -163,3 +164,33 @@ def test_loop_thread_scheduling_follows_the_clock(rt):
     t1 = rt.snapshot().t
     rt.wait_for(lambda s: s.t > t1 + 1.0, timeout=30)
     assert rt.scheduling == "normal"
+
+
+@pytest.mark.slow
+def test_a_fresh_install_does_not_trip_the_watchdog_at_start(tmp_path):
+    """Issue 17 item 14: on a fresh install numba compiles the kernels in the first ticks
+    (0.58 s and more), which tripped the loop watchdog at every first start. The runtime
+    warms up before its loop starts: in a process with an empty numba cache, the watchdog
+    stays quiet over the first seconds of a real-time run."""
+    import os
+    import subprocess
+    import sys
+
+    from _helpers import REPO_ROOT
+
+    code = (
+        "import time, json\n"
+        "from console.live.runtime import ConsoleRuntime\n"
+        "rt = ConsoleRuntime('thesis-7.5.1-crossing', speed=1.0)\n"
+        "rt.start()\n"
+        "rt.wait_for(lambda s: s.t > 3.0, timeout=120)\n"
+        "print(json.dumps({'trips': rt._watchdog.trips, 'warmup_s': rt.warmup_s,\n"
+        "                  'late': rt.loop.stats.overruns}))\n"
+        "rt.shutdown()\n")
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["warmup_s"] > 0.5, res  # it did compile, before the loop
+    assert res["trips"] == 0, (res, out.stderr[-2000:])

@@ -441,3 +441,23 @@ def test_garbage_collections_are_timed_for_the_watchdog():
     assert wd.last_trip_gc is not None
     wd.last_trip_gc = (0.25, 2)
     assert "longest garbage collection in that time 0.250 s (generation 2)" in wd.trip_note()
+
+
+def test_a_watchdog_that_cannot_read_the_heartbeat_stops_the_motors():
+    """Issue 17 item 14: ``age_s()`` returned 0 on any error, so a broken heartbeat would
+    never trip. Now it fails safe: the motors are stopped, the error counted, and the
+    status stays plain JSON."""
+    import json
+
+    stops = []
+
+    def broken() -> float:
+        raise AttributeError("no loop")
+
+    wd = LoopWatchdog(broken, lambda: stops.append(1), deadline_s=0.05, check_s=0.01)
+    assert wd.check() is True and wd.trips == 1 and stops == [1] and wd.errors >= 1
+    st = wd.status()
+    assert st["heartbeat_age_s"] is None and st["tripped"]
+    json.dumps(st, allow_nan=False)
+    nan = LoopWatchdog(lambda: float("nan"), lambda: None, deadline_s=0.05, check_s=0.01)
+    assert nan.check() is True  # a NaN heartbeat is no heartbeat

@@ -56,7 +56,7 @@ from console.gnc.grid import OccupancyGrid
 from console.gnc.stack import Mode
 from console.gnc.types import Event, Scan
 from console.runtime.loop import percentiles, set_thread_realtime
-from console.runtime.session import Session
+from console.runtime.session import Session, warm_up
 from console.recording.store import RecordingStore, RecordingStoreError
 from console.runtime.safety import GCPauses, LoopWatchdog, watchdog_priority
 from console.missions.obstacles import Obstacle, ObstacleWorld
@@ -284,6 +284,8 @@ class ConsoleRuntime:
         self.backend: Any = None
         self.scheduling = "normal"
         """How the loop thread is scheduled: "fifo:N" (real time) or "normal (why)"."""
+        self.warmup_s: float | None = None
+        """Seconds the start-up warm-up took (0: this process was warm; None: not started)."""
         self._autostart = autostart
         self._error: BaseException | None = None
         self._ids = itertools.count(1)  # obstacle ids, unique over the runtime's life
@@ -403,6 +405,8 @@ class ConsoleRuntime:
         # scans: what is alive at start-up (modules, the stack, compiled code) goes to the
         # permanent generation, so a collection scans only what came after (and is timed).
         GCPauses.install()
+        # the kernels compiled before the first real tick (once per process and config)
+        self.warmup_s = warm_up(self.scenario, self.config)
         gc.freeze()
         self._quit.clear()
         self.loop.heartbeat = time.monotonic()

@@ -438,10 +438,14 @@ class LoopWatchdog:
             self._thread.join(timeout)
 
     def age_s(self) -> float:
+        """Seconds since the loop's last tick; infinite when the heartbeat cannot be read
+        (fail safe: a watchdog that cannot see the loop stops the motors, issue 17 item 14)."""
         try:
-            return time.monotonic() - float(self.heartbeat())
-        except Exception:  # noqa: BLE001 - no loop (yet): nothing to watch
-            return 0.0
+            age = time.monotonic() - float(self.heartbeat())
+        except Exception:  # noqa: BLE001 - whatever broke, the loop is not seen to be alive
+            self.errors += 1
+            return math.inf
+        return age if math.isfinite(age) else math.inf
 
     def check(self) -> bool:
         """One check (the thread calls this every ``check_s``); True while tripped."""
@@ -497,7 +501,9 @@ class LoopWatchdog:
             self.check()
 
     def status(self) -> dict[str, Any]:
-        return {"deadline_s": self.deadline_s, "heartbeat_age_s": round(self.age_s(), 3),
+        age = self.age_s()
+        return {"deadline_s": self.deadline_s,
+                "heartbeat_age_s": round(age, 3) if math.isfinite(age) else None,
                 "tripped": self.tripped, "trips": self.trips,
                 "last_trip_where": self.last_trip_where, "running": self.running}
 

@@ -79,4 +79,30 @@ class Session:
                          virtual_source=virtual_source, mission=mission)
 
 
-__all__ = ["BackendFactory", "Session"]
+_WARM: set = set()
+
+
+def warm_up(scenario: Any, config: Config | None = None, *, seconds: float = 1.0) -> float:
+    """Run a throwaway simulated session of ``scenario`` for ``seconds`` of simulated time,
+    once per process and configuration, so that numba compiles (or loads from its cache) the
+    planner, the DW, the map processing and the tracker with the argument types of this run
+    *before* a real-time loop starts: on a fresh install the first tick otherwise took 0.58 s
+    and tripped the loop watchdog (issue 17 item 14). Returns the seconds it took (0 when
+    this process was warm already)."""
+    import time
+
+    cfg = config if config is not None else scenario.config
+    key = (cfg.dw, cfg.planner, cfg.navigation, cfg.vessel.hull_radius_m,
+           len(getattr(scenario, "moving_obstacles", ())) > 0)
+    if key in _WARM:
+        return 0.0
+    t0 = time.perf_counter()
+    s = Session.simulated(scenario, config=cfg)
+    n = max(2 * s.loop.guidance_every + 1, int(seconds * cfg.loop.control_hz))
+    for _ in range(n):
+        s.loop.step()
+    _WARM.add(key)
+    return time.perf_counter() - t0
+
+
+__all__ = ["BackendFactory", "Session", "warm_up"]
