@@ -508,6 +508,38 @@ def test_map_upload_refused(idle, tmp_path):
     assert c.get("/api/map").content == png_before
 
 
+def test_an_uploaded_map_is_its_bytes_never_a_server_path(idle, tmp_path, monkeypatch):
+    """Issue 17 item 4: the upload check read the first ``image:`` line and the loader the
+    last, so ``image: lab.pgm`` then ``image: /etc/hostname`` loaded a server file. A key
+    given twice is refused, and the map is built from the uploaded bytes: the test makes
+    every file read fail, and a good upload still loads while a bad one reads nothing."""
+    import builtins
+
+    rt, c = idle
+    y, p = _ros_pair(empty(), tmp_path)
+    png_before = c.get("/api/map").content
+    twice = y.replace(b"image: lab.pgm\n", b"image: lab.pgm\nimage: /etc/hostname\n")
+    r = c.put("/api/map", files={"yaml": ("lab.yaml", twice), "pgm": ("lab.pgm", p)})
+    assert r.status_code == 422 and "given twice" in r.json()["detail"], r.text
+    assert c.get("/api/map").content == png_before
+    reads: list[str] = []
+    real_open = builtins.open
+
+    def no_files(file, *a, **kw):
+        reads.append(str(file))
+        raise PermissionError(f"the upload must not read {file}")
+
+    monkeypatch.setattr(builtins, "open", no_files)
+    monkeypatch.setattr(Path, "read_bytes", lambda self: no_files(self))
+    monkeypatch.setattr(Path, "read_text", lambda self, *a, **kw: no_files(self))
+    try:
+        r = _upload(c, y, p)
+    finally:
+        monkeypatch.setattr(builtins, "open", real_open)
+    assert r.status_code == 200, r.text
+    assert reads == [], reads
+
+
 # ------------------------------------------------------------------------------ DW config
 def test_dw_config(idle):
     rt, c = idle

@@ -41,7 +41,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from console.api import schemas as S
 from console.api.auth import AuthMiddleware, AuthPolicy, add_openapi_security
-from console.gnc.grid import MapError, OccupancyGrid
+from console.gnc.grid import MapError, OccupancyGrid, map_from_bytes
 from console.live.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
 
 log = logging.getLogger("console.api")
@@ -358,15 +358,11 @@ def load_uploaded_map(parts: dict[str, tuple[str | None, bytes]]) -> OccupancyGr
                                    f"{pgm_name!r}")
     if image == "map.yaml":
         raise UploadError(422, "map.yaml: 'image' must name the PGM file, not the YAML")
-    with tempfile.TemporaryDirectory(prefix="usv-upload-") as d:
-        root = Path(d)
-        (root / "map.yaml").write_text(text, encoding="utf-8")
-        (root / image).write_bytes(parts["pgm"][1])
-        try:
-            return OccupancyGrid.load(root / "map.yaml")
-        except MapError as e:
-            raise UploadError(422, str(e).replace(str(root) + "/", "").replace(str(root), "")) \
-                from None
+    # made of the uploaded bytes only: no temp files, no server path ever read
+    try:
+        return map_from_bytes(text, parts["pgm"][1], image, "map.yaml")
+    except MapError as e:
+        raise UploadError(422, str(e)) from None
 
 
 # ------------------------------------------------------------------------------ middleware

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -142,6 +143,8 @@ def _parse_simple_yaml(text: str, path: Path) -> dict[str, object]:
             raise MapError(f"{path}:{n}: expected 'key: value', got {raw.strip()!r}")
         k, v = line.split(":", 1)
         k, v = k.strip(), v.strip()
+        if k in out:  # a reader and a checker must not see two different values
+            raise MapError(f"{path}:{n}: {k!r} is given twice")
         if v.startswith("["):
             if not v.endswith("]"):
                 raise MapError(f"{path}:{n}: unterminated list for {k!r}")
@@ -180,6 +183,12 @@ def read_pgm(path: Path) -> np.ndarray:
         raise MapError(f"cannot read map image {path}: {e.strerror}") from None
     except ValueError:  # a path the OS cannot take (an embedded NUL byte)
         raise MapError(f"cannot read map image {str(path)!r}: not a valid path") from None
+    return parse_pgm(raw, path)
+
+
+def parse_pgm(raw: bytes, path: Path | str = "map.pgm") -> np.ndarray:
+    """A binary (P5) or ASCII (P2) PGM's bytes as a uint8/uint16 array [rows, cols] in 0..1;
+    ``path`` only names it in errors."""
     magic = raw[:2]
     if magic not in (b"P5", b"P2"):
         raise MapError(f"{path}: not a PGM image (expected P5 or P2 header)")
@@ -236,6 +245,35 @@ def load_map_yaml(path: str | Path) -> OccupancyGrid:
         raise MapError(f"cannot read map file {path}: {e}") from None
     except ValueError:  # a path the OS cannot take (an embedded NUL byte)
         raise MapError(f"cannot read map file {str(path)!r}: not a valid path") from None
+    def image(name: str) -> np.ndarray:
+        img_path = Path(name)
+        if not img_path.is_absolute():
+            img_path = path.parent / img_path
+        return read_pgm(img_path)
+
+    return map_from_yaml(text, image, path)
+
+
+def map_from_bytes(yaml_text: str, pgm: bytes, pgm_name: str | None = None,
+                   path: str = "map.yaml") -> OccupancyGrid:
+    """A map_server map made of its two files' contents, never of a server path: the YAML's
+    ``image`` must be the bare name of the PGM given (``pgm_name``, when known); nothing is
+    read from the file system (an upload, issue 17 item 4)."""
+
+    def image(name: str) -> np.ndarray:
+        if Path(name).name != name or name in ("", ".", ".."):
+            raise MapError(f"{path}: 'image: {name}' must be the bare file name of the PGM, "
+                           "not a path")
+        if pgm_name is not None and name != pgm_name:
+            raise MapError(f"{path}: names image {name!r} but the PGM is {pgm_name!r}")
+        return parse_pgm(pgm, name)
+
+    return map_from_yaml(yaml_text, image, Path(path))
+
+
+def map_from_yaml(text: str, image: Callable[[str], np.ndarray],
+                  path: Path) -> OccupancyGrid:
+    """A map_server YAML's text, with ``image(name)`` giving the PGM it names as 0..1."""
     meta = _parse_simple_yaml(text, path)
     if "image" not in meta or not isinstance(meta["image"], str) or not meta["image"]:
         raise MapError(f"{path}: missing key 'image'")
@@ -253,10 +291,7 @@ def load_map_yaml(path: str | Path) -> OccupancyGrid:
     mode = str(meta.get("mode", "trinary"))
     if mode not in ("trinary", "scale", "raw"):
         raise MapError(f"{path}: unknown mode {mode!r} (trinary, scale or raw)")
-    img_path = Path(meta["image"])
-    if not img_path.is_absolute():
-        img_path = path.parent / img_path
-    frac = read_pgm(img_path)  # [rows, cols] in 0..1
+    frac = image(str(meta["image"]))  # [rows, cols] in 0..1
     if mode == "raw":
         vals = np.rint(frac * 255).astype(np.int64)
         data = np.where(vals > 100, -1, vals)
