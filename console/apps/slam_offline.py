@@ -169,7 +169,7 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
         report["ate_m"] = d["ate_m"]
         report["rot_err_deg"] = d["rot_err_deg"]
         report["alignment"] = d["alignment"]
-    report["config"] = cfg.to_dict()  # secrets left out
+    report["config"] = dataclasses.asdict(cfg)  # the SLAM section only: no secret in it
     return OfflineResult(times=times, poses=poses, reference=ref if use_reference else None,
                          report=report, slam=slam)
 
