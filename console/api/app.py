@@ -47,7 +47,10 @@ from console.live.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSn
 log = logging.getLogger("console.api")
 
 MIB = 1 << 20
-JSON_BODY_LIMIT = 1 * MIB
+JSON_BODY_LIMIT = 64 * 1024
+"""The largest JSON command body: a 100-waypoint mission is ~4 KB. Parsing and validating a
+1 MiB body of numbers holds the GIL (json, pydantic-core) long enough to make the GNC loop
+miss its deadline on a loaded machine, so anything larger is refused (413) unread."""
 """Largest request body of the JSON endpoints [bytes]."""
 MAP_UPLOAD_LIMIT = 8 * MIB
 """Largest map upload (YAML + PGM + multipart overhead) [bytes]."""
