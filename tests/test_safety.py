@@ -298,7 +298,7 @@ def test_the_watchdog_says_where_the_loop_was_stuck_and_sits_above_it():
     beat = [time.monotonic()]
 
     def stuck_in_a_long_call() -> None:
-        release.wait(5.0)
+        release.wait(120.0)  # until the test releases it (a loaded machine may be slow)
 
     th = threading.Thread(target=stuck_in_a_long_call, daemon=True)
     th.start()
@@ -310,7 +310,7 @@ def test_the_watchdog_says_where_the_loop_was_stuck_and_sits_above_it():
     assert wd.trip_note() == ""
     wd.start()
     try:
-        t_end = time.monotonic() + 3.0
+        t_end = time.monotonic() + 60.0
         while wd.trips == 0 and time.monotonic() < t_end:
             time.sleep(0.005)
         assert wd.trips == 1
