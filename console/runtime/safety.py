@@ -456,13 +456,15 @@ class LoopWatchdog:
             except Exception:  # noqa: BLE001 - keep watching whatever the backend does
                 self.errors += 1
             if not self.tripped:
-                self.tripped = True
-                self.trips += 1
-                self.last_trip_age_s = age
-                self.trip_times.append(time.monotonic())
+                # the diagnostics first, the counters last: whoever polls ``trips`` (a test,
+                # the status) then finds the trip's where and gc already filled in
                 self.last_trip_where = self.where()
                 gcp = GCPauses._installed
                 self.last_trip_gc = gcp.recent(age + self.check_s) if gcp is not None else None
+                self.last_trip_age_s = age
+                self.trip_times.append(time.monotonic())
+                self.tripped = True
+                self.trips += 1
                 log.warning("GNC loop missed its deadline: no tick for %.2f s > %.2f s; "
                             "thrusters zeroed; the loop thread was in %s", age,
                             self.deadline_s, self.last_trip_where or "(unknown)")
