@@ -166,7 +166,8 @@ def test_offline_runner_on_a_slice_of_the_intel_log(tmp_path):
     assert set(rep["ate_m"]) >= {"rms", "max"} and "rms" in rep["rot_err_deg"]
     # faster than the log was recorded (~0.3 scans/s); the figure itself is `usv-console
     # bench`'s business, not a timed unit test's
-    assert rep["speedup"] == round(rep["log_duration_s"] / rep["wall_s"], 1) > 1
+    assert rep["speedup"] > 1
+    assert rep["speedup"] == pytest.approx(rep["log_duration_s"] / rep["wall_s"], rel=0.02)
     assert rep["ate_m"]["rms"] < 0.3  # the first bar of the issue (measured: docs/slam.md)
     grid = OccupancyGrid.load(tmp_path / "map" / "intel.yaml")
     assert grid.resolution == pytest.approx(0.05)

@@ -451,16 +451,21 @@ class LoopWatchdog:
         """One check (the thread calls this every ``check_s``); True while tripped."""
         age = self.age_s()
         if age > self.deadline_s:
+            if not self.tripped:
+                # where the loop is, taken before anything else moves it (microseconds: no
+                # source is read); never in the way of the stop below
+                try:
+                    self.last_trip_where = self.where()
+                    gcp = GCPauses._installed
+                    self.last_trip_gc = gcp.recent(age + self.check_s) if gcp is not None \
+                        else None
+                except Exception:  # noqa: BLE001
+                    self.errors += 1
             try:
                 self.stop_motors()
             except Exception:  # noqa: BLE001 - keep watching whatever the backend does
                 self.errors += 1
             if not self.tripped:
-                # the diagnostics first, the counters last: whoever polls ``trips`` (a test,
-                # the status) then finds the trip's where and gc already filled in
-                self.last_trip_where = self.where()
-                gcp = GCPauses._installed
-                self.last_trip_gc = gcp.recent(age + self.check_s) if gcp is not None else None
                 self.last_trip_age_s = age
                 self.trip_times.append(time.monotonic())
                 self.tripped = True
@@ -494,7 +499,8 @@ class LoopWatchdog:
         frame = sys._current_frames().get(th.ident)
         if frame is None:
             return None
-        stack = traceback.extract_stack(frame)[-depth:]
+        stack = list(traceback.StackSummary.extract(traceback.walk_stack(frame),
+                                                    lookup_lines=False))[:depth][::-1]
         return " < ".join(f"{os.path.basename(f.filename)}:{f.lineno} {f.name}"
                           for f in reversed(stack))
 
