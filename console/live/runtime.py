@@ -521,7 +521,7 @@ class ConsoleRuntime:
         if g_ms is not None:
             self._gms.append(g_ms)
             self._record_history(t)
-            self._publish()
+            self._publish(after_tick=True)
 
     def _record(self, t: float, guidance: bool) -> None:
         """Hand this tick to the recorder (loop thread; never blocks, see console/recording)."""
@@ -568,10 +568,11 @@ class ConsoleRuntime:
         self._map_cache = m
         return m
 
-    def _publish(self) -> None:
-        # the stack as one immutable snapshot (again: commands may have changed it since the
-        # tick, and a paused timeline has no tick); everything below reads that, not the stack
-        st = self.loop.publish()
+    def _publish(self, *, after_tick: bool = False) -> None:
+        # the stack as one immutable snapshot: right after a tick, the one the loop just
+        # published; otherwise a new one (commands may have changed the stack since the last
+        # tick, and a paused timeline has none). Everything below reads that, not the stack.
+        st = self.loop.snapshot if after_tick else self.loop.publish()
         be = self.backend
         t = self.clock.now()
         nav = st.nav
