@@ -783,7 +783,10 @@ def test_api_bad_map_uploads(live_api, yaml, pgm, ctype, framing):
 def test_api_giant_bodies_get_413(live_api):
     rt, c, _ = live_api
     before = core_state(c)
-    big = json.dumps({"waypoints": [[1.0, 2.0]] * 200000})
+    # 2.4 MB of JSON made by bytes repetition: json.dumps of 200 000 pairs holds the GIL for
+    # 0.25 s (idle) to over 1 s (loaded), which stalled the loop and tripped its watchdog
+    # from inside the test itself
+    big = b'{"waypoints": [' + b"[1.0, 2.0], " * 199999 + b"[1.0, 2.0]]}"
     r = c.post("/api/mission", content=big, headers={"content-type": "application/json"})
     assert r.status_code == 413 and "too large" in r.json()["detail"]
     r = c.put("/api/map", content=b"x" * (9 << 20), headers={"content-type": "multipart/form-data"})

@@ -213,7 +213,9 @@ def map_png(m: MapLayers, scale: int = 1) -> bytes:
     if scale > 1:
         img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)
     buf = io.BytesIO()
-    img.save(buf, format="PNG", optimize=False)
+    # zlib level 1: at the default level 6 Pillow's PNG encoder held the GIL for up to 0.2 s
+    # on a 2048² image (scale 8), stalling the GNC loop; level 1 is 3× faster, gaps ≤ 1 ms
+    img.save(buf, format="PNG", optimize=False, compress_level=1)
     return buf.getvalue()
 
 
