@@ -43,3 +43,25 @@ def sim_loop(sc, cfg=None, *, seed: int = 0, virtual_source=None):
     stepped yet: ``(loop, stack, backend, clock)``."""
     s = Session.simulated(sc, seed=seed, config=cfg, virtual_source=virtual_source)
     return s.loop, s.stack, s.backend, s.clock
+
+
+def live_api_client(scenario: str = "open-water"):
+    """Yields (runtime, TestClient) of a started console on the simulator at full speed and
+    shuts it down after: the body of test_api's and test_api_mission's ``live`` fixtures."""
+    import warnings
+
+    from console.api.app import create_app
+    from console.live.runtime import ConsoleRuntime
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+
+    rt = ConsoleRuntime(scenario, speed=0)
+    rt.start()
+    try:
+        with TestClient(create_app(rt)) as c:
+            yield rt, c
+    finally:
+        rt.shutdown()
+    assert not rt.running

@@ -52,14 +52,9 @@ def idle():
 
 @pytest.fixture
 def live():
-    rt = ConsoleRuntime("open-water", speed=0)
-    rt.start()
-    try:
-        with TestClient(create_app(rt)) as c:
-            yield rt, c
-    finally:
-        rt.shutdown()
-    assert not rt.running
+    from _helpers import live_api_client
+
+    yield from live_api_client()
 
 
 def core(c) -> dict:

@@ -16,6 +16,7 @@ from console.gnc.grid import OccupancyGrid  # noqa: E402
 from console.recording.reader import McapLog  # noqa: E402
 from console.live.runtime import CommandError, ConsoleRuntime  # noqa: E402
 from console.missions.maps import mclab  # noqa: E402
+from console.gnc.mission import items_of  # noqa: E402
 
 
 def _examples() -> list[C.Command]:
@@ -29,6 +30,11 @@ def _examples() -> list[C.Command]:
         C.RemoveObstacle(7), C.Stop(), C.Resume(), C.Pause(True), C.SetSpeed(5.0),
         C.PatchDW((("alpha", 0.2), ("gamma", 0.1))), C.UploadMap(g), C.SwitchBackend("sim"),
         C.LoadScenario("open-water"), C.Seek(12.5), C.Reset(),
+        C.SetMission(((6.0, 2.0), (9.0, 3.0)), None, items_of(
+            [{"kind": "waypoint", "xy": [6.0, 2.0], "speed_mps": 0.3},
+             {"kind": "station_keep", "xy": [9.0, 3.0], "duration_s": 20.0},
+             {"kind": "heading", "heading_rad": 1.5}, {"kind": "wait"}])),
+        C.MissionControl("skip", 2), C.MissionControl("pause"),
     ]
 
 
@@ -50,6 +56,8 @@ def test_every_command_kind_has_an_example_and_round_trips():
     None, [], {"kind": "mission"}, {"kind": "warp", "args": {}},
     {"kind": "mission", "args": {"waypoints": "x"}}, {"kind": "obstacle_add", "args": {}},
     {"kind": "stop", "args": {"now": True}}, {"kind": "dw", "args": {"changes": [1]}},
+    {"kind": "mission", "args": {"waypoints": [[1, 2]], "items": [{"kind": "fly"}]}},
+    {"kind": "mission_control", "args": {}},
     {"kind": "map", "args": {"shape": [1 << 20, 1 << 20], "resolution": 0.1,
                              "origin": [0, 0], "data_zlib_b64": ""}},
 ])

@@ -42,7 +42,14 @@ from starlette.websockets import WebSocketDisconnect
 from console.api import schemas as S
 from console.api.auth import AuthMiddleware, AuthPolicy, add_openapi_security
 from console.gnc.grid import MapError, OccupancyGrid, map_from_bytes
-from console.live.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
+from console.live.runtime import (
+    SPEEDS,
+    CommandConflict,
+    CommandError,
+    ConsoleRuntime,
+    ConsoleSnapshot,
+    MapLayers,
+)
 
 log = logging.getLogger("console.api")
 
@@ -169,6 +176,7 @@ def state_dict(s: ConsoleSnapshot) -> dict[str, Any]:
                     "vy": _num(tr.velocity[1]), "radius": _num(tr.radius)}
                    for tr in s.tracks],
         "recording": _clean(s.recording),
+        "mission": _clean(s.mission) if s.mission is not None else None,
     }
 
 
@@ -478,6 +486,8 @@ class SeekOut(S.BaseModel):
 
 
 _ERRORS = {422: {"model": S.Error, "description": "Refused: the reason is in `detail`"}}
+_ERRORS_409 = {**_ERRORS, 409: {"model": S.Error, "description": "Not now: the loop refused it "
+                                                              "in its present state"}}
 _ERRORS_404 = {**_ERRORS, 404: {"model": S.Error, "description": "No such obstacle"}}
 
 
@@ -619,8 +629,32 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
 
     @app.post("/api/mission", response_model=S.MissionOut, responses=_ERRORS, tags=["mission"])
     def post_mission(body: S.MissionIn) -> dict:
-        arr = _cmd(runtime.set_mission, [tuple(w) for w in body.waypoints], body.speed_mps)
-        return {"waypoints": _rows(arr)}
+        if (body.waypoints is None) == (body.items is None):
+            raise HTTPException(422, "give exactly one of waypoints or items")
+        if body.items is not None:
+            seq, arr = _cmd(runtime.set_mission_items,
+                            [it.model_dump(exclude_none=True) for it in body.items])
+            if body.speed_mps is not None:
+                raise HTTPException(422, "with items, give speed_mps per item")
+            return {"waypoints": _rows(arr), "seq": seq}
+        seq, arr = _cmd(runtime.submit_mission, [tuple(w) for w in body.waypoints],
+                        body.speed_mps)
+        return {"waypoints": _rows(arr), "seq": seq}
+
+    @app.post("/api/mission/control", response_model=S.MissionControlOut,
+              responses=_ERRORS_409, tags=["mission"],
+              summary="Pause, resume, skip, proceed or abort the mission")
+    def post_mission_control(body: S.MissionControlIn) -> dict:
+        """Waits (at most 2 s) for the loop's verdict: a refusal decided there (no mission, not
+        paused, …) is a 409 with the reason."""
+        try:
+            seq = runtime.mission_control(body.action, body.index)
+        except CommandConflict as e:
+            raise HTTPException(409, str(e)) from None
+        except CommandError as e:
+            raise HTTPException(422, str(e)) from None
+        return {"seq": seq, "mission": _clean(runtime.snapshot().mission)
+                if runtime.snapshot().mission is not None else None}
 
     # ---------------------------------------------------------------- obstacles
     @app.get("/api/obstacles", response_model=list[S.ObstacleOut], tags=["obstacles"])

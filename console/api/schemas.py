@@ -38,10 +38,35 @@ class GoalIn(_Request):
     y: Num = Field(description="World y [m] (across the basin)")
 
 
+class MissionItemIn(_Request):
+    kind: Literal["waypoint", "station_keep", "heading", "wait"] = Field(
+        description="waypoint: go to xy; station_keep: go to xy and hold there (at heading_rad) "
+                    "for duration_s, or until told (POST /api/mission/control proceed); "
+                    "heading: turn on the spot to heading_rad and keep it; wait: hold where it "
+                    "is for duration_s (or until told)")
+    xy: Optional[Pair] = Field(None, description="[x, y] [m] (waypoint, station_keep)")
+    speed_mps: Optional[Num] = Field(None, description="Speed on the leg to it [m/s], 0.01..1.0")
+    accept_m: Optional[Num] = Field(None, description="Waypoint reached within this [m], "
+                                                      "0.05..20 (default: the LOS circle)")
+    duration_s: Optional[Num] = Field(None, description="Hold time [s] (null: until told)")
+    heading_rad: Optional[Num] = Field(None, description="Heading to hold or turn to [rad]")
+
+
 class MissionIn(_Request):
-    waypoints: Annotated[list[Pair], Field(min_length=1, max_length=100)] = Field(
-        description="1 to 100 waypoints [[x, y], ...] in metres; the last one is the goal")
-    speed_mps: Optional[Num] = Field(None, description="Cruise speed v_d [m/s], 0.01..1.0")
+    waypoints: Optional[Annotated[list[Pair], Field(min_length=1, max_length=100)]] = Field(
+        None, description="1 to 100 waypoints [[x, y], ...] in metres; the last one is the goal")
+    speed_mps: Optional[Num] = Field(None, description="Cruise speed v_d [m/s], 0.01..1.0 "
+                                                       "(with waypoints)")
+    items: Optional[Annotated[list[MissionItemIn], Field(min_length=1, max_length=100)]] = Field(
+        None, description="Instead of waypoints: 1 to 100 mission items (docs/missions.md)")
+
+
+class MissionControlIn(_Request):
+    action: Literal["pause", "resume", "skip", "proceed", "abort"] = Field(
+        description="pause: hold where it is; resume; skip: go on from item `index`; proceed: "
+                    "end a hold that lasts until told; abort: velocity zero, mission ended")
+    index: Optional[int] = Field(None, ge=0, le=99, strict=True,
+                                 description="The item to go on from (skip only)")
 
 
 class ObstacleIn(_Request):
@@ -153,7 +178,15 @@ class StateOut(BaseModel):
                                          "loop has applied or refused (console/runtime/commands.py)")
     scenario: str
     backend: str
-    mode: str
+    mode: Literal["idle", "waiting", "following", "reached", "no_path", "failsafe", "holding",
+                  "paused", "aborted"] = Field(
+        description="idle: no mission; waiting: mission set, no position yet; following: on "
+                    "the planned path; reached: mission done; no_path: A* found no path (holding,"
+                    " retrying); failsafe: no position or a device fault, motors off; holding: "
+                    "at a station-keep, wait or heading item; paused: mission paused, holding; "
+                    "aborted: mission aborted, velocity zero")
+    mission: Optional[MissionProgressOut] = Field(
+        None, description="The mission's items, current item and progress")
     paused: bool
     stopped: bool
     speed: OutNum
@@ -198,6 +231,33 @@ class GoalOut(BaseModel):
 
 class MissionOut(BaseModel):
     waypoints: list[OutPair]
+    seq: int = Field(0, description="The command's sequence number: the loop has applied it "
+                                    "once `applied_seq` in /api/state is >= this")
+
+
+class MissionItemOut(BaseModel):
+    kind: str
+    xy: Optional[OutPair] = None
+    speed_mps: OutNum = None
+    accept_m: OutNum = None
+    duration_s: OutNum = None
+    heading_rad: OutNum = None
+
+
+class MissionProgressOut(BaseModel):
+    items: list[MissionItemOut]
+    index: int = Field(description="The current item (= count once done)")
+    count: int
+    status: Literal["transit", "holding", "paused", "done", "aborted"]
+    item_started_s: OutNum
+    hold_left_s: OutNum = Field(None, description="Seconds left of the current hold")
+    to_go_m: OutNum = Field(None, description="Distance to the current item's position [m]")
+    hold_error_m: OutNum = Field(None, description="While holding: distance from the point [m]")
+
+
+class MissionControlOut(BaseModel):
+    seq: int
+    mission: Optional[MissionProgressOut]
 
 
 class ObstacleId(BaseModel):

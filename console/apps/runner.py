@@ -209,6 +209,7 @@ def run_scenario(
         "source_outages": _outages(stack),
         "failsafe_stops": stack.failsafe_stops,
         "slam": _slam_summary(stack),
+        "mission": _mission_summary(stack),
         "report_version": REPORT_VERSION,
     }
     if backend.collided_at_s is not None:
@@ -219,6 +220,14 @@ def run_scenario(
         if rec_summary["error"]:
             report["record"]["error"] = rec_summary["error"]
     return RunResult(report, header, rows, list(CONTROL_HEADER), ctrl_rows)
+
+
+def _mission_summary(stack: GNCStack) -> dict[str, Any] | None:
+    """Where the mission ended: current item, item count, status (console/gnc/mission.py)."""
+    m = stack.mission
+    if m is None:
+        return None
+    return {"index": m.index, "count": len(m.items), "status": m.status.value}
 
 
 def _slam_summary(stack: GNCStack) -> dict[str, Any]:

@@ -149,6 +149,16 @@ class LOSGuidance:
         self._since = float(t)
         self._reached = False
 
+    def skip_to(self, k: int, t: float) -> None:
+        """Make segment ``k`` the current one (never backwards; a mission waypoint reached
+        within its own acceptance radius, console/gnc/mission.py)."""
+        if self._path is None:
+            return
+        k = min(max(int(k), self._k), max(0, len(self._path) - 2))
+        if k != self._k:
+            self._k = k
+            self._since = float(t)
+
     def reset(self) -> None:
         """Forget the path: back to the idle state of a fresh instance."""
         self._path = None

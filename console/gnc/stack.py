@@ -35,6 +35,16 @@ from console.gnc.grid import OccupancyGrid
 from console.gnc.inflate import inflate
 from console.gnc.los import LOSGuidance, LOSOutput
 from console.gnc.mapping import WorldModel
+from console.gnc.mission import (
+    HoldGains,
+    MissionError,
+    MissionItem,
+    MissionProgress,
+    MissionState,
+    MissionStatus,
+    item_points,
+    waypoint_items,
+)
 from console.gnc.navigation import Navigator
 from console.gnc.planner import PlanningError, plan
 from console.gnc.slam import HectorSLAM, SlamResult
@@ -53,6 +63,9 @@ class Mode(str, Enum):
     NO_PATH = "no_path"      # A* found no path: hold position, say why, retry
     FAILSAFE = "failsafe"    # every position source gone past the dead-reckoning bound:
                              # motors stopped until a source is healthy again
+    HOLDING = "holding"      # at a mission's station-keep, wait or heading item
+    PAUSED = "paused"        # mission paused by the operator: holding where it was
+    ABORTED = "aborted"      # mission aborted by the operator: velocity zero
 
 
 EVENTS_KEPT = 2000
@@ -127,6 +140,8 @@ class Snapshot:
     """Fusion updates so far (eq. 6.32 runs at its own rate); 0 without the navigator."""
     fusion: Any = None
     """The navigator's last :class:`FusionResult` (frozen), None without one."""
+    mission: MissionProgress | None = None
+    """The mission's items, current item and progress (console/gnc/mission.py)."""
 
 
 def plan_route(
@@ -225,6 +240,8 @@ class GNCStack:
         self.ref = ReferenceFilter(config.control.ref_cutoff_rad_s, dim=2)
         self.controller = VelocityHeadingController(config.control)
         self.allocator = ThrustAllocator(config.vessel)
+        self.hold_gains = HoldGains()
+        """Station keeping's position loop (console/gnc/mission.py)."""
         self.reset()
 
     @property
@@ -240,6 +257,7 @@ class GNCStack:
         self.world.reset_virtual()
         self.mode = Mode.IDLE
         self.waypoints = np.zeros((0, 2))
+        self.mission: MissionState | None = None
         self.route: Route | None = None
         self._given_route: np.ndarray | None = None
         self.nav: NavEstimate | None = None
@@ -268,14 +286,23 @@ class GNCStack:
         self._no_path_since = -np.inf
         self._last_dw_event_t = -np.inf
 
-    def set_mission(self, waypoints: np.ndarray, t: float = 0.0, *,
-                    route: np.ndarray | None = None) -> None:
-        """Set a goal (one point) or waypoint list; the path is planned on the next tick with
-        a position, or, with ``route`` (n, 2) given, that route is taken as it is (the
-        re-simulation of a recording that starts mid-mission follows the recorded route)."""
-        wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
-        if len(wps) == 0 or not np.all(np.isfinite(wps)):
-            raise ValueError("a mission needs at least one finite [x, y] waypoint")
+    def set_mission(self, waypoints: np.ndarray | None, t: float = 0.0, *,
+                    route: np.ndarray | None = None,
+                    items: tuple[MissionItem, ...] | None = None) -> None:
+        """Set a goal (one point), a waypoint list or mission ``items``
+        (console/gnc/mission.py); the path is planned on the next tick with a position, or,
+        with ``route`` (n, 2) given, that route is taken as it is (the re-simulation of a
+        recording that starts mid-mission follows the recorded route)."""
+        if items:
+            wps = item_points(items)
+            if not np.all(np.isfinite(wps)):
+                raise MissionError("mission item positions must be finite")
+        else:
+            wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+            if len(wps) == 0 or not np.all(np.isfinite(wps)):
+                raise ValueError("a mission needs at least one finite [x, y] waypoint")
+            items = waypoint_items(wps)
+        self.mission = MissionState(tuple(items), item_started_s=float(t))
         given = None
         if route is not None:
             given = np.asarray(route, dtype=float).reshape(-1, 2)
@@ -286,8 +313,102 @@ class GNCStack:
         self.route = None
         self.los.reset()
         self.mode = Mode.WAITING
-        self._event(t, "mission", f"mission set: {len(wps)} waypoint(s), goal "
-                    f"({wps[-1][0]:.2f}, {wps[-1][1]:.2f})")
+        goal = f", goal ({wps[-1][0]:.2f}, {wps[-1][1]:.2f})" if len(wps) else ""
+        n_hold = sum(it.holds for it in items)
+        holds = f", {n_hold} hold item(s)" if n_hold else ""
+        self._event(t, "mission", f"mission set: {len(wps)} waypoint(s){holds}{goal}")
+
+    # ----------------------------------------------------------------- operator
+    def _pos_psi(self) -> tuple[np.ndarray, float]:
+        nav = self.nav
+        if nav is None or not nav.valid:
+            raise MissionError("no position yet")
+        return nav.eta[:2].copy(), float(nav.eta[2])
+
+    def _live_mission(self, what: str) -> MissionState:
+        m = self.mission
+        if m is None or m.finished:
+            raise MissionError(f"cannot {what}: no mission in progress")
+        return m
+
+    def pause_mission(self, t: float) -> None:
+        """Hold position (and heading) where the vessel is until :meth:`resume_mission`."""
+        m = self._live_mission("pause")
+        if self.mode == Mode.FAILSAFE:
+            raise MissionError("cannot pause during a failsafe stop (the motors are off)")
+        if m.status == MissionStatus.PAUSED:
+            return
+        pos, psi = self._pos_psi()
+        m.pause(t, pos, psi)
+        self.mode = Mode.PAUSED
+        self._event(t, "mission_pause", f"mission paused at item {m.index}: holding at "
+                    f"({pos[0]:.2f}, {pos[1]:.2f})")
+
+    def resume_mission(self, t: float) -> None:
+        m = self._live_mission("resume")
+        if m.status != MissionStatus.PAUSED:
+            raise MissionError("the mission is not paused")
+        back = m.resume(t)
+        self._event(t, "mission_resume", f"mission resumed at item {m.index}")
+        self._after_item(t, back)
+
+    def skip_mission(self, t: float, k: int) -> None:
+        """Go on from item ``k`` (forwards or back), planning from where the vessel is."""
+        m = self._live_mission("skip")
+        pos, psi = self._pos_psi()
+        m.skip_to(t, k, pos, psi)
+        self._event(t, "mission_skip", f"mission: skipped to item {k} ({m.items[k].kind.value})")
+        self._after_item(t, m.status)
+
+    def proceed_mission(self, t: float) -> None:
+        """End a hold that lasts until told."""
+        m = self._live_mission("proceed")
+        pos, psi = self._pos_psi()
+        if not m.proceed(t, pos, psi):
+            raise MissionError("the mission is not holding")
+        self._event(t, "mission_proceed", f"hold ended by the operator; item {m.index} next")
+        self._after_item(t, m.status)
+
+    def replan_mission(self, t: float) -> None:
+        """Plan again from where the vessel is through the remaining items (a new map): the
+        items and the progress are kept."""
+        m = self.mission
+        if m is None or m.finished:
+            return
+        if m.status == MissionStatus.TRANSIT:
+            self.route = None
+            self.los.reset()
+            self.mode = Mode.WAITING
+
+    def abort_mission(self, t: float) -> None:
+        m = self._live_mission("abort")
+        m.abort(t)
+        self.mode = Mode.ABORTED
+        self.route = None
+        self.los.reset()
+        self._event(t, "mission_abort", f"mission aborted at item {m.index}: velocity zero")
+
+    def _after_item(self, t: float, status: MissionStatus) -> None:
+        """Mode after the mission moved on (an item done, a skip, a resume)."""
+        m = self.mission
+        assert m is not None
+        if status == MissionStatus.DONE:
+            self.mode = Mode.REACHED
+            pos = self.nav.eta[:2] if self.nav is not None else np.zeros(2)
+            self._event(t, "goal_reached", f"goal reached at ({pos[0]:.2f}, {pos[1]:.2f}): mission complete")
+        elif status == MissionStatus.HOLDING:
+            self.mode = Mode.HOLDING
+            it = m.current
+            assert it is not None and m.hold_point is not None
+            until = f"for {it.duration_s:g} s" if it.duration_s is not None and \
+                it.kind.value != "heading" else ("until the heading is reached"
+                                                 if it.kind.value == "heading" else "until told")
+            self._event(t, "holding", f"item {m.index} ({it.kind.value}): holding at "
+                        f"({m.hold_point[0]:.2f}, {m.hold_point[1]:.2f}), heading "
+                        f"{np.degrees(m.hold_heading):.0f}° {until}")
+        else:
+            self.mode = Mode.FOLLOWING
+            self._plan(t, "plan")
 
     def set_config(self, cfg: Config, t: float) -> None:
         """New DW/LOS parameters mid-run (the console's live tuning, a re-simulated operator
@@ -332,7 +453,8 @@ class GNCStack:
         pos = self.nav.eta[:2]
         blocked = self.world.global_blocked()
         weight = self.world.local_weight(pos) if kind == "replan" else None
-        route, reason = plan_route(self.map, pos, self.waypoints, self.config,
+        targets = self.mission.targets() if self.mission is not None else self.waypoints
+        route, reason = plan_route(self.map, pos, targets, self.config,
                                    weight=weight, blocked=blocked)
         self._last_plan_t = t
         if kind == "replan":
@@ -348,6 +470,8 @@ class GNCStack:
             self._event(t, "path_found", "a path is open again; resuming the mission")
         self.route = route
         self.los.set_path(route.points, t)
+        if self.mission is not None and self.los.path is not None:
+            self.mission.planned(route.points, self.los.path)
         self.mode = Mode.FOLLOWING
         because = f" ({why})" if why else ""
         self._event(t, kind, f"{kind}{because}: {len(route.points)} nodes, {route.length_m:.2f} m, "
@@ -361,6 +485,8 @@ class GNCStack:
         length = float(np.hypot(seg[:, 0], seg[:, 1]).sum())
         self.route = Route(pts, np.zeros((0, 2), dtype=np.int64), length, 0, 0.0)
         self.los.set_path(pts, t)
+        if self.mission is not None and self.los.path is not None:
+            self.mission.planned(pts, self.los.path)
         self.mode = Mode.FOLLOWING
         self._last_plan_t = t
         self._event(t, "plan", f"plan (given route): {len(pts)} nodes, {length:.2f} m")
@@ -502,7 +628,7 @@ class GNCStack:
             if self.mode == Mode.WAITING and self._given_route is not None:
                 self._take_route(t, self._given_route)
             elif self.mode == Mode.WAITING:
-                self._plan(t, "plan")
+                self._start_mission(t)
             elif self.mode == Mode.NO_PATH and t - self._last_plan_t >= cfg.replan.retry_s:
                 self._plan(t, "replan", "retry after no path")
         t2 = time.perf_counter()
@@ -512,7 +638,13 @@ class GNCStack:
         if self.mode == Mode.FOLLOWING and nav is not None and nav.valid:
             pos = nav.eta[:2]
             tl = time.perf_counter()
-            los = self.los.update(pos, t)
+            leg_speed = self.mission.leg_speed() if self.mission is not None else None
+            los = self.los.update(pos, t, leg_speed)
+            if self.mission is not None and not los.reached:
+                skip = self.mission.passed(t, pos, los.index, self.hold_gains.pass_radius_m)
+                if skip is not None:  # within a waypoint's own acceptance radius
+                    self.los.skip_to(skip, t)
+                    los = self.los.update(pos, t, leg_speed)
             los_ms = (time.perf_counter() - tl) * 1e3
             blocked_local = None
             if not los.reached:
@@ -526,21 +658,29 @@ class GNCStack:
                 if why:
                     tp = time.perf_counter()
                     if self._plan(t, "replan", why):
-                        los = self.los.update(pos, t)
+                        los = self.los.update(pos, t, leg_speed)
                     plan_ms += (time.perf_counter() - tp) * 1e3
             t3 = time.perf_counter()
             if self.mode != Mode.FOLLOWING:
                 out = GuidanceOutput(t, self.mode, np.zeros(2), hd, los,
                                      reason=self.events[-1].message if self.events else "")
             elif los.reached:
-                self.mode = Mode.REACHED
-                self._event(t, "goal_reached", f"goal reached at ({pos[0]:.2f}, {pos[1]:.2f})")
-                out = GuidanceOutput(t, self.mode, np.zeros(2), los.heading_d, los)
+                if self.mission is not None:
+                    self.mission.arrived(t, pos, float(nav.eta[2]))
+                    self._after_item(t, self.mission.status)
+                else:
+                    self.mode = Mode.REACHED
+                    self._event(t, "goal_reached", f"goal reached at ({pos[0]:.2f}, {pos[1]:.2f})")
+                out = GuidanceOutput(t, self.mode, np.zeros(2), self._heading(los.heading_d), los)
             elif not cfg.dw.enabled:
                 out = GuidanceOutput(t, self.mode, np.asarray(los.velocity_xy, float), los.heading_d, los)
             else:
                 out = self._dw_command(t, nav, los, blocked_local)
                 dw_ms = (time.perf_counter() - t3) * 1e3
+            if self.mission is not None and self.mission.heading is not None:
+                out = dataclasses.replace(out, heading_d=self.mission.heading)
+        elif self.mode in (Mode.HOLDING, Mode.PAUSED) and nav is not None and nav.valid:
+            out = self._hold_tick(t, nav)
         else:
             reason = ""
             if self.mode == Mode.NO_PATH:
@@ -556,6 +696,37 @@ class GNCStack:
                                       reason=f"{why}: speed {100 * scale:.0f} %")
         self.guidance = out
         self.times = TickTimes((t1 - t0) * 1e3, plan_ms, los_ms, dw_ms)
+        return out
+
+    def _heading(self, default: float) -> float:
+        m = self.mission
+        return default if m is None or m.heading is None else m.heading
+
+    def _start_mission(self, t: float) -> None:
+        """First tick with a position after a mission was set: plan, or start holding when
+        the first item holds where the vessel is (heading, wait)."""
+        m = self.mission
+        if m is None or (m.current is not None and m.current.xy is not None):
+            self._plan(t, "plan")
+            return
+        pos, psi = self._pos_psi()
+        m._enter_current(t, pos, psi)
+        self._after_item(t, m.status)
+
+    def _hold_tick(self, t: float, nav: NavEstimate) -> GuidanceOutput:
+        """Station keeping (a hold item or a pause): a position loop to the hold point, no
+        Dynamic Window (the speeds are a few cm/s; the safety layer still watches)."""
+        m = self.mission
+        assert m is not None
+        pos, psi = nav.eta[:2], float(nav.eta[2])
+        v, hd, done = m.hold_command(t, pos, psi, self.config.loop.guidance_period_s,
+                                     self.hold_gains)
+        err = float(np.hypot(*(m.hold_point - pos)))
+        out = GuidanceOutput(t, self.mode, v, hd, None,
+                             reason=f"{m.status.value} at item {m.index}: {err:.2f} m off")
+        if done and self.mode == Mode.HOLDING:
+            m.hold_done(t, pos, psi)
+            self._after_item(t, m.status)
         return out
 
     def _dw_command(self, t: float, nav: NavEstimate, los: LOSOutput,
@@ -820,4 +991,6 @@ class GNCStack:
             events_total=self.events_total,
             fusion_ticks=self.navigator.fusion_ticks if self.navigator is not None else 0,
             fusion=self.navigator.last_fusion if self.navigator is not None else None,
+            mission=None if self.mission is None else self.mission.progress(
+                self._t_last_control or 0.0, None if self.nav is None else self.nav.eta[:2]),
         )

@@ -35,6 +35,7 @@ from console.runtime.commands import (
     CommandError,
     dw_patched,
     LoadScenario,
+    MissionControl,
     Pause,
     PatchDW,
     RemoveObstacle,
@@ -48,6 +49,7 @@ from console.runtime.commands import (
     UploadMap,
     apply,
     check_free,
+    mission_control,
     check_xy,
     validate,
 )
@@ -186,6 +188,10 @@ class ObstacleInfo:
     """"scenario" or "operator"."""
 
 
+class CommandConflict(CommandError):
+    """A command the loop refused because of the state it found ("not now": HTTP 409)."""
+
+
 @dataclass(frozen=True, eq=False)
 class ConsoleSnapshot:
     t: float
@@ -236,6 +242,8 @@ class ConsoleSnapshot:
     applied_seq: int = 0
     """The sequence number of the last operator command the loop applied (or refused):
     a script that sent command n waits until this is >= n (console/runtime/commands.py)."""
+    mission: dict | None = None
+    """The mission's items, current item and progress (``MissionProgress.to_dict``)."""
     """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recording/store.py)."""
 
 
@@ -363,7 +371,7 @@ class ConsoleRuntime:
         self._gms: deque[float] = deque(maxlen=500)
         self._map_cache = None
         if self._autostart:
-            self.stack.set_mission(sc.waypoints, 0.0)
+            self.stack.set_mission(sc.waypoints, 0.0, items=sc.items)
         self._publish()
 
     def _sim_scenario(self) -> Scenario:
@@ -632,6 +640,7 @@ class ConsoleRuntime:
             faults=tuple(st.faults),
             tracks=st.tracks,
             recording=self._recording_brief(), applied_seq=self.applied_seq,
+            mission=(st.mission.to_dict() if getattr(st, "mission", None) is not None else None),
         )
         self._snapshot = snap
 
@@ -794,13 +803,44 @@ class ConsoleRuntime:
         return self.set_mission([p])[0]
 
     def set_mission(self, waypoints, speed_mps: float | None = None) -> np.ndarray:
+        return self.submit_mission(waypoints, speed_mps)[1]
+
+    def submit_mission(self, waypoints, speed_mps: float | None = None) -> tuple[int, np.ndarray]:
+        """A waypoint mission; returns (sequence number, the checked waypoints)."""
         try:
             wps = tuple(tuple(w) for w in waypoints)
         except TypeError:
             raise CommandError("waypoints must be a list of [x, y]") from None
         cmd = validate(SetMission(wps, speed_mps), self._context())
-        self._enqueue(cmd)
-        return np.array(cmd.waypoints)
+        return self._enqueue(cmd), np.array(cmd.waypoints)
+
+    def set_mission_items(self, items: list) -> tuple[int, np.ndarray]:
+        """A mission of items (console/gnc/mission.py); returns (sequence number, positions)."""
+        cmd = validate(SetMission((), None, tuple(items)), self._context())
+        return self._enqueue(cmd), np.array(cmd.waypoints, dtype=float).reshape(-1, 2)
+
+    def mission_control(self, action: str, index: int | None = None,
+                        timeout_s: float = 2.0) -> int:
+        """Pause, resume, skip to ``index``, proceed or abort, and wait (at most ``timeout_s``)
+        for the loop's verdict: the loop's refusal ("the mission is not paused") raises
+        :class:`CommandError` like a refusal in this thread. Returns the sequence number."""
+        seq = self.submit(MissionControl(action, index))
+        outcome = self.wait_applied(seq, timeout_s)
+        if outcome is not None and outcome.startswith("refused: "):
+            raise CommandConflict(outcome[len("refused: "):])
+        return seq
+
+    def wait_applied(self, seq: int, timeout_s: float = 2.0) -> str | None:
+        """Wait (polling, the loop never waits for this) until command ``seq`` is applied or
+        refused; returns :meth:`command_outcome` ("queued" on a timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            out = self.command_outcome(seq)
+            # and the published snapshot shows it (what a script reads next)
+            done = out != "queued" and self.snapshot().applied_seq >= seq
+            if done or time.monotonic() >= deadline or not self.running:
+                return out
+            time.sleep(0.005)
 
     def add_obstacle(self, *, kind: str = "box", center=(0.0, 0.0), size=(0.7, 0.4), radius: float = 0.3,
                      heading_rad: float = 0.0, velocity=(0.0, 0.0), virtual: bool = True,
@@ -918,13 +958,18 @@ class ConsoleRuntime:
         if seq > self._stop_seq:
             self._stop_event.clear()
 
-    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None:
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int,
+                   items: tuple = ()) -> None:
         if speed_mps is not None:
             self._apply_config(replace(self.config, los=replace(self.config.los,
                                                                 speed_mps=float(speed_mps))))
         self._clear_stop(seq)
-        self.stack.set_mission(waypoints, self.clock.now())
-        self._rec_command(SetMission(tuple(map(tuple, waypoints.tolist())), speed_mps))
+        self.stack.set_mission(waypoints, self.clock.now(), items=items or None)
+        self._rec_command(SetMission(tuple(map(tuple, waypoints.tolist())), speed_mps, items))
+
+    def do_mission_control(self, cmd: MissionControl, seq: int) -> None:
+        mission_control(self.stack, cmd, self.clock.now())
+        self._rec_command(cmd)
 
     def do_add_obstacle(self, cmd: AddObstacle) -> None:
         oid = cmd.id
@@ -977,8 +1022,7 @@ class ConsoleRuntime:
                                  f"cells is over the {RECORDED_MAP_CELLS} cells a recording takes")
         self._operator_event(f"a-priori map replaced: {grid.shape[0]} x {grid.shape[1]} "
                              f"cells of {grid.resolution:g} m")
-        if len(self.stack.waypoints):
-            self.stack.set_mission(self.stack.waypoints, self.clock.now())
+        self.stack.replan_mission(self.clock.now())
 
     def do_control(self, cmd: Command, seq: int) -> None:
         if isinstance(cmd, Pause):
@@ -1221,13 +1265,20 @@ class _ReplayTarget:
     def now(self) -> float:
         return self.rt.clock.now()
 
-    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None:
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int,
+                   items: tuple = ()) -> None:
         rt = self.rt
         if speed_mps is not None:
             rt._apply_config(replace(rt.config, los=replace(rt.config.los,
                                                             speed_mps=float(speed_mps))))
         rt._stop_event.clear()
-        rt.stack.set_mission(waypoints, rt.clock.now())
+        rt.stack.set_mission(waypoints, rt.clock.now(), items=items or None)
+
+    def do_mission_control(self, cmd: MissionControl, seq: int) -> None:
+        try:
+            mission_control(self.rt.stack, cmd, self.rt.clock.now())
+        except CommandError:
+            pass  # as in the recording: it was refused there too
 
     def do_add_obstacle(self, cmd: AddObstacle) -> None:
         rt = self.rt
@@ -1259,8 +1310,7 @@ class _ReplayTarget:
         rt = self.rt
         rt.stack.set_map(grid)
         rt._map_cache = None
-        if len(rt.stack.waypoints):
-            rt.stack.set_mission(rt.stack.waypoints, rt.clock.now())
+        rt.stack.replan_mission(rt.clock.now())
 
     def do_control(self, cmd: Command, seq: int) -> None:  # pragma: no cover - apply() skips
         pass

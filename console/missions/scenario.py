@@ -133,6 +133,9 @@ class Scenario:
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict)
     sensors: SensorFaults = field(default_factory=SensorFaults)
+    items: tuple | None = None
+    """Mission items (console/gnc/mission.py ``MissionItem``) of ``goal.items``; None when the
+    goal is a position or a waypoint list (``waypoints`` holds the items' positions)."""
 
     @property
     def goal(self) -> np.ndarray:
@@ -389,10 +392,24 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
         raise _err(src, "start.pose", "missing (pose = [x, y, psi])")
     start = np.array(_vec(st["pose"], 3, src, "start.pose", COORD_M, COORD_M, ANGLE_RAD))
     g = _table(d, "goal", src)
-    _check_keys(g, {"position", "waypoints"}, src, "goal")
-    if ("position" in g) == ("waypoints" in g):
-        raise _err(src, "goal", "give exactly one of position = [x, y] or waypoints = [[x, y], ...]")
-    if "position" in g:
+    _check_keys(g, {"position", "waypoints", "items"}, src, "goal")
+    if sum(k in g for k in ("position", "waypoints", "items")) != 1:
+        raise _err(src, "goal", "give exactly one of position = [x, y], waypoints = [[x, y], ...] "
+                   "or items = [{kind = ...}, ...]")
+    items = None
+    if "items" in g:
+        from console.gnc.mission import MissionError, item_points, items_of
+
+        try:
+            items = items_of(g["items"])
+        except MissionError as e:
+            raise _err(src, "goal.items", str(e)) from None
+        wps = item_points(items)
+        if len(wps) == 0:
+            raise _err(src, "goal.items", "needs at least one waypoint or station_keep item "
+                       "(the goal)")
+        wkey = [f"goal.items[{i}].xy" for i, it in enumerate(items) if it.xy is not None]
+    elif "position" in g:
         wps = np.array([_vec(g["position"], 2, src, "goal.position", COORD_M)])
         wkey = ["goal.position"]
     else:
@@ -466,6 +483,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
         name=name, truth_map=truth, prior_map=prior, start=start, waypoints=wps,
         time_limit_s=time_limit, obstacles=obstacles, config=cfg, map_known=known,
         seed=int(seed_v), description=description, source=source, raw=dict(d), sensors=sensors,
+        items=items,
     )
 
 

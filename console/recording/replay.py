@@ -390,7 +390,8 @@ class ResimTarget:
     def now(self) -> float:
         return self.t
 
-    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None:
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int,
+                   items: tuple = ()) -> None:
         from dataclasses import replace
 
         st = self.stack
@@ -398,7 +399,15 @@ class ResimTarget:
             st.set_config(replace(st.config, los=replace(st.config.los,
                                                          speed_mps=float(speed_mps))), self.t)
         self.held = False
-        st.set_mission(waypoints, self.t)
+        st.set_mission(waypoints, self.t, items=items or None)
+
+    def do_mission_control(self, cmd: Any, seq: int) -> None:
+        from console.runtime.commands import CommandError, mission_control
+
+        try:
+            mission_control(self.stack, cmd, self.t)
+        except CommandError:
+            pass  # refused in the recorded run too
 
     def do_add_obstacle(self, cmd: Any) -> None:
         if cmd.virtual:
@@ -427,8 +436,7 @@ class ResimTarget:
     def do_map(self, grid: Any) -> None:
         st = self.stack
         st.set_map(grid)
-        if len(st.waypoints):
-            st.set_mission(st.waypoints, self.t)
+        st.replan_mission(self.t)
 
     def do_control(self, cmd: Any, seq: int) -> None:  # pragma: no cover - apply() skips
         pass

@@ -77,10 +77,34 @@ def _plain(v: Any) -> Any:
 @dataclass(frozen=True)
 class SetMission(Command):
     """Follow ``waypoints`` [(x, y) m] from where the vessel is; ``speed_mps`` sets the LOS
-    speed (None: keep it)."""
+    speed (None: keep it). ``items``: a mission of items (console/gnc/mission.py), given as
+    plain ``{"kind": …}`` objects; ``waypoints`` then holds their positions."""
 
     waypoints: tuple[tuple[float, float], ...]
     speed_mps: float | None = None
+    items: tuple = ()
+
+    def args(self) -> dict[str, Any]:
+        a = super().args()
+        if not self.items:  # the shape of recordings made before items existed
+            a.pop("items")
+        else:
+            a["items"] = [it.to_dict() if hasattr(it, "to_dict") else dict(it)
+                          for it in self.items]
+        return a
+
+
+MISSION_ACTIONS = ("pause", "resume", "skip", "proceed", "abort")
+
+
+@_kind("mission_control")
+@dataclass(frozen=True)
+class MissionControl(Command):
+    """Pause (hold where it is), resume, skip to item ``index``, proceed (end a hold that
+    lasts until told) or abort the mission."""
+
+    action: str
+    index: int | None = None
 
 
 @_kind("obstacle_add")
@@ -221,7 +245,15 @@ def from_dict(d: Any) -> Command:
         if cls is SetMission:
             wps = tuple((float(x), float(y)) for x, y in a["waypoints"])
             sp = a.get("speed_mps")
-            return SetMission(wps, None if sp is None else float(sp))
+            items: tuple = ()
+            if a.get("items"):
+                from console.gnc.mission import items_of
+
+                items = items_of(a["items"])
+            return SetMission(wps, None if sp is None else float(sp), items)
+        if cls is MissionControl:
+            k = a.get("index")
+            return MissionControl(str(a["action"]), None if k is None else int(k))
         if cls is AddObstacle:
             return AddObstacle(
                 id=int(a["id"]), kind=str(a.get("kind", "box")), center=_pair(a["center"]),
@@ -358,7 +390,7 @@ def inside_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
 
 
 READ_ONLY_REFUSED: tuple[type, ...] = (SetMission, AddObstacle, RemoveObstacle, Stop, Resume,
-                                        PatchDW, UploadMap)
+                                        PatchDW, UploadMap, MissionControl)
 """Command types a replay console refuses: all but the timeline's (pause, speed, seek,
 reset). The recorded ones are applied by the replay itself, past ``validate``."""
 
@@ -372,6 +404,37 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
             f"a replay is read-only: {cmd.KIND} would change what the recording shows (the "
             "recorded commands are applied at their ticks); pause, speed, seek and reset move "
             "along the timeline")
+    if isinstance(cmd, MissionControl):
+        if cmd.action not in MISSION_ACTIONS:
+            raise CommandError(f"action must be one of {', '.join(MISSION_ACTIONS)}")
+        k = cmd.index
+        if cmd.action == "skip":
+            if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < MAX_WAYPOINTS:
+                raise CommandError(f"skip needs index: an item number 0..{MAX_WAYPOINTS - 1}")
+            m = getattr(snap, "mission", None)
+            if m is not None and k >= len(m.get("items", ())):
+                raise CommandError(f"no mission item {k}: the mission has "
+                                   f"{len(m['items'])} item(s)")
+        elif k is not None:
+            raise CommandError(f"{cmd.action} takes no index")
+        return MissionControl(cmd.action, k)
+    if isinstance(cmd, SetMission) and cmd.items:
+        from console.gnc.mission import MissionError, items_of
+
+        try:
+            items = items_of([it.to_dict() if hasattr(it, "to_dict") else it
+                              for it in cmd.items])
+        except MissionError as e:
+            raise CommandError(str(e)) from None
+        pts = []
+        for i, it in enumerate(items):
+            if it.xy is not None:
+                p = check_xy(snap, it.xy[0], it.xy[1], f"mission item {i}")
+                check_free(snap, p, f"mission item {i}")
+                pts.append((float(p[0]), float(p[1])))
+        if cmd.speed_mps is not None:
+            raise CommandError("give speed_mps per item (waypoint speed_mps) with items")
+        return SetMission(tuple(pts), None, items)
     if isinstance(cmd, SetMission):
         try:
             wps = [tuple(w) for w in cmd.waypoints]
@@ -494,7 +557,9 @@ class CommandTarget(Protocol):
     replaying: bool
 
     def now(self) -> float: ...
-    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int) -> None: ...
+    def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int,
+                   items: tuple = ()) -> None: ...
+    def do_mission_control(self, cmd: MissionControl, seq: int) -> None: ...
     def do_add_obstacle(self, cmd: AddObstacle) -> None: ...
     def do_remove_obstacle(self, oid: int) -> None: ...
     def do_patch_dw(self, changes: dict[str, Any]) -> None: ...
@@ -511,7 +576,10 @@ def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
     if target.replaying and not cmd.REPLAYED:
         return
     if isinstance(cmd, SetMission):
-        target.do_mission(np.array(cmd.waypoints, dtype=float).reshape(-1, 2), cmd.speed_mps, seq)
+        target.do_mission(np.array(cmd.waypoints, dtype=float).reshape(-1, 2), cmd.speed_mps, seq,
+                          cmd.items)
+    elif isinstance(cmd, MissionControl):
+        target.do_mission_control(cmd, seq)
     elif isinstance(cmd, AddObstacle):
         target.do_add_obstacle(cmd)
     elif isinstance(cmd, RemoveObstacle):
@@ -526,6 +594,28 @@ def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
         target.do_map(cmd.grid)
     else:
         target.do_control(cmd, seq)
+
+
+def mission_control(stack: Any, cmd: MissionControl, t: float) -> None:
+    """Carry a :class:`MissionControl` out on a GNC stack; the stack's refusal (no mission,
+    not paused, …) becomes a :class:`CommandError` with its reason."""
+    from console.gnc.mission import MissionError
+
+    try:
+        if cmd.action == "pause":
+            stack.pause_mission(t)
+        elif cmd.action == "resume":
+            stack.resume_mission(t)
+        elif cmd.action == "skip":
+            stack.skip_mission(t, int(cmd.index))
+        elif cmd.action == "proceed":
+            stack.proceed_mission(t)
+        elif cmd.action == "abort":
+            stack.abort_mission(t)
+        else:
+            raise CommandError(f"unknown mission action {cmd.action!r}")
+    except MissionError as e:
+        raise CommandError(f"{cmd.action}: {e}") from None
 
 
 def dw_patched(base: Config, changes: Any) -> Config:

@@ -58,7 +58,8 @@ class Session:
         be = backend if hasattr(backend, "read") else backend(scenario, cfg, clock)
         stack = GNCStack(cfg, scenario.prior_map, virtual_source=virtual_source)
         if mission:
-            stack.set_mission(scenario.waypoints, 0.0, route=route)
+            stack.set_mission(scenario.waypoints, 0.0, route=route,
+                              items=getattr(scenario, "items", None))
         loop = GNCLoop(stack, be, clock, cfg)
         return cls(scenario=scenario, config=cfg, clock=clock, backend=be, stack=stack, loop=loop)
 
