@@ -139,9 +139,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    from console.missions.scenario import builtin_scenarios, load_scenario
+    from console.missions.scenario import builtin_nested_scenarios, builtin_scenarios, load_scenario
 
-    for name, path in builtin_scenarios().items():
+    for name, path in {**builtin_scenarios(), **builtin_nested_scenarios()}.items():
         sc = load_scenario(path)
         print(f"{name:28s} {sc.description}")
     return 0

@@ -383,6 +383,13 @@ class DWConfig(_Validated):
     """The projected obstacle areas (thesis 2.2.2): the local inflation and the re-planner's
     node weighing grow along each moving track's predicted motion for this long [s];
     0 = off."""
+    evade: bool = True
+    """Past the thesis (issue 23): when no candidate is admissible and tracked obstacles are
+    near, take the reachable candidate that keeps the most predicted clearance to them over
+    the whole horizon (sideways and astern included) instead of braking, if that beats
+    braking by ``evade_gain_m``. False = brake, as the thesis' DW."""
+    evade_gain_m: float = bounded(0.02, 0.0, 5.0)
+    """How much more predicted clearance than braking an evasive move must keep [m]."""
     colregs: bool = True
     """Bias the choice by the COLREGS encounter (rules 13-17; needs ``predict_moving``)."""
     colregs_weight: float = bounded(40.0, 0.0, 10000.0)

@@ -129,3 +129,70 @@ def test_mode_is_an_enum_in_the_schema(live):
     assert set(mode["enum"]) >= {"idle", "following", "reached", "holding", "paused", "aborted"}
     assert "/api/mission/control" in spec["paths"]
     assert "409" in spec["paths"]["/api/mission/control"]["post"]["responses"]
+
+
+# ------------------------------------------------------------------------------ honest answers
+def test_a_goal_that_cannot_be_reached_is_refused_in_metres_and_the_mission_kept(live):
+    rt, c = live
+    r = c.post("/api/mission", json={"waypoints": WPS[:2]})
+    assert r.status_code == 200
+    _wait(c, lambda s: s["applied_seq"] >= r.json()["seq"])
+    before = _state(c)["waypoints"]
+    # beyond the basin's side wall, inside the map (unexplored, free for A*): no water
+    # connects it to the vessel
+    for path, body in (("/api/goal", {"x": 10.0, "y": 9.0}),
+                       ("/api/mission", {"waypoints": [[8.0, 3.0], [12.0, 12.0]]}),
+                       ("/api/mission", {"items": [{"kind": "station_keep", "xy": [5.0, 8.0]}]})):
+        r = c.post(path, json=body)
+        assert r.status_code == 422, (path, r.text)
+        detail = r.json()["detail"]
+        assert "cannot be reached" in detail and " m clear" in detail, detail
+        assert "cell" not in detail  # metres, not grid cells
+        assert _state(c)["waypoints"] == before and _state(c)["mode"] != "no_path"
+    # a goal in the wall's inflated margin is still fine: it is snapped, as A* does
+    assert c.post("/api/goal", json={"x": 10.0, "y": 0.2}).status_code == 200
+
+
+def test_backend_refused_by_the_loop_is_a_409_not_a_200():
+    from _helpers import live_api_client
+    from console.live import runtime as R
+
+    def broken(cfg, clock):
+        raise OSError("could not open port /dev/ttyUSB0: No such file or directory")
+
+    orig = R.ConsoleRuntime.__init__
+
+    def init(self, *a, **kw):
+        kw["hardware_factory"] = broken
+        orig(self, *a, **kw)
+
+    R.ConsoleRuntime.__init__ = init
+    try:
+        gen = live_api_client()
+        rt, c = next(gen)
+        r = c.post("/api/backend", json={"backend": "hardware"})
+        assert r.status_code == 409, r.text
+        assert "/dev/ttyUSB0" in r.json()["detail"]
+        assert _state(c)["backend"] == "sim" and rt.running
+        gen.close()
+    finally:
+        R.ConsoleRuntime.__init__ = orig
+
+
+def test_the_state_shows_a_new_scenario_when_the_answer_comes(live):
+    _, c = live
+    for name in ("known-static", "open-water", "thesis-7.3-static"):
+        r = c.post("/api/scenario", json={"name": name})
+        assert r.status_code == 200 and r.json()["scenario"] == name
+        assert _state(c)["scenario"] == name  # no wait, no race
+
+
+def test_nested_builtin_scenarios_resolve_by_folder_and_name():
+    from console.missions.scenario import ScenarioError, load_scenario, resolve_scenario_path
+
+    p = resolve_scenario_path("encounters/head-on")
+    assert p.name == "head-on.toml" and p.parent.name == "encounters"
+    assert load_scenario("encounters/head-on").moving_obstacles
+    for bad in ("encounters/suite", "encounters/../open-water", "encounters/nope"):
+        with pytest.raises(ScenarioError, match="unknown scenario"):
+            resolve_scenario_path(bad)

@@ -84,6 +84,7 @@ def _map_upload(rt: ConsoleRuntime) -> dict:
 EXAMPLES = {
     ("POST", "/api/goal"): lambda rt: {"json": {"x": FREE[0], "y": FREE[1]}},
     ("POST", "/api/mission"): lambda rt: {"json": {"waypoints": [list(FREE), [12.0, 4.0]]}},
+    ("POST", "/api/mission/control"): lambda rt: {"json": {"action": "abort"}},
     ("POST", "/api/obstacles"): lambda rt: {"json": {"kind": "box", "center": [14.0, 3.0]}},
     ("DELETE", "/api/obstacles/{oid}"): lambda rt: {},
     ("POST", "/api/scenario"): lambda rt: {"json": {"name": "known-static"}},
@@ -484,6 +485,26 @@ def test_viewer_controls_locked_until_unlocked(viewer):
     # gone: its panel is no longer synced
     view._on_client_disconnect(a)
     assert 1 not in view._unlocked and all(p is not ctl for p in view._panels)
+
+
+def test_a_stranger_guessing_cannot_lock_the_operator_out(viewer):
+    """Issue 17 item 5: the delay after a wrong token was global, so a stranger guessing
+    4 times a second made the operator's right token fail 8 of 8 times. It is per client."""
+    rt, server, view = viewer
+    view.UNLOCK_RETRY_S = 5.0  # long: every operator try falls inside a stranger's hold-off
+    stranger, operator = FakeClient(server, 11), FakeClient(server, 12)
+    view._on_client_connect(stranger)
+    view._on_client_connect(operator)
+    ok = 0
+    for i in range(8):
+        view.try_unlock(stranger, f"guess-{i:02d}-xxxxxxxxxxxx")
+        view.try_unlock(stranger, f"guess-{i:02d}-yyyyyyyyyyyy")  # too soon: refused too
+        if i == 7:
+            ok += view.try_unlock(operator, TOKEN)
+    assert ok == 1 and 12 in view._unlocked and 11 not in view._unlocked
+    # the stranger's own hold-off still holds for the stranger
+    assert not view.try_unlock(stranger, TOKEN)
+    assert any("wait" in body for _, body in stranger.notes)
 
 
 def test_viewer_scenario_dropdown_takes_builtin_names_only(viewer):

@@ -314,7 +314,10 @@ def assert_score_decomposes(r: DWResult, cfg: DWConfig) -> None:
     assert np.allclose(sum(r.weighted_terms().values()), r.total, rtol=1e-12, atol=1e-12)
     assert np.array_equal(r.score, np.where(r.admissible, r.total, -np.inf))
     best = int(np.argmax(np.where(r.admissible, rebuilt, -np.inf))) if r.admissible.any() else -1
-    assert r.best == best
+    if r.fallback == "evade":  # none admissible: the evasive fallback's pick (test_evade.py)
+        assert best == -1 and 0 <= r.best < n and r.in_window[r.best]
+    else:
+        assert r.best == best
     # the terms are what eq. 6.18-6.19 (and the COLREGS penalty) say, weights from cfg
     assert r.weights["heading"] == cfg.alpha and r.weights["velocity"] == cfg.gamma
     assert r.weights["distance"] == 1.0
@@ -639,6 +642,8 @@ def test_presets_shapes_and_determinism(name):
             assert list(a) == list(b), f.name
             for k in a:
                 assert np.array_equal(a[k], b[k]), (f.name, k)
+        elif isinstance(a, float) and math.isnan(a):  # fallback clearances: not computed
+            assert math.isnan(b), f.name
         else:
             assert a == b, f.name
     assert np.all(r1.trajectories[:, 0] == np.array(kw["position"]))

@@ -166,6 +166,9 @@ def test_landing_page_formats():
 # ------------------------------------------------------------------------------ live view
 
 
+T0: dict[str, float] = {}
+
+
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     rt = ConsoleRuntime("known-static", speed=0, recordings=tmp_path_factory.mktemp("rec"))
@@ -174,6 +177,7 @@ def live(tmp_path_factory):
     rt.start()
     seq0 = rt.snapshot().seq
     view.start()
+    T0["view"] = time.monotonic()
     time.sleep(1.5)
     yield rt, server, view, seq0
     view.stop()
@@ -212,7 +216,11 @@ def test_map_redrawn_only_on_new_versions_and_rarely(live):
     assert n >= 1
     assert all(a != b for a, b in zip(vers, vers[1:])), "redrawn without a version change"
     assert n <= len(view.map_versions_seen)
-    assert ticks >= 5 * n, (ticks, n)  # the map changes every guidance tick; the image does not
+    # the map changes every guidance tick; the image at most once per MAP_PERIOD_S of wall
+    # time (a ratio to the ticks would depend on how fast a loaded machine runs the loop)
+    wall = time.monotonic() - T0["view"]
+    assert n <= 2 + wall / view.MAP_PERIOD_S, (n, wall)
+    assert len(view.map_versions_seen) >= 2 and ticks > n, (ticks, n)
     # paused: the version stands still, so the image is not sent again
     rt.set_paused(True)
     try:

@@ -19,6 +19,7 @@ changes nothing.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import dataclasses
 import html
@@ -28,11 +29,13 @@ import logging
 import math
 import re
 import tempfile
+import time
 from email.message import Message
 from pathlib import Path
 from typing import Any, Callable, Literal
 
 import anyio
+from starlette.concurrency import run_in_threadpool
 import numpy as np
 from fastapi import FastAPI, HTTPException, Query, Request, Response, WebSocket
 from fastapi.exceptions import RequestValidationError
@@ -42,9 +45,9 @@ from starlette.websockets import WebSocketDisconnect
 from console.api import schemas as S
 from console.api.auth import AuthMiddleware, AuthPolicy, add_openapi_security
 from console.gnc.grid import MapError, OccupancyGrid, map_from_bytes
+from console.runtime.commands import MissionControl
 from console.live.runtime import (
     SPEEDS,
-    CommandConflict,
     CommandError,
     ConsoleRuntime,
     ConsoleSnapshot,
@@ -564,6 +567,31 @@ def _default_landing(viewer_url: str | None) -> str:
             "<li><a href=\"/api/map\">map (PNG)</a></li></ul></body></html>")
 
 
+WORKER_THREADS = 4
+"""Threads for the sync handlers (anyio's default is 40). Every runnable thread takes its turn
+at the GIL: with 40 busy map renderings the event loop — which answers STOP — got a fortieth
+of the CPU and STOP took 0.5-1.7 s under 64 readers (issue 17 item 6). Requests beyond this
+wait on the event loop, which costs nothing."""
+
+
+class ThreadLimit:
+    """ASGI middleware: sets the event loop's worker-thread limit on the first request (the
+    limiter belongs to the running loop, so it cannot be set before the server starts)."""
+
+    def __init__(self, app: Any, tokens: int) -> None:
+        self.app = app
+        self.tokens = int(tokens)
+        self._done = False
+
+    async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
+        if not self._done:
+            import anyio.to_thread
+
+            anyio.to_thread.current_default_thread_limiter().total_tokens = self.tokens
+            self._done = True
+        await self.app(scope, receive, send)
+
+
 def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
                viewer_url: str | None = None, auth: AuthPolicy | None = None) -> FastAPI:
     """The FastAPI app of the console around ``runtime`` (which the caller starts/stops).
@@ -586,8 +614,23 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     app.state.auth = policy
     # added last = outermost: token and Origin are checked before a body is even read
     app.add_middleware(AuthMiddleware, policy=policy)
+    app.add_middleware(ThreadLimit, tokens=WORKER_THREADS)
     states = _StateCache()
     maps = _MapCache()
+
+    async def _verdict(seq: int, timeout_s: float) -> None:
+        """Wait, on the event loop, until the loop applied command ``seq`` and a published
+        snapshot shows it; its refusal is a 409 ("not now") with the loop's reason."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            out = runtime.command_outcome(seq)
+            if out != "queued" and runtime.snapshot().applied_seq >= seq:
+                break
+            if time.monotonic() >= deadline or not runtime.running:
+                break
+            await asyncio.sleep(0.005)
+        if out is not None and out.startswith("refused: "):
+            raise HTTPException(409, out[len("refused: "):])
     landing = landing_html if landing_html is not None else _default_landing(viewer_url)
 
     @app.exception_handler(RequestValidationError)
@@ -644,15 +687,11 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     @app.post("/api/mission/control", response_model=S.MissionControlOut,
               responses=_ERRORS_409, tags=["mission"],
               summary="Pause, resume, skip, proceed or abort the mission")
-    def post_mission_control(body: S.MissionControlIn) -> dict:
+    async def post_mission_control(body: S.MissionControlIn) -> dict:
         """Waits (at most 2 s) for the loop's verdict: a refusal decided there (no mission, not
         paused, …) is a 409 with the reason."""
-        try:
-            seq = runtime.mission_control(body.action, body.index)
-        except CommandConflict as e:
-            raise HTTPException(409, str(e)) from None
-        except CommandError as e:
-            raise HTTPException(422, str(e)) from None
+        seq = _cmd(runtime.submit, MissionControl(body.action, body.index))
+        await _verdict(seq, 2.0)
         return {"seq": seq, "mission": _clean(runtime.snapshot().mission)
                 if runtime.snapshot().mission is not None else None}
 
@@ -696,7 +735,7 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         return {"current": snap().scenario, "scenarios": sorted(builtin_scenarios())}
 
     @app.post("/api/scenario", response_model=S.ScenarioOut, responses=_ERRORS, tags=["scenario"])
-    def post_scenario(body: S.ScenarioIn) -> dict:
+    async def post_scenario(body: S.ScenarioIn) -> dict:
         name = body.name
         if ("/" in name or "\\" in name or ".." in name or "\x00" in name
                 or name.lower().endswith(".toml")):
@@ -706,24 +745,37 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         if name not in known:
             raise HTTPException(422, f"unknown scenario {name!r} (built-ins: "
                                      f"{', '.join(sorted(known))})")
-        return {"scenario": _cmd(runtime.load_scenario, name)}
+        # read and checked in a worker thread, answered (without holding one) once the loop
+        # has set it up: /api/state then shows it
+        seq, loaded = await run_in_threadpool(_cmd, runtime.queue_scenario, name)
+        await _verdict(seq, 10.0)
+        return {"scenario": loaded}
 
     @app.post("/api/backend", response_model=S.BackendOut,
               responses={**_ERRORS, 409: {"model": S.Error,
                                           "description": "Backend not available"}},
               tags=["scenario"])
-    def post_backend(body: S.BackendIn) -> dict:
-        _cmd(runtime.set_backend, body.backend, status=409)
-        return {"backend": body.backend}
+    async def post_backend(body: S.BackendIn) -> dict:
+        # the switch is the loop's (it opens the devices): answered with its verdict
+        seq = _cmd(runtime.set_backend, body.backend, status=409)
+        if seq:
+            await _verdict(seq, 10.0)
+        return {"backend": runtime.snapshot().backend}
 
     # ---------------------------------------------------------------- run control
-    @app.post("/api/stop", response_model=S.StoppedOut, tags=["control"])
-    def post_stop() -> dict:
+    # STOP and resume run on the event loop itself, never in the thread pool that map
+    # renderings and other sync handlers share: with 40-64 concurrent `GET /api/map?scale=8`
+    # a pooled STOP waited 6-7.6 s for a free thread (issue 17 item 6). runtime.stop() only
+    # sets an event and stores a zero command; it never blocks.
+    @app.post("/api/stop", response_model=S.StoppedOut, tags=["control"],
+              summary="STOP: thrusters to zero now, held until resume or a new mission")
+    async def post_stop() -> dict:
         runtime.stop()
         return {"stopped": True}
 
-    @app.post("/api/resume", response_model=S.StoppedOut, tags=["control"])
-    def post_resume() -> dict:
+    @app.post("/api/resume", response_model=S.StoppedOut, tags=["control"],
+              summary="Clear a STOP (and a latched safety stop)")
+    async def post_resume() -> dict:
         runtime.resume()
         return {"stopped": False}
 

@@ -195,6 +195,7 @@ def run_scenario(
         "loop_ms": stats.guidance_ms_summary(),
         "tick_parts_ms": {k: percentiles(v) for k, v in tick_ms.items()},
         "dw_no_admissible_ticks": stack.dw_none_ticks,
+        "dw_evade_ticks": stack.dw_evade_ticks,
         "wall_s": round(wall, 3),
         "realtime_factor": round(t_end / wall, 2) if wall > 0 else None,
         "goal_error_m": _r(float(np.hypot(*(eta[:2] - goal)))),

@@ -130,6 +130,14 @@ _TOL = 1e-9
 # --------------------------------------------------------------------------------------
 # Result
 # --------------------------------------------------------------------------------------
+
+_EVADE_THREAT_M = 1.0
+"""The evasive fallback only acts when braking would leave a tracked obstacle nearer than
+this (predicted, over the horizon): a window that closed for a static reason still brakes."""
+_EVADE_TTC_GAIN_S = 0.2
+"""An evasive move that puts the first predicted contact this much later than braking is
+taken even when both end in contact within the horizon (it buys time to get clear)."""
+
 @dataclass(frozen=True, eq=False)
 class DWResult:
     """Every candidate of one evaluation, its score parts, and the choice."""
@@ -192,6 +200,14 @@ class DWResult:
     """Index of the chosen candidate; -1 when none is admissible."""
     command: np.ndarray
     """(2,) world velocity command velocities[best] / offset_factor; zeros when best == -1."""
+    fallback: str = ""
+    """When no candidate is admissible: ``"evade"`` (``best`` is the reachable candidate with
+    the most predicted clearance to the tracked obstacles, not an admissible one) or
+    ``"brake"``; "" when one was admissible."""
+    fallback_clearance_m: float = float("nan")
+    """Predicted clearance to the tracked obstacles over the horizon of the evasive choice."""
+    brake_clearance_m: float = float("nan")
+    """The same for braking (the slowest reachable candidate), for the event log."""
 
     @property
     def n_candidates(self) -> int:
@@ -567,7 +583,8 @@ class DynamicWindow:
                  obstacles: np.ndarray, blocked: np.ndarray | None = None,
                  resolution: float, origin, escape: bool = False,
                  movers: np.ndarray | None = None,
-                 mover_rules: np.ndarray | None = None) -> DWResult:
+                 mover_rules: np.ndarray | None = None,
+                 projected: np.ndarray | None = None) -> DWResult:
         """Evaluate every candidate and choose one (see the module docstring).
 
         ``obstacles``: bool [nx, ny] of sensed + known occupied cells (not inflated), used
@@ -585,6 +602,11 @@ class DynamicWindow:
         — target on own port side — and :data:`RULE_STAND_ON` — keep course and speed): a
         candidate that breaks it loses up to ``colregs_weight`` of score (the ``colregs``
         critic, ``DWResult.terms["colregs"]``).
+        ``projected``: bool [nx, ny], the movers' projected areas that ``blocked`` includes
+        (console/gnc/mapping.py ``set_projected``); the evasive fallback checks its moves
+        against ``blocked`` without them (the movers themselves it predicts), else a vessel
+        overtaken from astern stands inside its pursuer's projection and every move counts as
+        blocked.
         """
         cfg = self.cfg
         res = float(resolution)
@@ -649,6 +671,7 @@ class DynamicWindow:
         violation = np.zeros(n_c)
         dist_moving = np.full(n_c, np.inf)
         hit_moving = np.zeros(n_c, dtype=np.bool_)
+        d_mov = None
         if movers is not None and len(movers):
             mv = np.asarray(movers, dtype=float).reshape(-1, 5)
             d_mov = self._mover_clearance(traj, mv)                    # (N, K, T)
@@ -671,6 +694,7 @@ class DynamicWindow:
         safe_speed = (np.abs(vel[:, 0]) <= v_safe + _TOL) & (np.abs(vel[:, 1]) <= v_safe + _TOL)
         intersects = np.empty(n_c, dtype=np.bool_)
         _intersect_kernel(traj, np.ascontiguousarray(blk), ox, oy, res, intersects)
+        static_hit = intersects.copy()
         intersects |= hit_moving
         admissible = in_window & safe_speed & ~intersects
         reason = np.full(n_c, REASON_OK, dtype=np.int8)
@@ -694,12 +718,42 @@ class DynamicWindow:
         weights = {c.name: float(c.weight(cfg)) for c in CRITICS}
         g = weighted_sum(terms, weights)
         score = np.where(admissible, g, -np.inf)
+        fallback, fb_clear, brake_clear = "", math.nan, math.nan
         if admissible.any():
             best = int(np.argmax(score))
             command = vel[best] / cfg.offset_factor
         else:
             best = -1
             command = np.zeros(2)
+            fallback = "brake"
+            if d_mov is not None and cfg.evade:
+                # never brake and wait while something closes in: the reachable candidate
+                # that stays clear of the static map and keeps the most clearance to the
+                # tracks over the whole horizon, when it beats braking
+                if projected is not None and np.any(projected):
+                    static_hit = np.empty(n_c, dtype=np.bool_)
+                    _intersect_kernel(traj, np.ascontiguousarray(blk & ~np.asarray(projected, bool)),
+                                      ox, oy, res, static_hit)
+                ok = in_window & ~static_hit
+                if escape:
+                    ok &= ~approaching
+                if ok.any():
+                    # ahead of now only (the clearance now is every candidate's): the time of
+                    # the first contact (the horizon when none), then the least clearance
+                    c = d_mov[:, :, 1:].min(axis=1)                        # (N, T-1)
+                    t = self._t[1:]
+                    hit = c < 0.0
+                    ttc = np.where(hit.any(axis=1), t[np.argmax(hit, axis=1)], np.inf)
+                    clear = c.min(axis=1)
+                    key = np.where(ok, np.minimum(ttc, 1e6) * 1e3 + clear, -np.inf)
+                    k = int(np.argmax(key))
+                    kb = int(np.argmin(np.where(ok, speed, np.inf)))
+                    fb_clear, brake_clear = float(clear[k]), float(clear[kb])
+                    later = ttc[k] > ttc[kb] + _EVADE_TTC_GAIN_S
+                    clearer = ttc[k] >= ttc[kb] and fb_clear > brake_clear + cfg.evade_gain_m
+                    if brake_clear < _EVADE_THREAT_M and (later or clearer):
+                        best, fallback = k, "evade"
+                        command = vel[k] / cfg.offset_factor
 
         return DWResult(
             accelerations=acc, velocities=vel, trajectories=traj,
@@ -709,6 +763,7 @@ class DynamicWindow:
             terms=terms, weights=weights, total=g, score=score,
             in_window=in_window, safe_speed=safe_speed, intersects=intersects,
             admissible=admissible, reason=reason, best=best, command=command,
+            fallback=fallback, fallback_clearance_m=fb_clear, brake_clearance_m=brake_clear,
         )
 
     def _mover_clearance(self, traj: np.ndarray, mv: np.ndarray) -> np.ndarray:

@@ -269,6 +269,7 @@ class GNCStack:
         """Events since the reset, trimmed ones included (a reader's cursor: see recording)."""
         self.times = TickTimes()
         self.dw_none_ticks = 0
+        self.dw_evade_ticks = 0
         self._tau = np.zeros(3)
         self._tau_applied = np.zeros(3)
         self._f = np.zeros(3)
@@ -743,7 +744,13 @@ class GNCStack:
         if blocked_local is None:
             blocked_local = self.world.local_blocked(pos)
         c = g.world_to_cell(pos)
-        escape = bool(g.in_bounds(c) and blocked_local[c[0], c[1]])
+        # inside a mover's projected area is not "an obstacle came to us": the DW predicts the
+        # mover itself, and the escape rule (no move that nears a static obstacle) would forbid
+        # every sideways move of a vessel overtaken from astern (issue 23)
+        proj = self.world.projected
+        escape = bool(g.in_bounds(c) and blocked_local[c[0], c[1]]
+                      and not (dc.predict_moving and proj[c[0], c[1]]
+                               and not (blocked_local & ~proj)[c[0], c[1]]))
         if escape:
             # Already inside the local inflation (an obstacle came to us): every trajectory
             # would "intersect" and the DW would brake for ever.  Check against the hull
@@ -759,13 +766,23 @@ class GNCStack:
         res = self.dw.evaluate(position=pos, velocity=nav.v_xy, target=target, desired_speed=speed,
                                obstacles=self.world.occupied(), blocked=blocked_local,
                                resolution=g.resolution, origin=g.origin, escape=escape,
-                               movers=movers, mover_rules=rules)
+                               movers=movers, mover_rules=rules,
+                               projected=self.world.projected if dc.predict_moving else None)
         reason = ""
         if res.best < 0:
             self.dw_none_ticks += 1
             reason = "no admissible velocity: braking"
             if t - self._last_dw_event_t > 2.0:
                 self._event(t, "dw_none", "Dynamic Window: no admissible velocity, braking")
+                self._last_dw_event_t = t
+        elif res.fallback == "evade":
+            self.dw_none_ticks += 1
+            self.dw_evade_ticks += 1
+            reason = (f"no admissible velocity: evading at ({res.command[0]:.2f}, "
+                      f"{res.command[1]:.2f}) m/s, predicted clearance "
+                      f"{res.fallback_clearance_m:.2f} m (braking: {res.brake_clearance_m:.2f} m)")
+            if t - self._last_dw_event_t > 2.0:
+                self._event(t, "dw_evade", "Dynamic Window: " + reason)
                 self._last_dw_event_t = t
         return GuidanceOutput(t, self.mode, np.asarray(res.command, float), los.heading_d, los, res,
                               reason)

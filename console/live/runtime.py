@@ -149,6 +149,8 @@ class MapLayers:
     virtual: np.ndarray    # bool: virtual obstacle cells the LIDAR sees
     inflation_radius_m: float = 0.4
     prior_id: int = 0
+    unknown_is_free: bool = True
+    """The planner's ``unknown_is_free``: whether unknown cells count as water for A*."""
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -167,6 +169,28 @@ class MapLayers:
 
             self._cache["infl"] = inflate(self.occupied(), self.inflation_radius_m / self.resolution)
         return self._cache["infl"]
+
+    def blocked(self) -> np.ndarray:
+        """The cells A* may not enter: :meth:`inflated`, and unknown cells unless the planner
+        takes them as free (console/gnc/stack.py ``blocked_mask``)."""
+        if "blocked" not in self._cache:
+            b = self.inflated()
+            if not self.unknown_is_free:
+                from console.gnc.inflate import inflate
+
+                unknown = (self.prior < 0) & (self.sensor < 0)
+                b = inflate(self.occupied() | unknown, self.inflation_radius_m / self.resolution)
+            self._cache["blocked"] = b
+        return self._cache["blocked"]
+
+    def water_components(self) -> np.ndarray:
+        """int32 labels of the 4-connected regions of free cells (0 = blocked): A* without
+        corner cutting reaches a cell from another only within one region."""
+        if "labels" not in self._cache:
+            from scipy import ndimage
+
+            self._cache["labels"] = ndimage.label(~self.blocked())[0]
+        return self._cache["labels"]
 
 
 @dataclass(frozen=True)
@@ -570,7 +594,8 @@ class ConsoleRuntime:
             return self._map_cache
         g = w.grid
         m = MapLayers(w.version, g.resolution, g.origin, w.prior.data.copy(), w.sensor.copy(),
-                      w.virtual.copy(), self.config.planner.inflation_radius_m, id(w.prior))
+                      w.virtual.copy(), self.config.planner.inflation_radius_m, id(w.prior),
+                      self.config.planner.unknown_is_free)
         for a in (m.prior, m.sensor, m.virtual):
             a.setflags(write=False)
         self._map_cache = m
@@ -904,7 +929,17 @@ class ConsoleRuntime:
         self._enqueue(Seek(target))
         return target
 
-    def load_scenario(self, name_or_file: str, *, builtin_only: bool = False) -> str:
+    def load_scenario(self, name_or_file: str, *, builtin_only: bool = False,
+                      wait_s: float = 0.0) -> str:
+        """Queue the scenario; with ``wait_s`` > 0 wait that long for the loop to have set it
+        up (the published state shows it), and raise :class:`CommandConflict` when the loop
+        refused it."""
+        seq, name = self.queue_scenario(name_or_file, builtin_only=builtin_only)
+        self._verdict(seq, wait_s)
+        return name
+
+    def queue_scenario(self, name_or_file: str, *, builtin_only: bool = False) -> tuple[int, str]:
+        """Load and check the scenario in this thread and queue it: (sequence number, name)."""
         from console.missions.scenario import ScenarioError, builtin_scenarios
 
         if self.backend_factory is not None:
@@ -916,15 +951,26 @@ class ConsoleRuntime:
             sc = load_scenario(name_or_file)
         except ScenarioError as e:
             raise CommandError(str(e)) from None
-        self.submit(LoadScenario(sc.name, sc))
+        seq = self.submit(LoadScenario(sc.name, sc))
         self._restart_after_error()
-        return sc.name
+        return seq, sc.name
 
-    def set_backend(self, name: str) -> None:
-        """Stop → swap → restart with the map (and mission) kept (DESIGN §1)."""
+    def _verdict(self, seq: int, wait_s: float) -> None:
+        if wait_s > 0:
+            out = self.wait_applied(seq, wait_s)
+            if out is not None and out.startswith("refused: "):
+                raise CommandConflict(out[len("refused: "):])
+
+    def set_backend(self, name: str, *, wait_s: float = 0.0) -> int:
+        """Stop → swap → restart with the map (and mission) kept (DESIGN §1). With ``wait_s``
+        > 0, waits for the loop's verdict (:class:`CommandConflict` when it refused: the
+        devices could not be opened). Returns the sequence number (0: already on it)."""
         cmd = validate(SwitchBackend(name), self._context())
-        if cmd.name != self.backend_name:
-            self._enqueue(cmd)
+        if cmd.name == self.backend_name:
+            return 0
+        seq = self._enqueue(cmd)
+        self._verdict(seq, wait_s)
+        return seq
 
     def dw_config(self) -> DWConfig:
         """The DW parameters, including a patch the loop has not applied yet."""

@@ -506,10 +506,21 @@ def resolve_scenario_path(name_or_file: str) -> Path:
     known = builtin_scenarios()
     if name_or_file in known:
         return known[name_or_file]
+    nested = builtin_nested_scenarios()
+    if name_or_file in nested:
+        return nested[name_or_file]
     raise ScenarioError(
         f"unknown scenario {name_or_file!r}: not a file, and not a built-in "
-        f"(built-ins: {', '.join(known)})"
+        f"(built-ins: {', '.join(list(known) + list(nested))})"
     )
+
+
+def builtin_nested_scenarios() -> dict[str, Path]:
+    """``folder/name`` -> path of the built-in scenarios in sub-folders (``encounters/head-on``;
+    a folder's ``suite.toml`` is a suite, not a scenario)."""
+    d = builtin_scenario_dir()
+    return {f"{p.parent.name}/{p.stem}": p for p in sorted(d.glob("*/*.toml"))
+            if p.name != "suite.toml"}
 
 
 def load_scenario(name_or_file: str | Path, *, base_config: Config | None = None) -> Scenario:

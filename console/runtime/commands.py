@@ -376,6 +376,49 @@ def check_free(snapshot: Any, p: np.ndarray, what: str = "goal") -> None:
             raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside obstacle {o.id}")
 
 
+def check_reachable(snapshot: Any, points: list[tuple[float, float]],
+                    names: list[str] | None = None) -> None:
+    """Every point can be reached by water from the vessel on the snapshot's map (the same
+    blocked cells as A*: obstacles inflated, unknown unless taken as free). A point in the
+    inflated margin counts as its nearest free cell, as the planner snaps it. The reason is in
+    metres. Nothing is checked before the vessel has a position or on a map without
+    :meth:`water_components`."""
+    pose = getattr(snapshot, "pose", None)
+    m = snapshot.map
+    if pose is None or not points or not hasattr(m, "water_components"):
+        return
+    from console.gnc.planner import PlanningError, snap_to_free
+
+    blocked = m.blocked()
+    labels = m.water_components()
+    org, res = np.asarray(m.origin, float), float(m.resolution)
+
+    def cell(p: np.ndarray) -> tuple[int, int]:
+        c = np.floor((np.asarray(p, float)[:2] - org) / res).astype(int)
+        return int(c[0]), int(c[1])
+
+    try:
+        s = snap_to_free(blocked, cell(pose))
+    except PlanningError:
+        return  # off the map or no water at all: the stack says so when it plans
+    here = f"the vessel at ({pose[0]:.2f}, {pose[1]:.2f})"
+    for i, p in enumerate(points):
+        what = names[i] if names else f"waypoint {i}"
+        try:
+            g = snap_to_free(blocked, cell(p))
+        except PlanningError:
+            raise CommandError(f"{what} ({p[0]:.2f}, {p[1]:.2f}) cannot be reached: the map "
+                               "has no free water") from None
+        if labels[g] != labels[s]:
+            gx, gy = org + (np.asarray(g) + 0.5) * res
+            moved = float(np.hypot(gx - p[0], gy - p[1]))
+            near = f" (its nearest free water is {moved:.2f} m away)" if moved > res else ""
+            raise CommandError(
+                f"{what} ({p[0]:.2f}, {p[1]:.2f}) cannot be reached from {here}: no water "
+                f"connects them on the current map, obstacles and walls kept "
+                f"{m.inflation_radius_m:g} m clear{near}; the current mission is kept")
+
+
 def inside_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
     """Even-odd rule."""
     x, y = p
@@ -426,12 +469,14 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
                               for it in cmd.items])
         except MissionError as e:
             raise CommandError(str(e)) from None
-        pts = []
+        pts, names = [], []
         for i, it in enumerate(items):
             if it.xy is not None:
                 p = check_xy(snap, it.xy[0], it.xy[1], f"mission item {i}")
                 check_free(snap, p, f"mission item {i}")
                 pts.append((float(p[0]), float(p[1])))
+                names.append(f"mission item {i}")
+        check_reachable(snap, pts, names)
         if cmd.speed_mps is not None:
             raise CommandError("give speed_mps per item (waypoint speed_mps) with items")
         return SetMission(tuple(pts), None, items)
@@ -449,6 +494,7 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
             p = check_xy(snap, w[0], w[1], f"waypoint {i}")
             check_free(snap, p, f"waypoint {i}")
             pts.append((float(p[0]), float(p[1])))
+        check_reachable(snap, pts, ["goal"] if len(pts) == 1 else None)
         sp = cmd.speed_mps
         if sp is not None:
             if isinstance(sp, bool) or not isinstance(sp, (int, float)) \

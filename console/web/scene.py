@@ -224,7 +224,10 @@ class ConsoleView:
         self._unlocked: dict[int, dict[str, Any]] = {}
         self._gates: dict[int, dict[str, Any]] = {}
         self._order0 = 0.0
-        self._last_wrong_token = -math.inf
+        self._wrong_token_at: dict[int, float] = {}
+        """Client id -> time of its last wrong token: the retry delay is per client, so a
+        stranger guessing cannot lock the operator out (issue 17 item 5; a token has at
+        least 16 characters, so guessing from many clients at once gets nowhere either)."""
         self._dw_sliders: dict[str, Any] = {}
         self.unlock_refusals = 0
         self.refused_origins = 0
@@ -496,6 +499,7 @@ class ConsoleView:
     def _on_client_disconnect(self, client: Any) -> None:
         with self._lock:
             self._gates.pop(client.client_id, None)
+            self._wrong_token_at.pop(client.client_id, None)
             ctl = self._unlocked.pop(client.client_id, None)
             if ctl is not None:
                 self._panels = [p for p in self._panels if p is not ctl]
@@ -531,10 +535,11 @@ class ConsoleView:
         with self._lock:
             if client.client_id in self._unlocked:
                 return True
-            wait = self._last_wrong_token + self.UNLOCK_RETRY_S - now
+            last = self._wrong_token_at.get(client.client_id, -math.inf)
+            wait = last + self.UNLOCK_RETRY_S - now
             ok = wait <= 0 and self.auth.check(text.strip() or None)
             if wait <= 0 and not ok:
-                self._last_wrong_token = now
+                self._wrong_token_at[client.client_id] = now
         if not ok:
             self.unlock_refusals += 1
             self._notify("wrong token" if wait <= 0 else
@@ -911,6 +916,12 @@ class ConsoleView:
                 self.runtime.remove_obstacle(oid)
                 self._notify(f"obstacle {oid} removed", error=False)
             elif mode == "waypoints":
+                from console.runtime.commands import check_free, check_reachable, check_xy
+
+                snap = self.runtime.snapshot()  # refused at the click, not at "start mission"
+                q = check_xy(snap, x, y, "waypoint")
+                check_free(snap, q, "waypoint")
+                check_reachable(snap, [(x, y)], ["waypoint"])
                 with self._lock:
                     if len(self.pending_waypoints) >= 100:
                         raise CommandError("a mission needs 1 to 100 waypoints")
