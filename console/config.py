@@ -464,6 +464,32 @@ class ReplanConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class MissionConfig(_Validated):
+    """Missions (console/gnc/mission.py, docs/missions.md): station keeping and what to do when
+    the vessel makes no progress (issue 18)."""
+
+    hold_kp: float = bounded(0.4, 0.0, 10.0)
+    """Station keeping: position error -> velocity command [1/s]."""
+    hold_ki: float = bounded(0.04, 0.0, 10.0)
+    """Station keeping: integral of the position error -> velocity command [1/s²] (drift)."""
+    hold_max_speed_mps: float = bounded(0.12, 0.0, 2.0, excl="lo")
+    """Station keeping: speed limit of the position loop [m/s]."""
+    pass_radius_m: float = bounded(1.0, 0.0, 20.0)
+    """A waypoint within this and beyond the bisector of its legs counts as passed [m]."""
+    no_progress_s: float = bounded(40.0, 0.0, 3600.0)
+    """Blocked when the distance to the current item has not shrunk by ``progress_m`` for
+    this long while following [s]; 0 = off."""
+    progress_m: float = bounded(0.3, 0.0, 100.0, excl="lo")
+    """What counts as progress towards the current item [m]."""
+    on_blocked: Literal["replan", "hold", "return"] = "replan"
+    """What a blocked vessel does: re-plan from where it is (after ``max_blocked_replans`` in a
+    row without progress: hold), hold position until the operator acts, or go back to where
+    the mission started."""
+    max_blocked_replans: int = bounded(3, 1, 100)
+    """Re-plans for "no progress" in a row before the vessel holds and waits for the operator."""
+
+
+@dataclass(frozen=True)
 class LoopConfig(_Validated):
     """Rates of the GNC loop (DESIGN §1)."""
 
@@ -569,6 +595,7 @@ class Config(_Validated):
     colregs: "ColregsConfig" = field(default_factory=lambda: ColregsConfig())
     server: ServerConfig = field(default_factory=ServerConfig)
     safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
+    mission: MissionConfig = field(default_factory=MissionConfig)
 
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)

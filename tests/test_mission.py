@@ -198,3 +198,57 @@ def test_scenario_goal_items_are_checked():
                              {"kind": "waypoint", "xy": [90.0, 1.0]}]})
     with pytest.raises(ScenarioError, match="exactly one of"):
         _scenario({"position": [5.0, 3.0], "items": [{"kind": "waypoint", "xy": [5.0, 3.0]}]})
+
+
+# ------------------------------------------------------------------------------ no progress
+def _weak_thrusters(on_blocked: str):
+    """A vessel whose thrusters barely move it (a fouled propeller, a current): it makes no
+    progress towards its goal, whatever the planner does."""
+    from dataclasses import replace
+
+    sc = _scenario({"waypoints": [[12.0, 3.2]]}, limit=200.0)
+    cfg = sc.config
+    cfg = replace(cfg, vessel=replace(cfg.vessel, thrust_max_n=0.005),
+                  mission=replace(cfg.mission, no_progress_s=15.0, on_blocked=on_blocked,
+                                  max_blocked_replans=2))
+    return sc, cfg
+
+
+@pytest.mark.parametrize("action", ["hold", "replan"])
+def test_no_progress_is_blocked_with_the_reason_in_metres(action):
+    from console.runtime.session import Session
+
+    sc, cfg = _weak_thrusters(action)
+    s = Session.simulated(sc, seed=1, config=cfg)
+    stack, loop = s.stack, s.loop
+    loop.run(60.0)
+    ev = [e for e in stack.events if e.kind == "blocked"]
+    assert ev, [e.message for e in stack.events][-5:]
+    first = ev[0].message
+    assert "no progress for 15 s" in first and " m from item 0 at (12.00, 3.20)" in first
+    if action == "hold":
+        assert "holding position" in first and len(ev) == 1
+    else:  # two re-plans, then it holds
+        assert "re-planning (1 of 2)" in first and "re-planning (2 of 2)" in ev[1].message
+        assert len(ev) == 3 and "holding position" in ev[2].message
+        assert stack.replans >= 2
+    assert stack.mode.value == "blocked"
+    snap = stack.snapshot()
+    assert snap.mission.status == MissionStatus.BLOCKED and "holding" in snap.mission.blocked
+    p0 = s.backend.state.eta[:2].copy()
+    loop.run(80.0)
+    assert np.hypot(*(s.backend.state.eta[:2] - p0)) < 0.2  # holds where it was
+    # the operator resumes: it tries again
+    stack.resume_mission(s.backend.t)
+    assert stack.mode.value == "following"
+
+
+def test_no_progress_can_return_to_the_start():
+    from console.runtime.session import Session
+
+    sc, cfg = _weak_thrusters("return")
+    s = Session.simulated(sc, seed=1, config=cfg)
+    s.loop.run(30.0)
+    ev = [e.message for e in s.stack.events if e.kind == "blocked"]
+    assert ev and "returning to where the mission started (2.00, 3.20)" in ev[0]
+    assert np.allclose(s.stack.mission.targets(), [[2.0, 3.2]], atol=0.05)

@@ -179,12 +179,14 @@ class StateOut(BaseModel):
     scenario: str
     backend: str
     mode: Literal["idle", "waiting", "following", "reached", "no_path", "failsafe", "holding",
-                  "paused", "aborted"] = Field(
+                  "paused", "aborted", "blocked"] = Field(
         description="idle: no mission; waiting: mission set, no position yet; following: on "
                     "the planned path; reached: mission done; no_path: A* found no path (holding,"
                     " retrying); failsafe: no position or a device fault, motors off; holding: "
                     "at a station-keep, wait or heading item; paused: mission paused, holding; "
-                    "aborted: mission aborted, velocity zero")
+                    "aborted: mission aborted, velocity zero; blocked: no progress along the "
+                    "mission and nothing left to try (mission.on_blocked), holding until the "
+                    "operator resumes, skips or aborts")
     mission: Optional[MissionProgressOut] = Field(
         None, description="The mission's items, current item and progress")
     paused: bool
@@ -248,11 +250,13 @@ class MissionProgressOut(BaseModel):
     items: list[MissionItemOut]
     index: int = Field(description="The current item (= count once done)")
     count: int
-    status: Literal["transit", "holding", "paused", "done", "aborted"]
+    status: Literal["transit", "holding", "paused", "blocked", "done", "aborted"]
     item_started_s: OutNum
     hold_left_s: OutNum = Field(None, description="Seconds left of the current hold")
     to_go_m: OutNum = Field(None, description="Distance to the current item's position [m]")
     hold_error_m: OutNum = Field(None, description="While holding: distance from the point [m]")
+    blocked: str = Field("", description="The last 'no progress' finding on this item, in "
+                                         "metres, and what the vessel did about it")
 
 
 class MissionControlOut(BaseModel):

@@ -150,6 +150,7 @@ class MissionStatus(str, Enum):
     TRANSIT = "transit"    # travelling through a leg group
     HOLDING = "holding"    # at a station-keep, wait or heading item
     PAUSED = "paused"      # told to pause: holding where it was
+    BLOCKED = "blocked"    # no progress: holding where it was until the operator acts
     DONE = "done"          # every item done
     ABORTED = "aborted"    # told to abort: the items are kept for the record
 
@@ -169,6 +170,9 @@ class MissionProgress:
     """Distance from the vessel to the current item's position (None without one)."""
     hold_error_m: float | None = None
     """While holding: distance from the hold point."""
+    blocked: str = ""
+    """Why the vessel was last found making no progress, and what it did ("" if never on
+    this item)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"items": [it.to_dict() for it in self.items], "index": self.index,
@@ -176,7 +180,8 @@ class MissionProgress:
                 "item_started_s": round(self.item_started_s, 3),
                 "hold_left_s": None if self.hold_left_s is None else round(self.hold_left_s, 2),
                 "to_go_m": None if self.to_go_m is None else round(self.to_go_m, 3),
-                "hold_error_m": None if self.hold_error_m is None else round(self.hold_error_m, 3)}
+                "hold_error_m": None if self.hold_error_m is None else round(self.hold_error_m, 3),
+                "blocked": self.blocked}
 
 
 @dataclass
@@ -215,6 +220,8 @@ class MissionState:
     _integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
     _heading_ok_since: float | None = None
     _paused_from: MissionStatus | None = None
+    blocked: str = ""
+    """The last "no progress" finding on the current item and the action taken."""
 
     # ------------------------------------------------------------------ queries
     @property
@@ -319,6 +326,7 @@ class MissionState:
         self._enter_current(t, pos, psi)
 
     def _next(self, t: float) -> None:
+        self.blocked = ""
         self.index += 1
         self.item_started_s = float(t)
         if self.index >= len(self.items):
@@ -389,9 +397,17 @@ class MissionState:
         self._hold(t, pos if keep is None else keep[0], psi if keep is None else keep[1])
         self.status = MissionStatus.PAUSED
 
+    def block(self, t: float, pos: np.ndarray, psi: float, why: str) -> None:
+        """No progress and nothing more to try: hold where it is until told."""
+        self._paused_from = MissionStatus.TRANSIT
+        self._hold(t, pos, psi)
+        self.status = MissionStatus.BLOCKED
+        self.blocked = why
+
     def resume(self, t: float) -> MissionStatus:
-        """Back from a pause; returns the status it goes back to (TRANSIT: re-plan)."""
-        if self.status != MissionStatus.PAUSED:
+        """Back from a pause (or a blocked hold); returns the status it goes back to
+        (TRANSIT: re-plan)."""
+        if self.status not in (MissionStatus.PAUSED, MissionStatus.BLOCKED):
             return self.status
         self.status = self._paused_from or MissionStatus.TRANSIT
         self._paused_from = None
@@ -422,11 +438,12 @@ class MissionState:
         to_go = err = left = None
         if it is not None and it.xy is not None and pos is not None:
             to_go = float(np.hypot(*(np.asarray(it.xy) - pos[:2])))
-        if self.status in (MissionStatus.HOLDING, MissionStatus.PAUSED) and pos is not None \
+        if self.status in (MissionStatus.HOLDING, MissionStatus.PAUSED, MissionStatus.BLOCKED) \
+                and pos is not None \
                 and self.hold_point is not None:
             err = float(np.hypot(*(self.hold_point - pos[:2])))
             if self.status == MissionStatus.HOLDING and it is not None \
                     and it.kind != ItemKind.HEADING and it.duration_s is not None:
                 left = max(0.0, it.duration_s - (t - self.item_started_s))
         return MissionProgress(self.items, self.index, self.status, self.item_started_s,
-                               left, to_go, err)
+                               left, to_go, err, self.blocked)

@@ -66,6 +66,7 @@ class Mode(str, Enum):
     HOLDING = "holding"      # at a mission's station-keep, wait or heading item
     PAUSED = "paused"        # mission paused by the operator: holding where it was
     ABORTED = "aborted"      # mission aborted by the operator: velocity zero
+    BLOCKED = "blocked"      # no progress along the mission: holding until the operator acts
 
 
 EVENTS_KEPT = 2000
@@ -240,13 +241,19 @@ class GNCStack:
         self.ref = ReferenceFilter(config.control.ref_cutoff_rad_s, dim=2)
         self.controller = VelocityHeadingController(config.control)
         self.allocator = ThrustAllocator(config.vessel)
-        self.hold_gains = HoldGains()
-        """Station keeping's position loop (console/gnc/mission.py)."""
+        self.hold_gains = self._hold_gains_of(config)
+        """Station keeping's position loop (console/gnc/mission.py), from ``[mission]``."""
         self.reset()
 
     @property
     def map(self) -> OccupancyGrid:
         return self.world.prior
+
+    @staticmethod
+    def _hold_gains_of(cfg: Config) -> HoldGains:
+        mc = cfg.mission
+        return HoldGains(kp=mc.hold_kp, ki=mc.hold_ki, max_speed_mps=mc.hold_max_speed_mps,
+                         pass_radius_m=mc.pass_radius_m)
 
     # ----------------------------------------------------------------- mission
     def reset(self) -> None:
@@ -258,6 +265,10 @@ class GNCStack:
         self.mode = Mode.IDLE
         self.waypoints = np.zeros((0, 2))
         self.mission: MissionState | None = None
+        self._prog: tuple[int, float, float] | None = None
+        """(item index, best distance to it, time of the last progress) while following."""
+        self._blocked_streak = 0
+        self._mission_start: np.ndarray | None = None
         self.route: Route | None = None
         self._given_route: np.ndarray | None = None
         self.nav: NavEstimate | None = None
@@ -304,6 +315,9 @@ class GNCStack:
                 raise ValueError("a mission needs at least one finite [x, y] waypoint")
             items = waypoint_items(wps)
         self.mission = MissionState(tuple(items), item_started_s=float(t))
+        self._prog = None
+        self._blocked_streak = 0
+        self._mission_start = None
         given = None
         if route is not None:
             given = np.asarray(route, dtype=float).reshape(-1, 2)
@@ -347,8 +361,9 @@ class GNCStack:
 
     def resume_mission(self, t: float) -> None:
         m = self._live_mission("resume")
-        if m.status != MissionStatus.PAUSED:
+        if m.status not in (MissionStatus.PAUSED, MissionStatus.BLOCKED):
             raise MissionError("the mission is not paused")
+        self._prog, self._blocked_streak = None, 0
         back = m.resume(t)
         self._event(t, "mission_resume", f"mission resumed at item {m.index}")
         self._after_item(t, back)
@@ -416,6 +431,7 @@ class GNCStack:
         command): a new Dynamic Window, and a new LOS on the current route when its section
         changed; everything else keeps its state."""
         self.config = cfg
+        self.hold_gains = self._hold_gains_of(cfg)
         self.dw = DynamicWindow(cfg.dw, cfg.vessel.hull_radius_m)
         if self.los.cfg != cfg.los:
             los = LOSGuidance(cfg.los, min_speed_fraction=cfg.los.min_speed_fraction,
@@ -646,6 +662,9 @@ class GNCStack:
                 if skip is not None:  # within a waypoint's own acceptance radius
                     self.los.skip_to(skip, t)
                     los = self.los.update(pos, t, leg_speed)
+                stuck = self._no_progress(t, pos)
+                if stuck and self._on_blocked(t, nav, stuck) and self.mode == Mode.FOLLOWING:
+                    los = self.los.update(pos, t, leg_speed)
             los_ms = (time.perf_counter() - tl) * 1e3
             blocked_local = None
             if not los.reached:
@@ -680,7 +699,8 @@ class GNCStack:
                 dw_ms = (time.perf_counter() - t3) * 1e3
             if self.mission is not None and self.mission.heading is not None:
                 out = dataclasses.replace(out, heading_d=self.mission.heading)
-        elif self.mode in (Mode.HOLDING, Mode.PAUSED) and nav is not None and nav.valid:
+        elif self.mode in (Mode.HOLDING, Mode.PAUSED, Mode.BLOCKED) and nav is not None \
+                and nav.valid:
             out = self._hold_tick(t, nav)
         else:
             reason = ""
@@ -707,12 +727,67 @@ class GNCStack:
         """First tick with a position after a mission was set: plan, or start holding when
         the first item holds where the vessel is (heading, wait)."""
         m = self.mission
+        if self._mission_start is None and self.nav is not None:
+            self._mission_start = self.nav.eta[:2].copy()
         if m is None or (m.current is not None and m.current.xy is not None):
             self._plan(t, "plan")
             return
         pos, psi = self._pos_psi()
         m._enter_current(t, pos, psi)
         self._after_item(t, m.status)
+
+    def _no_progress(self, t: float, pos: np.ndarray) -> str:
+        """Why the vessel counts as blocked ("" if it does not): the distance to the current
+        item has not shrunk by ``mission.progress_m`` for ``mission.no_progress_s``."""
+        mc, m = self.config.mission, self.mission
+        if m is None or mc.no_progress_s <= 0 or m.current is None or m.current.xy is None:
+            return ""
+        target = np.asarray(m.current.xy, float)
+        d = float(np.hypot(*(target - pos)))
+        p = self._prog
+        if p is None or p[0] != m.index:
+            self._prog = (m.index, d, t)
+            if p is not None:
+                self._blocked_streak = 0
+            return ""
+        if d < p[1] - mc.progress_m:
+            self._prog = (m.index, d, t)
+            self._blocked_streak = 0
+            return ""
+        if t - p[2] < mc.no_progress_s:
+            return ""
+        return (f"no progress for {t - p[2]:.0f} s: {d:.2f} m from item {m.index} at "
+                f"({target[0]:.2f}, {target[1]:.2f}), less than {mc.progress_m:g} m closer "
+                f"than its best {p[1]:.2f} m")
+
+    def _on_blocked(self, t: float, nav: NavEstimate, why: str) -> bool:
+        """Do what ``mission.on_blocked`` says; True when a new route was taken."""
+        mc, m = self.config.mission, self.mission
+        assert m is not None and self._prog is not None
+        self._prog = (self._prog[0], self._prog[1], t)  # the next finding is one period on
+        self._blocked_streak += 1
+        pos, psi = nav.eta[:2], float(nav.eta[2])
+        if mc.on_blocked == "replan" and self._blocked_streak <= mc.max_blocked_replans:
+            what = f"re-planning ({self._blocked_streak} of {mc.max_blocked_replans})"
+            m.blocked = f"{why}; {what}"
+            self._event(t, "blocked", f"blocked: {why}; {what}")
+            return self._plan(t, "replan", "no progress")
+        if mc.on_blocked == "return" and self._mission_start is not None \
+                and self._blocked_streak <= mc.max_blocked_replans:
+            s = self._mission_start
+            what = f"returning to where the mission started ({s[0]:.2f}, {s[1]:.2f})"
+            self._event(t, "blocked", f"blocked: {why}; {what}")
+            self.mission = MissionState(waypoint_items(s[None, :]), item_started_s=float(t),
+                                        blocked=f"{why}; {what}")
+            self.waypoints = s[None, :].copy()
+            self._prog = None
+            return self._plan(t, "plan")
+        what = "holding position until the operator resumes, skips or aborts"
+        m.block(t, pos, psi, f"{why}; {what}")
+        self.mode = Mode.BLOCKED
+        self.route = None
+        self._event(t, "blocked", f"blocked: {why}; {what}")
+        return False
 
     def _hold_tick(self, t: float, nav: NavEstimate) -> GuidanceOutput:
         """Station keeping (a hold item or a pause): a position loop to the hold point, no

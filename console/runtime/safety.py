@@ -413,6 +413,10 @@ class LoopWatchdog:
         self.last_trip_age_s: float | None = None
         self.trip_times: deque[float] = deque(maxlen=100)
         self.last_trip_where: str | None = None
+        self.last_trip_others: tuple[str, ...] = ()
+        """At the last trip: every other thread of the process, ``name: file:line function``
+        of its innermost frame (taken after the stop): a Python thread that holds the GIL
+        while the loop waits for it shows up here."""
         self.last_trip_gc: tuple[float, int] | None = None
         """The longest garbage collection during the stall that tripped (s, generation), when
         :class:`GCPauses` is installed."""
@@ -466,6 +470,10 @@ class LoopWatchdog:
             except Exception:  # noqa: BLE001 - keep watching whatever the backend does
                 self.errors += 1
             if not self.tripped:
+                try:
+                    self.last_trip_others = self.others()
+                except Exception:  # noqa: BLE001
+                    self.errors += 1
                 self.last_trip_age_s = age
                 self.trip_times.append(time.monotonic())
                 self.tripped = True
@@ -485,10 +493,27 @@ class LoopWatchdog:
     def trip_note(self) -> str:
         """"; the loop thread was in …" for the last trip's event message ("" if unknown)."""
         note = f"; the loop thread was in {self.last_trip_where}" if self.last_trip_where else ""
+        if self.last_trip_others:
+            note += f"; {len(self.last_trip_others)} other thread(s): " + " | ".join(
+                self.last_trip_others[:12])
         if self.last_trip_gc is not None and self.last_trip_gc[0] > 0:
             dt, gen = self.last_trip_gc
             note += f"; longest garbage collection in that time {dt:.3f} s (generation {gen})"
         return note
+
+    def others(self) -> tuple[str, ...]:
+        """``name: file:line function`` of the innermost frame of every thread but this one
+        and the watched loop's."""
+        frames = sys._current_frames()
+        me, loop = threading.get_ident(), getattr(self.watched, "ident", None)
+        out = []
+        for th in threading.enumerate():
+            if th.ident in (me, loop) or th.ident not in frames:
+                continue
+            f = frames[th.ident]
+            out.append(f"{th.name}: {os.path.basename(f.f_code.co_filename)}:{f.f_lineno} "
+                       f"{f.f_code.co_name}")
+        return tuple(out)
 
     def where(self, depth: int = 5) -> str | None:
         """Where the watched thread is now: its innermost ``depth`` frames as
