@@ -221,3 +221,12 @@ def test_a_replay_is_read_only_and_no_obstacle_lands_on_the_vessel(tmp_path):
                         radius=0.2, virtual=True)  # clear of the hull: taken
     finally:
         rt.shutdown()
+
+
+def test_the_recording_schema_knows_every_command_kind():
+    """``usv.OperatorCommand``'s kind enum lists every kind a console records (it lacked
+    pause, speed, map, … and the new mission_control)."""
+    from console.recording.writer import SCHEMAS
+
+    kinds = set(SCHEMAS["usv.OperatorCommand"]["properties"]["kind"]["enum"])
+    assert kinds == {c.KIND for c in C.COMMAND_TYPES}

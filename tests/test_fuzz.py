@@ -19,6 +19,7 @@ import io
 import json
 import math
 import os
+import string
 import tempfile
 import time
 import warnings
@@ -724,11 +725,20 @@ def test_api_bad_commands_refused_and_change_nothing(live_api, req):
     assert rt.running and rt.error is None
 
 
+PATH_ALPHABET = (string.printable + "\x00\x01\x7f\u00e9\u00df\u2603\u202e\ufeff\U0001f6a2"
+                 "%/\\.:;?#&=+")
+"""Characters of the fuzzed paths and queries: an explicit alphabet, because hypothesis's
+default ``st.text()`` builds its Unicode character tables in one call that holds the GIL for
+0.17 s (idle) to 0.7 s (loaded) — inside the measured window of the live loop, whose watchdog
+it tripped (the remaining loaded failure of issue 15, found by the watchdog's thread dump:
+the main thread was in hypothesis' ``intervalsets.union``)."""
+
+
 @pytest.mark.xdist_group("fuzz-api")  # one runtime, in module order
 @fuzz(80)
 @given(which=st.sampled_from(["obstacle_get", "obstacle_delete", "map", "state_query",
                               "recording_file"]),
-       value=st.one_of(st.text(max_size=30), st.integers(-10**30, 10**30),
+       value=st.one_of(st.text(alphabet=PATH_ALPHABET, max_size=30), st.integers(-10**30, 10**30),
                        st.sampled_from(["nan", "inf", "-1", "1e400", "%00", "..%2F..", "0x10",
                                         "../../etc/passwd", "..%2F..%2Fpyproject.toml",
                                         "/etc/passwd", "20261216-093000-x.mcap"])))

@@ -252,3 +252,23 @@ def test_no_progress_can_return_to_the_start():
     ev = [e.message for e in s.stack.events if e.kind == "blocked"]
     assert ev and "returning to where the mission started (2.00, 3.20)" in ev[0]
     assert np.allclose(s.stack.mission.targets(), [[2.0, 3.2]], atol=0.05)
+
+
+def test_the_recording_carries_the_mission_progress(tmp_path):
+    pytest.importorskip("mcap")
+    import json
+
+    from mcap.reader import make_reader
+
+    items = [{"kind": "heading", "heading_rad": 1.0}, {"kind": "wait", "duration_s": 3.0},
+             {"kind": "waypoint", "xy": [4.0, 3.2]}]
+    path = tmp_path / "m.mcap"
+    rep = run_scenario(_scenario({"items": items}, limit=60.0), seed=2, record=path).report
+    assert rep["outcome"] == "reached_goal"
+    with open(path, "rb") as f:
+        msgs = [json.loads(m.data) for _s, ch, m in make_reader(f).iter_messages()
+                if ch.topic == "/mission"]
+    seen = [(m["index"], m["status"]) for m in msgs]
+    assert seen[0] == (0, "transit") and seen[-1] == (3, "done"), seen
+    assert (0, "holding") in seen and (1, "holding") in seen and (2, "transit") in seen
+    assert all(m["count"] == 3 and m["items"][0] == items[0] for m in msgs)

@@ -675,10 +675,10 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         if (body.waypoints is None) == (body.items is None):
             raise HTTPException(422, "give exactly one of waypoints or items")
         if body.items is not None:
+            if body.speed_mps is not None:  # refused before anything is queued
+                raise HTTPException(422, "with items, give speed_mps per item")
             seq, arr = _cmd(runtime.set_mission_items,
                             [it.model_dump(exclude_none=True) for it in body.items])
-            if body.speed_mps is not None:
-                raise HTTPException(422, "with items, give speed_mps per item")
             return {"waypoints": _rows(arr), "seq": seq}
         seq, arr = _cmd(runtime.submit_mission, [tuple(w) for w in body.waypoints],
                         body.speed_mps)

@@ -1121,14 +1121,13 @@ class ConsoleRuntime:
         old = self.backend
         try:
             old.command(np.zeros(3))
-            old.stop()
         except Exception:  # noqa: BLE001 - swapping out whatever state it is in
             pass
         if name == "hardware":
             try:
                 new = self.hardware_factory(self.config, self.clock)
             except Exception as e:  # noqa: BLE001 - bad device set-up: refuse, keep the sim
-                raise CommandError(f"hardware backend: {e}") from None
+                raise CommandError(f"hardware backend: {e}") from None  # the old one runs on
             self.clock.set_speed(1.0)
         else:
             nav = self.stack.nav
@@ -1136,6 +1135,10 @@ class ConsoleRuntime:
             sc = replace(self._sim_scenario(), start=tuple(float(v) for v in start))
             new = SimBackend(sc, self.config, self.clock, seed=self.seed)
             new.start_at(self.clock.now())
+        try:  # only now that the new one exists: a refused switch keeps the old one running
+            old.stop()
+        except Exception:  # noqa: BLE001
+            pass
         close = getattr(old, "close", None)
         if close is not None:
             close()

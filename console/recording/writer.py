@@ -243,6 +243,19 @@ SCHEMAS: dict[str, dict] = {
                              "t": _nullable(), "last_update_t": _nullable()},
                             required=["id", "position", "velocity"])),
     }, title="usv.Tracks", desc="Tracked moving obstacles (when the stack has a tracker)"),
+    "usv.Mission": _obj({
+        "timestamp": _TIME,
+        "items": _arr({"type": "object", "description": "kind, xy, speed_mps, accept_m, "
+                                                        "duration_s, heading_rad"}),
+        "index": {"type": "integer", "description": "the current item (= count once done)"},
+        "count": {"type": "integer"},
+        "status": {"type": "string", "enum": ["transit", "holding", "paused", "blocked", "done",
+                                              "aborted"]},
+        "item_started_s": _nullable("[s]"), "hold_left_s": _nullable("[s]"),
+        "to_go_m": _nullable("[m]"), "hold_error_m": _nullable("[m]"),
+        "blocked": {"type": "string", "description": "the last no-progress finding, in metres"},
+    }, required=["timestamp", "items", "index", "status"], title="usv.Mission",
+        desc="Mission items and progress (console/gnc/mission.py)"),
     "usv.Event": _obj({
         "timestamp": _TIME, "kind": {"type": "string"}, "message": {"type": "string"},
         "reason": {"type": "string", "description": "why, for a re-plan"},
@@ -253,8 +266,9 @@ SCHEMAS: dict[str, dict] = {
         "timestamp": _TIME,
         "tick": {"type": "integer", "description": "the command took effect before this "
                                                    "control tick of the file (0 = the first)"},
-        "kind": {"type": "string", "enum": ["mission", "obstacle_add", "obstacle_remove",
-                                             "dw", "stop", "resume"]},
+        "kind": {"type": "string", "enum": [
+            "mission", "mission_control", "obstacle_add", "obstacle_remove", "stop", "resume",
+            "pause", "speed", "dw", "map", "backend", "scenario", "seek", "reset"]},
         "args": {"type": "object"},
     }, required=["timestamp", "tick", "kind", "args"], title="usv.OperatorCommand",
         desc="What the console's operator changed, in a form re-simulation applies again"),
@@ -288,6 +302,8 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("/path", "foxglove.SceneUpdate", "on change of the route or waypoints"),
     Channel("/dw", "usv.DWResult", "every guidance tick that ran the DW"),
     Channel("/tracks", "usv.Tracks", "every guidance tick, when the stack tracks obstacles"),
+    Channel("/mission", "usv.Mission", "on change of the current item, its status or a "
+                                       "blocked finding"),
     Channel("/fusion", "usv.Fusion", "every fusion tick (fusion.rate_hz, 10 Hz)"),
     Channel("/events", "usv.Event", "each stack event"),
     Channel("/log", "foxglove.Log", "each stack event"),
@@ -412,6 +428,7 @@ class _Guidance:
     replans: int
     map: Any              # _MapLayers when due, else None
     tracks: Any           # tuple of Track snapshots / dict copies, or None
+    mission: Any = None   # MissionProgress (frozen) when its item/status/finding changed
 
 
 @dataclass(frozen=True)
@@ -703,10 +720,15 @@ class Recorder:
                 self._map_dirty = True
         # frozen Track snapshots (console.gnc.tracking) or mappings
         tracks = tuple(dict(o) if isinstance(o, Mapping) else o for o in snap.tracks)
+        mp = getattr(snap, "mission", None)
+        mkey = None if mp is None else (id(mp.items), mp.index, mp.status, mp.blocked)
+        mission = mp if mkey != getattr(self, "_mission_key", None) else None
+        self._mission_key = mkey
         ok = self._put("guidance", _Guidance(
             float(t), snap.mode.value, snap.guidance, st.config.dw, path, new,
-            int(snap.replans), layers, tracks))
+            int(snap.replans), layers, tracks, mission))
         if not ok:  # let the next tick retry what this one would have carried
+            self._mission_key = ("dropped",)
             if path is not None:
                 self._route, self._wps = object(), None
             self._n_events -= len(new)
@@ -907,6 +929,8 @@ class Recorder:
             self._map(g.map)
         if g.path is not None:
             self._path(ns, *g.path)
+        if g.mission is not None:
+            self._write("/mission", ns, {"timestamp": _stamp(ns), **g.mission.to_dict()})
         out = g.guidance
         if out is None:
             return
