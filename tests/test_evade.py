@@ -63,17 +63,18 @@ def test_a_faster_vessel_overtaking_from_astern_is_evaded(speed, lateral):
     assert not rep["collided"], rep["events"][-6:]
     assert rep["min_clearance_m"] >= 0.1, rep["min_clearance_m"]
     assert rep["reached_goal"], rep["outcome"]
+    # it was the fallback that did it, and the events say so
+    assert rep["dw_evade_ticks"] > 0 and any(e["kind"] == "dw_evade" for e in rep["events"])
 
 
 @pytest.mark.slow
 def test_the_same_run_without_the_fallback_is_the_old_failure():
-    """The case above with ``dw.evade = false``: the test can fail, and does on the old DW."""
+    """The first case above with ``dw.evade = false`` (the thesis' DW brakes): it collides,
+    so the test above can fail."""
     sc = _overtaken(0.5, 0.0)
     cfg: Config = sc.config
     cfg = replace(cfg, dw=replace(cfg.dw, evade=False))
     rep = run_scenario(sc, seed=1, config=cfg).report
-    on = run_scenario(sc, seed=1).report
     assert rep["dw_evade_ticks"] == 0
-    assert on["dw_evade_ticks"] > 0 and any(e["kind"] == "dw_evade" for e in on["events"])
-    assert rep["collided"] or rep["min_clearance_m"] < on["min_clearance_m"] - 0.05, (
-        rep["collided"], rep["min_clearance_m"], on["min_clearance_m"])
+    assert rep["collided"] or rep["min_clearance_m"] < 0.1, (rep["collided"],
+                                                             rep["min_clearance_m"])
