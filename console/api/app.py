@@ -622,11 +622,9 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         """Wait, on the event loop, until the loop applied command ``seq`` and a published
         snapshot shows it; its refusal is a 409 ("not now") with the loop's reason."""
         deadline = time.monotonic() + timeout_s
-        while True:
-            out = runtime.command_outcome(seq)
-            if out != "queued" and runtime.snapshot().applied_seq >= seq:
-                break
+        while (out := runtime.settled(seq)) is None:
             if time.monotonic() >= deadline or not runtime.running:
+                out = runtime.command_outcome(seq)
                 break
             await asyncio.sleep(0.005)
         if out is not None and out.startswith("refused: "):

@@ -860,12 +860,16 @@ class ConsoleRuntime:
         refused; returns :meth:`command_outcome` ("queued" on a timeout)."""
         deadline = time.monotonic() + timeout_s
         while True:
-            out = self.command_outcome(seq)
-            # and the published snapshot shows it (what a script reads next)
-            done = out != "queued" and self.snapshot().applied_seq >= seq
-            if done or time.monotonic() >= deadline or not self.running:
-                return out
+            out = self.settled(seq)
+            if out is not None or time.monotonic() >= deadline or not self.running:
+                return out if out is not None else self.command_outcome(seq)
             time.sleep(0.005)
+
+    def settled(self, seq: int) -> str | None:
+        """:meth:`command_outcome` of ``seq`` once the loop has applied (or refused) it and
+        the published snapshot shows it (what a script reads next); None until then."""
+        out = self.command_outcome(seq)
+        return out if out != "queued" and self.snapshot().applied_seq >= seq else None
 
     def add_obstacle(self, *, kind: str = "box", center=(0.0, 0.0), size=(0.7, 0.4), radius: float = 0.3,
                      heading_rad: float = 0.0, velocity=(0.0, 0.0), virtual: bool = True,
