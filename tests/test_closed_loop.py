@@ -42,7 +42,10 @@ def test_known_static_goes_around_the_obstacles():
 
 @pytest.mark.slow
 def test_same_seed_same_report():
-    sc = load_scenario("known-static")
+    from dataclasses import replace
+
+    # 40 s: past the first obstacle (the whole run is test_known_static_goes_around_...)
+    sc = replace(load_scenario("known-static"), time_limit_s=40.0)
     a = run_scenario(sc, seed=7)
     b = run_scenario(sc, seed=7)
     ra = {k: v for k, v in a.report.items() if k not in WALL_KEYS}
@@ -50,8 +53,6 @@ def test_same_seed_same_report():
     assert ra == rb
     assert a.trace_rows == b.trace_rows
     # the seed does reach the sensors: another seed differs within the first 10 s already
-    from dataclasses import replace
-
     c = run_scenario(replace(sc, time_limit_s=10.0), seed=8)
     assert 10 < len(c.trace_rows) < len(a.trace_rows)
     assert c.trace_rows != a.trace_rows[:len(c.trace_rows)]

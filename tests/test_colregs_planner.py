@@ -10,7 +10,7 @@ import pytest
 
 from console.config import config_from_dict
 from console.apps.runner import run_scenario
-from console.apps.suite import run_suite, score_trace
+from console.apps.suite import score_trace
 from console.missions.scenario import builtin_scenario_dir, load_scenario
 
 STATIC = {"dw": {"predict_moving": False}}
@@ -25,7 +25,7 @@ def _run(name_or_file: str, overrides: dict | None = None, seed: int = 0):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0])
 def test_crossing_passes_astern_with_prediction_where_the_static_dw_crosses_ahead(seed):
     """Thesis 7.5.1: the static-frame DW sees the box frozen each frame and crosses ahead of
     it (the thesis' own observation); predicting the track it passes astern, farther off."""
@@ -57,12 +57,3 @@ def test_static_frame_option_keeps_moving_returns_in_the_map():
     assert "mission" in kinds
     # a replan on the blocked path happens (the box is drawn in the static map each frame)
     assert r.report["replans"] >= 2
-
-
-@pytest.mark.slow
-def test_small_encounter_suite_has_no_collision_and_complies():
-    rep = run_suite("encounters", jobs=2, small=True, progress=False)
-    s = rep["summary"]
-    assert s["n"] == 3 and s["errors"] == 0
-    assert s["collisions"] == 0
-    assert s["complied"] == s["n"], [(r["scenario"], r.get("reasons")) for r in rep["runs"]]

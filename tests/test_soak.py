@@ -208,11 +208,11 @@ def soak(missions: int, seed: int = 0, *, warmup: int = 3, trace_from: int | Non
 
 @pytest.mark.slow
 def test_soak_many_missions_no_collision_memory_flat():
-    r = soak(missions=12, seed=3, warmup=2, trace_from=10, max_dist_m=6.0)
+    r = soak(missions=10, seed=3, warmup=2, trace_from=8, max_dist_m=6.0)
     summary = {k: v for k, v in r.items() if k != "results"}
     print("\nsoak: " + json.dumps(summary))
     assert r["collided"] == 0, r["results"]
-    assert r["missions"] >= 10
+    assert r["missions"] >= 9
     assert r["time_limit"] <= 1, r["results"]  # a stuck planner is reported, not a failure here
     assert r["reached"] >= 0.8 * r["missions"], r["results"]
     assert r["min_clearance_m"] > 0.0

@@ -328,7 +328,10 @@ def test_small_suite_runs_in_parallel_and_writes_a_report(tmp_path):
         assert r["min_clearance_m"] is not None and r["time_s"] <= 100.0
     s = rep["summary"]
     assert s["n"] == 3 and s["errors"] == 0
-    assert 0.0 <= s["complied_fraction"] <= 1.0
+    # the hand-made encounters: no collision, every one complied (was a separate run in
+    # test_colregs_planner.py; one run of the small suite serves both)
+    assert s["collisions"] == 0
+    assert s["complied"] == s["n"], [(r["scenario"], r.get("reasons")) for r in rep["runs"]]
     assert set(s["by_type"]) <= {"head_on", "crossing_give_way", "crossing_stand_on"}
     assert rep["by_config"] == {"scenario": s}
 

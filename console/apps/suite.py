@@ -517,16 +517,47 @@ def _config_label(path: str | None) -> str:
     return "scenario" if path is None else str(path)
 
 
-def _load(file: Path, config_path: str | None):
+VARIANTS: dict[str, dict[str, Any]] = {
+    "thesis-dw": {"dw": {"predict_moving": False, "colregs": False, "evade": False}},
+    "no-evade": {"dw": {"evade": False}},
+    "default": {},
+}
+"""Built-in planner variants of ``suite generated --compare``: the thesis' Dynamic Window in
+the static frame (moving obstacles are where they were last seen; brake when nothing is
+admissible), today's DW before the evasive fallback (prediction + COLREGS), and the default
+(prediction + COLREGS + the evasive fallback)."""
+
+
+def _gen():
+    import sim.encounter_gen as g
+
+    return g
+
+
+def _apply_config(sc: Any, config: str | None) -> Any:
     from dataclasses import replace as dc_replace
 
-    from console.config import load_config
+    from console.config import config_from_dict, load_config
+
+    if config is None:
+        return sc
+    if config in VARIANTS and not Path(config).is_file():
+        return dc_replace(sc, config=config_from_dict(VARIANTS[config], base=sc.config))
+    return dc_replace(sc, config=load_config(config, base=sc.config))
+
+
+def _load_generated(seed: int, index: int, config: str | None):
+    from console.missions.scenario import scenario_from_dict
+
+    sit = _gen().situation(seed, index)
+    sc = scenario_from_dict(sit.scenario_dict(), source=sit.name)
+    return sit, _apply_config(sc, config)
+
+
+def _load(file: Path, config_path: str | None):
     from console.missions.scenario import load_scenario
 
-    sc = load_scenario(file)
-    if config_path is not None:
-        sc = dc_replace(sc, config=load_config(config_path, base=sc.config))
-    return sc
+    return _apply_config(load_scenario(file), config_path)
 
 
 def _score_config(sc_config: Any, base: ScoreConfig) -> ScoreConfig:
@@ -540,11 +571,23 @@ def _run_one(job: dict[str, Any], progress: Callable[[float, float], None] | Non
     from console.apps.runner import run_scenario, write_trace
 
     w0 = time.perf_counter()
-    entry: dict[str, Any] = {"scenario": Path(job["file"]).stem, "file": job["file"],
+    gen = job.get("generated")
+    entry: dict[str, Any] = {"scenario": Path(job["file"]).stem if job.get("file") else
+                             f"gen-{gen[0]}-{gen[1]:04d}", "file": job.get("file"),
                              "seed": job["seed"], "config": _config_label(job["config"]),
                              "expected": job["expected"]}
     try:
-        sc = _load(Path(job["file"]), job["config"])
+        if gen is not None:
+            sit, sc = _load_generated(gen[0], gen[1], job["config"])
+            job = dict(job, expected=list(sit.types))
+            if job.get("until_clear"):  # the encounters only, not the rest of the way
+                sc = replace(sc, time_limit_s=min(sc.time_limit_s, sit.clear_time_s))
+                entry["until_clear"] = True
+            entry.update(expected=list(sit.types), label=sit.label, n_targets=len(sit.targets),
+                         escape=sit.escape, escape_velocity=sit.escape_velocity,
+                         straight_time_s=sit.straight_time_s, straight_length_m=_gen().RUN_M)
+        else:
+            sc = _load(Path(job["file"]), job["config"])
         entry["scenario"] = sc.name
         res = run_scenario(sc, seed=job["seed"], progress=progress)
         rep = res.report
@@ -570,7 +613,14 @@ def _run_one(job: dict[str, Any], progress: Callable[[float, float], None] | Non
             "encounters": score["encounters"],
             "replans": rep.get("replans"),
             "loop_ms": rep.get("loop_ms"),
+            "dw_evade_ticks": rep.get("dw_evade_ticks"),
+            "dw_no_admissible_ticks": rep.get("dw_no_admissible_ticks"),
         })
+        if gen is not None:
+            st, sl = entry["straight_time_s"], entry["straight_length_m"]
+            entry["time_loss_s"] = _r(rep["time_s"] - st, 3) if rep["reached_goal"] else None
+            entry["path_loss_m"] = _r(rep["path_length_m"] - sl, 3) if rep["reached_goal"] else None
+            entry["reached_in_2x"] = bool(rep["reached_goal"] and rep["time_s"] <= 2.0 * st)
     except Exception as e:  # noqa: BLE001 - one failing run must not sink the suite
         entry.update({"error": f"{type(e).__name__}: {e}", "collided": None, "complied": False})
     entry["wall_s"] = round(time.perf_counter() - w0, 3)
@@ -695,18 +745,42 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
                                   "expected": list(e.expected) if e.expected is not None else None,
                                   "score": base_score,
                                   "traces_dir": str(traces_dir) if traces_dir else None})
-    total = len(jobs_list)
+    if traces_dir:
+        Path(traces_dir).mkdir(parents=True, exist_ok=True)
+    w0 = time.perf_counter()
+    runs = _execute(jobs_list, int(jobs), progress, f"suite {suite.name}")
+    labels = [_config_label(c) for c in configs]
+    return {
+        "suite": suite.name,
+        "description": suite.description,
+        "directory": str(suite.directory),
+        "small": bool(small),
+        "jobs": int(jobs),
+        "seeds": seeds,
+        "configs": labels,
+        "runs": runs,
+        "summary": summarize(runs),
+        "by_config": {lab: summarize([r for r in runs if r["config"] == lab]) for lab in labels},
+        "wall_s": round(time.perf_counter() - w0, 3),
+        "report_version": REPORT_VERSION,
+    }
+
+
+def _execute(jobs_list: list[dict[str, Any]], jobs: int,
+             progress: bool | Callable[[float, int, dict[str, Any] | None], None] | None,
+             label: str) -> list[dict[str, Any]]:
+    """Run the jobs in this process (jobs == 1) or a process pool; results in job order.
+    ``progress`` as for :func:`run_suite` (a bar labelled ``label``)."""
     bar: _Bar | None = None
+    cb: Callable[[float, int, dict[str, Any] | None], None] | None
     if callable(progress):
         cb = progress
     elif progress is False:
         cb = None
     else:
-        bar = _Bar(f"suite {suite.name}")
+        bar = _Bar(label)
         cb = bar
-    if traces_dir:
-        Path(traces_dir).mkdir(parents=True, exist_ok=True)
-    w0 = time.perf_counter()
+    total = len(jobs_list)
     results: list[dict[str, Any] | None] = [None] * total
     try:
         if int(jobs) == 1 or total == 1:
@@ -727,7 +801,9 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
                         results[j] = fut.result()
                     except Exception as err:  # noqa: BLE001 - a worker died
                         job = jobs_list[j]
-                        results[j] = {"scenario": Path(job["file"]).stem, "file": job["file"],
+                        g = job.get("generated")
+                        results[j] = {"scenario": Path(job["file"]).stem if job.get("file")
+                                      else f"gen-{g[0]}-{g[1]:04d}", "file": job.get("file"),
                                       "seed": job["seed"], "config": _config_label(job["config"]),
                                       "expected": job["expected"], "collided": None,
                                       "complied": False, "error": f"{type(err).__name__}: {err}"}
@@ -737,22 +813,197 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
     finally:
         if bar is not None:
             bar.close()
-    runs = [r for r in results if r is not None]
-    labels = [_config_label(c) for c in configs]
+    return [r for r in results if r is not None]
+
+
+# ====================================================================================
+# The generated encounter suite (issue 23 items 3-4; sim/encounter_gen.py)
+# ====================================================================================
+GENERATED = "generated"
+"""The suite name that runs :mod:`sim.encounter_gen`'s situations instead of files."""
+
+
+def _pct(a: Sequence[float], q: float) -> float | None:
+    return _r(float(np.percentile(np.asarray(a, float), q)), 3) if len(a) else None
+
+
+def summarize_generated(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The goals of issue 23 over generated runs: collisions and separation counted over the
+    situations with an escape (the unavoidable ones apart), compliance per situation overall,
+    per encounter (by type) and per number of targets, goal within 2x the straight-run time,
+    time/path loss, guidance tick p99."""
+    ok = [r for r in runs if "error" not in r]
+    esc = [r for r in ok if r.get("escape")]
+    unav = [r for r in ok if not r.get("escape")]
+    base = summarize(ok)
+
+    def frac(k: int, n: int) -> float | None:
+        return round(k / n, 3) if n else None
+
+    by_n: dict[str, dict[str, Any]] = {}
+    for r in ok:
+        b = by_n.setdefault(str(r.get("n_targets")), {"n": 0, "complied": 0, "collisions": 0,
+                                                      "reached_in_2x": 0})
+        b["n"] += 1
+        b["complied"] += int(bool(r["complied"]))
+        b["collisions"] += int(bool(r["collided"]))
+        b["reached_in_2x"] += int(bool(r.get("reached_in_2x")))
+    for b in by_n.values():
+        b["complied_fraction"] = frac(b["complied"], b["n"])
+    clear = [r["min_clearance_m"] for r in esc if r.get("min_clearance_m") is not None]
+    tl = [r["time_loss_s"] for r in ok if r.get("time_loss_s") is not None]
+    pl = [r["path_loss_m"] for r in ok if r.get("path_loss_m") is not None]
+    p99 = [r["loop_ms"]["p99"] for r in ok if r.get("loop_ms")]
+    by_type = base["by_type"]
     return {
-        "suite": suite.name,
-        "description": suite.description,
-        "directory": str(suite.directory),
-        "small": bool(small),
-        "jobs": int(jobs),
-        "seeds": seeds,
+        "n": len(ok),
+        "errors": len(runs) - len(ok),
+        "with_escape": len(esc),
+        "unavoidable": [r["scenario"] for r in unav],
+        "unavoidable_fraction": frac(len(unav), len(ok)),
+        "collisions": sum(bool(r["collided"]) for r in esc),
+        "collisions_unavoidable": sum(bool(r["collided"]) for r in unav),
+        "collided": [r["scenario"] for r in ok if r["collided"]],
+        "min_clearance_m": min(clear) if clear else None,
+        "below_0.1_m": sum(c < 0.1 for c in clear),
+        "complied": sum(bool(r["complied"]) for r in ok),
+        "complied_fraction": frac(sum(bool(r["complied"]) for r in ok), len(ok)),
+        "worst_type_complied_fraction": min((b["complied_fraction"] for b in by_type.values()
+                                             if b["complied_fraction"] is not None), default=None),
+        "reached_goal": sum(bool(r["reached_goal"]) for r in ok),
+        "reached_in_2x": sum(bool(r.get("reached_in_2x")) for r in ok),
+        "reached_in_2x_fraction": frac(sum(bool(r.get("reached_in_2x")) for r in ok), len(ok)),
+        "time_loss_s": {"p50": _pct(tl, 50), "p90": _pct(tl, 90), "max": _pct(tl, 100)},
+        "path_loss_m": {"p50": _pct(pl, 50), "p90": _pct(pl, 90), "max": _pct(pl, 100)},
+        "guidance_tick_p99_ms": {"p50": _pct(p99, 50), "max": _pct(p99, 100)},
+        "by_type": by_type,
+        "by_targets": dict(sorted(by_n.items())),
+    }
+
+
+def worst(runs: Sequence[dict[str, Any]], k: int = 10) -> list[dict[str, Any]]:
+    """The ``k`` worst runs: collisions first, then not complied, then by clearance."""
+    ok = [r for r in runs if "error" not in r]
+    return sorted(ok, key=lambda r: (not r["collided"], bool(r["complied"]),
+                                     r.get("min_clearance_m") if r.get("min_clearance_m") is not None
+                                     else math.inf))[:k]
+
+
+def worst_figures(runs: Sequence[dict[str, Any]], out_dir: str | Path, k: int = 10,
+                  seed: int = 0) -> list[dict[str, Any]]:
+    """Re-run the ``k`` worst generated runs with a recording and write their ``report``
+    figures to ``out_dir/NN-NAME/`` (``map.png`` first); [{scenario, config, dir, map}]."""
+    from console.apps.runner import run_scenario
+    from console.recording.report import write_report
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    listed = []
+    for rank, r in enumerate(worst([x for x in runs if x.get("generated")], k), 1):
+        g = r["generated"]
+        sit, sc = _load_generated(g[0], g[1], None if r["config"] == "scenario" else r["config"])
+        if r.get("until_clear"):
+            sc = replace(sc, time_limit_s=min(sc.time_limit_s, sit.clear_time_s))
+        cfg_tag = "" if r["config"] == "scenario" else "-" + Path(str(r["config"])).stem
+        d = out / f"{rank:02d}-{sc.name}{cfg_tag}"
+        d.mkdir(parents=True, exist_ok=True)
+        mcap = d / "run.mcap"
+        run_scenario(sc, seed=r["seed"], record=mcap)
+        rep = write_report(mcap, d)
+        mcap.unlink(missing_ok=True)  # the figures are what a person looks at
+        listed.append({"rank": rank, "scenario": sc.name, "config": r["config"],
+                       "collided": r["collided"], "complied": r["complied"],
+                       "min_clearance_m": r["min_clearance_m"], "reasons": r["reasons"],
+                       "dir": str(d), "map": rep["figures"].get("map")})
+    return listed
+
+
+def run_generated(count: int = 500, seed: int = 0, *, start: int = 0, jobs: int = 1,
+                  config: str | Sequence[str] | None = None, compare: bool = False,
+                  progress: bool | Callable[[float, int, dict[str, Any] | None], None] | None = None,
+                  figures: str | Path | None = None, figures_k: int = 10,
+                  until_clear: bool = False) -> dict[str, Any]:
+    """Run situations ``start`` .. ``start + count - 1`` of ``seed`` (sim/encounter_gen.py)
+    once per planner variant and score them; the JSON report.
+
+    ``config``: override files or :data:`VARIANTS` names (default: the scenario's, i.e. the
+    default config); ``compare``: all of :data:`VARIANTS`, side by side.  ``figures``: write
+    the worst ``figures_k`` runs' report figures there (re-run with a recording).
+    ``until_clear``: end each run once its targets have passed and cleared
+    (:attr:`sim.encounter_gen.Situation.clear_time_s`), not at the goal — the collision and
+    COLREGS figures at about half the cost; the goal figures are then not measured.
+    """
+    if int(count) < 1:
+        raise SuiteError(f"--count must be >= 1, got {count}")
+    if int(seed) < 0 or int(start) < 0:
+        raise SuiteError("--seed and --start must be >= 0")
+    if int(jobs) < 1:
+        raise SuiteError(f"--jobs must be >= 1, got {jobs}")
+    if compare:
+        configs: list[str | None] = list(VARIANTS)
+    elif config is None:
+        configs = [None]
+    elif isinstance(config, (str, Path)):
+        configs = [str(config)]
+    else:
+        configs = [str(c) for c in config] or [None]
+    from console.missions.scenario import ScenarioError
+
+    for c in configs:  # bad overrides fail here, in one line
+        if c is not None and not (c in VARIANTS and not Path(c).is_file()):
+            try:
+                _load_generated(int(seed), int(start), c)
+            except (ScenarioError, ConfigError) as err:
+                raise SuiteError(str(err)) from None
+    jobs_list = [{"generated": (int(seed), k), "seed": None, "config": c, "config_index": ci,
+                  "expected": None, "score": ScoreConfig(), "traces_dir": None,
+                  "until_clear": bool(until_clear)}
+                 for ci, c in enumerate(configs) for k in range(int(start), int(start) + int(count))]
+    w0 = time.perf_counter()
+    runs = _execute(jobs_list, int(jobs), progress, f"suite {GENERATED}")
+    for r, job in zip(runs, jobs_list):
+        r["generated"] = list(job["generated"])
+    labels = [_config_label(c) for c in configs]
+    rep: dict[str, Any] = {
+        "suite": GENERATED,
+        "description": "generated encounters (sim/encounter_gen.py, trafficgen's situation "
+                       "definitions at basin scale)",
+        "seed": int(seed), "start": int(start), "count": int(count), "jobs": int(jobs),
+        "until_clear": bool(until_clear),
         "configs": labels,
         "runs": runs,
-        "summary": summarize(runs),
-        "by_config": {lab: summarize([r for r in runs if r["config"] == lab]) for lab in labels},
+        "summary": summarize_generated(runs),
+        "by_config": {lab: summarize_generated([r for r in runs if r["config"] == lab])
+                      for lab in labels},
         "wall_s": round(time.perf_counter() - w0, 3),
         "report_version": REPORT_VERSION,
     }
+    if figures is not None:
+        rep["worst"] = worst_figures(runs, figures, figures_k)
+    return rep
+
+
+def _generated_table(rep: dict[str, Any]) -> str:
+    lines = []
+    for lab, s in rep["by_config"].items():
+        lines.append(
+            f"[{lab}] {s['n']} situations ({s['with_escape']} with an escape, "
+            f"{len(s['unavoidable'])} unavoidable): {s['collisions']} collision(s), min clearance "
+            f"{s['min_clearance_m']} m ({s['below_0.1_m']} below 0.1 m), complied "
+            f"{s['complied']}/{s['n']} ({s['complied_fraction']}), goal within 2x "
+            f"{s['reached_in_2x']}/{s['n']}, time loss p50 {s['time_loss_s']['p50']} s, "
+            f"tick p99 max {s['guidance_tick_p99_ms']['max']} ms"
+            + (f", {s['errors']} error(s)" if s["errors"] else ""))
+        lines.append("    by type:    " + ", ".join(
+            f"{t} {b['complied']}/{b['n']}" for t, b in s["by_type"].items()))
+        lines.append("    by targets: " + ", ".join(
+            f"{n}: {b['complied']}/{b['n']} ({b['collisions']} coll.)"
+            for n, b in s["by_targets"].items()))
+    for w in rep.get("worst", []):
+        lines.append(f"worst {w['rank']}: {w['scenario']} [{w['config']}] "
+                     f"{'COLLIDED' if w['collided'] else 'no collision'}, clearance "
+                     f"{w['min_clearance_m']} m -> {w['map']}")
+    return "\n".join(lines)
 
 
 # ====================================================================================
@@ -784,6 +1035,17 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="TOML overrides applied to every scenario; repeat to run the suite "
                         "once per file and compare (e.g. static-frame DW vs prediction)")
     p.add_argument("--traces", default=None, metavar="DIR", help="also write each run's trace CSV")
+    g = p.add_argument_group(f"the generated suite (`suite {GENERATED}`, docs/colregs.md)")
+    g.add_argument("--count", type=int, default=500, help="situations to generate (default 500)")
+    g.add_argument("--seed", type=int, default=0, help="generator seed (default 0)")
+    g.add_argument("--start", type=int, default=0, help="first situation index (default 0)")
+    g.add_argument("--compare", action="store_true",
+                   help=f"run every planner variant side by side ({', '.join(VARIANTS)})")
+    g.add_argument("--figures", default=None, metavar="DIR",
+                   help="write the 10 worst runs' report figures here")
+    g.add_argument("--until-clear", action="store_true",
+                   help="end each run once its targets have cleared, not at the goal "
+                        "(collision/COLREGS figures at half the cost; no goal figures)")
     p.set_defaults(func=main)
     return p
 
@@ -814,7 +1076,15 @@ def main(args: argparse.Namespace) -> int:
     """The ``suite`` subcommand; bad input raises ``console.cli.CLIError`` (exit status 2)."""
     from console.errors import CLIError
 
+    generated = args.suite == GENERATED and not Path(args.suite).exists()
     try:
+        if generated:
+            rep = run_generated(args.count, args.seed, start=args.start, jobs=args.jobs,
+                                config=args.config, compare=args.compare, figures=args.figures,
+                                until_clear=args.until_clear)
+            text = json.dumps(rep, indent=2)
+            print(_generated_table(rep), file=sys.stderr)
+            return _write(args, text)
         seeds = _parse_seeds(args.seeds) if args.seeds is not None else None
         rep = run_suite(args.suite, jobs=args.jobs, seeds=seeds, small=args.small,
                         config=args.config, traces_dir=args.traces)
@@ -822,6 +1092,10 @@ def main(args: argparse.Namespace) -> int:
         raise CLIError(str(e)) from None
     text = json.dumps(rep, indent=2)
     print(_table(rep), file=sys.stderr)
+    return _write(args, text)
+
+
+def _write(args: argparse.Namespace, text: str) -> int:
     if args.report:
         p = Path(args.report)
         p.parent.mkdir(parents=True, exist_ok=True)

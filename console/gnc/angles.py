@@ -34,6 +34,9 @@ def ssa(angle: ArrayLike) -> float | np.ndarray:
     array of the same shape.  NaN stays NaN.  ``ssa(a + 2πk) == ssa(a)`` up to the rounding
     of ``a + 2πk`` itself.
     """
+    if type(angle) is float:  # the hot path (scalars at 200 Hz): same arithmetic as below
+        w = (angle + math.pi) % _TWO_PI - math.pi   # float % == np.remainder (fmod, sign of divisor)
+        return w - _TWO_PI if w >= math.pi else w
     a = np.asarray(angle, dtype=float)
     w = np.remainder(a + math.pi, _TWO_PI) - math.pi
     # np.remainder may round up to exactly 2π for tiny negative arguments; keep [-π, π).
