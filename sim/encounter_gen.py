@@ -124,8 +124,8 @@ class Situation:
     @property
     def clear_time_s(self) -> float:
         """A time by which every target has passed and cleared on the straight-line geometry
-        (the meeting + 15 s; + 30 s for a slow vessel being overtaken) [s]."""
-        return max(t.t_meet + (30.0 if t.type == "overtaking" else 15.0) for t in self.targets)
+        (the meeting + 12 s; + 25 s for a slow vessel being overtaken) [s]."""
+        return max(t.t_meet + (25.0 if t.type == "overtaking" else 12.0) for t in self.targets)
 
     def scenario_dict(self) -> dict[str, Any]:
         """The situation as a scenario table (``console.missions.scenario.scenario_from_dict``)."""

@@ -44,8 +44,9 @@ def test_known_static_goes_around_the_obstacles():
 def test_same_seed_same_report():
     from dataclasses import replace
 
-    # 40 s: past the first obstacle (the whole run is test_known_static_goes_around_...)
-    sc = replace(load_scenario("known-static"), time_limit_s=40.0)
+    # 25 s: the path planned, the first obstacle in the LIDAR's view (the whole run is
+    # test_known_static_goes_around_the_obstacles)
+    sc = replace(load_scenario("known-static"), time_limit_s=25.0)
     a = run_scenario(sc, seed=7)
     b = run_scenario(sc, seed=7)
     ra = {k: v for k, v in a.report.items() if k not in WALL_KEYS}

@@ -9,7 +9,7 @@ over every mission, and the bytes ``tracemalloc`` traces over a window of missio
 (tracemalloc slows the loop about five-fold, so the test traces only its last missions; the
 long run traces them all).
 
-The test runs a short soak (< 60 s). The longer runs of docs/reliability.md are::
+The test runs a short soak (< 60 s, blocks only). The longer runs of docs/reliability.md are::
 
     python tests/test_soak.py --missions 300 --seed 1 --trace-from 1000   # blocks only, fast
     python tests/test_soak.py --missions 60 --seed 2 --trace-from 3       # tracemalloc
@@ -208,7 +208,9 @@ def soak(missions: int, seed: int = 0, *, warmup: int = 3, trace_from: int | Non
 
 @pytest.mark.slow
 def test_soak_many_missions_no_collision_memory_flat():
-    r = soak(missions=10, seed=3, warmup=2, trace_from=8, max_dist_m=6.0)
+    # blocks only (free to read): tracemalloc slows the loop five-fold, so the traced soak
+    # is the long run of docs/reliability.md (`--trace-from 3`)
+    r = soak(missions=10, seed=3, warmup=2, trace_from=None, max_dist_m=6.0)
     summary = {k: v for k, v in r.items() if k != "results"}
     print("\nsoak: " + json.dumps(summary))
     assert r["collided"] == 0, r["results"]
@@ -219,9 +221,6 @@ def test_soak_many_missions_no_collision_memory_flat():
     # flat: no steady growth of Python objects (the events of a mission are ~10 blocks)
     assert abs(r["blocks"]["second_half_growth_per_mission"]) < 200, r["blocks"]
     assert r["blocks"]["last"] - r["blocks"]["first"] < 5000, r["blocks"]
-    # and what the traced missions allocated and kept is small
-    tm = r["traced_mb"]
-    assert tm["last"] - tm["first"] < 0.5, tm
 
 
 if __name__ == "__main__":  # the long run for docs/reliability.md

@@ -151,6 +151,26 @@ def test_stand_on_stopping_complies_and_turning_to_port_does_not():
     assert any("starboard" in r for r in s["reasons"])
 
 
+def test_stand_on_moving_to_port_after_the_target_crossed_ahead_complies():
+    """Rule 17(c) concerns a vessel on the own port side: stop, let it cross ahead to
+    starboard, then pass astern of it (to port) — complies; the same move while it is
+    still on the port side does not."""
+    # from port on a collision course, crossing towards us: our track at (4, 0) at t = 20 s,
+    # its closest approach to a vessel stopped at x = 2 comes after it has crossed
+    target = [((10.0, -6.0), (-0.3, 0.3))]
+    stop_then_port = piecewise((0, (0.2, 0.0)), (10, (0.0, 0.0)), (21, (0.0, -0.2)),
+                               (24, (0.2, 0.0)))
+    h, rows = make_trace(stop_then_port, target, 50.0)
+    e = score_trace(h, rows, "crossing_stand_on")["encounters"][0]
+    assert e["seen"] == "crossing_stand_on"
+    assert e["complied"], e["reasons"]
+    early = piecewise((0, (0.2, 0.0)), (10, (0.0, 0.0)), (12, (0.0, -0.1)), (18, (0.0, 0.0)),
+                      (24, (0.2, 0.0)))
+    h, rows = make_trace(early, target, 50.0)
+    e = score_trace(h, rows, "crossing_stand_on")["encounters"][0]
+    assert not e["complied"] and any("to port" in r for r in e["reasons"]), e["reasons"]
+
+
 # ------------------------------------------------------------------------------ overtaking
 def _overtake(lateral: float):
     # dodge sideways by `lateral` between 5 and 11 s, pass, come back after 40 s
@@ -192,6 +212,28 @@ def test_overtaken_keeping_course_complies_and_turning_does_not():
     s = score_trace(h, rows, "overtaken")
     assert not s["complied"]
     assert s["encounters"][0]["max_course_change_deg"] == pytest.approx(math.degrees(0.8), abs=0.5)
+    assert s["encounters"][0]["action_due_s"] is None   # it passes 0.85 m off: never due
+
+
+def test_overtaken_on_a_collision_course_may_act_once_action_is_due_not_before():
+    """Rule 17(a)(ii)/(b): a faster vessel from astern that does not keep out of the way
+    (it comes on straight at us); the overtaken vessel keeps course until the CPA is close
+    in time and distance, then may move aside."""
+    target = [((-4.0, 0.0), (0.25, 0.0))]      # closes at 0.17 m/s from 4 m astern
+    aside = (0.08, -0.12)
+
+    def run(t_turn):
+        h, rows = make_trace(piecewise((0, (0.08, 0.0)), (t_turn, aside), (t_turn + 6, (0.08, 0.0))),
+                             target, 45.0)
+        return score_trace(h, rows, "overtaken")["encounters"][0]
+
+    late = run(14.0)                      # TCPA ~ 9.5 s at 14 s: due since ~11.6 s
+    assert late["action_due_s"] is not None and late["action_due_s"] < 14.0
+    assert late["complied"], late["reasons"]
+    assert any("until action was due" in r for r in late["reasons"])
+    early = run(4.0)                      # TCPA ~ 19 s: not due yet
+    assert not early["complied"], early["reasons"]
+    assert any("changed course" in r for r in early["reasons"])
 
 
 # ------------------------------------------------------------------------------ general

@@ -72,6 +72,13 @@ class ScoreConfig:
     down / stopping (allowed by rule 17(b), reported)."""
     min_speed_mps: float = 0.03
     """The own course is measured only when the own vessel moves faster than this [m/s]."""
+    act_tcpa_s: float = 12.0
+    """Overtaken (rule 17(a)(ii), (b)): action by the stand-on vessel is due once the
+    straight-line CPA with the target (from the truth velocities) is this near in time ...
+    [s] (the planner's ``colregs.stand_on_act_tcpa_s``)."""
+    act_dcpa_centre_m: float = 0.9
+    """... and closer than this, centre to centre [m] (hull 0.274 m + a target of ~0.3 m +
+    margin 0.15 m + 0.2 m: the planner's close-quarters test).  Course is kept until then."""
 
 
 @dataclass
@@ -318,7 +325,10 @@ def _score_obstacle(i: int, tr: _Trace, types: np.ndarray, encs: list[Encounter 
         speed = np.hypot(tr.vel[:, 0], tr.vel[:, 1])
         s0 = float(speed[i0])
         slowed = s0 > 0 and float(speed[i0:ic + 1].min()) < cfg.stop_speed_fraction * s0
-        port = bool(np.any(lat[i0:ic + 1] < -cfg.deviation_m))
+        # 17(c) is about a vessel on the own port side: once the target has crossed ahead to
+        # starboard, moving to port is passing astern of it, away from it
+        tgt_port = _cross(d0, tr.obs[i, i0:ic + 1] - tr.pos[i0:ic + 1]) < 0.0
+        port = bool(np.any((lat[i0:ic + 1] < -cfg.deviation_m) & tgt_port))
         if port:
             ok = False
             reasons.append("altered course to port for a vessel on her own port side (rule 17(c))")
@@ -342,20 +352,39 @@ def _score_obstacle(i: int, tr: _Trace, types: np.ndarray, encs: list[Encounter 
 
     elif judged == "overtaken":
         # rules 13, 17(a)(i): the overtaken vessel keeps her course (and speed)
+        # until action is due (rule 17(a)(ii)/(b): a target that keeps coming on a collision
+        # course has not kept out of the way; then the overtaken vessel may act)
+        due = _action_due(i, tr, i0, ic, cfg)
+        res["action_due_s"] = _r(float(tr.t[due]), 3) if due is not None else None
         speed = np.hypot(tr.vel[:, 0], tr.vel[:, 1])
-        sl = slice(i0, ic + 1)
+        sl = slice(i0, (due if due is not None else ic) + 1)
         mv = speed[sl] >= cfg.min_speed_mps
         course = np.arctan2(tr.vel[sl, 1], tr.vel[sl, 0])
         dev_c = float(np.degrees(np.max(np.abs(ssa(course[mv] - chi0))))) if mv.any() else 0.0
         res["max_course_change_deg"] = _r(dev_c, 2)
+        until = f" until action was due at {tr.t[due]:.1f} s" if due is not None else ""
         if dev_c <= cfg.keep_course_deg:
-            reasons.append(f"kept course (max change {dev_c:.0f} deg)")
+            reasons.append(f"kept course{until} (max change {dev_c:.0f} deg)")
         else:
             ok = False
-            reasons.append(f"changed course by {dev_c:.0f} deg (> {cfg.keep_course_deg:g})")
+            reasons.append(f"changed course by {dev_c:.0f} deg (> {cfg.keep_course_deg:g}){until}")
     res["complied"] = bool(ok)
     res["reasons"] = reasons
     return res
+
+
+def _action_due(i: int, tr: _Trace, i0: int, ic: int, cfg: ScoreConfig) -> int | None:
+    """First tick in [i0, ic] at which the straight-line CPA of the own vessel and target
+    ``i`` (truth positions and velocities) is within ``act_tcpa_s`` and closer than
+    ``act_dcpa_centre_m``: the stand-on vessel's action is due (rule 17(b)); None if never."""
+    rel = tr.obs[i, i0:ic + 1] - tr.pos[i0:ic + 1]
+    rv = tr.obs_vel[i, i0:ic + 1] - tr.vel[i0:ic + 1]
+    v2 = np.sum(rv * rv, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tcpa = np.where(v2 > 1e-12, -np.sum(rel * rv, axis=1) / v2, 0.0)
+    dcpa = np.linalg.norm(rel + rv * tcpa[:, None], axis=1)
+    hit = np.flatnonzero((tcpa >= 0.0) & (tcpa <= cfg.act_tcpa_s) & (dcpa < cfg.act_dcpa_centre_m))
+    return i0 + int(hit[0]) if len(hit) else None
 
 
 def _target_dirs(i: int, tr: _Trace, cfg: ScoreConfig) -> np.ndarray:

@@ -684,7 +684,8 @@ class DynamicWindow:
             dist = np.minimum(dist, np.minimum(d_path, d_now))
             if mover_rules is not None and cfg.colregs:
                 violation = self._colregs_violation(
-                    traj, vel, v0, mv, np.asarray(mover_rules, dtype=np.int8).reshape(-1))
+                    traj, vel, v0, mv, np.asarray(mover_rules, dtype=np.int8).reshape(-1),
+                    course=tgt - _vec2("position", position))
 
         # ---------------------------------------------------------- admissibility
         speed = np.hypot(vel[:, 0], vel[:, 1])
@@ -777,13 +778,17 @@ class DynamicWindow:
         return np.hypot(dx, dy) - mv[None, :, 4:5] - self.hull_radius_m
 
     def _colregs_violation(self, traj: np.ndarray, vel: np.ndarray, v0: np.ndarray,
-                           mv: np.ndarray, rules: np.ndarray) -> np.ndarray:
+                           mv: np.ndarray, rules: np.ndarray,
+                           course: np.ndarray | None = None) -> np.ndarray:
         """(N,) in [0, 1]: how much each candidate breaks the movers' COLREGS rules.
 
         Give-way / head-on (rules 14-16): at the candidate's closest approach to the target
         (over its whole predicted trajectory), the target must be on own port side, and the
         vessel must not cross the target's course line ahead of it. Stand-on (rule 17a): the
-        change of velocity from V̂, relative to the cruise speed."""
+        change of velocity from V̂, relative to the cruise speed. Stand-on that acts (17(b),
+        (c)): no alteration to port of the course — V̂'s direction, or ``course`` (the
+        direction to the LOS target) once the vessel has slowed below 0.05 m/s, so that a
+        vessel that stopped for the target does not then drift to port behind it."""
         n = traj.shape[0]
         out = np.zeros(n)
         t = self._t
@@ -823,8 +828,10 @@ class DynamicWindow:
                     # rule 17(c): no alteration to port; the side at CPA is free
                     sp0 = float(np.hypot(*v0))
                     port = np.zeros(n, dtype=bool)
-                    if sp0 > 0.02:
-                        turn = ssa(np.arctan2(vel[:, 1], vel[:, 0]) - math.atan2(v0[1], v0[0]))
+                    ref = v0 if sp0 > 0.05 or course is None or not np.hypot(*course) > 1e-6 \
+                        else course
+                    if float(np.hypot(*ref)) > 0.02:
+                        turn = ssa(np.arctan2(vel[:, 1], vel[:, 0]) - math.atan2(ref[1], ref[0]))
                         port = (turn < -math.radians(10.0)) & (np.hypot(vel[:, 0], vel[:, 1]) > 0.02)
                     out = np.maximum(out, np.where(ahead | port, 1.0, 0.0))
                 else:
