@@ -832,6 +832,9 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
             raise HTTPException(404, str(e)) from None
         if name == runtime.recording_status().get("name"):
             raise HTTPException(409, f"{name} is still being written: stop the recording first")
+        if runtime.recordings.status(name) == "broken":
+            raise HTTPException(409, f"{name} was cut short and could not be rebuilt: it is not "
+                                     "a readable recording")
         return FileResponse(path, media_type="application/octet-stream", filename=name)
 
     # ---------------------------------------------------------------- map

@@ -317,6 +317,9 @@ class RecordingOut(BaseModel):
     error: Optional[str] = None
     last: Optional[RecordingLast] = Field(None, description="The recording that ended last")
     folder: str = Field(description="Where the console writes (chosen by the server)")
+    recovered_at_start: list[dict[str, Any]] = Field(
+        default_factory=list, description="Recordings cut short (the console was killed while "
+                                          "writing) that were rebuilt when it started")
 
 
 class RecordingFile(BaseModel):
@@ -324,6 +327,9 @@ class RecordingFile(BaseModel):
     bytes: int
     modified_unix_s: float
     active: bool = Field(description="Still being written (download it once it is stopped)")
+    status: Literal["recording", "complete", "recovered", "broken"] = Field(
+        description="recovered: rebuilt from a file whose writer was killed (at most its last "
+                    "second lost); broken: cut short and not rebuilt, never served")
     url: str
 
 

@@ -335,6 +335,10 @@ class ConsoleRuntime:
         """Zeroes the thrusters when the loop's heartbeat is late (console/runtime/safety.py)."""
         self.recordings = recordings if isinstance(recordings, RecordingStore) else \
             RecordingStore(recordings) if recordings is not None else RecordingStore()
+        try:  # recordings whose writer was killed (kill -9, power loss): rebuilt now
+            self.recovered_recordings: list[dict[str, Any]] = self.recordings.recover()
+        except OSError as e:
+            self.recovered_recordings = [{"name": str(self.recordings.folder), "error": str(e)}]
         self._rec: Any = None
         """The recorder the loop thread feeds (set and cleared in the loop thread only)."""
         self._rec_active: Any = None
@@ -1193,9 +1197,12 @@ class ConsoleRuntime:
         return d
 
     def recording_status(self) -> dict[str, Any]:
-        """``{on, name, since_t, messages, dropped, bytes, error, last, folder}``; ``last`` is
-        the summary of the recording that ended last (None before the first)."""
-        return dict(self._recording_brief(full=True), folder=str(self.recordings.folder))
+        """``{on, name, since_t, messages, dropped, bytes, error, last, folder,
+        recovered_at_start}``; ``last`` is the summary of the recording that ended last (None
+        before the first); ``recovered_at_start``: the recordings cut short that the console
+        rebuilt when it started (``{name, messages, stopped_at}`` or ``{name, error}``)."""
+        return dict(self._recording_brief(full=True), folder=str(self.recordings.folder),
+                    recovered_at_start=self.recovered_recordings)
 
     def start_recording(self) -> dict[str, Any]:
         """The Record toggle on: a new MCAP file in the recordings folder, named by the

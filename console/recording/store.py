@@ -40,6 +40,52 @@ class RecordingStore:
 
     def __init__(self, folder: str | Path = DEFAULT_FOLDER) -> None:
         self.folder = Path(folder)
+        self._status: dict[str, tuple[tuple[int, int], str]] = {}
+
+    def status(self, name: str, active: str | None = None) -> str:
+        """``recording`` (being written), ``complete``, ``recovered`` (rebuilt from a file cut
+        short, console/recording/repair.py) or ``broken`` (cut short, not rebuilt: never
+        served).  Cached per (size, mtime)."""
+        if name == active:
+            return "recording"
+        p = self.folder / name
+        try:
+            st = p.stat()
+        except OSError:
+            return "broken"
+        key = (int(st.st_size), int(st.st_mtime_ns))
+        hit = self._status.get(name)
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        from console.recording.repair import is_complete, recovered_info
+
+        if not is_complete(p):
+            val = "broken"
+        else:
+            val = "recovered" if recovered_info(p) is not None else "complete"
+        self._status[name] = (key, val)
+        return val
+
+    def recover(self, active: str | None = None) -> list[dict[str, Any]]:
+        """Rebuild every recording of the folder that was cut short (its writer killed),
+        except ``active``; one ``{name, messages, stopped_at}`` or ``{name, error}`` each.
+        The console calls this at start."""
+        from console.recording.repair import RecoveryError, is_complete, recover
+
+        out: list[dict[str, Any]] = []
+        if not self.folder.is_dir():
+            return out
+        for p in sorted(self.folder.iterdir()):
+            if (not NAME_RE.match(p.name) or p.is_symlink() or not p.is_file()
+                    or p.name == active or is_complete(p)):
+                continue
+            try:
+                r = recover(p)
+                out.append({"name": p.name, "messages": r["messages"],
+                            "stopped_at": r["stopped_at"]})
+            except (RecoveryError, OSError) as e:
+                out.append({"name": p.name, "error": str(e)})
+        return out
 
     def new_path(self, scenario: str, now: float | None = None) -> Path:
         """A fresh file name for a recording of ``scenario`` (the folder is made if needed)."""
@@ -58,7 +104,8 @@ class RecordingStore:
         raise RecordingStoreError("too many recordings started within one second")
 
     def list(self, active: str | None = None) -> list[dict[str, Any]]:
-        """The folder's recordings, newest first: ``{name, bytes, modified_unix_s, active}``."""
+        """The folder's recordings, newest first: ``{name, bytes, modified_unix_s, active,
+        status}`` (:meth:`status`)."""
         if not self.folder.is_dir():
             return []
         out = []
@@ -67,7 +114,8 @@ class RecordingStore:
                 continue
             st = p.stat()
             out.append({"name": p.name, "bytes": int(st.st_size),
-                        "modified_unix_s": round(st.st_mtime, 3), "active": p.name == active})
+                        "modified_unix_s": round(st.st_mtime, 3), "active": p.name == active,
+                        "status": self.status(p.name, active)})
         out.sort(key=lambda d: (d["modified_unix_s"], d["name"]), reverse=True)
         return out
 

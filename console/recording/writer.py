@@ -799,11 +799,34 @@ class Recorder:
     def _ns(self, t: float) -> int:
         return _ns(float(t) - self.t0)
 
+    flush_s = 0.5
+    """Wall time between two forced chunk ends + file flushes [s]: a writer killed outright
+    (``kill -9``, power loss) leaves at most this much, plus the queue's lag, unreadable at
+    the file's end (console/recording/repair.py rebuilds the rest; issue 17 item 8)."""
+
+    def _flush_due(self) -> None:
+        now = time.monotonic()
+        if now - self._flushed_at < self.flush_s:
+            return
+        self._flushed_at = now
+        # mcap-python (1.6) ends a chunk only when it is full or at finish(); its private
+        # finaliser is the only way to bound the loss in time (constraints.txt pins mcap)
+        fin = getattr(self._writer, "_Writer__finalize_chunk", None)
+        try:
+            if fin is not None:
+                fin()
+            self._file.flush()
+        except Exception as e:  # noqa: BLE001 - a full disk: said in error, the loop goes on
+            if self.error is None:
+                self.error = f"{type(e).__name__}: {e}"
+
     def _run(self) -> None:
         q = self._q
         go = self._go
         half = max(1, self.queue_size // 2)
+        self._flushed_at = time.monotonic()
         while True:
+            self._flush_due()
             # Stand aside while the loop runs a guidance tick (unless the queue fills up):
             # waiting on the event releases the GIL, so the tick does not wait for it.
             if not go.is_set() and len(q) < half and not self._stop.is_set():
