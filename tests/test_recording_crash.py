@@ -144,3 +144,59 @@ def test_a_finished_recording_is_complete_and_left_alone(tmp_path):
     assert is_complete(path) and store.status(path.name) == "complete"
     assert store.recover() == []
     assert path.read_bytes() == before
+
+
+# ------------------------------------------------------------------------------ full disk
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 24 MB tmpfs (needs root: skipped where mounting is not allowed)."""
+    d = tmp_path / "small"
+    d.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(d)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({r.stderr.strip() or r.returncode}): "
+                    "the full-disk test needs root")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+def test_a_full_disk_ends_the_recording_at_once_and_says_so(small_disk):
+    folder = small_disk / "rec"
+    rt = ConsoleRuntime("open-water", speed=0, recordings=folder)
+    try:
+        rt.start()
+        st = rt.start_recording()
+        name = st["name"]
+        # the disk fills up under the running recording (another program's file)
+        free = rt.recordings.free_bytes()
+        (small_disk / "filler").write_bytes(b"\0" * max(0, free - 150_000))
+        t0 = time.monotonic()
+        while rt.recording_status()["on"] and time.monotonic() - t0 < 60:
+            time.sleep(0.05)
+        status = rt.recording_status()
+        assert not status["on"], "the recording kept running on a full disk"
+        last = status["last"]
+        assert last["name"] == name and "FAILED" in last["why"] and "No space left" in last["why"]
+        snap = rt.snapshot()
+        assert "No space left" in (snap.message or ""), snap.message
+        events = [e.message for e in rt.stack.events if e.kind == "recording"]
+        assert any("FAILED" in m for m in events), events
+        # the count does not go on rising; the loop goes on
+        n = rt.recording_status()["last"]["messages"]
+        t_sim = rt.snapshot().t
+        time.sleep(1.0)
+        assert rt.recording_status()["last"]["messages"] == n
+        assert rt.snapshot().t > t_sim
+        # a new recording on the full disk is refused with the reason; no 0-byte file
+        files_before = sorted(p.name for p in folder.iterdir())
+        with pytest.raises(Exception, match="MB free"):
+            rt.start_recording()
+        assert sorted(p.name for p in folder.iterdir()) == files_before
+        with TestClient(create_app(rt)) as c:
+            r = c.post("/api/recording", json={"on": True})
+            assert r.status_code == 409 and "MB free" in r.json()["detail"]
+    finally:
+        rt.shutdown()

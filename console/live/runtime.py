@@ -68,6 +68,9 @@ SPEEDS = (1.0, 2.0, 5.0, 0.0)
 """Simulation speed factors offered to the operator; 0 = as fast as possible."""
 HISTORY_S = 60.0
 SWITCH_INTERVAL_S = 0.0005
+MIN_FREE_BYTES = 16_000_000
+"""A recording does not start with less free space than this in its folder (a console
+recording writes ~0.1-0.3 MB/s; issue 17 item 9)."""
 RECORDED_MAP_CELLS = 1024 * 1024
 """Largest uploaded map a recording's /commands carries (compressed in the loop thread: a
 1024² map takes milliseconds, a 4096² one would stall the loop)."""
@@ -563,6 +566,17 @@ class ConsoleRuntime:
         """Hand this tick to the recorder (loop thread; never blocks, see console/recording)."""
         rec = self._rec
         if rec is None or self.loop._k <= self._rec_from_k:  # _k: the tick after this one
+            return
+        if rec.failed is not None:  # a full disk: end it now, and say so everywhere
+            self._rec = None
+            why = f"recording FAILED: {rec.failed}"
+            self.stack.add_event(t, "recording", why)
+            self._message = f"⚠ {why}"
+            self._message_wall = time.monotonic()
+            log.error("%s", why)
+            # closing drains the writer thread: not in the loop's thread
+            threading.Thread(target=self._end_recording, args=(rec, why),
+                             name="recording-failed", daemon=True).start()
             return
         state = getattr(self.backend, "state", None)  # the simulator's truth
         eta = getattr(state, "eta", None)
@@ -1217,6 +1231,10 @@ class ConsoleRuntime:
                 path = self.recordings.new_path(self.scenario.name)
             except RecordingStoreError as e:
                 raise CommandError(str(e)) from None
+            free = self.recordings.free_bytes()
+            if free is not None and free < MIN_FREE_BYTES:
+                raise CommandError(f"not recording: {free / 1e6:.1f} MB free in "
+                                   f"{self.recordings.folder} (needs {MIN_FREE_BYTES / 1e6:.0f} MB)")
             sc = self.scenario
             run = {"scenario": sc.name, "seed": self.seed, "backend": self.backend_name,
                    "source": str(sc.source), "scenario_raw": sc.raw,
@@ -1283,8 +1301,10 @@ class ConsoleRuntime:
         """Finish ``rec`` (any thread but the loop's: closing drains the writer's queue)."""
         if self._rec is rec:
             self._rec = None
-        s = rec.close()
+        s = rec.close()  # harmless a second time (the operator stopped it as it failed)
         name = Path(s["path"]).name
+        if s["bytes"] == 0:  # nothing reached the disk: no empty file in the listing
+            rec.path.unlink(missing_ok=True)
         self._rec_last = {"name": name, "messages": s["total"], "dropped": s["dropped"],
                           "bytes": s["bytes"], "error": s["error"], "why": why}
         if self._rec_active is rec:

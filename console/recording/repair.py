@@ -68,22 +68,38 @@ def recover(path: str | Path) -> dict[str, Any]:
     ``{messages, channels, last_log_time_ns, stopped_at, broken}``.  The original moves to
     ``path.broken``; the rebuilt file takes its name (written beside it, then renamed).
     Raises :class:`RecoveryError` when nothing can be read."""
-    from mcap.records import Channel, Header, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-    from mcap.writer import CompressionType, Writer
-
     p = Path(path)
     broken = p.with_name(p.name + ".broken")
     tmp = p.with_name(p.name + ".recovering")
-    n = 0
-    last = 0
-    n_channels = 0
-    stopped = "end of the file"
     try:
         src = open(p, "rb")
     except OSError as e:
         raise RecoveryError(f"cannot read {p}: {e.strerror or e}") from None
-    with src, open(tmp, "wb") as out:
+    try:
+        info = _rebuild(src, tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # e.g. the disk that cut the recording is still full
+        raise
+    finally:
+        src.close()
+    if info is None:
+        raise RecoveryError(f"{p.name}: no readable MCAP records")
+    info["original_bytes"] = p.stat().st_size
+    os.replace(p, broken)
+    os.replace(tmp, p)
+    return dict(info, broken=str(broken))
+
+
+def _rebuild(src: Any, tmp: Path) -> dict[str, Any] | None:
+    from mcap.records import Channel, Header, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import CompressionType, Writer
+
+    n = 0
+    last = 0
+    n_channels = 0
+    stopped = "end of the file"
+    with open(tmp, "wb") as out:
         w: Writer | None = None
         sch_map: dict[int, int] = {}
         ch_map: dict[int, int] = {}
@@ -120,17 +136,15 @@ def recover(path: str | Path) -> dict[str, Any]:
         if w is None:
             out.close()
             tmp.unlink(missing_ok=True)
-            raise RecoveryError(f"{p.name}: no readable MCAP records ({stopped})")
+            return None
         w.add_metadata(RECOVERED_KEY, {
             "messages": str(n), "channels": str(n_channels), "last_log_time_ns": str(last),
-            "stopped_at": stopped[:200], "original_bytes": str(p.stat().st_size)})
+            "stopped_at": stopped[:200]})
         w.finish()
         out.flush()
         os.fsync(out.fileno())
-    os.replace(p, broken)
-    os.replace(tmp, p)
     return {"messages": n, "channels": n_channels, "last_log_time_ns": last,
-            "stopped_at": stopped, "broken": str(broken)}
+            "stopped_at": stopped}
 
 
 def describe(path: str | Path) -> str:

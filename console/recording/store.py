@@ -42,6 +42,16 @@ class RecordingStore:
         self.folder = Path(folder)
         self._status: dict[str, tuple[tuple[int, int], str]] = {}
 
+    def free_bytes(self) -> int | None:
+        """Free space of the folder's file system [bytes] (None when it cannot be read)."""
+        import shutil
+
+        try:
+            return int(shutil.disk_usage(self.folder if self.folder.is_dir()
+                                         else self.folder.parent).free)
+        except OSError:
+            return None
+
     def status(self, name: str, active: str | None = None) -> str:
         """``recording`` (being written), ``complete``, ``recovered`` (rebuilt from a file cut
         short, console/recording/repair.py) or ``broken`` (cut short, not rebuilt: never

@@ -491,6 +491,10 @@ class Recorder:
         self.counts: Counter[str] = Counter()
         """Messages written, per topic (writer thread)."""
         self.error: str | None = None
+        self.failed: str | None = None
+        """Set by the writer thread when the file cannot be written any more (a full disk, an
+        I/O error): nothing more is queued or written; the console ends the recording and
+        says so (issue 17 item 9)."""
         self._q: deque = deque()
         self._stop = threading.Event()
         self._go = threading.Event()
@@ -619,7 +623,10 @@ class Recorder:
                 except Exception as e:  # noqa: BLE001
                     self.error = self.error or f"finishing the file: {e}"
                 finally:
-                    self._file.close()
+                    try:
+                        self._file.close()
+                    except OSError as e:  # the buffer's last bytes on a full disk
+                        self.error = self.error or f"closing the file: {e.strerror or e}"
             self._stack = None
             self._summary = self.summary()
             return self._summary
@@ -812,13 +819,14 @@ class Recorder:
         # mcap-python (1.6) ends a chunk only when it is full or at finish(); its private
         # finaliser is the only way to bound the loss in time (constraints.txt pins mcap)
         fin = getattr(self._writer, "_Writer__finalize_chunk", None)
+        if self.failed is not None:
+            return
         try:
             if fin is not None:
                 fin()
             self._file.flush()
         except Exception as e:  # noqa: BLE001 - a full disk: said in error, the loop goes on
-            if self.error is None:
-                self.error = f"{type(e).__name__}: {e}"
+            self._fail(e)
 
     def _run(self) -> None:
         q = self._q
@@ -846,7 +854,17 @@ class Recorder:
                 continue
             self._handle(item)
 
+    def _fail(self, e: BaseException) -> None:
+        if self.error is None:
+            self.error = f"{type(e).__name__}: {e}"
+        if isinstance(e, OSError) and self.failed is None:
+            self.failed = (f"cannot write {self.path.name}: "
+                           f"{e.strerror or type(e).__name__}")
+            self._accepting = False   # the count stops; the queue is dropped below
+
     def _handle(self, item: Any) -> None:
+        if self.failed is not None:
+            return
         try:
             if self._header_due:
                 self._write_header()
@@ -859,8 +877,7 @@ class Recorder:
             else:
                 self._on_guidance(item)
         except Exception as e:  # noqa: BLE001 - a bad item must not stop the recording
-            if self.error is None:
-                self.error = f"{type(e).__name__}: {e}"
+            self._fail(e)
 
     def _write(self, topic: str, ns: int, msg: dict) -> None:
         self._raw(topic, ns, json.dumps(msg, separators=(",", ":"), allow_nan=False,
