@@ -150,8 +150,12 @@ def test_a_finished_recording_is_complete_and_left_alone(tmp_path):
 @pytest.fixture
 def small_disk(tmp_path):
     """A 24 MB tmpfs (needs root: skipped where mounting is not allowed)."""
+    import shutil
+
     d = tmp_path / "small"
     d.mkdir()
+    if shutil.which("mount") is None or shutil.which("umount") is None:
+        pytest.skip("no mount/umount on this machine: the full-disk test needs a small tmpfs")
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(d)],
                        capture_output=True, text=True)
     if r.returncode != 0:
