@@ -215,9 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--config", default=None, help="TOML configuration overrides")
     e.set_defaults(func=cmd_emulate)
 
-    from console.apps import slam_offline, suite
+    from console.apps import mission_files, slam_offline, suite
 
     suite.add_parser(sub)
+    mission_files.add_parser(sub)
     slam_offline.add_parser(sub)
 
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")

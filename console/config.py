@@ -487,6 +487,11 @@ class MissionConfig(_Validated):
     the mission started."""
     max_blocked_replans: int = bounded(3, 1, 100)
     """Re-plans for "no progress" in a row before the vessel holds and waits for the operator."""
+    origin_lat_deg: float = bounded(63.4206, -89.0, 89.0)
+    """Latitude of the map frame's origin, for QGroundControl .plan files (default: about the
+    MC-lab basin, Tyholt, Trondheim) [deg] (console/missions/files.py)."""
+    origin_lon_deg: float = bounded(10.4037, -180.0, 180.0)
+    """Longitude of the map frame's origin [deg]; x points north, y east."""
 
 
 @dataclass(frozen=True)
