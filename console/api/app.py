@@ -647,29 +647,43 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     async def index() -> HTMLResponse:
         return HTMLResponse(landing)
 
-    @app.get("/healthz", response_model=S.Ok, tags=["meta"])
+    @app.get("/healthz", response_model=S.Ok, tags=["meta"], summary="Liveness")
     async def healthz() -> dict:
+        """Always ``{"ok": true}`` while the server answers (for a service manager)."""
         return {"ok": True}
 
-    @app.get("/api/info", response_model=S.InfoOut, tags=["meta"])
+    @app.get("/api/info", response_model=S.InfoOut, tags=["meta"],
+             summary="The viewer's URL, the speeds, the scenario and backend")
     async def info() -> dict:
+        """What a client needs to start: where the 3D/2D viewer is, the simulation speeds it
+        may ask for, and the running scenario and backend."""
         s = snap()
         return {"viewer_url": viewer_url, "speeds": list(SPEEDS), "scenario": s.scenario,
                 "backend": s.backend}
 
     # ---------------------------------------------------------------- state
-    @app.get("/api/state", response_model=S.StateOut, tags=["state"])
+    @app.get("/api/state", response_model=S.StateOut, tags=["state"],
+             summary="The loop's latest snapshot")
     async def get_state() -> Response:
+        """Pose, mode, mission progress, path, DW choice, obstacles, tracks, safety, faults,
+        recording, and ``seq``: the last command the loop applied (wait for it after a
+        command)."""
         return Response(states.text(snap()), media_type="application/json")
 
     # ---------------------------------------------------------------- mission
-    @app.post("/api/goal", response_model=S.GoalOut, responses=_ERRORS, tags=["mission"])
+    @app.post("/api/goal", response_model=S.GoalOut, responses=_ERRORS, tags=["mission"],
+              summary="Go to one point (a one-waypoint mission)")
     def post_goal(body: S.GoalIn) -> dict:
+        """Replaces the mission. A goal no water connects to the vessel is refused (422, the
+        reason in metres) and the current mission is kept."""
         p = _cmd(runtime.set_goal, body.x, body.y)
         return {"goal": _xy(p)}
 
-    @app.post("/api/mission", response_model=S.MissionOut, responses=_ERRORS, tags=["mission"])
+    @app.post("/api/mission", response_model=S.MissionOut, responses=_ERRORS, tags=["mission"],
+              summary="Start a mission: waypoints, or items (docs/missions.md)")
     def post_mission(body: S.MissionIn) -> dict:
+        """Give exactly one of ``waypoints`` (with an optional ``speed_mps``) or ``items``
+        (waypoint, station_keep, heading, wait). Answers with the command's ``seq``."""
         if (body.waypoints is None) == (body.items is None):
             raise HTTPException(422, "give exactly one of waypoints or items")
         if body.items is not None:
@@ -694,13 +708,17 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
                 if runtime.snapshot().mission is not None else None}
 
     # ---------------------------------------------------------------- obstacles
-    @app.get("/api/obstacles", response_model=list[S.ObstacleOut], tags=["obstacles"])
+    @app.get("/api/obstacles", response_model=list[S.ObstacleOut], tags=["obstacles"],
+             summary="The obstacles: the scenario's and the operator's")
     def list_obstacles() -> list:
+        """Every obstacle of the world now, virtual ones included, with its id and source."""
         return [obstacle_dict(o) for o in snap().obstacles]
 
     @app.post("/api/obstacles", status_code=201, response_model=S.ObstacleId, responses=_ERRORS,
-              tags=["obstacles"])
+              tags=["obstacles"], summary="Add an obstacle (virtual: seen by the planner only)")
     def post_obstacle(body: S.ObstacleIn) -> dict:
+        """A circle or box, optionally moving. Refused (422) on the vessel itself or outside
+        the map."""
         kw: dict[str, Any] = {"kind": body.kind, "center": tuple(body.center),
                               "virtual": body.virtual, "name": body.name}
         if body.size is not None:
@@ -714,26 +732,33 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         return {"id": int(_cmd(runtime.add_obstacle, **kw))}
 
     @app.get("/api/obstacles/{oid}", response_model=S.ObstacleOut, responses=_ERRORS_404,
-             tags=["obstacles"])
+             tags=["obstacles"], summary="One obstacle")
     def get_obstacle(oid: int) -> dict:
+        """The obstacle with id ``oid`` (404 when there is none)."""
         for o in snap().obstacles:
             if o.id == oid:
                 return obstacle_dict(o)
         raise HTTPException(404, f"no obstacle with id {oid}")
 
     @app.delete("/api/obstacles/{oid}", status_code=204, responses=_ERRORS_404,
-                tags=["obstacles"])
+                tags=["obstacles"], summary="Remove an obstacle")
     def delete_obstacle(oid: int) -> Response:
+        """Removes obstacle ``oid`` (404 when there is none)."""
         _cmd(runtime.remove_obstacle, oid, status=404)
         return Response(status_code=204)
 
     # ---------------------------------------------------------------- scenario, backend
-    @app.get("/api/scenarios", response_model=S.ScenariosOut, tags=["scenario"])
+    @app.get("/api/scenarios", response_model=S.ScenariosOut, tags=["scenario"],
+             summary="The built-in scenarios and the current one")
     def list_scenarios() -> dict:
+        """Names ``POST /api/scenario`` accepts."""
         return {"current": snap().scenario, "scenarios": sorted(builtin_scenarios())}
 
-    @app.post("/api/scenario", response_model=S.ScenarioOut, responses=_ERRORS, tags=["scenario"])
+    @app.post("/api/scenario", response_model=S.ScenarioOut, responses=_ERRORS_409,
+              tags=["scenario"], summary="Load a built-in scenario")
     async def post_scenario(body: S.ScenarioIn) -> dict:
+        """Answered once the loop has set it up (``/api/state`` then shows it); 409 when the
+        loop refused it."""
         name = body.name
         if ("/" in name or "\\" in name or ".." in name or "\x00" in name
                 or name.lower().endswith(".toml")):
@@ -752,8 +777,10 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     @app.post("/api/backend", response_model=S.BackendOut,
               responses={**_ERRORS, 409: {"model": S.Error,
                                           "description": "Backend not available"}},
-              tags=["scenario"])
+              tags=["scenario"], summary="Switch between the simulator and the hardware")
     async def post_backend(body: S.BackendIn) -> dict:
+        """Answered with the loop's verdict: 409 when the devices cannot be opened (the old
+        backend keeps running)."""
         # the switch is the loop's (it opens the devices): answered with its verdict
         seq = _cmd(runtime.set_backend, body.backend, status=409)
         if seq:
@@ -768,49 +795,61 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     @app.post("/api/stop", response_model=S.StoppedOut, tags=["control"],
               summary="STOP: thrusters to zero now, held until resume or a new mission")
     async def post_stop() -> dict:
+        """Answered at once, on the event loop (never queued behind other requests)."""
         runtime.stop()
         return {"stopped": True}
 
     @app.post("/api/resume", response_model=S.StoppedOut, tags=["control"],
               summary="Clear a STOP (and a latched safety stop)")
     async def post_resume() -> dict:
+        """Only this clears a STOP, whatever was queued before it."""
         runtime.resume()
         return {"stopped": False}
 
-    @app.post("/api/pause", response_model=S.PausedOut, responses=_ERRORS, tags=["control"])
+    @app.post("/api/pause", response_model=S.PausedOut, responses=_ERRORS, tags=["control"],
+              summary="Pause or run the simulation clock")
     def post_pause(body: S.PauseIn) -> dict:
+        """The simulator (or a replay) stops its clock; refused on hardware."""
         _cmd(runtime.set_paused, body.paused)
         return {"paused": body.paused}
 
-    @app.post("/api/speed", response_model=S.SpeedOut, responses=_ERRORS, tags=["control"])
+    @app.post("/api/speed", response_model=S.SpeedOut, responses=_ERRORS, tags=["control"],
+              summary="Simulation speed (a factor of real time)")
     def post_speed(body: S.SpeedIn) -> dict:
+        """One of the speeds of ``/api/info``; refused on hardware."""
         _cmd(runtime.set_speed, body.factor)
         return {"speed": body.factor}
 
-    @app.post("/api/reset", response_model=S.ResetOut, tags=["control"])
+    @app.post("/api/reset", response_model=S.ResetOut, responses=_ERRORS, tags=["control"],
+              summary="Start the scenario over")
     def post_reset() -> dict:
+        """The vessel back at its start, the scenario's obstacles and mission; t = 0."""
         _cmd(runtime.reset)
         return {"reset": True, "scenario": snap().scenario}
 
-    @app.post("/api/seek", response_model=SeekOut, responses=_ERRORS, tags=["control"])
+    @app.post("/api/seek", response_model=SeekOut, responses=_ERRORS, tags=["control"],
+              summary="Jump to a time")
     def post_seek(body: SeekIn) -> dict:
         """Jump to time ``t`` (a log replay's timeline; the simulator re-runs from 0)."""
         return {"t": _cmd(runtime.seek, body.t)}
 
     # ---------------------------------------------------------------- recording
-    @app.get("/api/recording", response_model=S.RecordingOut, tags=["recording"])
+    @app.get("/api/recording", response_model=S.RecordingOut, tags=["recording"],
+             summary="The recording now (and what was rebuilt at start)")
     def get_recording() -> dict:
         """Is the console recording, to which file, how many messages so far."""
         return _clean(runtime.recording_status())
 
-    @app.post("/api/recording", response_model=S.RecordingOut, responses=_ERRORS, tags=["recording"])
+    @app.post("/api/recording", response_model=S.RecordingOut, responses=_ERRORS_409,
+              tags=["recording"], summary="The Record toggle")
     def post_recording(body: S.RecordIn) -> dict:
         """The Record toggle: every stream of the loop to a new MCAP file in the server's
         recordings folder (its name is the server's choice: scenario and UTC time)."""
         fn = runtime.start_recording if body.on else runtime.stop_recording
         return _clean(_cmd(fn, status=409))
 
-    @app.get("/api/recordings", response_model=list[S.RecordingFile], tags=["recording"])
+    @app.get("/api/recordings", response_model=list[S.RecordingFile], tags=["recording"],
+             summary="The recordings folder, with each file's status")
     def list_recordings() -> list:
         """The recordings folder, newest first; ``url`` downloads one."""
         active = runtime.recording_status().get("name")
@@ -819,7 +858,9 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     @app.get("/api/recordings/{name}", tags=["recording"], responses={
         200: {"content": {"application/octet-stream": {}}, "description": "The MCAP file"},
         404: {"model": S.Error, "description": "No such recording"},
-        409: {"model": S.Error, "description": "Still being written"}})
+        409: {"model": S.Error, "description": "Still being written, or cut short and not "
+                                                "rebuilt (broken)"}},
+        summary="Download one recording (MCAP)")
     def get_recording_file(name: str) -> Response:
         """One finished recording (opens in Foxglove, ``usv-console replay``/``report``)."""
         from fastapi.responses import FileResponse
@@ -841,12 +882,15 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     @app.get("/api/map", tags=["map"], responses={
         200: {"content": {"image/png": {}, "application/x-yaml": {},
                           "image/x-portable-graymap": {}},
-              "description": "PNG (legend of thesis fig. 7.5b) or the ROS map_server files"}})
+              "description": "PNG (legend of thesis fig. 7.5b) or the ROS map_server files"},
+        **_ERRORS}, summary="The map: PNG, or ROS map_server YAML/PGM")
     def get_map(format: Literal["png", "yaml", "pgm"] = "png",
                 layer: Literal["combined", "prior"] = Query(
                     "combined", description="yaml/pgm: the a-priori map, or it combined with "
                                             "the LIDAR's hits and free cells"),
                 scale: int = Query(1, ge=1, le=8, description="png: pixels per cell")) -> Response:
+        """The combined map (a-priori + LIDAR) as a PNG, or the a-priori / combined map as
+        the two files of ROS ``map_server``."""
         m = snap().map
         if format == "png":
             data = maps.get(m, ("png", scale), lambda: map_png(m, scale))
@@ -866,8 +910,11 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
                 "yaml": {"type": "string", "format": "binary",
                          "description": "ROS map_server YAML; its `image:` names the PGM"},
                 "pgm": {"type": "string", "format": "binary",
-                        "description": "The PGM image (P5 or P2)"}}}}}}})
+                        "description": "The PGM image (P5 or P2)"}}}}}}},
+        summary="Upload an a-priori map (ROS map_server YAML + PGM)")
     async def put_map(request: Request) -> dict:
+        """A multipart upload of the YAML and its PGM (their bytes, never a server path;
+        sizes bounded); the mission re-plans on the new map."""
         body = await request.body()
 
         def work() -> dict:
@@ -885,12 +932,16 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
             raise HTTPException(e.status, e.detail) from None
 
     # ---------------------------------------------------------------- DW config
-    @app.get("/api/config/dw", response_model=S.DWOut, tags=["config"])
+    @app.get("/api/config/dw", response_model=S.DWOut, tags=["config"],
+             summary="The Dynamic Window's parameters")
     def get_dw() -> dict:
+        """Table D.1's weights and the window, as the loop uses them now."""
         return dw_dict(runtime.dw_config())
 
-    @app.patch("/api/config/dw", response_model=S.DWOut, responses=_ERRORS, tags=["config"])
+    @app.patch("/api/config/dw", response_model=S.DWOut, responses=_ERRORS, tags=["config"],
+               summary="Change Dynamic Window parameters live")
     def patch_dw(body: S.DWPatchIn) -> dict:  # type: ignore[valid-type]
+        """Each value is checked against its bound (422 with the bound); the rest stay."""
         changes = body.model_dump(exclude_unset=True)  # type: ignore[attr-defined]
         return dw_dict(_cmd(runtime.patch_dw, changes))
 

@@ -365,15 +365,23 @@ async def _deny_ws(scope: dict, send: Callable, status: int, detail: str,
 
 def add_openapi_security(app: Any, policy: AuthPolicy) -> None:
     """Declare the bearer token in the OpenAPI schema (the /docs "Authorize" button sends it)
-    on every operation that needs it."""
-    if not policy.required:
-        return
+    on every operation that needs it, and the middleware's 403 (a foreign ``Origin`` on a
+    command; a foreign ``Host`` on a loopback console) on every operation."""
     build = app.openapi
 
     def openapi() -> dict:
         if app.openapi_schema is not None:
             return app.openapi_schema
         schema = build()
+        for ops in schema.get("paths", {}).values():
+            for method, op in ops.items():
+                if isinstance(op, dict) and method.upper() in _HTTP_METHODS:
+                    op.setdefault("responses", {}).setdefault("403", {
+                        "description": "Refused before routing: a command from a foreign "
+                                       "Origin, or a foreign Host on a loopback console"})
+        if not policy.required:
+            app.openapi_schema = schema
+            return schema
         schema.setdefault("components", {}).setdefault("securitySchemes", {})["bearer"] = {
             "type": "http", "scheme": "bearer",
             "description": "The console token (printed at start when generated)"}
