@@ -145,7 +145,12 @@ def test_state_of_a_running_loop(live):
 def test_goal(idle):
     rt, c = idle
     r = c.post("/api/goal", json={"x": 12, "y": 2.5})
-    assert r.status_code == 200 and r.json() == {"goal": {"x": 12.0, "y": 2.5}}
+    assert r.status_code == 200 and r.json()["goal"] == {"x": 12.0, "y": 2.5}
+    seq = r.json()["seq"]
+    assert isinstance(seq, int) and seq > 0
+    # a script waits on the sequence number, not on a time
+    assert rt.wait_applied(seq, timeout_s=10.0) == "applied"
+    assert c.get("/api/state").json()["seq"] >= seq
     assert core(c)["goal"] == {"x": 12.0, "y": 2.5}
 
 

@@ -676,8 +676,8 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     def post_goal(body: S.GoalIn) -> dict:
         """Replaces the mission. A goal no water connects to the vessel is refused (422, the
         reason in metres) and the current mission is kept."""
-        p = _cmd(runtime.set_goal, body.x, body.y)
-        return {"goal": _xy(p)}
+        seq, p = _cmd(runtime.submit_goal, body.x, body.y)
+        return {"goal": _xy(p), "seq": seq}
 
     @app.post("/api/mission", response_model=S.MissionOut, responses=_ERRORS, tags=["mission"],
               summary="Start a mission: waypoints, or items (docs/missions.md)")

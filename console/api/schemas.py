@@ -229,6 +229,8 @@ class Error(BaseModel):
 
 class GoalOut(BaseModel):
     goal: XY
+    seq: int = Field(description="The command's sequence number: /api/state's seq reaches it "
+                                 "once the loop has applied it")
 
 
 class MissionOut(BaseModel):

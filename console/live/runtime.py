@@ -841,9 +841,14 @@ class ConsoleRuntime:
 
     # the console's command methods: the API and the view call these
     def set_goal(self, x: float, y: float) -> np.ndarray:
+        return self.submit_goal(x, y)[1]
+
+    def submit_goal(self, x: float, y: float) -> tuple[int, np.ndarray]:
+        """A one-point mission; returns (sequence number, the checked goal)."""
         p = check_xy(self.snapshot(), x, y)
         check_free(self.snapshot(), p)
-        return self.set_mission([p])[0]
+        seq, wps = self.submit_mission([p])
+        return seq, wps[0]
 
     def set_mission(self, waypoints, speed_mps: float | None = None) -> np.ndarray:
         return self.submit_mission(waypoints, speed_mps)[1]
