@@ -322,3 +322,22 @@ def test_record_button_toggles_a_recording(live):
     snap = rt.wait_for(lambda s: not s.recording.get("on"), timeout=30)
     assert "● REC" not in view.status_markdown(snap)
     assert (rt.recordings.folder / name).stat().st_size > 1000
+
+
+def test_status_shows_a_blocked_mission_with_its_reason():
+    """Issue 18 item 2: the operator's alert when the vessel makes no progress."""
+    import dataclasses
+
+    from console.gnc.types import Event
+
+    rt = ConsoleRuntime("open-water", speed=0, autostart=False)
+    try:
+        snap = rt.snapshot()
+        assert "BLOCKED" not in ConsoleView.status_markdown(snap)
+        why = "blocked: 0.12 m closer to waypoint 2 in 40 s (needs 0.3 m); holding"
+        blocked = dataclasses.replace(snap, mode="blocked",
+                                      events=snap.events + (Event(12.0, "blocked", why),))
+        text = ConsoleView.status_markdown(blocked)
+        assert "BLOCKED" in text and why in text
+    finally:
+        rt.shutdown()

@@ -1369,6 +1369,10 @@ class ConsoleView:
                          f"messages, {snap.recording.get('dropped', 0)} dropped)")
         for f in snap.faults:
             lines.append(f"⛔ fault: {f}")
+        if snap.mode == "blocked":  # issue 18 item 2: the operator's alert, with the reason
+            why = next((e.message for e in reversed(snap.events) if e.kind == "blocked"),
+                       "no progress along the mission")
+            lines.append(f"⛔ **BLOCKED** — {why}; resume, skip or abort the mission")
         if snap.message:
             lines.append(f"⚠ {snap.message}")
         return "  \n".join(lines)
