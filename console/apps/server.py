@@ -89,7 +89,11 @@ class ConsoleServer:
         from console.api.app import create_app
         from console.web.scene import ConsoleView
 
+        from console.web import viser_guard
+
         self.runtime = runtime
+        # frames capped, Host checked on a loopback console (issue 17 items 3, 11)
+        viser_guard.install(loopback_only=self.auth.loopback_origins)
         self.viser = viser.ViserServer(host=self.viewer_host, port=self.viewer_port, verbose=False)
         self.viewer_port = int(self.viser.get_port())  # viser moves on when the port is taken
         self.auth = dataclasses.replace(self.auth, ports=(self.port, self.viewer_port))
