@@ -299,6 +299,12 @@ def test_viewer_timeline_only_in_replay(log):
         view = ConsoleView(rt, server)
         h = view.handles
         assert "timeline" in h and "play" in h
+        # read-only (issue 17): no mission, thruster or scenario controls, a note instead
+        assert "read_only" in h and "read-only" in h["read_only"].content
+        for key in ("click_mode", "start_mission", "stop", "resume", "scenario", "backend"):
+            assert key not in h, key
+        assert view.handle_click((5.0, 3.0, 5.0), (0.0, 0.0, -1.0)) is None
+        assert "read-only" in view.message
         assert h["timeline"].max == pytest.approx(round(T_LIMIT, 1))
         h["timeline"].value = 8.0  # as if dragged: the callback seeks
         view._cmd_seek(h)
@@ -321,6 +327,8 @@ def test_viewer_timeline_only_in_replay(log):
     try:
         v2 = ConsoleView(rt2, server2)
         assert "timeline" not in v2.handles and "play" not in v2.handles
+        assert "read_only" not in v2.handles
+        assert all(k in v2.handles for k in ("click_mode", "stop", "resume", "scenario"))
     finally:
         server2.stop()
         rt2.shutdown()

@@ -392,15 +392,22 @@ class ConsoleView:
         def on(fn: Callable[[], None]) -> Callable[[Any], None]:
             return self._guarded(lambda ev: fn(), ctl)
 
-        ctl["stop"] = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
-                                     hint="zero the thrusters now (held until resume or a new goal)",
-                                     order=order())
-        ctl["stop"].on_click(on(self._cmd_stop))
-        ctl["resume"] = gui.add_button("resume", color="green", order=order())
-        ctl["resume"].on_click(on(self._cmd_resume))
-
         end = getattr(self.runtime, "replay_end", None)
-        if end is not None:  # log replay (console/recording/replay.py): a timeline
+        replay = end is not None
+        if replay:  # a replay is read-only: no mission, thruster or world controls
+            ctl["read_only"] = gui.add_markdown(
+                "**Replay of a recording — read-only.** The timeline, play/pause, speed and "
+                "reset work; missions, obstacles, STOP and the DW are the recording's.",
+                order=order())
+        else:
+            ctl["stop"] = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
+                                         hint="zero the thrusters now (held until resume or a "
+                                              "new goal)", order=order())
+            ctl["stop"].on_click(on(self._cmd_stop))
+            ctl["resume"] = gui.add_button("resume", color="green", order=order())
+            ctl["resume"].on_click(on(self._cmd_resume))
+
+        if replay:  # log replay (console/recording/replay.py): a timeline
             with gui.add_folder("Timeline", order=order()):
                 ctl["timeline"] = gui.add_slider("t [s]", 0.0, max(0.1, round(float(end), 1)), 0.1,
                                                  0.0, hint="drag to seek (re-runs the stack up to there)")
@@ -408,18 +415,19 @@ class ConsoleView:
                 ctl["play"] = gui.add_button("play" if snap.paused else "pause")
                 ctl["play"].on_click(on(lambda: self._cmd_play(ctl)))
 
-        with gui.add_folder("Mission", order=order()):
-            ctl["click_mode"] = gui.add_dropdown("click mode", CLICK_MODES, initial_value=CLICK_MODES[0],
-                                                 hint="what a click on the water does")
-            ctl["click_mode"].on_update(on(self._mark_dirty))
-            ctl["start_mission"] = gui.add_button("start mission", hint="send the clicked waypoints")
-            ctl["start_mission"].on_click(on(self._cmd_start_mission))
-            ctl["clear"] = gui.add_button("clear", hint="forget the clicked waypoints")
-            ctl["clear"].on_click(on(self._cmd_clear))
-            ctl["obs_w"] = gui.add_number("obstacle size x (N) [m]", 0.7, min=0.05, max=10.0, step=0.05)
-            ctl["obs_h"] = gui.add_number("obstacle size y (E) [m]", 0.4, min=0.05, max=10.0, step=0.05)
-            ctl["obs_vx"] = gui.add_number("obstacle v_x (N) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
-            ctl["obs_vy"] = gui.add_number("obstacle v_y (E) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
+        if not replay:
+            with gui.add_folder("Mission", order=order()):
+                ctl["click_mode"] = gui.add_dropdown("click mode", CLICK_MODES, initial_value=CLICK_MODES[0],
+                                                     hint="what a click on the water does")
+                ctl["click_mode"].on_update(on(self._mark_dirty))
+                ctl["start_mission"] = gui.add_button("start mission", hint="send the clicked waypoints")
+                ctl["start_mission"].on_click(on(self._cmd_start_mission))
+                ctl["clear"] = gui.add_button("clear", hint="forget the clicked waypoints")
+                ctl["clear"].on_click(on(self._cmd_clear))
+                ctl["obs_w"] = gui.add_number("obstacle size x (N) [m]", 0.7, min=0.05, max=10.0, step=0.05)
+                ctl["obs_h"] = gui.add_number("obstacle size y (E) [m]", 0.4, min=0.05, max=10.0, step=0.05)
+                ctl["obs_vx"] = gui.add_number("obstacle v_x (N) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
+                ctl["obs_vy"] = gui.add_number("obstacle v_y (E) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
 
         with gui.add_folder("Run", order=order()):
             ctl["pause"] = gui.add_button("pause" if not snap.paused else "start")
@@ -431,11 +439,13 @@ class ConsoleView:
             names = list(builtin_scenarios())
             if snap.scenario not in names:
                 names.append(snap.scenario)
-            ctl["scenario"] = gui.add_dropdown("scenario", names, initial_value=snap.scenario)
-            ctl["scenario"].on_update(on(lambda: self._cmd_scenario(ctl)))
-            backends = ("sim", "hardware") if snap.backend in ("sim", "hardware") else (snap.backend,)
-            ctl["backend"] = gui.add_dropdown("backend", backends, initial_value=snap.backend)
-            ctl["backend"].on_update(on(lambda: self._cmd_backend(ctl)))
+            if not replay:
+                ctl["scenario"] = gui.add_dropdown("scenario", names, initial_value=snap.scenario)
+                ctl["scenario"].on_update(on(lambda: self._cmd_scenario(ctl)))
+                backends = ("sim", "hardware") if snap.backend in ("sim", "hardware") \
+                    else (snap.backend,)
+                ctl["backend"] = gui.add_dropdown("backend", backends, initial_value=snap.backend)
+                ctl["backend"].on_update(on(lambda: self._cmd_backend(ctl)))
             speeds = [_speed_label(s) for s in SPEEDS]
             cur = _speed_label(snap.speed)
             if cur not in speeds:
@@ -897,6 +907,10 @@ class ConsoleView:
             self._notify("click did not hit the water plane", client, shared=client is None)
             return None
         x, y = float(p[0]), float(p[1])
+        if "click_mode" not in ctl:  # a replay: read-only
+            self._notify("a replay is read-only: clicks do not set goals or obstacles", client,
+                         shared=client is None)
+            return None
         mode = ctl["click_mode"].value
         try:
             if mode == "set goal":
@@ -1301,7 +1315,8 @@ class ConsoleView:
         if "timeline" in ctl and not self._held("seek"):
             hi = float(ctl["timeline"].max)
             self._set_quiet(ctl["timeline"], "value", min(hi, round(float(snap.t), 1)))
-        if ctl["scenario"].value != snap.scenario and not self._held("scenario"):
+        if "scenario" in ctl and ctl["scenario"].value != snap.scenario \
+                and not self._held("scenario"):
             if snap.scenario not in ctl["scenario"].options:
                 ctl["scenario"].options = tuple(ctl["scenario"].options) + (snap.scenario,)
             self._set_quiet(ctl["scenario"], "value", snap.scenario)
