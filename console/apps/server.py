@@ -130,7 +130,12 @@ class ConsoleServer:
 
     def stop(self) -> None:
         """Thrusters first, then the loop, the viewer and the web server."""
-        self.runtime.stop()
+        from console.runtime.commands import CommandError
+
+        try:
+            self.runtime.stop()
+        except CommandError:  # a log replay has no thrusters (and refuses STOP: read-only)
+            pass
         self.runtime.shutdown()
         self.view.stop()
         self.uvicorn.should_exit = True
