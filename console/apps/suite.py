@@ -542,6 +542,15 @@ def _manifest(path: Path) -> Suite:
     return Suite(name, path.parent, desc, tuple(entries))
 
 
+def _config_list(config: str | Path | Sequence[str | Path] | None) -> list[str | None]:
+    """``--config``: none (the scenario's own), one file / variant, or several."""
+    if config is None:
+        return [None]
+    if isinstance(config, (str, Path)):
+        return [str(config)]
+    return [str(c) for c in config] or [None]
+
+
 def _config_label(path: str | None) -> str:
     return "scenario" if path is None else str(path)
 
@@ -564,22 +573,24 @@ def _gen():
 
 
 def _apply_config(sc: Any, config: str | None) -> Any:
-    from dataclasses import replace as dc_replace
-
     from console.config import config_from_dict, load_config
 
     if config is None:
         return sc
     if config in VARIANTS and not Path(config).is_file():
-        return dc_replace(sc, config=config_from_dict(VARIANTS[config], base=sc.config))
-    return dc_replace(sc, config=load_config(config, base=sc.config))
+        return replace(sc, config=config_from_dict(VARIANTS[config], base=sc.config))
+    return replace(sc, config=load_config(config, base=sc.config))
 
 
-def _load_generated(seed: int, index: int, config: str | None):
+def _load_generated(seed: int, index: int, config: str | None, until_clear: bool = False):
+    """(situation, scenario) of generated situation ``index``; ``until_clear``: the run ends
+    once its targets have cleared (the encounters only, not the rest of the way)."""
     from console.missions.scenario import scenario_from_dict
 
     sit = _gen().situation(seed, index)
     sc = scenario_from_dict(sit.scenario_dict(), source=sit.name)
+    if until_clear:
+        sc = replace(sc, time_limit_s=min(sc.time_limit_s, sit.clear_time_s))
     return sit, _apply_config(sc, config)
 
 
@@ -607,10 +618,9 @@ def _run_one(job: dict[str, Any], progress: Callable[[float, float], None] | Non
                              "expected": job["expected"]}
     try:
         if gen is not None:
-            sit, sc = _load_generated(gen[0], gen[1], job["config"])
+            sit, sc = _load_generated(gen[0], gen[1], job["config"], bool(job.get("until_clear")))
             job = dict(job, expected=list(sit.types))
-            if job.get("until_clear"):  # the encounters only, not the rest of the way
-                sc = replace(sc, time_limit_s=min(sc.time_limit_s, sit.clear_time_s))
+            if job.get("until_clear"):
                 entry["until_clear"] = True
             entry.update(expected=list(sit.types), label=sit.label, n_targets=len(sit.targets),
                          escape=sit.escape, escape_velocity=sit.escape_velocity,
@@ -744,13 +754,7 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
         seeds = [int(s) for s in seeds]
         if not seeds or any(s < 0 for s in seeds):
             raise SuiteError("--seeds: needs one or more seeds >= 0")
-    configs: list[str | None]
-    if config is None:
-        configs = [None]
-    elif isinstance(config, (str, Path)):
-        configs = [str(config)]
-    else:
-        configs = [str(c) for c in config] or [None]
+    configs = _config_list(config)
     # bad input fails here, in one line, before any run starts
     from console.gnc.grid import MapError
     from console.missions.scenario import ScenarioError
@@ -930,9 +934,8 @@ def worst_figures(runs: Sequence[dict[str, Any]], out_dir: str | Path, k: int = 
     listed = []
     for rank, r in enumerate(worst([x for x in runs if x.get("generated")], k), 1):
         g = r["generated"]
-        sit, sc = _load_generated(g[0], g[1], None if r["config"] == "scenario" else r["config"])
-        if r.get("until_clear"):
-            sc = replace(sc, time_limit_s=min(sc.time_limit_s, sit.clear_time_s))
+        _, sc = _load_generated(g[0], g[1], None if r["config"] == "scenario" else r["config"],
+                                bool(r.get("until_clear")))
         cfg_tag = "" if r["config"] == "scenario" else "-" + Path(str(r["config"])).stem
         d = out / f"{rank:02d}-{sc.name}{cfg_tag}"
         d.mkdir(parents=True, exist_ok=True)
@@ -968,14 +971,7 @@ def run_generated(count: int = 500, seed: int = 0, *, start: int = 0, jobs: int 
         raise SuiteError("--seed and --start must be >= 0")
     if int(jobs) < 1:
         raise SuiteError(f"--jobs must be >= 1, got {jobs}")
-    if compare:
-        configs: list[str | None] = list(VARIANTS)
-    elif config is None:
-        configs = [None]
-    elif isinstance(config, (str, Path)):
-        configs = [str(config)]
-    else:
-        configs = [str(c) for c in config] or [None]
+    configs: list[str | None] = list(VARIANTS) if compare else _config_list(config)
     from console.missions.scenario import ScenarioError
 
     for c in configs:  # bad overrides fail here, in one line

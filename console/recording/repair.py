@@ -13,7 +13,6 @@ it as ``NAME.broken`` (not a recording name: never listed, never served).
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -146,10 +145,3 @@ def _rebuild(src: Any, tmp: Path) -> dict[str, Any] | None:
     return {"messages": n, "channels": n_channels, "last_log_time_ns": last,
             "stopped_at": stopped}
 
-
-def describe(path: str | Path) -> str:
-    """One line for logs: complete / recovered (n messages) / cut short."""
-    if not is_complete(path):
-        return "cut short"
-    info = recovered_info(path)
-    return "complete" if info is None else f"recovered ({json.dumps(info)})"
