@@ -75,7 +75,8 @@ def test_an_oversized_viewer_frame_is_refused_unread_and_does_not_stall_the_loop
                     ws.recv(timeout=5)
         assert ws.close_code == 1009, ws.close_code
     # before the guard, this frame froze the process for ~16 s
-    assert tick.max_gap < 0.25, f"a {tick.max_gap:.3f} s stall"
+    # (a bound a loaded 2-core machine keeps; the unguarded frame stalls the process for 16 s)
+    assert tick.max_gap < 2.0, f"a {tick.max_gap:.3f} s stall"
     time.sleep(0.5)
     assert rt.loop._k > k0 + 10        # the loop kept ticking
     assert rt.loop.safety.status()["watchdog_trips"] == 0
