@@ -14,11 +14,11 @@ from console.gnc.grid import MapError
 DEFAULT_SCENARIO = "open-water"
 
 
-def _load(scenario: str, config_path: str | None):
+def _load(scenario: str, config_path: str | None, profile: str | None = None):
     from console.missions.scenario import ScenarioError, load_scenario
 
     try:
-        sc = load_scenario(scenario)
+        sc = load_scenario(scenario, profile=profile)
         if config_path:
             sc_cfg = load_config(config_path, base=sc.config)
             from dataclasses import replace
@@ -32,7 +32,7 @@ def _load(scenario: str, config_path: str | None):
 def cmd_run(args: argparse.Namespace) -> int:
     from console.apps.runner import ProgressBar, run_scenario, write_trace
 
-    sc = _load(args.scenario, args.config)
+    sc = _load(args.scenario, args.config, args.profile)
     if args.seed is not None and args.seed < 0:
         raise CLIError("--seed must be >= 0")
     bar = ProgressBar(f"run {sc.name}")
@@ -124,17 +124,19 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from console.apps.server import serve
 
     scenario = args.scenario or DEFAULT_SCENARIO
-    sc = _load(scenario, args.config)  # bad scenario/config: one line, exit 2, before any port opens
+    # bad scenario/config/profile: one line, exit 2, before any port opens
+    sc = _load(scenario, args.config, args.profile)
     devices = _devices(args, sc.config)
     from console.config import ServerConfig
 
+    own = bool(args.config or args.profile)
     server = sc.config.server if args.config else ServerConfig()  # --host/--port win over [server]
     host = args.host if args.host is not None else server.host
     port = args.port if args.port is not None else server.port
     if not 1 <= port <= 65534:
         raise CLIError(f"--port must be in [1, 65534] (the viewer uses port + 1), got {port}")
     return serve(scenario=scenario, host=host, port=port,
-                 config=sc.config if args.config else None, backend=args.backend,
+                 config=sc.config if own else None, backend=args.backend,
                  devices=devices, recordings=args.recordings or server.recordings)
 
 
@@ -171,6 +173,14 @@ def _device_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--qtm", default=None, help="Qualisys QTM RT server HOST:PORT (hardware)")
 
 
+def _profile_arg(p: argparse.ArgumentParser) -> None:
+    from console.config import PROFILES
+
+    p.add_argument("--profile", choices=PROFILES, default=None,
+                   help="thesis = the thesis' own system, default = ours (default: the "
+                        "scenario's profile key, else default; docs/thesis-comparison.md)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="usv-console",
@@ -188,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=None,
                    help="API port (default: [server] port, 8000); the viewer uses port + 1")
     s.add_argument("--config", default=None, help="TOML configuration overrides")
+    _profile_arg(s)
     s.add_argument("--recordings", default=None, metavar="DIR",
                    help="folder of the console's Record toggle (default out/recordings)")
     _device_args(s)
@@ -202,6 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     r.add_argument("--realtime", action="store_true", help="run at wall-clock speed")
     r.add_argument("--config", default=None, help="TOML configuration overrides")
+    _profile_arg(r)
     r.add_argument("--backend", choices=["sim", "hardware"], default="sim")
     _device_args(r)
     r.set_defaults(func=cmd_run)

@@ -411,14 +411,26 @@ class DWConfig(_Validated):
     the chosen velocity is commanded divided by it so the vessel actually reaches it."""
 
 
-def dw_preset(name: str) -> DWConfig:
-    """Table D.1 columns as named presets: ``"simulations"`` (default) or ``"experiments"``."""
+PRESET_FIELDS = ("alpha", "beta1", "beta2", "gamma", "c_i", "w_v", "w_t")
+"""The fields a table D.1 column sets (``dw.preset``); the rest of ``[dw]`` is left alone."""
+
+
+def dw_preset(name: str, base: DWConfig | None = None) -> DWConfig:
+    """Table D.1 columns as named presets: ``"simulations"`` (default) or ``"experiments"``.
+
+    Only the weights of :data:`PRESET_FIELDS` (and ``preset``) change; with ``base`` every
+    other field (``predict_moving`` of a profile, say) is kept from it."""
     if name == "simulations":
-        return DWConfig()
-    if name == "experiments":
-        return DWConfig(preset="experiments", alpha=0.09, beta1=200.0, beta2=80.0 / 7.5,
-                        gamma=50.0, c_i=0.46, w_v=0.15, w_t=0.85)
-    raise ConfigError(f"dw.preset: must be 'simulations' or 'experiments', got {name!r}")
+        col = DWConfig()
+    elif name == "experiments":
+        col = DWConfig(preset="experiments", alpha=0.09, beta1=200.0, beta2=80.0 / 7.5,
+                       gamma=50.0, c_i=0.46, w_v=0.15, w_t=0.85)
+    else:
+        raise ConfigError(f"dw.preset: must be 'simulations' or 'experiments', got {name!r}")
+    if base is None:
+        return col
+    return dataclasses.replace(base, preset=col.preset,
+                               **{f: getattr(col, f) for f in PRESET_FIELDS})
 
 
 @dataclass(frozen=True)
@@ -580,6 +592,18 @@ class ServerConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class ProfileConfig(_Validated):
+    """Which profile the configuration started from (:data:`PROFILES`,
+    docs/thesis-comparison.md). Carried into every report and recording; set it with
+    ``--profile`` or a scenario's ``[profile] name = ...``. In a configuration table,
+    ``[profile] name = NAME`` first sets every key the profiles differ in (like
+    ``dw.preset``), then the table's other keys apply on top."""
+
+    name: Literal["default", "thesis"] = "default"
+    """``thesis`` = the thesis' own system (:data:`THESIS_PROFILE`), ``default`` = ours."""
+
+
+@dataclass(frozen=True)
 class Config(_Validated):
     vessel: VesselConfig = field(default_factory=VesselConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
@@ -601,6 +625,7 @@ class Config(_Validated):
     server: ServerConfig = field(default_factory=ServerConfig)
     safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
     mission: MissionConfig = field(default_factory=MissionConfig)
+    profile: "ProfileConfig" = field(default_factory=lambda: ProfileConfig())
 
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)
@@ -708,6 +733,53 @@ def build_dataclass(cls: type, data: Any, prefix: str = "", base: Any = None) ->
     return cls(**kwargs)
 
 
+THESIS_PROFILE: dict[str, dict[str, Any]] = {
+    # ch. 6.3: the DW in the static frame (every obstacle frozen where it was last seen), no
+    # COLREGS bias, brake when nothing is admissible; table D.1's "experiments" column
+    # (ch. 7.3-7.6 ran in the MC-lab).  The edge candidates stay: without them the candidate
+    # grid caps the speed below the 0.8 v_d the thesis' DW aims at (docs/thesis-comparison.md)
+    "dw": {"alpha": 0.09, "beta1": 200.0, "beta2": 80.0 / 7.5, "gamma": 50.0, "c_i": 0.46,
+           "w_v": 0.15, "w_t": 0.85, "preset": "experiments",
+           "predict_moving": False, "colregs": False, "evade": False},
+    # ch. 6.7: cross-track, along-track and lookahead-time triggers only
+    "replan": {"blocked_path": False},
+    # ch. 6.2.1: the circle of acceptance alone; v_d all the way into the goal circle
+    "los": {"switch_on_pass": False, "min_speed_fraction": 1.0},
+    # issue 18's "blocked" mode is ours
+    "mission": {"no_progress_s": 0.0},
+    # ch. 6.5.2: the deviation checks of eq. 6.35-6.36 alone
+    "fusion": {"residual_limit_m": 0.0},
+}
+"""The thesis profile: every key where our default departs from the thesis' system in a way
+that changes chapter 7's behaviour (docs/thesis-comparison.md lists each with its section)."""
+
+
+def _profile_table(name: str) -> dict[str, dict[str, Any]]:
+    if name == "thesis":
+        return THESIS_PROFILE
+    if name == "default":  # the same keys at our defaults, so switching back undoes thesis
+        d = Config()
+        return {sec: {k: getattr(getattr(d, sec), k) for k in keys}
+                for sec, keys in THESIS_PROFILE.items()}
+    raise ConfigError(f"profile.name: must be 'default' or 'thesis', got {name!r}")
+
+
+PROFILES = ("default", "thesis")
+"""The profiles (``--profile``): ``default`` is ours, ``thesis`` the thesis' own system."""
+
+
+def apply_profile(name: Any, base: Config | None = None) -> Config:
+    """``base`` (default: :class:`Config` defaults) with profile ``name``'s keys set.
+
+    Every key a profile touches is set by both profiles, so applying ``default`` over a
+    thesis configuration gives back our defaults for them (and nothing else changes)."""
+    if not isinstance(name, str):
+        raise ConfigError(f"profile.name: expected str, got {type(name).__name__}")
+    base = base or Config()
+    cfg = build_dataclass(Config, _profile_table(name), "", base)
+    return dataclasses.replace(cfg, profile=ProfileConfig(name))
+
+
 def config_from_dict(data: Mapping[str, Any], base: Config | None = None) -> Config:
     """Config from a nested mapping (the parsed TOML); ``base`` supplies defaults.
 
@@ -715,12 +787,15 @@ def config_from_dict(data: Mapping[str, Any], base: Config | None = None) -> Con
     ``[dw]`` keys on top of it.
     """
     base = base or Config()
+    prof = data.get("profile") if isinstance(data, Mapping) else None
+    if isinstance(prof, Mapping) and "name" in prof:
+        base = apply_profile(prof["name"], base)
     dw = data.get("dw") if isinstance(data, Mapping) else None
     if isinstance(dw, Mapping) and "preset" in dw:
         name = dw["preset"]
         if not isinstance(name, str):
             raise ConfigError(f"dw.preset: expected str, got {type(name).__name__}")
-        base = dataclasses.replace(base, dw=dw_preset(name))
+        base = dataclasses.replace(base, dw=dw_preset(name, base.dw))
     return build_dataclass(Config, data, "", base)
 
 

@@ -73,8 +73,9 @@ def test_trace_has_moving_obstacle_columns():
     assert last[-1] == pytest.approx(1.0 + 0.05 * last[0])
 
 
-def test_unknown_static_scenario_runs_now():
-    # Needs the local planner to reach its goal; the core must load and run it to an outcome.
-    r = run_scenario(load_scenario("thesis-7.3-static"), seed=0).report
-    assert r["outcome"] in {"reached_goal", "collided", "time_limit", "no_path"}
-    assert r["time_s"] > 0
+def test_unknown_static_scenario_reaches_its_goal_in_both_profiles():
+    # The boxes are not in the map: the local planner takes the vessel round them.
+    for profile in ("thesis", "default"):
+        r = run_scenario(load_scenario("thesis-7.3-static", profile=profile), seed=0).report
+        assert r["outcome"] == "reached_goal", (profile, r["outcome"], r["reason"])
+        assert r["profile"] == profile and r["min_clearance_m"] > 0.1

@@ -17,7 +17,7 @@ STATIC = {"dw": {"predict_moving": False}}
 
 
 def _run(name_or_file: str, overrides: dict | None = None, seed: int = 0):
-    sc = load_scenario(name_or_file)
+    sc = load_scenario(name_or_file, profile="default")  # ours; the thesis profile: test_thesis.py
     if overrides:
         sc = replace(sc, config=config_from_dict(overrides, sc.config))
     r = run_scenario(sc, seed=seed)

@@ -25,6 +25,9 @@ def test_thesis_scenario_reaches_goal_without_collision(name):
     assert not r["collided"], r
     assert r["reached_goal"], r
     assert r["min_clearance_m"] > 0.0
+    # the chapter-7 scenarios run the thesis' system: its re-plan triggers only (ch. 6.7)
+    assert r["profile"] == "thesis"
+    assert set(r["replans_by_trigger"]) <= {"cross_track", "along_track", "lookahead_timeout"}, r
 
 
 def test_unknown_static_obstacles_are_sensed_and_avoided():

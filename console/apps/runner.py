@@ -182,6 +182,7 @@ def run_scenario(
     no_path_reason = next((e.message for e in reversed(stack.events) if e.kind == "no_path"), "")
     report: dict[str, Any] = {
         "scenario": scenario.name,
+        "profile": stack.config.profile.name,
         "seed": seed,
         "outcome": outcome,
         "reached_goal": outcome == "reached_goal",
@@ -192,6 +193,9 @@ def run_scenario(
         "path_length_m": _r(backend.distance_m),
         "planned_path_length_m": _r(planned_length[0]) if planned_length else None,
         "replans": stack.replans,
+        "replans_by_trigger": dict(sorted(stack.replans_by_trigger.items())),
+        "replan_triggers": [{"t": round(t, 3), "trigger": k, "why": w}
+                            for t, k, w in stack.replan_log],
         "loop_ms": stats.guidance_ms_summary(),
         "tick_parts_ms": {k: percentiles(v) for k, v in tick_ms.items()},
         "dw_no_admissible_ticks": stack.dw_none_ticks,

@@ -35,13 +35,35 @@ from console.gnc.types import Scan
 
 
 @numba.njit(cache=True)
+def _virtual_ranges(x0, y0, c, s, reach, step, k_max, ox, oy, res, vmask, out):
+    """Per beam, the range of the first virtual cell before its real return (``out[b]``;
+    left as it is, ``inf``, where the beam meets none) — what the LIDAR would have seen had
+    the virtual obstacles been real (the same half-cell walk as :func:`_trace_beams`)."""
+    nx, ny = vmask.shape
+    for b in range(c.shape[0]):
+        limit = reach[b] - 0.5 * step
+        for k in range(k_max):
+            r = (k + 1) * step
+            if r >= limit:
+                break
+            ix = int(np.floor((x0 + r * c[b] - ox) / res))
+            iy = int(np.floor((y0 + r * s[b] - oy) / res))
+            if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+                continue
+            if vmask[ix, iy]:
+                out[b] = r
+                break
+
+
+@numba.njit(cache=True)
 def _trace_beams(x0, y0, c, s, reach, valid, step, k_max, ox, oy, res, sensor, vmask,
-                 use_virtual, lidar_update, new_virtual):
+                 use_virtual, lidar_update, new_virtual, moving):
     """Walk every beam at half-cell steps up to half a step before its return.
 
     Frees the sensor cells it passes (LidarUpdate) and, with ``use_virtual``, stops at the
-    first virtual cell, draws it into ``new_virtual`` and marks the beam's real return as not
-    seen (``valid[b] = False``).  Returns (hit cells freed, virtual cells drawn).
+    first virtual cell, draws it into ``new_virtual`` (unless the beam is ``moving``: it hit
+    a tracked moving obstacle, kept out of the static map) and marks the beam's real return
+    as not seen (``valid[b] = False``).  Returns (hit cells freed, virtual cells drawn).
     """
     nx, ny = sensor.shape
     freed = 0
@@ -57,7 +79,7 @@ def _trace_beams(x0, y0, c, s, reach, valid, step, k_max, ox, oy, res, sensor, v
             if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
                 continue
             if use_virtual and vmask[ix, iy]:
-                if not new_virtual[ix, iy]:
+                if not moving[b] and not new_virtual[ix, iy]:
                     new_virtual[ix, iy] = True
                     vhits += 1
                 valid[b] = False
@@ -169,10 +191,12 @@ class WorldModel:
         use_virtual = virtual_mask is not None
         vmask = virtual_mask if use_virtual else np.zeros((1, 1), dtype=bool)
         new_virtual = np.zeros_like(self.virtual) if use_virtual else np.zeros((1, 1), dtype=bool)
+        moving = (np.zeros(scan.n, dtype=np.bool_) if dynamic is None
+                  else np.ascontiguousarray(dynamic, dtype=np.bool_))
         freed, vhits = _trace_beams(float(pose[0]), float(pose[1]), c, s, reach, valid, step, k_max,
                                     float(g.origin[0]), float(g.origin[1]), res, self.sensor,
                                     np.ascontiguousarray(vmask, dtype=np.bool_), use_virtual,
-                                    bool(cfg.map.lidar_update), new_virtual)
+                                    bool(cfg.map.lidar_update), new_virtual, moving)
         if use_virtual:
             self.virtual = new_virtual
 
@@ -192,6 +216,26 @@ class WorldModel:
             self.sensor[old] = 0
         self.version += 1
         return ScanStats(int(hx.size), freed, vhits)
+
+    def virtual_returns(self, pose: np.ndarray, scan: Scan, virtual_mask: np.ndarray) -> np.ndarray:
+        """(n,) ranges of ``scan`` as the LIDAR would have measured them had the virtual
+        obstacles in ``virtual_mask`` been real: a beam that meets a virtual cell before its
+        return (or, without one, within range) returns there. For the obstacle tracker, so a
+        moving virtual obstacle is tracked like a real one (thesis 7.6)."""
+        lc = self.config.lidar
+        g = self.grid
+        ang = scan.angles(pose[2])
+        r_min = max(lc.range_min_m, self.config.vessel.hull_radius_m)
+        valid = scan.within(r_min, lc.range_max_m)
+        reach = np.where(valid, scan.ranges, lc.range_max_m)
+        out = np.full(scan.n, np.inf)
+        step = 0.5 * g.resolution
+        _virtual_ranges(float(pose[0]), float(pose[1]), np.cos(ang), np.sin(ang), reach, step,
+                        int(np.ceil(lc.range_max_m / step)), float(g.origin[0]),
+                        float(g.origin[1]), g.resolution,
+                        np.ascontiguousarray(virtual_mask, dtype=np.bool_), out)
+        out[~scan.seen] = np.inf
+        return np.where(np.isfinite(out), out, scan.ranges)
 
     # ------------------------------------------------------------------ products
     def sensed(self) -> np.ndarray:

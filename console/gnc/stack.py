@@ -55,6 +55,29 @@ VirtualSource = Callable[[float], "np.ndarray | None"]
 """``f(t) -> bool mask [nx, ny]`` of the virtual obstacles' cells at time t (or None)."""
 
 
+REPLAN_TRIGGERS: dict[str, str] = {
+    # the thesis' criteria (ch. 6.7)
+    "cross-track error": "cross_track",
+    "along-track distance": "along_track",
+    "lookahead point unchanged": "lookahead_timeout",
+    # ours
+    "path ahead blocked": "blocked_path",
+    "retry after no path": "no_path_retry",
+    "no progress": "no_progress",
+    "resuming after a failsafe stop": "failsafe_resume",
+}
+"""Start of a re-plan's reason -> its trigger name (reports: ``replans_by_trigger``)."""
+REPLAN_LOG_KEPT = 1000
+
+
+def replan_trigger(why: str) -> str:
+    """The trigger of a re-plan from its reason (:data:`REPLAN_TRIGGERS`; else ``other``)."""
+    for prefix, name in REPLAN_TRIGGERS.items():
+        if why.startswith(prefix):
+            return name
+    return "other"
+
+
 class Mode(str, Enum):
     IDLE = "idle"            # no mission
     WAITING = "waiting"      # mission set, no position yet
@@ -274,6 +297,10 @@ class GNCStack:
         self.nav: NavEstimate | None = None
         self.guidance: GuidanceOutput | None = None
         self.replans = 0
+        self.replan_log: list[tuple[float, str, str]] = []
+        """(t, trigger, why) of the newest re-plans (at most REPLAN_LOG_KEPT; ``trigger`` is
+        one of :data:`REPLAN_TRIGGERS`)."""
+        self.replans_by_trigger: dict[str, int] = {}
         self.events: list[Event] = []
         """The newest events (at most 2·EVENTS_KEPT; trimmed to EVENTS_KEPT when full)."""
         self.events_total = 0
@@ -476,6 +503,11 @@ class GNCStack:
         self._last_plan_t = t
         if kind == "replan":
             self.replans += 1
+            trig = replan_trigger(why)
+            self.replans_by_trigger[trig] = self.replans_by_trigger.get(trig, 0) + 1
+            self.replan_log.append((float(t), trig, why))
+            if len(self.replan_log) > REPLAN_LOG_KEPT:
+                del self.replan_log[0]
         if route is None:
             if self.mode != Mode.NO_PATH:
                 self._event(t, "no_path", f"holding position: {reason}")
@@ -556,7 +588,12 @@ class GNCStack:
             return
         vmask = self.virtual_source(t) if self.virtual_source is not None else None
         for ts, pose, scan in self._pending_scans:
-            dynamic = self._track_scan(ts, pose, scan)
+            seen = scan
+            if vmask is not None and vmask.any():
+                # the tracker sees the virtual obstacles as the LIDAR would: a moving virtual
+                # box is tracked (and predicted, kept out of the static map) like a real one
+                seen = dataclasses.replace(scan, ranges=self.world.virtual_returns(pose, scan, vmask))
+            dynamic = self._track_scan(ts, pose, seen)
             self.world.insert_scan(pose, scan, ts, vmask, dynamic)
         self._pending_scans.clear()
 

@@ -39,7 +39,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from console.config import Bound, Config, ConfigError, check_number, config_from_dict, parse_toml
+from console.config import (Bound, Config, ConfigError, apply_profile, check_number, config_from_dict,
+                            parse_toml)
 from console.gnc.grid import MapError, OccupancyGrid
 from console.missions.maps import builtin_map
 from console.missions.obstacles import Obstacle, ObstacleWorld, VelocityChange
@@ -345,13 +346,23 @@ def _parse_sensors(d: Mapping[str, Any], src: str) -> SensorFaults:
 
 
 _TOP_KEYS = {"name", "description", "time_limit_s", "seed", "map", "start", "goal", "obstacles", "config",
-             "sensors"}
+             "sensors", "profile"}
 
 
 def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir: Path | None = None,
-                       base_config: Config | None = None) -> Scenario:
+                       base_config: Config | None = None, profile: str | None = None) -> Scenario:
+    """``profile`` (``--profile``) wins over the file's ``[profile] name``; the profile is
+    applied first, the file's ``[config]`` on top of it."""
     src = source
     _check_keys(d, _TOP_KEYS, src, "")
+    ptab = _table(d, "profile", src, required=False)
+    _check_keys(ptab, {"name"}, src, "profile")
+    prof = profile if profile is not None else ptab.get("name")
+    if prof is not None:
+        try:
+            base_config = apply_profile(prof, base_config)
+        except ConfigError as e:
+            raise _err(src, "profile.name", str(e).removeprefix("profile.name: ")) from None
     name = _str(d.get("name", Path(source).stem), src, "name")
     description = _str(d.get("description", ""), src, "description")
     time_limit = _number(d.get("time_limit_s", 300.0), src, "time_limit_s", TIME_LIMIT_S)
@@ -523,7 +534,8 @@ def builtin_nested_scenarios() -> dict[str, Path]:
             if p.name != "suite.toml"}
 
 
-def load_scenario(name_or_file: str | Path, *, base_config: Config | None = None) -> Scenario:
+def load_scenario(name_or_file: str | Path, *, base_config: Config | None = None,
+                  profile: str | None = None) -> Scenario:
     """Load a built-in scenario by name, or a scenario TOML file."""
     path = resolve_scenario_path(str(name_or_file))
     src = str(path) if path.parent != builtin_scenario_dir() else path.stem
@@ -535,4 +547,5 @@ def load_scenario(name_or_file: str | Path, *, base_config: Config | None = None
         data = parse_toml(text, src)
     except ConfigError as e:
         raise ScenarioError(str(e)) from None
-    return scenario_from_dict(data, source=src, base_dir=path.parent, base_config=base_config)
+    return scenario_from_dict(data, source=src, base_dir=path.parent, base_config=base_config,
+                              profile=profile)

@@ -674,7 +674,7 @@ def dw_patched(base: Config, changes: Any) -> Config:
         raise CommandError("expected an object of DW parameters")
     if "preset" in changes:
         try:
-            base = replace(base, dw=dw_preset(changes["preset"]))
+            base = replace(base, dw=dw_preset(changes["preset"], base.dw))
         except ConfigError as e:
             raise CommandError(str(e)) from None
     try:
