@@ -98,6 +98,13 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     from sim.emulators.world import EmulatedWorld
 
     sc = _load(args.scenario or DEFAULT_SCENARIO, args.config)
+    if getattr(args, "firmware", "python") == "simavr":  # the real sketch in simavr (#22)
+        from sim.emulators.simavr import FirmwareWorld, firmware_unavailable
+
+        why = firmware_unavailable()
+        if why:
+            raise CLIError(f"--firmware simavr: {why}")
+        EmulatedWorld = FirmwareWorld  # noqa: N806
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:  # noqa: ARG001
@@ -225,6 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--qtm-port", type=int, default=0, help="QTM server port (default: any free)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--config", default=None, help="TOML configuration overrides")
+    e.add_argument("--firmware", choices=["python", "simavr"], default="python",
+                   help="thruster board: the Python emulator, or the compiled sketch in "
+                        "simavr (needs `make -C firmware`'s toolchain; docs/hardware.md)")
     e.set_defaults(func=cmd_emulate)
 
     from console.apps import mission_files, slam_offline, suite
@@ -261,6 +271,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         args = parser.parse_args(["serve"])
+    if args.command == "suite":
+        from console.apps import thesis_suite
+
+        if thesis_suite.is_thesis_suite(args):  # the six ch. 7 runs in both profiles
+            args.func = thesis_suite.main
     try:
         return int(args.func(args) or 0)
     except CLIError as e:

@@ -22,7 +22,6 @@ from console.io.thrusters import (
     ACK_BAD_LENGTH,
     ACK_OK,
     ACK_UNKNOWN_TYPE,
-    MAX_PAYLOAD,
     NEUTRAL_US,
     PULSE_MAX_US,
     PULSE_MIN_US,
@@ -32,6 +31,7 @@ from console.io.thrusters import (
     T_CMD,
     T_HEARTBEAT,
     T_STATUS,
+    FrameDecoder,
     encode_frame,
     parse_cmd_payload,
 )
@@ -39,9 +39,6 @@ from sim.emulators.pty import PtyDevice
 
 READY_REPEAT_S = 1.0
 """The ready line is repeated this often while the board is not armed (sketch: READY_MS)."""
-
-# parser states, as in the sketch
-_S_SYNC1, _S_SYNC2, _S_TYPE, _S_SEQ, _S_LEN, _S_PAYLOAD, _S_CHK = range(7)
 
 
 class ArduinoEmulator(PtyDevice):
@@ -69,9 +66,9 @@ class ArduinoEmulator(PtyDevice):
         self.last_cmd_time: float | None = None
         self.last_seq = 0
         self.ready = False
-        # parser
-        self._state = _S_SYNC1
-        self._ftype = self._seq = self._len = self._chk = 0
+        # parser: the host's decoder (the sketch decodes the same way, tests/test_firmware.py)
+        self._decoder = FrameDecoder()
+        self._ftype = self._seq = self._len = 0
         self._payload = bytearray()
         self._armed = False
         self._lock = threading.Lock()
@@ -81,38 +78,15 @@ class ArduinoEmulator(PtyDevice):
 
     # ---- protocol (mirrors the sketch's parseByte / handleFrame)
     def _parse_byte(self, b: int) -> None:
-        st = self._state
-        if st == _S_SYNC1:
-            if b == 0xAA:
-                self._state = _S_SYNC2
-        elif st == _S_SYNC2:
-            self._state = _S_TYPE if b == 0x55 else (_S_SYNC2 if b == 0xAA else _S_SYNC1)
-        elif st == _S_TYPE:
-            self._ftype = self._chk = b
-            self._state = _S_SEQ
-        elif st == _S_SEQ:
-            self._seq = b
-            self._chk ^= b
-            self._state = _S_LEN
-        elif st == _S_LEN:
-            self._len = b
-            self._chk ^= b
-            self._payload = bytearray()
-            if b > MAX_PAYLOAD:
-                self._state = _S_SYNC1
-            else:
-                self._state = _S_PAYLOAD if b else _S_CHK
-        elif st == _S_PAYLOAD:
-            self._payload.append(b)
-            self._chk ^= b
-            if len(self._payload) == self._len:
-                self._state = _S_CHK
-        elif st == _S_CHK:
-            self._state = _S_SYNC1
-            if b == self._chk:
-                self._handle_frame()
-            else:
-                self.bad_checksum += 1
+        """One received byte. The sketch decodes as the host's FrameDecoder does (a bad or
+        truncated frame is rescanned from the byte after its sync, so the good frame after
+        it is not lost): so does this, with the decoder itself."""
+        before = self._decoder.bad_checksum
+        for fr in self._decoder.feed(bytes([b])):
+            self._ftype, self._seq = fr.ftype, fr.seq
+            self._len, self._payload = len(fr.payload), bytearray(fr.payload)
+            self._handle_frame()
+        self.bad_checksum += self._decoder.bad_checksum - before
 
     def _handle_frame(self) -> None:
         status = ACK_OK
