@@ -259,6 +259,22 @@ class LidarConfig(_Validated):
     """Angle of the sensor's 0° beam relative to the body x-axis, positive as ψ."""
     dropout_prob: float = bounded(0.0, 0.0, 1.0)
     """Probability that a beam returns nothing although it hit something."""
+    blind_sectors_deg: tuple[tuple[float, float], ...] = bounded(
+        (), length=(0, 16), items=(Bound(-360.0, 360.0), Bound(-360.0, 360.0)))
+    """Blind sectors (ch. 6.6.3): body-frame ``[from, to]`` bearings [deg, positive as ψ,
+    counter-clockwise from ``from`` to ``to``] that the mount hides (the cap's pillars of the
+    C/S Saucer). The simulated LIDAR sees the pillar there (a return below ``range_min_m``);
+    the map neither clears nor marks inside them, the tracker does not count a track hidden
+    there as missed, and the DW slows down towards them (``dw.blind_speed_factor``).
+    The thesis' geometry: ``BLIND_SECTORS_SAUCER`` (docs/thesis-comparison.md)."""
+
+
+BLIND_SECTORS_SAUCER: tuple[tuple[float, float], ...] = ((55.0, 65.0), (175.0, 185.0), (295.0, 305.0))
+"""The C/S Saucer's blind sectors as the thesis' scenarios use them (ch. 4, fig. 4.1, 6.6.3):
+the three pillars of the reflector cap, 120° apart, each about 2 cm wide some 12 cm from
+the LIDAR (2·atan(1/12) ≈ 9.5°, rounded to 10°); the thesis gives no angles, so the
+pillars are placed at ±60° off the bow and astern, the bow itself clear as the twisted
+mount of 6.6.3 intends. A guess, documented in docs/thesis-comparison.md."""
 
 
 @dataclass(frozen=True)
@@ -406,6 +422,11 @@ class DWConfig(_Validated):
     """Integration step of the trajectory prediction (eq. 6.10-6.11) [s]."""
     search_cells: int = bounded(60, 2, 400)
     """Edge of the square distance search area around a trajectory point [cells] (6.3.4)."""
+    blind_speed_factor: float = bounded(0.5, 0.0, 1.0, excl="lo")
+    """Past the thesis (6.6.3 left the blind spots uncompensated): while the commanded velocity
+    points within ``blind_margin_deg`` of a LIDAR blind sector, it is scaled by this; 1 = off."""
+    blind_margin_deg: float = bounded(15.0, 0.0, 90.0)
+    """How far either side of a blind sector the slow-down reaches [deg]."""
     offset_factor: float = bounded(0.8, 0.0, 1.0, excl="lo")
     """Candidates' speed limit is offset_factor * v_d (ch. 6.3.4, the 20 % P-control offset);
     the chosen velocity is commanded divided by it so the vessel actually reaches it."""
@@ -740,7 +761,9 @@ THESIS_PROFILE: dict[str, dict[str, Any]] = {
     # grid caps the speed below the 0.8 v_d the thesis' DW aims at (docs/thesis-comparison.md)
     "dw": {"alpha": 0.09, "beta1": 200.0, "beta2": 80.0 / 7.5, "gamma": 50.0, "c_i": 0.46,
            "w_v": 0.15, "w_t": 0.85, "preset": "experiments",
-           "predict_moving": False, "colregs": False, "evade": False},
+           "predict_moving": False, "colregs": False, "evade": False,
+           # ch. 6.6.3: "the blind spots is not compensated for in any way"
+           "blind_speed_factor": 1.0},
     # ch. 6.7: cross-track, along-track and lookahead-time triggers only
     "replan": {"blocked_path": False},
     # ch. 6.2.1: the circle of acceptance alone; v_d all the way into the goal circle
@@ -1351,9 +1374,16 @@ DW_MAX_TRAJECTORY_STEPS = 1000
 bounds of accel_steps and edge_candidates that is about 1.4 million predicted points a
 guidance tick (docs/decisions.md, "Config bounds")."""
 
+def _sectors_ok(sectors: Any) -> bool:
+    return all((b - a) % 360.0 > 0.0 for a, b in sectors)
+
+
 _RULES: tuple[tuple[type, str, typing.Callable[[Any], bool], str], ...] = (
     (LidarConfig, "range_min_m", lambda c: c.range_min_m < c.range_max_m,
      "must be < range_max_m ({c.range_max_m:g}), got {c.range_min_m:g}"),
+    (LidarConfig, "blind_sectors_deg", lambda c: _sectors_ok(c.blind_sectors_deg),
+     "every [from, to] must span more than 0 and less than 360 degrees, got "
+     "{c.blind_sectors_deg}"),
     (DWConfig, "w_t", lambda c: math.isclose(c.w_v + c.w_t, 1.0, abs_tol=1e-6),
      "w_v + w_t must be 1 (eq. 6.15), got {c.w_v:g} + {c.w_t:g}"),
     (DWConfig, "beta2", lambda c: c.beta1 >= c.beta2,

@@ -153,6 +153,12 @@ def warmup() -> None:
           np.array([[1.0, -1.0, 1.0, 1.0]]), np.array([[0.0, 1.0, 0.2]]), 6.0, out)
 
 
+PILLAR_RANGE_M = 0.08
+"""What a beam in a blind sector measures: the pillar of the mount, closer than any
+``range_min_m`` a processing chain uses (the thesis sets the minimum range to the hull radius,
+6.6.3), so it is never a return."""
+
+
 class Lidar:
     """A simulated 2-D scanning LIDAR mounted at the vessel centre."""
 
@@ -168,6 +174,7 @@ class Lidar:
         a = self.beam_angles()
         self._cos_b = np.ascontiguousarray(np.cos(a))
         self._sin_b = np.ascontiguousarray(np.sin(a))
+        self._pillar = np.nonzero(~Scan.of(np.empty(a.shape[0]), cfg).seen)[0]
 
     def set_static(self, static: OccupancyGrid | None) -> None:
         """Replace the true static environment (cells with value > 50 are solid)."""
@@ -203,6 +210,8 @@ class Lidar:
               self._cos_b, self._sin_b, self._solid, gx0, gy0, res,
               segs, circ, float(self.cfg.range_max_m), out)
         out[out < self.cfg.range_min_m] = np.inf
+        if self._pillar.size:  # the mount's pillars (ch. 6.6.3): a return inside the hull
+            out[self._pillar] = PILLAR_RANGE_M
         return out
 
     def scan(

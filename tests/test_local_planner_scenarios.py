@@ -6,16 +6,10 @@ import numpy as np
 import pytest
 
 from console.apps.runner import run_scenario
+from console.apps.thesis_suite import THESIS_SCENARIOS
 from console.missions.scenario import load_scenario, scenario_from_dict
 
-THESIS = [
-    "thesis-7.2-sim-obstacle",
-    "thesis-7.3-static",
-    "thesis-7.4-thin-moving",
-    "thesis-7.5.1-crossing",
-    "thesis-7.5.2-head-on",
-    "thesis-7.6-virtual",
-]
+THESIS = list(THESIS_SCENARIOS)
 
 
 @pytest.mark.parametrize("name", THESIS)

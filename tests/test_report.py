@@ -89,3 +89,19 @@ def test_report_without_matplotlib_says_how_to_get_it(recorded, tmp_path, monkey
 def test_unknown_figure(recorded, tmp_path):
     with pytest.raises(ReportError, match="unknown figure"):
         write_report(recorded[0], tmp_path / "y", figures=("map", "nope"))
+
+
+def test_detail_figure_when_the_closest_tick_had_no_admissible_candidate(recorded):
+    # a fallback tick (braking / evasive move) has a chosen velocity but no score: the
+    # figure says so instead of failing (it did on thesis-7.4 in the default profile)
+    from matplotlib.figure import Figure
+
+    from console.recording import report as rp
+
+    d = rp._Data(rp.McapLog(recorded[0]))
+    k = rp._closest_tick(d)
+    assert k is not None
+    t, m = d.dw[k]
+    m["chosen"] = {**(m.get("chosen") or {}), "score": None}
+    fig = rp.fig_map_detail(d, Figure)
+    assert "no admissible candidate" in fig.axes[0].get_title()

@@ -104,11 +104,23 @@ def test_of_keeps_a_scan_and_wraps_an_array():
         s.t = 3.0  # type: ignore[misc]
 
 
-def test_the_blind_sector_hook():
+def test_blind_sectors_mark_the_hidden_beams():
     s = Scan.of(ranges(360))
     assert s.blind == () and s.seen.shape == (360,) and s.seen.all()
-    with pytest.raises(NotImplementedError):
-        Scan(np.ones(360), blind=((2.8, 3.4),))
+    # body-frame sectors; beam i at mount + i degrees
+    b = Scan(np.ones(360), start_rad=0.0, blind=((np.radians(175.0), np.radians(185.0)),))
+    hidden = np.nonzero(~b.seen)[0]
+    assert hidden.tolist() == list(range(175, 186))
+    # a sector across 0 wraps; the mounting angle turns the beams, not the sectors
+    w = Scan(np.ones(360), start_rad=np.radians(10.0),
+             blind=((np.radians(355.0), np.radians(5.0)),))
+    assert np.nonzero(~w.seen)[0].tolist() == list(range(345, 356))
+    from console.config import LidarConfig
+
+    c = Scan.of(np.ones(360), LidarConfig(blind_sectors_deg=((55.0, 65.0), (295.0, 305.0))))
+    assert (~c.seen).sum() == 22 and not c.seen[60] and not c.seen[300] and c.seen[0]
+    with pytest.raises(ValueError):
+        c.seen[0] = False  # shared, read-only
 
 
 # ------------------------------------------------------------------------------ consumers

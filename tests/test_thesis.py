@@ -128,3 +128,35 @@ def test_76_default_profile_tracks_the_virtual_box():
     assert r["reached_goal"] and not r["collided"]
     assert r["replans"] <= 2, r["replans_by_trigger"]
     assert r["min_clearance_m"] > 0.4
+
+
+def test_suite_thesis_command_prints_both_profiles(tmp_path, capsys, monkeypatch):
+    # the command's plumbing on two short runs (the six full runs: docs/thesis-comparison.md)
+    import json
+
+    from console.apps import thesis_suite
+    from console.cli import main
+
+    monkeypatch.setattr(thesis_suite, "THESIS_SCENARIOS", ("thesis-7.5.1-crossing",))
+    real = thesis_suite.run_one
+
+    def short(name, profile, seed, figures=None):
+        import console.missions.scenario as ms
+
+        orig = ms.load_scenario
+        monkeypatch.setattr(ms, "load_scenario", lambda n, profile=None: dataclasses.replace(
+            orig(n, profile=profile), time_limit_s=8.0))
+        try:
+            return real(name, profile, seed, figures)
+        finally:
+            monkeypatch.setattr(ms, "load_scenario", orig)
+
+    monkeypatch.setattr(thesis_suite, "run_one", short)
+    out = tmp_path / "t.json"
+    assert main(["suite", "thesis", "--report", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert [(r["scenario"], r["profile"]) for r in rep["runs"]] == [
+        ("thesis-7.5.1-crossing", "thesis"), ("thesis-7.5.1-crossing", "default")]
+    err = capsys.readouterr().err
+    assert "| 7.5.1-crossing | thesis | time_limit |" in err
+    assert "| 7.5.1-crossing | default | time_limit |" in err

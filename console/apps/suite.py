@@ -1049,8 +1049,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "suite", help="run a suite of scenarios (e.g. the COLREGS encounters) and score them",
         description="Run every scenario of a suite and score it against the COLREGS "
                     "(docs/colregs.md). Built-in suites: the sub-directories of sim/scenarios.")
-    p.add_argument("suite", help="built-in suite name (e.g. encounters), a directory of "
-                                 "scenario files, or its suite.toml manifest")
+    p.add_argument("suite", help="built-in suite name (e.g. encounters; thesis: the six "
+                                 "chapter-7 scenarios in both profiles; generated), a "
+                                 "directory of scenario files, or its suite.toml manifest")
     p.add_argument("--jobs", type=int, default=1, help="parallel runs (default 1: in-process)")
     p.add_argument("--report", help="write the JSON report here (default: print it)")
     p.add_argument("--seeds", default=None, help="comma-separated seeds, each scenario runs "
@@ -1062,12 +1063,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--traces", default=None, metavar="DIR", help="also write each run's trace CSV")
     g = p.add_argument_group(f"the generated suite (`suite {GENERATED}`, docs/colregs.md)")
     g.add_argument("--count", type=int, default=500, help="situations to generate (default 500)")
-    g.add_argument("--seed", type=int, default=0, help="generator seed (default 0)")
+    g.add_argument("--seed", type=int, default=0,
+                   help="generator seed (default 0); `suite thesis`: the runs' seed")
     g.add_argument("--start", type=int, default=0, help="first situation index (default 0)")
     g.add_argument("--compare", action="store_true",
                    help=f"run every planner variant side by side ({', '.join(VARIANTS)})")
     g.add_argument("--figures", default=None, metavar="DIR",
-                   help="write the 10 worst runs' report figures here")
+                   help="write the 10 worst runs' report figures here (`suite thesis`: "
+                        "every run's)")
     g.add_argument("--until-clear", action="store_true",
                    help="end each run once its targets have cleared, not at the goal "
                         "(collision/COLREGS figures at half the cost; no goal figures)")

@@ -181,8 +181,9 @@ class WorldModel:
         c, s = np.cos(ang), np.sin(ang)
         # the hull hides the LIDAR's own surroundings (ch. 6.6.3: min range = hull radius)
         r_min = max(lc.range_min_m, cfg.vessel.hull_radius_m)
-        valid = scan.within(r_min, lc.range_max_m)
+        valid = scan.within(r_min, lc.range_max_m) & scan.seen
         reach = np.where(valid, ranges, lc.range_max_m)  # no return: free out to max range
+        reach[~scan.seen] = 0.0  # a blind beam (6.6.3) says nothing: no clearing, no mark
 
         # samples along every beam at half a cell, up to (not into) the hit cell; LidarUpdate
         # frees them, and a virtual cell met on the way is drawn and ends the beam there
@@ -228,6 +229,7 @@ class WorldModel:
         r_min = max(lc.range_min_m, self.config.vessel.hull_radius_m)
         valid = scan.within(r_min, lc.range_max_m)
         reach = np.where(valid, scan.ranges, lc.range_max_m)
+        reach[~scan.seen] = 0.0
         out = np.full(scan.n, np.inf)
         step = 0.5 * g.resolution
         _virtual_ranges(float(pose[0]), float(pose[1]), np.cos(ang), np.sin(ang), reach, step,

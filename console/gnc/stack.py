@@ -11,6 +11,7 @@ and config and returns results; the loop, the console and the tests drive the sa
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from enum import Enum
@@ -49,7 +50,7 @@ from console.gnc.navigation import Navigator
 from console.gnc.planner import PlanningError, plan
 from console.gnc.slam import HectorSLAM, SlamResult
 from console.gnc.tracking import ObstacleTracker, Track
-from console.gnc.types import Event, Scan, SensorFrame
+from console.gnc.types import Event, Scan, SensorFrame, blind_radians, in_sectors
 
 VirtualSource = Callable[[float], "np.ndarray | None"]
 """``f(t) -> bool mask [nx, ny]`` of the virtual obstacles' cells at time t (or None)."""
@@ -605,7 +606,9 @@ class GNCStack:
         ok = scan.within(cfg.lidar.range_min_m, cfg.lidar.range_max_m)
         idx = np.nonzero(ok)[0]
         pts = scan.points(pose, ok)
-        self.tracks = self.tracker.update(ts, pts, pose[:2], static=self.world.prior)
+        psi = float(pose[2])
+        blind = tuple((psi + a, psi + b) for a, b in scan.blind)
+        self.tracks = self.tracker.update(ts, pts, pose[:2], static=self.world.prior, blind=blind)
         if not cfg.dw.predict_moving:
             return None
         movers = [tr for tr in self.tracks if tr.speed >= cfg.dw.moving_min_speed_mps]
@@ -752,9 +755,29 @@ class GNCStack:
             why = getattr(nav, "reason", "") or "dead reckoning"
             out = dataclasses.replace(out, velocity_xy=np.asarray(out.velocity_xy) * scale,
                                       reason=f"{why}: speed {100 * scale:.0f} %")
+        out = self._blind_slowdown(out, nav)
         self.guidance = out
         self.times = TickTimes((t1 - t0) * 1e3, plan_ms, los_ms, dw_ms)
         return out
+
+    def _blind_slowdown(self, out: GuidanceOutput, nav: NavEstimate | None) -> GuidanceOutput:
+        """Past the thesis (6.6.3): slower while the command points into a LIDAR blind sector
+        (``dw.blind_speed_factor`` within ``dw.blind_margin_deg`` of it)."""
+        cfg = self.config
+        f = cfg.dw.blind_speed_factor
+        sectors = cfg.lidar.blind_sectors_deg
+        if f >= 1.0 or not sectors or nav is None or self.mode != Mode.FOLLOWING:
+            return out
+        v = np.asarray(out.velocity_xy, dtype=float)
+        if not np.hypot(v[0], v[1]) > 1e-6:
+            return out
+        body = math.atan2(v[1], v[0]) - float(nav.eta[2])
+        if not in_sectors(np.array([body]), blind_radians(sectors),
+                          math.radians(cfg.dw.blind_margin_deg))[0]:
+            return out
+        why = f"toward a LIDAR blind sector: speed {100 * f:.0f} %"
+        return dataclasses.replace(out, velocity_xy=v * f,
+                                   reason=f"{out.reason}; {why}" if out.reason else why)
 
     def _heading(self, default: float) -> float:
         m = self.mission

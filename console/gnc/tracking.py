@@ -40,6 +40,7 @@ from scipy.optimize import linear_sum_assignment
 
 from console.config import TrackingConfig
 from console.gnc.grid import OccupancyGrid
+from console.gnc.types import in_sectors
 
 __all__ = [
     "Cluster",
@@ -485,13 +486,16 @@ class ObstacleTracker:
 
     # ---------------------------------------------------------------- one scan
     def update(self, t: float, points: np.ndarray, sensor_xy: np.ndarray,
-               static: OccupancyGrid | None = None) -> list[Track]:
+               static: OccupancyGrid | None = None,
+               blind: tuple[tuple[float, float], ...] = ()) -> list[Track]:
         """Process one scan taken at time ``t`` [s].
 
         ``points``: the scan's world-frame returns (M, 2); ``sensor_xy``: the sensor's world
         position (2,); ``static``: the a-priori map (its occupied cells, grown by
         ``static_tolerance_m``, and everything outside it are not obstacles; pass
         ``OccupancyGrid(mask.astype(np.int8) * 100, res, origin)`` for a bool mask).
+        ``blind``: the LIDAR's blind sectors in the *world* frame ``(from, to)`` [rad]; a track
+        hidden in one is not counted as missed (ch. 6.6.3).
         Returns the confirmed tracks.
         """
         cfg = self.cfg
@@ -572,6 +576,14 @@ class ObstacleTracker:
                 occ = _occluded(self._x[:, :2], self._rad, pts, s, cfg.min_range_m)
                 occ &= ~hit & self._conf
                 w[occ] = cfg.occluded_miss_weight
+            if blind:  # hidden by the mount: not seen, not missed either
+                d = self._x[:, :2] - np.asarray(s, dtype=float)[:2]
+                rng = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
+                half = np.arcsin(np.minimum(1.0, self._rad / rng))
+                bearing = np.arctan2(d[:, 1], d[:, 0])
+                hidden = in_sectors(bearing, blind, half) & ~hit
+                w[hidden] = 0.0
+                self._miss = np.where(hidden, self._miss - 1, self._miss)
             self._score = np.where(hit, 0.0, self._score + w)
             pop = np.array([bin(int(h)).count("1") for h in self._hist])
             self._conf = self._conf | (pop >= cfg.confirm_hits)

@@ -13,6 +13,24 @@ if TYPE_CHECKING:
     from console.config import LidarConfig
 
 
+def blind_radians(sectors_deg) -> tuple[tuple[float, float], ...]:
+    """``LidarConfig.blind_sectors_deg`` in radians."""
+    return tuple((math.radians(a), math.radians(b)) for a, b in sectors_deg)
+
+
+def in_sectors(angles: np.ndarray, sectors, margin: float = 0.0) -> np.ndarray:
+    """(n,) bool: ``angles`` [rad] within any ``(from, to)`` sector (counter-clockwise from
+    ``from`` to ``to``), each widened by ``margin`` [rad] on both sides (a number, or one
+    per angle)."""
+    a = np.asarray(angles, dtype=float)
+    out = np.zeros(a.shape, dtype=bool)
+    two_pi = 2.0 * math.pi
+    for lo, hi in sectors:
+        width = (hi - lo) % two_pi + 2.0 * margin
+        out |= np.mod(a - (lo - margin), two_pi) <= width
+    return out
+
+
 @dataclass(frozen=True, eq=False, repr=False)
 class Scan:
     """One LIDAR revolution that knows where its beams point (DESIGN.md §2).
@@ -26,12 +44,12 @@ class Scan:
     ``ranges`` [m] (n,): ``inf`` = no return. The array is not copied (the producers hand
     over a fresh one per revolution); do not write into it.
 
-    ``blind`` is the hook for the LIDAR's blind sector (the mast occluding part of the
-    revolution): body-frame sectors ``(from_rad, to_rad)`` whose beams see nothing real.
-    Not implemented yet — it must be empty, :attr:`seen` is all true. When it is, a beam
-    outside :attr:`seen` is neither a return (:attr:`valid`) nor free space: consumers that
-    treat "no return" as free (the map's LidarUpdate, the SLAM's no-return clearing) must
-    skip those beams.
+    ``blind``: the LIDAR's blind sectors (ch. 6.6.3, the mount's pillars occluding part of
+    the revolution): body-frame sectors ``(from_rad, to_rad)``, counter-clockwise from
+    ``from`` to ``to``, whose beams see nothing real. A beam outside :attr:`seen` is neither
+    a return nor free space: consumers that treat "no return" as free (the map's
+    LidarUpdate, the virtual obstacles) skip those beams, and the tracker does not count a
+    track hidden there as missed.
     """
 
     ranges: np.ndarray
@@ -43,7 +61,7 @@ class Scan:
     """Angle between neighbouring beams [rad]; NaN (the default) = a full revolution,
     2π/n."""
     blind: tuple[tuple[float, float], ...] = ()
-    """Blind sectors (body frame, [rad]): a hook, must be empty for now."""
+    """Blind sectors (body frame, [rad]; ``LidarConfig.blind_sectors_deg``)."""
 
     def __post_init__(self) -> None:
         r = np.asarray(self.ranges, dtype=float).reshape(-1)
@@ -51,8 +69,7 @@ class Scan:
         if math.isnan(self.increment_rad):
             n = r.shape[0]
             object.__setattr__(self, "increment_rad", 2 * np.pi / n if n else 0.0)
-        if self.blind:
-            raise NotImplementedError("Scan.blind: blind sectors are not implemented yet")
+        object.__setattr__(self, "blind", tuple((float(a), float(b)) for a, b in self.blind))
 
     @classmethod
     def of(cls, ranges: Scan | np.ndarray, lidar: LidarConfig | None = None,
@@ -62,8 +79,10 @@ class Scan:
         For callers that still hold a bare array of ranges."""
         if isinstance(ranges, Scan):
             return ranges
-        mount = 0.0 if lidar is None else float(lidar.mount_angle_rad)
-        return cls(ranges, float(t), mount)
+        if lidar is None:
+            return cls(ranges, float(t), 0.0)
+        return cls(ranges, float(t), float(lidar.mount_angle_rad),
+                   blind=blind_radians(lidar.blind_sectors_deg))
 
     def __repr__(self) -> str:
         return (f"Scan(n={self.n}, returns={int(self.valid.sum())}, t={self.t!r}, "
@@ -86,10 +105,16 @@ class Scan:
             return self.start_rad + self._offsets
         return psi + self.start_rad + self._offsets
 
-    @property
+    @cached_property
     def seen(self) -> np.ndarray:
-        """(n,) bool: beams outside the blind sectors (all of them while ``blind`` is empty)."""
-        return np.ones(self.n, dtype=bool)
+        """(n,) bool: beams outside the blind sectors (all of them when ``blind`` is empty).
+        A read-only array shared by every caller."""
+        if not self.blind:
+            out = np.ones(self.n, dtype=bool)
+        else:
+            out = ~in_sectors(self.start_rad + self._offsets, self.blind)
+        out.setflags(write=False)
+        return out
 
     @property
     def valid(self) -> np.ndarray:

@@ -485,7 +485,9 @@ def fig_map_detail(d: _Data, Figure: Any) -> Any:
     _axes_ne(ax, box)
     score = ch.get("score") if ch else None
     parts = ""
-    if ch:
+    if ch and score is None:  # no admissible candidate: braking or the evasive fallback
+        parts = " — no admissible candidate (fallback)"
+    elif ch:
         parts = (f" — G = {score:.1f} = heading {ch.get('heading_term', 0):.1f} + dist "
                  f"{ch.get('dist_term', 0):.1f} + speed {ch.get('speed_term', 0):.1f}")
         if ch.get("colregs_term"):            # recordings before the critics have none
