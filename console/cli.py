@@ -112,7 +112,8 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    world = EmulatedWorld(sc, seed=args.seed or 0, qtm_port=args.qtm_port)
+    frame = _qtm_frame(args.qtm_frame)
+    world = EmulatedWorld(sc, seed=args.seed or 0, qtm_port=args.qtm_port, qtm_frame=frame)
     try:
         a = world.addresses()
         print(json.dumps({"lidar": a["lidar"], "thrusters": a["thrusters"], "qtm": a["qtm"]}),
@@ -125,6 +126,21 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     finally:
         world.close()
     return 0
+
+
+def _qtm_frame(text: str | None) -> tuple[float, float, float]:
+    """``--qtm-frame DX,DY,DPSI_DEG`` -> (dx, dy, dψ [rad])."""
+    if not text:
+        return (0.0, 0.0, 0.0)
+    import math
+
+    try:
+        dx, dy, dpsi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise CLIError(f"--qtm-frame: expected DX,DY,DPSI_DEG (e.g. 2,0,30), got {text!r}") from None
+    if not all(math.isfinite(v) and abs(v) <= 10000 for v in (dx, dy, dpsi)):
+        raise CLIError(f"--qtm-frame: values must be finite and within ±10000, got {text!r}")
+    return (dx, dy, math.radians(dpsi))
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -185,7 +201,7 @@ def _profile_arg(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--profile", choices=PROFILES, default=None,
                    help="thesis = the thesis' own system, default = ours (default: the "
-                        "scenario's profile key, else default; docs/thesis-comparison.md)")
+                        "scenario's [profile] name, else default; docs/thesis-comparison.md)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -230,6 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("scenario", nargs="?", default=None,
                    help=f"built-in name or TOML file (default {DEFAULT_SCENARIO})")
     e.add_argument("--qtm-port", type=int, default=0, help="QTM server port (default: any free)")
+    e.add_argument("--qtm-frame", default=None, metavar="DX,DY,DPSI_DEG",
+                   help="place the emulated QTM's lab frame this far off the map frame (the "
+                        "host then needs [hardware] mocap_to_world from `usv-console align`)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--config", default=None, help="TOML configuration overrides")
     e.add_argument("--firmware", choices=["python", "simavr"], default="python",
@@ -237,10 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "simavr (needs `make -C firmware`'s toolchain; docs/hardware.md)")
     e.set_defaults(func=cmd_emulate)
 
-    from console.apps import mission_files, slam_offline, suite
+    from console.apps import align, mission_files, slam_offline, suite
 
     suite.add_parser(sub)
     mission_files.add_parser(sub)
+    align.add_parser(sub)
     slam_offline.add_parser(sub)
 
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")

@@ -40,8 +40,17 @@ class EmulatedWorld:
     """Scenario world + RPLIDAR, Arduino and QTM emulators, in wall time."""
 
     def __init__(self, scenario: Scenario, config: Config | None = None, *, seed: int = 0,
-                 qtm_port: int = 0, link_dir: str | Path | None = None) -> None:
+                 qtm_port: int = 0, link_dir: str | Path | None = None,
+                 qtm_frame: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """``qtm_frame``: where the emulated QTM's lab frame lies in the map frame, ``[dx, dy,
+        dψ]`` (m, m, rad; thesis 5.1.3: the cameras are calibrated to the basin, not to the
+        map): a map pose η is published as the lab-frame pose R(-dψ)(η - d), so the host
+        needs ``hardware.mocap_to_world = qtm_frame`` (found by ``usv-console align``)."""
+        from console.gnc.frames import Alignment, apply, invert
         from sim.emulators.qtm import QTMServer
+
+        self._to_lab = invert(Alignment(float(qtm_frame[2]), np.asarray(qtm_frame[:2], float)))
+        self._apply = apply
 
         self.scenario = scenario
         self.config = cfg = config or scenario.config
@@ -146,7 +155,7 @@ class EmulatedWorld:
                 self._scan = fr.scan.ranges.copy()  # sensor frame, as the RPLIDAR sends
             if fr.pose_new:
                 pose = None if fr.pose is None or not np.all(np.isfinite(fr.pose)) else \
-                    tuple(float(v) for v in fr.pose)
+                    tuple(float(v) for v in self._apply(self._to_lab, fr.pose))
                 try:
                     self.qtm.publish(fr.pose_t, {self.body: pose})
                     self.published += 1
