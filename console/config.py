@@ -241,6 +241,15 @@ class VesselConfig(_Validated):
     """First-order lag from commanded to produced thrust [s]."""
     thruster_dead_band_n: float = bounded(0.0, 0.0, 100.0)
     """|f| below this produces no thrust (ch. 6.4.3, 9.2); 0 disables the dead band."""
+    thruster_rate_n_per_s: float = bounded(0.0, 0.0, 1000.0)
+    """Simulated: a thruster's commanded force changes at most this fast [N/s]; 0 = no limit."""
+    thruster_reversal_s: float = bounded(0.0, 0.0, 5.0)
+    """Simulated: a thruster whose command changes sign gives no thrust for this long (the
+    ESC reversing; the thesis, 7.5.2: "unreliability in the thrust when the thrust changes
+    direction") [s]; 0 = off."""
+    command_dropout_prob: float = bounded(0.0, 0.0, 1.0)
+    """Simulated: each thrust command is lost with this probability (the previous one stays,
+    as on a serial link that drops a frame); seeded by the run's seed."""
 
 
 # --------------------------------------------------------------------------------------
@@ -534,6 +543,11 @@ class LoopConfig(_Validated):
     control_hz: float = bounded(50.0, 1.0, 200.0)
     guidance_period_s: float = bounded(0.2, 0.05, 2.0)
     """Δt of table D.1: one guidance tick (map processing, planning, LOS)."""
+    guidance_latency_s: float = bounded(0.0, 0.0, 5.0)
+    """The velocity command reaches the controller this long after its guidance tick [s].
+    0 = at once (ours). The thesis profile: its planner node took 0.5-0.6 s an iteration
+    (ch. 8: "the collision avoidance system's reaction time"), so its commands came that
+    late and that seldom."""
     sim_dt_s: float = bounded(0.005, 0.0001, 0.05)
     """Fixed physics step of the simulator [s]."""
     rt_priority: int = bounded(10, 0, 99)
@@ -770,6 +784,12 @@ THESIS_PROFILE: dict[str, dict[str, Any]] = {
     "los": {"switch_on_pass": False, "min_speed_fraction": 1.0},
     # issue 18's "blocked" mode is ours
     "mission": {"no_progress_s": 0.0},
+    # ch. 8: "the computational time of the node as a whole was found to be approximately
+    # 0.5-0.6 seconds": one guidance iteration per 0.56 s (28 control ticks), its command
+    # reaching the controller one iteration late
+    "loop": {"guidance_period_s": 0.56, "guidance_latency_s": 0.56},
+    # 7.5.2: the thrust is unreliable when it changes direction (a guessed 0.3 s reversal)
+    "vessel": {"thruster_reversal_s": 0.3},
     # ch. 6.5.2: the deviation checks of eq. 6.35-6.36 alone
     "fusion": {"residual_limit_m": 0.0},
 }

@@ -8,6 +8,8 @@ same code runs in real time for the console.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from console.config import Config
@@ -73,9 +75,9 @@ class SimBackend:
         self.config = config
         self.clock = clock
         ss = np.random.SeedSequence(seed)
-        # spawn(4) keeps the first three streams of spawn(3): old seeds give the same runs
-        self._rng_lidar, self._rng_mocap, self._rng_misc, self._rng_slam = (
-            np.random.default_rng(s) for s in ss.spawn(4))
+        # spawn(n) keeps the first streams of spawn(n - 1): old seeds give the same runs
+        (self._rng_lidar, self._rng_mocap, self._rng_misc, self._rng_slam, self._rng_act,
+         self._rng_gust) = (np.random.default_rng(s) for s in ss.spawn(6))
         self.model = VesselModel(config.vessel)
         self.world: ObstacleWorld = scenario.world()
         self.physical = ObstacleWorld([o for o in scenario.obstacles if not o.virtual])
@@ -93,6 +95,12 @@ class SimBackend:
         self.state = VesselState(eta=np.array(s.start, dtype=float), nu=np.zeros(3), thrust=np.zeros(3))
         self.t = 0.0
         self.f_cmd = np.zeros(3)
+        vc = self.config.vessel
+        self._act = vc.thruster_rate_n_per_s > 0 or vc.thruster_reversal_s > 0
+        self._f_act = np.zeros(3)  # the command after the rate limit and reversal dead time
+        self._sign = np.zeros(3)
+        self._rev_until = np.full(3, -np.inf)
+        self._gust = np.zeros(2)
         self.mocap.reset()
         self.slam.reset()
         self._slam: np.ndarray | None = None
@@ -149,11 +157,45 @@ class SimBackend:
             self._scan_new = True
             self._next_scan += self._scan_period
 
+    def _actuate(self, dt: float) -> np.ndarray:
+        """The command the thrusters act on: the rate limit, then no thrust for
+        ``thruster_reversal_s`` after a thruster's command changes sign."""
+        vc = self.config.vessel
+        f = self.f_cmd
+        sign = np.sign(f)
+        flip = (sign != 0) & (self._sign != 0) & (sign != self._sign)
+        if vc.thruster_reversal_s > 0 and flip.any():
+            self._rev_until[flip] = self.t + vc.thruster_reversal_s
+        self._sign = np.where(sign != 0, sign, self._sign)
+        tgt = np.where(self.t < self._rev_until, 0.0, f)
+        if vc.thruster_rate_n_per_s > 0:
+            step = vc.thruster_rate_n_per_s * dt
+            tgt = self._f_act + np.clip(tgt - self._f_act, -step, step)
+        self._f_act = tgt
+        return tgt
+
+    def _disturb(self, dt: float) -> tuple[np.ndarray | None, tuple[float, float]]:
+        """(body-frame force [X, Y, 0], world current) of ``[disturbance]`` over one step."""
+        d = self.scenario.disturbance
+        if not d.active:
+            return None, (0.0, 0.0)
+        fw = np.asarray(d.drift_force_n, dtype=float)
+        if d.gust_std_n > 0.0:  # first-order Gauss-Markov, exact discretisation
+            a = math.exp(-dt / d.gust_tau_s)
+            self._gust = a * self._gust + d.gust_std_n * math.sqrt(1.0 - a * a) \
+                * self._rng_gust.standard_normal(2)
+            fw = fw + self._gust
+        c, s = math.cos(self.state.eta[2]), math.sin(self.state.eta[2])
+        return np.array([c * fw[0] + s * fw[1], -s * fw[0] + c * fw[1], 0.0]), \
+            (float(d.current_mps[0]), float(d.current_mps[1]))
+
     def _advance_to(self, t_target: float) -> None:
         while self.t + 1e-12 < t_target:
             dt = min(self.dt, t_target - self.t)
             prev = self.state.eta[:2].copy()
-            self.state = self.model.step(self.state, self.f_cmd, dt)
+            f = self._actuate(dt) if self._act else self.f_cmd
+            tau_ext, current = self._disturb(dt)
+            self.state = self.model.step(self.state, f, dt, tau_ext, current)
             self.t += dt
             self.distance_m += float(np.hypot(*(self.state.eta[:2] - prev)))
             self._sample_sensors()
@@ -200,6 +242,9 @@ class SimBackend:
         f = np.asarray(thrust, dtype=float)
         if f.shape != (3,) or not np.all(np.isfinite(f)):
             f = np.zeros(3)
+        p = self.config.vessel.command_dropout_prob
+        if p > 0.0 and self._rng_act.random() < p:
+            return  # lost on the way: the thrusters keep the previous command
         self.f_cmd = f
 
     def stop(self) -> None:

@@ -119,9 +119,13 @@ class VesselModel:
         return np.array(d[:3]), np.array(d[3:])
 
     def _rates(
-        self, psi: float, u: float, v: float, r: float, X: float, Y: float, N: float
+        self, psi: float, u: float, v: float, r: float, X: float, Y: float, N: float,
+        cx: float = 0.0, cy: float = 0.0,
     ) -> tuple[float, float, float, float, float, float]:
-        """Scalar right-hand side: (ẋ, ẏ, ψ̇, u̇, v̇, ṙ)."""
+        """Scalar right-hand side: (ẋ, ẏ, ψ̇, u̇, v̇, ṙ); ``cx, cy``: a constant, irrotational
+        current in the world frame [m/s] (Fossen 2011, ch. 10.3: the damping acts on the
+        velocity relative to the water, ν_r = ν - R(ψ)ᵀ V_c; C and M on ν, a simplification
+        for a current much slower than the vessel's own accelerations)."""
         c, s = math.cos(psi), math.sin(psi)
         mu, mv, mr = self._m
         du, dv, dr = self._d
@@ -130,9 +134,11 @@ class VesselModel:
         # η̇ = R(ψ) ν  (eq. 5.4)
         xd = c * u - s * v
         yd = s * u + c * v
-        # M ν̇ = τ - C(ν)ν - Dν - Dnl(ν)ν  (eq. 5.6); C(ν)ν = [-m r v, m r u, 0]
-        ud = (X + mc * r * v - (du + cu * abs(u)) * u) / mu
-        vd = (Y - mc * r * u - (dv + cv * abs(v)) * v) / mv
+        ur = u - (c * cx + s * cy)
+        vr = v - (-s * cx + c * cy)
+        # M ν̇ = τ - C(ν)ν - Dν_r - Dnl(ν_r)ν_r  (eq. 5.6); C(ν)ν = [-m r v, m r u, 0]
+        ud = (X + mc * r * v - (du + cu * abs(ur)) * ur) / mu
+        vd = (Y - mc * r * u - (dv + cv * abs(vr)) * vr) / mv
         rd = (N - (dr + cr * abs(r)) * r) / mr
         return xd, yd, r, ud, vd, rd
 
@@ -154,11 +160,13 @@ class VesselModel:
         f_cmd: np.ndarray,
         dt: float,
         tau_ext: np.ndarray | None = None,
+        current: tuple[float, float] = (0.0, 0.0),
     ) -> VesselState:
         """Advance ``state`` by ``dt`` [s] under thruster command ``f_cmd`` [N] (3,).
 
         ``tau_ext`` is an optional extra body-frame force [X, Y, N] held over the step
-        (disturbances, tests). Returns a new state; ``state`` is not modified.
+        (disturbances, tests); ``current`` a world-frame water velocity [m/s] (see
+        :meth:`_rates`). Returns a new state; ``state`` is not modified.
         """
         if dt <= 0.0:
             raise ValueError(f"dt must be > 0, got {dt}")
@@ -193,10 +201,11 @@ class VesselModel:
         u, v, r = (float(q) for q in state.nu)
         rates = self._rates
         h2 = 0.5 * dt
-        k1 = rates(psi, u, v, r, *ta)
-        k2 = rates(psi + h2 * k1[2], u + h2 * k1[3], v + h2 * k1[4], r + h2 * k1[5], *th)
-        k3 = rates(psi + h2 * k2[2], u + h2 * k2[3], v + h2 * k2[4], r + h2 * k2[5], *th)
-        k4 = rates(psi + dt * k3[2], u + dt * k3[3], v + dt * k3[4], r + dt * k3[5], *tb)
+        cx, cy = float(current[0]), float(current[1])
+        k1 = rates(psi, u, v, r, *ta, cx, cy)
+        k2 = rates(psi + h2 * k1[2], u + h2 * k1[3], v + h2 * k1[4], r + h2 * k1[5], *th, cx, cy)
+        k3 = rates(psi + h2 * k2[2], u + h2 * k2[3], v + h2 * k2[4], r + h2 * k2[5], *th, cx, cy)
+        k4 = rates(psi + dt * k3[2], u + dt * k3[3], v + dt * k3[4], r + dt * k3[5], *tb, cx, cy)
         w = dt / 6.0
         out = [0.0] * 6
         s0 = (x, y, psi, u, v, r)

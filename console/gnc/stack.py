@@ -297,6 +297,10 @@ class GNCStack:
         self._given_route: np.ndarray | None = None
         self.nav: NavEstimate | None = None
         self.guidance: GuidanceOutput | None = None
+        self._applied: GuidanceOutput | None = None
+        """The guidance output the controller follows (``guidance`` once
+        ``loop.guidance_latency_s`` has passed since its tick)."""
+        self._latent: list[tuple[float, GuidanceOutput]] = []
         self.replans = 0
         self.replan_log: list[tuple[float, str, str]] = []
         """(t, trigger, why) of the newest re-plans (at most REPLAN_LOG_KEPT; ``trigger`` is
@@ -757,6 +761,11 @@ class GNCStack:
                                       reason=f"{why}: speed {100 * scale:.0f} %")
         out = self._blind_slowdown(out, nav)
         self.guidance = out
+        lat = cfg.loop.guidance_latency_s
+        if lat > 0.0:  # the thesis' pipeline: the command arrives an iteration later
+            self._latent.append((t + lat, out))
+        else:
+            self._applied = out
         self.times = TickTimes((t1 - t0) * 1e3, plan_ms, los_ms, dw_ms)
         return out
 
@@ -1110,7 +1119,9 @@ class GNCStack:
             self._tau_applied = np.zeros(3)
             self._f = np.zeros(3)
             return self._f
-        g = self.guidance
+        while self._latent and self._latent[0][0] <= t + 1e-9:
+            self._applied = self._latent.pop(0)[1]
+        g = self._applied
         v_cmd = g.velocity_xy if g is not None else np.zeros(2)
         psi_d = g.heading_d if g is not None else self.config.los.heading_rad
         self._v_ref = self.ref.update(v_cmd, dt)

@@ -114,6 +114,31 @@ class SensorFaults:
     """The simulated SLAM pose source and its faults (sim.slam_sim)."""
 
 
+@dataclass(frozen=True)
+class Disturbance:
+    """Environmental forces on the simulated vessel (``[disturbance]``; Fossen 2011 ch. 8
+    and 10): a constant, irrotational current, a constant wind-like drift force, and gusts
+    on top of it (per world axis a first-order Gauss-Markov process, seeded by the run)."""
+
+    current_mps: tuple[float, float] = (0.0, 0.0)
+    """Water velocity in the world frame [m/s]."""
+    drift_force_n: tuple[float, float] = (0.0, 0.0)
+    """Mean wind-like force on the hull, world frame [N]."""
+    gust_std_n: float = 0.0
+    """Standard deviation of the gust force on each world axis [N]."""
+    gust_tau_s: float = 5.0
+    """Correlation time of the gusts [s]."""
+
+    @property
+    def active(self) -> bool:
+        return any(self.current_mps) or any(self.drift_force_n) or self.gust_std_n > 0.0
+
+
+CURRENT_MPS = Bound(-2.0, 2.0)
+FORCE_N = Bound(-50.0, 50.0)
+GUST_TAU_S = Bound(0.0, 3600.0, "lo")
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     name: str
@@ -137,6 +162,8 @@ class Scenario:
     items: tuple | None = None
     """Mission items (console/gnc/mission.py ``MissionItem``) of ``goal.items``; None when the
     goal is a position or a waypoint list (``waypoints`` holds the items' positions)."""
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    """Current, drift force and gusts of ``[disturbance]`` (the simulator's, every profile)."""
 
     @property
     def goal(self) -> np.ndarray:
@@ -346,7 +373,7 @@ def _parse_sensors(d: Mapping[str, Any], src: str) -> SensorFaults:
 
 
 _TOP_KEYS = {"name", "description", "time_limit_s", "seed", "map", "start", "goal", "obstacles", "config",
-             "sensors", "profile"}
+             "sensors", "profile", "disturbance"}
 
 
 def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir: Path | None = None,
@@ -490,11 +517,22 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
         data = prior.data.copy()
         data[mask] = 100
         prior = prior.with_data(data)
+    dt = _table(d, "disturbance", src, required=False)
+    _check_keys(dt, {"current_mps", "drift_force_n", "gust_std_n", "gust_tau_s"}, src, "disturbance")
+    dist = Disturbance(
+        current_mps=_vec(dt.get("current_mps", [0.0, 0.0]), 2, src, "disturbance.current_mps",
+                         CURRENT_MPS),  # type: ignore[arg-type]
+        drift_force_n=_vec(dt.get("drift_force_n", [0.0, 0.0]), 2, src,
+                           "disturbance.drift_force_n", FORCE_N),  # type: ignore[arg-type]
+        gust_std_n=_number(dt.get("gust_std_n", 0.0), src, "disturbance.gust_std_n",
+                           Bound(0.0, 50.0)),
+        gust_tau_s=_number(dt.get("gust_tau_s", 5.0), src, "disturbance.gust_tau_s", GUST_TAU_S),
+    )
     return Scenario(
         name=name, truth_map=truth, prior_map=prior, start=start, waypoints=wps,
         time_limit_s=time_limit, obstacles=obstacles, config=cfg, map_known=known,
         seed=int(seed_v), description=description, source=source, raw=dict(d), sensors=sensors,
-        items=items,
+        items=items, disturbance=dist,
     )
 
 
