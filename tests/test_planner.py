@@ -546,3 +546,148 @@ def test_accepts_int_and_numpy_cells():
     res = plan(b, np.array([0, 0]), (np.int64(7), np.int32(0)), neighbours=16)
     assert res.found and res.start == (0, 0) and res.goal == (7, 0)
     assert_path_ok(b.astype(bool), res, 16)
+
+
+# ----------------------------------------------------------------- population vs. scipy (issue 24)
+# A seeded population of small grids, each solved by the planner and by scipy's Dijkstra on an
+# explicitly built neighbour graph.  The graph's edge rule is written here from touched_cells()
+# (the sampling reference above), not from the planner's supercover tables or window masks, so
+# an optimisation that drops, adds or misweights an edge shows up as a cost difference or an
+# invalid path step.
+def _edge_tables(blocked, n, weight=None):
+    """Per offset of REF_OFFSETS[n]: (valid[nx, ny] bool, cost[nx, ny] float) for the edge
+    from each cell; valid iff every touched cell is in bounds and free; cost = length times
+    (1 + max weight over the touched cells)."""
+    nx, ny = blocked.shape
+    p = 3
+    free = np.zeros((nx + 2 * p, ny + 2 * p), dtype=bool)
+    free[p:p + nx, p:p + ny] = ~blocked
+    wp = np.zeros(free.shape)
+    if weight is not None:
+        wp[p:p + nx, p:p + ny] = weight
+    out = {}
+    for o in REF_OFFSETS[n]:
+        if o not in _REL:
+            _REL[o] = sorted(touched_cells((0, 0), o))
+        valid = np.ones((nx, ny), dtype=bool)
+        wmax = np.zeros((nx, ny))
+        for i, j in _REL[o]:
+            valid &= free[p + i:p + i + nx, p + j:p + j + ny]
+            wmax = np.maximum(wmax, wp[p + i:p + i + nx, p + j:p + j + ny])
+        out[o] = (valid, math.hypot(*o) * (1.0 + wmax))
+    return out
+
+
+def _scipy_dijkstra(blocked, tables, start):
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    nx, ny = blocked.shape
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, vals = [], [], []
+    for (dx, dy), (valid, cost) in tables.items():
+        xs, ys = np.nonzero(valid)
+        rows.append(idx[xs, ys])
+        cols.append(idx[xs + dx, ys + dy])
+        vals.append(cost[xs, ys])
+    graph = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(nx * ny, nx * ny))
+    return dijkstra(graph, directed=True, indices=start[0] * ny + start[1]).reshape(nx, ny)
+
+
+def _population_grid(rng, k):
+    if k % 10 == 0:  # a few degenerate shapes: strips and tiny grids
+        shape = (int(rng.integers(1, 7)), int(rng.integers(1, 60)))
+    else:
+        shape = tuple(int(v) for v in rng.integers(40, 81, 2))
+    b = rng.random(shape) < rng.uniform(0.0, 0.45)
+    if k % 4 == 1:  # snake walls, the issue's benchmark shape in small
+        nx, ny = shape
+        walls = int(rng.integers(1, 5))
+        gap = max(2, ny // 8)
+        for q in range(1, walls + 1):
+            x = q * nx // (walls + 1)
+            if q % 2:
+                b[x, :ny - gap] = True
+            else:
+                b[x, gap:] = True
+    return b
+
+
+@pytest.mark.parametrize("chunk", range(4))
+def test_population_matches_scipy_dijkstra(chunk):
+    """300 seeded grids (75 per chunk), 8/16/32 neighbours, two goals per start, a third of
+    them weighted: the planner's cost equals scipy's Dijkstra to 1e-9, unreachable goals agree,
+    and every step of every returned path is an edge of the reference graph whose cost sums to
+    the planner's."""
+    rng = np.random.default_rng(2400 + chunk)
+    checked = 0
+    for k in range(75):
+        b = _population_grid(rng, k)
+        if (~b).sum() < 2:
+            continue
+        w = None
+        if k % 3 == 2:
+            w = rng.random(b.shape) * (rng.random(b.shape) < 0.4) * 3.0
+        s = random_free_cell(rng, b)
+        goals = [random_free_cell(rng, b), random_free_cell(rng, b)]
+        for n in (8, 16, 32):
+            tables = _edge_tables(b, n, w)
+            dist = _scipy_dijkstra(b, tables, s)
+            for t in goals:
+                heuristic = "euclidean" if (k + n) % 5 == 0 else "neighbourhood"
+                res = plan(b, s, t, neighbours=n, weight=w, heuristic=heuristic)
+                ref = float(dist[t])
+                assert res.found == math.isfinite(ref), (chunk, k, n, s, t)
+                if not res.found:
+                    assert res.cost == math.inf and res.cells.shape == (0, 2)
+                    continue
+                assert abs(res.cost - ref) <= 1e-9, (chunk, k, n, s, t, res.cost, ref)
+                assert tuple(res.cells[0]) == s and tuple(res.cells[-1]) == t
+                total = 0.0
+                for a, c in zip(res.cells[:-1], res.cells[1:]):
+                    o = (int(c[0] - a[0]), int(c[1] - a[1]))
+                    assert o in tables, (chunk, k, n, o)
+                    valid, cost = tables[o]
+                    assert valid[a[0], a[1]], (chunk, k, n, tuple(a), o)
+                    total += cost[a[0], a[1]]
+                assert abs(total - res.cost) <= 1e-9
+                checked += 1
+    assert checked > 300
+
+
+def test_repeated_plans_on_one_grid_agree():
+    """No state leaks from one call to the next: the planner reuses its search arrays for
+    grids of the same size, so plans on other grids of that size (denser, emptier, weighted,
+    other neighbourhoods, unreachable goals) in between must not change a result."""
+    rng = np.random.default_rng(24)
+    b = random_grid(rng, (70, 60), 0.3)
+    pairs = [(random_free_cell(rng, b), random_free_cell(rng, b)) for _ in range(6)]
+    plan(np.zeros((5, 5), dtype=bool), (0, 0), (4, 4))  # fresh arrays for the first round
+    first = [plan(b, s, t, neighbours=n) for s, t in pairs for n in (8, 16, 32)]
+    others = [random_grid(rng, (70, 60), d) for d in (0.0, 0.45, 0.1)]
+    wall = np.zeros((70, 60), dtype=bool)
+    wall[35, :] = True
+    for (s, t), n in zip(pairs, (8, 16, 32, 32, 16, 8)):
+        for o in others:
+            o = o.copy()
+            o[s] = o[t] = False
+            plan(o, s, t, neighbours=n, weight=rng.random(o.shape) if n == 16 else None)
+        assert not plan(wall, (0, 0), (69, 59), neighbours=n).found
+        rs = [plan(b, s2, t2, neighbours=n2) for s2, t2 in pairs for n2 in (8, 16, 32)]
+        for r, again in zip(first, rs):
+            assert again.cost == r.cost and np.array_equal(again.cells, r.cells)
+            assert again.expanded == r.expanded
+
+
+def test_non_contiguous_and_int_grids():
+    rng = np.random.default_rng(25)
+    b = random_grid(rng, (50, 40), 0.25)
+    s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+    ref = plan(b, s, t, neighbours=16)
+    bt = np.ascontiguousarray(b.T).T  # Fortran order, same cells
+    assert not bt.flags.c_contiguous
+    assert plan(bt, s, t, neighbours=16).cost == ref.cost
+    big = np.zeros((100, 80), dtype=np.int32)
+    big[::2, ::2] = b  # a strided view
+    assert plan(big[::2, ::2], s, t, neighbours=16).cost == ref.cost

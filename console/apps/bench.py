@@ -62,6 +62,41 @@ def random_grid(n: int, frac: float, seed: int = 0) -> np.ndarray:
     return g
 
 
+def snake_grid(n: int, frac: float = 0.15, seed: int = 0, walls: int = 7) -> np.ndarray:
+    """Issue 24's A* grid: :func:`random_grid`'s ``frac`` random blocked cells plus ``walls``
+    walls across x = k n / (walls + 1), k = 1..walls (``max(1, n // 128)`` cells thick), each
+    leaving a gap of ``n // 8`` cells at alternately the high-y and the low-y end, so a path
+    from corner (0, 0) to corner (n - 1, n - 1) snakes through every section and A* expands
+    most of the free cells."""
+    rng = np.random.default_rng(seed)
+    g = rng.random((n, n)) < frac
+    gap = max(2, n // 8)
+    th = max(1, n // 128)
+    for k in range(1, walls + 1):
+        x = k * n // (walls + 1)
+        if k % 2:
+            g[x:x + th, :n - gap] = True
+        else:
+            g[x:x + th, gap:] = True
+    g[:3, :3] = False
+    g[-3:, -3:] = False
+    return g
+
+
+def _medians_ms(fns: dict[str, Callable[[], Any]], repeat: int) -> dict[str, float]:
+    """Median wall time [ms] of each function, run round-robin (one warm-up round first) so
+    that a change in the machine's load hits all of them alike."""
+    for fn in fns.values():
+        fn()
+    ts: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append((time.perf_counter() - t0) * 1e3)
+    return {k: round(float(np.median(v)), 4) for k, v in ts.items()}
+
+
 def tracking_update_ms(repeat: int = 200, seed: int = 0) -> float:
     """Median wall time [ms] of one :meth:`ObstacleTracker.update`: 360 beams of the
     simulated LIDAR in the mclab basin, three moving boxes in view, the a-priori map as the
@@ -140,7 +175,33 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
         reference["pyastar2d_random2048_8"] = _median_ms(
             lambda: pyastar2d.astar_path(wr, (0, 0), (2047, 2047), allow_diagonal=True), max(1, rep // 5))
     except ImportError:
+        pyastar2d = None
         reference["pyastar2d"] = "not installed (pip install pyastar2d to time it side by side)"
+
+    # Issue 24: snake_grid() at 256² and 2048², corner to corner, ours with 8/16/32
+    # neighbours and pyastar2d (8 neighbours, corners cut, unit diagonal cost) round-robin.
+    snake: dict[str, Any] = {}
+    for n, reps in ((256, rep * 2), (2048, max(1, rep // 5))):
+        say(f"A* on the {n} x {n} snake grid, ours 8/16/32 and pyastar2d side by side")
+        sg = snake_grid(n)
+        fns: dict[str, Callable[[], Any]] = {
+            f"snake{n}_{k}": (lambda k=k, sg=sg, n=n: planner.plan(sg, (0, 0), (n - 1, n - 1),
+                                                                  neighbours=k))
+            for k in (8, 16, 32)}
+        if pyastar2d is not None:
+            ws = np.where(sg, np.inf, 1.0).astype(np.float32)
+            fns[f"pyastar2d_snake{n}_8"] = lambda ws=ws, n=n: pyastar2d.astar_path(
+                ws, (0, 0), (n - 1, n - 1), allow_diagonal=True)
+        med = _medians_ms(fns, reps)
+        for k in (8, 16, 32):
+            astar[f"snake{n}_{k}"] = med[f"snake{n}_{k}"]
+            r = planner.plan(sg, (0, 0), (n - 1, n - 1), neighbours=k)
+            snake[f"snake{n}_{k}"] = {"cost": round(r.cost, 6), "expanded": r.expanded}
+        if pyastar2d is not None:
+            reference[f"pyastar2d_snake{n}_8"] = med[f"pyastar2d_snake{n}_8"]
+            astar[f"snake{n}_32_over_pyastar2d_8"] = round(
+                med[f"snake{n}_32"] / med[f"pyastar2d_snake{n}_8"], 3)
+    out["astar_snake"] = snake
     out["reference_ms"] = reference
 
     # ------------------------------------------------------------------ LIDAR

@@ -16,8 +16,13 @@ Conventions
 Neighbourhoods: 8 = the usual 8; 16 = those plus the knight moves; 32 = every offset with
 ``max(|dx|, |dy|) <= 3`` and ``gcd(|dx|, |dy|) == 1``.
 
-The expansion loop is compiled with numba (binary heap over flat arrays, lazy deletion); call
-:func:`warmup` once to compile (or load from the on-disk cache) before timing anything.
+The expansion loop is compiled with numba (an indexed binary heap with decrease-key over flat
+arrays); call :func:`warmup` once to compile (or load from the on-disk cache) before timing
+anything.  Edge validity is decided from bit masks rather than cell by cell (issue 24): each
+cell carries the free/expanded bits of its column window, seven of them make the
+(2 reach + 1)² window around the expanded cell, and one AND per offset against the offset's
+supercover bits says which edges are valid, without changing the order of expansion.  The
+search arrays are reused between calls on grids of the same size (see ``_WORKSPACE``).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from functools import lru_cache
 
 import numpy as np
 from numba import njit
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 __all__ = [
     "PlanningError",
@@ -140,71 +146,42 @@ def path_length_cells(cells) -> float:
 
 
 # --------------------------------------------------------------------------- numba kernel
-# Open list: an indexed binary heap (decrease-key) in one float64 array, entry i = (f, g, node)
-# at [3i, 3i + 1, 3i + 2] so that one comparison touches one cache line; ``pos[node]`` is the
-# node's heap slot or -1.  Order by f, ties broken towards larger g (deeper nodes first, which
-# keeps A* from fanning out over plateaus of equal f on open water).
-@njit(cache=True)
-def _heap_up(h, pos, i, f, g, node):
-    """Put (f, g, node) at slot i (a new last slot or the node's own slot with a lower f)
+# Open list: an indexed binary heap (decrease-key) in one float64 array, entry i =
+# (f, g, node, h) at [4i .. 4i + 3], 32 bytes, two to a cache line (the node is stored as an
+# int64 through an int64 view of the same memory; h is kept so that a decrease-key need not
+# recompute it); ``pos[node]`` is the node's heap slot or -1.  Order by f, ties broken towards
+# larger g (deeper nodes first, which keeps A* from fanning out over plateaus of equal f on
+# open water).
+#
+# Indices are cast to unsigned (``_u``) where they are known to be in range: numba then skips
+# its negative-index wraparound, which is a measurable share of these tight loops.
+_u = np.uint64
+
+
+@njit(cache=True, inline="always")
+def _heap_up(h, hi, pos, i, f, g, node, hv):
+    """Put (f, g, node, hv) at slot i (a new last slot or the node's own slot with a lower f)
     and restore the heap order towards the root."""
     while i > 0:
         p = (i - 1) >> 1
-        pf = h[3 * p]
-        if pf < f or (pf == f and h[3 * p + 1] >= g):
+        pf = h[_u(4 * p)]
+        if pf < f or (pf == f and h[_u(4 * p + 1)] >= g):
             break
-        h[3 * i] = pf
-        h[3 * i + 1] = h[3 * p + 1]
-        h[3 * i + 2] = h[3 * p + 2]
-        pos[np.int64(h[3 * p + 2])] = i
+        pn = hi[_u(4 * p + 2)]
+        h[_u(4 * i)] = pf
+        h[_u(4 * i + 1)] = h[_u(4 * p + 1)]
+        hi[_u(4 * i + 2)] = pn
+        h[_u(4 * i + 3)] = h[_u(4 * p + 3)]
+        pos[_u(pn)] = i
         i = p
-    h[3 * i] = f
-    h[3 * i + 1] = g
-    h[3 * i + 2] = node
-    pos[np.int64(node)] = i
+    h[_u(4 * i)] = f
+    h[_u(4 * i + 1)] = g
+    hi[_u(4 * i + 2)] = node
+    h[_u(4 * i + 3)] = hv
+    pos[_u(node)] = i
 
 
-@njit(cache=True)
-def _heap_pop(h, pos, size):
-    """Remove the root of a heap of ``size`` >= 1 entries (the caller has read it)."""
-    pos[np.int64(h[2])] = -1
-    size -= 1
-    if size == 0:
-        return
-    f = h[3 * size]
-    g = h[3 * size + 1]
-    node = h[3 * size + 2]
-    i = 0
-    while True:
-        c = 2 * i + 1
-        if c >= size:
-            break
-        cf = h[3 * c]
-        r = c + 1
-        if r < size:
-            rf = h[3 * r]
-            if rf < cf or (rf == cf and h[3 * r + 1] > h[3 * c + 1]):
-                c = r
-                cf = rf
-        if f < cf or (f == cf and g >= h[3 * c + 1]):
-            break
-        h[3 * i] = cf
-        h[3 * i + 1] = h[3 * c + 1]
-        h[3 * i + 2] = h[3 * c + 2]
-        pos[np.int64(h[3 * c + 2])] = i
-        i = c
-    h[3 * i] = f
-    h[3 * i + 1] = g
-    h[3 * i + 2] = node
-    pos[np.int64(node)] = i
-
-
-_BLOCKED = 0
-_OPEN = 1  # free and not yet expanded
-_CLOSED = 2
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _heuristic(ex, ey, fa, fb):
     """Distance estimate for the offset (ex, ey) to the goal.
 
@@ -227,96 +204,169 @@ def _heuristic(ex, ey, fa, fb):
 
 
 @njit(cache=True)
-def _astar_kernel(state, weight, use_weight, py, start, goal, off, odx, ody, ocost,
-                  cstart, cdelta, fa, fb):
-    """A* over a padded, flattened grid (flat index = ix * py + iy).
+def _init_grid(blocked, reach, px, py, g, colmask):
+    """Fill the padded, flattened search arrays (length px * py, contents on entry
+    irrelevant) for a bool grid ``blocked[nx, ny]``.
 
-    state     uint8 [N]   0 blocked, 1 free; the kernel marks expanded cells 2 (in place).
-                          The grid carries a border of blocked cells wide enough for every
-                          offset, so no bounds checks are needed.
-    weight    float64 [N] node weights (a length-1 dummy when use_weight is False)
+    g         float64 [px * py]: +inf on free cells, -inf on blocked and border cells (the
+              kernel also sets it to -inf on the cells it expands).
+    colmask   uint16 [px * py], the column window of cell c: bit j + reach is set iff cell
+              c + j (same column x, row offset j in -reach..reach) is free; bit 8 + j + reach
+              (set by the kernel) iff cell c + j has been expanded.  Only read at rows of real
+              cells.
+    """
+    nx, ny = blocked.shape
+    colmask[:] = 0
+    g[:_PAD * py] = -np.inf
+    g[(_PAD + nx) * py:] = -np.inf
+    for ix in range(nx):
+        base = (ix + _PAD) * py
+        row = blocked[ix]
+        for y in range(_PAD):
+            g[_u(base + y)] = -np.inf
+            g[_u(base + _PAD + ny + y)] = -np.inf
+        # Simple loops over the row that LLVM vectorises (the grid is random-ish: branches
+        # on it would mispredict).
+        for iy in range(ny):
+            g[_u(base + _PAD + iy)] = -np.inf if row[iy] else np.inf
+        for j in range(-reach, reach + 1):
+            bit = np.uint16(1 << (j + reach))
+            for iy in range(max(0, -j), min(ny, ny - j)):
+                colmask[_u(base + _PAD + iy)] |= bit & (np.uint16(row[iy + j]) - np.uint16(1))
+
+
+@njit(cache=True)
+def _astar_kernel(g, colmask, pos, parent, heap, weight, py, reach, start, goal, off, odx, ody,
+                  ocost, need, endbit, cstart, cdelta, fa, fb):
+    """A* over a padded, flattened grid (flat index = ix * py + iy), set up by _init_grid.
+
+    pos       int32 [N], -1 everywhere on entry and again on return
+    parent    int32 [N], heap float64 [4 N]: scratch (contents irrelevant)
+
+    weight    float64 [N] node weights, or None (unweighted: numba compiles that case
+              separately, without the weight code)
     off/odx/ody/ocost     per offset: flat delta, x and y delta, Euclidean length
+    need      per offset: the bits, in the (2 reach + 1)² window around the expanded cell
+              (bit (i + reach) * (2 reach + 1) + j + reach for cell (i, j)), of the cells the
+              edge's supercover touches besides the start cell; the edge is valid iff all of
+              them are free
+    endbit    per offset: the window bit of the end cell (skipped once expanded)
     cstart/cdelta         CSR lists of the supercover's flat deltas per offset (start cell
-                          excluded, end cell first)
+                          excluded), read only for the weights
     fa/fb                 heuristic facets (empty: Euclidean, eq. 3.2)
     Returns (found, cost, expanded, path as flat indices from start to goal).
-    """
-    n_cells = state.shape[0]
-    g = np.full(n_cells, np.inf)
-    parent = np.full(n_cells, -1, dtype=np.int32)
-    pos = np.full(n_cells, -1, dtype=np.int32)
-    n_off = off.shape[0]
 
-    cap = 4096
-    heap = np.empty(3 * cap, dtype=np.float64)
+    The order of expansion, and so the path, is that of the straightforward loop (for each
+    offset in turn: skip expanded or blocked end cells, skip edges through a blocked cell,
+    relax): the window masks only decide the same skips with fewer memory reads.
+    """
+    n_off = off.shape[0]
+    w = 2 * reach + 1
+    # Every node is in the heap at most once (decrease-key), so N entries always suffice.  A
+    # fixed array also keeps numba from reference-counting a reassigned one in the loop.
+    hi = heap.view(np.int64)
     gx = goal // py
     gy = goal - gx * py
     sx = start // py
     sy = start - sx * py
     g[start] = 0.0
-    _heap_up(heap, pos, 0, _heuristic(gx - sx, gy - sy, fa, fb), 0.0, float(start))
+    h0 = _heuristic(gx - sx, gy - sy, fa, fb)
+    _heap_up(heap, hi, pos, 0, h0, 0.0, start, h0)
     size = 1
     expanded = 0
     found = False
+    cost = np.inf
+    closed_bit = np.uint16(1 << 8)
 
     while size > 0:
-        cur = np.int64(heap[2])
-        _heap_pop(heap, pos, size)
+        cur = hi[2]
+        gcur = heap[1]
+        # Pop the root: sift the last entry down from the root.  (Written out here rather
+        # than in a helper: numba reference-counts array arguments even of an inlined call.)
+        pos[_u(cur)] = -1
         size -= 1
-        state[cur] = _CLOSED
+        if size > 0:
+            f = heap[_u(4 * size)]
+            gl = heap[_u(4 * size + 1)]
+            node = hi[_u(4 * size + 2)]
+            hl = heap[_u(4 * size + 3)]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size:
+                    # The better child, without a branch (it would mispredict half the time).
+                    lf = heap[_u(4 * c)]
+                    rf = heap[_u(4 * c + 4)]
+                    c += np.int64((rf < lf) | ((rf == lf) & (heap[_u(4 * c + 5)]
+                                                             > heap[_u(4 * c + 1)])))
+                cf = heap[_u(4 * c)]
+                if f < cf or (f == cf and gl >= heap[_u(4 * c + 1)]):
+                    break
+                cn = hi[_u(4 * c + 2)]
+                heap[_u(4 * i)] = cf
+                heap[_u(4 * i + 1)] = heap[_u(4 * c + 1)]
+                hi[_u(4 * i + 2)] = cn
+                heap[_u(4 * i + 3)] = heap[_u(4 * c + 3)]
+                pos[_u(cn)] = i
+                i = c
+            heap[_u(4 * i)] = f
+            heap[_u(4 * i + 1)] = gl
+            hi[_u(4 * i + 2)] = node
+            heap[_u(4 * i + 3)] = hl
+            pos[_u(node)] = i
+        g[_u(cur)] = -np.inf
+        for j in range(w):  # mark cur expanded in the windows of its column
+            colmask[_u(cur + reach - j)] |= closed_bit << j
         expanded += 1
         if cur == goal:
             found = True
+            cost = gcur
             break
-        gcur = g[cur]
         cx = cur // py
         cy = cur - cx * py
-        wcur = weight[cur] if use_weight else 0.0
+        # The window around cur: free cells (mf) and expanded cells (mc).
+        mf = np.int64(0)
+        mc = np.int64(0)
+        for i in range(w):
+            v = np.int64(colmask[_u(cur + (i - reach) * py)])
+            mf |= (v & 0xFF) << (w * i)
+            mc |= (v >> 8) << (w * i)
+        mc = ~mc
+        valid = np.int64(0)
         for k in range(n_off):
+            nk = need[k]
+            ok = ((mf & nk) == nk) & (((mc >> endbit[k]) & 1) == 1)
+            valid |= np.int64(ok) << k
+        while valid != 0:
+            k = trailing_zeros(valid)
+            valid &= valid - 1
             nb = cur + off[k]
-            if state[nb] != _OPEN:
-                continue
-            if use_weight:
-                wmax = wcur
-                ok = True
-                for m in range(cstart[k], cstart[k + 1]):
-                    c = cur + cdelta[m]
-                    if state[c] == _BLOCKED:
-                        ok = False
-                        break
-                    if weight[c] > wmax:
-                        wmax = weight[c]
-                if not ok:
-                    continue
-                ng = gcur + ocost[k] * (1.0 + wmax)
-                if ng >= g[nb]:
-                    continue
-            else:
+            if weight is None:
                 ng = gcur + ocost[k]
-                if ng >= g[nb]:
-                    continue
-                ok = True
-                for m in range(cstart[k] + 1, cstart[k + 1]):  # [cstart[k]] is nb itself
-                    if state[cur + cdelta[m]] == _BLOCKED:
-                        ok = False
-                        break
-                if not ok:
-                    continue
-            g[nb] = ng
-            parent[nb] = cur
-            f = ng + _heuristic(gx - (cx + odx[k]), gy - (cy + ody[k]), fa, fb)
-            slot = pos[nb]
-            if slot >= 0:
-                _heap_up(heap, pos, slot, f, ng, float(nb))
+            else:
+                wmax = weight[_u(cur)]
+                for q in range(cstart[k], cstart[k + 1]):
+                    wq = weight[_u(cur + cdelta[q])]
+                    if wq > wmax:
+                        wmax = wq
+                ng = gcur + ocost[k] * (1.0 + wmax)
+            if ng >= g[_u(nb)]:
                 continue
-            if size == cap:
-                cap *= 2
-                bigger = np.empty(3 * cap, dtype=np.float64)
-                bigger[:3 * size] = heap[:3 * size]
-                heap = bigger
-            _heap_up(heap, pos, size, f, ng, float(nb))
-            size += 1
+            g[_u(nb)] = ng
+            parent[_u(nb)] = cur
+            slot = pos[_u(nb)]
+            if slot >= 0:  # already open: its heuristic is in its heap entry
+                hv = heap[_u(4 * slot + 3)]
+                _heap_up(heap, hi, pos, slot, ng + hv, ng, nb, hv)
+            else:
+                hv = _heuristic(gx - (cx + odx[k]), gy - (cy + ody[k]), fa, fb)
+                _heap_up(heap, hi, pos, size, ng + hv, ng, nb, hv)
+                size += 1
 
+    for i in range(size):  # leave pos all -1 for the next call on this workspace
+        pos[_u(hi[_u(4 * i + 2)])] = -1
     if not found:
         return False, np.inf, expanded, np.empty(0, dtype=np.int64)
     length = 1
@@ -330,7 +380,7 @@ def _astar_kernel(state, weight, use_weight, py, start, goal, off, odx, ody, oco
         path[i] = c
         if i > 0:
             c = parent[c]
-    return True, g[goal], expanded, path
+    return True, cost, expanded, path
 
 
 @lru_cache(maxsize=None)
@@ -361,21 +411,48 @@ _NO_FACETS = np.zeros(0, dtype=np.float64)
 
 @lru_cache(maxsize=64)
 def _tables(n: int, py: int):
-    """Flat-index tables for offsets and their supercovers on a padded grid of row length py."""
+    """Flat-index tables for offsets and their supercovers on a padded grid of row length py,
+    and each offset's window bits (see _astar_kernel)."""
     offs = _offsets(n)
+    reach = {8: 1, 16: 2, 32: 3}[n]
+    w = 2 * reach + 1
     off = offs[:, 0] * py + offs[:, 1]
     cost = np.hypot(offs[:, 0], offs[:, 1]).astype(np.float64)
     cstart = [0]
     cdelta: list[int] = []
+    need: list[int] = []
+    endbit: list[int] = []
     for dx, dy in offs:
-        # Put the end cell first (cheapest rejection), then the rest along the segment.
         cov = [(int(i), int(j)) for i, j in _supercover(int(dx), int(dy)) if (i, j) != (0, 0)]
-        cov.remove((int(dx), int(dy)))
-        cov.insert(0, (int(dx), int(dy)))
         cdelta.extend(i * py + j for i, j in cov)
         cstart.append(len(cdelta))
-    return (off.astype(np.int64), offs[:, 0].copy(), offs[:, 1].copy(), cost,
-            np.array(cstart, dtype=np.int64), np.array(cdelta, dtype=np.int64))
+        need.append(sum(1 << ((i + reach) * w + j + reach) for i, j in cov))
+        endbit.append((int(dx) + reach) * w + int(dy) + reach)
+    out = (off.astype(np.int64), offs[:, 0].copy(), offs[:, 1].copy(), cost,
+           np.array(need, dtype=np.int64), np.array(endbit, dtype=np.int64),
+           np.array(cstart, dtype=np.int64), np.array(cdelta, dtype=np.int64))
+    for a in out:
+        a.setflags(write=False)
+    return reach, out
+
+
+# Search arrays of the last grid size planned on, reused by the next call of that size:
+# fresh pages for a 2048² grid's ~80 MB cost more than the kernel's whole set-up.  A call
+# takes the entry out of the dict (atomic under the GIL) and puts it back when done, so
+# concurrent calls never share one; the arrays hold no result, only scratch (pos is left all
+# -1 by the kernel, everything else is rewritten before it is read).
+_WORKSPACE: dict[int, tuple[np.ndarray, ...]] = {}
+
+
+def _take_workspace(n: int) -> tuple[np.ndarray, ...]:
+    try:
+        return _WORKSPACE.pop(n)
+    except KeyError:
+        pass
+    _WORKSPACE.clear()  # keep one size only
+    return (np.empty(n, dtype=np.float64), np.empty(n, dtype=np.uint16),
+            np.full(n, -1, dtype=np.int32), np.empty(n, dtype=np.int32),
+            np.empty(4 * n, dtype=np.float64))
 
 
 # --------------------------------------------------------------------------- public API
@@ -471,20 +548,21 @@ def plan(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     px, py = nx + 2 * _PAD, ny + 2 * _PAD
     if px * py >= 2**31:
         raise PlanningError(f"grid {nx} x {ny} is too large for the planner (int32 parents)")
-    state = np.zeros((px, py), dtype=np.uint8)  # _BLOCKED border
-    state[_PAD:_PAD + nx, _PAD:_PAD + ny] = ~b
+    reach, (off, odx, ody, ocost, need, endbit, cstart, cdelta) = _tables(int(neighbours), py)
+    wflat = None
     if w is not None:
         wp = np.zeros((px, py), dtype=np.float64)
         wp[_PAD:_PAD + nx, _PAD:_PAD + ny] = w
         wflat = wp.ravel()
-    else:
-        wflat = np.zeros(1, dtype=np.float64)
-    off, odx, ody, ocost, cstart, cdelta = _tables(int(neighbours), py)
     sf = (s[0] + _PAD) * py + (s[1] + _PAD)
     tf = (t[0] + _PAD) * py + (t[1] + _PAD)
+    ws = _take_workspace(px * py)
+    g, colmask, pos, parent, heap = ws
+    _init_grid(np.ascontiguousarray(b), reach, px, py, g, colmask)
     found, cost, expanded, path = _astar_kernel(
-        state.ravel(), wflat, w is not None, py, sf, tf, off, odx, ody, ocost, cstart, cdelta,
-        fa, fb)
+        g, colmask, pos, parent, heap, wflat, py, reach, sf, tf, off, odx, ody, ocost, need,
+        endbit, cstart, cdelta, fa, fb)
+    _WORKSPACE[px * py] = ws  # only after a clean return (pos is all -1 again)
     if not found:
         return PlanResult(False, np.empty((0, 2), dtype=np.int64), math.inf, int(expanded),
                           s, t, f"no path from {s} to {t}: goal region unreachable "
