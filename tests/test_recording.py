@@ -33,7 +33,8 @@ RUN_ONLY = {"wall_s", "loop_ms", "tick_parts_ms", "realtime_factor", "record"}
 
 
 def _short():
-    return replace(load_scenario(SCENARIO), time_limit_s=T_LIMIT)
+    # our profile: the thesis profile's 0.56 s guidance would change the rates counted here
+    return replace(load_scenario(SCENARIO, profile="default"), time_limit_s=T_LIMIT)
 
 
 def _read(path):
@@ -148,7 +149,13 @@ def test_message_contents(recorded):
     t, s = msgs["/scan"][3]
     assert s["frame_id"] == "vessel" and len(s["ranges"]) == cfg.lidar.beams
     assert t == s["timestamp"]["sec"] * 10**9 + s["timestamp"]["nsec"]
-    assert all(r == 0 or cfg.lidar.range_min_m <= r <= cfg.lidar.range_max_m + 0.1 for r in s["ranges"])
+    # 0 = no return; the mount's pillars (the scenario's blind sectors) read below range_min
+    from console.gnc.types import Scan as _Scan
+
+    seen = _Scan.of(np.zeros(len(s["ranges"])), cfg.lidar).seen
+    assert (~seen).sum() > 0
+    assert all(r == 0 or cfg.lidar.range_min_m <= r <= cfg.lidar.range_max_m + 0.1
+               or (not ok and 0 < r < cfg.lidar.range_min_m) for r, ok in zip(s["ranges"], seen))
     # poses: world frame, unit yaw quaternion; the last fused pose is near the final truth
     _, p = msgs["/pose/fused"][-1]
     q = p["pose"]["orientation"]

@@ -1119,9 +1119,12 @@ class GNCStack:
             self._tau_applied = np.zeros(3)
             self._f = np.zeros(3)
             return self._f
-        while self._latent and self._latent[0][0] <= t + 1e-9:
-            self._applied = self._latent.pop(0)[1]
-        g = self._applied
+        if self.config.loop.guidance_latency_s > 0.0:
+            while self._latent and self._latent[0][0] <= t + 1e-9:
+                self._applied = self._latent.pop(0)[1]
+            g = self._applied
+        else:
+            g = self.guidance
         v_cmd = g.velocity_xy if g is not None else np.zeros(2)
         psi_d = g.heading_d if g is not None else self.config.los.heading_rad
         self._v_ref = self.ref.update(v_cmd, dt)
