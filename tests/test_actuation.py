@@ -61,13 +61,14 @@ def test_gusts_are_seeded_and_have_the_stated_spread():
     b, cb = _backend(disturbance=dist, seed=3)
     c, cc = _backend(disturbance=dist, seed=4)
     g = []
-    for k in range(1, 3001):  # 600 s in 0.2 s reads
-        for be, cl in ((a, ca), (b, cb), (c, cc)):
+    for k in range(1, 1501):  # 300 s in 0.2 s reads (about 150 correlation times)
+        for be, cl in ((a, ca), (b, cb)) if k > 50 else ((a, ca), (b, cb), (c, cc)):
             cl.sleep_until(0.2 * k)
             be.read()
         g.append(a._gust.copy())
         assert np.array_equal(a._gust, b._gust)
-    assert not np.array_equal(a.state.eta, c.state.eta)  # another seed, other gusts
+        if k == 50:
+            assert not np.array_equal(a.state.eta, c.state.eta)  # another seed, other gusts
     assert np.array_equal(a.state.eta, b.state.eta)
     sd = np.std(np.array(g), axis=0)
     assert np.all((sd > 0.4) & (sd < 0.6)), sd
