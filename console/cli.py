@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from console.config import ConfigError, load_config
+from console.config import ConfigError, read_config_table
 from console.errors import CLIError  # noqa: F401 - re-exported for callers of console.cli
 from console.gnc.grid import MapError
 
@@ -18,12 +18,22 @@ def _load(scenario: str, config_path: str | None, profile: str | None = None):
     from console.missions.scenario import ScenarioError, load_scenario
 
     try:
+        data = read_config_table(config_path) if config_path else {}
+        ptab = data.pop("profile", None)
+        if ptab is not None:  # a profile named in the file: the scenario is built in it
+            if not isinstance(ptab, dict) or set(ptab) - {"name"}:
+                raise ConfigError(f"{config_path}: profile: expected a table with name = ...")
+            profile = profile or ptab.get("name")
         sc = load_scenario(scenario, profile=profile)
         if config_path:
-            sc_cfg = load_config(config_path, base=sc.config)
             from dataclasses import replace
 
-            sc = replace(sc, config=sc_cfg)
+            from console.config import config_from_dict
+
+            try:
+                sc = replace(sc, config=config_from_dict(data, base=sc.config))
+            except ConfigError as e:
+                raise ConfigError(f"{config_path}: {e}") from None
         return sc
     except (ScenarioError, ConfigError, MapError) as e:
         raise CLIError(str(e)) from None
@@ -152,14 +162,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     devices = _devices(args, sc.config)
     from console.config import ServerConfig
 
-    own = bool(args.config or args.profile)
     server = sc.config.server if args.config else ServerConfig()  # --host/--port win over [server]
     host = args.host if args.host is not None else server.host
     port = args.port if args.port is not None else server.port
     if not 1 <= port <= 65534:
         raise CLIError(f"--port must be in [1, 65534] (the viewer uses port + 1), got {port}")
     return serve(scenario=scenario, host=host, port=port,
-                 config=sc.config if own else None, backend=args.backend,
+                 config=sc.config if args.config else None, backend=args.backend,
+                 profile=args.profile,
                  devices=devices, recordings=args.recordings or server.recordings)
 
 

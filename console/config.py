@@ -773,7 +773,7 @@ THESIS_PROFILE: dict[str, dict[str, Any]] = {
     # COLREGS bias, brake when nothing is admissible; table D.1's "experiments" column
     # (ch. 7.3-7.6 ran in the MC-lab).  The edge candidates stay: without them the candidate
     # grid caps the speed below the 0.8 v_d the thesis' DW aims at (docs/thesis-comparison.md)
-    "dw": {"alpha": 0.09, "beta1": 200.0, "beta2": 80.0 / 7.5, "gamma": 50.0, "c_i": 0.46,
+    "dw": {"alpha": 0.09, "beta2": 80.0 / 7.5, "gamma": 50.0, "c_i": 0.46,
            "w_v": 0.15, "w_t": 0.85, "preset": "experiments",
            "predict_moving": False, "colregs": False, "evade": False,
            # ch. 6.6.3: "the blind spots is not compensated for in any way"
@@ -897,6 +897,12 @@ characters that open, close or separate tables, arrays and dotted keys."""
 
 def load_config(path: str | Path, base: Config | None = None) -> Config:
     """Load a TOML configuration file. Raises :class:`ConfigError` with a one-line reason."""
+    return config_from_dict(read_config_table(path), base)
+
+
+def read_config_table(path: str | Path) -> dict[str, Any]:
+    """The parsed TOML of a configuration file (not yet checked against :class:`Config`).
+    Raises :class:`ConfigError` with a one-line reason."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -906,7 +912,7 @@ def load_config(path: str | Path, base: Config | None = None) -> Config:
         raise ConfigError(f"cannot read config file {p}: {e.strerror}") from None
     except UnicodeDecodeError as e:
         raise ConfigError(f"cannot read config file {p}: not UTF-8 ({e.reason})") from None
-    return config_from_dict(parse_toml(text, str(p)), base)
+    return parse_toml(text, str(p))
 
 
 # --------------------------------------------------------------------------------------

@@ -230,6 +230,8 @@ class Lidar:
                 r += rng.normal(0.0, self.cfg.noise_std_m, n)  # inf + noise stays inf
             if self.cfg.dropout_prob > 0.0:
                 r[rng.random(n) < self.cfg.dropout_prob] = np.inf
+            if self._pillar.size:  # the pillar is where it is: no noise, no drop-out
+                r[self._pillar] = PILLAR_RANGE_M
         return r
 
     def read(

@@ -31,9 +31,9 @@ def test_thesis_profile_sets_the_thesis_system_and_default_undoes_it():
 
 def test_every_thesis_profile_key_differs_from_the_default():
     d = Config()
-    for sec, keys in THESIS_PROFILE.items():
-        changed = [k for k, v in keys.items() if getattr(getattr(d, sec), k) != v]
-        assert changed, f"[{sec}] of the thesis profile changes nothing"
+    same = [f"{sec}.{k}" for sec, keys in THESIS_PROFILE.items() for k, v in keys.items()
+            if getattr(getattr(d, sec), k) == v]
+    assert not same, f"thesis profile keys equal to the default: {same}"
 
 
 def test_preset_keeps_the_profile_keys():
@@ -160,3 +160,31 @@ def test_suite_thesis_command_prints_both_profiles(tmp_path, capsys, monkeypatch
     err = capsys.readouterr().err
     assert "| 7.5.1-crossing | thesis | time_limit |" in err
     assert "| 7.5.1-crossing | default | time_limit |" in err
+
+
+def test_profile_named_in_a_config_file_keeps_the_scenario_config(tmp_path):
+    # a --config file that names a profile: the scenario is built in that profile, its own
+    # [config] on top, the file's keys last; --profile on the command line wins
+    from console.cli import _load
+
+    f = tmp_path / "c.toml"
+    f.write_text('[profile]\nname = "default"\n[dw]\ngamma = 30.0\n')
+    sc = _load("thesis-7.3-static", str(f))
+    assert sc.config.profile.name == "default" and sc.config.dw.predict_moving
+    assert sc.config.dw.preset == "experiments"  # the scenario's [config.dw] survives
+    assert sc.config.dw.gamma == 30.0
+    th = _load("thesis-7.3-static", str(f), "thesis")
+    assert th.config.profile.name == "thesis" and not th.config.dw.predict_moving
+    assert th.config.dw.gamma == 30.0
+
+
+def test_serve_profile_applies_to_every_scenario_loaded_later():
+    from console.live.runtime import ConsoleRuntime
+
+    rt = ConsoleRuntime("open-water", speed=0, autostart=False, profile="thesis")
+    try:
+        assert rt.config.profile.name == "thesis"
+        assert rt.config.lidar.blind_sectors_deg == ()  # open-water's own lidar, not 7.2's
+        rt.load_scenario("thesis-7.5.1-crossing", wait_s=0.0)  # queued: loaded in "thesis"
+    finally:
+        rt.shutdown()

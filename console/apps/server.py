@@ -56,7 +56,7 @@ class ConsoleServer:
                  seed: int = 0, quiet: bool = False, backend: str = "sim",
                  devices: dict[str, str] | None = None, token: str | None = None,
                  read_open: bool | None = None, env: Mapping[str, str] | None = None,
-                 recordings: str | None = None) -> None:
+                 recordings: str | None = None, profile: str | None = None) -> None:
         """``token``/``read_open`` override ``config.server`` (``token`` also the environment's
         USV_CONSOLE_TOKEN); ``env`` replaces ``os.environ`` (tests).  An unusable token raises
         :class:`~console.api.auth.AuthConfigError` before any port opens."""
@@ -66,7 +66,8 @@ class ConsoleServer:
         self._access(host, port, viewer_port, settings, token=token, read_open=read_open, env=env)
         self._assemble(ConsoleRuntime(scenario, config=config, seed=seed, speed=speed,
                                       backend=backend, hardware_factory=hardware_factory(devices),
-                                      recordings=recordings or settings.recordings), quiet=quiet)
+                                      recordings=recordings or settings.recordings,
+                                      profile=profile), quiet=quiet)
 
     def _access(self, host: str, port: int, viewer_port: int | None, settings: ServerConfig, *,
                 token: str | None = None, read_open: bool | None = None,
@@ -189,12 +190,14 @@ def access_lines(srv: ConsoleServer) -> list[str]:
 
 
 def serve(*, scenario: str, host: str, port: int, config: Config | None, backend: str = "sim",
-          devices: dict[str, str] | None = None, recordings: str | None = None) -> int:
+          devices: dict[str, str] | None = None, recordings: str | None = None,
+          profile: str | None = None) -> int:
     from console.io.hardware import HardwareError
 
     try:
         srv = ConsoleServer(scenario=scenario, host=host, port=port, config=config,
-                            backend=backend, devices=devices, recordings=recordings)
+                            backend=backend, devices=devices, recordings=recordings,
+                            profile=profile)
     except (HardwareError, AuthConfigError) as e:
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2

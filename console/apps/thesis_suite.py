@@ -133,6 +133,15 @@ def main(args: Any) -> int:
 
     if args.jobs < 1:
         raise CLIError("--jobs must be >= 1")
+    if args.seed < 0:
+        raise CLIError("--seed must be >= 0")
+    unused = [opt for opt, v in (("--seeds", args.seeds), ("--config", args.config),
+                                 ("--traces", args.traces), ("--small", args.small),
+                                 ("--compare", args.compare), ("--start", args.start),
+                                 ("--until-clear", args.until_clear)) if v]
+    if unused:
+        raise CLIError(f"suite thesis takes --seed, --jobs, --figures and --report; not "
+                       f"{', '.join(unused)} (the profiles are what it compares)")
     rep = run_thesis(seed=args.seed, jobs=args.jobs, figures=args.figures)
     print(thesis_table(rep), file=sys.stderr)
     text = json.dumps(rep, indent=2)

@@ -607,7 +607,7 @@ class GNCStack:
         the beams that hit a tracked *moving* obstacle (kept out of the static map)."""
         cfg = self.config
         n = scan.n
-        ok = scan.within(cfg.lidar.range_min_m, cfg.lidar.range_max_m)
+        ok = scan.within(cfg.lidar.range_min_m, cfg.lidar.range_max_m) & scan.seen
         idx = np.nonzero(ok)[0]
         pts = scan.points(pose, ok)
         psi = float(pose[2])
@@ -777,6 +777,8 @@ class GNCStack:
         sectors = cfg.lidar.blind_sectors_deg
         if f >= 1.0 or not sectors or nav is None or self.mode != Mode.FOLLOWING:
             return out
+        if out.dw is not None and getattr(out.dw, "fallback", ""):
+            return out  # an evasive move's clearance was predicted at its own speed
         v = np.asarray(out.velocity_xy, dtype=float)
         if not np.hypot(v[0], v[1]) > 1e-6:
             return out
@@ -1114,17 +1116,15 @@ class GNCStack:
         nav = self.nav
         dt = 0.0 if self._t_last_control is None else max(0.0, t - self._t_last_control)
         self._t_last_control = t
+        if self.config.loop.guidance_latency_s > 0.0:
+            while self._latent and self._latent[0][0] <= t + 1e-9:
+                self._applied = self._latent.pop(0)[1]
         if nav is None or not nav.valid or self.mode == Mode.FAILSAFE:
             self._tau = np.zeros(3)
             self._tau_applied = np.zeros(3)
             self._f = np.zeros(3)
             return self._f
-        if self.config.loop.guidance_latency_s > 0.0:
-            while self._latent and self._latent[0][0] <= t + 1e-9:
-                self._applied = self._latent.pop(0)[1]
-            g = self._applied
-        else:
-            g = self.guidance
+        g = self._applied if self.config.loop.guidance_latency_s > 0.0 else self.guidance
         v_cmd = g.velocity_xy if g is not None else np.zeros(2)
         psi_d = g.heading_d if g is not None else self.config.los.heading_rad
         self._v_ref = self.ref.update(v_cmd, dt)

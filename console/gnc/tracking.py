@@ -42,6 +42,9 @@ from console.config import TrackingConfig
 from console.gnc.grid import OccupancyGrid
 from console.gnc.types import in_sectors
 
+BLIND_MARGIN_RAD = 0.1
+"""At most this much (≈ 6°) either side of a LIDAR blind sector still hides a track."""
+
 __all__ = [
     "Cluster",
     "ObstacleTracker",
@@ -577,9 +580,12 @@ class ObstacleTracker:
                 occ &= ~hit & self._conf
                 w[occ] = cfg.occluded_miss_weight
             if blind:  # hidden by the mount: not seen, not missed either
+                # mostly behind a pillar: its centre within the sector widened by the
+                # track's angular half-size, at most BLIND_MARGIN_RAD (a large disc close by
+                # that is mostly in view and not hit is evidence it has gone: a miss)
                 d = self._x[:, :2] - np.asarray(s, dtype=float)[:2]
                 rng = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
-                half = np.arcsin(np.minimum(1.0, self._rad / rng))
+                half = np.minimum(np.arcsin(np.minimum(1.0, self._rad / rng)), BLIND_MARGIN_RAD)
                 bearing = np.arctan2(d[:, 1], d[:, 0])
                 hidden = in_sectors(bearing, blind, half) & ~hit
                 w[hidden] = 0.0

@@ -290,13 +290,16 @@ class ConsoleRuntime:
                  backend_factory: Callable[[Scenario, Config, Any], Any] | None = None,
                  replay_end: float | None = None,
                  recordings: str | Path | RecordingStore | None = None,
-                 commands: list[dict] | None = None, replay_dw: bool = True) -> None:
+                 commands: list[dict] | None = None, replay_dw: bool = True,
+                 profile: str | None = None) -> None:
         """``backend_factory(scenario, config, clock)``: builds the backend on every set-up
         in place of the simulator (a log replay: ``backend="replay"``, console/recording/replay.py);
         ``replay_end``: the log's length [s], where the clock pauses and seeks stop;
         ``recordings``: the folder the Record toggle writes to (default out/recordings);
         ``commands``: a console recording's operator commands (``McapLog.commands()``),
-        applied again at their ticks (``replay_dw``: its DW changes too)."""
+        applied again at their ticks (``replay_dw``: its DW changes too); ``profile``: every
+        scenario is loaded in this profile (``serve --profile``; None: each scenario's own)."""
+        self.profile = profile
         self._user_config = config
         self.backend_factory = backend_factory
         self.replay_end = None if replay_end is None else float(replay_end)
@@ -357,7 +360,8 @@ class ConsoleRuntime:
         self._replay_ids: dict[int, int] = {}
         self._rec_lock = threading.Lock()
         """Orders start/stop requests of API threads; the loop never takes it."""
-        self._setup(scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
+        self._setup(scenario if isinstance(scenario, Scenario)
+                    else load_scenario(scenario, profile=profile))
 
     # ----------------------------------------------------------------- set-up
     def _setup(self, sc: Scenario) -> None:
@@ -975,7 +979,7 @@ class ConsoleRuntime:
             raise CommandError(f"unknown scenario {name_or_file!r} (built-ins: "
                                f"{', '.join(builtin_scenarios())})")
         try:
-            sc = load_scenario(name_or_file)
+            sc = load_scenario(name_or_file, profile=self.profile)
         except ScenarioError as e:
             raise CommandError(str(e)) from None
         seq = self.submit(LoadScenario(sc.name, sc))
@@ -1110,7 +1114,8 @@ class ConsoleRuntime:
             self._setup(self.scenario)
         elif isinstance(cmd, LoadScenario):
             self._clear_stop(seq)
-            self._setup(cmd.scenario if cmd.scenario is not None else load_scenario(cmd.name))
+            self._setup(cmd.scenario if cmd.scenario is not None
+                        else load_scenario(cmd.name, profile=self.profile))
         elif isinstance(cmd, Seek):
             self._do_seek(cmd.t, seq)
         elif isinstance(cmd, SwitchBackend):
