@@ -28,6 +28,9 @@ def _warm_numba() -> float:
     sc = load_scenario("thesis-7.5.1-crossing")
     run_scenario(replace(sc, time_limit_s=4.0), seed=0)
     slam.warmup()
+    from console.gnc import planner
+
+    planner.warmup()  # the weighted (re-planning) A* kernel too, into numba's on-disk cache
     return time.perf_counter() - t0
 
 

@@ -98,6 +98,11 @@ def warm_up(scenario: Any, config: Config | None = None, *, seconds: float = 1.0
     if key in _WARM:
         return 0.0
     t0 = time.perf_counter()
+    from console.gnc import planner
+
+    # the re-planner's weighted A* is its own kernel: a run's first re-plan (a STOP resumed,
+    # an obstacle sensed) must not compile it inside the loop, holding the GIL for a second
+    planner.warmup()
     s = Session.simulated(scenario, config=cfg)
     n = max(2 * s.loop.guidance_every + 1, int(seconds * cfg.loop.control_hz))
     for _ in range(n):
