@@ -307,3 +307,16 @@ class ProgressBar:
         if self.enabled and self._last >= 0:
             self.stream.write("\r" + " " * (len(self.label) + 50) + "\r")
             self.stream.flush()
+
+
+def emit_report(path: str | None, text: str) -> int:
+    """A command's JSON report: into ``path`` (its folder made, "-> path" on stderr) or, with
+    no path, on stdout. Returns the exit status 0."""
+    if path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text + "\n", encoding="utf-8")
+        print(f"-> {p}", file=sys.stderr)
+    else:
+        print(text)
+    return 0

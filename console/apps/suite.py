@@ -1124,14 +1124,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _write(args: argparse.Namespace, text: str) -> int:
-    if args.report:
-        p = Path(args.report)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(text + "\n", encoding="utf-8")
-        print(f"-> {p}", file=sys.stderr)
-    else:
-        print(text)
-    return 0
+    from console.apps.runner import emit_report
+
+    return emit_report(args.report, text)
 
 
 if __name__ == "__main__":  # pragma: no cover - `python -m console.apps.suite ...`

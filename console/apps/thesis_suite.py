@@ -144,12 +144,6 @@ def main(args: Any) -> int:
                        f"{', '.join(unused)} (the profiles are what it compares)")
     rep = run_thesis(seed=args.seed, jobs=args.jobs, figures=args.figures)
     print(thesis_table(rep), file=sys.stderr)
-    text = json.dumps(rep, indent=2)
-    if args.report:
-        p = Path(args.report)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(text + "\n", encoding="utf-8")
-        print(f"-> {p}", file=sys.stderr)
-    else:
-        print(text)
-    return 0
+    from console.apps.runner import emit_report
+
+    return emit_report(args.report, json.dumps(rep, indent=2))
