@@ -250,7 +250,7 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     from console.apps.runner import run_scenario
 
     say("full stack, headless thesis-7.6-virtual run (map processing + DW + LOS + re-plan)")
-    r = run_scenario(load_scenario("thesis-7.6-virtual"), seed=0).report
+    r = run_scenario(load_scenario("thesis-7.6-virtual", profile="default"), seed=0).report
     out["guidance_tick_ms"] = {"p50": r["loop_ms"]["p50"], "p99": r["loop_ms"]["p99"],
                                "scenario": "thesis-7.6-virtual"}
     out["guidance_parts_p50_ms"] = {k: v["p50"] for k, v in r["tick_parts_ms"].items()}
