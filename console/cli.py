@@ -266,12 +266,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "simavr (needs `make -C firmware`'s toolchain; docs/hardware.md)")
     e.set_defaults(func=cmd_emulate)
 
-    from console.apps import align, mission_files, slam_offline, suite
+    from console.apps import align, mission_files, slam_offline, suite, survey
 
     suite.add_parser(sub)
     mission_files.add_parser(sub)
     align.add_parser(sub)
     slam_offline.add_parser(sub)
+    survey.add_parser(sub)
 
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)

@@ -83,15 +83,20 @@ def _survey(data: bytes, shape: tuple[int, int], res: float, origin: tuple[float
         # the motion-capture pose (mm noise) as the match's motion guess
         guess = pose + np.array([rng.normal(0, 0.001), rng.normal(0, 0.001), rng.normal(0, 0.002)])
         slam.update(scan.angles(), scan.ranges, k * 0.25, guess=guess)
-    # resample the finest level onto the scenario's grid
+    return on_grid(slam, OccupancyGrid(np.full(shape, -1, np.int8), res, origin))
+
+
+def on_grid(slam: HectorSLAM, grid: OccupancyGrid, sure_logodds: float = 2.0) -> OccupancyGrid:
+    """The SLAM map's finest level resampled onto ``grid``'s cells: occupied where any SLAM
+    cell inside is sure of a hit (log-odds above ``sure_logodds``), free where the sure
+    ones are free, unknown elsewhere (also used by ``usv-console survey``)."""
     lo = slam.level_logodds(0)
-    r0 = float(slam_cfg.resolution_m)
+    r0 = float(slam._ress[0])
+    res, origin, shape = float(grid.resolution), grid.origin, grid.shape
     nx, ny = shape
     xs = origin[0] + (np.arange(nx) + 0.5) * res
     ys = origin[1] + (np.arange(ny) + 0.5) * res
     out = np.full(shape, -1, dtype=np.int8)
-    # a grid cell is occupied if any SLAM cell inside it is sure of a hit, free if all the
-    # sure ones are free
     k = max(1, int(round(res / r0)))
     for dx in range(k):
         for dy in range(k):
@@ -101,8 +106,6 @@ def _survey(data: bytes, shape: tuple[int, int], res: float, origin: tuple[float
             oky = (iy >= 0) & (iy < lo.shape[1])
             sub = np.zeros((nx, ny), dtype=np.float32)
             sub[np.ix_(okx, oky)] = lo[np.ix_(ix[okx], iy[oky])]
-            occ = sub > 2.0
-            fr = sub < -2.0
-            out[occ] = 100
-            out[fr & (out < 0)] = 0
+            out[sub > sure_logodds] = 100
+            out[(sub < -sure_logodds) & (out < 0)] = 0
     return OccupancyGrid(out, res, origin)

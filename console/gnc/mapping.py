@@ -117,6 +117,9 @@ class WorldModel:
         """Projected obstacle areas (thesis 2.2.2): where tracked moving obstacles will be
         within ``dw.projection_s``, already grown by their radius + hull + local inflation."""
         self._prior_occ = prior.occupied()
+        self._unknown0 = prior.unknown()
+        """The cells the a-priori map left unknown when it was set (extend_prior fills some
+        of them later; they stay "once unknown" for global_blocked)."""
         cfg = self.config
         res = prior.resolution
         self._r_local_cells = (cfg.vessel.hull_radius_m + cfg.map.local_inflation_m) / res
@@ -361,7 +364,9 @@ class WorldModel:
             sy = slice(max(0, jj.min() - pad), min(ny, jj.max() + pad + 1))
             out[sx, sy] |= inflate(sensed[sx, sy], r)
         if not pc.unknown_is_free:
-            # cells the LIDAR has seen free are no longer unknown
-            seen = (self.sensor == 0) & self.prior.unknown() & ~inflate(self.occupied(), r)
+            # once-unknown cells the LIDAR has seen free, or the SLAM map update filled in as
+            # free (extend_prior), are water now: only the still-unknown ones block
+            known_free = (self.sensor == 0) | (self.prior.data == 0)
+            seen = known_free & self._unknown0 & ~inflate(self.occupied(), r)
             out &= ~seen
         return out

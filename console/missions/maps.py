@@ -54,3 +54,39 @@ def builtin_map(name: str) -> OccupancyGrid:
     except KeyError:
         known = ", ".join(sorted(BUILTIN_MAPS))
         raise MapError(f"unknown built-in map {name!r} (known: {known})") from None
+
+
+def movingai_map(path: str, cell_m: float = 0.5, resolution: float = MCLAB_RES) -> OccupancyGrid:
+    """A Moving AI benchmark map (``type octile``; Sturtevant 2012) as a basin: each map
+    character becomes a ``cell_m`` square of water ('.', 'G', 'S') or obstacle (anything
+    else) on a grid of ``resolution``, drawn as in the file (its first row at the top, the
+    world's +y), with one character of obstacle round the edge. Used as a larger cluttered
+    world nobody here drew (``usv-console survey --map``)."""
+    from pathlib import Path
+
+    if not (cell_m > 0 and np.isfinite(cell_m)):
+        raise MapError(f"cell size must be > 0 m, got {cell_m}")
+    k = cell_m / resolution
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
+        raise MapError(f"cell size {cell_m} m is not a whole multiple of the grid's {resolution} m")
+    k = int(round(k))
+    p = Path(path)
+    try:
+        lines = p.read_text(errors="strict").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise MapError(f"{p}: {e}") from None
+    if len(lines) < 4 or lines[0].strip() != "type octile" or lines[3].strip() != "map":
+        raise MapError(f"{p}: not a Moving AI map (expected 'type octile', height, width, 'map')")
+    try:
+        h = int(lines[1].split()[1])
+        w = int(lines[2].split()[1])
+    except (IndexError, ValueError):
+        raise MapError(f"{p}: bad height/width lines") from None
+    rows = lines[4:4 + h]
+    if not (0 < h <= 4096 and 0 < w <= 4096) or len(rows) != h or any(len(r) < w for r in rows):
+        raise MapError(f"{p}: expected {h} rows of {w} characters")
+    chars = np.array([list(r[:w]) for r in rows])  # [row, col]
+    water = np.isin(chars, list(".GS")).T[:, ::-1]  # [x = col, y = up]
+    water = np.pad(water, 1, constant_values=False)
+    data = np.where(np.repeat(np.repeat(water, k, axis=0), k, axis=1), FREE, OCCUPIED).astype(np.int8)
+    return OccupancyGrid(data, resolution, (-cell_m, -cell_m))

@@ -1,0 +1,491 @@
+"""``usv-console survey``: the map-generation phase in the simulator (thesis App. C, 5.1.3;
+issue 20 item 3).
+
+The vessel starts in a basin it knows nothing of (every cell unknown), runs the in-loop
+Hector SLAM on its LIDAR with motion capture as the motion guess, and explores by itself:
+it goes to the nearest reachable frontier (:mod:`console.gnc.explore`) with the ordinary
+planner, LOS and Dynamic Window, and stops when no reachable frontier is left (or at the
+time limit). Motion-capture poses are logged beside the SLAM poses; at the end the
+alignment of thesis 5.1.3 (mocap → SLAM/map frame) is computed from them.
+
+Products (``--out PREFIX``): ``PREFIX.yaml/.pgm`` — the SLAM map on the scenario's grid,
+the map a later mission loads as its a-priori map (``[map] file = "PREFIX.yaml"``);
+``PREFIX.mocap.toml`` — the ``[hardware] mocap_to_world`` transform for ``--config``;
+``PREFIX.png`` — map, track and coverage over time (with matplotlib); and the JSON report
+(``--report``): coverage over time, time to 95 % coverage, the map against the simulator's
+true map (cells wrong, wall cells matched within one cell, wall offset), the alignment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from scipy import ndimage
+
+from console.gnc import explore
+from console.gnc.grid import OccupancyGrid
+from console.gnc.stack import Mode
+
+COVERAGE_TARGET = 0.95
+RESELECT_S = 2.0
+"""How often the frontier target is checked (and re-chosen when it has been seen) [s]."""
+GIVE_UP_S = 40.0
+"""A target not reached in this long is given up (and excluded) [s]."""
+MIN_FRONTIER_CELLS = 4
+
+
+class SurveyError(ValueError):
+    """Bad survey input (one line, for the CLI)."""
+
+
+@dataclasses.dataclass
+class SurveyResult:
+    report: dict[str, Any]
+    map: OccupancyGrid
+    """The SLAM map on the scenario's grid (what ``--out`` saves)."""
+    explored: OccupancyGrid
+    """The working map the exploration used (LIDAR layer on the fused pose)."""
+    track: np.ndarray
+    """(n, 3) true poses [x, y, ψ] at the guidance ticks."""
+    coverage: list[tuple[float, float]]
+    mocap_to_world: tuple[float, float, float] | None
+
+
+def survey_scenario(scenario: Any) -> Any:
+    """``scenario`` with an all-unknown a-priori map and the survey's configuration:
+    unknown cells are not water for the planner, the in-loop SLAM runs (started on an empty
+    map, clearing along beams without a return out to the LIDAR's range as the working map
+    does — a basin survey wants the open water — and its map is the product: it does not write into the working map — the
+    exploration's map is the LIDAR layer on the fused pose), and the goal is the survey's."""
+    cfg = scenario.config
+    cfg = cfg.replace(planner=dataclasses.replace(cfg.planner, unknown_is_free=False),
+                      navigation=dataclasses.replace(cfg.navigation, slam="hector"),
+                      slam=dataclasses.replace(cfg.slam, redeploy=False, known_map_update_s=0.0,
+                                               no_return_clear_m=cfg.lidar.range_max_m))
+    truth = scenario.truth_map
+    prior = truth.with_data(np.full(truth.shape, -1, dtype=np.int8))
+    return dataclasses.replace(scenario, prior_map=prior, map_known=False, config=cfg,
+                               items=None)
+
+
+def water_mask(truth: OccupancyGrid, start_xy: np.ndarray) -> np.ndarray:
+    """The true map's water connected to the start (what a survey can reach and see)."""
+    free = truth.data == 0
+    lab, _ = ndimage.label(free, structure=explore.EIGHT)
+    ij = truth.world_to_cell(np.asarray(start_xy, float)[:2])
+    k = lab[int(ij[0]), int(ij[1])]
+    if k == 0:
+        raise SurveyError(f"the start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) is not in open water")
+    return lab == k
+
+
+def coverage_of(known: np.ndarray, water: np.ndarray) -> float:
+    return float((known & water).sum()) / max(1, int(water.sum()))
+
+
+def truth_in_frame(truth: OccupancyGrid, mocap_to_map: tuple[float, float, float] | None
+                   ) -> OccupancyGrid:
+    """The true map seen in the surveyed map's frame: each cell takes the true value at the
+    world point it stands for (``mocap_to_map`` maps the simulator's motion-capture =
+    world frame into the SLAM map's frame; None = the same frame)."""
+    if mocap_to_map is None:
+        return truth
+    from console.gnc.frames import Alignment, apply, invert
+
+    a = invert(Alignment(float(mocap_to_map[2]), np.asarray(mocap_to_map[:2], float)))
+    nx, ny = truth.shape
+    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    c = np.stack([truth.origin[0] + (ii.ravel() + 0.5) * truth.resolution,
+                  truth.origin[1] + (jj.ravel() + 0.5) * truth.resolution], axis=1)
+    w = apply(a, c)
+    ij = np.floor((w - np.asarray(truth.origin)) / truth.resolution).astype(np.int64)
+    ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+    out = np.full(nx * ny, 100, dtype=np.int8)
+    out[ok] = truth.data[ij[ok, 0], ij[ok, 1]]
+    return truth.with_data(out.reshape(nx, ny))
+
+
+def map_quality(survey: OccupancyGrid, truth: OccupancyGrid, water: np.ndarray) -> dict[str, Any]:
+    """The surveyed map against the true map, on the same grid.
+
+    * ``wall_matched``: the fraction of true wall cells (occupied, 8-adjacent to the
+      reachable water) with a surveyed occupied cell within one cell (3 × 3);
+    * ``wall_offset_m``: mean / max distance of surveyed wall cells (occupied, next to
+      surveyed water) from the nearest true occupied cell;
+    * ``cells_wrong``: known cells whose class (free / occupied) differs from the truth,
+      counted inside the water and its walls only."""
+    if survey.shape != truth.shape:
+        raise SurveyError(f"map shapes differ: {survey.shape} vs {truth.shape}")
+    t_occ = truth.data >= 50
+    s_occ = survey.data >= 50
+    s_free = survey.data == 0
+    region = ndimage.binary_dilation(water, structure=explore.EIGHT)
+    walls = t_occ & region
+    near = ndimage.binary_dilation(s_occ, structure=explore.EIGHT)
+    matched = float((walls & near).sum()) / max(1, int(walls.sum()))
+    s_walls = s_occ & ndimage.binary_dilation(s_free, structure=explore.EIGHT)
+    d = ndimage.distance_transform_edt(~t_occ) * truth.resolution
+    off = d[s_walls]
+    wrong = region & (((survey.data == 0) & t_occ) | (s_occ & (truth.data == 0)))
+    return {
+        "wall_cells": int(walls.sum()),
+        "wall_matched": round(matched, 4),
+        "wall_offset_m": {"mean": round(float(off.mean()), 4) if off.size else None,
+                          "max": round(float(off.max()), 4) if off.size else None},
+        "cells_wrong": int(wrong.sum()),
+        "cells_known": int(((survey.data >= 0) & region).sum()),
+    }
+
+
+def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = None,
+               progress: Callable[[float, float], None] | None = None,
+               stop_at_coverage: float | None = None) -> SurveyResult:
+    """Explore ``scenario``'s basin from its start pose until no reachable frontier is left
+    (or ``time_limit_s``; or, with ``stop_at_coverage``, that coverage of the true water)."""
+    from console.apps.runner import virtual_source
+    from console.runtime.session import Session
+    from sim.slam_survey import on_grid
+
+    sc = survey_scenario(scenario)
+    limit = float(time_limit_s if time_limit_s is not None else scenario.time_limit_s)
+    if not (limit > 0 and math.isfinite(limit)):
+        raise SurveyError(f"time limit must be > 0 s, got {limit}")
+    truth = scenario.truth_map
+    water = water_mask(truth, scenario.start)
+    session = Session.simulated(sc, seed=seed, virtual_source=virtual_source(sc), mission=False)
+    backend, stack, loop = session.backend, session.stack, session.loop
+    world = stack.world
+    grid = world.grid
+    res = float(grid.resolution)
+    cfg = sc.config
+    min_dist = 2.0 * cfg.vessel.hull_radius_m / res  # a target closer than this is seen already
+
+    st: dict[str, Any] = {"target": None, "since": 0.0, "next": 0.0, "done": False,
+                          "targets": 0, "given_up": 0, "why": ""}
+    excluded: set[tuple[int, int]] = set()
+    targets: list[dict[str, Any]] = []
+    coverage: list[tuple[float, float]] = []
+    track: list[list[float]] = []
+    pairs_m: list[np.ndarray] = []
+    pairs_s: list[np.ndarray] = []
+    t95 = [None]
+
+    def layers() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        occ = world.occupied()
+        free = ((world.prior.data == 0) | (world.sensor == 0)) & ~occ
+        unknown = ~(free | occ)
+        return free, unknown, occ
+
+    def choose(t: float) -> None:
+        nav = stack.nav
+        if nav is None or not nav.valid:
+            return
+        free, unknown, occ = layers()
+        navigable = ~world.global_blocked()
+        fronts = explore.frontiers(free, unknown, navigable, min_cells=MIN_FRONTIER_CELLS,
+                                   occupied=occ)
+        here = grid.world_to_cell(np.asarray(nav.eta[:2], float))
+        here = (int(np.clip(here[0], 0, grid.shape[0] - 1)), int(np.clip(here[1], 0, grid.shape[1] - 1)))
+        dist = explore.geodesic_distance(navigable, here)
+        f = explore.choose_frontier(fronts, dist, min_dist_cells=min_dist, exclude=excluded)
+        if f is None:
+            st["done"] = True
+            st["why"] = "no reachable frontier left" + (
+                f" ({len(excluded)} given up)" if excluded else "")
+            return
+        goal = grid.cell_to_world(np.array(f.target))
+        targets.append({"t": round(t, 2), "goal": [round(float(goal[0]), 2), round(float(goal[1]), 2)],
+                        "frontier_cells": f.size, "path_m": round(float(dist[f.target]) * res, 2)})
+        st["target"], st["since"] = f.target, t
+        st["targets"] += 1
+        stack.set_mission(np.asarray(goal, float).reshape(1, 2), t)
+
+    def drain(t: float) -> None:
+        if st["done"] or t < st["next"]:
+            return
+        st["next"] = t + RESELECT_S
+        free, unknown, occ = layers()
+        cov = coverage_of(free | ~unknown, water)
+        coverage.append((round(t, 2), round(cov, 4)))
+        if t95[0] is None and cov >= COVERAGE_TARGET:
+            t95[0] = round(t, 2)
+        if stop_at_coverage is not None and cov >= stop_at_coverage:
+            st["done"], st["why"] = True, f"coverage {cov:.3f} reached"
+            return
+        tgt = st["target"]
+        if tgt is not None:
+            mode = stack.mode
+            gone = not explore.frontier_mask(free, unknown, np.ones_like(free), occupied=occ)[
+                max(0, tgt[0] - 2):tgt[0] + 3, max(0, tgt[1] - 2):tgt[1] + 3].any()
+            why = None
+            if mode in (Mode.NO_PATH, Mode.BLOCKED):
+                why = mode.value
+            elif not gone and t - st["since"] > GIVE_UP_S:
+                why = "not reached"
+            elif not gone and mode == Mode.REACHED:
+                why = "reached, still unseen"  # looking from there does not resolve it
+            if why is not None:
+                excluded.add(tgt)
+                st["given_up"] += 1
+                if targets:
+                    targets[-1]["given_up"] = f"{why} after {t - st['since']:.0f} s"
+            elif not (gone or mode == Mode.REACHED):
+                return
+        choose(t)
+
+    def on_guidance(t: float, lp: Any) -> None:
+        eta = backend.state.eta
+        track.append([float(eta[0]), float(eta[1]), float(eta[2])])
+        fr = lp.last_frame
+        snap = lp.snapshot
+        if fr is not None and fr.pose_new and fr.pose is not None and snap.slam_pose is not None \
+                and np.all(np.isfinite(fr.pose)):
+            pairs_m.append(np.asarray(fr.pose, float).copy())
+            pairs_s.append(np.asarray(snap.slam_pose, float).copy())
+        if progress is not None:
+            progress(t, limit)
+
+    def should_stop(t: float) -> bool:
+        return bool(backend.collided or st["done"])
+
+    w0 = time.perf_counter()
+    stats = loop.run(limit, should_stop=should_stop, on_guidance=on_guidance, drain=drain)
+    wall = time.perf_counter() - w0
+    t_end = float(backend.t)
+
+    free, unknown, occ = layers()
+    explored = grid.with_data(np.where(occ, 100, np.where(free, 0, -1)).astype(np.int8))
+    slam_map = on_grid(stack.slam, grid) if stack.slam is not None else explored
+    if not st["done"]:
+        st["why"] = "collided" if backend.collided else "time limit"
+    mtw = None
+    align: dict[str, Any] | None = None
+    if len(pairs_m) >= 20:
+        from console.gnc.frames import align_grid_search, apply
+
+        pm, ps = np.array(pairs_m), np.array(pairs_s)
+        a = align_grid_search(pm[:, :2], ps[:, :2])
+        fit = apply(a, pm)
+        err = np.hypot(*(fit[:, :2] - ps[:, :2]).T)
+        mtw = (float(a.offset[0]), float(a.offset[1]), float(a.rotation_rad))
+        align = {"pairs": int(len(pm)), "mocap_to_world": list(mtw),
+                 "rotation_deg": math.degrees(a.rotation_rad),
+                 "mean_abs_error_m": float(a.mean_abs_error_m), "max_error_m": float(err.max()),
+                 "span_m": float(np.max(np.ptp(ps[:, :2], axis=0)))}
+    t_map = truth_in_frame(truth, mtw)
+    cov_explored = coverage_of(explored.data >= 0, water)
+    cov_map = coverage_of(slam_map.data >= 0, water)
+    report = {
+        "scenario": scenario.name, "seed": int(seed),
+        "outcome": "collided" if backend.collided else ("complete" if st["done"] else "time_limit"),
+        "why": st["why"],
+        "collided": bool(backend.collided),
+        "min_clearance_m": None if not np.isfinite(backend.min_clearance_m)
+        else round(float(backend.min_clearance_m), 4),
+        "time_s": round(t_end, 2), "wall_s": round(wall, 2),
+        "realtime_factor": round(t_end / wall, 1) if wall > 0 else None,
+        "distance_m": round(float(backend.distance_m), 2),
+        "targets": st["targets"], "targets_given_up": st["given_up"],
+        "coverage": round(cov_explored, 4), "coverage_map": round(cov_map, 4),
+        "time_to_95_s": t95[0],
+        "coverage_over_time": coverage,
+        "target_log": targets,
+        # the SLAM map is judged in its own frame (the saved transform brings motion capture
+        # there): against the true map carried through that transform
+        "map_quality": map_quality(slam_map, t_map, water_mask(t_map, _apply(mtw, scenario.start))),
+        "explored_quality": map_quality(explored, truth, water),
+        "alignment": align,
+        "ticks": {"control": stats.control_ticks, "guidance": stats.guidance_ticks},
+        "replans": stack.replans,
+    }
+    return SurveyResult(report, slam_map, explored, np.array(track).reshape(-1, 3), coverage, mtw)
+
+
+def _apply(a: tuple[float, float, float] | None, p: np.ndarray) -> np.ndarray:
+    if a is None:
+        return np.asarray(p, float)[:2]
+    from console.gnc.frames import Alignment, apply
+
+    return apply(Alignment(float(a[2]), np.asarray(a[:2], float)), np.asarray(p, float)[:2])
+
+
+def write_products(res: SurveyResult, prefix: str | Path) -> list[Path]:
+    """PREFIX.yaml/.pgm, PREFIX.mocap.toml (when an alignment exists), PREFIX.png (when
+    matplotlib is installed). Returns the paths written."""
+    prefix = Path(prefix)
+    if not prefix.parent.is_dir():
+        raise SurveyError(f"{prefix.parent}: no such directory")
+    out = list(res.map.save(prefix))
+    if res.mocap_to_world is not None:
+        dx, dy, dpsi = res.mocap_to_world
+        al = res.report["alignment"]
+        p = prefix.with_name(prefix.name + ".mocap.toml")
+        p.write_text(f"# usv-console survey: the motion-capture frame -> the map frame (thesis "
+                     f"5.1.3, eq. 5.5) from {al['pairs']} pose pairs over {al['span_m']:.1f} m,\n"
+                     f"# mean |error| {al['mean_abs_error_m']:.4f} m per axis. Use with --config "
+                     f"beside {prefix.name}.yaml.\n[hardware]\n"
+                     f"mocap_to_world = [{dx:.6f}, {dy:.6f}, {dpsi:.8f}]  # dx, dy [m], dpsi [rad]\n")
+        out.append(p)
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return out
+    g = res.map
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [2, 1]})
+    img = np.where(g.data < 0, 0.75, np.where(g.data >= 50, 0.0, 1.0)).T
+    ext = (g.origin[0], g.origin[0] + g.shape[0] * g.resolution,
+           g.origin[1], g.origin[1] + g.shape[1] * g.resolution)
+    a0.imshow(img, origin="lower", extent=ext, cmap="gray", vmin=0, vmax=1)
+    if len(res.track):
+        a0.plot(res.track[:, 0], res.track[:, 1], "-", color="tab:blue", lw=1, label="track")
+    known = np.argwhere(g.data >= 0)
+    if len(known):
+        lo = g.cell_to_world(known.min(axis=0)) - 1.0
+        hi = g.cell_to_world(known.max(axis=0)) + 1.0
+        a0.set_xlim(lo[0], hi[0])
+        a0.set_ylim(lo[1], hi[1])
+    a0.set_xlabel("x [m]")
+    a0.set_ylabel("y [m]")
+    a0.set_aspect("equal")
+    a0.set_title(f"surveyed map ({res.report['scenario']})")
+    a0.legend(loc="upper right", fontsize=8)
+    if res.coverage:
+        c = np.array(res.coverage)
+        a1.plot(c[:, 0], 100 * c[:, 1], color="tab:green")
+    a1.axhline(100 * COVERAGE_TARGET, color="0.5", ls="--", lw=0.8)
+    a1.set_xlabel("time [s]")
+    a1.set_ylabel("coverage of the water [%]")
+    a1.set_ylim(0, 100)
+    a1.grid(alpha=0.3)
+    fig.tight_layout()
+    p = prefix.with_name(prefix.name + ".png")
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    out.append(p)
+    return out
+
+
+def load_world(path: str, cell_m: float = 0.5) -> OccupancyGrid:
+    """A world map file: Moving AI ``.map`` (each character ``cell_m``) or a ROS map YAML."""
+    from console.missions.maps import movingai_map
+
+    if str(path).endswith(".map"):
+        return movingai_map(path, cell_m)
+    return OccupancyGrid.load(path)
+
+
+def open_start(grid: OccupancyGrid) -> np.ndarray:
+    """The most open water cell (largest distance to any non-water cell; ties: nearest
+    the grid's centre), heading 0."""
+    water = grid.data == 0
+    if not water.any():
+        raise SurveyError("the map has no water")
+    d = ndimage.distance_transform_edt(water)
+    best = np.argwhere(d >= d.max() - 1e-9)
+    c = (np.array(grid.shape) - 1) / 2.0
+    ij = best[int(np.argmin(np.hypot(*(best - c).T)))]
+    xy = grid.cell_to_world(ij)
+    return np.array([xy[0], xy[1], 0.0])
+
+
+def with_world(scenario: Any, grid: OccupancyGrid) -> Any:
+    """``scenario`` in another world: its true map replaced, the start moved to the most
+    open water, its static and moving obstacles dropped (they were placed for its map)."""
+    start = open_start(grid)
+    return dataclasses.replace(scenario, name=f"{scenario.name}@map", truth_map=grid, prior_map=grid,
+                               start=start, waypoints=start[None, :2].copy(), obstacles=(),
+                               time_limit_s=max(scenario.time_limit_s, 1200.0))
+
+
+def with_start(scenario: Any, pose: np.ndarray) -> Any:
+    g = scenario.truth_map
+    ij = g.world_to_cell(pose[:2])
+    if not bool(g.in_bounds(ij)) or g.data[int(ij[0]), int(ij[1])] != 0:
+        raise SurveyError(f"--start ({pose[0]:.2f}, {pose[1]:.2f}) is not in open water")
+    return dataclasses.replace(scenario, start=pose)
+
+
+def _pose(text: str) -> np.ndarray:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise SurveyError(f"--start: expected X,Y[,PSI] numbers, got {text!r}") from None
+    if len(v) not in (2, 3) or not all(math.isfinite(x) for x in v):
+        raise SurveyError(f"--start: expected X,Y[,PSI] finite numbers, got {text!r}")
+    return np.array(v + [0.0] * (3 - len(v)))
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "survey", help="explore an unknown basin with SLAM and save the map (thesis App. C)",
+        description="Map-generation phase in the simulator: start with every cell unknown, "
+        "run the in-loop SLAM, go to the nearest reachable frontier until none is left, "
+        "then save the SLAM map and the motion-capture -> map transform.")
+    p.add_argument("scenario", nargs="?", default="open-water",
+                   help="scenario name or file: its true map, static obstacles and start pose "
+                   "are used (its goal is not); default open-water (the MC-lab basin)")
+    p.add_argument("--map", default=None, metavar="FILE",
+                   help="survey this world instead of the scenario's: a ROS map (.yaml) or a "
+                   "Moving AI benchmark map (.map, with --cell-m)")
+    p.add_argument("--cell-m", type=float, default=0.5, metavar="M",
+                   help="size of one Moving AI map character [m] (default 0.5)")
+    p.add_argument("--start", default=None, metavar="X,Y[,PSI]",
+                   help="start pose (default: the scenario's; with --map the most open cell)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="simulated seconds (default: the scenario's time limit)")
+    p.add_argument("--out", default=None, metavar="PREFIX",
+                   help="write PREFIX.yaml/.pgm, PREFIX.mocap.toml and PREFIX.png")
+    p.add_argument("--report", default=None, metavar="FILE.json", help="the JSON report ('-' = stdout)")
+    p.set_defaults(func=main)
+    return p
+
+
+def main(args: argparse.Namespace) -> int:
+    from console.apps.runner import ProgressBar, emit_report
+    from console.gnc.grid import MapError
+    from console.missions.scenario import ScenarioError, load_scenario
+
+    try:
+        if args.seed < 0:
+            raise SurveyError(f"--seed must be >= 0, got {args.seed}")
+        if args.out is not None and not Path(args.out).parent.is_dir():
+            raise SurveyError(f"--out: {Path(args.out).parent}: no such directory")
+        sc = load_scenario(args.scenario)
+        if args.map is not None:
+            sc = with_world(sc, load_world(args.map, args.cell_m))
+        if args.start is not None:
+            sc = with_start(sc, _pose(args.start))
+        bar = ProgressBar("survey")
+        try:
+            res = run_survey(sc, seed=args.seed, time_limit_s=args.time_limit, progress=bar)
+        finally:
+            bar.close()
+        paths = write_products(res, args.out) if args.out is not None else []
+    except (SurveyError, ScenarioError, MapError, OSError) as e:
+        print(f"usv-console survey: {e}", file=sys.stderr)
+        return 2
+    r = res.report
+    q = r["map_quality"]
+    print(f"survey {r['scenario']}: {r['outcome']} ({r['why']}) after {r['time_s']:.0f} s, "
+          f"{r['distance_m']:.1f} m, {r['targets']} frontier targets; coverage "
+          f"{100 * r['coverage']:.1f} % (95 % at {r['time_to_95_s']} s); walls matched within "
+          f"one cell {100 * q['wall_matched']:.1f} %, {q['cells_wrong']} cells wrong")
+    for pth in paths:
+        print(f"  wrote {pth}")
+    if r["collided"]:
+        print("WARNING: the vessel collided during the survey", file=sys.stderr)
+    if args.report is not None:
+        return emit_report(args.report, json.dumps(r, indent=1))
+    return 0
