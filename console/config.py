@@ -537,6 +537,20 @@ class MissionConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class TeleopConfig(_Validated):
+    """Teleoperation from the console (issue 20 item 3b; ``POST /api/teleop``): the operator
+    gives a velocity and a turn rate, the stack holds them until the next command; the safety
+    layer filters the thrust as always."""
+
+    deadman_s: float = bounded(0.3, 0.05, 5.0)
+    """No teleop command for this long: velocity zero, heading held (the dead-man) [s]."""
+    max_speed_mps: float = bounded(0.25, 0.01, 2.0)
+    """Speed limit of a teleop command [m/s] (longer vectors are scaled down)."""
+    max_rate_dps: float = bounded(20.0, 0.0, 180.0)
+    """Turn-rate limit of a teleop command [deg/s]."""
+
+
+@dataclass(frozen=True)
 class LoopConfig(_Validated):
     """Rates of the GNC loop (DESIGN §1)."""
 
@@ -660,6 +674,7 @@ class Config(_Validated):
     server: ServerConfig = field(default_factory=ServerConfig)
     safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
     mission: MissionConfig = field(default_factory=MissionConfig)
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
     profile: "ProfileConfig" = field(default_factory=lambda: ProfileConfig())
 
     def replace(self, **sections: Any) -> "Config":

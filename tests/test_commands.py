@@ -34,7 +34,7 @@ def _examples() -> list[C.Command]:
             [{"kind": "waypoint", "xy": [6.0, 2.0], "speed_mps": 0.3},
              {"kind": "station_keep", "xy": [9.0, 3.0], "duration_s": 20.0},
              {"kind": "heading", "heading_rad": 1.5}, {"kind": "wait"}])),
-        C.MissionControl("skip", 2), C.MissionControl("pause"),
+        C.MissionControl("skip", 2), C.MissionControl("pause"), C.Teleop((0.1, -0.05), 5.0, "body"),
     ]
 
 

@@ -45,7 +45,7 @@ from starlette.websockets import WebSocketDisconnect
 from console.api import schemas as S
 from console.api.auth import AuthMiddleware, AuthPolicy, add_openapi_security
 from console.gnc.grid import MapError, OccupancyGrid, map_from_bytes
-from console.runtime.commands import MissionControl
+from console.runtime.commands import MissionControl, Teleop
 from console.live.runtime import (
     SPEEDS,
     CommandError,
@@ -647,6 +647,13 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     async def index() -> HTMLResponse:
         return HTMLResponse(landing)
 
+    @app.get("/teleop", response_class=HTMLResponse, include_in_schema=False)
+    async def teleop_page() -> HTMLResponse:
+        """Keyboard/button teleoperation through POST /api/teleop (console/web/teleop.html)."""
+        from importlib import resources
+
+        return HTMLResponse((resources.files("console.web") / "teleop.html").read_text(encoding="utf-8"))
+
     @app.get("/healthz", response_model=S.Ok, tags=["meta"], summary="Liveness")
     async def healthz() -> dict:
         """Always ``{"ok": true}`` while the server answers (for a service manager)."""
@@ -706,6 +713,19 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         await _verdict(seq, 2.0)
         return {"seq": seq, "mission": _clean(runtime.snapshot().mission)
                 if runtime.snapshot().mission is not None else None}
+
+    @app.post("/api/teleop", response_model=S.TeleopOut, responses=_ERRORS_409,
+              tags=["mission"], summary="Drive the vessel directly (teleoperation, with a dead-man)")
+    async def post_teleop(body: S.TeleopIn) -> dict:
+        """The velocity and turn rate are held until the next command; after
+        `teleop.deadman_s` (0.3 s) without one the vessel stops (velocity zero, heading held),
+        so a client sends at 5-10 Hz while a key is held. The first command ends the mission;
+        `POST /api/goal` or `/api/mission` ends teleoperation; STOP stops as always. The safety
+        layer filters the thrust as in every mode."""
+        seq = _cmd(runtime.submit, Teleop(tuple(body.velocity), body.rate_dps, body.frame))
+        await _verdict(seq, 1.0)
+        return {"seq": seq, "mode": str(runtime.snapshot().mode),
+                "deadman_s": runtime.config.teleop.deadman_s}
 
     # ---------------------------------------------------------------- obstacles
     @app.get("/api/obstacles", response_model=list[S.ObstacleOut], tags=["obstacles"],

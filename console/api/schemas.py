@@ -69,6 +69,21 @@ class MissionControlIn(_Request):
                                  description="The item to go on from (skip only)")
 
 
+class TeleopIn(_Request):
+    velocity: Pair = Field(description="[vx, vy] [m/s]: world x/y, or forward/starboard with "
+                                       "frame = body; scaled down to teleop.max_speed_mps")
+    rate_dps: Num = Field(0.0, description="Turn rate of the heading reference [deg/s], "
+                                           "clamped to teleop.max_rate_dps")
+    frame: Literal["world", "body"] = Field("world", description="Frame of `velocity`")
+
+
+class TeleopOut(BaseModel):
+    seq: int
+    mode: str = Field(description="The stack's mode after the command (teleop)")
+    deadman_s: float = Field(description="Send the next command within this, or the vessel "
+                                         "stops (velocity zero, heading held) [s]")
+
+
 class ObstacleIn(_Request):
     kind: Literal["box", "circle"]
     center: Pair = Field(description="[x, y] [m] at the time the obstacle is added")

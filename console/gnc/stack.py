@@ -91,6 +91,7 @@ class Mode(str, Enum):
     PAUSED = "paused"        # mission paused by the operator: holding where it was
     ABORTED = "aborted"      # mission aborted by the operator: velocity zero
     BLOCKED = "blocked"      # no progress along the mission: holding until the operator acts
+    TELEOP = "teleop"        # the operator drives: velocity and turn rate from the console
 
 
 EVENTS_KEPT = 2000
@@ -298,6 +299,10 @@ class GNCStack:
         self.nav: NavEstimate | None = None
         self.guidance: GuidanceOutput | None = None
         self._applied: GuidanceOutput | None = None
+        self._teleop_cmd: tuple[float, np.ndarray, float, str] | None = None
+        self._teleop_psi = 0.0
+        self._teleop_t = 0.0
+        self._teleop_dead = False
         """The guidance output the controller follows (``guidance`` once
         ``loop.guidance_latency_s`` has passed since its tick)."""
         self._latent: list[tuple[float, GuidanceOutput]] = []
@@ -377,6 +382,69 @@ class GNCStack:
         if m is None or m.finished:
             raise MissionError(f"cannot {what}: no mission in progress")
         return m
+
+    # ----------------------------------------------------------------- teleoperation
+    def teleop(self, t: float, velocity: np.ndarray, rate_rps: float = 0.0,
+               frame: str = "world") -> None:
+        """The operator drives (issue 20 item 3b): ``velocity`` [m/s] (x, y) in the world
+        frame or, ``frame = "body"``, forward/starboard; ``rate_rps`` turns the heading
+        reference [rad/s]. Held until the next call; after ``teleop.deadman_s`` without one
+        the velocity goes to zero and the heading is held. The first call ends the mission.
+        A new mission (:meth:`set_mission`) ends teleoperation."""
+        if self.mode == Mode.FAILSAFE:
+            raise MissionError("cannot teleoperate during a failsafe stop (no position)")
+        if frame not in ("world", "body"):
+            raise MissionError(f"frame must be 'world' or 'body', got {frame!r}")
+        v = np.asarray(velocity, dtype=float).reshape(2)
+        if not (np.all(np.isfinite(v)) and math.isfinite(rate_rps)):
+            raise MissionError("teleop velocity and rate must be finite")
+        tc = self.config.teleop
+        sp = float(np.hypot(v[0], v[1]))
+        if sp > tc.max_speed_mps:
+            v = v * (tc.max_speed_mps / sp)
+        lim = math.radians(tc.max_rate_dps)
+        r = float(min(lim, max(-lim, rate_rps)))
+        if self.mode != Mode.TELEOP:
+            _, psi = self._pos_psi()
+            self._teleop_psi = psi
+            self._teleop_t = float(t)
+            had = self.mission is not None and not self.mission.finished
+            self.mission = None
+            self.route = None
+            self.waypoints = np.zeros((0, 2))
+            self.los.reset()
+            self.mode = Mode.TELEOP
+            self._event(t, "teleop", "teleoperation: the operator drives"
+                        + (" (the mission ended)" if had else ""))
+        self._teleop_cmd = (float(t), v, r, frame)
+        self._teleop_dead = False
+
+    def _teleop_stale(self, t: float) -> bool:
+        cmd = self._teleop_cmd
+        if cmd is None:
+            return True
+        if t - cmd[0] <= self.config.teleop.deadman_s:
+            return False
+        if not self._teleop_dead:
+            self._teleop_dead = True
+            self._event(t, "teleop_deadman", f"teleop: no command for "
+                        f"{t - cmd[0]:.2f} s: velocity zero, holding heading")
+        return True
+
+    def _teleop_tick(self, t: float, nav: NavEstimate) -> GuidanceOutput:
+        dt = max(0.0, t - self._teleop_t)
+        self._teleop_t = t
+        if self._teleop_stale(t):
+            return GuidanceOutput(t, Mode.TELEOP, np.zeros(2), self._teleop_psi, None,
+                                  reason="teleop: dead-man (no command)")
+        _, v, r, frame = self._teleop_cmd
+        self._teleop_psi = float(math.atan2(math.sin(self._teleop_psi + r * dt),
+                                            math.cos(self._teleop_psi + r * dt)))
+        if frame == "body":
+            c, s_ = math.cos(float(nav.eta[2])), math.sin(float(nav.eta[2]))
+            v = np.array([c * v[0] - s_ * v[1], s_ * v[0] + c * v[1]])
+        return GuidanceOutput(t, Mode.TELEOP, np.asarray(v, float), self._teleop_psi, None,
+                              reason="teleop")
 
     def pause_mission(self, t: float) -> None:
         """Hold position (and heading) where the vessel is until :meth:`resume_mission`."""
@@ -743,6 +811,8 @@ class GNCStack:
                 dw_ms = (time.perf_counter() - t3) * 1e3
             if self.mission is not None and self.mission.heading is not None:
                 out = dataclasses.replace(out, heading_d=self.mission.heading)
+        elif self.mode == Mode.TELEOP and nav is not None and nav.valid:
+            out = self._teleop_tick(t, nav)
         elif self.mode in (Mode.HOLDING, Mode.PAUSED, Mode.BLOCKED) and nav is not None \
                 and nav.valid:
             out = self._hold_tick(t, nav)
@@ -1127,6 +1197,12 @@ class GNCStack:
         g = self._applied if self.config.loop.guidance_latency_s > 0.0 else self.guidance
         v_cmd = g.velocity_xy if g is not None else np.zeros(2)
         psi_d = g.heading_d if g is not None else self.config.los.heading_rad
+        if self.mode == Mode.TELEOP and self._teleop_stale(t):
+            # the dead-man at the control rate: not a guidance tick (0.2 s) later
+            v_cmd, psi_d = np.zeros(2), self._teleop_psi
+            if g is not None and np.any(g.velocity_xy != 0.0):
+                self.guidance = GuidanceOutput(t, Mode.TELEOP, np.zeros(2), psi_d, None,
+                                               reason="teleop: dead-man (no command)")
         self._v_ref = self.ref.update(v_cmd, dt)
         tau = self.controller.update(self._v_ref, psi_d, nav.eta, nav.v_xy, nav.r)
         f = self.allocator.allocate(tau)

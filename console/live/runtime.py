@@ -36,6 +36,7 @@ from console.runtime.commands import (
     dw_patched,
     LoadScenario,
     MissionControl,
+    Teleop,
     Pause,
     PatchDW,
     RemoveObstacle,
@@ -50,6 +51,7 @@ from console.runtime.commands import (
     apply,
     check_free,
     mission_control,
+    teleop_stack,
     check_xy,
     validate,
 )
@@ -1063,6 +1065,10 @@ class ConsoleRuntime:
                              f"{o.kind} {dims} at ({c[0]:.2f}, {c[1]:.2f}), "
                              f"v ({v[0]:g}, {v[1]:g}) m/s")
 
+    def do_teleop(self, cmd: Teleop) -> None:
+        teleop_stack(self.stack, cmd, self.clock.now())
+        self._rec_command(cmd)
+
     def do_remove_obstacle(self, oid: int) -> None:  # queued after the add: it exists by now
         self.live.obstacles.pop(oid, None)
         self._rebuild_world()
@@ -1367,6 +1373,12 @@ class _ReplayTarget:
     def do_mission_control(self, cmd: MissionControl, seq: int) -> None:
         try:
             mission_control(self.rt.stack, cmd, self.rt.clock.now())
+        except CommandError:
+            pass  # as in the recording: it was refused there too
+
+    def do_teleop(self, cmd: Teleop) -> None:
+        try:
+            teleop_stack(self.rt.stack, cmd, self.rt.clock.now())
         except CommandError:
             pass  # as in the recording: it was refused there too
 

@@ -409,6 +409,14 @@ class ResimTarget:
         except CommandError:
             pass  # refused in the recorded run too
 
+    def do_teleop(self, cmd: Any) -> None:
+        from console.runtime.commands import CommandError, teleop_stack
+
+        try:
+            teleop_stack(self.stack, cmd, self.t)
+        except CommandError:
+            pass  # refused in the recorded run too
+
     def do_add_obstacle(self, cmd: Any) -> None:
         if cmd.virtual:
             self.virtual.add(cmd.id, cmd.obstacle(t_center=cmd.at_s or 0.0))

@@ -107,6 +107,22 @@ class MissionControl(Command):
     index: int | None = None
 
 
+@_kind("teleop")
+@dataclass(frozen=True)
+class Teleop(Command):
+    """The operator drives (issue 20 item 3b): ``velocity`` (x, y) [m/s] in ``frame``
+    ("world", or "body" = forward/starboard) and the heading turning at ``rate_dps``
+    [deg/s]; held until the next one, zero after ``teleop.deadman_s`` without one. The
+    first ends the mission; a new mission ends teleoperation."""
+
+    velocity: tuple[float, float]
+    rate_dps: float = 0.0
+    frame: str = "world"
+
+
+TELEOP_FRAMES = ("world", "body")
+
+
 @_kind("obstacle_add")
 @dataclass(frozen=True)
 class AddObstacle(Command):
@@ -264,6 +280,9 @@ def from_dict(d: Any) -> Command:
                 at_s=None if a.get("at_s") is None else float(a["at_s"]))
         if cls is RemoveObstacle:
             return RemoveObstacle(int(a["id"]))
+        if cls is Teleop:
+            return Teleop(_pair(a["velocity"]), float(a.get("rate_dps", 0.0)),
+                          str(a.get("frame", "world")))
         if cls is PatchDW:
             ch = a["changes"]
             if not isinstance(ch, dict):
@@ -447,6 +466,20 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
             f"a replay is read-only: {cmd.KIND} would change what the recording shows (the "
             "recorded commands are applied at their ticks); pause, speed, seek and reset move "
             "along the timeline")
+    if isinstance(cmd, Teleop):
+        try:
+            vx, vy = (float(v) for v in cmd.velocity)
+            rate = float(cmd.rate_dps)
+        except (TypeError, ValueError):
+            raise CommandError("teleop needs velocity = [vx, vy] numbers and rate_dps a number") from None
+        if not all(math.isfinite(v) for v in (vx, vy, rate)):
+            raise CommandError("teleop velocity and rate_dps must be finite")
+        if cmd.frame not in TELEOP_FRAMES:
+            raise CommandError(f"frame must be one of {', '.join(TELEOP_FRAMES)}, got {cmd.frame!r}")
+        mode = getattr(getattr(snap, "mode", None), "value", getattr(snap, "mode", None))
+        if mode == "failsafe":
+            raise CommandError("cannot teleoperate during a failsafe stop (no position)")
+        return Teleop((vx, vy), rate, cmd.frame)
     if isinstance(cmd, MissionControl):
         if cmd.action not in MISSION_ACTIONS:
             raise CommandError(f"action must be one of {', '.join(MISSION_ACTIONS)}")
@@ -608,6 +641,7 @@ class CommandTarget(Protocol):
     def do_mission_control(self, cmd: MissionControl, seq: int) -> None: ...
     def do_add_obstacle(self, cmd: AddObstacle) -> None: ...
     def do_remove_obstacle(self, oid: int) -> None: ...
+    def do_teleop(self, cmd: Teleop) -> None: ...
     def do_patch_dw(self, changes: dict[str, Any]) -> None: ...
     def do_stop(self, seq: int) -> None: ...
     def do_resume(self) -> None: ...
@@ -630,6 +664,10 @@ def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
         target.do_add_obstacle(cmd)
     elif isinstance(cmd, RemoveObstacle):
         target.do_remove_obstacle(cmd.id)
+    elif isinstance(cmd, Teleop):
+        do = getattr(target, "do_teleop", None)
+        if do is not None:
+            do(cmd)
     elif isinstance(cmd, PatchDW):
         target.do_patch_dw(dict(cmd.changes))
     elif isinstance(cmd, Stop):
@@ -662,6 +700,16 @@ def mission_control(stack: Any, cmd: MissionControl, t: float) -> None:
             raise CommandError(f"unknown mission action {cmd.action!r}")
     except MissionError as e:
         raise CommandError(f"{cmd.action}: {e}") from None
+
+
+def teleop_stack(stack: Any, cmd: Teleop, t: float) -> None:
+    """Carry a :class:`Teleop` out on a GNC stack; its refusal becomes a CommandError."""
+    from console.gnc.mission import MissionError
+
+    try:
+        stack.teleop(t, np.array(cmd.velocity, dtype=float), math.radians(cmd.rate_dps), cmd.frame)
+    except MissionError as e:
+        raise CommandError(f"teleop: {e}") from None
 
 
 def dw_patched(base: Config, changes: Any) -> Config:
