@@ -184,3 +184,21 @@ def test_survey_cli_refuses_bad_input_with_one_line(tmp_path, capsys):
         assert run(**kw) == 2, kw
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and msg in err, (kw, err)
+
+
+def test_a_frontier_the_vessel_cannot_reach_is_looked_at_from_a_reachable_cell_near_it():
+    """The basin's far corners lie inside the walls' inflation: their frontier cells are not
+    navigable, so a survey that needed them reachable left them unseen (walls matched 93 %
+    in one seed of eight)."""
+    free = np.zeros((30, 30), bool)
+    free[:20] = True
+    unknown = ~free
+    nav = free.copy()
+    nav[15:] = False                       # the last 5 known columns: inside an inflation
+    fronts = explore.frontiers(free, unknown, None, min_cells=3)
+    assert len(fronts) == 1 and fronts[0].cells[:, 0].max() == 19
+    d = explore.geodesic_distance(nav, (2, 15))
+    assert explore.choose_frontier(fronts, d) is None                  # unreachable itself
+    f = explore.choose_frontier(fronts, d, view_cells=6.0)
+    assert f is not None and np.isfinite(d[f.target]) and f.target[0] == 14
+    assert explore.choose_frontier(fronts, d, view_cells=4.0) is None  # too far to look from

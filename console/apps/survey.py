@@ -39,7 +39,11 @@ RESELECT_S = 2.0
 """How often the frontier target is checked (and re-chosen when it has been seen) [s]."""
 GIVE_UP_S = 40.0
 """A target not reached in this long is given up (and excluded) [s]."""
-MIN_FRONTIER_CELLS = 4
+MIN_FRONTIER_CELLS = 6
+"""Smaller frontier clusters (0.6 m of edge at 0.1 m cells) are gaps between wall hits, not
+unexplored water."""
+VIEW_M = 1.5
+"""A frontier the vessel cannot reach is looked at from a reachable cell this close [m]."""
 
 
 class SurveyError(ValueError):
@@ -168,7 +172,7 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
     cfg = sc.config
     min_dist = 2.0 * cfg.vessel.hull_radius_m / res  # a target closer than this is seen already
 
-    st: dict[str, Any] = {"target": None, "since": 0.0, "next": 0.0, "done": False,
+    st: dict[str, Any] = {"target": None, "since": 0.0, "next": 0.0, "done": False, "cells": None,
                           "targets": 0, "given_up": 0, "why": ""}
     excluded: set[tuple[int, int]] = set()
     targets: list[dict[str, Any]] = []
@@ -190,21 +194,27 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
             return
         free, unknown, occ = layers()
         navigable = ~world.global_blocked()
-        fronts = explore.frontiers(free, unknown, navigable, min_cells=MIN_FRONTIER_CELLS,
+        # frontiers inside the walls' inflation (the basin's corners) are looked at from the
+        # nearest reachable cell within VIEW_M
+        fronts = explore.frontiers(free, unknown, None, min_cells=MIN_FRONTIER_CELLS,
                                    occupied=occ)
         here = grid.world_to_cell(np.asarray(nav.eta[:2], float))
         here = (int(np.clip(here[0], 0, grid.shape[0] - 1)), int(np.clip(here[1], 0, grid.shape[1] - 1)))
         dist = explore.geodesic_distance(navigable, here)
-        f = explore.choose_frontier(fronts, dist, min_dist_cells=min_dist, exclude=excluded)
+        f = explore.choose_frontier(fronts, dist, min_dist_cells=min_dist, exclude=excluded,
+                                    view_cells=VIEW_M / res)
         if f is None:
             st["done"] = True
             st["why"] = "no reachable frontier left" + (
                 f" ({len(excluded)} given up)" if excluded else "")
             return
+        if f.target == st["target"] and stack.mode == Mode.FOLLOWING:
+            st["cells"] = f.cells  # the same goal: keep the mission going
+            return
         goal = grid.cell_to_world(np.array(f.target))
         targets.append({"t": round(t, 2), "goal": [round(float(goal[0]), 2), round(float(goal[1]), 2)],
                         "frontier_cells": f.size, "path_m": round(float(dist[f.target]) * res, 2)})
-        st["target"], st["since"] = f.target, t
+        st["target"], st["since"], st["cells"] = f.target, t, f.cells
         st["targets"] += 1
         stack.set_mission(np.asarray(goal, float).reshape(1, 2), t)
 
@@ -223,8 +233,11 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
         tgt = st["target"]
         if tgt is not None:
             mode = stack.mode
-            gone = not explore.frontier_mask(free, unknown, np.ones_like(free), occupied=occ)[
-                max(0, tgt[0] - 2):tgt[0] + 3, max(0, tgt[1] - 2):tgt[1] + 3].any()
+            # seen: none of the chosen cluster's cells (give or take two) is a frontier now
+            fm = explore.frontier_mask(free, unknown, np.ones_like(free), occupied=occ)
+            fm = ndimage.binary_dilation(fm, iterations=2)
+            cells = st["cells"]
+            gone = not fm[cells[:, 0], cells[:, 1]].any()
             why = None
             if mode in (Mode.NO_PATH, Mode.BLOCKED):
                 why = mode.value

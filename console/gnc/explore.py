@@ -78,11 +78,14 @@ def frontier_mask(free: np.ndarray, unknown: np.ndarray, navigable: np.ndarray,
     return free & navigable & near_unknown & ~unk
 
 
-def frontiers(free: np.ndarray, unknown: np.ndarray, navigable: np.ndarray,
+def frontiers(free: np.ndarray, unknown: np.ndarray, navigable: np.ndarray | None = None,
               min_cells: int = 5, speckle_cells: int = 1,
               occupied: np.ndarray | None = None) -> list[Frontier]:
     """The frontier clusters (8-connected) of at least ``min_cells`` cells, largest first
-    (:func:`frontier_mask` for the other arguments)."""
+    (:func:`frontier_mask` for the other arguments; ``navigable`` None = every cell: the
+    choice then looks for a view point, see :func:`choose_frontier`)."""
+    if navigable is None:
+        navigable = np.ones(np.shape(free), bool)
     mask = frontier_mask(free, unknown, navigable, speckle_cells, occupied)
     lab, n = ndimage.label(mask, structure=EIGHT)
     if n == 0:
@@ -194,23 +197,49 @@ def geodesic_distance(navigable: np.ndarray, start: tuple[int, int]) -> np.ndarr
     return out
 
 
+def _view_point(f: Frontier, dist: np.ndarray, min_dist_cells: float,
+                view_cells: float) -> tuple[int, int] | None:
+    """A reachable cell within ``view_cells`` of the cluster — the one nearest its centroid —
+    for a frontier the vessel cannot reach itself (a corner inside the walls' inflation)."""
+    r = int(np.ceil(view_cells))
+    lo = np.maximum(f.cells.min(axis=0) - r, 0)
+    hi = np.minimum(f.cells.max(axis=0) + r + 1, dist.shape)
+    sub = dist[lo[0]:hi[0], lo[1]:hi[1]]
+    near = np.zeros(sub.shape, bool)
+    near[f.cells[:, 0] - lo[0], f.cells[:, 1] - lo[1]] = True
+    d_to = ndimage.distance_transform_edt(~near)
+    ok = np.isfinite(sub) & (sub >= min_dist_cells) & (d_to <= view_cells)
+    if not ok.any():
+        return None
+    c = f.cells.mean(axis=0) - lo
+    ii, jj = np.nonzero(ok)
+    k = int(np.argmin((ii - c[0]) ** 2 + (jj - c[1]) ** 2))
+    return int(ii[k] + lo[0]), int(jj[k] + lo[1])
+
+
 def choose_frontier(fronts: list[Frontier], dist: np.ndarray, *, min_dist_cells: float = 0.0,
                     size_weight: float = 0.0,
                     exclude: set[tuple[int, int]] | None = None,
-                    exclude_radius_cells: float = 5.0) -> Frontier | None:
+                    exclude_radius_cells: float = 5.0,
+                    view_cells: float = 0.0) -> Frontier | None:
     """The frontier to go to: the least ``distance − size_weight·size`` among those whose
     target is reachable (finite ``dist``), at least ``min_dist_cells`` away, and not within
-    ``exclude_radius_cells`` of an excluded (given-up) target. None when none is left."""
+    ``exclude_radius_cells`` of an excluded (given-up) target. A cluster with no reachable
+    cell is looked at from a reachable cell within ``view_cells`` of it (0: skipped).
+    None when none is left."""
     best, best_cost = None, np.inf
     ex = np.array(sorted(exclude), float).reshape(-1, 2) if exclude else np.zeros((0, 2))
     for f in fronts:
         # the cluster's nearest reachable cell stands for it when the centroid cell is not
         d_cells = dist[f.cells[:, 0], f.cells[:, 1]]
         ok = np.isfinite(d_cells) & (d_cells >= min_dist_cells)
-        if not ok.any():
-            continue
         t = f.target
-        if not (np.isfinite(dist[t]) and dist[t] >= min_dist_cells):
+        if not ok.any():
+            v = _view_point(f, dist, min_dist_cells, view_cells) if view_cells > 0 else None
+            if v is None:
+                continue
+            t = v
+        elif not (np.isfinite(dist[t]) and dist[t] >= min_dist_cells):
             k = int(np.argmin(np.where(ok, d_cells, np.inf)))
             t = (int(f.cells[k, 0]), int(f.cells[k, 1]))
         if len(ex) and np.min(np.hypot(ex[:, 0] - t[0], ex[:, 1] - t[1])) <= exclude_radius_cells:
