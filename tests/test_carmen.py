@@ -169,6 +169,9 @@ def test_offline_runner_on_a_slice_of_the_intel_log(tmp_path):
     assert rep["speedup"] > 1
     assert rep["speedup"] == pytest.approx(rep["log_duration_s"] / rep["wall_s"], rel=0.02)
     assert rep["ate_m"]["rms"] < 0.3  # the first bar of the issue (measured: docs/slam.md)
+    # the default back end is the pose graph, and this slice holds loops it closes
+    assert rep["backend"] == "graph" and rep["loop_closures"]["accepted"] >= 4
+    assert rep["quality"]["reliable"] and Path(rep["png"]).stat().st_size > 1000
     grid = OccupancyGrid.load(tmp_path / "map" / "intel.yaml")
     assert grid.resolution == pytest.approx(0.05)
     assert (grid.data > 50).sum() > 1000 and (grid.data == 0).sum() > 10000

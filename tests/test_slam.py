@@ -309,3 +309,27 @@ def test_slam_config_from_toml_tables_and_checks():
     assert slam.levels == 2 and slam.map_grid(1).shape == (50, 50)
     with pytest.raises(ValueError):
         slam.map_grid(2)
+
+
+def test_match_points_and_insert_leave_the_tracking_state_alone():
+    """The back end's helpers (slam_graph): ``insert`` writes a scan at a given pose,
+    ``match_points`` verifies a scan against the map without moving the SLAM, and
+    ``reset_pose(previous=...)`` keeps the constant-velocity prediction."""
+    lid = lidar()
+    truth = np.array([3.0, 2.2, 0.3])
+    a = angles_of(lid)
+    slam = HectorSLAM(initial_pose=(9.0, 4.0, 0.0))
+    assert slam.insert(truth, a, lid.scan(truth, 0.0, None))
+    assert slam.map_updates == 1 and np.allclose(slam.pose, (9.0, 4.0, 0.0))
+    sx, sy, _ok = scan_points(a, lid.scan(truth, 0.1, None), 0.15, 30.0)
+    pose, score, contra = slam.match_points(sx, sy, truth + (0.25, -0.2, 0.08), 0.5, 0.2)
+    assert math.hypot(*(pose[:2] - truth[:2])) < 0.03 and abs(ssa(pose[2] - truth[2])) < 0.01
+    assert score > 0.7 and contra < 0.02
+    assert np.allclose(slam.pose, (9.0, 4.0, 0.0)) and slam.map_updates == 1
+    # from far off with no search window it does not get there: the result can fail
+    far, _s, _c = slam.match_points(sx, sy, truth + (1.5, 0.0, 0.0), 0.0, 0.0)
+    assert math.hypot(*(far[:2] - truth[:2])) > 0.3
+    slam.reset_pose(truth, t=1.0, previous=(truth - (0.1, 0.0, 0.0), 0.0))
+    assert np.allclose(slam._predict(2.0), truth + (0.1, 0.0, 0.0), atol=1e-9)
+    slam.reset_pose(truth)
+    assert np.allclose(slam._predict(2.0), truth)

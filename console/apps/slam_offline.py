@@ -1,16 +1,25 @@
-"""``usv-console slam LOG``: run the Hector-style SLAM over a recorded laser log off-line.
+"""``usv-console slam LOG``: run the SLAM over a recorded laser log off-line.
 
 Reads a CARMEN text log (``.log`` or ``.log.gz``, :mod:`console.logs.carmen`), feeds every
-FLASER scan to :class:`console.gnc.slam.HectorSLAM` (no odometry: the scan stream alone,
-with its time stamps for the constant-velocity prediction), and writes
+FLASER scan (no odometry: the scan stream alone, with its time stamps for the
+constant-velocity prediction) to the pose-graph SLAM of :mod:`console.gnc.slam_graph`
+(Hector front end + loop closure + GTSAM; ``--backend hector``: the front end alone), and
+writes
 
-* the map of the finest level as ROS map_server YAML + PGM (``--map-out PREFIX``);
+* the map of the finest level as ROS map_server YAML + PGM (``--map-out PREFIX``), rebuilt
+  from every scan at its optimised pose, and a PNG preview with the track
+  (``PREFIX.png`` or ``--png FILE``; written with zlib, no plotting library needed);
 * the pose track, one row per scan: ``t,x,y,psi`` (``--poses-out FILE.csv``);
 * a JSON report (``--report FILE.json``, else printed): ``scans``, ``ms_per_scan``
-  {p50, p99}, ``wall_s``, ``log_duration_s``, ``speedup`` (log duration / wall) and, when
-  the log carries reference poses (the corrected logs' FLASER x y theta), ``ate_m``
-  {rms, max} and ``rot_err_deg`` {rms} after a rigid alignment of the estimated track to
-  the reference (:mod:`console.gnc.trajectory`).
+  {p50, p99}, ``wall_s``, ``log_duration_s``, ``speedup`` (log duration / wall),
+  ``match_score`` (per-scan front-end score figures), ``loop_closures`` (candidates
+  verified, accepted, rejected, overruled by the optimiser), ``quality`` {reliable,
+  reasons} and, when the log carries reference poses (the corrected logs' FLASER x y
+  theta), ``ate_m`` {rms, max} and ``rot_err_deg`` {rms} after a rigid alignment of the
+  estimated track to the reference (:mod:`console.gnc.trajectory`).
+
+When the figures say the run is unreliable (:func:`quality`; docs/slam.md, "Quality
+warning") a ``WARNING`` line goes to stderr; the exit status stays 0.
 
 The SLAM starts at the log's first pose (so map and track are in the log's frame; the
 alignment still removes any residual offset) and from :data:`LOG_DEFAULTS`, the settings
@@ -35,8 +44,12 @@ import numpy as np
 from console.config import Config, ConfigError, SlamConfig, load_config
 from console.gnc.grid import MapError
 
-__all__ = ["LOG_DEFAULTS", "log_config", "run_log", "OfflineResult", "write_poses_csv",
-           "add_parser", "main", "bench_update_ms"]
+__all__ = ["LOG_DEFAULTS", "DEFAULT_BACKEND", "log_config", "run_log", "OfflineResult",
+           "write_poses_csv", "write_png", "map_preview", "quality", "add_parser", "main",
+           "bench_update_ms"]
+
+DEFAULT_BACKEND = "graph"
+"""Back end of ``usv-console slam`` (docs/slam.md, "Pose graph")."""
 
 LOG_DEFAULTS: dict[str, Any] = {
     "search_mode": "always",
@@ -111,49 +124,91 @@ class _Progress:
 
 def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carmen",
             max_scans: int | None = None, use_reference: bool = True,
-            progress: Callable[[int], None] | None = None) -> OfflineResult:
-    """Run the SLAM over a log; raises CarmenError / ValueError on bad input."""
+            progress: Callable[[int], None] | None = None, backend: str = "graph",
+            graph: Any = None, first_scan: int = 0, reverse: bool = False) -> OfflineResult:
+    """Run the SLAM over a log; raises CarmenError / ValueError on bad input.
+
+    ``backend``: "graph" (Hector front end + pose graph with loop closure,
+    :mod:`console.gnc.slam_graph`; the default) or "hector" (the front end alone on one
+    global map).  ``graph``: a :class:`~console.gnc.slam_graph.GraphConfig` (default: its
+    defaults).  ``first_scan`` / ``reverse``: run on the scans from that index on / in
+    reverse order (the generalisation checks of docs/slam.md); ``max_scans`` counts from
+    the start of the file.
+    """
     from console.gnc.slam import HectorSLAM, warmup
     from console.gnc.trajectory import ate
     from console.logs.carmen import read_carmen
 
     if fmt != "carmen":
         raise ValueError(f"unknown log format {fmt!r} (known: carmen)")
+    if backend not in ("graph", "hector"):
+        raise ValueError(f"unknown backend {backend!r} (known: graph, hector)")
+    if backend == "graph":
+        try:
+            import gtsam  # noqa: F401
+        except ImportError:
+            raise ValueError("the graph back end needs gtsam (pip install 'usv-console[slam]'); "
+                             "or run with --backend hector") from None
     cfg = cfg if cfg is not None else log_config()
     warmup()  # compile (or load) the kernels before the clock starts
     t_start = time.perf_counter()
     log = read_carmen(path, max_scans=max_scans)
+    scans = log.scans[int(first_scan):]
+    if reverse:
+        scans = scans[::-1]
+    if len(scans) < 2:
+        raise ValueError(f"{path}: fewer than 2 scans to run on (first scan {first_scan})")
     angles = log.angles()
-    ref = log.reference()
+    ref = np.array([sc.pose for sc in scans]).reshape(-1, 3)
+    times = np.array([sc.t for sc in scans], dtype=np.float64)
+    if reverse:
+        times = -times  # time runs forward for the constant-velocity prediction
     init = ref[0] if use_reference else np.zeros(3)
-    slam = HectorSLAM(cfg, initial_pose=init)
-    n = len(log)
+    if backend == "graph":
+        from console.gnc.slam_graph import GraphSLAM
+
+        slam: Any = GraphSLAM(cfg, graph, initial_pose=init)
+    else:
+        slam = HectorSLAM(cfg, initial_pose=init)
+    n = len(scans)
     poses = np.empty((n, 3))
-    times = log.times()
     dt_ms = np.empty(n)
+    scores = np.empty(n)
     matched = searched = 0
     t_loop = time.perf_counter()
-    for k, sc in enumerate(log.scans):
+    for k, sc in enumerate(scans):
         t0 = time.perf_counter()
-        res = slam.update(angles, sc.ranges, sc.t)
+        res = slam.update(angles, sc.ranges, times[k])
         dt_ms[k] = (time.perf_counter() - t0) * 1e3
         poses[k] = res.pose
+        scores[k] = res.score
         matched += bool(res.matched)
         searched += bool(res.searched)
         if progress is not None:
             progress(k + 1)
+    if backend == "graph":
+        t0 = time.perf_counter()
+        slam.optimise()
+        dt_ms[-1] += (time.perf_counter() - t0) * 1e3
+        poses = slam.trajectory()
+        map_slam = slam.global_map()
+    else:
+        map_slam = slam
     slam_s = time.perf_counter() - t_loop
     wall = time.perf_counter() - t_start
-    dur = log.duration_s
+    dur = float(abs(times[-1] - times[0]))
     report: dict[str, Any] = {
         "log": str(path),
         "format": fmt,
+        "backend": backend,
         "scans": n,
+        "first_scan": int(first_scan),
+        "reverse": bool(reverse),
         "beams": int(angles.shape[0]),
         "matched": matched,
         "rejected": n - matched,
         "searched": searched,
-        "map_updates": slam.map_updates,
+        "map_updates": map_slam.map_updates,
         "ms_per_scan": {"p50": round(float(np.percentile(dt_ms, 50)), 3),
                         "p99": round(float(np.percentile(dt_ms, 99)), 3),
                         "max": round(float(dt_ms.max()), 3)},
@@ -161,7 +216,11 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
         "wall_s": round(wall, 3),
         "log_duration_s": round(dur, 3),
         "speedup": round(dur / wall, 1) if wall > 0 else None,
+        "match_score": score_stats(scores[1:]),
     }
+    if backend == "graph":
+        report["loop_closures"] = loop_report(slam)
+    report["quality"] = quality(report)
     if use_reference and n >= 2:
         a = ate(poses, ref)
         d = a.to_dict()
@@ -170,8 +229,131 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
         report["rot_err_deg"] = d["rot_err_deg"]
         report["alignment"] = d["alignment"]
     report["config"] = dataclasses.asdict(cfg)  # the SLAM section only: no secret in it
+    if backend == "graph":
+        report["graph_config"] = dataclasses.asdict(slam.gcfg)
     return OfflineResult(times=times, poses=poses, reference=ref if use_reference else None,
-                         report=report, slam=slam)
+                         report=report, slam=map_slam)
+
+
+# ======================================================================================
+# quality figures
+# ======================================================================================
+SCORE_LOW = 0.5
+"""A front-end match scoring below this (mean map probability at the endpoints) is "low"."""
+UNRELIABLE_LOW_FRACTION = 0.03
+"""The run is flagged unreliable when more than this fraction of the scans scored low ..."""
+UNRELIABLE_REJECTED_FRACTION = 0.02
+"""... or more than this fraction was rejected by the front end ..."""
+UNRELIABLE_OVERRULED_FRACTION = 0.25
+"""... or the optimiser overruled more than this fraction of the accepted loop closures
+(whitened residual above :data:`OVERRULED_SIGMA` after optimisation)."""
+OVERRULED_SIGMA = 5.0
+UNRELIABLE_LOOP_RATE = 0.1
+"""... or fewer than this fraction of at least :data:`LOOP_RATE_MIN_CANDIDATES` verified
+loop-closure candidates was accepted (the track came back to mapped places, by its own
+estimate, and the map did not agree)."""
+LOOP_RATE_MIN_CANDIDATES = 20
+
+
+def score_stats(scores: np.ndarray) -> dict[str, Any]:
+    """Per-scan match-score figures of a run (the first scan, written blind, excluded)."""
+    s = np.asarray(scores, dtype=np.float64)
+    if s.size == 0:
+        return {"n": 0}
+    return {"n": int(s.size), "mean": round(float(s.mean()), 4),
+            "min": round(float(s.min()), 4),
+            "p5": round(float(np.percentile(s, 5)), 4),
+            "p50": round(float(np.percentile(s, 50)), 4),
+            "low_threshold": SCORE_LOW,
+            "low_fraction": round(float(np.mean(s < SCORE_LOW)), 4)}
+
+
+def loop_report(slam: Any) -> dict[str, Any]:
+    """Loop-closure figures of a :class:`~console.gnc.slam_graph.GraphSLAM` run."""
+    st = slam.stats
+    res = slam.loop_residuals()
+    return {"candidates": st.candidates, "accepted": st.accepted,
+            "rejected_score": st.rejected_score,
+            "rejected_contradiction": st.rejected_contradiction,
+            "overruled": int(np.sum(res > OVERRULED_SIGMA)) if res.size else 0,
+            "optimisations": st.optimisations,
+            "local_map_rebuilds": st.rebuilds}
+
+
+def quality(report: dict[str, Any]) -> dict[str, Any]:
+    """``{"reliable": bool, "reasons": [...]}`` from a run's figures (docs/slam.md)."""
+    reasons = []
+    ms = report.get("match_score", {})
+    if ms.get("n", 0) and ms["low_fraction"] > UNRELIABLE_LOW_FRACTION:
+        reasons.append(f"{100 * ms['low_fraction']:.0f}% of the scans matched with a score "
+                       f"below {SCORE_LOW} (limit {100 * UNRELIABLE_LOW_FRACTION:.0f}%)")
+    n = max(int(report.get("scans", 0)) - 1, 1)
+    if report.get("rejected", 0) / n > UNRELIABLE_REJECTED_FRACTION:
+        reasons.append(f"{report['rejected']} of {n + 1} scans rejected by the front end "
+                       f"(limit {100 * UNRELIABLE_REJECTED_FRACTION:.0f}%)")
+    lc = report.get("loop_closures")
+    if (lc and lc["candidates"] >= LOOP_RATE_MIN_CANDIDATES
+            and lc["accepted"] < UNRELIABLE_LOOP_RATE * lc["candidates"]):
+        reasons.append(f"only {lc['accepted']} of {lc['candidates']} loop-closure candidates "
+                       f"matched the map (limit {100 * UNRELIABLE_LOOP_RATE:.0f}%)")
+    if lc and lc["accepted"] and lc["overruled"] / lc["accepted"] > UNRELIABLE_OVERRULED_FRACTION:
+        reasons.append(f"{lc['overruled']} of {lc['accepted']} loop closures contradict the "
+                       f"optimised graph (limit {100 * UNRELIABLE_OVERRULED_FRACTION:.0f}%)")
+    return {"reliable": not reasons, "reasons": reasons}
+
+
+# ======================================================================================
+# PNG preview (no dependency: zlib + struct)
+# ======================================================================================
+def write_png(path: str | Path, rgb: np.ndarray) -> Path:
+    """Write an (H, W, 3) uint8 image as an 8-bit RGB PNG (row 0 at the top)."""
+    import struct
+    import zlib
+
+    img = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] == 0 or img.shape[1] == 0:
+        raise ValueError(f"write_png needs an (H, W, 3) image, got {img.shape}")
+    h, w = img.shape[:2]
+    raw = np.concatenate([np.zeros((h, 1), dtype=np.uint8), img.reshape(h, w * 3)], axis=1)
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + tag + data
+                + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF))
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with open(p, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n")
+        f.write(chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)))
+        f.write(chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)))
+        f.write(chunk(b"IEND", b""))
+    return p
+
+
+def map_preview(grid: Any, poses: np.ndarray | None = None, crop: bool = True) -> np.ndarray:
+    """(H, W, 3) preview of an occupancy grid: occupied black, free white, unknown grey,
+    the pose track red; cropped to the known part (plus a margin)."""
+    d = np.asarray(grid.data)
+    img = np.full(d.shape + (3,), 205, dtype=np.uint8)
+    img[(d >= 0) & (d <= 50)] = 254
+    img[d > 50] = 0
+    if poses is not None and len(poses):
+        ij = np.floor((np.asarray(poses)[:, :2] - np.asarray(grid.origin)) / grid.resolution)
+        ij = ij.astype(np.int64)
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < d.shape[0]) & (ij[:, 1] >= 0) & (ij[:, 1] < d.shape[1])
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                ii = np.clip(ij[ok, 0] + di, 0, d.shape[0] - 1)
+                jj = np.clip(ij[ok, 1] + dj, 0, d.shape[1] - 1)
+                img[ii, jj] = (220, 30, 30)
+    if crop:
+        known = np.argwhere(d >= 0)
+        if known.size:
+            m = 20
+            i0, j0 = np.maximum(known.min(axis=0) - m, 0)
+            i1, j1 = np.minimum(known.max(axis=0) + m + 1, d.shape)
+            img = img[i0:i1, j0:j1]
+    return np.ascontiguousarray(np.flipud(img.transpose(1, 0, 2)))  # row 0 = largest y
 
 
 def write_poses_csv(path: str | Path, times: np.ndarray, poses: np.ndarray) -> Path:
@@ -192,12 +374,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``slam`` subcommand to an argparse sub-parser collection."""
     s = subparsers.add_parser(
         "slam", help="run the Hector-style SLAM over a recorded laser log (CARMEN)",
-        description="Run the scan-matching SLAM over a laser log off-line (no odometry) and "
-                    "write the map, the pose track and a JSON report.")
+        description="Run the scan-matching SLAM with loop closure over a laser log off-line "
+                    "(no odometry) and write the map (+ PNG preview), the pose track and a "
+                    "JSON report; a WARNING line on stderr when the match scores say the "
+                    "result is unreliable.")
     s.add_argument("log", help="CARMEN text log (.log or .log.gz)")
     s.add_argument("--format", choices=["carmen"], default="carmen", help="log format")
     s.add_argument("--map-out", required=True, metavar="PREFIX",
-                   help="write PREFIX.yaml + PREFIX.pgm (ROS map_server)")
+                   help="write PREFIX.yaml + PREFIX.pgm (ROS map_server) and PREFIX.png")
     s.add_argument("--poses-out", required=True, metavar="FILE.csv",
                    help="write the pose track, one row per scan: t,x,y,psi")
     s.add_argument("--report", metavar="FILE.json", help="write the JSON report here "
@@ -209,6 +393,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     s.add_argument("--no-reference", action="store_true",
                    help="the log's poses are not a reference (raw odometry): start at 0 and "
                         "report no ATE")
+    s.add_argument("--backend", choices=["graph", "hector"], default=DEFAULT_BACKEND,
+                   help="graph: Hector front end + pose graph with loop closure (GTSAM); "
+                        "hector: the front end alone on one map (default: %(default)s)")
+    s.add_argument("--png", metavar="FILE.png", help="write the map preview here "
+                   "(default: PREFIX.png)")
+    s.add_argument("--first-scan", type=int, default=0, metavar="K",
+                   help="start at scan K (0-based) of the log")
+    s.add_argument("--reverse", action="store_true", help="run the scans in reverse order")
     s.set_defaults(func=main)
     return s
 
@@ -224,6 +416,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.max_scans is not None and args.max_scans < 2:
         return _fail("--max-scans must be >= 2")
+    if args.first_scan < 0:
+        return _fail("--first-scan must be >= 0")
     try:
         cfg = log_config(args.config)
     except ConfigError as e:
@@ -235,11 +429,17 @@ def main(args: argparse.Namespace) -> int:
         total = args.max_scans
         if total is None and sys.stderr.isatty():
             total = sum(1 for _ in iter_flaser(args.log))
+        if total is not None:
+            total = max(total - args.first_scan, 0)
         bar = _Progress(f"slam {Path(args.log).name}", total or 0)
         res = run_log(args.log, cfg, fmt=args.format, max_scans=args.max_scans,
-                      use_reference=not args.no_reference, progress=bar)
+                      use_reference=not args.no_reference, progress=bar,
+                      backend=args.backend, first_scan=args.first_scan, reverse=args.reverse)
         bar.close()
-        yml, _pgm = res.slam.map_grid(0).save(args.map_out)
+        grid = res.slam.map_grid(0)
+        yml, _pgm = grid.save(args.map_out)
+        png = write_png(args.png or Path(str(args.map_out) + ".png"),
+                        map_preview(grid, res.poses))
         csv = write_poses_csv(args.poses_out, res.times, res.poses)
     except (CarmenError, MapError, ValueError) as e:
         if bar is not None:
@@ -251,6 +451,7 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f"{getattr(e, 'filename', '') or ''}: {e.strerror or e}".lstrip(": "))
     rep = res.report
     rep["map"] = str(yml)
+    rep["png"] = str(png)
     rep["poses"] = str(csv)
     text = json.dumps(rep, indent=2)
     if args.report:
@@ -269,6 +470,9 @@ def main(args: argparse.Namespace) -> int:
               f"-> {p}", file=sys.stderr)
     else:
         print(text)
+    if not rep["quality"]["reliable"]:
+        print(f"usv-console: WARNING: slam {Path(args.log).name}: the result is unreliable: "
+              + "; ".join(rep["quality"]["reasons"]), file=sys.stderr)
     return 0
 
 

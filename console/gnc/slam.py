@@ -602,8 +602,13 @@ class HectorSLAM:
         data[lo == 0.0] = -1
         return OccupancyGrid(data.astype(np.int8), float(self._ress[level]), self.origin)
 
-    def reset_pose(self, pose) -> None:
-        """Put the vessel at ``pose`` without touching the map (forgets the velocity)."""
+    def reset_pose(self, pose, *, t: float | None = None,
+                   previous: tuple[np.ndarray, float | None] | None = None) -> None:
+        """Put the vessel at ``pose`` without touching the map.
+
+        Forgets the velocity unless ``previous`` = (pose, time) of the scan before and ``t``
+        (the time of ``pose``) are given: then the constant-velocity prediction goes on from
+        them (the pose-graph back end re-anchors the front end this way, slam_graph)."""
         p = np.asarray(pose, dtype=np.float64).reshape(3).copy()
         if not np.all(np.isfinite(p)):
             raise ValueError(f"pose must be finite, got {pose!r}")
@@ -611,6 +616,10 @@ class HectorSLAM:
         self._pose = p
         self._prev = None
         self._t = None
+        if previous is not None:
+            self._prev = (np.asarray(previous[0], dtype=np.float64).reshape(3).copy(),
+                          None if previous[1] is None else float(previous[1]))
+            self._t = None if t is None else float(t)
         self._lost = 0
         if self._last_map_pose is not None or self.has_prior:
             self._last_map_pose = p.copy()
@@ -1000,6 +1009,41 @@ class HectorSLAM:
         self._last_map_pose = pose.copy()
         self.map_updates += 1
         return True
+
+    # ------------------------------------------------------------------ back-end helpers
+    def insert(self, pose, angles: np.ndarray, ranges: np.ndarray) -> bool:
+        """Ray-trace one scan into the map at a given ``pose`` (no matching, the pose and
+        the velocity are not changed); False when the scan has no valid return.  The
+        pose-graph back end builds its submaps and rebuilt maps with this."""
+        p = np.asarray(pose, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise ValueError(f"pose must be finite, got {pose!r}")
+        cfg = self.cfg
+        sx, sy, ok = scan_points(angles, ranges, cfg.range_min_m, cfg.range_max_m)
+        return self._integrate(p, angles, ranges, ok, sx, sy)
+
+    def match_points(self, sx: np.ndarray, sy: np.ndarray, guess, search_radius_m: float,
+                     search_angle_rad: float, candidates: int | None = None
+                     ) -> tuple[np.ndarray, float, float]:
+        """Match sensor-frame points against this map from ``guess`` without changing any
+        state: the correlative pre-search over ±radius × ±angle, Gauss-Newton from its best
+        ``candidates`` (default ``search_candidates``) and the guess, ranked as in
+        :meth:`update` without motion prior.  Returns (pose, score, contradiction fraction);
+        the loop-closure verification of the pose-graph back end (slam_graph)."""
+        g = np.asarray(guess, dtype=np.float64).reshape(3).copy()
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"guess must be finite, got {guess!r}")
+        g[2] = ssa(g[2])
+        sx = np.ascontiguousarray(sx, dtype=np.float64)
+        sy = np.ascontiguousarray(sy, dtype=np.float64)
+        if sx.shape[0] < 3:
+            return g, 0.0, 1.0
+        k = int(candidates if candidates is not None else self.cfg.search_candidates)
+        starts = self._search_candidates(g, sx, sy, max(float(search_radius_m), 0.0),
+                                         max(float(search_angle_rad), 0.0), max(k, 1))
+        starts.append(g)
+        pose, score, _it = self._best_of(starts, sx, sy)
+        return pose, float(score), self._contradiction(pose, sx, sy)
 
     # ------------------------------------------------------------------ redeployment
     def localize(self, angles: np.ndarray, ranges: np.ndarray, guess, search_radius_m: float,

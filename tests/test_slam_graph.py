@@ -1,0 +1,233 @@
+"""Pose-graph back end with loop closure (console.gnc.slam_graph; issue 20, docs/slam.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+from _helpers import data_file
+
+from console.apps.slam_offline import add_parser, main, run_log
+from console.config import LidarConfig, SlamConfig
+from console.gnc.grid import OccupancyGrid
+from console.gnc.slam import warmup
+from console.gnc.slam_graph import (
+    GraphConfig,
+    GraphSLAM,
+    GraphSnapshot,
+    between,
+    compose,
+    optimise_snapshot,
+)
+from console.gnc.trajectory import ate
+from sim.lidar import Lidar
+
+gtsam = pytest.importorskip("gtsam", reason="the pose-graph back end needs gtsam")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled():
+    warmup()
+
+
+# ---------------------------------------------------------------------------- synthetic loop
+def loop_world() -> OccupancyGrid:
+    """26 × 18 m hall with a 14 × 6 m block in the middle (a corridor loop round it) and
+    eight 0.3 m posts, so no stretch of the loop is a featureless corridor."""
+    d = np.zeros((260, 180), dtype=np.int8)
+    d[:2, :] = d[-2:, :] = d[:, :2] = d[:, -2:] = 100
+    d[60:200, 60:120] = 100
+    for x, y in ((3, 3), (12, 2.5), (22, 4), (23, 13), (13, 14.5), (3, 12), (8, 9.5), (18, 7.5)):
+        i, j = int(x / 0.1), int(y / 0.1)
+        d[i - 1:i + 2, j - 1:j + 2] = 100
+    return OccupancyGrid(d, 0.1, (0.0, 0.0))
+
+
+def loop_path(step: float = 0.25) -> np.ndarray:
+    """Once round the block and 5 m on past the start; the heading turns at most 0.12 rad
+    per scan at the corners."""
+    wps = np.array([(3, 3), (22, 3), (22, 13.5), (3, 13.5), (3, 3), (8, 3)], dtype=float)
+    pts = []
+    for a, b in zip(wps[:-1], wps[1:]):
+        n = int(np.linalg.norm(b - a) / step)
+        pts += [a + (b - a) * k / n for k in range(n)]
+    pts = np.array(pts)
+    d = np.diff(pts, axis=0, append=2 * pts[-1:] - pts[-2:-1])
+    direction = np.arctan2(d[:, 1], d[:, 0])
+    psi = np.empty(len(pts))
+    psi[0] = direction[0]
+    for k in range(1, len(pts)):
+        psi[k] = psi[k - 1] + np.clip(math.remainder(direction[k] - psi[k - 1], 2 * math.pi),
+                                      -0.12, 0.12)
+    return np.column_stack([pts, psi])
+
+
+class DriftingGraph(GraphSLAM):
+    """The real back end fed a drifting front end: every step 1 % too long and 0.0012 rad
+    turned to the left (0.3 rad over the loop; the open loop ends 1.7 m off)."""
+
+    def _motion(self, res):
+        rel = super()._motion(res)
+        return np.array([1.01 * rel[0], 1.01 * rel[1], rel[2] + 0.0012])
+
+
+def test_loop_closure_corrects_a_simulated_loop_with_injected_drift():
+    lid = Lidar(LidarConfig(range_max_m=12.0), static=loop_world())
+    truth = loop_path()
+    rng = np.random.default_rng(0)
+    angles = lid.beam_angles() + lid.cfg.mount_angle_rad
+    scans = [lid.scan(p, 0.5 * k, rng) for k, p in enumerate(truth)]
+    out = {}
+    for closing in (False, True):
+        g = GraphConfig() if closing else GraphConfig(loop_every=10 ** 6)
+        slam = DriftingGraph(SlamConfig(), g, initial_pose=truth[0])
+        for k, r in enumerate(scans):
+            slam.update(angles, r, 0.5 * k)
+        slam.optimise()
+        est = slam.trajectory()
+        out[closing] = (ate(est, truth), np.hypot(*(est[-1, :2] - truth[-1, :2])), slam)
+    open_ate, open_end, s0 = out[False]
+    ate1, end1, s1 = out[True]
+    assert s0.stats.accepted == 0 and open_end > 1.2  # the drift is there
+    assert s1.stats.accepted >= 4
+    # measured (docs/slam.md): end error 1.73 -> 0.27 m, ATE rms 0.76 -> 0.21 m
+    assert end1 < open_end / 4
+    assert ate1.rms_m < open_ate.rms_m / 2.5 and ate1.rms_m < 0.3
+    assert np.all(s1.loop_residuals() < 5.0)  # no closure overruled by the optimiser
+    # the map is rebuilt from the corrected poses: the start's post is where it belongs
+    m = s1.global_map().map_grid(0)
+    i, j = m.world_to_cell(np.array([3.0, 3.0]))
+    assert m.data[i - 2:i + 3, j - 2:j + 3].max() > 50
+
+
+# ---------------------------------------------------------------------------- optimiser
+def _square_snapshot(wrong_loop: bool) -> tuple[GraphSnapshot, np.ndarray]:
+    """Four 10 m sides, 1 m steps, odometry turning 0.03 rad too far per step; one true
+    loop edge end -> start (and optionally a wrong one)."""
+    truth = []
+    p = np.zeros(3)
+    for _side in range(4):
+        for _ in range(10):
+            truth.append(p.copy())
+            p = compose(p, np.array([1.0, 0.0, 0.0]))
+        p[2] += math.pi / 2
+    truth.append(p.copy())
+    truth = np.array(truth)
+    meas = [between(truth[i], truth[i + 1]) + np.array([0, 0, 0.03]) for i in range(len(truth) - 1)]
+    est = [truth[0]]
+    for z in meas:
+        est.append(compose(est[-1], z))
+    edges = [(i, i + 1) for i in range(len(meas))]
+    sig = [(0.1, 0.1, 0.05)] * len(meas)
+    robust = [False] * len(meas)
+    n = len(truth) - 1
+    for i, j in ((0, n), (0, n - 1), (1, n)):  # a confirmed closure: two edges and more
+        edges.append((i, j))
+        meas.append(between(truth[i], truth[j]))
+        sig.append((0.05, 0.05, 0.01))
+        robust.append(True)
+    if wrong_loop:
+        edges.append((5, 25))
+        meas.append(np.array([0.5, 0.0, 0.0]))  # "node 25 is next to node 5": false
+        sig.append((0.05, 0.05, 0.01))
+        robust.append(True)
+    snap = GraphSnapshot(np.array(est), np.array(edges), np.array(meas), np.array(sig),
+                         np.array(robust), robust_k=GraphConfig().robust_k)
+    return snap, truth
+
+
+def test_optimiser_closes_the_loop_off_thread_and_a_wrong_closure_is_overruled():
+    for wrong in (False, True):
+        snap, truth = _square_snapshot(wrong)
+        before = np.hypot(*(snap.poses[:, :2] - truth[:, :2]).T).max()
+        box: dict = {}
+
+        def work(snap=snap, box=box):
+            box["p"] = optimise_snapshot(snap)
+
+        th = threading.Thread(target=work)
+        th.start()  # the optimisation runs off the calling thread on an immutable snapshot
+        th.join(30)
+        after = np.hypot(*(box["p"][:, :2] - truth[:, :2]).T).max()
+        assert before > 5.0
+        assert after < 0.05, (wrong, after)  # measured: 8 mm / 6 mm
+
+
+def test_apply_moves_later_nodes_rigidly():
+    slam = GraphSLAM(SlamConfig(size_m=20.0))
+    a = np.linspace(-math.pi, math.pi, 90, endpoint=False)
+    for k in range(3):
+        slam.update(a, np.full(90, 3.0 + 0.0 * k), 0.1 * k)
+    snap = slam.snapshot()
+    slam.update(a, np.full(90, 3.0), 0.3)  # a scan arrives while the optimiser runs
+    rel = between(slam.poses[2], slam.poses[3])
+    shifted = snap.poses + np.array([1.0, -0.5, 0.1])
+    slam.apply(snap, shifted)
+    np.testing.assert_allclose(slam.poses[2], shifted[2], atol=1e-9)
+    np.testing.assert_allclose(between(slam.poses[2], slam.poses[3]), rel, atol=1e-9)
+    with pytest.raises(ValueError, match="optimised poses"):
+        slam.apply(snap, shifted[:2])
+    with pytest.raises(ValueError, match="graph.loop_every"):
+        GraphConfig(loop_every=0).check()
+
+
+# ---------------------------------------------------------------------------- public logs
+@pytest.mark.xfail(strict=True, reason="ACES: the scan-only front end loses track in its long "
+                   "corridors before the first loop (docs/slam.md, 'Pose graph'); Intel: "
+                   "tests/test_carmen.py::test_offline_runner_on_a_slice_of_the_intel_log")
+def test_default_settings_on_an_aces_prefix():
+    """The issue's goal on ACES with the one default set: not met (strict xfail: the day it
+    passes, this test says so)."""
+    rep = run_log(data_file("carmen", "aces-corrected.log.gz"), max_scans=120).report
+    assert rep["backend"] == "graph"
+    assert rep["ate_m"]["rms"] < 0.3
+
+
+# ---------------------------------------------------------------------------- command line
+def _args(tmp_path, log, *extra):
+    p = argparse.ArgumentParser()
+    add_parser(p.add_subparsers(dest="command", required=True))
+    return p.parse_args(["slam", str(log), "--map-out", str(tmp_path / "m" / "map"),
+                         "--poses-out", str(tmp_path / "p.csv"), *extra])
+
+
+def _flaser(ranges, t):
+    r = " ".join(f"{v:.3f}" for v in ranges)
+    return f"FLASER {len(ranges)} {r} 0 0 0 0 0 0 {t} host {t}"
+
+
+def test_command_writes_png_and_report_and_warns_on_garbage(tmp_path, capsys):
+    # 40 scans of random ranges: nothing matches anything; the run completes (exit 0)
+    # but the report says unreliable and stderr carries one WARNING line
+    rng = np.random.default_rng(2)
+    log = tmp_path / "noise.log"
+    log.write_text("\n".join(_flaser(rng.uniform(1.5, 8.0, 180), 3.0 * k) for k in range(40))
+                   + "\n")
+    rep_path = tmp_path / "r.json"
+    assert main(_args(tmp_path, log, "--report", str(rep_path))) == 0
+    err = capsys.readouterr().err
+    warn = [ln for ln in err.splitlines() if "WARNING" in ln]
+    assert len(warn) == 1 and "unreliable" in warn[0]
+    rep = json.loads(rep_path.read_text())
+    assert rep["quality"]["reliable"] is False and rep["quality"]["reasons"]
+    assert set(rep["match_score"]) >= {"mean", "p5", "p50", "min", "low_fraction"}
+    assert set(rep["loop_closures"]) >= {"candidates", "accepted", "overruled"}
+    png = (tmp_path / "m" / "map.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and b"IHDR" in png[:16] and png.endswith(b"IEND\xaeB`\x82")
+    assert (tmp_path / "m" / "map.yaml").exists() and (tmp_path / "p.csv").exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00\x01garbage\xff\n" * 50, b"\x1f\x8bnot gzip"],
+                         ids=["empty", "garbage", "bad-gzip"])
+def test_empty_or_garbage_log_is_one_line_and_exit_2(tmp_path, capsys, content):
+    log = tmp_path / "bad.log"
+    log.write_bytes(content)
+    assert main(_args(tmp_path, log)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("usv-console: error:") and "\n" not in err and str(log) in err
+    assert not (tmp_path / "m").exists() and not (tmp_path / "p.csv").exists()
+    assert main(_args(tmp_path, log, "--first-scan", "-1")) == 2
