@@ -85,6 +85,7 @@ EXAMPLES = {
     ("POST", "/api/goal"): lambda rt: {"json": {"x": FREE[0], "y": FREE[1]}},
     ("POST", "/api/mission"): lambda rt: {"json": {"waypoints": [list(FREE), [12.0, 4.0]]}},
     ("POST", "/api/mission/control"): lambda rt: {"json": {"action": "abort"}},
+    ("POST", "/api/teleop"): lambda rt: {"json": {"velocity": [0.0, 0.0]}},
     ("POST", "/api/obstacles"): lambda rt: {"json": {"kind": "box", "center": [14.0, 3.0]}},
     ("DELETE", "/api/obstacles/{oid}"): lambda rt: {},
     ("POST", "/api/scenario"): lambda rt: {"json": {"name": "known-static"}},

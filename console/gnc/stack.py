@@ -300,7 +300,7 @@ class GNCStack:
         self.guidance: GuidanceOutput | None = None
         self._applied: GuidanceOutput | None = None
         self._teleop_cmd: tuple[float, np.ndarray, float, str] | None = None
-        self._teleop_psi = 0.0
+        self._teleop_psi: float | None = 0.0
         self._teleop_t = 0.0
         self._teleop_dead = False
         """The guidance output the controller follows (``guidance`` once
@@ -405,8 +405,8 @@ class GNCStack:
         lim = math.radians(tc.max_rate_dps)
         r = float(min(lim, max(-lim, rate_rps)))
         if self.mode != Mode.TELEOP:
-            _, psi = self._pos_psi()
-            self._teleop_psi = psi
+            nav = self.nav  # no fix yet: the heading to hold is taken at the first one
+            self._teleop_psi = float(nav.eta[2]) if nav is not None and nav.valid else None
             self._teleop_t = float(t)
             had = self.mission is not None and not self.mission.finished
             self.mission = None
@@ -434,6 +434,8 @@ class GNCStack:
     def _teleop_tick(self, t: float, nav: NavEstimate) -> GuidanceOutput:
         dt = max(0.0, t - self._teleop_t)
         self._teleop_t = t
+        if self._teleop_psi is None:
+            self._teleop_psi = float(nav.eta[2])
         if self._teleop_stale(t):
             return GuidanceOutput(t, Mode.TELEOP, np.zeros(2), self._teleop_psi, None,
                                   reason="teleop: dead-man (no command)")
@@ -1199,7 +1201,8 @@ class GNCStack:
         psi_d = g.heading_d if g is not None else self.config.los.heading_rad
         if self.mode == Mode.TELEOP and self._teleop_stale(t):
             # the dead-man at the control rate: not a guidance tick (0.2 s) later
-            v_cmd, psi_d = np.zeros(2), self._teleop_psi
+            v_cmd = np.zeros(2)
+            psi_d = self._teleop_psi if self._teleop_psi is not None else float(nav.eta[2])
             if g is not None and np.any(g.velocity_xy != 0.0):
                 self.guidance = GuidanceOutput(t, Mode.TELEOP, np.zeros(2), psi_d, None,
                                                reason="teleop: dead-man (no command)")
