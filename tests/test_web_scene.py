@@ -190,7 +190,7 @@ def test_scene_handles_exist(live):
     rt, server, view, _ = live
     h = view.handles
     for key in ("map", "/plan/path", "vessel", "hull", "heading", "/dw/candidates", "/dw/best",
-                "/plan/goal", "/scan/hits", "/obstacles/outlines", "status", "stop", "plot_vx"):
+                "/plan/goal", "/scan/hits", "/obstacles/outlines", "status", "stop", "plot_speed"):
         assert key in h, key
     assert view.running and view.frames >= 5
     snap = rt.snapshot()

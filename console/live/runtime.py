@@ -273,6 +273,9 @@ class ConsoleSnapshot:
     a script that sent command n waits until this is >= n (console/runtime/commands.py)."""
     mission: dict | None = None
     """The mission's items, current item and progress (``MissionProgress.to_dict``)."""
+    heading_ref: float | None = None
+    """The guidance's heading to hold ψ_d [rad] (``GuidanceOutput.heading_d``; None without
+    guidance): the console's heading plot draws the heading against it."""
     """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recording/store.py)."""
 
 
@@ -690,6 +693,7 @@ class ConsoleRuntime:
             tracks=st.tracks,
             recording=self._recording_brief(), applied_seq=self.applied_seq,
             mission=(st.mission.to_dict() if getattr(st, "mission", None) is not None else None),
+            heading_ref=(float(g.heading_d) if g is not None and math.isfinite(g.heading_d) else None),
         )
         self._snapshot = snap
 

@@ -34,6 +34,7 @@ import viser
 
 from console.api.auth import AuthPolicy
 from console.live.runtime import SPEEDS, CommandError, ConsoleRuntime, ConsoleSnapshot, MapLayers
+from console.web import instruments as ins
 from console.web.viewframe import heading_wxyz, view_to_world, world_to_view
 
 log = logging.getLogger("console.web")
@@ -143,7 +144,9 @@ C_TRACK = (230, 0, 120)
 TRACK_PREDICT_S = 4.0
 """A track's velocity arrow shows where it is predicted this many seconds on."""
 
-CLICK_MODES = ("set goal", "add virtual obstacle", "remove obstacle", "waypoints")
+CLICK_MODES = ("set goal", "add virtual obstacle", "remove obstacle", "waypoints", "measure")
+"""What a click on the water does; *measure* is the ruler: two clicks, range and bearing."""
+C_RULER = (255, 0, 110)
 LAYERS = (
     ("map", "occupancy map"),
     ("plan", "path, goal, waypoints"),
@@ -153,7 +156,7 @@ LAYERS = (
     ("scan", "laser hits"),
     ("dw", "DW trajectories"),
     ("obstacles", "obstacles"),
-    ("axes", "world axes"),
+    ("axes", "metre grid and world axes"),
 )
 TRAIL_S = 60.0
 
@@ -195,6 +198,11 @@ def _speed_label(s: float) -> str:
 
 REC_START = "record"
 REC_STOP = "stop recording"
+RUN_PAUSE = "pause"
+"""The Run folder's pause button while the clock runs (a press pauses it) ..."""
+RUN_CONTINUE = "continue"
+"""... and while it is paused (a press lets it run on): never "start", which read as
+"start the mission" next to *start mission*."""
 
 class ConsoleView:
     """The viser scene + GUI of the live console for one :class:`ConsoleRuntime`."""
@@ -253,13 +261,30 @@ class ConsoleView:
         self._last_t = -math.inf
         self._hull_r: float | None = None
         self._trail: collections.deque[tuple[float, float, float]] = collections.deque()
-        self._weights: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=600)
         self._dirty = True
         self._last_dw_cfg = None
         self._click_cb: Callable | None = None
         self._sent: dict[str, tuple[np.ndarray, ...]] = {}
         self._touched: dict[str, float] = {}
         self._epoch = 0
+        self._views: dict[int, dict[str, Any]] = {}
+        self._controller: int | None = None
+        """With a token required: the client id of the browser in control (None: nobody)."""
+        """Client id -> that browser's View folder (camera lock, follow, reset)."""
+        self._grid_steps = (1.0, 5.0)
+        self._grid_key: tuple | None = None
+        self.events = ins.EventLog()
+        self._events_shown: tuple | None = None
+        self._series: collections.deque[tuple[float, ...]] = collections.deque()
+        """(t, SOG, commanded speed, heading, heading ref [rad], cross-track, LIDAR
+        clearance, predicted clearance) at each new snapshot time, for the plots."""
+        self._yrange: dict[str, tuple[float, float]] = {}
+        self._plotted_t = math.nan
+        self._message_wall = -math.inf
+        self.ruler: tuple[tuple[float, float] | None, tuple[float, float] | None] = (None, None)
+        """The ruler's two world points (click mode *measure*)."""
+        self._message_scenario = ""
+        self._shown: dict[str, str] = {}
 
         snap = runtime.snapshot()
         self.home_xy = self._home_of(snap.map)
@@ -345,44 +370,81 @@ class ConsoleView:
 
     # ----------------------------------------------------------------- GUI set-up
     def _build_gui(self, snap: ConsoleSnapshot) -> None:
-        """Shared part: status, message line, plots.  The controls (everything that changes
-        anything) go into one shared panel when no token is needed; with a token required,
-        each client gets a token field + *unlock* of its own, and its own controls once it
-        has unlocked them (docs/security.md)."""
+        """Shared part: message line, instrument panel, plots, event log, details.  The
+        controls (everything that changes anything) go into one shared panel when no token is
+        needed; with a token required, each client gets a token field + *unlock* of its own,
+        and its own controls once it has unlocked them (docs/security.md).  Every client gets
+        its own *View* folder (reset view, follow vessel, 2-D/3-D): camera state is per
+        browser."""
         gui = self.server.gui
         h = self.handles
-        h["status"] = gui.add_markdown("starting …")
         h["message"] = gui.add_markdown("")
-        if self.auth.required:
-            self._order0 = float(h["message"].order)  # per-client items sort in right below
-        else:
+        self._order0 = float(h["message"].order)  # per-client items sort in right below
+        if not self.auth.required:
             self._build_controls(gui, snap, h)
             self.layer_checkboxes = h["layers"]
             self._dw_sliders = h["dw_sliders"]
             self._panels.append(h)
         self._last_dw_cfg = snap.dw
-
-        with gui.add_folder("Plots"):
-            xs = {"x": {"time": False, "auto": True}}
-
-            def series(*labels_colors):
-                return ({"label": "t [s]"},) + tuple(
-                    {"label": lab, "stroke": col, "width": 1.5} for lab, col in labels_colors)
-
-            z = (np.zeros(1),)
-            h["plot_vx"] = gui.add_uplot(z * 3, series(("v_cmd x", "#e07000"), ("v_est x", "#1f4fd0")),
-                                         title="velocity x (north) [m/s]", scales=xs, aspect=1.6)
-            h["plot_vy"] = gui.add_uplot(z * 3, series(("v_cmd y", "#e07000"), ("v_est y", "#1f4fd0")),
-                                         title="velocity y (east) [m/s]", scales=xs, aspect=1.6)
-            h["plot_e"] = gui.add_uplot(z * 2, series(("e", "#b00020")),
-                                        title="cross-track error [m]", scales=xs, aspect=1.6)
-            h["plot_w"] = gui.add_uplot(z * 3, series(("mocap", "#00a0a0"), ("SLAM", "#9600c8")),
-                                        title="fusion weights", scales=xs, aspect=1.6)
+        with gui.add_folder("Details", expand_by_default=False):
+            h["status"] = gui.add_markdown("starting …")
+        self._build_instruments(snap)
         if self.auth.required:
             with gui.add_folder("Legend", expand_by_default=False):
                 gui.add_html(self._legend_html())
-            self.server.on_client_connect(self._on_client_connect)
-            self.server.on_client_disconnect(self._on_client_disconnect)
+        self.server.on_client_connect(self._on_client_connect)
+        self.server.on_client_disconnect(self._on_client_disconnect)
+
+    PLOTS = (
+        # key, title, series (label, colour), min y span, y floor
+        ("plot_speed", "speed over ground [m/s]", (("SOG", "#1f4fd0"), ("commanded", "#e07000")),
+         0.1, 0.0),
+        ("plot_heading", "heading [deg] vs reference", (("heading", "#1f4fd0"),
+                                                       ("reference", "#e07000")), 20.0, None),
+        ("plot_xte", "cross-track error [m]", (("e", "#b00020"),), 0.1, None),
+        ("plot_clear", "min clearance [m]", (("LIDAR", "#008080"), ("predicted", "#9600c8")),
+         0.5, 0.0),
+    )
+    PLOT_WINDOW_S = 60.0
+    """Every plot shows the same last PLOT_WINDOW_S seconds."""
+
+    def _build_instruments(self, snap: ConsoleSnapshot) -> None:
+        """The left column: the instrument panel (always open) over a Plots / Events panel."""
+        gui = self.server.gui
+        h = self.handles
+        top = gui.add_panel()
+        with top.add_tab("Instruments", viser.Icon.GAUGE):
+            h["alerts"] = gui.add_html("")
+            h["instruments"] = gui.add_html(ins.instrument_html(snap))
+            h["recent"] = gui.add_html(ins.events_html([], limit=self.RECENT_EVENTS,
+                                                       title="latest events"))
+        low = gui.add_panel()
+        with low.add_tab("Plots", viser.Icon.CHART_LINE):
+            z = (np.zeros(1),)
+            for key, title, series, _span, _floor in self.PLOTS:
+                h[key] = gui.add_uplot(
+                    z * (1 + len(series)),
+                    ({"label": "t [s]"},) + tuple({"label": lab, "stroke": col, "width": 1.5}
+                                                  for lab, col in series),
+                    title=title, aspect=2.2, legend={"live": False},
+                    axes=({}, {"size": 46}), padding=(12, 8, 0, 0))
+        with low.add_tab("Events", viser.Icon.LIST):
+            h["event_filter"] = gui.add_dropdown("show", ins.EVENT_FILTERS, initial_value="all",
+                                                 hint="which events the log lists")
+            h["event_filter"].on_update(lambda ev: self._mark_events())
+            h["events"] = gui.add_html(ins.events_html([]))
+        try:
+            top.dock_left()
+            top.set_width(self.LEFT_WIDTH_PX)
+            low.dock_below(top)
+            gui.main_panel.dock_right()  # the controls beside the map, not over its east side
+        except Exception:  # noqa: BLE001 - placement is cosmetic
+            pass
+        self._left = (top, low)
+
+    LEFT_WIDTH_PX = 340
+    RECENT_EVENTS = 3
+    """Events under the instruments (the whole log: the Events tab)."""
 
     def _build_controls(self, gui: Any, snap: ConsoleSnapshot, ctl: dict[str, Any],
                         order: Callable[[], float | None] = lambda: None) -> dict[str, Any]:
@@ -403,7 +465,8 @@ class ConsoleView:
             ctl["stop"] = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
                                          hint="zero the thrusters now (held until resume or a "
                                               "new goal)", order=order())
-            ctl["stop"].on_click(on(self._cmd_stop))
+            # STOP works from every panel, whoever is in control
+            ctl["stop"].on_click(self._guarded(lambda ev: self._cmd_stop(), ctl, command=False))
             ctl["resume"] = gui.add_button("resume", color="green", order=order())
             ctl["resume"].on_click(on(self._cmd_resume))
 
@@ -430,7 +493,9 @@ class ConsoleView:
                 ctl["obs_vy"] = gui.add_number("obstacle v_y (E) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
 
         with gui.add_folder("Run", order=order()):
-            ctl["pause"] = gui.add_button("pause" if not snap.paused else "start")
+            ctl["pause"] = gui.add_button(RUN_CONTINUE if snap.paused else RUN_PAUSE,
+                                          hint="pause or continue the run's clock (the "
+                                               "mission is kept)")
             ctl["pause"].on_click(on(lambda: self._cmd_pause(ctl)))
             ctl["reset"] = gui.add_button("reset scenario")
             ctl["reset"].on_click(on(self._cmd_reset))
@@ -501,18 +566,149 @@ class ConsoleView:
     gets one guess a second, whatever the number of connections)."""
 
     def _on_client_connect(self, client: Any) -> None:
-        try:
-            self._add_gate(client)
-        except Exception as e:  # noqa: BLE001 - a client's panel must not take the view down
-            self._notify(f"internal error: {type(e).__name__}: {e}", client, shared=False)
+        for add in ((self._add_gate,) if self.auth.required else ()) + (self._add_view_controls,):
+            try:
+                add(client)
+            except Exception as e:  # noqa: BLE001 - a client's panel must not take the view down
+                self._notify(f"internal error: {type(e).__name__}: {e}", client, shared=False)
 
     def _on_client_disconnect(self, client: Any) -> None:
         with self._lock:
+            self._views.pop(client.client_id, None)
+            if self._controller == client.client_id:
+                self._controller = None  # the next command of an unlocked browser takes it
             self._gates.pop(client.client_id, None)
             self._wrong_token_at.pop(client.client_id, None)
             ctl = self._unlocked.pop(client.client_id, None)
             if ctl is not None:
                 self._panels = [p for p in self._panels if p is not ctl]
+
+    # ----------------------------------------------------------------- per-client view
+    TILT_MAX = 0.005
+    """2-D lock: a camera whose horizontal offset from its look-at point exceeds this
+    fraction of its height (≈ 0.3°) is put back straight above it, north up."""
+    FOLLOW_PERIOD_S = 0.2
+
+    def _add_view_controls(self, client: Any) -> dict[str, Any]:
+        """This browser's *View* folder: reset view, follow vessel, 3-D, the grid's scale.
+        Camera only — no token needed, nothing shared with other browsers."""
+        o = self._order0
+        v: dict[str, Any] = {"client": client, "follow_wall": -math.inf, "armed": False}
+        gui = client.gui
+        with gui.add_folder("View", order=o + 0.0004):
+            v["reset"] = gui.add_button("reset view", icon=viser.Icon.HOME,
+                                        hint="north-up top view of the whole map")
+            v["follow"] = gui.add_checkbox("follow vessel", False,
+                                           hint="keep the vessel in the middle of the view")
+            v["3d"] = gui.add_checkbox("3-D (tilt)", False,
+                                       hint="off: the map stays a north-up 2-D chart")
+            v["scale"] = gui.add_markdown(self._grid_note())
+            v["bar"] = gui.add_html(ins.scale_bar_html(math.nan))
+        v["reset"].on_click(lambda ev: self._view_safely(client, lambda: self.reset_view(client)))
+        v["3d"].on_update(lambda ev: self._view_safely(
+            client, lambda: None if v["3d"].value else self.reset_view(client)))
+        cam = getattr(client, "camera", None)  # (a test's stand-in client has none)
+        if cam is not None:
+            cam.on_update(lambda c: self._view_safely(client, lambda: self._lock_2d(v)))
+        with self._lock:
+            self._views[client.client_id] = v
+        return v
+
+    def _view_safely(self, client: Any, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except Exception as e:  # noqa: BLE001 - never raise into viser's threads
+            log.debug("view control of client %s: %s", getattr(client, "client_id", "?"), e)
+
+    def _home_camera(self, look: np.ndarray | None = None,
+                     height: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(position, look-at) of the north-up top view over ``look`` (viewer frame)."""
+        lk = world_to_view(self.home_xy) if look is None else np.asarray(look, dtype=float)
+        h = self._camera_height if height is None else float(height)
+        return np.array([lk[0], lk[1] - 1e-3 * h, lk[2] + h]), lk
+
+    def _place_camera(self, cam: Any, pos: np.ndarray, look: np.ndarray) -> None:
+        cam.position = tuple(pos)
+        cam.look_at = tuple(look)  # after the position: position moves the look-at too
+        if not np.allclose(cam.up_direction, (0.0, 0.0, 1.0)):
+            cam.up_direction = (0.0, 0.0, 1.0)
+
+    def reset_view(self, client: Any) -> None:
+        """``client``'s camera back to the north-up top view of the map."""
+        cam = getattr(client, "camera", None)
+        if cam is None or cam.update_timestamp == 0.0:  # no camera message from it yet
+            return
+        pos, look = self._home_camera()
+        self._place_camera(cam, pos, look)
+
+    @classmethod
+    def tilted(cls, position, look_at) -> bool:
+        """Whether a camera is off the north-up top view (tilted or turned)."""
+        d = np.asarray(look_at, dtype=float) - np.asarray(position, dtype=float)
+        hgt = -d[2]
+        if hgt <= 0:
+            return True
+        off = -d[:2] / hgt  # horizontal offset of the camera from its look-at, per height
+        return bool(abs(off[0]) > cls.TILT_MAX or not (-cls.TILT_MAX <= off[1] <= 0.0))
+
+    def _lock_2d(self, v: dict[str, Any]) -> None:
+        """2-D lock: put a tilted or turned camera back straight above its look-at point,
+        at the same distance (a left-drag then cannot tip the chart into an oblique view)."""
+        cam = v["client"].camera
+        if v["3d"].value:
+            self._scale_bar(v, cam, np.asarray(cam.position, float), np.asarray(cam.look_at, float))
+            return
+        pos, look = np.asarray(cam.position, float), np.asarray(cam.look_at, float)
+        self._scale_bar(v, cam, pos, look)
+        if not self.tilted(pos, look):
+            v["armed"] = True
+            return
+        if not v["armed"]:  # the browser's default camera, before the console's initial one
+            return
+        dist = float(np.linalg.norm(look - pos))
+        look = np.array([look[0], look[1], 0.0])
+        p, lk = self._home_camera(look, max(dist, 0.5))
+        self._place_camera(cam, p, lk)
+
+    def _scale_bar(self, v: dict[str, Any], cam: Any, pos: np.ndarray, look: np.ndarray) -> None:
+        """The View folder's scale bar from this browser's camera (its height over the water
+        at the look-at point, vertical field of view and canvas height)."""
+        h = max(1e-6, float(np.linalg.norm(look - pos)))
+        rows = float(getattr(cam, "image_height", 0) or 0)
+        fov = float(getattr(cam, "fov", 0.0) or 0.0)
+        m_px = 2.0 * h * math.tan(0.5 * fov) / rows if rows > 0 and fov > 0 else math.nan
+        html = ins.scale_bar_html(m_px)
+        if v.get("bar_html") != html:
+            v["bar_html"] = html
+            v["bar"].content = html
+
+    def _follow(self, snap: ConsoleSnapshot) -> None:
+        """Browsers with *follow vessel* on: their look-at point moves onto the vessel."""
+        if snap.pose is None:
+            return
+        target = world_to_view(np.asarray(snap.pose[:2], dtype=float))
+        now = time.monotonic()
+        with self._lock:
+            views = list(self._views.values())
+        for v in views:
+            if not v["follow"].value or now - v["follow_wall"] < self.FOLLOW_PERIOD_S:
+                continue
+            v["follow_wall"] = now
+            try:
+                cam = v["client"].camera
+                if cam.update_timestamp == 0.0:
+                    continue
+                shift = target - np.asarray(cam.look_at, dtype=float)
+                shift[2] = 0.0
+                if float(np.hypot(shift[0], shift[1])) > 0.02:
+                    cam.position = tuple(np.asarray(cam.position, dtype=float) + shift)
+            except Exception:  # noqa: BLE001 - the client may have gone
+                pass
+
+    def _grid_note(self) -> str:
+        cell, section = self._grid_steps
+        return (f"grid: {cell:g} m squares, labelled lines every {section:g} m "
+                f"(x north, y east)")
 
     def _add_gate(self, client: Any) -> dict[str, Any]:
         """The token field and *unlock* button of one (locked) client."""
@@ -573,11 +769,20 @@ class ConsoleView:
             k[0] += 1
             return self._order0 + 0.001 * k[0]
 
-        ctl: dict[str, Any] = {}
+        ctl: dict[str, Any] = {"client_id": client.client_id}
+        o = self._order0
+        ctl["take"] = client.gui.add_button("take control", icon=viser.Icon.STEERING_WHEEL,
+                                            order=o + 0.0006,
+                                            hint="make this browser the one whose commands "
+                                                 "are carried out")
+        ctl["take"].on_click(self._guarded(lambda ev: self.take_control(client), ctl,
+                                           command=False))
+        ctl["control_note"] = client.gui.add_markdown("", order=o + 0.0007)
         self._build_controls(client.gui, self.runtime.snapshot(), ctl, order)
         with self._lock:
             self._unlocked[client.client_id] = ctl
             self._panels.append(ctl)
+        ctl["control_note"].content = self.control_note(ctl)
         self._sync_dw_sliders(self.runtime.dw_config(), [ctl])
         try:
             client.add_notification("unlocked", "the controls of this viewer work now",
@@ -602,6 +807,54 @@ class ConsoleView:
             return True
         with self._lock:
             return self._unlocked.get(getattr(client, "client_id", None)) is ctl
+
+    # ----------------------------------------------------------------- one operator in control
+    def _in_control(self, client: Any) -> bool:
+        """With a token required, one unlocked browser is in control: only its commands are
+        carried out (STOP is not a command here: it works from every panel).  Nobody in control
+        (at the start, or after the controller left): the first command takes control.
+        Without a token (a loopback console, one shared panel) and for the server's own
+        calls (``client`` None): always."""
+        if not self.auth.required or client is None:
+            return True
+        cid = getattr(client, "client_id", None)
+        with self._lock:
+            if self._controller is None or self._controller not in self._unlocked:
+                if cid not in self._unlocked:
+                    return False
+                self._controller = cid
+            return self._controller == cid
+
+    def _not_in_control(self) -> str:
+        return (f"browser #{self._controller} is in control: press 'take control' first "
+                "(STOP always works)")
+
+    def take_control(self, client: Any) -> None:
+        """``client`` (unlocked) becomes the one browser whose commands are carried out."""
+        cid = getattr(client, "client_id", None)
+        with self._lock:
+            if cid not in self._unlocked:
+                raise CommandError(self.LOCKED)
+            before, self._controller = self._controller, cid
+        if before != cid:
+            self._notify(f"browser #{cid} took control", error=False)
+            old = self.server.get_clients().get(before) if before is not None else None
+            if old is not None:
+                try:
+                    old.add_notification("control taken", f"browser #{cid} is in control now; "
+                                         "this one watches (STOP still works)", color="yellow",
+                                         auto_close_seconds=6.0)
+                except Exception:  # noqa: BLE001 - the client may have gone
+                    pass
+        self._last_panel_wall = -math.inf  # every panel's note at the next frame
+
+    def control_note(self, ctl: dict[str, Any]) -> str:
+        c = self._controller
+        if c is not None and c == ctl.get("client_id"):
+            return "**you are in control**"
+        if c is None or c not in self._unlocked:
+            return "nobody in control: the first command takes it"
+        return f"browser #{c} is in control — press *take control* to command (STOP always works)"
 
     # ----------------------------------------------------------------- viewer hardening
     def _harden_viewer(self) -> None:
@@ -651,11 +904,11 @@ class ConsoleView:
         return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(items) + "</div>"
 
     # ----------------------------------------------------------------- GUI callbacks
-    def _guarded(self, fn: Callable[[Any], None], ctl: dict[str, Any] | None = None
-                 ) -> Callable[[Any], None]:
+    def _guarded(self, fn: Callable[[Any], None], ctl: dict[str, Any] | None = None,
+                 command: bool = True) -> Callable[[Any], None]:
         """GUI callbacks: skip programmatic syncs, refuse a client that may not use panel
-        ``ctl``, turn refusals into a visible message, and never let an exception escape into
-        viser's threads."""
+        ``ctl`` (or, for a ``command``, that another browser is in control), turn refusals
+        into a visible message, and never let an exception escape into viser's threads."""
 
         def cb(event: Any) -> None:
             if getattr(self._sync, "on", False):
@@ -664,6 +917,9 @@ class ConsoleView:
             try:
                 if not self._may_use(ctl, client):
                     self._notify(self.LOCKED, client, shared=False)
+                    return
+                if command and not self._in_control(client):
+                    self._notify(self._not_in_control(), client, shared=False)
                     return
                 fn(event)
             except CommandError as e:
@@ -691,6 +947,9 @@ class ConsoleView:
             if shared:
                 with self._lock:
                     self.message = msg
+                    self._message_wall = time.monotonic()
+                    s = self.runtime.snapshot()
+                    self._message_scenario = s.scenario
                 self.handles["message"].content = msg
             if client is not None and error:
                 client.add_notification("refused", text, color="red", auto_close_seconds=6.0)
@@ -728,11 +987,11 @@ class ConsoleView:
         self._notify("resumed", error=False)
 
     def _cmd_pause(self, ctl: dict[str, Any]) -> None:
-        paused = ctl["pause"].label == "pause"  # the label shows what a press does
+        paused = ctl["pause"].label == RUN_PAUSE  # the label shows what a press does
         self._touch("pause")
         self.runtime.set_paused(paused)
         for p in self._panels_now():
-            self._set_quiet(p["pause"], "label", "start" if paused else "pause")
+            self._set_quiet(p["pause"], "label", RUN_CONTINUE if paused else RUN_PAUSE)
 
     def _cmd_seek(self, ctl: dict[str, Any]) -> None:
         t = float(ctl["timeline"].value)
@@ -752,7 +1011,7 @@ class ConsoleView:
         self._touch("pause")
         rt.set_paused(paused)
         for p in self._panels_now():
-            self._set_quiet(p["pause"], "label", "start" if paused else "pause")
+            self._set_quiet(p["pause"], "label", RUN_CONTINUE if paused else RUN_PAUSE)
             if "play" in p:
                 self._set_quiet(p["play"], "label", "play" if paused else "pause")
 
@@ -873,7 +1132,7 @@ class ConsoleView:
     def _clear_view_state(self) -> None:
         with self._lock:
             self._trail.clear()
-            self._weights.clear()
+            self._series.clear()
             self.pending_waypoints.clear()
             self._last_t = -math.inf
             self._epoch += 1
@@ -912,6 +1171,9 @@ class ConsoleView:
                          shared=client is None)
             return None
         mode = ctl["click_mode"].value
+        if mode != "measure" and not self._in_control(client):  # the ruler changes nothing
+            self._notify(self._not_in_control(), client, shared=False)
+            return None
         try:
             if mode == "set goal":
                 g = self.runtime.set_goal(x, y)
@@ -943,9 +1205,46 @@ class ConsoleView:
                     n = len(self.pending_waypoints)
                 self._dirty = True
                 self._notify(f"waypoint {n} at ({x:.2f}, {y:.2f}); press 'start mission'", error=False)
+            elif mode == "measure":
+                self._notify(self._measure((x, y)), error=False)
         except CommandError as e:
             self._notify(str(e), client)
         return p
+
+    def _measure(self, p: tuple[float, float]) -> str:
+        """The ruler: a first click starts it, the second ends it (range and bearing from the
+        first point to the second); a third starts a new one."""
+        with self._lock:
+            a, b = self.ruler
+            if a is None or b is not None:
+                self.ruler = (p, None)
+            else:
+                self.ruler = (a, p)
+            a, b = self.ruler
+        self._dirty = True
+        if b is None:
+            return f"ruler from ({p[0]:.2f}, {p[1]:.2f}): click the second point"
+        return "ruler: " + ins.range_bearing_text(a, b)
+
+    def _draw_ruler(self) -> None:
+        with self._lock:
+            a, b = self.ruler
+        if a is None:
+            self._lines("/plan/ruler", np.zeros((0, 2, 3)), _rgb(C_RULER), 2.5)
+            self._drop("/plan/ruler_label")
+            return
+        pts = np.array([a, b if b is not None else a], dtype=float)
+        ring = _polyline_segments(world_to_view(_circle(0.12, 16, a), z=0.06))
+        segs = np.concatenate([ring, world_to_view(pts, z=0.06).reshape(1, 2, 3)]) \
+            if b is not None else ring
+        self._lines("/plan/ruler", segs, _rgb(C_RULER), 2.5)
+        name = "/plan/ruler_label"
+        if b is None:
+            self._drop(name)
+        elif not self._unchanged(name, pts) or name not in self.handles:
+            self.handles[name] = self.server.scene.add_label(
+                name, ins.range_bearing_text(a, b, short=True),
+                position=tuple(world_to_view(pts.mean(axis=0), z=0.07)), anchor="bottom-center")
 
     def _obstacle_at(self, p: np.ndarray) -> int | None:
         """The obstacle under ``p`` (inside its outline), else the nearest centre within 1 m;
@@ -1018,24 +1317,45 @@ class ConsoleView:
         if force or now - self._last_panel_wall >= self.PANEL_PERIOD_S:
             self._last_panel_wall = now
             self._update_panels(snap)
+        if self._views:
+            self._follow(snap)
         self.frames += 1
 
     def _collect(self, snap: ConsoleSnapshot) -> None:
-        """Trail and fusion-weight series kept by the view (the snapshot has no pose history)."""
+        """Trail, plot series and event log kept by the view, one sample per new snapshot
+        time (≤ 10 Hz: the view's frame rate)."""
         with self._lock:
             if snap.t < self._last_t:  # reset / new scenario: a new map, whatever its version
                 self._epoch += 1
                 self._trail.clear()
-                self._weights.clear()
+                self._series.clear()
             if snap.t > self._last_t:
                 self._last_t = snap.t
                 if snap.pose is not None:
                     self._trail.append((snap.t, float(snap.pose[0]), float(snap.pose[1])))
-                hl = snap.health
-                self._weights.append((snap.t, float(hl.get("mocap", {}).get("weight", 0.0) or 0.0),
-                                      float(hl.get("slam", {}).get("weight", 0.0) or 0.0)))
+                self._series.append(self._sample(snap))
             while self._trail and self._trail[0][0] < snap.t - TRAIL_S:
                 self._trail.popleft()
+            while self._series and self._series[0][0] < snap.t - self.PLOT_WINDOW_S:
+                self._series.popleft()
+        self.events.feed(snap.events, snap.t)
+
+    @staticmethod
+    def _sample(snap: ConsoleSnapshot) -> tuple[float, ...]:
+        nan = math.nan
+        v = np.asarray(snap.velocity, dtype=float)
+        vc = np.asarray(snap.velocity_cmd, dtype=float)
+        have = snap.pose is not None
+        pc = (snap.health or {}).get("safety", {}).get("predicted_clearance_m")
+        clr = ins.clearance_m(snap.scan_xy, snap.pose, snap.hull_radius_m)
+        return (float(snap.t),
+                float(np.hypot(*v[:2])) if have else nan,
+                0.0 if ins.motion_held(snap) else float(np.hypot(*vc[:2])),
+                float(snap.pose[2]) if have else nan,
+                nan if snap.heading_ref is None else float(snap.heading_ref),
+                float(snap.cross_track_m) if snap.mode == "following" else nan,
+                nan if clr is None else clr,
+                nan if pc is None else float(pc))
 
     def _map_due(self, snap: ConsoleSnapshot, now: float, force: bool) -> bool:
         m = snap.map
@@ -1054,6 +1374,8 @@ class ConsoleView:
             "/map/grid", img, render_width=w, render_height=h, format="png",
             position=tuple(pos), cast_shadow=False, receive_shadow=False)
         key = (m.shape, float(m.resolution), tuple(m.origin), self._epoch)
+        if key[:3] != self._grid_key:
+            self._draw_grid(m)
         if self._last_map_key is not None and key[:3] != self._last_map_key[:3]:
             self.home_xy = self._home_of(m)
             self._camera_height = self._height_of(m)
@@ -1063,6 +1385,58 @@ class ConsoleView:
         self._last_map_wall = time.monotonic()
         self.map_redraws += 1
         self.map_redraw_versions.append(m.version)
+
+    @staticmethod
+    def grid_steps(extent_m: float) -> tuple[float, float]:
+        """(cell, labelled section) sizes [m] of the metre grid for a map ``extent_m`` wide."""
+        for cell, section in ((0.5, 2.0), (1.0, 5.0), (2.0, 10.0), (5.0, 25.0), (10.0, 50.0)):
+            if extent_m <= 12 * section:
+                return cell, section
+        return 50.0, 250.0
+
+    def _draw_grid(self, m: MapLayers) -> None:
+        """The labelled metre grid over the map: thin lines every cell, darker ones every
+        section, labelled along the south (east coordinate y) and west (north coordinate x)
+        edges of the free water (what the home view frames: a map's own edges can lie
+        outside it)."""
+        nx, ny = m.shape
+        res = float(m.resolution)
+        lo = np.asarray(m.origin, dtype=float)[:2]
+        hi = lo + np.array([nx, ny]) * res
+        cell, sec = self.grid_steps(float(max(hi - lo)))
+        self._grid_steps = (cell, sec)
+        self._grid_key = (m.shape, float(m.resolution), tuple(m.origin))
+        centre = np.round(0.5 * (lo + hi) / sec) * sec  # lines fall on multiples of sec
+        half = np.ceil(np.maximum(hi - centre, centre - lo) / sec) * sec
+        sc = self.server.scene
+        self.handles["grid"] = sc.add_grid(
+            "/axes/grid", width=float(2 * half[1]), height=float(2 * half[0]), plane="xy",
+            cell_size=cell, section_size=sec, cell_color=(200, 205, 215),
+            section_color=(120, 130, 150), cell_thickness=0.6, section_thickness=1.2,
+            position=tuple(world_to_view(centre, z=0.001)), shadow_opacity=0.0,
+            fade_distance=1e4)
+        for old in [k for k in self.handles if k.startswith("/axes/grid_label")]:
+            self.handles.pop(old).remove()
+        flo, fhi = self._free_box(m)
+        xs = np.arange(math.ceil(flo[0] / sec) * sec, fhi[0] + 1e-9, sec)
+        ys = np.arange(math.ceil(flo[1] / sec) * sec, fhi[1] + 1e-9, sec)
+        for i, x in enumerate(xs):  # north coordinates, at the west edge
+            name = f"/axes/grid_label_x{i}"
+            self.handles[name] = sc.add_label(name, f"x {x:g} m", position=tuple(
+                world_to_view(np.array([x, flo[1]]), z=0.05)), anchor="center-right",
+                font_screen_scale=0.8)
+        for j, y in enumerate(ys):  # east coordinates, at the south edge
+            name = f"/axes/grid_label_y{j}"
+            self.handles[name] = sc.add_label(name, f"y {y:g} m", position=tuple(
+                world_to_view(np.array([flo[0], y]), z=0.05)), anchor="top-center",
+                font_screen_scale=0.8)
+        with self._lock:
+            views = list(self._views.values())
+        for v in views:
+            try:
+                v["scale"].content = self._grid_note()
+            except Exception:  # noqa: BLE001 - the client may have gone
+                pass
 
     def _unchanged(self, name: str, *arrays: Any) -> bool:
         """True when ``arrays`` equal what was last sent for node ``name`` (then nothing is
@@ -1143,6 +1517,7 @@ class ConsoleView:
         self._points("/plan/pending", p3, C_PENDING, 0.22)
         self._lines("/plan/pending_route", _polyline_segments(p3) if len(p3) > 1 else np.zeros((0, 2, 3)),
                     _rgb(C_PENDING), 2.0)
+        self._draw_ruler()
 
         self._yield()
         # --- vessel and ghosts
@@ -1215,7 +1590,9 @@ class ConsoleView:
 
     def _draw_dw(self, snap: ConsoleSnapshot) -> None:
         tr = snap.dw_trajectories
-        if tr is None or len(tr) == 0 or tr.shape[1] < 2:
+        # thrusters held at zero (STOP, failsafe, safety stop): the fan would draw a choice
+        # nothing carries out
+        if tr is None or len(tr) == 0 or tr.shape[1] < 2 or ins.motion_held(snap):
             self._lines("/dw/candidates", np.zeros((0, 2, 3)), _rgb(C_DW_OK), 1.0)
             self._lines("/dw/best", np.zeros((0, 2, 3)), _rgb(C_DW_BEST), 4.0)
             return
@@ -1285,9 +1662,23 @@ class ConsoleView:
                                            head_length=0.15)
 
     # ----------------------------------------------------------------- panels
+    MESSAGE_S = 10.0
+    """The feedback line under the title clears this long after its command (and at once
+    when the scenario changed under it, or after resume for a STOP's line)."""
+
     def _update_panels(self, snap: ConsoleSnapshot) -> None:
+        """Text panels and plots (≤ 2 Hz); a panel is sent only when its content changed."""
         h = self.handles
-        h["status"].content = self.status_markdown(snap)
+        self._show("status", self.status_markdown(snap))
+        self._show("alerts", ins.alerts_html(ins.alerts(snap)))
+        self._show("instruments", ins.instrument_html(snap))
+        self._expire_message(snap)
+        key = (self.events.version, str(h["event_filter"].value))
+        if key != self._events_shown:
+            self._events_shown = key
+            self._show("events", ins.events_html(self.events.items, key[1]))
+            self._show("recent", ins.events_html(self.events.items, limit=self.RECENT_EVENTS,
+                                                 title="latest events"))
         for ctl in self._panels_now():
             try:
                 self._sync_panel(ctl, snap)
@@ -1295,21 +1686,75 @@ class ConsoleView:
                 pass
         if snap.dw != self._last_dw_cfg and not self._held("dw"):
             self._sync_dw_sliders(snap.dw)
-        hist = snap.history
-        t = np.asarray(hist.get("t", np.zeros(0)), dtype=float)
-        if len(t) >= 2:
-            h["plot_vx"].data = (t, np.asarray(hist["v_cmd_x"], float), np.asarray(hist["v_x"], float))
-            h["plot_vy"].data = (t, np.asarray(hist["v_cmd_y"], float), np.asarray(hist["v_y"], float))
-            h["plot_e"].data = (t, np.asarray(hist["cross_track"], float))
+        self._update_plots()
+
+    def _show(self, key: str, content: str) -> None:
+        if self._shown.get(key) != content:
+            self._shown[key] = content
+            self.handles[key].content = content
+
+    def _mark_events(self) -> None:
+        self._events_shown = None
+        self._last_panel_wall = -math.inf  # the log follows the filter at the next frame
+
+    def _expire_message(self, snap: ConsoleSnapshot) -> None:
         with self._lock:
-            w = np.array(self._weights, dtype=float).reshape(-1, 3)
-        if len(w) >= 2:
-            h["plot_w"].data = (w[:, 0], w[:, 1], w[:, 2])
+            msg = self.message
+            stale = bool(msg) and (
+                time.monotonic() - self._message_wall > self.MESSAGE_S
+                or snap.scenario != self._message_scenario
+                or (msg.startswith("✓ STOP") and not snap.stopped))
+            if stale:
+                self.message = ""
+        if stale:
+            self.handles["message"].content = ""
+
+    def plot_data(self) -> dict[str, tuple[tuple[np.ndarray, ...], tuple[float, float]]]:
+        """Each plot's (x, y...) arrays over the shared window and its y range."""
+        with self._lock:
+            a = np.array(self._series, dtype=float).reshape(-1, 8)
+        t = a[:, 0]
+        psi, ref = a[:, 3], a[:, 4]
+        hdg = np.full(len(t), np.nan)
+        ok = np.isfinite(psi)
+        if ok.any():
+            u = np.unwrap(psi[ok])
+            # the newest heading within -90..270°: north-ish headings read -10..10, not 350..370
+            u -= 2 * np.pi * np.floor((u[-1] + 0.5 * np.pi) / (2 * np.pi))
+            hdg[ok] = u
+        refu = np.where(np.isfinite(hdg), hdg + (ref - hdg + np.pi) % (2 * np.pi) - np.pi, ref)
+        ys = {"plot_speed": (a[:, 1], a[:, 2]),
+              "plot_heading": (np.degrees(hdg), np.degrees(refu)),
+              "plot_xte": (a[:, 5],),
+              "plot_clear": (a[:, 6], a[:, 7])}
+        out = {}
+        for key, _title, _series, span, floor in self.PLOTS:
+            y = ys[key]
+            lo_hi = ins.nice_range(list(y), span, self._yrange.get(key), floor=floor)
+            out[key] = ((t,) + tuple(y), lo_hi)
+        return out
+
+    def _update_plots(self) -> None:
+        with self._lock:
+            if len(self._series) < 2 or self._series[-1][0] == self._plotted_t:
+                return  # nothing new (paused): nothing sent
+            self._plotted_t = self._series[-1][0]
+        h = self.handles
+        for key, (data, lo_hi) in self.plot_data().items():
+            if self._yrange.get(key) != lo_hi:
+                self._yrange[key] = lo_hi
+                h[key].scales = {"x": {"time": False, "auto": True},
+                                 "y": {"auto": False, "range": lo_hi}}
+            h[key].data = data
 
     def _sync_panel(self, ctl: dict[str, Any], snap: ConsoleSnapshot) -> None:
         """One control panel follows the snapshot (unless the operator just changed it)."""
+        if "control_note" in ctl:
+            note = self.control_note(ctl)
+            if ctl["control_note"].content != note:
+                ctl["control_note"].content = note
         if not self._held("pause"):
-            self._set_quiet(ctl["pause"], "label", "start" if snap.paused else "pause")
+            self._set_quiet(ctl["pause"], "label", RUN_CONTINUE if snap.paused else RUN_PAUSE)
             if "play" in ctl:
                 self._set_quiet(ctl["play"], "label", "play" if snap.paused else "pause")
         if "timeline" in ctl and not self._held("seek"):
@@ -1337,9 +1782,11 @@ class ConsoleView:
     @staticmethod
     def status_markdown(snap: ConsoleSnapshot) -> str:
         run = "**paused**" if snap.paused else "running"
-        stop = " · **⛔ STOPPED**" if snap.stopped else ""
+        stop = " · **STOPPED**" if snap.stopped else ""
+        badge = ins.mode_badge(snap)[0]
+        mode = f"**{badge}**" + (f" (guidance: {snap.mode})" if badge != snap.mode.upper() else "")
         lines = [
-            f"**{snap.scenario}** · backend **{snap.backend}** · mode **{snap.mode}**",
+            f"**{snap.scenario}** · backend **{snap.backend}** · mode {mode}",
             f"t = {snap.t:.1f} s · speed {_speed_label(snap.speed)} · {run}{stop}",
             f"re-plans: {snap.replans}" + (f" — last: {snap.last_replan}" if snap.last_replan else ""),
             f"guidance tick p50 / p99: {snap.loop_ms.get('p50', 0):.2f} / {snap.loop_ms.get('p99', 0):.2f} ms",
@@ -1383,11 +1830,11 @@ class ConsoleView:
             lines.append(f"● REC {snap.recording.get('name')} ({snap.recording.get('messages', 0)} "
                          f"messages, {snap.recording.get('dropped', 0)} dropped)")
         for f in snap.faults:
-            lines.append(f"⛔ fault: {f}")
+            lines.append(f"✗ **fault**: {f}")
         if snap.mode == "blocked":  # issue 18 item 2: the operator's alert, with the reason
             why = next((e.message for e in reversed(snap.events) if e.kind == "blocked"),
                        "no progress along the mission")
-            lines.append(f"⛔ **BLOCKED** — {why}; resume, skip or abort the mission")
+            lines.append(f"⚠ **BLOCKED** — {why}; resume, skip or abort the mission")
         if snap.message:
             lines.append(f"⚠ {snap.message}")
         return "  \n".join(lines)
