@@ -167,10 +167,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     port = args.port if args.port is not None else server.port
     if not 1 <= port <= 65534:
         raise CLIError(f"--port must be in [1, 65534] (the viewer uses port + 1), got {port}")
+    if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
+        raise CLIError(f"--foxglove must be a port in [1, 65535], got {args.foxglove}")
+    if args.foxglove is not None and args.foxglove in (port, port + 1):
+        raise CLIError(f"--foxglove {args.foxglove}: that port is the console's (API {port}, "
+                       f"viewer {port + 1})")
     return serve(scenario=scenario, host=host, port=port,
                  config=sc.config if args.config else None, backend=args.backend,
                  profile=args.profile,
-                 devices=devices, recordings=args.recordings or server.recordings)
+                 devices=devices, recordings=args.recordings or server.recordings,
+                 foxglove=args.foxglove)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -234,6 +240,10 @@ def build_parser() -> argparse.ArgumentParser:
     _profile_arg(s)
     s.add_argument("--recordings", default=None, metavar="DIR",
                    help="folder of the console's Record toggle (default out/recordings)")
+    s.add_argument("--foxglove", type=int, default=None, metavar="PORT",
+                   help="also serve the recording's channels live to Foxglove on this port "
+                        "(foxglove-sdk, extra 'foxglove'); off loopback it needs the token "
+                        "(docs/recording.md)")
     _device_args(s)
     s.set_defaults(func=cmd_serve)
 

@@ -60,3 +60,63 @@ def test_every_error_a_handler_raises_is_documented(app):
                 undocumented.append(f"{method} {r.path}: raises {c}, not documented")
             assert 403 in documented, f"{method} {r.path}: the middleware's 403 undocumented"
     assert not undocumented, undocumented
+
+
+@pytest.mark.slow  # a browser / a console process: scheduled first (conftest.py)
+def test_docs_render_with_the_network_cut(app):
+    """/docs and /redoc work offline (issue 21 item 6): every request that is not to this
+    machine is aborted, and Swagger UI still lists the operations and ReDoc the summaries."""
+    import shutil
+    import threading
+    import time
+    from urllib.parse import urlsplit
+
+    import uvicorn
+
+    from tests._helpers import free_port
+    from tests.test_browser import CHROME_ARGS
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                                           lifespan="off"))
+    server.install_signal_handlers = lambda: None
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    while not server.started:
+        assert time.monotonic() - t0 < 15, "uvicorn did not start"
+        time.sleep(0.05)
+    cut: list[str] = []
+
+    def offline(route):
+        if urlsplit(route.request.url).hostname in ("127.0.0.1", "localhost"):
+            route.continue_()
+        else:
+            if route.request.resource_type in ("script", "stylesheet", "fetch", "xhr"):
+                cut.append(route.request.url)  # (ReDoc's "powered by" logo is an image)
+            route.abort("internetdisconnected")
+
+    n_ops = sum(len(v) for v in app.openapi()["paths"].values())
+    summary = app.openapi()["paths"]["/api/state"]["get"]["summary"]
+    try:
+        with sync_playwright() as pw:
+            b = pw.chromium.launch(executable_path=chromium, headless=True, args=CHROME_ARGS)
+            page = b.new_page()
+            page.set_default_timeout(60_000)
+            page.route("**/*", offline)
+            page.goto(f"http://127.0.0.1:{port}/docs")
+            page.locator(".opblock-summary").first.wait_for(state="visible")
+            shown = page.locator(".opblock-summary").count()
+            page.goto(f"http://127.0.0.1:{port}/redoc")
+            page.get_by_text(summary).first.wait_for(state="attached")
+            b.close()
+    finally:
+        server.should_exit = True
+        th.join(5)
+    assert shown == n_ops, (shown, n_ops)
+    assert not cut, cut

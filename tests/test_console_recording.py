@@ -252,3 +252,44 @@ def test_given_route_is_checked_and_followed():
     st._take_route(0.2, st._given_route)
     assert st.mode == Mode.FOLLOWING and st.route.length_m == pytest.approx(18.0)
     assert st.events[-1].message.startswith("plan (given route): 3 nodes, 18.00 m")
+
+
+def test_fast_message_path_writes_what_mcap_writes(tmp_path):
+    """Recorder's own message writer (writer._FastMessages, issue 24 item 2) against
+    mcap-python's add_message: the same messages, statistics, chunks and message indexes,
+    over many chunk boundaries and out-of-order times."""
+    from mcap.reader import make_reader
+
+    from console.config import Config
+    from console.recording.writer import CHANNELS, Recorder
+
+    rng = np.random.default_rng(3)
+    topics = [c.topic for c in CHANNELS]
+    msgs = [(topics[int(rng.integers(len(topics)))], int(ns), bytes(rng.integers(32, 127, k, np.uint8)))
+            for ns, k in zip(np.sort(rng.integers(0, 10**10, 3000)) + rng.integers(0, 10**7, 3000),
+                             rng.integers(1, 900, 3000))]
+    files = {}
+    for fast in (True, False):
+        rec = Recorder(tmp_path / f"{fast}.mcap", Config(), chunk_size=8192)
+        rec.fast_messages = fast
+        rec.flush_s = 1e9          # no time-based chunk ends: the two files chunk alike
+        rec.start(defer_header=True)
+        assert (rec._fast is not None) == fast
+        rec._header_due = False    # no wall-clock metadata: nothing differs but the path
+        for topic, ns, data in msgs:
+            rec._raw(topic, ns, data)
+        rec.close()
+        with open(rec.path, "rb") as f:
+            r = make_reader(f)
+            s = r.get_summary()
+            got = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                   for _s, c, m in r.iter_messages(log_time_order=False)]
+            files[fast] = (s.statistics, s.chunk_indexes, got)
+    (s1, c1, m1), (s0, c0, m0) = files[True], files[False]
+    assert s1 == s0 and s1.message_count == len(msgs) and s1.chunk_count > 20
+    assert [(c.message_start_time, c.message_end_time, c.chunk_start_offset, c.uncompressed_size,
+             c.message_index_offsets) for c in c1] == \
+           [(c.message_start_time, c.message_end_time, c.chunk_start_offset, c.uncompressed_size,
+             c.message_index_offsets) for c in c0]
+    assert m1 == m0 and len(m1) == len(msgs)
+    assert (tmp_path / "True.mcap").read_bytes() == (tmp_path / "False.mcap").read_bytes()

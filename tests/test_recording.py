@@ -83,7 +83,8 @@ def test_counts_follow_the_rates(recorded):
     assert abs(n["/pose/mocap"] - 50 * t) <= 2                # mocap 50 Hz
     assert abs(n["/pose/slam"] - 10 * t) <= 2                 # SLAM at the scan rate
     assert n["/cmd/thrust"] == n["/pose/truth"] == ctl        # every control tick (50 Hz)
-    assert ctl - 30 <= n["/pose/fused"] <= ctl                # once the estimate is valid
+    # every 5th control tick (Recorder.pose_every: 10 Hz), once the estimate is valid
+    assert ctl // 5 - 6 <= n["/pose/fused"] <= ctl // 5 + 1
     assert n["/velocity"] == n["/pose/fused"]
     assert n["/tf"] == n["/pose/fused"] + 1                   # + the static viewer -> world
     assert n["/cmd/velocity"] == gdc and abs(gdc - 5 * t) <= 1  # guidance 5 Hz

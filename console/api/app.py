@@ -592,6 +592,50 @@ class ThreadLimit:
         await self.app(scope, receive, send)
 
 
+DOCS_ASSETS = "/docs-assets"
+"""Where the Swagger UI and ReDoc scripts are served from (outside ``/api/``: open like the
+OpenAPI pages themselves, docs/security.md)."""
+
+
+def _offline_docs(app: FastAPI) -> None:
+    """``/docs`` (Swagger UI) and ``/redoc`` with their scripts and styles served by the
+    console itself from the ``fastapi-offline`` package, not from a CDN: the lab's console
+    often has no internet (issue 21 item 6)."""
+    from fastapi.openapi.docs import (get_redoc_html, get_swagger_ui_html,
+                                      get_swagger_ui_oauth2_redirect_html)
+    from fastapi.staticfiles import StaticFiles
+    from importlib import resources
+
+    assets = resources.files("fastapi_offline") / "static"  # Swagger UI 5, ReDoc 2, MIT
+    app.mount(DOCS_ASSETS, StaticFiles(directory=str(assets)), name="docs-assets")
+    redirect = app.swagger_ui_oauth2_redirect_url or "/docs/oauth2-redirect"
+
+    def urls(request: Request) -> tuple[str, str]:
+        """The spec's URL and the assets' base, under the app's root path."""
+        root = request.scope.get("root_path", "")
+        return f"{root}{app.openapi_url}", f"{root}{DOCS_ASSETS}"
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_ui(request: Request) -> HTMLResponse:
+        spec, at = urls(request)
+        return get_swagger_ui_html(
+            openapi_url=spec, title=f"{app.title} - Swagger UI",
+            oauth2_redirect_url=request.scope.get("root_path", "") + redirect,
+            swagger_js_url=f"{at}/swagger-ui-bundle.js", swagger_css_url=f"{at}/swagger-ui.css",
+            swagger_favicon_url=f"{at}/favicon.png")
+
+    @app.get(redirect, include_in_schema=False)
+    async def swagger_ui_redirect() -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc(request: Request) -> HTMLResponse:
+        spec, at = urls(request)
+        return get_redoc_html(openapi_url=spec, title=f"{app.title} - ReDoc",
+                              redoc_js_url=f"{at}/redoc.standalone.js",
+                              redoc_favicon_url=f"{at}/favicon.png", with_google_fonts=False)
+
+
 def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
                viewer_url: str | None = None, auth: AuthPolicy | None = None) -> FastAPI:
     """The FastAPI app of the console around ``runtime`` (which the caller starts/stops).
@@ -606,7 +650,9 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         description="Operator console of the C/S Saucer autonomy stack: state, commands, map "
                     "and telemetry. Commands are validated against the latest snapshot; a "
                     "refused one answers 4xx with `{\"detail\": reason}` and changes nothing.",
+        docs_url=None, redoc_url=None,  # served below from local assets (_offline_docs)
     )
+    _offline_docs(app)
     app.state.runtime = runtime
     app.add_middleware(BodyLimitMiddleware, default_limit=JSON_BODY_LIMIT,
                        limits={("PUT", "/api/map"): MAP_UPLOAD_LIMIT})

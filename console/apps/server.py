@@ -56,7 +56,8 @@ class ConsoleServer:
                  seed: int = 0, quiet: bool = False, backend: str = "sim",
                  devices: dict[str, str] | None = None, token: str | None = None,
                  read_open: bool | None = None, env: Mapping[str, str] | None = None,
-                 recordings: str | None = None, profile: str | None = None) -> None:
+                 recordings: str | None = None, profile: str | None = None,
+                 foxglove: int | None = None) -> None:
         """``token``/``read_open`` override ``config.server`` (``token`` also the environment's
         USV_CONSOLE_TOKEN); ``env`` replaces ``os.environ`` (tests).  An unusable token raises
         :class:`~console.api.auth.AuthConfigError` before any port opens."""
@@ -68,6 +69,11 @@ class ConsoleServer:
                                       backend=backend, hardware_factory=hardware_factory(devices),
                                       recordings=recordings or settings.recordings,
                                       profile=profile), quiet=quiet)
+        self.foxglove = None
+        if foxglove is not None:
+            from console.apps.foxglove_live import FoxgloveLive
+
+            self.foxglove = FoxgloveLive(self.runtime, host=host, port=foxglove, auth=self.auth)
 
     def _access(self, host: str, port: int, viewer_port: int | None, settings: ServerConfig, *,
                 token: str | None = None, read_open: bool | None = None,
@@ -115,6 +121,8 @@ class ConsoleServer:
     def start(self) -> None:
         self.runtime.start()
         self.view.start()
+        if getattr(self, "foxglove", None) is not None:
+            self.foxglove.start()
         self._thread = threading.Thread(target=self.uvicorn.run, name="uvicorn", daemon=True)
         self._thread.start()
 
@@ -138,6 +146,8 @@ class ConsoleServer:
         except CommandError:  # a log replay has no thrusters (and refuses STOP: read-only)
             pass
         self.runtime.shutdown()
+        if getattr(self, "foxglove", None) is not None:
+            self.foxglove.stop()
         self.view.stop()
         self.uvicorn.should_exit = True
         if self._thread is not None:
@@ -191,14 +201,15 @@ def access_lines(srv: ConsoleServer) -> list[str]:
 
 def serve(*, scenario: str, host: str, port: int, config: Config | None, backend: str = "sim",
           devices: dict[str, str] | None = None, recordings: str | None = None,
-          profile: str | None = None) -> int:
+          profile: str | None = None, foxglove: int | None = None) -> int:
     from console.io.hardware import HardwareError
+    from console.apps.foxglove_live import FoxgloveError
 
     try:
         srv = ConsoleServer(scenario=scenario, host=host, port=port, config=config,
                             backend=backend, devices=devices, recordings=recordings,
-                            profile=profile)
-    except (HardwareError, AuthConfigError) as e:
+                            profile=profile, foxglove=foxglove)
+    except (HardwareError, AuthConfigError, FoxgloveError) as e:
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
     where = "the simulator" if backend == "sim" else "the hardware backend"
@@ -206,6 +217,12 @@ def serve(*, scenario: str, host: str, port: int, config: Config | None, backend
         srv, f"usv-console: console on {where} ({srv.runtime.scenario.name}) at {srv.url}  "
              f"(viewer {srv.viewer_url}, REST API {srv.url}/docs) — Ctrl-C to stop",
         stop_message="usv-console: stopping: thrusters zeroed")
+
+
+def console_line(srv) -> str:
+    """The line ``serve`` prints last: the address to open (the landing page embeds the
+    viewer, so it is the only one an operator needs)."""
+    return f"usv-console: open {srv.url}/"
 
 
 def run_until_signal(srv, banner: str, stop_message: str | None = None) -> int:
@@ -218,15 +235,21 @@ def run_until_signal(srv, banner: str, stop_message: str | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    srv.start()
     try:
+        srv.start()
         srv.wait_ready()
-    except (TimeoutError, RuntimeError) as e:
+    except (TimeoutError, RuntimeError) as e:  # FoxgloveError is a RuntimeError
         srv.stop()
         print(f"usv-console: error: {e}", file=sys.stderr)
         return 2
     print(banner, flush=True)
     print("\n".join(access_lines(srv)), flush=True)
+    fox = getattr(srv, "foxglove", None)
+    if fox is not None:
+        print(f"usv-console: Foxglove live at {fox.url} (Open connection > Foxglove WebSocket)",
+              flush=True)
+    # last, on its own line, after viser's box with the viewer's address (issue 21 item 6)
+    print(console_line(srv), flush=True)
     reported = None
     try:
         while not stop.is_set():
@@ -243,5 +266,5 @@ def run_until_signal(srv, banner: str, stop_message: str | None = None) -> int:
     return 0
 
 
-__all__ = ["ConsoleServer", "access_lines", "landing_html", "run_until_signal", "serve",
+__all__ = ["ConsoleServer", "access_lines", "console_line", "landing_html", "run_until_signal", "serve",
            "server_auth", "Path"]

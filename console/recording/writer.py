@@ -39,6 +39,7 @@ import base64
 import json
 import math
 import re
+import struct
 import threading
 import time
 from collections import Counter, deque
@@ -50,6 +51,7 @@ import numpy as np
 
 from console.config import redact
 from console.gnc.types import Scan
+from console.recording.scene import _stamp, entity, line, scene_update, yaw_quaternion
 
 __all__ = ["CHANNELS", "SCHEMAS", "Recorder", "RecordingError", "yaw_quaternion"]
 
@@ -99,76 +101,24 @@ def _arr(items: dict, desc: str = "", n: int | None = None) -> dict:
 _TIME = _obj({"sec": {"type": "integer", "minimum": 0},
               "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
              title="time", desc="Loop clock [s + ns]")
-_DURATION = _obj({"sec": {"type": "integer"},
-                  "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
-                 title="duration")
-_XYZ = _obj({"x": _num(), "y": _num(), "z": _num()}, title="foxglove.Vector3")
-_XY = _obj({"x": _num(), "y": _num()}, title="foxglove.Vector2")
-_QUAT = _obj({"x": _num(), "y": _num(), "z": _num(), "w": _num()}, title="foxglove.Quaternion")
-_POSE = _obj({"position": _XYZ, "orientation": _QUAT}, title="foxglove.Pose")
-_COLOR = _obj({k: {"type": "number", "minimum": 0, "maximum": 1} for k in "rgba"},
-              title="foxglove.Color")
 _VEC2 = _arr(_num(), n=2)
 _VEC2N = _arr(_nullable(), n=2)
 _VEC3 = _arr(_num(), n=3)
-_LINE = _obj({
-    "type": {"type": "integer", "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
-    "pose": _POSE, "thickness": _num("[m] unless scale_invariant"),
-    "scale_invariant": {"type": "boolean"}, "points": _arr(_XYZ), "color": _COLOR,
-    "colors": _arr(_COLOR), "indices": _arr({"type": "integer", "minimum": 0}),
-}, title="foxglove.LinePrimitive")
-_SPHERE = _obj({"pose": _POSE, "size": _XYZ, "color": _COLOR}, title="foxglove.SpherePrimitive")
-_KV = _obj({"key": {"type": "string"}, "value": {"type": "string"}}, title="foxglove.KeyValuePair")
-_ANY_ARRAY = {"type": "array", "description": "unused here: always empty"}
-_ENTITY = _obj({
-    "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
-    "lifetime": _DURATION, "frame_locked": {"type": "boolean"}, "metadata": _arr(_KV),
-    "arrows": _ANY_ARRAY, "cubes": _ANY_ARRAY, "spheres": _arr(_SPHERE),
-    "cylinders": _ANY_ARRAY, "lines": _arr(_LINE), "triangles": _ANY_ARRAY,
-    "texts": _ANY_ARRAY, "models": _ANY_ARRAY,
-}, title="foxglove.SceneEntity")
-_DELETION = _obj({"timestamp": _TIME,
-                  "type": {"type": "integer", "description": "0 MATCHING_ID, 1 ALL"},
-                  "id": {"type": "string"}}, title="foxglove.SceneEntityDeletion")
+FOXGLOVE_SCHEMAS = ("foxglove.PoseInFrame", "foxglove.LaserScan", "foxglove.Grid",
+                    "foxglove.SceneUpdate", "foxglove.FrameTransform", "foxglove.Log")
+
+
+def foxglove_schema(name: str) -> dict:
+    """Foxglove's published JSON Schema of ``name`` (console/recording/foxglove_schemas/,
+    unchanged from the ``@foxglove/schemas`` package; its README says where from)."""
+    from importlib import resources
+
+    return json.loads((resources.files("console.recording") / "foxglove_schemas"
+                       / f"{name}.json").read_text(encoding="utf-8"))
+
 
 SCHEMAS: dict[str, dict] = {
-    "foxglove.PoseInFrame": _obj({
-        "timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE,
-    }, title="foxglove.PoseInFrame", desc="A timestamped pose in a reference frame"),
-    "foxglove.LaserScan": _obj({
-        "timestamp": _TIME, "frame_id": {"type": "string"},
-        "pose": {**_POSE, "description": "Origin and 0-rad direction of the scan in frame_id"},
-        "start_angle": _num("Bearing of the first range [rad], counterclockwise about z"),
-        "end_angle": _num("Bearing of the last range [rad]"),
-        "ranges": _arr(_num(), "[m] at equally spaced bearings; 0 = no return"),
-        "intensities": _arr(_num(), "none from an RPLIDAR range scan: empty"),
-    }, title="foxglove.LaserScan", desc="One revolution of the planar LIDAR"),
-    "foxglove.Grid": _obj({
-        "timestamp": _TIME, "frame_id": {"type": "string"},
-        "pose": {**_POSE, "description": "Corner of cell (0, 0) in frame_id"},
-        "column_count": {"type": "integer", "minimum": 0, "description": "cells along x"},
-        "cell_size": _XY, "row_stride": {"type": "integer", "minimum": 0},
-        "cell_stride": {"type": "integer", "minimum": 0},
-        "fields": _arr(_obj({"name": {"type": "string"},
-                             "offset": {"type": "integer", "minimum": 0},
-                             "type": {"type": "integer", "description": "NumericType: 2 = INT8"}},
-                            title="foxglove.PackedElementField")),
-        "data": {"type": "string", "contentEncoding": "base64",
-                 "description": "int8 cells, rows along y (row-major, y-major)"},
-    }, title="foxglove.Grid", desc="The vessel's occupancy map (ROS values: -1 unknown, 0..100)"),
-    "foxglove.SceneUpdate": _obj({
-        "deletions": _arr(_DELETION), "entities": _arr(_ENTITY),
-    }, title="foxglove.SceneUpdate", desc="Planned path and waypoints"),
-    "foxglove.FrameTransform": _obj({
-        "timestamp": _TIME, "parent_frame_id": {"type": "string"},
-        "child_frame_id": {"type": "string"}, "translation": _XYZ, "rotation": _QUAT,
-    }, title="foxglove.FrameTransform", desc="Pose of child_frame_id in parent_frame_id"),
-    "foxglove.Log": _obj({
-        "timestamp": _TIME,
-        "level": {"type": "integer", "description": "1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},
-        "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
-        "line": {"type": "integer", "minimum": 0},
-    }, title="foxglove.Log", desc="The stack's events as log lines"),
+    **{name: foxglove_schema(name) for name in FOXGLOVE_SCHEMAS},
     "usv.Velocity": _obj({
         "timestamp": _TIME, "frame_id": {"type": "string"},
         "v_xy": {**_VEC2, "description": "world velocity [m/s]"},
@@ -300,6 +250,8 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("/cmd/thrust", "usv.Thrust", "every control tick (50 Hz)"),
     Channel("/map", "foxglove.Grid", "on change, at most every map_period_s"),
     Channel("/path", "foxglove.SceneUpdate", "on change of the route or waypoints"),
+    Channel("/scene", "foxglove.SceneUpdate", "every guidance tick: hull, zones, DW candidates, "
+                                              "obstacles, tracks (console/recording/scene.py)"),
     Channel("/dw", "usv.DWResult", "every guidance tick that ran the DW"),
     Channel("/tracks", "usv.Tracks", "every guidance tick, when the stack tracks obstacles"),
     Channel("/mission", "usv.Mission", "on change of the current item, its status or a "
@@ -315,30 +267,32 @@ _VIEWER_Q = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
 """world -> viewer: rotation π about (1, 1, 0)/√2, i.e. (x, y, z) -> (y, x, -z)."""
 _ZERO3 = {"x": 0.0, "y": 0.0, "z": 0.0}
 _IDENT_Q = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-_EMPTY_ENTITY_LISTS = ("arrows", "cubes", "cylinders", "triangles", "texts", "models")
+_GREEN = {"r": 0.1, "g": 0.7, "b": 0.2, "a": 1.0}
 _LEVELS = {"no_path": 3, "dw_none": 3, "source_out": 3, "dead_reckoning": 3,
            "failsafe_stop": 4, "device_fault": 4}
 _REPLAN_WHY = re.compile(r"^\w+ \((?P<why>.*)\): \d+ nodes")
-
-
-def yaw_quaternion(psi: float) -> dict[str, float]:
-    """Orientation of heading ψ in the world frame (z down): ``(0, 0, sin ψ/2, cos ψ/2)``."""
-    h = 0.5 * float(psi)
-    return {"x": 0.0, "y": 0.0, "z": math.sin(h), "w": math.cos(h)}
 
 
 def _ns(t: float) -> int:
     return max(0, int(round(float(t) * 1e9)))
 
 
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
 def _f(x: Any, nd: int = 6) -> float | None:
     """A finite float rounded to ``nd`` decimals, or None (JSON has no NaN/inf)."""
     x = float(x)
     return round(x, nd) if math.isfinite(x) else None
+
+
+try:  # the writer's JSON: orjson encodes the big messages (/dw, /scene) ~10x faster than json
+    import orjson as _orjson
+
+    def _dumps(msg: Any) -> bytes:
+        """Compact JSON of a json-able dict; a NaN or inf left in it is written as null."""
+        return _orjson.dumps(msg)
+except ImportError:  # pragma: no cover - orjson is a dependency; json is the fallback
+    def _dumps(msg: Any) -> bytes:
+        return json.dumps(msg, separators=(",", ":"), allow_nan=False,
+                          check_circular=False).encode()
 
 
 def _lst(a: Any, nd: int = 6) -> list:
@@ -351,6 +305,22 @@ def _lst(a: Any, nd: int = 6) -> list:
     o = r.astype(object)
     o[~fin] = None
     return o.tolist()
+
+
+def _columns(cols: Mapping[str, tuple[Any, int]]) -> dict[str, list]:
+    """Same-shape arrays, each rounded to its decimals, as :func:`_lst` makes them, in one
+    pass (the DW table's 12 columns: one rounding and one ``tolist`` instead of twelve)."""
+    names = list(cols)
+    a = np.stack([np.asarray(cols[k][0], dtype=float) for k in names])
+    f = (10.0 ** np.array([cols[k][1] for k in names], dtype=float)).reshape(
+        (-1,) + (1,) * (a.ndim - 1))
+    r = np.rint(a * f) / f                 # what np.round(x, d) computes, row by row
+    fin = np.isfinite(r)
+    if fin.all():
+        return dict(zip(names, r.tolist()))
+    o = r.astype(object)
+    o[~fin] = None
+    return dict(zip(names, o.tolist()))
 
 
 def _jsonable(v: Any) -> Any:
@@ -409,7 +379,7 @@ def _finite_pose(p) -> bool:
 class _Control:
     t: float
     frame: Any            # SensorFrame (frozen; fresh arrays per read)
-    nav: Any              # NavEstimate (frozen; fresh arrays per estimate)
+    nav: Any              # NavEstimate (frozen; fresh arrays per estimate); None: no pose due
     thrust: np.ndarray    # copies
     tau: np.ndarray
     v_ref: np.ndarray
@@ -429,6 +399,7 @@ class _Guidance:
     map: Any              # _MapLayers when due, else None
     tracks: Any           # tuple of Track snapshots / dict copies, or None
     mission: Any = None   # MissionProgress (frozen) when its item/status/finding changed
+    obstacles: tuple = () # the backend scenario's Obstacles (frozen), for /scene
 
 
 @dataclass(frozen=True)
@@ -462,7 +433,8 @@ class Recorder:
 
     def __init__(self, path: str | Path, config: Any, *, queue_size: int = 20_000,
                  map_period_s: float = 1.0, run: Mapping[str, Any] | None = None,
-                 compression: str = "zstd", chunk_size: int = 1 << 20, t0: float = 0.0) -> None:
+                 compression: str = "zstd", chunk_size: int = 1 << 20, t0: float = 0.0,
+                 pose_every: int = 5) -> None:
         p = Path(path)
         if p.is_dir():
             raise RecordingError(f"cannot record to {p}: it is a directory")
@@ -473,6 +445,8 @@ class Recorder:
             raise RecordingError(f"compression must be zstd, lz4 or none, got {compression!r}")
         if int(queue_size) < 1:
             raise RecordingError("queue_size must be >= 1")
+        if not (isinstance(pose_every, int) and pose_every >= 1):
+            raise RecordingError(f"pose_every must be an integer >= 1, got {pose_every!r}")
         if not (isinstance(t0, (int, float)) and math.isfinite(t0) and t0 >= 0):
             raise RecordingError(f"t0 must be a finite time >= 0, got {t0!r}")
         self.path = p
@@ -482,6 +456,11 @@ class Recorder:
         self.config = config
         self.queue_size = int(queue_size)
         self.map_period_s = float(map_period_s)
+        self.pose_every = pose_every
+        """``/tf`` (world -> vessel), ``/pose/fused`` and ``/velocity`` on every this many-th
+        control tick (5: 10 Hz at the 50 Hz control rate).  The three carry the same estimate;
+        the channels a re-simulation needs (``/cmd/thrust``, ``/pose/mocap``, ``/pose/truth``)
+        keep every tick (issue 24 item 2)."""
         self.run_info = dict(run or {})
         self.compression = compression
         self.chunk_size = int(chunk_size)
@@ -539,6 +518,20 @@ class Recorder:
             return self
         if self._summary is not None:
             raise RecordingError(f"the recording {self.path} is closed; make a new Recorder")
+        self._writer = self._open()
+        self._wall0 = time.time()
+        self._header_due = True
+        if not defer_header:
+            self._write_header()
+        self._started = True
+        self._accepting = True
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+        return self
+
+    def _open(self) -> Any:
+        """Open the file and its MCAP writer; register every schema and channel (fills
+        ``_ch``).  A live sink (console/apps/foxglove_live.py) opens something else here."""
         try:
             from mcap.writer import CompressionType, Writer
         except ImportError as e:  # pragma: no cover - mcap is a dependency
@@ -551,6 +544,7 @@ class Recorder:
                 "none": CompressionType.NONE}[self.compression]
         w = Writer(self._file, chunk_size=self.chunk_size, compression=comp)
         w.start(profile=PROFILE, library="usv-console recorder (mcap-python)")
+        self._fast = _FastMessages.of(w) if self.fast_messages else None
         schema_ids = {name: w.register_schema(name=name, encoding="jsonschema",
                                               data=json.dumps(s, separators=(",", ":")).encode())
                       for name, s in SCHEMAS.items()}
@@ -558,16 +552,12 @@ class Recorder:
             self._ch[c.topic] = w.register_channel(topic=c.topic, message_encoding="json",
                                                    schema_id=schema_ids[c.schema],
                                                    metadata={"rate": c.rate})
-        self._writer = w
-        self._wall0 = time.time()
-        self._header_due = True
-        if not defer_header:
-            self._write_header()
-        self._started = True
-        self._accepting = True
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
-        return self
+        return w
+
+    fast_messages = True
+    """Add messages to the open chunk with :class:`_FastMessages` (False: mcap-python's own
+    ``add_message``; the files are the same, tests/test_console_recording.py)."""
+    _fast: Any = None
 
     def _write_header(self) -> None:
         """Metadata, ``/config`` and the static ``/tf`` (once)."""
@@ -676,8 +666,11 @@ class Recorder:
         if snap.fusion_ticks and snap.fusion_ticks != self._fusion_ticks:
             self._fusion_ticks = snap.fusion_ticks
             fusion = (snap.nav, snap.fusion)
+        dt = getattr(loop, "dt_control", 0.0)
+        due = self.pose_every == 1 or not dt or int(round(t / dt)) % self.pose_every == 0
         ok = self._put("control", _Control(
-            float(t), loop.last_frame, snap.nav, snap.thrust, snap.tau_body, snap.velocity_ref,
+            float(t), loop.last_frame, snap.nav if due else None, snap.thrust, snap.tau_body,
+            snap.velocity_ref,
             None if truth is None else np.array(truth, dtype=float), fusion))
         self._pace(t, loop)
         return ok
@@ -731,9 +724,10 @@ class Recorder:
         mkey = None if mp is None else (id(mp.items), mp.index, mp.status, mp.blocked)
         mission = mp if mkey != getattr(self, "_mission_key", None) else None
         self._mission_key = mkey
+        sc = getattr(loop.backend, "scenario", None)  # the simulator's obstacles (a tuple)
         ok = self._put("guidance", _Guidance(
             float(t), snap.mode.value, snap.guidance, st.config.dw, path, new,
-            int(snap.replans), layers, tracks, mission))
+            int(snap.replans), layers, tracks, mission, tuple(getattr(sc, "obstacles", ()))))
         if not ok:  # let the next tick retry what this one would have carried
             self._mission_key = ("dropped",)
             if path is not None:
@@ -880,12 +874,15 @@ class Recorder:
             self._fail(e)
 
     def _write(self, topic: str, ns: int, msg: dict) -> None:
-        self._raw(topic, ns, json.dumps(msg, separators=(",", ":"), allow_nan=False,
-                                        check_circular=False).encode())
+        self._raw(topic, ns, _dumps(msg))
 
     def _raw(self, topic: str, ns: int, data: bytes) -> None:
-        self._writer.add_message(channel_id=self._ch[topic], log_time=ns, data=data,
-                                 publish_time=ns, sequence=self.counts[topic])
+        fast = self._fast
+        if fast is None:
+            self._writer.add_message(channel_id=self._ch[topic], log_time=ns, data=data,
+                                     publish_time=ns, sequence=self.counts[topic])
+        else:
+            fast.add(self._ch[topic], ns, data, self.counts[topic])
         self.counts[topic] += 1
 
     def _on_control(self, c: _Control) -> None:
@@ -992,6 +989,8 @@ class Recorder:
         if g.tracks is not None:
             self._write("/tracks", ns, {"timestamp": _stamp(ns),
                                         "tracks": [_track_dict(o) for o in g.tracks]})
+        self._write("/scene", ns, scene_update(ns, t=g.t, config=self.config, dw=out.dw,
+                                               obstacles=g.obstacles, tracks=g.tracks or ()))
 
     def _event(self, e: Any, g: _Guidance) -> None:
         ns = self._ns(e.t)
@@ -1023,27 +1022,22 @@ class Recorder:
             "data": base64.b64encode(raw).decode("ascii")})
 
     def _path(self, ns: int, route: Any, wps: np.ndarray) -> None:
-        stamp = _stamp(ns)
         entities = []
         deletions = []
         if route is not None and len(route.points):
             pts = [{"x": _f(p[0]), "y": _f(p[1]), "z": 0.0} for p in route.points]
-            entities.append(_entity(stamp, "path", lines=[{
-                "type": 0, "pose": {"position": dict(_ZERO3), "orientation": dict(_IDENT_Q)},
-                "thickness": 0.03, "scale_invariant": False, "points": pts,
-                "color": {"r": 0.1, "g": 0.7, "b": 0.2, "a": 1.0}, "colors": [], "indices": []}],
-                metadata=[{"key": "length_m", "value": f"{route.length_m:.3f}"},
-                          {"key": "nodes", "value": str(len(route.points))},
-                          {"key": "expanded", "value": str(route.expanded)}]))
+            entities.append(entity(ns, "path", lines=[line(0, pts, _GREEN, 0.03)], metadata={
+                "length_m": f"{route.length_m:.3f}", "nodes": len(route.points),
+                "expanded": route.expanded}))
         else:
-            deletions.append({"timestamp": stamp, "type": 0, "id": "path"})
+            deletions.append({"timestamp": _stamp(ns), "type": 0, "id": "path"})
         spheres = [{"pose": {"position": {"x": _f(w[0]), "y": _f(w[1]), "z": 0.0},
                              "orientation": dict(_IDENT_Q)},
                     "size": {"x": 0.15, "y": 0.15, "z": 0.15},
                     "color": ({"r": 0.9, "g": 0.2, "b": 0.1, "a": 1.0} if i == len(wps) - 1
                               else {"r": 1.0, "g": 0.6, "b": 0.0, "a": 1.0})}
                    for i, w in enumerate(np.asarray(wps, dtype=float).reshape(-1, 2))]
-        entities.append(_entity(stamp, "waypoints", spheres=spheres))
+        entities.append(entity(ns, "waypoints", spheres=spheres))
         self._write("/path", ns, {"deletions": deletions, "entities": entities})
 
     def _dw(self, ns: int, r: Any, cfg: Any) -> None:
@@ -1073,25 +1067,80 @@ class Recorder:
             "phases": {"n_accel": int(r.n_accel), "n_const": int(r.n_const), "n_ext": int(r.n_ext),
                        "step_s": _f(getattr(cfg, "step_s", math.nan))},
             "candidates": {
-                "acceleration": _lst(r.accelerations, 5), "velocity": _lst(r.velocities, 5),
-                "tip": _lst(tips, 4), "heading_deg": _lst(r.heading_deg, 3),
-                "dist": _lst(r.dist, 4), "dist_path": _lst(r.dist_path, 4),
-                "d_v": _lst(r.d_v, 4), "d_t": _lst(r.d_t, 4), "speed": _lst(r.speed, 5),
-                "beta": _lst(r.beta, 4), "colregs": _lst(r.terms["colregs"], 4),
-                "score": _lst(r.score, 4),
+                **_columns({"acceleration": (r.accelerations, 5), "velocity": (r.velocities, 5),
+                            "tip": (tips, 4)}),
+                **_columns({"heading_deg": (r.heading_deg, 3), "dist": (r.dist, 4),
+                            "dist_path": (r.dist_path, 4), "d_v": (r.d_v, 4), "d_t": (r.d_t, 4),
+                            "speed": (r.speed, 5), "beta": (r.beta, 4),
+                            "colregs": (r.terms["colregs"], 4), "score": (r.score, 4)}),
                 "admissible": np.asarray(r.admissible, dtype=bool).tolist(),
                 "reason": np.asarray(r.reason, dtype=int).tolist()},
             "reason_names": list(REASON_NAMES), "chosen": chosen})
 
 
-def _entity(stamp: dict, eid: str, *, lines: list | None = None, spheres: list | None = None,
-            metadata: list | None = None) -> dict:
-    e: dict[str, Any] = {"timestamp": stamp, "frame_id": "world", "id": eid,
-                         "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-                         "metadata": metadata or [], "spheres": spheres or [], "lines": lines or []}
-    for k in _EMPTY_ENTITY_LISTS:
-        e[k] = []
-    return e
+class _FastMessages:
+    """mcap-python 1.6's ``Writer.add_message`` for a chunked writer, in one function.
+
+    The public call builds a ``Message`` record object and writes it field by field through
+    six stream calls; at 50 Hz on six channels that Python overhead was about a third of the
+    writer's time.  This writes the same bytes (opcode, length, channel, sequence, log and
+    publish time, data) with one ``struct.pack`` and updates the same statistics, message
+    index and chunk bookkeeping.  It reads the writer's private state, so :meth:`of` checks
+    that every piece is there (``constraints.txt`` pins mcap) and gives None, the public
+    path, otherwise."""
+
+    _HEAD = struct.Struct("<BQHIQQ")
+    _OPCODE_MESSAGE = 0x05
+
+    def __init__(self, w: Any, stats: Any, chunk: Any, limit: int, finalize: Any,
+                 index_cls: Any) -> None:
+        self.w, self.stats, self.chunk, self.limit = w, stats, chunk, int(limit)
+        self.finalize, self.index_cls = finalize, index_cls
+
+    @classmethod
+    def of(cls, w: Any) -> _FastMessages | None:
+        try:
+            from mcap.records import MessageIndex, Opcode
+
+            stats = w._Writer__statistics
+            chunk = w._Writer__chunk_builder
+            limit = w._Writer__chunk_size
+            finalize = w._Writer__finalize_chunk
+            ok = (chunk is not None and Opcode.MESSAGE == cls._OPCODE_MESSAGE
+                  and hasattr(chunk.record_writer, "_buffer")
+                  and all(hasattr(chunk, a) for a in ("message_indices", "num_messages",
+                                                      "message_start_time", "message_end_time"))
+                  and all(hasattr(stats, a) for a in ("message_count", "message_start_time",
+                                                      "message_end_time",
+                                                      "channel_message_counts")))
+        except (AttributeError, ImportError):
+            return None
+        return cls(w, stats, chunk, limit, finalize, MessageIndex) if ok else None
+
+    def add(self, channel_id: int, ns: int, data: bytes, sequence: int) -> None:
+        st, cb = self.stats, self.chunk
+        if st.message_count == 0 or ns < st.message_start_time:
+            st.message_start_time = ns
+        if ns > st.message_end_time:
+            st.message_end_time = ns
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if cb.num_messages == 0 or ns < cb.message_start_time:
+            cb.message_start_time = ns
+        if ns > cb.message_end_time:
+            cb.message_end_time = ns
+        idx = cb.message_indices.get(channel_id)
+        if not idx:
+            idx = cb.message_indices[channel_id] = self.index_cls(channel_id=channel_id,
+                                                                  records=[])
+        buf = cb.record_writer._buffer          # a new one after every chunk
+        idx.records.append((ns, buf.tell()))
+        cb.num_messages += 1
+        buf.write(self._HEAD.pack(self._OPCODE_MESSAGE, 22 + len(data), channel_id,
+                                  sequence & 0xFFFFFFFF, ns, ns))
+        buf.write(data)
+        if buf.tell() > self.limit:
+            self.finalize()
 
 
 def _track_dict(o: Any) -> dict:
