@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from console.config import Config
@@ -46,23 +47,38 @@ class WallClearance:
         g = self.grid
         if self.edt is None:
             return float("inf")
-        c = g.world_to_cell(xy)
-        nx, ny = g.shape
-        w = self.window
-        i0, i1 = max(0, c[0] - w), min(nx, c[0] + w + 1)
-        j0, j1 = max(0, c[1] - w), min(ny, c[1] + w + 1)
-        if i0 < i1 and j0 < j1:
-            sub = self.occ[i0:i1, j0:j1]
-            if sub.any():
-                ii, jj = np.nonzero(sub)
-                centres = g.cell_to_world(np.stack([ii + i0, jj + j0], axis=1))
-                h = 0.5 * g.resolution
-                dx = np.maximum(np.abs(xy[0] - centres[:, 0]) - h, 0.0)
-                dy = np.maximum(np.abs(xy[1] - centres[:, 1]) - h, 0.0)
-                return float(np.min(np.hypot(dx, dy)))
-        if 0 <= c[0] < nx and 0 <= c[1] < ny:
-            return float(self.edt[c[0], c[1]] - 0.5 * np.sqrt(2) * g.resolution)
-        return float(w * g.resolution)
+        ox, oy = g.origin
+        return float(_wall_distance(self.occ, self.edt, float(xy[0]), float(xy[1]), ox, oy,
+                                    float(g.resolution), self.window))
+
+
+@numba.njit(cache=True)
+def _wall_distance(occ, edt, x, y, ox, oy, res, w):
+    """:meth:`WallClearance.distance`: the nearest occupied cell's square within ``w`` cells
+    of the point's cell, else the distance transform there (minus half a cell diagonal)."""
+    ci = int(math.floor((x - ox) / res))
+    cj = int(math.floor((y - oy) / res))
+    nx, ny = occ.shape
+    i0, i1 = max(0, ci - w), min(nx, ci + w + 1)
+    j0, j1 = max(0, cj - w), min(ny, cj + w + 1)
+    h = 0.5 * res
+    best = math.inf
+    found = False
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            if occ[i, j]:
+                # the cell centre as OccupancyGrid.cell_to_world: origin + (index + 0.5) * res
+                dx = max(abs(x - (ox + (i + 0.5) * res)) - h, 0.0)
+                dy = max(abs(y - (oy + (j + 0.5) * res)) - h, 0.0)
+                d = math.hypot(dx, dy)
+                if not found or d < best:
+                    best = d
+                found = True
+    if found:
+        return best
+    if 0 <= ci < nx and 0 <= cj < ny:
+        return edt[ci, cj] - 0.5 * math.sqrt(2.0) * res
+    return w * res
 
 
 class SimBackend:
@@ -87,6 +103,9 @@ class SimBackend:
                                    nan_intervals=faults.mocap_nan)
         self.slam = SimulatedSlam(faults.slam, rate_hz=config.lidar.rate_hz)
         self.walls = WallClearance(scenario.truth_map)
+        self._bounds: list[tuple[object, float]] = []
+        self._bounds_of: ObstacleWorld | None = None
+        self._clear_key: tuple = ()
         self.dt = config.loop.sim_dt_s
         self.reset()
 
@@ -138,22 +157,25 @@ class SimBackend:
         self._next_scan = self.t
 
     # ----------------------------------------------------------------- physics
-    def _sample_sensors(self) -> None:
+    def _sample_sensors(self, eta: np.ndarray | None = None) -> None:
+        """The sensors at ``self.t`` with the vessel at ``eta`` (default: the current state)."""
         t = self.t
-        m = self.mocap.measure(t, self.state.eta, self._rng_mocap)
+        if eta is None:
+            eta = self.state.eta
+        m = self.mocap.measure(t, eta, self._rng_mocap)
         if m is not None:
             self._pose = m
             self._pose_t = t
             self._pose_new = True
-        sl = self.slam.measure(t, self.state.eta, self._rng_slam)
+        sl = self.slam.measure(t, eta, self._rng_slam)
         if sl is not None:
             self._slam = sl.pose
             self._slam_t = sl.t
             self._slam_new = True
         if t + 1e-12 >= self._next_scan:
-            self._scan = self.lidar.read(self.state.eta, t, self._rng_lidar)
+            self._scan = self.lidar.read(eta, t, self._rng_lidar)
             self._scan_t = t
-            self._scan_pose = self.state.eta.copy()
+            self._scan_pose = np.array(eta, dtype=float)
             self._scan_new = True
             self._next_scan += self._scan_period
 
@@ -190,16 +212,38 @@ class SimBackend:
             (float(d.current_mps[0]), float(d.current_mps[1]))
 
     def _advance_to(self, t_target: float) -> None:
-        while self.t + 1e-12 < t_target:
-            dt = min(self.dt, t_target - self.t)
-            prev = self.state.eta[:2].copy()
-            f = self._actuate(dt) if self._act else self.f_cmd
-            tau_ext, current = self._disturb(dt)
-            self.state = self.model.step(self.state, f, dt, tau_ext, current)
-            self.t += dt
-            self.distance_m += float(np.hypot(*(self.state.eta[:2] - prev)))
-            self._sample_sensors()
+        """Physics steps of ``loop.sim_dt_s`` up to ``t_target``, the sensors sampled after
+        each.  Without actuator limits and disturbances (which change from step to step) all
+        the steps are one compiled call (sim/vessel.py); the arithmetic is the same."""
+        if not self.t + 1e-12 < t_target:
+            k = self._clear_key
+            if not k or k[0] is not self.state or k[1] != self.t or k[2] is not self.world:
+                self._update_clearance()  # else: the clearance of this very state is counted
+            return
+        model = self.model
+        if self._act or self.scenario.disturbance.active:
+            while self.t + 1e-12 < t_target:
+                dt = min(self.dt, t_target - self.t)
+                f = self._actuate(dt) if self._act else self.f_cmd
+                tau_ext, current = self._disturb(dt)
+                rows = model.advance(self.state.row(), f, self.t, t_target, dt, tau_ext, current,
+                                     self.distance_m, max_steps=1)
+                self._take(rows[0])
+        else:
+            rows = model.advance(self.state.row(), self.f_cmd, self.t, t_target, self.dt,
+                                 dist=self.distance_m)
+            for row in rows[:-1]:  # the sensors see every step's state
+                self.t = float(row[9])
+                self._sample_sensors(row[0:3])
+            self._take(rows[-1])
         self._update_clearance()
+
+    def _take(self, row: np.ndarray) -> None:
+        """A physics step's output row becomes the state; the sensors sample it."""
+        self.state = VesselState.of_row(row)
+        self.t = float(row[9])
+        self.distance_m = float(row[10])
+        self._sample_sensors()
 
     def clearance(self, t: float | None = None, xy: np.ndarray | None = None) -> float:
         """Hull clearance [m] to the nearest wall or obstacle (virtual ones included)."""
@@ -211,7 +255,33 @@ class SimBackend:
             d = min(d, float(self.world.signed_distance(xy[None, :], t, include_virtual=True)[0]))
         return d - hull
 
+    def _obstacle_bounds(self) -> list[tuple[object, float]]:
+        """(obstacle, radius of a circle about its position that holds it) of every obstacle
+        of the world: |p - position(t)| - radius is a lower bound of its signed distance
+        (the shapes move rigidly with their position)."""
+        if self._bounds_of is not self.world:
+            out = []
+            for o in self.world.obstacles:
+                loc = o.local_polygon()
+                r = float(o.radius) if loc is None else float(np.max(np.hypot(loc[:, 0], loc[:, 1])))
+                out.append((o, r))
+            self._bounds, self._bounds_of = out, self.world
+        return self._bounds
+
     def _update_clearance(self) -> None:
+        self._clear_key = (self.state, self.t, self.world)
+        if self.scenario.obstacles and math.isfinite(self.min_clearance_m):
+            # Skip the exact obstacle distance when even a lower bound of it cannot give a
+            # new minimum: the minimum, its time and the collision flag come out the same.
+            xy = self.state.eta[:2]
+            x, y = float(xy[0]), float(xy[1])
+            hull = self.config.vessel.hull_radius_m
+            lb = self.walls.distance(xy)
+            for o, r in self._obstacle_bounds():
+                p = o.position(self.t)
+                lb = min(lb, math.hypot(x - float(p[0]), y - float(p[1])) - r - 1e-9)
+            if lb - hull >= self.min_clearance_m:
+                return
         c = self.clearance()
         if c < self.min_clearance_m:
             self.min_clearance_m = c
@@ -240,7 +310,8 @@ class SimBackend:
     def command(self, thrust: np.ndarray) -> None:
         self._advance_to(self.clock.now())
         f = np.asarray(thrust, dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)):
+        if f.shape != (3,) or not (math.isfinite(f[0]) and math.isfinite(f[1])
+                                   and math.isfinite(f[2])):
             f = np.zeros(3)
         p = self.config.vessel.command_dropout_prob
         if p > 0.0 and self._rng_act.random() < p:

@@ -22,6 +22,12 @@ thruster force passes a dead band, a saturation ±f_max and a first-order lag
 The state is integrated with a fixed-step classical Runge-Kutta (RK4) scheme; the thruster
 lag is discretised exactly and its (known, exponential) trajectory over the step is fed to
 the RK4 stages, so the rigid body sees the same thrust the lag produces.
+
+The step is a numba kernel (:func:`advance`, no fastmath: IEEE arithmetic in the order
+written, so the compiled step gives the same bits as the same expressions interpreted);
+:meth:`VesselModel.advance` runs all the physics steps up to a time in one call (the
+simulator's 200 Hz steps between two 50 Hz control ticks) and returns every intermediate
+state for the sensors.
 """
 
 from __future__ import annotations
@@ -29,17 +35,126 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from console.config import VesselConfig
-from console.gnc.angles import ssa
+from console.gnc.angles import ssa_nb
 from console.gnc.control import thrust_matrix  # one T for the simulator and the allocator
+
+# Layout of the parameter vector of the kernels (VesselModel.params).
+_P_M, _P_D, _P_C, _P_MC, _P_T, _P_FMAX, _P_DEAD, _P_TAUF = 0, 3, 6, 9, 10, 19, 20, 21
+_N_PARAMS = 22
+_ZERO3 = np.zeros(3)
+STATE_COLS = 11
+"""Columns of a row of :meth:`VesselModel.advance`'s output: x, y, ψ, u, v, r, f1, f2, f3,
+the time after the step [s] and the distance travelled so far [m]."""
+
+
+@numba.njit(cache=True, inline="always")
+def _rates_nb(p, psi, u, v, r, X, Y, N, cx, cy):
+    """Scalar right-hand side (ẋ, ẏ, ψ̇, u̇, v̇, ṙ): see :meth:`VesselModel._rates`."""
+    c, s = math.cos(psi), math.sin(psi)
+    mc = p[_P_MC]
+    # η̇ = R(ψ) ν  (eq. 5.4)
+    xd = c * u - s * v
+    yd = s * u + c * v
+    ur = u - (c * cx + s * cy)
+    vr = v - (-s * cx + c * cy)
+    # M ν̇ = τ - C(ν)ν - Dν_r - Dnl(ν_r)ν_r  (eq. 5.6); C(ν)ν = [-m r v, m r u, 0]
+    ud = (X + mc * r * v - (p[_P_D] + p[_P_C] * abs(ur)) * ur) / p[_P_M]
+    vd = (Y - mc * r * u - (p[_P_D + 1] + p[_P_C + 1] * abs(vr)) * vr) / p[_P_M + 1]
+    rd = (N - (p[_P_D + 2] + p[_P_C + 2] * abs(r)) * r) / p[_P_M + 2]
+    return xd, yd, r, ud, vd, rd
+
+
+@numba.njit(cache=True, inline="always")
+def _target(p, fc):
+    """One thruster's command after the dead band and the saturation."""
+    fm = p[_P_FMAX]
+    if not math.isfinite(fc) or abs(fc) < p[_P_DEAD]:
+        fc = 0.0
+    return fm if fc > fm else (-fm if fc < -fm else fc)
+
+
+@numba.njit(cache=True, inline="always")
+def _tau(p, f0, f1, f2, ex, ey, en):
+    """τ = T f + τ_ext (eq. 6.22)."""
+    T = _P_T
+    return (p[T] * f0 + p[T + 1] * f1 + p[T + 2] * f2 + ex,
+            p[T + 3] * f0 + p[T + 4] * f1 + p[T + 5] * f2 + ey,
+            p[T + 6] * f0 + p[T + 7] * f1 + p[T + 8] * f2 + en)
+
+
+@numba.njit(cache=True)
+def advance(p, s, f_cmd, ext, cx, cy, t, t_end, dt_max, eps, dist, out):
+    """RK4 steps of at most ``dt_max`` from state ``s`` (9,) at time ``t`` until ``t_end``
+    (the last step shorter; a remainder up to ``eps`` is left), under thruster command ``f_cmd`` (3,) and the body force
+    ``ext`` (3,) and world current (cx, cy) held over them.  Row i of ``out`` (n, 11) gets
+    the state after step i, its time and the distance travelled (``dist`` + the straight
+    segments of the steps).  Returns the number of steps (at most ``out.shape[0]``)."""
+    tg0, tg1, tg2 = _target(p, f_cmd[0]), _target(p, f_cmd[1]), _target(p, f_cmd[2])
+    ex, ey, en = ext[0], ext[1], ext[2]
+    x, y, psi, u, v, r = s[0], s[1], s[2], s[3], s[4], s[5]
+    fa0, fa1, fa2 = s[6], s[7], s[8]
+    tf = p[_P_TAUF]
+    n = 0
+    while t + eps < t_end and n < out.shape[0]:
+        dt = min(dt_max, t_end - t)
+        if tf > 0.0:  # exact discretisation of ḟ = (f_c - f)/T_f over the step and its half
+            e = math.exp(-dt / tf)
+            eh = math.exp(-0.5 * dt / tf)
+        else:
+            e = eh = 0.0
+        # thruster forces at the RK4 stage times 0, dt/2, dt: f(t) = f_c + (f0 - f_c) e^{-t/T}
+        fh0, fh1, fh2 = tg0 + (fa0 - tg0) * eh, tg1 + (fa1 - tg1) * eh, tg2 + (fa2 - tg2) * eh
+        fb0, fb1, fb2 = tg0 + (fa0 - tg0) * e, tg1 + (fa1 - tg1) * e, tg2 + (fa2 - tg2) * e
+        ta = _tau(p, fa0, fa1, fa2, ex, ey, en)
+        th = _tau(p, fh0, fh1, fh2, ex, ey, en)
+        tb = _tau(p, fb0, fb1, fb2, ex, ey, en)
+        h2 = 0.5 * dt
+        k1 = _rates_nb(p, psi, u, v, r, ta[0], ta[1], ta[2], cx, cy)
+        k2 = _rates_nb(p, psi + h2 * k1[2], u + h2 * k1[3], v + h2 * k1[4], r + h2 * k1[5],
+                       th[0], th[1], th[2], cx, cy)
+        k3 = _rates_nb(p, psi + h2 * k2[2], u + h2 * k2[3], v + h2 * k2[4], r + h2 * k2[5],
+                       th[0], th[1], th[2], cx, cy)
+        k4 = _rates_nb(p, psi + dt * k3[2], u + dt * k3[3], v + dt * k3[4], r + dt * k3[5],
+                       tb[0], tb[1], tb[2], cx, cy)
+        w = dt / 6.0
+        x1 = x + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        y1 = y + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        psi = ssa_nb(psi + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]))
+        u = u + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        v = v + w * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        r = r + w * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+        dist = dist + math.hypot(x1 - x, y1 - y)
+        x, y = x1, y1
+        fa0, fa1, fa2 = fb0, fb1, fb2
+        t = t + dt
+        o = out[n]
+        o[0], o[1], o[2], o[3], o[4], o[5] = x, y, psi, u, v, r
+        o[6], o[7], o[8], o[9], o[10] = fa0, fa1, fa2, t, dist
+        n += 1
+    return n
 
 
 def rotation(psi: float) -> np.ndarray:
     """R(ψ) of eq. 5.3: body -> world for a 3-DOF vector."""
     c, s = math.cos(psi), math.sin(psi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def warmup() -> None:
+    """Compile (or load from numba's on-disk cache) :func:`advance`; the first
+    :class:`VesselModel` of a process does this when it is made, so no loop compiles it."""
+    if not _WARM[0]:
+        _WARM[0] = True
+        p = np.ones(_N_PARAMS)
+        advance(p, np.zeros(9), np.zeros(3), _ZERO3, 0.0, 0.0, 0.0, 0.01, 0.005, 1e-12, 0.0,
+                np.empty((3, STATE_COLS)))
+
+
+_WARM = [False]
 
 
 @dataclass
@@ -61,12 +176,23 @@ class VesselState:
     def copy(self) -> "VesselState":
         return VesselState(self.eta.copy(), self.nu.copy(), self.thrust.copy())
 
+    @classmethod
+    def of_row(cls, row: np.ndarray) -> "VesselState":
+        """The state in the first 9 values of a row of :meth:`VesselModel.advance` (copied)."""
+        st = cls.__new__(cls)
+        st.eta, st.nu, st.thrust = row[0:3].copy(), row[3:6].copy(), row[6:9].copy()
+        return st
+
+    def row(self) -> np.ndarray:
+        """(9,) = [η, ν, f], the kernels' state vector."""
+        return np.concatenate((self.eta, self.nu, self.thrust))
+
 
 class VesselModel:
     """The C/S Saucer: thruster dynamics + rigid body, stepped with RK4.
 
-    ``step`` is the hot path (200 calls per simulated second at dt = 5 ms): the dynamics
-    are written out in scalar arithmetic, so a step allocates only the returned state.
+    ``advance``/``step`` are the hot path (200 steps per simulated second at dt = 5 ms):
+    the dynamics are a compiled scalar kernel (module docstring).
     """
 
     def __init__(self, cfg: VesselConfig | None = None) -> None:
@@ -77,18 +203,21 @@ class VesselModel:
         """Inertia matrix incl. added mass, eq. 5.7 [kg, kg, kg m²]."""
         self.D = np.diag(cfg.linear_damping).astype(float)
         """Linear damping, eq. 5.9."""
-        # Scalars for the hot path.
+        # The model's numbers, as scalars and as the kernels' parameter vector.
         self._m = tuple(float(v) for v in cfg.mass_kg)
         self._d = tuple(float(v) for v in cfg.linear_damping)
         self._c = tuple(float(v) for v in cfg.quadratic_damping)
         self._mc = float(cfg.coriolis_mass_kg)
-        self._T = tuple(tuple(float(v) for v in row) for row in self.T)
         self._f_max = float(cfg.thrust_max_n)
         self._dead = float(cfg.thruster_dead_band_n)
         self._tau_f = float(cfg.thruster_time_constant_s)
-        self._lag_dt = -1.0
-        self._lag_e = 0.0
-        self._lag_eh = 0.0
+        p = np.zeros(_N_PARAMS)
+        p[_P_M:_P_M + 3], p[_P_D:_P_D + 3], p[_P_C:_P_C + 3] = self._m, self._d, self._c
+        p[_P_MC], p[_P_T:_P_T + 9] = self._mc, self.T.ravel()
+        p[_P_FMAX], p[_P_DEAD], p[_P_TAUF] = self._f_max, self._dead, self._tau_f
+        self.params = p
+        """The model as the kernels' parameter vector."""
+        warmup()
 
     # ------------------------------------------------------------------ model terms
     def coriolis(self, nu: np.ndarray) -> np.ndarray:
@@ -126,33 +255,29 @@ class VesselModel:
         current in the world frame [m/s] (Fossen 2011, ch. 10.3: the damping acts on the
         velocity relative to the water, ν_r = ν - R(ψ)ᵀ V_c; C and M on ν, a simplification
         for a current much slower than the vessel's own accelerations)."""
-        c, s = math.cos(psi), math.sin(psi)
-        mu, mv, mr = self._m
-        du, dv, dr = self._d
-        cu, cv, cr = self._c
-        mc = self._mc
-        # η̇ = R(ψ) ν  (eq. 5.4)
-        xd = c * u - s * v
-        yd = s * u + c * v
-        ur = u - (c * cx + s * cy)
-        vr = v - (-s * cx + c * cy)
-        # M ν̇ = τ - C(ν)ν - Dν_r - Dnl(ν_r)ν_r  (eq. 5.6); C(ν)ν = [-m r v, m r u, 0]
-        ud = (X + mc * r * v - (du + cu * abs(ur)) * ur) / mu
-        vd = (Y - mc * r * u - (dv + cv * abs(vr)) * vr) / mv
-        rd = (N - (dr + cr * abs(r)) * r) / mr
-        return xd, yd, r, ud, vd, rd
+        return _rates_nb(self.params, float(psi), float(u), float(v), float(r), float(X),
+                         float(Y), float(N), float(cx), float(cy))
 
     # ------------------------------------------------------------------ integration
-    def _lag_factors(self, dt: float) -> None:
-        """Exact discretisation of ḟ = (f_c - f)/T_f: e = exp(-dt/T_f), also at dt/2."""
-        if dt == self._lag_dt:
-            return
-        self._lag_dt = dt
-        if self._tau_f > 0.0:
-            self._lag_e = math.exp(-dt / self._tau_f)
-            self._lag_eh = math.exp(-0.5 * dt / self._tau_f)
-        else:
-            self._lag_e = self._lag_eh = 0.0
+    def advance(
+        self, s: np.ndarray, f_cmd: np.ndarray, t: float, t_end: float, dt: float,
+        tau_ext: np.ndarray | None = None, current: tuple[float, float] = (0.0, 0.0),
+        dist: float = 0.0, max_steps: int | None = None, eps: float = 1e-12,
+    ) -> np.ndarray:
+        """RK4 steps of ``dt`` [s] (the last one shorter) from state row ``s`` = [η, ν, f] (9,)
+        at time ``t`` to ``t_end`` (a remainder below ``eps`` is not stepped), under ``f_cmd``,
+        ``tau_ext`` and ``current`` held over them (see :meth:`step`), at most ``max_steps``.
+
+        Returns the (n, :data:`STATE_COLS`) rows after each step: state, time, and ``dist``
+        plus the distance travelled.  One compiled call for all the steps."""
+        n = int((t_end - t) / dt) + 2 if max_steps is None else int(max_steps)
+        out = np.empty((max(n, 0), STATE_COLS))
+        ext = _ZERO3 if tau_ext is None else np.ascontiguousarray(tau_ext, dtype=float)
+        k = advance(self.params, np.ascontiguousarray(s, dtype=float),
+                    np.ascontiguousarray(f_cmd, dtype=float), ext, float(current[0]),
+                    float(current[1]), float(t), float(t_end), float(dt), float(eps),
+                    float(dist), out)
+        return out[:k]
 
     def step(
         self,
@@ -170,49 +295,9 @@ class VesselModel:
         """
         if dt <= 0.0:
             raise ValueError(f"dt must be > 0, got {dt}")
-        self._lag_factors(dt)
-        fm, dead = self._f_max, self._dead
-        # Dead band, then saturation of each command.
-        tgt = [0.0, 0.0, 0.0]
-        for i in range(3):
-            fc = float(f_cmd[i])
-            if not math.isfinite(fc) or abs(fc) < dead:
-                fc = 0.0
-            tgt[i] = fm if fc > fm else (-fm if fc < -fm else fc)
-        # Thruster forces at the RK4 stage times 0, dt/2, dt: f(t) = f_c + (f0 - f_c) e^{-t/T}
-        f0 = state.thrust
-        e, eh = self._lag_e, self._lag_eh
-        fa = [float(f0[i]) for i in range(3)]
-        fh = [tgt[i] + (fa[i] - tgt[i]) * eh for i in range(3)]
-        fb = [tgt[i] + (fa[i] - tgt[i]) * e for i in range(3)]
-        (t00, t01, t02), (t10, t11, t12), (t20, t21, t22) = self._T
-        if tau_ext is None:
-            ex = ey = en = 0.0
-        else:
-            ex, ey, en = float(tau_ext[0]), float(tau_ext[1]), float(tau_ext[2])
-
-        def tau(f: list[float]) -> tuple[float, float, float]:  # τ = T f (eq. 6.22)
-            return (t00 * f[0] + t01 * f[1] + t02 * f[2] + ex,
-                    t10 * f[0] + t11 * f[1] + t12 * f[2] + ey,
-                    t20 * f[0] + t21 * f[1] + t22 * f[2] + en)
-
-        ta, th, tb = tau(fa), tau(fh), tau(fb)
-        x, y, psi = (float(q) for q in state.eta)
-        u, v, r = (float(q) for q in state.nu)
-        rates = self._rates
-        h2 = 0.5 * dt
-        cx, cy = float(current[0]), float(current[1])
-        k1 = rates(psi, u, v, r, *ta, cx, cy)
-        k2 = rates(psi + h2 * k1[2], u + h2 * k1[3], v + h2 * k1[4], r + h2 * k1[5], *th, cx, cy)
-        k3 = rates(psi + h2 * k2[2], u + h2 * k2[3], v + h2 * k2[4], r + h2 * k2[5], *th, cx, cy)
-        k4 = rates(psi + dt * k3[2], u + dt * k3[3], v + dt * k3[4], r + dt * k3[5], *tb, cx, cy)
-        w = dt / 6.0
-        out = [0.0] * 6
-        s0 = (x, y, psi, u, v, r)
-        for i in range(6):
-            out[i] = s0[i] + w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        out[2] = ssa(out[2])
-        return VesselState(np.array(out[:3]), np.array(out[3:]), np.array(fb))
+        rows = self.advance(state.row(), f_cmd, 0.0, dt, dt, tau_ext, current,
+                            max_steps=1, eps=0.0)
+        return VesselState.of_row(rows[0])
 
     def simulate(
         self, state: VesselState, f_cmd: np.ndarray, dt: float, duration_s: float,

@@ -15,6 +15,7 @@ navigation (truth, estimate, thrust command, weights, flags).
 from __future__ import annotations
 
 import csv
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -133,8 +134,10 @@ def run_scenario(
                 err_max[0] = e
         fr = loop.last_frame
         if fr is not None:
-            if fr.pose_new and fr.pose is not None and np.all(np.isfinite(fr.pose)):
-                src_err["mocap"].append(float(np.hypot(*(fr.pose[:2] - truth[:2]))))
+            p = fr.pose
+            if fr.pose_new and p is not None and math.isfinite(p[0]) and math.isfinite(p[1]) \
+                    and math.isfinite(p[2]):
+                src_err["mocap"].append(float(np.hypot(p[0] - truth[0], p[1] - truth[1])))
             if hector:
                 # the in-loop SLAM's newest pose against the truth at its scan
                 if fr.scan_new and snap.slam_pose is not None and fr.scan_pose is not None:

@@ -13,12 +13,24 @@ from __future__ import annotations
 import math
 from typing import overload
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
 _TWO_PI = 2.0 * math.pi
 
-__all__ = ["ssa", "rot2", "rot3"]
+__all__ = ["ssa", "ssa_nb", "rot2", "rot3"]
+
+
+def _ssa_float(angle: float) -> float:
+    """:func:`ssa` of one float; the same arithmetic interpreted and compiled (:data:`ssa_nb`)."""
+    w = (angle + math.pi) % _TWO_PI - math.pi   # float % == np.remainder (fmod, sign of divisor)
+    return w - _TWO_PI if w >= math.pi else w
+
+
+ssa_nb = numba.njit(cache=True, inline="always")(_ssa_float)
+""":func:`ssa` of one float inside numba kernels (numba's float ``%`` keeps Python's
+semantics, so the result is bit-identical to :func:`ssa`)."""
 
 
 @overload
@@ -35,8 +47,7 @@ def ssa(angle: ArrayLike) -> float | np.ndarray:
     of ``a + 2πk`` itself.
     """
     if type(angle) is float:  # the hot path (scalars at 200 Hz): same arithmetic as below
-        w = (angle + math.pi) % _TWO_PI - math.pi   # float % == np.remainder (fmod, sign of divisor)
-        return w - _TWO_PI if w >= math.pi else w
+        return _ssa_float(angle)
     a = np.asarray(angle, dtype=float)
     w = np.remainder(a + math.pi, _TWO_PI) - math.pi
     # np.remainder may round up to exactly 2π for tiny negative arguments; keep [-π, π).

@@ -64,7 +64,8 @@ class ReferenceFilter:
             raise ValueError(f"dt must be >= 0, got {dt}")
         u = np.asarray(u, dtype=float).reshape(self.dim)
         a = math.exp(-self.cutoff_rad_s * dt)
-        self._y = a * self._y + (1.0 - a) * u
+        b = 1.0 - a  # element by element: the same arithmetic as a·y + (1 − a)·u on arrays
+        self._y = np.array([a * y + b * x for y, x in zip(self._y.tolist(), u.tolist())])
         return self._y.copy()
 
 
@@ -105,11 +106,14 @@ class ThrustAllocator:
     def allocate(self, tau_body: np.ndarray) -> np.ndarray:
         """Thruster forces f (3,) [N] for the body-frame generalised force τ = [X, Y, N]."""
         tau = np.asarray(tau_body, dtype=float).reshape(3)
-        if not np.all(np.isfinite(tau)):
+        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
             self.last_saturated, self.last_scale, self.last_nonfinite = False, 0.0, True
             return np.zeros(3)
         f = self.T_inv @ tau
-        peak = float(np.max(np.abs(f)))
+        f0, f1, f2 = f.tolist()
+        peak = max(abs(f0), abs(f1), abs(f2))
+        if math.isnan(f0) or math.isnan(f1) or math.isnan(f2):  # np.max propagates NaN
+            peak = math.nan
         self.last_nonfinite = False
         if peak > self.f_max:
             self.last_saturated = True

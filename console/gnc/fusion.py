@@ -128,7 +128,7 @@ class PositionFusion:
         a = np.asarray(p, dtype=float).reshape(-1)
         if a.shape != (3,):
             raise ValueError(f"a pose has 3 values [x, y, psi], got shape {np.shape(p)}")
-        if not np.all(np.isfinite(a)):
+        if not (math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2])):
             return None, "nan"
         return a, ""
 
@@ -137,14 +137,16 @@ class PositionFusion:
         """Health checks 2-4 (the pose is finite); '' when healthy."""
         c = self.cfg
         s.poses.append(pose)
-        if len(s.poses) == s.poses.maxlen and all(np.array_equal(s.poses[0], q) for q in s.poses):
-            return "frozen"
+        if len(s.poses) == s.poses.maxlen:
+            first = s.poses[0].tolist()  # finite poses: == on the values is np.array_equal
+            if all(q.tolist() == first for q in s.poses):
+                return "frozen"
         if s.name != self.reference:
             if ref_pose is None:
                 s.dev.clear()  # the reference is out: no comparison (ch. 6.5.2)
             else:
                 d = np.abs(ref_pose - pose)
-                d[2] = abs(ssa(ref_pose[2] - pose[2]))
+                d[2] = abs(ssa(float(ref_pose[2] - pose[2])))
                 s.dev.append(d)
                 if (d[0] > c.instant_deviation_limit_m or d[1] > c.instant_deviation_limit_m
                         or d[2] > c.instant_deviation_limit_rad):
@@ -175,7 +177,7 @@ class PositionFusion:
             r = residuals.get(n)
             if r is not None:
                 r = np.asarray(r, dtype=float).reshape(3)
-                if not np.all(np.isfinite(r)):
+                if not (math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])):
                     r = None
             res[n] = r
 

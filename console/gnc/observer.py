@@ -24,6 +24,8 @@ be 4 mm, more than the mocap noise).  With ``y is None`` the step is prediction 
 
 :class:`ObserverEstimator` puts the observer behind the loop's ``Estimator`` interface
 (``console.gnc.estimator``).  Pure module: numpy in, numpy out, no threads, I/O or globals.
+The RK4 sub-steps of an update are one numba kernel (:func:`_integrate`, no fastmath: the
+arithmetic of the expressions as written, bit for bit).
 """
 
 from __future__ import annotations
@@ -31,13 +33,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from console.config import Config, ObserverConfig, VesselConfig
-from console.gnc.angles import ssa
+from console.gnc.angles import ssa, ssa_nb
 from console.gnc.estimator import NavEstimate
 
-__all__ = ["ObserverState", "PassiveObserver", "ObserverEstimator", "k2_butterworth"]
+__all__ = ["ObserverState", "PassiveObserver", "ObserverEstimator", "k2_butterworth", "warmup"]
 
 
 def k2_butterworth(vessel: VesselConfig, k4: tuple[float, float, float]) -> np.ndarray:
@@ -93,6 +96,91 @@ class ObserverState:
         return np.array([c * u - s * v, s * u + c * v])
 
 
+# Layout of the observer's parameter vector (PassiveObserver.params).
+_Q_M, _Q_D, _Q_C, _Q_MC, _Q_K2, _Q_K3, _Q_K4, _Q_TINV = 0, 3, 6, 9, 10, 13, 16, 19
+_N_Q = 22
+
+
+@numba.njit(cache=True, inline="always")
+def _rates(q, s, has_meas, mx, my, mpsi, lead, psi0, tx, ty, tn, out):
+    """Right-hand side of the observer at stage state ``s`` (9 values) into ``out``.
+
+    The measurement (``has_meas``) is (mx, my, mpsi) with mpsi = ssa(y_ψ - psi0) the heading
+    innovation against the step's start heading ``psi0`` (wrapped once per step, so the stage
+    innovation needs no wrapping), ``lead`` = time from the stage to the measurement.
+    """
+    x, y, psi, u, v, r, bx, by, bn = s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8]
+    c, sn = math.cos(psi), math.sin(psi)
+    xd = c * u - sn * v  # R(ψ̂) ν̂  (eq. 5.4)
+    yd = sn * u + c * v
+    mc = q[_Q_MC]
+    if has_meas:
+        ex = mx - (x + lead * xd)
+        ey = my - (y + lead * yd)
+        en = mpsi - (psi - psi0 + lead * r)
+    else:
+        ex = ey = en = 0.0
+    # Force injected in the world frame: b̂ + K4 ỹ, rotated into the body by Rᵀ(ψ̂).
+    fx = bx + q[_Q_K4] * ex
+    fy = by + q[_Q_K4 + 1] * ey
+    fn = bn + q[_Q_K4 + 2] * en
+    X = c * fx + sn * fy + tx
+    Y = -sn * fx + c * fy + ty
+    N = fn + tn
+    # M ν̂̇ = τ + Rᵀ(b̂ + K4 ỹ) - C(ν̂)ν̂ - (D + Dnl(ν̂))ν̂; C(ν)ν = [-m r v, m r u, 0] (eq. 5.8)
+    out[0] = xd + q[_Q_K2] * ex
+    out[1] = yd + q[_Q_K2 + 1] * ey
+    out[2] = r + q[_Q_K2 + 2] * en
+    out[3] = (X + mc * r * v - (q[_Q_D] + q[_Q_C] * abs(u)) * u) / q[_Q_M]
+    out[4] = (Y - mc * r * u - (q[_Q_D + 1] + q[_Q_C + 1] * abs(v)) * v) / q[_Q_M + 1]
+    out[5] = (N - (q[_Q_D + 2] + q[_Q_C + 2] * abs(r)) * r) / q[_Q_M + 2]
+    out[6] = -q[_Q_TINV] * bx + q[_Q_K3] * ex
+    out[7] = -q[_Q_TINV + 1] * by + q[_Q_K3 + 1] * ey
+    out[8] = -q[_Q_TINV + 2] * bn + q[_Q_K3 + 2] * en
+
+
+@numba.njit(cache=True)
+def _integrate(q, x, n, h, has_meas, mx, my, d0, tx, ty, tn):
+    """``n`` classical RK4 steps of length ``h`` of the observer state ``x`` (9,), in place;
+    the measurement (mx, my, heading innovation ``d0`` against ψ̂ at the start) belongs to
+    the end of the last step.  ψ̂ is wrapped once at the end."""
+    k1, k2, k3, k4, st = np.empty(9), np.empty(9), np.empty(9), np.empty(9), np.empty(9)
+    psi_start = x[2]
+    h2 = 0.5 * h
+    w = h / 6.0
+    for i in range(n):
+        mpsi = d0 - (x[2] - psi_start) if has_meas else 0.0
+        lead_end = (n - 1 - i) * h
+        psi0 = x[2]
+        _rates(q, x, has_meas, mx, my, mpsi, lead_end + h, psi0, tx, ty, tn, k1)
+        for j in range(9):
+            st[j] = x[j] + h2 * k1[j]
+        _rates(q, st, has_meas, mx, my, mpsi, lead_end + h2, psi0, tx, ty, tn, k2)
+        for j in range(9):
+            st[j] = x[j] + h2 * k2[j]
+        _rates(q, st, has_meas, mx, my, mpsi, lead_end + h2, psi0, tx, ty, tn, k3)
+        for j in range(9):
+            st[j] = x[j] + h * k3[j]
+        _rates(q, st, has_meas, mx, my, mpsi, lead_end, psi0, tx, ty, tn, k4)
+        for j in range(9):
+            x[j] = x[j] + w * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    a = x[2]
+    if not (-math.pi <= a < math.pi):
+        x[2] = ssa_nb(a)
+
+
+_WARM = [False]
+
+
+def warmup() -> None:
+    """Compile (or load from numba's on-disk cache) the observer's kernel, with the argument
+    types of :meth:`PassiveObserver.update`.  The first observer of a process does this when
+    it is made, so no control loop compiles it."""
+    if not _WARM[0]:
+        _WARM[0] = True
+        _integrate(np.ones(_N_Q), np.zeros(9), 1, 0.02, True, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
 class PassiveObserver:
     """The nonlinear passive observer (module docstring); one instance per position source.
 
@@ -105,32 +193,38 @@ class PassiveObserver:
     def __init__(self, vessel: VesselConfig | None = None, cfg: ObserverConfig | None = None) -> None:
         self.vessel = vessel = vessel if vessel is not None else VesselConfig()
         self.cfg = cfg = cfg if cfg is not None else ObserverConfig()
-        self._m = tuple(float(v) for v in vessel.mass_kg)
-        self._d = tuple(float(v) for v in vessel.linear_damping)
-        self._c = tuple(float(v) for v in vessel.quadratic_damping)
-        self._mc = float(vessel.coriolis_mass_kg)
-        self._k2 = tuple(float(v) for v in cfg.k2_per_s)
-        self._k3 = tuple(float(v) for v in cfg.k3_n_per_m_s)
-        self._k4 = tuple(float(v) for v in cfg.k4_n_per_m)
-        self._tinv = tuple(1.0 / float(v) for v in cfg.bias_time_constant_s)
+        q = np.zeros(_N_Q)
+        q[_Q_M:_Q_M + 3] = vessel.mass_kg
+        q[_Q_D:_Q_D + 3] = vessel.linear_damping
+        q[_Q_C:_Q_C + 3] = vessel.quadratic_damping
+        q[_Q_MC] = vessel.coriolis_mass_kg
+        q[_Q_K2:_Q_K2 + 3] = cfg.k2_per_s
+        q[_Q_K3:_Q_K3 + 3] = cfg.k3_n_per_m_s
+        q[_Q_K4:_Q_K4 + 3] = cfg.k4_n_per_m
+        q[_Q_TINV:_Q_TINV + 3] = [1.0 / float(v) for v in cfg.bias_time_constant_s]
+        self.params = q
+        """The model and the gains as the kernel's parameter vector."""
+        warmup()
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self, eta0: np.ndarray | None = None, nu0: np.ndarray | None = None) -> None:
         """Start over at pose ``eta0`` (counts as a measurement: age 0) or at the origin
         with no measurement yet (age inf); ν̂ = ``nu0`` or 0, b̂ = 0."""
+        x = np.zeros(9)
         if eta0 is not None:
             e = np.asarray(eta0, dtype=float).reshape(3)
             if not np.all(np.isfinite(e)):
                 raise ValueError(f"eta0 must be finite, got {e}")
-            self._x = [float(e[0]), float(e[1]), ssa(float(e[2]))]
+            x[0], x[1], x[2] = float(e[0]), float(e[1]), ssa(float(e[2]))
             self._age = 0.0
         else:
-            self._x = [0.0, 0.0, 0.0]
             self._age = math.inf
-        n = np.zeros(3) if nu0 is None else np.asarray(nu0, dtype=float).reshape(3)
-        self._x += [float(n[0]), float(n[1]), float(n[2]), 0.0, 0.0, 0.0]
-        self._residual = np.full(3, np.nan)
+        if nu0 is not None:
+            x[3:6] = np.asarray(nu0, dtype=float).reshape(3)
+        self._x = x
+        """[η̂, ν̂, b̂] (9,), advanced in place by the kernel."""
+        self._residual = _frozen_copy(np.full(3, np.nan))
         self._state = self._snapshot()
 
     @property
@@ -139,84 +233,16 @@ class PassiveObserver:
         return self._state
 
     def _snapshot(self) -> ObserverState:
-        x = self._x
+        x = _frozen_copy(self._x)  # one copy; its slices are read-only views
         age = self._age
         cfg = self.cfg
         return ObserverState(
-            eta=_frozen_copy(x[0:3]), nu=_frozen_copy(x[3:6]), b=_frozen_copy(x[6:9]),
-            residual=_frozen_copy(self._residual),
+            eta=x[0:3], nu=x[3:6], b=x[6:9],
+            residual=self._residual,  # read-only, replaced (never changed) by update
             dead_reckoning=bool(age >= cfg.dead_reckoning_after_s),
             age_s=float(age),
             sigma_pos_m=float(cfg.pos_sigma0_m + cfg.pos_sigma_growth_mps * age),
         )
-
-    # ------------------------------------------------------------------ dynamics
-    def _rates(self, s: list[float], meas: tuple[float, float, float] | None,
-               lead: float, psi0: float, tau: tuple[float, float, float]) -> list[float]:
-        """Right-hand side of the observer at stage state ``s`` (9 values).
-
-        ``meas`` = (y_x, y_y, ỹ_ψ0) with ỹ_ψ0 = ssa(y_ψ - psi0) the heading innovation
-        against the step's start heading ``psi0`` (wrapped once per step, so the stage
-        innovation needs no wrapping), ``lead`` = time from the stage to the measurement.
-        """
-        x, y, psi, u, v, r, bx, by, bn = s
-        c, sn = math.cos(psi), math.sin(psi)
-        xd = c * u - sn * v  # R(ψ̂) ν̂  (eq. 5.4)
-        yd = sn * u + c * v
-        mu, mv, mr = self._m
-        du, dv, dr = self._d
-        cu, cv, cr = self._c
-        mc = self._mc
-        tx, ty, tn = tau
-        ti = self._tinv
-        if meas is None:
-            ex = ey = en = 0.0
-        else:
-            ex = meas[0] - (x + lead * xd)
-            ey = meas[1] - (y + lead * yd)
-            en = meas[2] - (psi - psi0 + lead * r)
-        k2, k3, k4 = self._k2, self._k3, self._k4
-        # Force injected in the world frame: b̂ + K4 ỹ, rotated into the body by Rᵀ(ψ̂).
-        fx = bx + k4[0] * ex
-        fy = by + k4[1] * ey
-        fn = bn + k4[2] * en
-        X = c * fx + sn * fy + tx
-        Y = -sn * fx + c * fy + ty
-        N = fn + tn
-        # M ν̂̇ = τ + Rᵀ(b̂ + K4 ỹ) - C(ν̂)ν̂ - (D + Dnl(ν̂))ν̂; C(ν)ν = [-m r v, m r u, 0] (eq. 5.8)
-        return [
-            xd + k2[0] * ex,
-            yd + k2[1] * ey,
-            r + k2[2] * en,
-            (X + mc * r * v - (du + cu * abs(u)) * u) / mu,
-            (Y - mc * r * u - (dv + cv * abs(v)) * v) / mv,
-            (N - (dr + cr * abs(r)) * r) / mr,
-            -ti[0] * bx + k3[0] * ex,
-            -ti[1] * by + k3[1] * ey,
-            -ti[2] * bn + k3[2] * en,
-        ]
-
-    def _rk4(self, h: float, meas: tuple[float, float, float] | None,
-             lead_end: float, tau: tuple[float, float, float]) -> None:
-        """One RK4 step of length ``h``; the measurement lies ``lead_end`` after its end.
-
-        ``meas`` = (y_x, y_y, ỹ_ψ0) with the heading innovation against this step's start
-        heading already wrapped; ψ̂ is left unwrapped here (the caller wraps once).
-        """
-        s0 = self._x
-        psi0 = s0[2]
-        f = self._rates
-        h2 = 0.5 * h
-        k1 = f(s0, meas, lead_end + h, psi0, tau)
-        s1 = [a + h2 * b for a, b in zip(s0, k1)]
-        k2 = f(s1, meas, lead_end + h2, psi0, tau)
-        s2 = [a + h2 * b for a, b in zip(s0, k2)]
-        k3 = f(s2, meas, lead_end + h2, psi0, tau)
-        s3 = [a + h * b for a, b in zip(s0, k3)]
-        k4 = f(s3, meas, lead_end, psi0, tau)
-        w = h / 6.0
-        self._x = [a + w * (p + 2.0 * q + 2.0 * r_ + z)
-                   for a, p, q, r_, z in zip(s0, k1, k2, k3, k4)]
 
     def update(self, dt: float, y: np.ndarray | None, tau_body: np.ndarray) -> ObserverState:
         """Advance by ``dt`` [s] (>= 0) and inject ``y`` (pose at the end of the interval)."""
@@ -224,33 +250,29 @@ class PassiveObserver:
         if not (dt >= 0.0) or not math.isfinite(dt):
             raise ValueError(f"dt must be finite and >= 0, got {dt}")
         tau_a = np.asarray(tau_body, dtype=float).reshape(3)
-        tau = (0.0, 0.0, 0.0) if not np.all(np.isfinite(tau_a)) else \
-            (float(tau_a[0]), float(tau_a[1]), float(tau_a[2]))
+        tx, ty, tn = float(tau_a[0]), float(tau_a[1]), float(tau_a[2])
+        if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tn)):
+            tx = ty = tn = 0.0
         meas_xy = None
         d0 = 0.0  # heading innovation against ψ̂ at the start of the interval, wrapped once
         x = self._x
         if y is not None:
             ya = np.asarray(y, dtype=float).reshape(3)
-            if np.all(np.isfinite(ya)):
-                meas_xy = (float(ya[0]), float(ya[1]))
-                d0 = ssa(float(ya[2]) - x[2])
+            y0, y1, y2 = float(ya[0]), float(ya[1]), float(ya[2])
+            if math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2):
+                meas_xy = (y0, y1)
+                d0 = ssa(y2 - float(x[2]))
         if meas_xy is not None:
             # Innovation against the prediction at the measurement time (Euler, for the report).
-            c, sn = math.cos(x[2]), math.sin(x[2])
-            px = x[0] + dt * (c * x[3] - sn * x[4])
-            py = x[1] + dt * (sn * x[3] + c * x[4])
-            self._residual = np.array([meas_xy[0] - px, meas_xy[1] - py,
-                                       _wrap(d0 - dt * x[5])])
+            x0, x1, x2, x3, x4, x5 = x[:6].tolist()
+            c, sn = math.cos(x2), math.sin(x2)
+            px = x0 + dt * (c * x3 - sn * x4)
+            py = x1 + dt * (sn * x3 + c * x4)
+            self._residual = _frozen_copy([meas_xy[0] - px, meas_xy[1] - py, _wrap(d0 - dt * x5)])
         if dt > 0.0:
             n = max(1, int(math.ceil(dt / self.cfg.max_step_s - 1e-9)))
-            h = dt / n
-            psi_start = x[2]
-            for i in range(n):
-                meas = None
-                if meas_xy is not None:
-                    meas = (meas_xy[0], meas_xy[1], d0 - (self._x[2] - psi_start))
-                self._rk4(h, meas, (n - 1 - i) * h, tau)
-            self._x[2] = _wrap(self._x[2])
+            mx, my = meas_xy if meas_xy is not None else (0.0, 0.0)
+            _integrate(self.params, x, n, dt / n, meas_xy is not None, mx, my, d0, tx, ty, tn)
         if meas_xy is not None and dt > 0.0:
             self._age = 0.0
         else:

@@ -1209,7 +1209,7 @@ class GNCStack:
         self._v_ref = self.ref.update(v_cmd, dt)
         tau = self.controller.update(self._v_ref, psi_d, nav.eta, nav.v_xy, nav.r)
         f = self.allocator.allocate(tau)
-        if not np.all(np.isfinite(f)):
+        if not (math.isfinite(f[0]) and math.isfinite(f[1]) and math.isfinite(f[2])):
             f = np.zeros(3)
         self._tau = tau
         self._tau_applied = self.allocator.T @ f  # what the thrusters are asked for (saturated)

@@ -54,6 +54,7 @@ import traceback
 from collections import deque
 from typing import Any, Callable
 
+import numba
 import numpy as np
 
 from console.clocks import start_thread
@@ -85,6 +86,7 @@ class SafetyMonitor:
         self.allocator = ThrustAllocator(config.vessel)
         self._T = self.allocator.T
         self._tau = np.linspace(0.0, self.cfg.horizon_s, 21)
+        warmup()
         self._external: deque[tuple[str, str]] = deque()
         self._clear_requested = False
         self.reset()
@@ -213,31 +215,19 @@ class SafetyMonitor:
             return math.inf, math.inf
         if t is not None and t - self._points_t > self.cfg.scan_max_age_s:
             return math.inf, math.inf
-        v = np.asarray(v_xy, dtype=float)[:2]
-        tau = self._tau
-        path = tau[:, None] * v[None, :]
-        if accel_xy is not None:
-            path = path + (0.5 * tau * tau)[:, None] * np.asarray(accel_xy, dtype=float)[None, :2]
-        span = float(np.sqrt(np.max(np.einsum("ij,ij->i", path, path))))
-        still = self.cfg.still_mps * self.cfg.horizon_s
-        if not math.isfinite(span) or span < still:
-            return math.inf, math.inf
-        rel = pts - np.asarray(pos, dtype=float)[:2]
-        r2 = np.einsum("ij,ij->i", rel, rel)
-        reach = span + self.hull_m + self.cfg.slow_clearance_m + 0.05
-        near = r2 < reach * reach
-        if not near.any():
-            return math.inf, math.inf
-        now = math.sqrt(float(np.min(r2)))
-        rel = rel[near]
-        dx = rel[:, 0:1] - path[None, :, 0]
-        dy = rel[:, 1:2] - path[None, :, 1]
-        d2 = dx * dx + dy * dy
-        flat = int(np.argmin(d2))
-        nearest = math.sqrt(float(d2.flat[flat]))
-        if nearest > now - still:
-            return math.inf, math.inf  # no nearer than now: moving away or along
-        return nearest - self.hull_m, float(tau[flat % tau.shape[0]])
+        v = np.asarray(v_xy, dtype=float)
+        p = np.asarray(pos, dtype=float)
+        if accel_xy is None:
+            ax = ay = 0.0
+            has_acc = False
+        else:
+            a = np.asarray(accel_xy, dtype=float)
+            ax, ay, has_acc = float(a[0]), float(a[1]), True
+        clr, at = _sweep_clearance(np.ascontiguousarray(pts, dtype=float), float(p[0]), float(p[1]), float(v[0]), float(v[1]),
+                                   has_acc, ax, ay, self._tau, self.hull_m,
+                                   float(self.cfg.slow_clearance_m),
+                                   float(self.cfg.still_mps * self.cfg.horizon_s))
+        return clr, at
 
     # ----------------------------------------------------------------- forces
     def _world_to_body(self, fx: float, fy: float, psi: float) -> tuple[float, float]:
@@ -294,8 +284,11 @@ class SafetyMonitor:
         healthy = True
         try:
             fc = np.asarray(f, dtype=float)
-            good = fc.shape == (3,) and bool(np.all(np.isfinite(fc))) and \
-                float(np.max(np.abs(fc))) <= self.f_max + cfg.thrust_margin_n
+            good = fc.shape == (3,)
+            if good:
+                a0, a1, a2 = fc.tolist()
+                good = math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2) and \
+                    max(abs(a0), abs(a1), abs(a2)) <= self.f_max + cfg.thrust_margin_n
         except (TypeError, ValueError):
             fc, good = None, False
         if not good:
@@ -311,7 +304,8 @@ class SafetyMonitor:
         if valid:
             v = np.asarray(nav.v_xy, dtype=float)[:2]
             psi = float(nav.eta[2])
-            if not np.all(np.isfinite(v)) or not math.isfinite(psi):
+            if not (v.shape == (2,) and math.isfinite(v[0]) and math.isfinite(v[1])) \
+                    or not math.isfinite(psi):
                 valid = False
         if valid and cfg.collision_monitor:
             t0 = time.perf_counter()
@@ -368,6 +362,63 @@ class SafetyMonitor:
                 return out
         self.state = OK
         return fc
+
+
+_WARM = [False]
+
+
+def warmup() -> None:
+    """Compile (or load from numba's on-disk cache) the collision monitor's kernel with the
+    argument types of :meth:`SafetyMonitor.predicted_clearance`; the first monitor of a process
+    does this when it is made, so no control loop compiles it (the kernel runs only once
+    the vessel moves)."""
+    if not _WARM[0]:
+        _WARM[0] = True
+        _sweep_clearance(np.ones((1, 2)), 0.0, 0.0, 1.0, 0.0, True, 0.0, 0.0,
+                         np.linspace(0.0, 1.0, 3), 0.3, 0.2, 0.01)
+
+
+@numba.njit(cache=True)
+def _sweep_clearance(pts, px, py, vx, vy, has_acc, ax, ay, tau, hull, slow, still):
+    """:meth:`SafetyMonitor.predicted_clearance` past its early exits: (clearance, time)."""
+    nt = tau.shape[0]
+    sx, sy = np.empty(nt), np.empty(nt)
+    span2 = -math.inf
+    for k in range(nt):
+        sx[k], sy[k] = tau[k] * vx, tau[k] * vy
+        if has_acc:
+            q = 0.5 * tau[k] * tau[k]
+            sx[k], sy[k] = sx[k] + q * ax, sy[k] + q * ay
+        s2 = sx[k] * sx[k] + sy[k] * sy[k]
+        if s2 > span2 or math.isnan(s2):
+            span2 = s2
+    span = math.sqrt(span2)
+    if not math.isfinite(span) or span < still:
+        return math.inf, math.inf
+    reach = span + hull + slow + 0.05
+    reach2 = reach * reach
+    r2min = math.inf
+    best, best_k = math.inf, -1
+    any_near = False
+    for i in range(pts.shape[0]):
+        rx, ry = pts[i, 0] - px, pts[i, 1] - py
+        r2 = rx * rx + ry * ry
+        if r2 < r2min or math.isnan(r2):  # np.min: NaN wins
+            r2min = r2
+        if r2 < reach2:
+            any_near = True
+            for k in range(nt):
+                dx, dy = rx - sx[k], ry - sy[k]
+                d2 = dx * dx + dy * dy
+                if d2 < best or best_k < 0:
+                    best, best_k = d2, k
+    if not any_near:
+        return math.inf, math.inf
+    now = math.sqrt(r2min)
+    nearest = math.sqrt(best)
+    if nearest > now - still:
+        return math.inf, math.inf  # no nearer than now: moving away or along
+    return nearest - hull, tau[best_k]
 
 
 def _short(f: Any) -> str:

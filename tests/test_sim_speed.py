@@ -1,0 +1,248 @@
+"""The compiled fast paths of the simulator and the observers (issue 24 item 1) compute the
+same bits as straightforward references, and a run is reproducible.
+
+The references below are written independently of the kernels: numpy element-wise
+arithmetic over a batch of random cases (no matrix products or sums, whose rounding
+depends on BLAS), trigonometry and exp from ``math``; every case must match exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import replace
+
+import numpy as np
+
+from console.apps.runner import run_scenario
+from console.config import Config, ObserverConfig, VesselConfig
+from console.gnc.grid import OccupancyGrid
+from console.gnc.observer import PassiveObserver
+from console.missions.scenario import load_scenario
+from console.runtime.safety import SafetyMonitor
+from sim.backend import WallClearance
+from sim.vessel import VesselModel, VesselState
+
+TIMING_KEYS = ("wall_s", "realtime_factor", "loop_ms", "tick_parts_ms")
+
+cos = np.frompyfunc(math.cos, 1, 1)
+sin = np.frompyfunc(math.sin, 1, 1)
+
+
+def _f(a) -> np.ndarray:
+    return np.asarray(a, dtype=float)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    w = np.remainder(a + math.pi, 2.0 * math.pi) - math.pi
+    return np.where(w >= math.pi, w - 2.0 * math.pi, w)
+
+
+def _vessel_rates(cfg: VesselConfig, psi, u, v, r, X, Y, N, cx, cy):
+    m, d, c, mc = cfg.mass_kg, cfg.linear_damping, cfg.quadratic_damping, cfg.coriolis_mass_kg
+    cp, sp = _f(cos(psi)), _f(sin(psi))
+    ur = u - (cp * cx + sp * cy)
+    vr = v - (-sp * cx + cp * cy)
+    return (cp * u - sp * v, sp * u + cp * v, r,
+            (X + mc * r * v - (d[0] + c[0] * np.abs(ur)) * ur) / m[0],
+            (Y - mc * r * u - (d[1] + c[1] * np.abs(vr)) * vr) / m[1],
+            (N - (d[2] + c[2] * np.abs(r)) * r) / m[2])
+
+
+def _vessel_step(cfg: VesselConfig, T: np.ndarray, s: np.ndarray, f_cmd: np.ndarray, dt: float,
+                 ext: np.ndarray, cx, cy) -> np.ndarray:
+    """One RK4 step of a batch of states s (K, 9) = [η, ν, f]: eq. 5.4-5.10, 6.22-6.23."""
+    fm = cfg.thrust_max_n
+    tgt = np.where(~np.isfinite(f_cmd) | (np.abs(f_cmd) < cfg.thruster_dead_band_n), 0.0, f_cmd)
+    tgt = np.clip(tgt, -fm, fm)
+    e = math.exp(-dt / cfg.thruster_time_constant_s)
+    eh = math.exp(-0.5 * dt / cfg.thruster_time_constant_s)
+    fa = s[:, 6:9]
+    fh, fb = tgt + (fa - tgt) * eh, tgt + (fa - tgt) * e
+
+    def tau(f):
+        return [T[i, 0] * f[:, 0] + T[i, 1] * f[:, 1] + T[i, 2] * f[:, 2] + ext[:, i] for i in range(3)]
+
+    ta, th, tb = tau(fa), tau(fh), tau(fb)
+    x0 = [s[:, i] for i in range(6)]
+    h2 = 0.5 * dt
+    k1 = _vessel_rates(cfg, x0[2], x0[3], x0[4], x0[5], *ta, cx, cy)
+    st = [x0[i] + h2 * k1[i] for i in range(6)]
+    k2 = _vessel_rates(cfg, st[2], st[3], st[4], st[5], *th, cx, cy)
+    st = [x0[i] + h2 * k2[i] for i in range(6)]
+    k3 = _vessel_rates(cfg, st[2], st[3], st[4], st[5], *th, cx, cy)
+    st = [x0[i] + dt * k3[i] for i in range(6)]
+    k4 = _vessel_rates(cfg, st[2], st[3], st[4], st[5], *tb, cx, cy)
+    w = dt / 6.0
+    out = np.empty_like(s)
+    for i in range(6):
+        out[:, i] = x0[i] + w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    out[:, 2] = _wrap(out[:, 2])
+    out[:, 6:9] = fb
+    return out
+
+
+def _observer_rates(p: dict, s, meas, mpsi, lead, psi0, tau):
+    x, y, psi, u, v, r, bx, by, bn = s
+    cp, sp = _f(cos(psi)), _f(sin(psi))
+    xd, yd = cp * u - sp * v, sp * u + cp * v
+    ex = np.where(meas, p["my"][0] - (x + lead * xd), 0.0)
+    ey = np.where(meas, p["my"][1] - (y + lead * yd), 0.0)
+    en = np.where(meas, mpsi - (psi - psi0 + lead * r), 0.0)
+    k2, k3, k4, ti, m, d, c, mc = (p[k] for k in ("k2", "k3", "k4", "ti", "m", "d", "c", "mc"))
+    fx, fy, fn = bx + k4[0] * ex, by + k4[1] * ey, bn + k4[2] * en
+    X = cp * fx + sp * fy + tau[0]
+    Y = -sp * fx + cp * fy + tau[1]
+    N = fn + tau[2]
+    return [xd + k2[0] * ex, yd + k2[1] * ey, r + k2[2] * en,
+            (X + mc * r * v - (d[0] + c[0] * np.abs(u)) * u) / m[0],
+            (Y - mc * r * u - (d[1] + c[1] * np.abs(v)) * v) / m[1],
+            (N - (d[2] + c[2] * np.abs(r)) * r) / m[2],
+            -ti[0] * bx + k3[0] * ex, -ti[1] * by + k3[1] * ey, -ti[2] * bn + k3[2] * en]
+
+
+def _observer_update(p: dict, x: list, dt: float, n: int, meas: np.ndarray, y: np.ndarray,
+                     tau: list) -> list:
+    """Fossen's passive observer (observer.py docstring), n RK4 sub-steps of a batch."""
+    d0 = _wrap(y[:, 2] - x[2])
+    p = dict(p, my=(y[:, 0], y[:, 1]))
+    h = dt / n
+    psi_start = x[2]
+    for i in range(n):
+        mpsi = d0 - (x[2] - psi_start)
+        lead_end = (n - 1 - i) * h
+        psi0 = x[2]
+        k1 = _observer_rates(p, x, meas, mpsi, lead_end + h, psi0, tau)
+        k2 = _observer_rates(p, [a + 0.5 * h * b for a, b in zip(x, k1)], meas, mpsi,
+                             lead_end + 0.5 * h, psi0, tau)
+        k3 = _observer_rates(p, [a + 0.5 * h * b for a, b in zip(x, k2)], meas, mpsi,
+                             lead_end + 0.5 * h, psi0, tau)
+        k4 = _observer_rates(p, [a + h * b for a, b in zip(x, k3)], meas, mpsi, lead_end, psi0, tau)
+        x = [a + h / 6.0 * (q1 + 2.0 * q2 + 2.0 * q3 + q4) for a, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4)]
+    inside = (x[2] >= -math.pi) & (x[2] < math.pi)
+    x[2] = np.where(inside, x[2], _wrap(x[2]))
+    return x
+
+
+def test_compiled_paths_are_bit_identical_to_references() -> None:
+    rng = np.random.default_rng(24)
+    # ---- the vessel: 200 cases x 60 steps, random commands (some NaN, dead band, saturated),
+    # external force and current, a heading through the wrap; advance() batches the steps
+    cfg = VesselConfig()
+    model = VesselModel(cfg)
+    K, steps, dt = 200, 60, 0.005
+    s = np.zeros((K, 9))
+    s[:, 0:2] = rng.normal(0, 3, (K, 2))
+    s[:, 2] = rng.uniform(-math.pi, math.pi, K)
+    s[:, 3:6] = rng.normal(0, [0.2, 0.1, 1.0], (K, 3))
+    s[:, 6:9] = rng.normal(0, 2, (K, 3))
+    ext = rng.normal(0, 0.5, (K, 3))
+    cur = rng.normal(0, 0.05, (K, 2))
+    ref, dist = s.copy(), np.zeros(K)
+    got, got_dist = s.copy(), np.zeros(K)
+    for k in range(steps // 4):
+        f = rng.normal(0, 1.2 * cfg.thrust_max_n, (K, 3))
+        f[rng.random((K, 3)) < 0.05] = np.nan
+        f[rng.random((K, 3)) < 0.05] *= 1e-3
+        t, t_end = k * 0.02, (k + 1) * 0.02
+        while t + 1e-12 < t_end:  # the backend's time axis: the last step takes the rest
+            h = min(dt, t_end - t)
+            nxt = _vessel_step(cfg, model.T, ref, f, h, ext, cur[:, 0], cur[:, 1])
+            dist = dist + np.hypot(nxt[:, 0] - ref[:, 0], nxt[:, 1] - ref[:, 1])
+            ref, t = nxt, t + h
+        for i in range(K):  # one control period: 4 steps in one call
+            rows = model.advance(got[i], f[i], k * 0.02, (k + 1) * 0.02, dt, ext[i],
+                                 tuple(cur[i]), dist=float(got_dist[i]))
+            assert rows.shape == (4, 11)
+            got[i], got_dist[i] = rows[-1, :9], rows[-1, 10]
+    assert np.array_equal(got, ref), np.max(np.abs(got - ref))
+    assert np.array_equal(got_dist, dist)
+    one = model.step(VesselState(s[0, :3], s[0, 3:6], s[0, 6:9]), f[0], dt, ext[0], tuple(cur[0]))
+    assert np.array_equal(one.row(), _vessel_step(cfg, model.T, s[:1], f[:1], dt, ext[:1],
+                                                  cur[:1, 0], cur[:1, 1])[0])
+
+    # ---- the observer: 100 observers x 40 updates at 50 Hz and some long (sub-stepped) ones,
+    # measurements missing or NaN at random
+    oc = ObserverConfig()
+    p = {"m": cfg.mass_kg, "d": cfg.linear_damping, "c": cfg.quadratic_damping,
+         "mc": cfg.coriolis_mass_kg, "k2": oc.k2_per_s, "k3": oc.k3_n_per_m_s, "k4": oc.k4_n_per_m,
+         "ti": [1.0 / v for v in oc.bias_time_constant_s]}
+    K = 100
+    obs = [PassiveObserver(cfg, oc) for _ in range(K)]
+    eta0 = np.column_stack([rng.normal(0, 2, (K, 2)), rng.uniform(-3.1, 3.1, K)])
+    for o, e in zip(obs, eta0):
+        o.reset(e)
+    x = [eta0[:, 0].copy(), eta0[:, 1].copy(), _wrap(eta0[:, 2])] + [np.zeros(K) for _ in range(6)]
+    for k in range(40):
+        dt = 0.02 if k % 10 else float(rng.uniform(0.03, 0.2))
+        n = max(1, int(math.ceil(dt / oc.max_step_s - 1e-9)))
+        y = np.column_stack([x[0] + rng.normal(0, 0.05, K), x[1] + rng.normal(0, 0.05, K),
+                             x[2] + rng.normal(0, 0.3, K)])
+        meas = rng.random(K) < 0.7
+        y[rng.random(K) < 0.05, 1] = np.nan
+        meas &= np.isfinite(y).all(axis=1)
+        tau = rng.normal(0, 3, 3)
+        x = _observer_update(p, x, dt, n, meas, np.nan_to_num(y), list(tau))
+        for i, o in enumerate(obs):
+            o.update(dt, y[i] if (meas[i] or not np.isfinite(y[i]).all()) else None, tau)
+    got = np.array([np.concatenate([o.state.eta, o.state.nu, o.state.b]) for o in obs])
+    assert np.array_equal(got, np.column_stack(x))
+
+    # ---- the collision monitor's sweep and the simulator's wall clearance
+    sm = SafetyMonitor(Config())
+    tau_s = sm._tau
+    for _ in range(300):
+        pts = rng.normal(0, rng.uniform(0.3, 4.0), (int(rng.integers(1, 300)), 2))
+        pos, v = rng.normal(0, 1, 2), rng.normal(0, 0.4, 2)
+        acc = rng.normal(0, 0.5, 2)
+        sm._points, sm._points_t = pts, 0.0
+        path = tau_s[:, None] * v + (0.5 * tau_s * tau_s)[:, None] * acc
+        span = math.sqrt(float(np.max(path[:, 0] * path[:, 0] + path[:, 1] * path[:, 1])))
+        still = sm.cfg.still_mps * sm.cfg.horizon_s
+        rel = pts - pos
+        r2 = rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1]
+        reach = span + sm.hull_m + sm.cfg.slow_clearance_m + 0.05
+        near = rel[r2 < reach * reach]
+        want = (math.inf, math.inf)
+        if span >= still and near.shape[0]:
+            d2 = (near[:, :1] - path[:, 0]) ** 2 + (near[:, 1:] - path[:, 1]) ** 2
+            j = int(np.argmin(d2))
+            nearest = math.sqrt(float(d2.flat[j]))
+            if nearest <= math.sqrt(float(r2.min())) - still:
+                want = (nearest - sm.hull_m, float(tau_s[j % tau_s.shape[0]]))
+        assert sm.predicted_clearance(pos, v, 0.0, acc) == want
+    occ = np.where(rng.random((60, 40)) < 0.03, 100, 0)
+    grid = OccupancyGrid(occ, 0.1, (-1.0, 0.5))
+    wc = WallClearance(grid, window_m=0.5)
+    cells = np.argwhere(occ > 50)
+    centres = grid.cell_to_world(cells)
+    for xy in rng.uniform([-2.0, -0.5], [6.0, 5.5], (300, 2)):
+        c = grid.world_to_cell(xy)
+        inside = np.all(np.abs(cells - c) <= wc.window, axis=1)
+        if inside.any():
+            dx = np.maximum(np.abs(xy[0] - centres[inside, 0]) - 0.05, 0.0)
+            dy = np.maximum(np.abs(xy[1] - centres[inside, 1]) - 0.05, 0.0)
+            want = float(np.min(np.hypot(dx, dy)))
+        elif 0 <= c[0] < 60 and 0 <= c[1] < 40:
+            want = float(wc.edt[c[0], c[1]] - 0.5 * np.sqrt(2) * 0.1)
+        else:
+            want = wc.window * 0.1
+        assert wc.distance(xy) == want
+
+
+def test_same_seed_same_report() -> None:
+    """Two runs of a short encounter (a moving vessel, the LIDAR, the tracker, the safety
+    layer) with one seed give the same report and traces, timing fields aside."""
+    sc = replace(load_scenario("thesis-7.5.1-crossing"), time_limit_s=8.0)
+
+    def run():
+        r = run_scenario(sc, seed=3)
+        rep = {k: v for k, v in r.report.items() if k not in TIMING_KEYS}
+        # a plan's message carries its wall time ("..., 0.6 ms")
+        rep["events"] = [re.sub(r"[\d.]+ ms\b", "", e["message"]) for e in rep["events"]]
+        return rep, r.trace_rows, r.control_rows
+
+    (ra, ta, ca), (rb, tb, cb) = run(), run()
+    assert ra["ticks"]["control"] == 401 and len(ca) == 401
+    assert ra == rb and ta == tb
+    assert np.array_equal(np.array(ca), np.array(cb), equal_nan=True)  # NaN: no estimate yet
