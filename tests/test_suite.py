@@ -236,6 +236,33 @@ def test_overtaken_on_a_collision_course_may_act_once_action_is_due_not_before()
     assert any("changed course" in r for r in early["reasons"])
 
 
+def test_giving_way_to_one_target_suspends_the_stand_on_duty_to_another():
+    """Issue 23 item 2: a head-on vessel ahead and a faster one overtaking from astern; the
+    own vessel turns to starboard for the head-on one. Alone, the overtaken encounter would
+    not comply (course changed by 46 deg); with the head-on duty active it is suspended."""
+    overtaker = ((-3.0, -0.85), (0.2, 0.0))
+    head_on = ((8.0, 0.05), (-0.2, 0.0))
+    turn = 0.08 * np.array([math.cos(0.8), math.sin(0.8)])
+    own = piecewise((0, (0.08, 0.0)), (8, tuple(turn)), (22, (0.08, 0.0)))
+    h, rows = make_trace(own, [overtaker], 40.0)
+    alone = score_trace(h, rows, "overtaken")
+    assert not alone["complied"] and "suspended_s" not in alone["encounters"][0]
+    h, rows = make_trace(own, [overtaker, head_on], 40.0)
+    both = score_trace(h, rows, ["overtaken", "head_on"])
+    ot, ho = both["encounters"]
+    assert ho["complied"], ho["reasons"]
+    assert ot["complied"], ot["reasons"]
+    assert ot["suspended_s"] is not None and ot["suspended_s"] <= 8.0
+    assert any("give way to another target" in r for r in ot["reasons"])
+    # a crossing stand-on target on the port side still forbids a turn to port (17(c))
+    port = 0.08 * np.array([math.cos(-0.8), math.sin(-0.8)])
+    h, rows = make_trace(piecewise((0, (0.08, 0.0)), (8, tuple(port)), (22, (0.08, 0.0))),
+                         [((6.0, -6.0), (0.0, 0.2)), head_on], 40.0)
+    s = score_trace(h, rows, ["crossing_stand_on", "head_on"])
+    assert not s["encounters"][0]["complied"]
+    assert any("rule 17(c)" in r for r in s["encounters"][0]["reasons"]), s["encounters"][0]
+
+
 # ------------------------------------------------------------------------------ general
 def test_expected_none_is_judged_by_the_type_seen_and_mismatch_is_flagged():
     h, rows = make_trace(piecewise((0, (0.2, 0.0)), (8, (0.2, 0.15)), (14, (0.2, 0.0))),

@@ -198,7 +198,24 @@ def score_trace(header: Sequence[str], rows: Sequence[Sequence[float]], expected
         collided = bool(k and n and float(dist.min()) < cfg.collision_centre_m)
         hit_obs = int(np.unravel_index(np.argmin(dist), dist.shape)[0]) if collided else None
 
-    encounters = [_score_obstacle(i, tr, types[i], encs[i], dist[i], exp[i], cfg, hit_obs == i)
+    # conflicting obligations (issue 23 item 2, docs/colregs.md "Several targets"): while the
+    # own vessel must keep out of the way of one target (head-on, give-way: from that
+    # encounter's onset to its closest approach), its stand-on duty to another is suspended
+    duty = np.zeros((k, n), dtype=bool)
+    for i in range(k):
+        act = np.flatnonzero(types[i] != "none")
+        if not len(act):
+            continue
+        i0 = int(act[0])
+        judged = exp[i] if exp[i] is not None else str(types[i, i0])
+        if judged in ("head_on", "crossing_give_way"):
+            rest = np.flatnonzero(types[i, i0:] != types[i, i0])
+            i1 = i0 + int(rest[0]) if len(rest) else n - 1
+            ic = i0 + int(np.argmin(dist[i, i0:i1 + 1]))
+            duty[i, i0:ic + 1] = True
+    encounters = [_score_obstacle(i, tr, types[i], encs[i], dist[i], exp[i], cfg, hit_obs == i,
+                                  duty_other=np.delete(duty, i, axis=0).any(axis=0) if k > 1
+                                  else np.zeros(n, dtype=bool))
                   for i in range(k)]
     judged = [e for e in encounters if e["judged_as"] != "none"]
     complied = (not collided) and all(e["complied"] for e in judged)
@@ -233,7 +250,7 @@ def _r(x: float | None, nd: int = 4) -> float | None:
 
 def _score_obstacle(i: int, tr: _Trace, types: np.ndarray, encs: list[Encounter | None],
                     dist: np.ndarray, expected: str | None, cfg: ScoreConfig,
-                    hit: bool) -> dict[str, Any]:
+                    hit: bool, duty_other: np.ndarray | None = None) -> dict[str, Any]:
     n = len(tr.t)
     active = np.flatnonzero(types != "none")
     seq: list[str] = []
@@ -356,13 +373,21 @@ def _score_obstacle(i: int, tr: _Trace, types: np.ndarray, encs: list[Encounter 
         # course has not kept out of the way; then the overtaken vessel may act)
         due = _action_due(i, tr, i0, ic, cfg)
         res["action_due_s"] = _r(float(tr.t[due]), 3) if due is not None else None
+        # giving way to another target suspends the stand-on duty (documented priority)
+        if duty_other is not None:
+            c = np.flatnonzero(duty_other[i0:ic + 1])
+            if len(c) and (due is None or i0 + int(c[0]) < due):
+                due = i0 + int(c[0])
+                res["suspended_s"] = _r(float(tr.t[due]), 3)
         speed = np.hypot(tr.vel[:, 0], tr.vel[:, 1])
         sl = slice(i0, (due if due is not None else ic) + 1)
         mv = speed[sl] >= cfg.min_speed_mps
         course = np.arctan2(tr.vel[sl, 1], tr.vel[sl, 0])
         dev_c = float(np.degrees(np.max(np.abs(ssa(course[mv] - chi0))))) if mv.any() else 0.0
         res["max_course_change_deg"] = _r(dev_c, 2)
-        until = f" until action was due at {tr.t[due]:.1f} s" if due is not None else ""
+        until = (f" until it had to give way to another target at {tr.t[due]:.1f} s"
+                 if "suspended_s" in res else
+                 f" until action was due at {tr.t[due]:.1f} s" if due is not None else "")
         if dev_c <= cfg.keep_course_deg:
             reasons.append(f"kept course{until} (max change {dev_c:.0f} deg)")
         else:

@@ -584,6 +584,7 @@ class DynamicWindow:
                  resolution: float, origin, escape: bool = False,
                  movers: np.ndarray | None = None,
                  mover_rules: np.ndarray | None = None,
+                 mover_weights: np.ndarray | None = None,
                  projected: np.ndarray | None = None) -> DWResult:
         """Evaluate every candidate and choose one (see the module docstring).
 
@@ -685,7 +686,9 @@ class DynamicWindow:
             if mover_rules is not None and cfg.colregs:
                 violation = self._colregs_violation(
                     traj, vel, v0, mv, np.asarray(mover_rules, dtype=np.int8).reshape(-1),
-                    course=tgt - _vec2("position", position))
+                    course=tgt - _vec2("position", position),
+                    weights=None if mover_weights is None
+                    else np.asarray(mover_weights, dtype=float).reshape(-1))
 
         # ---------------------------------------------------------- admissibility
         speed = np.hypot(vel[:, 0], vel[:, 1])
@@ -779,7 +782,8 @@ class DynamicWindow:
 
     def _colregs_violation(self, traj: np.ndarray, vel: np.ndarray, v0: np.ndarray,
                            mv: np.ndarray, rules: np.ndarray,
-                           course: np.ndarray | None = None) -> np.ndarray:
+                           course: np.ndarray | None = None,
+                           weights: np.ndarray | None = None) -> np.ndarray:
         """(N,) in [0, 1]: how much each candidate breaks the movers' COLREGS rules.
 
         Give-way / head-on (rules 14-16): at the candidate's closest approach to the target
@@ -788,12 +792,15 @@ class DynamicWindow:
         change of velocity from V̂, relative to the cruise speed. Stand-on that acts (17(b),
         (c)): no alteration to port of the course — V̂'s direction, or ``course`` (the
         direction to the LOS target) once the vessel has slowed below 0.05 m/s, so that a
-        vessel that stopped for the target does not then drift to port behind it."""
+        vessel that stopped for the target does not then drift to port behind it.
+        ``weights`` (K,) in (0, 1]: each target's violation counts times its weight (the
+        most urgent obligation 1; default all 1) — the maximum over the targets is kept."""
         n = traj.shape[0]
         out = np.zeros(n)
         t = self._t
         for k in range(mv.shape[0]):
             rule = int(rules[k]) if k < rules.shape[0] else RULE_NONE
+            wk = float(weights[k]) if weights is not None and k < weights.shape[0] else 1.0
             if rule in (RULE_GIVE_WAY, RULE_HEAD_ON, RULE_STAND_ON_ACT):
                 cx = mv[k, 0] + mv[k, 2] * t
                 cy = mv[k, 1] + mv[k, 3] * t
@@ -833,13 +840,13 @@ class DynamicWindow:
                     if float(np.hypot(*ref)) > 0.02:
                         turn = ssa(np.arctan2(vel[:, 1], vel[:, 0]) - math.atan2(ref[1], ref[0]))
                         port = (turn < -math.radians(10.0)) & (np.hypot(vel[:, 0], vel[:, 1]) > 0.02)
-                    out = np.maximum(out, np.where(ahead | port, 1.0, 0.0))
+                    out = np.maximum(out, np.where(ahead | port, wk, 0.0))
                 else:
-                    out = np.maximum(out, np.where(wrong_side | ahead, 1.0, 0.0))
+                    out = np.maximum(out, np.where(wrong_side | ahead, wk, 0.0))
             elif rule == RULE_STAND_ON:
                 sp = max(float(np.hypot(*v0)), 0.05)
                 dv = np.hypot(vel[:, 0] - v0[0], vel[:, 1] - v0[1]) / sp
-                out = np.maximum(out, np.clip(dv, 0.0, 1.0))
+                out = np.maximum(out, wk * np.clip(dv, 0.0, 1.0))
         return out
 
     @staticmethod

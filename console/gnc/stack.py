@@ -300,6 +300,7 @@ class GNCStack:
         self.guidance: GuidanceOutput | None = None
         self._applied: GuidanceOutput | None = None
         self._teleop_cmd: tuple[float, np.ndarray, float, str] | None = None
+        self._colregs_weights = np.ones(0)
         self._teleop_psi: float | None = 0.0
         self._teleop_t = 0.0
         self._teleop_dead = False
@@ -736,6 +737,28 @@ class GNCStack:
                     rules[k] = RULE_STAND_ON
                 elif e.type == "crossing_stand_on":
                     rules[k] = RULE_STAND_ON_ACT
+        # issue 23 item 2, conflicting obligations (docs/colregs.md, "Several targets"): a
+        # vessel that must keep out of the way of one target (head-on, give-way) cannot also
+        # keep course and speed for another — the give-way duty comes first, the stand-on
+        # duty is suspended (clearance still counts) and only rule 17(c) stays: no alteration
+        # to port for a crossing vessel on the own port side
+        if np.any((rules == RULE_HEAD_ON) | (rules == RULE_GIVE_WAY)):
+            for k, i in enumerate(ids):
+                if rules[k] == RULE_STAND_ON:
+                    e = enc.get(i)
+                    rules[k] = RULE_STAND_ON_ACT if e is not None and e.type == "crossing_stand_on" \
+                        else RULE_NONE
+        w = np.ones(len(ids))
+        tc = np.array([enc[i].tcpa_s if i in enc and rules[k] != RULE_NONE else np.inf
+                       for k, i in enumerate(ids)], dtype=float)
+        ok = np.isfinite(tc) & (tc > 0.0)
+        if ok.sum() > 1:
+            # the most imminent obligation first: others weigh 0.5 .. 1 by how much later
+            # their closest approach is, so that when every candidate breaks some rule the
+            # DW still prefers the one that keeps the most urgent
+            t0 = float(tc[ok].min())
+            w[ok] = 0.5 + 0.5 * t0 / tc[ok]
+        self._colregs_weights = w
         return rules
 
     def guidance_tick(self, t: float) -> GuidanceOutput:
@@ -985,6 +1008,7 @@ class GNCStack:
                                obstacles=self.world.occupied(), blocked=blocked_local,
                                resolution=g.resolution, origin=g.origin, escape=escape,
                                movers=movers, mover_rules=rules,
+                               mover_weights=self._colregs_weights if rules is not None else None,
                                projected=self.world.projected if dc.predict_moving else None)
         reason = ""
         if res.best < 0:
