@@ -202,3 +202,18 @@ def test_a_frontier_the_vessel_cannot_reach_is_looked_at_from_a_reachable_cell_n
     f = explore.choose_frontier(fronts, d, view_cells=6.0)
     assert f is not None and np.isfinite(d[f.target]) and f.target[0] == 14
     assert explore.choose_frontier(fronts, d, view_cells=4.0) is None  # too far to look from
+
+
+def test_the_gain_rule_prefers_a_large_frontier_a_little_further_away():
+    free = np.zeros((60, 40), bool)
+    free[10:50, 10:30] = True
+    unknown = np.zeros_like(free)
+    unknown[50:, 10:30] = True             # the far side: open, unexplored
+    unknown[5:10, 18:22] = True            # a short gap in the near wall
+    fronts = explore.frontiers(free, unknown, None, min_cells=3)  # (no obstacle-interior test)
+    assert sorted(f.size for f in fronts) == [4, 20]
+    d = explore.geodesic_distance(free, (14, 20))
+    near = explore.choose_frontier(fronts, d)
+    gain = explore.choose_frontier(fronts, d, gain_offset_cells=20.0)
+    assert near is not None and near.size == 4 and near.target[0] == 10   # the gap, 4 cells off
+    assert gain is not None and gain.size == 20 and gain.target[0] == 49  # the open side

@@ -42,7 +42,12 @@ GIVE_UP_S = 40.0
 MIN_FRONTIER_CELLS = 6
 """Smaller frontier clusters (0.6 m of edge at 0.1 m cells) are gaps between wall hits, not
 unexplored water."""
+MAX_VISITS = 2
+"""A place (within 5 cells) chosen this often and still a frontier is given up."""
 VIEW_M = 1.5
+GAIN_OFFSET_M = 2.0
+"""The frontier chosen has the most cells per (path length + this) [m]: > 0 prefers large
+frontiers a little further away over small gaps next to the vessel."""
 """A frontier the vessel cannot reach is looked at from a reachable cell this close [m]."""
 
 
@@ -176,6 +181,7 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
                           "targets": 0, "given_up": 0, "why": ""}
     excluded: set[tuple[int, int]] = set()
     targets: list[dict[str, Any]] = []
+    chosen: list[tuple[int, int]] = []
     coverage: list[tuple[float, float]] = []
     track: list[list[float]] = []
     pairs_m: list[np.ndarray] = []
@@ -201,8 +207,19 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
         here = grid.world_to_cell(np.asarray(nav.eta[:2], float))
         here = (int(np.clip(here[0], 0, grid.shape[0] - 1)), int(np.clip(here[1], 0, grid.shape[1] - 1)))
         dist = explore.geodesic_distance(navigable, here)
-        f = explore.choose_frontier(fronts, dist, min_dist_cells=min_dist, exclude=excluded,
-                                    view_cells=VIEW_M / res)
+        while True:
+            f = explore.choose_frontier(fronts, dist, min_dist_cells=min_dist, exclude=excluded,
+                                        view_cells=VIEW_M / res,
+                                        gain_offset_cells=GAIN_OFFSET_M / res)
+            if f is None or f.target == st["target"]:
+                break
+            # a place chosen twice already and still a frontier: seeing it from there does
+            # not settle it (a gap in a jagged wall) — give it up instead of shuttling
+            been = sum(1 for g in chosen if abs(g[0] - f.target[0]) <= 5 and abs(g[1] - f.target[1]) <= 5)
+            if been < MAX_VISITS:
+                break
+            excluded.add(f.target)
+            st["given_up"] += 1
         if f is None:
             st["done"] = True
             st["why"] = "no reachable frontier left" + (
@@ -215,6 +232,7 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
         targets.append({"t": round(t, 2), "goal": [round(float(goal[0]), 2), round(float(goal[1]), 2)],
                         "frontier_cells": f.size, "path_m": round(float(dist[f.target]) * res, 2)})
         st["target"], st["since"], st["cells"] = f.target, t, f.cells
+        chosen.append(f.target)
         st["targets"] += 1
         stack.set_mission(np.asarray(goal, float).reshape(1, 2), t)
 

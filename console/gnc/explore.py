@@ -221,11 +221,15 @@ def choose_frontier(fronts: list[Frontier], dist: np.ndarray, *, min_dist_cells:
                     size_weight: float = 0.0,
                     exclude: set[tuple[int, int]] | None = None,
                     exclude_radius_cells: float = 5.0,
-                    view_cells: float = 0.0) -> Frontier | None:
+                    view_cells: float = 0.0,
+                    gain_offset_cells: float = 0.0) -> Frontier | None:
     """The frontier to go to: the least ``distance − size_weight·size`` among those whose
     target is reachable (finite ``dist``), at least ``min_dist_cells`` away, and not within
     ``exclude_radius_cells`` of an excluded (given-up) target. A cluster with no reachable
     cell is looked at from a reachable cell within ``view_cells`` of it (0: skipped).
+    ``gain_offset_cells`` > 0: instead the greatest ``size / (distance + gain_offset_cells)``
+    — more frontier per cell travelled, so a large unexplored stretch further away wins over a
+    small gap next to the vessel (an information-gain rule, Gonzalez-Banos & Latombe 2002).
     None when none is left."""
     best, best_cost = None, np.inf
     ex = np.array(sorted(exclude), float).reshape(-1, 2) if exclude else np.zeros((0, 2))
@@ -244,7 +248,10 @@ def choose_frontier(fronts: list[Frontier], dist: np.ndarray, *, min_dist_cells:
             t = (int(f.cells[k, 0]), int(f.cells[k, 1]))
         if len(ex) and np.min(np.hypot(ex[:, 0] - t[0], ex[:, 1] - t[1])) <= exclude_radius_cells:
             continue
-        cost = float(dist[t]) - size_weight * f.size
+        if gain_offset_cells > 0.0:
+            cost = -f.size / (float(dist[t]) + gain_offset_cells)
+        else:
+            cost = float(dist[t]) - size_weight * f.size
         if cost < best_cost:
             best, best_cost = Frontier(f.cells, t, f.size), cost
     return best
