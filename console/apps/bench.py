@@ -257,6 +257,11 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     say("full stack, headless open-water run")
     r = run_scenario(load_scenario("open-water"), seed=0).report
     out["sim_realtime_factor"] = r["realtime_factor"]
+    say("full stack, headless three-vessels run (3 tracked vessels, COLREGS)")
+    r3 = run_scenario(load_scenario("three-vessels"), seed=0).report
+    out["sim_realtime_factor_3_tracks"] = r3["realtime_factor"]
+    out["guidance_tick_ms_3_tracks"] = {"p50": r3["loop_ms"]["p50"], "p99": r3["loop_ms"]["p99"],
+                                        "scenario": "three-vessels"}
     say("the same run recorded to MCAP (--record), side by side")
     import tempfile
     from pathlib import Path
