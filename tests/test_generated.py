@@ -187,3 +187,22 @@ def test_cli_generated_bad_input(argv, msg):
 def test_run_generated_rejects_bad_counts():
     with pytest.raises(SuiteError):
         run_generated(0)
+
+
+def test_generated_suite_on_a_local_dask_cluster(tmp_path):
+    """Issue 23 item 3: the generated suite on local processes or the Dask path the sweep
+    uses; the same situations give the same scores either way."""
+    distributed = pytest.importorskip("distributed", reason="the Dask test needs 'distributed' "
+                                                            "(extra 'dask')")
+    from console.apps.suite import SuiteError, run_generated
+
+    with distributed.LocalCluster(processes=True, n_workers=2, threads_per_worker=1,
+                                  host="127.0.0.1", dashboard_address=":0") as cluster:
+        rep = run_generated(2, 0, start=0, dask=cluster.scheduler_address, progress=False,
+                            until_clear=True)
+    local = run_generated(2, 0, start=0, jobs=1, progress=False, until_clear=True)
+    key = ("scenario", "collided", "complied", "min_clearance_m", "time_s")
+    assert [tuple(r[k] for k in key) for r in rep["runs"]] == \
+        [tuple(r[k] for k in key) for r in local["runs"]]
+    with pytest.raises(SuiteError, match="cannot connect"):
+        run_generated(1, 0, dask="tcp://127.0.0.1:9", progress=False)

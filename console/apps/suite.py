@@ -758,7 +758,7 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
               seeds: Sequence[int] | None = None, small: bool = False,
               config: str | Path | Sequence[str | Path] | None = None,
               score: ScoreConfig | None = None,
-              traces_dir: str | Path | None = None) -> dict[str, Any]:
+              traces_dir: str | Path | None = None, dask: str | None = None) -> dict[str, Any]:
     """Run every scenario of a suite (× seeds × configs) and score it; the JSON report.
 
     ``jobs`` > 1: a process pool of that many workers; 1: in this process.  ``progress``:
@@ -806,7 +806,7 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
     if traces_dir:
         Path(traces_dir).mkdir(parents=True, exist_ok=True)
     w0 = time.perf_counter()
-    runs = _execute(jobs_list, int(jobs), progress, f"suite {suite.name}")
+    runs = _execute(jobs_list, int(jobs), progress, f"suite {suite.name}", dask=dask)
     labels = [_config_label(c) for c in configs]
     return {
         "suite": suite.name,
@@ -824,11 +824,25 @@ def run_suite(name_or_dir: str | Path, *, jobs: int = 1,
     }
 
 
+class _Released:
+    """``with`` for an executor whose release is not ``shutdown`` (a Dask client's close)."""
+
+    def __init__(self, ex: Any, release: Callable[[], Any]) -> None:
+        self.ex, self.release = ex, release
+
+    def __enter__(self) -> Any:
+        return self.ex
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
+
+
 def _execute(jobs_list: list[dict[str, Any]], jobs: int,
              progress: bool | Callable[[float, int, dict[str, Any] | None], None] | None,
-             label: str) -> list[dict[str, Any]]:
-    """Run the jobs in this process (jobs == 1) or a process pool; results in job order.
-    ``progress`` as for :func:`run_suite` (a bar labelled ``label``)."""
+             label: str, dask: str | None = None) -> list[dict[str, Any]]:
+    """Run the jobs in this process (jobs == 1), a process pool, or — ``dask`` =
+    ``tcp://HOST:PORT`` — on a Dask cluster (the sweep's path, console/apps/sweep.py);
+    results in job order. ``progress`` as for :func:`run_suite` (a bar labelled ``label``)."""
     bar: _Bar | None = None
     cb: Callable[[float, int, dict[str, Any] | None], None] | None
     if callable(progress):
@@ -841,7 +855,7 @@ def _execute(jobs_list: list[dict[str, Any]], jobs: int,
     total = len(jobs_list)
     results: list[dict[str, Any] | None] = [None] * total
     try:
-        if int(jobs) == 1 or total == 1:
+        if dask is None and (int(jobs) == 1 or total == 1):
             for j, job in enumerate(jobs_list):
                 def sub(t: float, tl: float, j: int = j) -> None:
                     if cb is not None and tl > 0:
@@ -850,7 +864,17 @@ def _execute(jobs_list: list[dict[str, Any]], jobs: int,
                 if cb is not None:
                     cb(j + 1, total, results[j])
         else:
-            with cf.ProcessPoolExecutor(max_workers=min(int(jobs), total)) as pool:
+            if dask is not None:
+                from console.apps.sweep import SweepError, _executor
+
+                try:
+                    ex, release, _ = _executor(None, dask)
+                except SweepError as e:
+                    raise SuiteError(str(e)) from None
+            else:
+                ex = cf.ProcessPoolExecutor(max_workers=min(int(jobs), total))
+                release = ex.shutdown
+            with _Released(ex, release) as pool:
                 futs = {pool.submit(_run_one, job): j for j, job in enumerate(jobs_list)}
                 done = 0
                 for fut in cf.as_completed(futs):
@@ -979,7 +1003,7 @@ def run_generated(count: int = 500, seed: int = 0, *, start: int = 0, jobs: int 
                   config: str | Sequence[str] | None = None, compare: bool = False,
                   progress: bool | Callable[[float, int, dict[str, Any] | None], None] | None = None,
                   figures: str | Path | None = None, figures_k: int = 10,
-                  until_clear: bool = False) -> dict[str, Any]:
+                  until_clear: bool = False, dask: str | None = None) -> dict[str, Any]:
     """Run situations ``start`` .. ``start + count - 1`` of ``seed`` (sim/encounter_gen.py)
     once per planner variant and score them; the JSON report.
 
@@ -1010,7 +1034,7 @@ def run_generated(count: int = 500, seed: int = 0, *, start: int = 0, jobs: int 
                   "until_clear": bool(until_clear)}
                  for ci, c in enumerate(configs) for k in range(int(start), int(start) + int(count))]
     w0 = time.perf_counter()
-    runs = _execute(jobs_list, int(jobs), progress, f"suite {GENERATED}")
+    runs = _execute(jobs_list, int(jobs), progress, f"suite {GENERATED}", dask=dask)
     for r, job in zip(runs, jobs_list):
         r["generated"] = list(job["generated"])
     labels = [_config_label(c) for c in configs]
@@ -1078,6 +1102,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                                  "chapter-7 scenarios in both profiles; generated), a "
                                  "directory of scenario files, or its suite.toml manifest")
     p.add_argument("--jobs", type=int, default=1, help="parallel runs (default 1: in-process)")
+    p.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
+                   help="run on a Dask cluster instead (extra 'dask'; every worker needs "
+                        "this package), as `sweep --dask`")
     p.add_argument("--report", help="write the JSON report here (default: print it)")
     p.add_argument("--seeds", default=None, help="comma-separated seeds, each scenario runs "
                                                  "once per seed (default: the scenario's)")
@@ -1134,13 +1161,13 @@ def main(args: argparse.Namespace) -> int:
         if generated:
             rep = run_generated(args.count, args.seed, start=args.start, jobs=args.jobs,
                                 config=args.config, compare=args.compare, figures=args.figures,
-                                until_clear=args.until_clear)
+                                until_clear=args.until_clear, dask=args.dask)
             text = json.dumps(rep, indent=2)
             print(_generated_table(rep), file=sys.stderr)
             return _write(args, text)
         seeds = _parse_seeds(args.seeds) if args.seeds is not None else None
         rep = run_suite(args.suite, jobs=args.jobs, seeds=seeds, small=args.small,
-                        config=args.config, traces_dir=args.traces)
+                        config=args.config, traces_dir=args.traces, dask=args.dask)
     except SuiteError as e:
         raise CLIError(str(e)) from None
     text = json.dumps(rep, indent=2)

@@ -138,7 +138,7 @@ def main(args: Any) -> int:
     unused = [opt for opt, v in (("--seeds", args.seeds), ("--config", args.config),
                                  ("--traces", args.traces), ("--small", args.small),
                                  ("--compare", args.compare), ("--start", args.start),
-                                 ("--until-clear", args.until_clear)) if v]
+                                 ("--until-clear", args.until_clear), ("--dask", args.dask)) if v]
     if unused:
         raise CLIError(f"suite thesis takes --seed, --jobs, --figures and --report; not "
                        f"{', '.join(unused)} (the profiles are what it compares)")
