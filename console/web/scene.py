@@ -284,6 +284,7 @@ class ConsoleView:
         self.ruler: tuple[tuple[float, float] | None, tuple[float, float] | None] = (None, None)
         """The ruler's two world points (click mode *measure*)."""
         self._message_scenario = ""
+        self._stop_seen = False
         self._shown: dict[str, str] = {}
 
         snap = runtime.snapshot()
@@ -948,6 +949,7 @@ class ConsoleView:
                 with self._lock:
                     self.message = msg
                     self._message_wall = time.monotonic()
+                    self._stop_seen = False
                     s = self.runtime.snapshot()
                     self._message_scenario = s.scenario
                 self.handles["message"].content = msg
@@ -1700,10 +1702,15 @@ class ConsoleView:
     def _expire_message(self, snap: ConsoleSnapshot) -> None:
         with self._lock:
             msg = self.message
+            stop_msg = msg.startswith("✓ STOP")
+            if stop_msg and snap.stopped:
+                self._stop_seen = True
+            # "STOP sent" goes once the stop has been seen and then lifted (resume) — not
+            # while the loop has yet to apply it (the snapshot still says "not stopped")
             stale = bool(msg) and (
                 time.monotonic() - self._message_wall > self.MESSAGE_S
                 or snap.scenario != self._message_scenario
-                or (msg.startswith("✓ STOP") and not snap.stopped))
+                or (stop_msg and self._stop_seen and not snap.stopped))
             if stale:
                 self.message = ""
         if stale:
