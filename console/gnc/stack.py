@@ -300,7 +300,6 @@ class GNCStack:
         self.guidance: GuidanceOutput | None = None
         self._applied: GuidanceOutput | None = None
         self._teleop_cmd: tuple[float, np.ndarray, float, str] | None = None
-        self._colregs_weights = np.ones(0)
         self._teleop_psi: float | None = 0.0
         self._teleop_t = 0.0
         self._teleop_dead = False
@@ -710,9 +709,9 @@ class GNCStack:
         return np.array(rows, dtype=float).reshape(-1, 5), ids
 
     def _colregs_rules(self, t: float, nav: NavEstimate, movers: np.ndarray,
-                       ids: list[int]) -> np.ndarray:
-        """COLREGS action per mover from the encounter tracker (rules 13-17):
-        head-on → starboard, port to port; give-way → starboard, astern; stand-on and being
+                       ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """(rule, weight) per mover: the COLREGS action from the encounter tracker
+        (rules 13-17) and the urgency weight of the priority below. Actions: head-on → starboard, port to port; give-way → starboard, astern; stand-on and being
         overtaken → keep course and speed until the target is close (rule 17(b): then free
         to act); overtaking → keep clear (the predicted-clearance check alone)."""
         enc = self.encounters.update(t, nav.eta[:2], nav.v_xy, float(nav.eta[2]),
@@ -758,8 +757,7 @@ class GNCStack:
             # DW still prefers the one that keeps the most urgent
             t0 = float(tc[ok].min())
             w[ok] = 0.5 + 0.5 * t0 / tc[ok]
-        self._colregs_weights = w
-        return rules
+        return rules, w
 
     def guidance_tick(self, t: float) -> GuidanceOutput:
         """Map processing, (re-)planning, LOS and the Dynamic Window; sets the velocity command."""
@@ -997,18 +995,18 @@ class GNCStack:
             # would "intersect" and the DW would brake for ever.  Check against the hull
             # alone so the candidates that move away stay admissible.
             blocked_local = self.world.local_blocked(pos, margin_m=0.0)
-        movers = rules = None
+        movers = rules = weights = None
         if dc.predict_moving:
             movers, ids = self._movers(t)
             if dc.colregs and len(ids):
-                rules = self._colregs_rules(t, nav, movers, ids)
+                rules, weights = self._colregs_rules(t, nav, movers, ids)
             else:
                 self.encounter_types = {}
         res = self.dw.evaluate(position=pos, velocity=nav.v_xy, target=target, desired_speed=speed,
                                obstacles=self.world.occupied(), blocked=blocked_local,
                                resolution=g.resolution, origin=g.origin, escape=escape,
                                movers=movers, mover_rules=rules,
-                               mover_weights=self._colregs_weights if rules is not None else None,
+                               mover_weights=weights,
                                projected=self.world.projected if dc.predict_moving else None)
         reason = ""
         if res.best < 0:
