@@ -1390,6 +1390,12 @@ class SafetyConfig(_Validated):
     its clock froze) and the watchdog thread zeroes the thrusters and latches a stop [s]."""
     watchdog_check_s: float = bounded(0.02, 0.0, 10.0, excl="lo")
     """How often the watchdog thread looks at the loop's heartbeat [s]."""
+    loop_min_rate: float = bounded(0.5, 0.0, 1.0, excl="hi")
+    """The watchdog also trips when the loop limps: fewer ticks than this fraction of the
+    control rate (× the simulator's speed, at most 1) over ``loop_rate_window_s`` of wall
+    time, however young the heartbeat (0 = heartbeat only) [-]."""
+    loop_rate_window_s: float = bounded(1.0, 0.0, 60.0, excl="lo")
+    """The window of ``loop_min_rate`` [s]."""
 
 
 # --------------------------------------------------------------------------------------

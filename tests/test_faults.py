@@ -322,3 +322,41 @@ def test_blind_planner_driving_at_an_obstacle_is_stopped_short_of_it(speed):
     FIGURES[f"blind planner at {speed} m/s: min clearance"] = be.min_clearance_m
     print(f"blind planner at {speed} m/s: stopped at t={t_stop:.2f} s, min clearance "
           f"{be.min_clearance_m:.3f} m, {loop.safety.stops} stop(s)")
+
+
+def test_a_limping_loop_is_stopped_then_released_when_it_recovers(moving_rt):
+    """Issue 17 item 14: a sensor read that takes 0.15 s makes the loop tick at ~6 Hz of 50,
+    with a heartbeat never older than the 0.5 s deadline: before, nothing tripped. The rate
+    rule zeroes the thrust and latches the stop; at full rate again the latch ends."""
+    rt = moving_rt
+    real = rt.backend.read
+    slow = threading.Event()
+    slow.set()
+
+    def limping():
+        if slow.is_set():
+            time.sleep(0.15)
+        return real()
+
+    rt.backend.read = limping
+    dt = _wait_zero(lambda: rt.backend.f_cmd, 4.0)
+    _report("loop limping at ~6 Hz (console watchdog rate rule)", dt)
+    s = rt.wait_for(lambda s: s.health["safety"]["latched"], 5)
+    assert "ticks/s of the 50 expected" in s.health["safety"]["reason"]
+    assert rt._watchdog.trips == 1 and rt._watchdog.last_trip_age_s < 0.5
+    slow.clear()
+    rt.wait_for(lambda s: not s.health["safety"]["latched"] and np.any(rt.backend.f_cmd != 0),
+                10)
+
+
+def test_a_dead_watchdog_holds_the_thrusters_at_zero(moving_rt):
+    """Nothing checked that the watchdog thread is alive: the loop now does, every tick."""
+    rt = moving_rt
+    rt._watchdog.stop()  # the thread ends as if it had died; the loop still expects it
+    dt = _wait_zero(lambda: rt.backend.f_cmd, 3.0)
+    _report("watchdog thread dead (loop guard)", dt)
+    s = rt.wait_for(lambda s: s.health["safety"]["latched"], 5)
+    assert "watchdog is not running" in s.health["safety"]["reason"]
+    assert s.health["safety"]["watchdog"]["alive"] is False
+    time.sleep(1.5)  # longer than the healthy interval: still held while the cause lasts
+    assert _zero(rt.backend.f_cmd) and rt.snapshot().health["safety"]["latched"]

@@ -461,3 +461,66 @@ def test_a_watchdog_that_cannot_read_the_heartbeat_stops_the_motors():
     json.dumps(st, allow_nan=False)
     nan = LoopWatchdog(lambda: float("nan"), lambda: None, deadline_s=0.05, check_s=0.01)
     assert nan.check() is True  # a NaN heartbeat is no heartbeat
+
+
+def test_a_limping_loop_trips_the_watchdog_and_a_recovered_one_clears_it():
+    """Issue 17 item 14: a loop at 10 % of its rate keeps its heartbeat young (a tick every
+    0.2 s < the 0.5 s deadline) and never tripped. The rate window sees it; the trip says
+    the rate; back at full rate the trip ends; a paused clock (expected 0) is not checked."""
+    rate = [5.0]
+    count = [0.0, time.monotonic()]
+
+    def ticks() -> int:  # a loop ticking at rate[0] per second
+        now = time.monotonic()
+        count[0] += (now - count[1]) * rate[0]
+        count[1] = now
+        return int(count[0])
+
+    expected = [50.0]
+    stops: list[int] = []
+    wd = LoopWatchdog(time.monotonic, lambda: stops.append(1), deadline_s=0.5, check_s=0.01,
+                      ticks=ticks, expected_hz=lambda: expected[0], rate_window_s=0.2)
+    heartbeat_only = LoopWatchdog(time.monotonic, lambda: None, deadline_s=0.5, check_s=0.01)
+    end = time.monotonic() + 2.0
+    while not wd.tripped and time.monotonic() < end:
+        wd.check()
+        heartbeat_only.check()
+        time.sleep(0.01)
+    assert wd.tripped and wd.limping and wd.trips == 1 and stops
+    assert not heartbeat_only.tripped  # the old rule alone never sees it
+    assert "ticks/s of the 50 expected" in wd.trip_message()
+    assert wd.last_rate is not None and wd.last_rate[0] < 25
+    assert wd.status()["limping"] and wd.status()["tick_rate_hz"] < 25
+    rate[0] = 60.0
+    end = time.monotonic() + 2.0
+    while wd.tripped and time.monotonic() < end:
+        wd.check()
+        time.sleep(0.01)
+    assert not wd.tripped and not wd.limping
+    rate[0], expected[0] = 0.0, 0.0  # paused: no ticks owed
+    for _ in range(40):
+        assert wd.check() is False
+        time.sleep(0.01)
+    with pytest.raises(ValueError, match="min_rate"):
+        LoopWatchdog(time.monotonic, lambda: None, min_rate=1.5)
+
+
+def test_the_watchdog_survives_its_own_errors_and_its_death_is_seen():
+    """A check that raises zeroes the motors and the thread goes on; ``alive()`` is False
+    once the thread is gone (the loop asks it every tick: test_faults)."""
+    stops: list[int] = []
+    wd = LoopWatchdog(time.monotonic, lambda: stops.append(1), deadline_s=0.5, check_s=0.01)
+    assert not wd.alive()  # not started
+    wd.rate_check = lambda now: 1 / 0  # type: ignore[method-assign]
+    wd.start()
+    try:
+        time.sleep(0.15)
+        assert wd.running and wd.errors >= 3 and len(stops) >= 3
+    finally:
+        wd.stop()
+    ok = LoopWatchdog(time.monotonic, lambda: None, deadline_s=0.05, check_s=0.01)
+    ok.start()
+    time.sleep(0.05)
+    assert ok.alive() and ok.status()["alive"]
+    ok.stop()
+    assert not ok.alive()

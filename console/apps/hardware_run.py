@@ -165,14 +165,13 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
     watchdog = None
     if sc.enabled:
         def trip(age_s: float) -> None:
-            loop.safety.report_external(
-                "watchdog", f"GNC loop missed its deadline: no tick for {age_s:.2f} s "
-                            f"(> {sc.loop_deadline_s:g} s); the watchdog zeroed the thrusters"
-                            + watchdog.trip_note())
+            loop.safety.report_external("watchdog", watchdog.trip_message())
 
         watchdog = LoopWatchdog(lambda: loop.heartbeat, backend.stop, deadline_s=sc.loop_deadline_s,
                                 check_s=sc.watchdog_check_s, on_trip=trip,
-                                rt_priority=watchdog_priority(cfg.loop.rt_priority))
+                                rt_priority=watchdog_priority(cfg.loop.rt_priority),
+                                ticks=lambda: loop._k, expected_hz=lambda: cfg.loop.control_hz,
+                                min_rate=sc.loop_min_rate, rate_window_s=sc.loop_rate_window_s)
         watchdog.watched = threading.current_thread()
     GCPauses.install()
     gc.freeze()  # see ConsoleRuntime.start: collections scan only what came after start-up
@@ -185,6 +184,7 @@ def _run(scenario: Scenario, cfg: Config, backend: HardwareBackend, clock: WallC
         loop.heartbeat = time.monotonic()
         if watchdog is not None:
             watchdog.start()
+            loop.watchdog = watchdog
         stats = loop.run(scenario.time_limit_s, should_stop=should_stop, on_guidance=guidance)
     finally:
         set_thread_realtime(0)

@@ -404,6 +404,9 @@ class ConsoleRuntime:
         self.stack, self.loop = session.stack, session.loop
         if self._watchdog is not None:
             self._watchdog.deadline_s = cfg.safety.loop_deadline_s
+            self._watchdog.min_rate = cfg.safety.loop_min_rate
+            self._watchdog.rate_window_s = cfg.safety.loop_rate_window_s
+            self.loop.watchdog = self._watchdog
         self._virtual_world = self._build_virtual_world()
         self._hist = {k: deque(maxlen=int(HISTORY_S * 5) + 1)
                       for k in ("t", "x", "y", "psi", "v_cmd_x", "v_cmd_y", "v_x", "v_y", "cross_track",
@@ -465,22 +468,33 @@ class ConsoleRuntime:
                                           check_s=sc.watchdog_check_s,
                                           on_trip=self._watchdog_trip,
                                           rt_priority=watchdog_priority(
-                                              self.config.loop.rt_priority))
+                                              self.config.loop.rt_priority),
+                                          ticks=lambda: self.loop._k,
+                                          expected_hz=self._expected_hz,
+                                          min_rate=sc.loop_min_rate,
+                                          rate_window_s=sc.loop_rate_window_s)
         self._thread = threading.Thread(target=self._run, name="gnc-loop", daemon=True)
-        self._thread.start()
         if self._watchdog is not None:
+            # running before the loop's first tick: the loop holds zero thrust without it
             self._watchdog.watched = self._thread
-        if self._watchdog is not None:
             self._watchdog.start()
+            self.loop.watchdog = self._watchdog
+        self._thread.start()
+
+    def _expected_hz(self) -> float:
+        """The ticks per wall second the loop owes now (the watchdog's rate check): the
+        control rate at the clock's speed, at most real time; 0 (no check) while paused or
+        running as fast as possible."""
+        c = self.clock
+        if c.paused or not c.speed > 0:
+            return 0.0
+        return self.config.loop.control_hz * min(c.speed, 1.0)
 
     def _watchdog_stop(self) -> None:
         self.backend.stop()
 
     def _watchdog_trip(self, age_s: float) -> None:
-        self.loop.safety.report_external(
-            "watchdog", f"GNC loop missed its deadline: no tick for {age_s:.2f} s "
-                        f"(> {self.config.safety.loop_deadline_s:g} s); the watchdog zeroed "
-                        "the thrusters" + self._watchdog.trip_note())
+        self.loop.safety.report_external("watchdog", self._watchdog.trip_message())
 
     def shutdown(self, timeout: float = 5.0) -> None:
         """Motors stopped first, then the worker thread ends."""
@@ -490,6 +504,7 @@ class ConsoleRuntime:
         except Exception:  # noqa: BLE001 - shutting down whatever state it is in
             pass
         if self._watchdog is not None:
+            self.loop.watchdog = None  # stopped on purpose: not a dead watchdog to stop for
             self._watchdog.stop()
             self._watchdog = None
         self._quit.set()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -76,6 +76,10 @@ class GNCLoop:
         """Filters every thrust command before the backend (console/runtime/safety.py)."""
         self.heartbeat = time.monotonic()
         """``time.monotonic()`` at the end of the last tick, for the runtime's LoopWatchdog."""
+        self.watchdog: Any = None
+        """The :class:`~console.runtime.safety.LoopWatchdog` watching this loop, set by whoever
+        started it: every tick holds zero thrust (a latched stop) while it is not alive or
+        says the loop limps."""
         self.snapshot: Snapshot = stack.snapshot()
         """The stack as the last tick left it: one immutable :class:`Snapshot`, published at
         the end of every tick. The runtime, the recorder and the runners read this, never
@@ -113,6 +117,8 @@ class GNCLoop:
             self.stack.guidance_tick(t)
             g_ms = (time.perf_counter() - g0) * 1e3
         f_ctrl = self.stack.control(t)
+        if self.watchdog is not None:
+            self._guard(self.watchdog)
         f = self.safety.filter(t, f_ctrl, self.stack.nav, frame)
         for e in self.safety.pop_events():
             self.stack.add_event(e.t, e.kind, e.message)
@@ -126,6 +132,17 @@ class GNCLoop:
         self.publish()
         self.heartbeat = time.monotonic()
         return t, g_ms
+
+    def _guard(self, wd: Any) -> None:
+        """Who watches the watchdog: the loop. A dead watchdog thread, or one that says the
+        loop limps, keeps the safety layer's stop latched (reported again every tick, so a
+        "healthy" recovery cannot end it while the cause lasts)."""
+        if not wd.alive():
+            self.safety.report_external(
+                "watchdog_dead", "the loop watchdog is not running (no check for "
+                f"{time.monotonic() - wd.last_check:.2f} s): thrusters held at zero")
+        elif wd.limping:
+            self.safety.report_external("loop_rate", wd.trip_message())
 
     def run(
         self,

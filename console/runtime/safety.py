@@ -441,6 +441,12 @@ class LoopWatchdog:
     motors are zeroed again at every check.  Counters: ``trips``, ``last_trip_age_s``
     (heartbeat age when it tripped) and ``trip_times`` (monotonic, the last 100).
 
+    With ``ticks`` (the loop's tick counter) and ``expected_hz`` it also trips when the loop
+    limps: fewer than ``min_rate`` × the expected ticks in a ``rate_window_s`` window, with a
+    heartbeat that never gets old (issue 17 item 14). The loop asks :meth:`alive` every tick
+    (``GNCLoop.watchdog``) and holds zero thrust while the watchdog is dead or the loop limps;
+    an error in a check zeroes the thrusters and the watchdog goes on.
+
     ``watched`` (set by whoever runs the loop) is the loop's thread: at a trip the watchdog
     records where that thread was (``last_trip_where``, innermost frames first) so a stall can
     be traced to its cause. ``rt_priority`` > 0 runs the watchdog at SCHED_FIFO: it must sit
@@ -450,9 +456,13 @@ class LoopWatchdog:
     def __init__(self, heartbeat: Callable[[], float], stop_motors: Callable[[], None], *,
                  deadline_s: float = 0.5, check_s: float = 0.02,
                  on_trip: Callable[[float], None] | None = None, name: str = "gnc-watchdog",
-                 rt_priority: int = 0) -> None:
+                 rt_priority: int = 0, ticks: Callable[[], int] | None = None,
+                 expected_hz: Callable[[], float] | None = None,
+                 min_rate: float = 0.5, rate_window_s: float = 1.0) -> None:
         if not deadline_s > 0 or not check_s > 0:
             raise ValueError("deadline_s and check_s must be > 0")
+        if not 0.0 <= min_rate < 1.0 or not rate_window_s > 0:
+            raise ValueError("min_rate must be in [0, 1) and rate_window_s > 0")
         self.heartbeat = heartbeat
         self.stop_motors = stop_motors
         self.deadline_s = float(deadline_s)
@@ -474,6 +484,23 @@ class LoopWatchdog:
         self.watched: threading.Thread | None = None
         self.rt_priority = int(rt_priority)
         self.errors = 0
+        self.ticks = ticks
+        """The loop's tick counter (None: only the heartbeat's age is watched)."""
+        self.expected_hz = expected_hz
+        """Ticks per wall second the loop should make now (0: do not check the rate, e.g.
+        paused, or as fast as possible)."""
+        self.min_rate = float(min_rate)
+        self.rate_window_s = float(rate_window_s)
+        self.limping = False
+        """The last full window saw fewer than ``min_rate`` × the expected ticks."""
+        self.last_rate: tuple[float, float] | None = None
+        """(ticks per second, expected) over the last full window."""
+        self.last_trip_reason = ""
+        """Why the last trip happened, for its event: "no tick for …" or "… ticks/s of …"."""
+        self.last_check = time.monotonic()
+        """``time.monotonic()`` of the last completed check: the loop reads it to see that its
+        watchdog is alive (:meth:`alive`)."""
+        self._window: tuple[float, int, float] | None = None
         self._quit = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -485,6 +512,8 @@ class LoopWatchdog:
         if self.running:
             return
         self._quit.clear()
+        self.last_check = time.monotonic()
+        self._window = None
         self._thread = start_thread(self._run, name=self.name, rt_priority=self.rt_priority)
 
     def stop(self, timeout: float = 1.0) -> None:
@@ -502,11 +531,58 @@ class LoopWatchdog:
             return math.inf
         return age if math.isfinite(age) else math.inf
 
+    def alive(self) -> bool:
+        """The thread runs and has checked within ``max(deadline_s, 10 check_s)``: the loop
+        asks this every tick and stops the motors when it is False (a dead watchdog must
+        not go unnoticed, issue 17 item 14)."""
+        return self.running and \
+            time.monotonic() - self.last_check <= max(self.deadline_s, 10 * self.check_s)
+
+    def rate_check(self, now: float) -> bool:
+        """Update the tick-rate window; True while the loop limps: over the last full
+        ``rate_window_s`` it made fewer than ``min_rate`` × ``expected_hz()`` ticks. A
+        loop can tick often enough to keep the heartbeat young and still miss most of its
+        deadlines; the heartbeat alone never sees that."""
+        if self.ticks is None or self.expected_hz is None or self.min_rate <= 0:
+            return False
+        try:
+            exp, k = float(self.expected_hz()), int(self.ticks())
+        except Exception:  # noqa: BLE001 - cannot see the loop: the heartbeat rule decides
+            self.errors += 1
+            return self.limping
+        w = self._window
+        if not exp > 0 or not math.isfinite(exp):
+            self._window, self.limping = None, False
+            return False
+        if w is None or k < w[1] or exp != w[2]:  # (re)start: new loop, speed or pause
+            self._window = (now, k, exp)
+            return self.limping
+        span = now - w[0]
+        if span < self.rate_window_s:
+            return self.limping
+        rate = (k - w[1]) / span
+        self._window = (now, k, exp)
+        self.last_rate = (rate, exp)
+        self.limping = rate < self.min_rate * exp
+        return self.limping
+
     def check(self) -> bool:
         """One check (the thread calls this every ``check_s``); True while tripped."""
+        now = time.monotonic()
         age = self.age_s()
-        if age > self.deadline_s:
+        late = age > self.deadline_s
+        limping = self.rate_check(now)
+        self.last_check = now
+        if late or limping:
             if not self.tripped:
+                if late:
+                    self.last_trip_reason = (f"no tick for {age:.2f} s "
+                                             f"(> {self.deadline_s:g} s)")
+                else:
+                    rate, exp = self.last_rate or (0.0, 0.0)
+                    self.last_trip_reason = (
+                        f"{rate:.1f} ticks/s of the {exp:g} expected over "
+                        f"{self.rate_window_s:g} s (< {self.min_rate:.0%})")
                 # where the loop is, taken before anything else moves it (microseconds: no
                 # source is read); never in the way of the stop below
                 try:
@@ -529,9 +605,9 @@ class LoopWatchdog:
                 self.trip_times.append(time.monotonic())
                 self.tripped = True
                 self.trips += 1
-                log.warning("GNC loop missed its deadline: no tick for %.2f s > %.2f s; "
-                            "thrusters zeroed; the loop thread was in %s", age,
-                            self.deadline_s, self.last_trip_where or "(unknown)")
+                log.warning("GNC loop missed its deadline: %s; thrusters zeroed; the loop "
+                            "thread was in %s", self.last_trip_reason,
+                            self.last_trip_where or "(unknown)")
                 if self.on_trip is not None:
                     try:
                         self.on_trip(age)
@@ -540,6 +616,11 @@ class LoopWatchdog:
         elif self.tripped:
             self.tripped = False
         return self.tripped
+
+    def trip_message(self) -> str:
+        """The last trip's event text: what was seen, what was done, where the loop was."""
+        return (f"GNC loop missed its deadline: {self.last_trip_reason}; the watchdog zeroed "
+                "the thrusters" + self.trip_note())
 
     def trip_note(self) -> str:
         """"; the loop thread was in …" for the last trip's event message ("" if unknown)."""
@@ -582,14 +663,25 @@ class LoopWatchdog:
 
     def _run(self) -> None:
         while not self._quit.wait(self.check_s):
-            self.check()
+            try:
+                self.check()
+            except Exception:  # noqa: BLE001 - fail safe: an error of its own stops the motors
+                self.errors += 1
+                log.exception("loop watchdog check failed; zeroing the thrusters")
+                try:
+                    self.stop_motors()
+                except Exception:  # noqa: BLE001
+                    self.errors += 1
 
     def status(self) -> dict[str, Any]:
         age = self.age_s()
         return {"deadline_s": self.deadline_s,
                 "heartbeat_age_s": round(age, 3) if math.isfinite(age) else None,
                 "tripped": self.tripped, "trips": self.trips,
-                "last_trip_where": self.last_trip_where, "running": self.running}
+                "last_trip_where": self.last_trip_where, "running": self.running,
+                "alive": self.alive(), "limping": self.limping,
+                "tick_rate_hz": round(self.last_rate[0], 1) if self.last_rate else None,
+                "last_trip_reason": self.last_trip_reason or None}
 
 
 class GCPauses:
