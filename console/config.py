@@ -562,6 +562,11 @@ class LoopConfig(_Validated):
     0 = at once (ours). The thesis profile: its planner node took 0.5-0.6 s an iteration
     (ch. 8: "the collision avoidance system's reaction time"), so its commands came that
     late and that seldom."""
+    guidance_on_map_change: bool = True
+    """An operator's map change (a virtual obstacle added or removed, a map upload, new
+    zones) runs a guidance tick at the next control tick instead of waiting up to
+    ``guidance_period_s`` for the regular one (issue 24: the reaction in < 0.1 s). The
+    thesis profile: off (its node ran at its own rate)."""
     sim_dt_s: float = bounded(0.005, 0.0001, 0.05)
     """Fixed physics step of the simulator [s]."""
     rt_priority: int = bounded(10, 0, 99)
@@ -802,7 +807,8 @@ THESIS_PROFILE: dict[str, dict[str, Any]] = {
     # ch. 8: "the computational time of the node as a whole was found to be approximately
     # 0.5-0.6 seconds": one guidance iteration per 0.56 s (28 control ticks), its command
     # reaching the controller one iteration late
-    "loop": {"guidance_period_s": 0.56, "guidance_latency_s": 0.56},
+    "loop": {"guidance_period_s": 0.56, "guidance_latency_s": 0.56,
+             "guidance_on_map_change": False},
     # 7.5.2: the thrust is unreliable when it changes direction (a guessed 0.3 s reversal)
     "vessel": {"thruster_reversal_s": 0.3},
     # ch. 6.5.2: the deviation checks of eq. 6.35-6.36 alone

@@ -66,7 +66,11 @@ def test_record_toggle_writes_a_log_that_starts_at_zero(rt, tmp_path):
     assert 6.0 <= log.t_end <= 8.0, log.t_end
     # ... and it starts on a guidance tick: the file's ticks are on a re-simulation's grid
     assert t_thrust[0] == 0.0 and log.times("/cmd/velocity")[0] == 0.0
-    np.testing.assert_allclose(np.diff(log.times("/cmd/velocity")), 0.2, atol=1e-6)
+    tv = np.asarray(log.times("/cmd/velocity"))
+    on_grid = np.abs(tv / 0.2 - np.round(tv / 0.2)) < 1e-6
+    np.testing.assert_allclose(np.diff(tv[on_grid]), 0.2, atol=1e-6)
+    # the virtual obstacle's add and remove each ran one guidance tick at once (issue 24)
+    assert (~on_grid).sum() <= 2, tv[~on_grid]
     # t0: when the loop attached the recorder, just after the request
     assert log.run["console"] is True and t0 <= log.run["t0_s"] < t0 + 1.0
     assert len(log.run["mission"]) == 1 and log.run["start_pose"] is not None

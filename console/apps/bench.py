@@ -276,5 +276,11 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
         "guidance_p99_ms": rr["loop_ms"]["p99"], "unrecorded_guidance_p99_ms": r["loop_ms"]["p99"],
         "messages": int(sum(rr["record"]["messages"].values())), "dropped": rr["record"]["dropped"],
         "bytes": int(size)}
+    if not quick:
+        # the whole console in real time, over HTTP (issue 24: goal <= 100 ms)
+        from console.apps import bench_reaction
+
+        say("reaction: virtual obstacle through the API -> changed velocity_cmd in /api/state")
+        out["reaction_ms"] = bench_reaction.run(tries=5, say=say)
     out["machine"] = machine()
     return out

@@ -331,6 +331,10 @@ class GNCStack:
         self._v_ref = np.zeros(2)
         self._t_last_control: float | None = None
         self._pending_scans: list[tuple[float, np.ndarray, Scan]] = []
+        self._last_scan: tuple[float, np.ndarray, Scan, np.ndarray | None] | None = None
+        """The last scan put into the map (time, pose, scan, its moving beams), for
+        :meth:`map_changed`."""
+        self._map_changed = False
         self._last_plan_t = -np.inf
         self._no_path_since = -np.inf
         self._last_dw_event_t = -np.inf
@@ -658,8 +662,18 @@ class GNCStack:
         return ""
 
     # ----------------------------------------------------------------- ticks
+    def map_changed(self) -> None:
+        """The operator changed the virtual obstacles: the next guidance tick draws them from
+        the last scan again when no new scan has come (the virtual layer shows what the LIDAR
+        would see, and the next scan may be 0.1 s away)."""
+        self._map_changed = True
+
     def _process_scans(self, t: float) -> None:
+        again, self._map_changed = self._map_changed, False
         if not self._pending_scans:
+            if again and self._last_scan is not None and self.virtual_source is not None:
+                ts, pose, scan, dynamic = self._last_scan  # the tracker has had it already
+                self.world.insert_scan(pose, scan, ts, self.virtual_source(t), dynamic)
             return
         vmask = self.virtual_source(t) if self.virtual_source is not None else None
         for ts, pose, scan in self._pending_scans:
@@ -670,6 +684,7 @@ class GNCStack:
                 seen = dataclasses.replace(scan, ranges=self.world.virtual_returns(pose, scan, vmask))
             dynamic = self._track_scan(ts, pose, seen)
             self.world.insert_scan(pose, scan, ts, vmask, dynamic)
+            self._last_scan = (ts, pose, scan, dynamic)
         self._pending_scans.clear()
 
     def _track_scan(self, ts: float, pose: np.ndarray, scan: Scan) -> np.ndarray | None:

@@ -1084,6 +1084,10 @@ class ConsoleRuntime:
                              f"{o.kind} {dims} at ({c[0]:.2f}, {c[1]:.2f}), "
                              f"v ({v[0]:g}, {v[1]:g}) m/s")
 
+    def map_changed(self) -> None:
+        """commands.apply after a map change: the loop reacts at its next control tick."""
+        self.loop.map_changed()
+
     def do_teleop(self, cmd: Teleop) -> None:
         teleop_stack(self.stack, cmd, self.clock.now())
         self._rec_command(cmd)
@@ -1379,6 +1383,9 @@ class _ReplayTarget:
 
     def now(self) -> float:
         return self.rt.clock.now()
+
+    def map_changed(self) -> None:
+        self.rt.loop.map_changed()
 
     def do_mission(self, waypoints: np.ndarray, speed_mps: float | None, seq: int,
                    items: tuple = ()) -> None:

@@ -387,6 +387,9 @@ class ResimTarget:
         self.held = False
         self.t = 0.0
 
+    def map_changed(self) -> None:
+        self.loop.map_changed()  # as the live loop did at this tick
+
     def now(self) -> float:
         return self.t
 

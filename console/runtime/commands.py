@@ -662,8 +662,11 @@ def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
         target.do_mission_control(cmd, seq)
     elif isinstance(cmd, AddObstacle):
         target.do_add_obstacle(cmd)
+        if cmd.virtual:  # a physical one reaches the map through the LIDAR, when it sees it
+            _map_changed(target)
     elif isinstance(cmd, RemoveObstacle):
         target.do_remove_obstacle(cmd.id)
+        _map_changed(target)
     elif isinstance(cmd, Teleop):
         do = getattr(target, "do_teleop", None)
         if do is not None:
@@ -676,8 +679,17 @@ def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
         target.do_resume()
     elif isinstance(cmd, UploadMap):
         target.do_map(cmd.grid)
+        _map_changed(target)
     else:
         target.do_control(cmd, seq)
+
+
+def _map_changed(target: Any) -> None:
+    """Tell the target's loop that the map changed (``GNCLoop.map_changed``: a guidance tick
+    at the next control tick). Targets without a loop (tests) are left alone."""
+    fn = getattr(target, "map_changed", None)
+    if fn is not None:
+        fn()
 
 
 def mission_control(stack: Any, cmd: MissionControl, t: float) -> None:

@@ -76,6 +76,9 @@ class GNCLoop:
         """Filters every thrust command before the backend (console/runtime/safety.py)."""
         self.heartbeat = time.monotonic()
         """``time.monotonic()`` at the end of the last tick, for the runtime's LoopWatchdog."""
+        self.guidance_due = False
+        """Run a guidance tick at the next control tick whatever the schedule (set by
+        :meth:`map_changed`); the regular ticks stay on their grid."""
         self.watchdog: Any = None
         """The :class:`~console.runtime.safety.LoopWatchdog` watching this loop, set by whoever
         started it: every tick holds zero thrust (a latched stop) while it is not alive or
@@ -112,8 +115,9 @@ class GNCLoop:
         self.last_frame = frame
         self.stack.estimate(t, frame)
         g_ms = None
-        if self._k % self.guidance_every == 0:
+        if self._k % self.guidance_every == 0 or self.guidance_due:
             g0 = time.perf_counter()
+            self.guidance_due = False
             self.stack.guidance_tick(t)
             g_ms = (time.perf_counter() - g0) * 1e3
         f_ctrl = self.stack.control(t)
@@ -132,6 +136,14 @@ class GNCLoop:
         self.publish()
         self.heartbeat = time.monotonic()
         return t, g_ms
+
+    def map_changed(self) -> None:
+        """The operator changed what the map holds (commands.apply calls this, on the live
+        loop and in a re-simulation alike): react at the next control tick, not up to a
+        guidance period later, unless ``loop.guidance_on_map_change`` is off."""
+        if self.config.loop.guidance_on_map_change:
+            self.guidance_due = True
+            self.stack.map_changed()
 
     def _guard(self, wd: Any) -> None:
         """Who watches the watchdog: the loop. A dead watchdog thread, or one that says the
