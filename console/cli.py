@@ -191,6 +191,12 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from console.apps.bench import run_bench
 
+    if args.scaling:  # issue 24 item 4: console/apps/bench_scaling.py
+        from console.apps import bench_scaling
+
+        return bench_scaling.main(args)
+    if args.out is not None:
+        raise CLIError("--out is the --scaling plot; give --scaling too")
     res = run_bench(quick=args.quick, progress=not args.json)
     if args.json:
         print(json.dumps(res))
@@ -294,6 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="measure the hot paths on this machine")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    b.add_argument("--scaling", action="store_true",
+                   help="sweep map size, tracks and DW candidates: a table and a log-log plot")
+    b.add_argument("--out", default=None, metavar="FILE.png",
+                   help="--scaling: where the plot goes (default scaling.png)")
     b.set_defaults(func=cmd_bench)
 
     from console.apps import replay, sweep  # issue #9: replay / report / sweep
