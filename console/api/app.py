@@ -899,6 +899,36 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         """Jump to time ``t`` (a log replay's timeline; the simulator re-runs from 0)."""
         return {"t": _cmd(runtime.seek, body.t)}
 
+    # ---------------------------------------------------------------- survey
+    @app.get("/api/survey", response_model=S.SurveyOut, tags=["survey"],
+             summary="The survey now (the map-generation phase)")
+    def get_survey() -> dict:
+        """Coverage of the basin's water, targets, the pose pairs logged for the alignment,
+        what was saved (docs/survey.md, "In the console")."""
+        return _clean(runtime.survey_status())
+
+    @app.post("/api/survey", response_model=S.SurveyOut, responses=_ERRORS_409,
+              tags=["survey"], summary="Start, stop or save a survey")
+    def post_survey(body: S.SurveyIn) -> dict:
+        """`start` restarts the run as a survey of this scenario's basin (the simulator only;
+        refused while recording); `stop` ends the exploring; `save` writes the SLAM map, the
+        motion-capture -> map transform, a PNG and the report into
+        `<recordings folder>/surveys/` (409 without a survey or when the name is taken, 422
+        for a bad name)."""
+        if body.action == "start":
+            return _clean(_cmd(runtime.start_survey, body.drive, status=409))
+        if body.action == "stop":
+            return _clean(_cmd(runtime.stop_survey, status=409))
+        if body.name is None:
+            raise HTTPException(422, "save: give the survey a name")
+        from console.live.survey import check_name
+
+        try:
+            check_name(body.name)
+        except ValueError as e:
+            raise HTTPException(422, str(e)) from None
+        return _clean(_cmd(runtime.save_survey, body.name, status=409))
+
     # ---------------------------------------------------------------- recording
     @app.get("/api/recording", response_model=S.RecordingOut, tags=["recording"],
              summary="The recording now (and what was rebuilt at start)")

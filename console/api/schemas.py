@@ -310,6 +310,36 @@ class SpeedOut(BaseModel):
     speed: float
 
 
+class SurveyIn(_Request):
+    action: Literal["start", "stop", "save"] = Field(
+        description="start: restart the run on this console's scenario as a survey (every "
+                    "cell unknown, SLAM on); stop: end the exploring, the vessel holds; save: "
+                    "write the products as `name`")
+    drive: Literal["explore", "teleop"] = Field(
+        "explore", description="start: the vessel explores by itself (frontiers), or the "
+                               "operator drives it (/teleop)")
+    name: Optional[Annotated[str, Field(strict=True, max_length=64)]] = Field(
+        None, description="save: the products' name, a-z 0-9 - _ (NAME.yaml/.pgm the SLAM map, "
+                          "NAME.mocap.toml the motion-capture -> map transform, NAME.png, NAME.json)")
+
+
+class SurveyOut(BaseModel):
+    active: bool = Field(description="A survey runs (exploring, or driven by the operator)")
+    done: bool = Field(description="No reachable frontier is left")
+    drive: Optional[str] = None
+    exploring: Optional[bool] = None
+    elapsed_s: OutNum = Field(None, description="Simulated seconds since the survey started")
+    coverage: OutNum = Field(None, description="Share of the basin's water seen, 0..1 (every 2 s)")
+    time_to_95_s: OutNum = Field(None, description="When 95 % was reached [s from the start]")
+    targets: Optional[int] = Field(None, description="Frontier targets chosen")
+    given_up: Optional[int] = Field(None, description="Targets given up (unreachable, unseen)")
+    why: Optional[str] = Field(None, description="Why it ended")
+    pose_pairs: Optional[int] = Field(None, description="Motion-capture/SLAM pose pairs logged "
+                                                        "for the alignment (>= 20 needed)")
+    saved: list[str] = Field(default_factory=list, description="Files written so far")
+    files: Optional[list[str]] = Field(None, description="save: the files this call wrote")
+
+
 class RecordIn(_Request):
     on: StrictBool = Field(description="true: start recording (refused while one runs); "
                                        "false: finish the running one")

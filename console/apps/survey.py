@@ -74,15 +74,19 @@ def survey_scenario(scenario: Any) -> Any:
     map, clearing along beams without a return out to the LIDAR's range as the working map
     does — a basin survey wants the open water — and its map is the product: it does not write into the working map — the
     exploration's map is the LIDAR layer on the fused pose), and the goal is the survey's."""
-    cfg = scenario.config
-    cfg = cfg.replace(planner=dataclasses.replace(cfg.planner, unknown_is_free=False),
-                      navigation=dataclasses.replace(cfg.navigation, slam="hector"),
-                      slam=dataclasses.replace(cfg.slam, redeploy=False, known_map_update_s=0.0,
-                                               no_return_clear_m=cfg.lidar.range_max_m))
+    cfg = survey_config(scenario.config)
     truth = scenario.truth_map
     prior = truth.with_data(np.full(truth.shape, -1, dtype=np.int8))
     return dataclasses.replace(scenario, prior_map=prior, map_known=False, config=cfg,
                                items=None)
+
+
+def survey_config(cfg: Any) -> Any:
+    """``cfg`` as a survey runs it (see :func:`survey_scenario`)."""
+    return cfg.replace(planner=dataclasses.replace(cfg.planner, unknown_is_free=False),
+                       navigation=dataclasses.replace(cfg.navigation, slam="hector"),
+                       slam=dataclasses.replace(cfg.slam, redeploy=False, known_map_update_s=0.0,
+                                                no_return_clear_m=cfg.lidar.range_max_m))
 
 
 def water_mask(truth: OccupancyGrid, start_xy: np.ndarray) -> np.ndarray:
@@ -154,52 +158,61 @@ def map_quality(survey: OccupancyGrid, truth: OccupancyGrid, water: np.ndarray) 
     }
 
 
-def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = None,
-               progress: Callable[[float, float], None] | None = None,
-               stop_at_coverage: float | None = None) -> SurveyResult:
-    """Explore ``scenario``'s basin from its start pose until no reachable frontier is left
-    (or ``time_limit_s``; or, with ``stop_at_coverage``, that coverage of the true water)."""
-    from console.apps.runner import virtual_source
-    from console.runtime.session import Session
-    from sim.slam_survey import on_grid
+class Surveyor:
+    """The survey around a running stack: frontier targets (``explore``), coverage over
+    time, the vessel's track and the motion-capture/SLAM pose pairs, and at the end the
+    products (:meth:`result`). ``run_survey`` drives it headless; the console drives it in
+    its loop (``POST /api/survey``), exploring by itself or while the operator drives.
 
-    sc = survey_scenario(scenario)
-    limit = float(time_limit_s if time_limit_s is not None else scenario.time_limit_s)
-    if not (limit > 0 and math.isfinite(limit)):
-        raise SurveyError(f"time limit must be > 0 s, got {limit}")
-    truth = scenario.truth_map
-    water = water_mask(truth, scenario.start)
-    session = Session.simulated(sc, seed=seed, virtual_source=virtual_source(sc), mission=False)
-    backend, stack, loop = session.backend, session.stack, session.loop
-    world = stack.world
-    grid = world.grid
-    res = float(grid.resolution)
-    cfg = sc.config
-    min_dist = 2.0 * cfg.vessel.hull_radius_m / res  # a target closer than this is seen already
+    ``scenario``: the surveyed scenario as given (its true map and start judge the
+    coverage; None of them on hardware: no coverage figure). ``on_goal(goal_xy, t)`` sends
+    a frontier target (default: ``stack.set_mission``)."""
 
-    st: dict[str, Any] = {"target": None, "since": 0.0, "next": 0.0, "done": False, "cells": None,
-                          "targets": 0, "given_up": 0, "why": ""}
-    excluded: set[tuple[int, int]] = set()
-    targets: list[dict[str, Any]] = []
-    chosen: list[tuple[int, int]] = []
-    coverage: list[tuple[float, float]] = []
-    track: list[list[float]] = []
-    pairs_m: list[np.ndarray] = []
-    pairs_s: list[np.ndarray] = []
-    t95 = [None]
+    def __init__(self, stack: Any, scenario: Any, *, explore: bool = True,
+                 stop_at_coverage: float | None = None,
+                 on_goal: Callable[[np.ndarray, float], None] | None = None) -> None:
+        self.stack = stack
+        self.scenario = scenario
+        self.explore = bool(explore)
+        self.stop_at_coverage = stop_at_coverage
+        self.world = stack.world
+        self.grid = self.world.grid
+        self.res = float(self.grid.resolution)
+        # a target closer than this is seen already
+        self.min_dist = 2.0 * stack.config.vessel.hull_radius_m / self.res
+        truth = getattr(scenario, "truth_map", None)
+        self.water = water_mask(truth, scenario.start) if truth is not None else None
+        self.on_goal = on_goal if on_goal is not None else (
+            lambda goal, t: stack.set_mission(np.asarray(goal, float).reshape(1, 2), t))
+        self.st: dict[str, Any] = {"target": None, "since": 0.0, "next": 0.0, "done": False,
+                                   "cells": None, "targets": 0, "given_up": 0, "why": ""}
+        self.excluded: set[tuple[int, int]] = set()
+        self.targets: list[dict[str, Any]] = []
+        self.chosen: list[tuple[int, int]] = []
+        self.coverage: list[tuple[float, float]] = []
+        self.track: list[list[float]] = []
+        self.pairs_m: list[np.ndarray] = []
+        self.pairs_s: list[np.ndarray] = []
+        self.t95: float | None = None
 
-    def layers() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    @property
+    def done(self) -> bool:
+        return bool(self.st["done"])
+
+    def layers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        world = self.world
         occ = world.occupied()
         free = ((world.prior.data == 0) | (world.sensor == 0)) & ~occ
         unknown = ~(free | occ)
         return free, unknown, occ
 
-    def choose(t: float) -> None:
+    def _choose(self, t: float) -> None:
+        stack, grid, st, res = self.stack, self.grid, self.st, self.res
         nav = stack.nav
         if nav is None or not nav.valid:
             return
-        free, unknown, occ = layers()
-        navigable = ~world.global_blocked()
+        free, unknown, occ = self.layers()
+        navigable = ~self.world.global_blocked()
         # frontiers inside the walls' inflation (the basin's corners) are looked at from the
         # nearest reachable cell within VIEW_M
         fronts = explore.frontiers(free, unknown, None, min_cells=MIN_FRONTIER_CELLS,
@@ -208,46 +221,54 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
         here = (int(np.clip(here[0], 0, grid.shape[0] - 1)), int(np.clip(here[1], 0, grid.shape[1] - 1)))
         dist = explore.geodesic_distance(navigable, here)
         while True:
-            f = explore.choose_frontier(fronts, dist, min_dist_cells=min_dist, exclude=excluded,
-                                        view_cells=VIEW_M / res,
+            f = explore.choose_frontier(fronts, dist, min_dist_cells=self.min_dist,
+                                        exclude=self.excluded, view_cells=VIEW_M / res,
                                         gain_offset_cells=GAIN_OFFSET_M / res)
             if f is None or f.target == st["target"]:
                 break
             # a place chosen twice already and still a frontier: seeing it from there does
             # not settle it (a gap in a jagged wall) — give it up instead of shuttling
-            been = sum(1 for g in chosen if abs(g[0] - f.target[0]) <= 5 and abs(g[1] - f.target[1]) <= 5)
+            been = sum(1 for g in self.chosen
+                       if abs(g[0] - f.target[0]) <= 5 and abs(g[1] - f.target[1]) <= 5)
             if been < MAX_VISITS:
                 break
-            excluded.add(f.target)
+            self.excluded.add(f.target)
             st["given_up"] += 1
         if f is None:
             st["done"] = True
             st["why"] = "no reachable frontier left" + (
-                f" ({len(excluded)} given up)" if excluded else "")
+                f" ({len(self.excluded)} given up)" if self.excluded else "")
             return
         if f.target == st["target"] and stack.mode == Mode.FOLLOWING:
             st["cells"] = f.cells  # the same goal: keep the mission going
             return
         goal = grid.cell_to_world(np.array(f.target))
-        targets.append({"t": round(t, 2), "goal": [round(float(goal[0]), 2), round(float(goal[1]), 2)],
-                        "frontier_cells": f.size, "path_m": round(float(dist[f.target]) * res, 2)})
+        self.targets.append({"t": round(t, 2), "goal": [round(float(goal[0]), 2), round(float(goal[1]), 2)],
+                             "frontier_cells": f.size, "path_m": round(float(dist[f.target]) * res, 2)})
         st["target"], st["since"], st["cells"] = f.target, t, f.cells
-        chosen.append(f.target)
+        self.chosen.append(f.target)
         st["targets"] += 1
-        stack.set_mission(np.asarray(goal, float).reshape(1, 2), t)
+        self.on_goal(np.asarray(goal, float), t)
 
-    def drain(t: float) -> None:
+    def tick(self, t: float) -> None:
+        """Every control tick (cheap between the checks ``RESELECT_S`` apart): coverage,
+        and when exploring, whether the target was seen, reached or given up."""
+        st = self.st
         if st["done"] or t < st["next"]:
             return
         st["next"] = t + RESELECT_S
-        free, unknown, occ = layers()
-        cov = coverage_of(free | ~unknown, water)
-        coverage.append((round(t, 2), round(cov, 4)))
-        if t95[0] is None and cov >= COVERAGE_TARGET:
-            t95[0] = round(t, 2)
-        if stop_at_coverage is not None and cov >= stop_at_coverage:
-            st["done"], st["why"] = True, f"coverage {cov:.3f} reached"
+        free, unknown, occ = self.layers()
+        if self.water is not None:
+            cov = coverage_of(free | ~unknown, self.water)
+            self.coverage.append((round(t, 2), round(cov, 4)))
+            if self.t95 is None and cov >= COVERAGE_TARGET:
+                self.t95 = round(t, 2)
+            if self.stop_at_coverage is not None and cov >= self.stop_at_coverage:
+                st["done"], st["why"] = True, f"coverage {cov:.3f} reached"
+                return
+        if not self.explore:
             return
+        stack = self.stack
         tgt = st["target"]
         if tgt is not None:
             mode = stack.mode
@@ -264,80 +285,112 @@ def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = Non
             elif not gone and mode == Mode.REACHED:
                 why = "reached, still unseen"  # looking from there does not resolve it
             if why is not None:
-                excluded.add(tgt)
+                self.excluded.add(tgt)
                 st["given_up"] += 1
-                if targets:
-                    targets[-1]["given_up"] = f"{why} after {t - st['since']:.0f} s"
+                if self.targets:
+                    self.targets[-1]["given_up"] = f"{why} after {t - st['since']:.0f} s"
             elif not (gone or mode == Mode.REACHED):
                 return
-        choose(t)
+        self._choose(t)
 
-    def on_guidance(t: float, lp: Any) -> None:
-        eta = backend.state.eta
-        track.append([float(eta[0]), float(eta[1]), float(eta[2])])
-        fr = lp.last_frame
-        snap = lp.snapshot
-        if fr is not None and fr.pose_new and fr.pose is not None and snap.slam_pose is not None \
-                and np.all(np.isfinite(fr.pose)):
-            pairs_m.append(np.asarray(fr.pose, float).copy())
-            pairs_s.append(np.asarray(snap.slam_pose, float).copy())
-        if progress is not None:
-            progress(t, limit)
+    def observe(self, frame: Any, snap: Any, eta: Any) -> None:
+        """After a guidance tick: the track (``eta``: the pose to draw, the simulator's true
+        one headless) and a motion-capture/SLAM pose pair when both are new."""
+        if eta is not None:
+            self.track.append([float(eta[0]), float(eta[1]), float(eta[2])])
+        if frame is not None and frame.pose_new and frame.pose is not None \
+                and snap.slam_pose is not None and np.all(np.isfinite(frame.pose)):
+            self.pairs_m.append(np.asarray(frame.pose, float).copy())
+            self.pairs_s.append(np.asarray(snap.slam_pose, float).copy())
 
-    def should_stop(t: float) -> bool:
-        return bool(backend.collided or st["done"])
+    def maps(self) -> tuple[OccupancyGrid, OccupancyGrid]:
+        """(the SLAM map on the working grid, the explored working map), copies."""
+        from sim.slam_survey import on_grid
 
-    w0 = time.perf_counter()
-    stats = loop.run(limit, should_stop=should_stop, on_guidance=on_guidance, drain=drain)
-    wall = time.perf_counter() - w0
-    t_end = float(backend.t)
+        free, unknown, occ = self.layers()
+        explored = self.grid.with_data(np.where(occ, 100, np.where(free, 0, -1)).astype(np.int8))
+        stack = self.stack
+        slam_map = on_grid(stack.slam, self.grid) if stack.slam is not None else explored
+        return slam_map, explored
 
-    free, unknown, occ = layers()
-    explored = grid.with_data(np.where(occ, 100, np.where(free, 0, -1)).astype(np.int8))
-    slam_map = on_grid(stack.slam, grid) if stack.slam is not None else explored
-    if not st["done"]:
-        st["why"] = "collided" if backend.collided else "time limit"
-    mtw = None
-    align: dict[str, Any] | None = None
-    if len(pairs_m) >= 20:
+    def alignment(self) -> tuple[tuple[float, float, float] | None, dict[str, Any] | None]:
+        """The motion-capture → map transform of thesis 5.1.3 from the pose pairs (None with
+        fewer than 20)."""
+        if len(self.pairs_m) < 20:
+            return None, None
         from console.gnc.frames import align_grid_search, apply
 
-        pm, ps = np.array(pairs_m), np.array(pairs_s)
+        pm, ps = np.array(self.pairs_m), np.array(self.pairs_s)
         a = align_grid_search(pm[:, :2], ps[:, :2])
         fit = apply(a, pm)
         err = np.hypot(*(fit[:, :2] - ps[:, :2]).T)
         mtw = (float(a.offset[0]), float(a.offset[1]), float(a.rotation_rad))
-        align = {"pairs": int(len(pm)), "mocap_to_world": list(mtw),
-                 "rotation_deg": math.degrees(a.rotation_rad),
-                 "mean_abs_error_m": float(a.mean_abs_error_m), "max_error_m": float(err.max()),
-                 "span_m": float(np.max(np.ptp(ps[:, :2], axis=0)))}
-    t_map = truth_in_frame(truth, mtw)
-    cov_explored = coverage_of(explored.data >= 0, water)
-    cov_map = coverage_of(slam_map.data >= 0, water)
-    report = {
-        "scenario": scenario.name, "seed": int(seed),
-        "outcome": "collided" if backend.collided else ("complete" if st["done"] else "time_limit"),
-        "why": st["why"],
-        "collided": bool(backend.collided),
+        return mtw, {"pairs": int(len(pm)), "mocap_to_world": list(mtw),
+                     "rotation_deg": math.degrees(a.rotation_rad),
+                     "mean_abs_error_m": float(a.mean_abs_error_m), "max_error_m": float(err.max()),
+                     "span_m": float(np.max(np.ptp(ps[:, :2], axis=0)))}
+
+    def result(self, *, t_end: float, outcome: str, why: str, extra: dict[str, Any]) -> SurveyResult:
+        """The products and the report (``extra``: the run's own keys, merged in first)."""
+        slam_map, explored = self.maps()
+        mtw, align = self.alignment()
+        sc, st = self.scenario, self.st
+        report = {"scenario": sc.name, **extra, "outcome": outcome, "why": why,
+                  "time_s": round(t_end, 2), "targets": st["targets"],
+                  "targets_given_up": st["given_up"], "time_to_95_s": self.t95,
+                  "coverage_over_time": list(self.coverage), "target_log": list(self.targets),
+                  "alignment": align, "replans": self.stack.replans}
+        truth = getattr(sc, "truth_map", None)
+        if truth is not None and self.water is not None:
+            # the SLAM map is judged in its own frame (the saved transform brings motion
+            # capture there): against the true map carried through that transform
+            t_map = truth_in_frame(truth, mtw)
+            report.update(
+                coverage=round(coverage_of(explored.data >= 0, self.water), 4),
+                coverage_map=round(coverage_of(slam_map.data >= 0, self.water), 4),
+                map_quality=map_quality(slam_map, t_map, water_mask(t_map, _apply(mtw, sc.start))),
+                explored_quality=map_quality(explored, truth, self.water))
+        return SurveyResult(report, slam_map, explored, np.array(self.track).reshape(-1, 3),
+                            list(self.coverage), mtw)
+
+
+def run_survey(scenario: Any, *, seed: int = 0, time_limit_s: float | None = None,
+               progress: Callable[[float, float], None] | None = None,
+               stop_at_coverage: float | None = None) -> SurveyResult:
+    """Explore ``scenario``'s basin from its start pose until no reachable frontier is left
+    (or ``time_limit_s``; or, with ``stop_at_coverage``, that coverage of the true water)."""
+    from console.apps.runner import virtual_source
+    from console.runtime.session import Session
+
+    sc = survey_scenario(scenario)
+    limit = float(time_limit_s if time_limit_s is not None else scenario.time_limit_s)
+    if not (limit > 0 and math.isfinite(limit)):
+        raise SurveyError(f"time limit must be > 0 s, got {limit}")
+    session = Session.simulated(sc, seed=seed, virtual_source=virtual_source(sc), mission=False)
+    backend, stack, loop = session.backend, session.stack, session.loop
+    sv = Surveyor(stack, scenario, stop_at_coverage=stop_at_coverage)
+
+    def on_guidance(t: float, lp: Any) -> None:
+        sv.observe(lp.last_frame, lp.snapshot, backend.state.eta)
+        if progress is not None:
+            progress(t, limit)
+
+    def should_stop(t: float) -> bool:
+        return bool(backend.collided or sv.done)
+
+    w0 = time.perf_counter()
+    stats = loop.run(limit, should_stop=should_stop, on_guidance=on_guidance, drain=sv.tick)
+    wall = time.perf_counter() - w0
+    t_end = float(backend.t)
+    why = sv.st["why"] if sv.done else ("collided" if backend.collided else "time limit")
+    outcome = "collided" if backend.collided else ("complete" if sv.done else "time_limit")
+    return sv.result(t_end=t_end, outcome=outcome, why=why, extra={
+        "seed": int(seed), "collided": bool(backend.collided),
         "min_clearance_m": None if not np.isfinite(backend.min_clearance_m)
         else round(float(backend.min_clearance_m), 4),
-        "time_s": round(t_end, 2), "wall_s": round(wall, 2),
-        "realtime_factor": round(t_end / wall, 1) if wall > 0 else None,
+        "wall_s": round(wall, 2), "realtime_factor": round(t_end / wall, 1) if wall > 0 else None,
         "distance_m": round(float(backend.distance_m), 2),
-        "targets": st["targets"], "targets_given_up": st["given_up"],
-        "coverage": round(cov_explored, 4), "coverage_map": round(cov_map, 4),
-        "time_to_95_s": t95[0],
-        "coverage_over_time": coverage,
-        "target_log": targets,
-        # the SLAM map is judged in its own frame (the saved transform brings motion capture
-        # there): against the true map carried through that transform
-        "map_quality": map_quality(slam_map, t_map, water_mask(t_map, _apply(mtw, scenario.start))),
-        "explored_quality": map_quality(explored, truth, water),
-        "alignment": align,
-        "ticks": {"control": stats.control_ticks, "guidance": stats.guidance_ticks},
-        "replans": stack.replans,
-    }
-    return SurveyResult(report, slam_map, explored, np.array(track).reshape(-1, 3), coverage, mtw)
+        "ticks": {"control": stats.control_ticks, "guidance": stats.guidance_ticks}})
 
 
 def _apply(a: tuple[float, float, float] | None, p: np.ndarray) -> np.ndarray:

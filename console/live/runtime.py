@@ -369,9 +369,14 @@ class ConsoleRuntime:
                     else load_scenario(scenario, profile=profile))
 
     # ----------------------------------------------------------------- set-up
-    def _setup(self, sc: Scenario) -> None:
-        """Build backend, stack and loop for ``sc`` (worker thread or before it starts)."""
+    def _setup(self, sc: Scenario, adapt: Callable[[Config], Config] | None = None) -> None:
+        """Build backend, stack and loop for ``sc`` (worker thread or before it starts);
+        ``adapt`` changes the configuration the run uses (a survey's)."""
         from sim.backend import SimBackend
+
+        if adapt is None and sc is getattr(self, "_survey_sc", None):
+            sc = self._survey_base  # a reset ends a survey: back to what it surveyed
+        self._survey = self._survey_sc = self._survey_base = None
 
         rec = getattr(self, "_rec", None)
         if rec is not None:  # the run restarts at t = 0: that recording ends here
@@ -381,6 +386,8 @@ class ConsoleRuntime:
         cfg = sc.config
         if self._user_config is not None:
             cfg = config_from_dict({}, self._user_config)
+        if adapt is not None:
+            cfg = adapt(cfg)
         if self._replay_cmds is not None:  # the timeline starts over: so do its commands
             self._replay_cmds.reset()
             self._replay_ids = {}
@@ -413,7 +420,7 @@ class ConsoleRuntime:
                                 "w_mocap", "w_slam")}
         self._gms: deque[float] = deque(maxlen=500)
         self._map_cache = None
-        if self._autostart:
+        if self._autostart and adapt is None:  # a survey picks its own goals
             self.stack.set_mission(sc.waypoints, 0.0, items=sc.items)
         self._publish()
 
@@ -581,6 +588,12 @@ class ConsoleRuntime:
                                  hold=self._stop_event.is_set)
         if self._rec is not None:
             self._record(t, g_ms is not None)
+        sv = self._survey
+        if sv is not None:
+            lp = self.loop
+            truth = getattr(self.backend, "state", None)
+            sv.tick(t, g_ms is not None, lp.last_frame, lp.snapshot,
+                    truth.eta if truth is not None else getattr(self.stack.nav, "eta", None))
         if g_ms is not None:
             self._gms.append(g_ms)
             self._record_history(t)
@@ -824,6 +837,113 @@ class ConsoleRuntime:
                                               dict(cmd.changes))
         if isinstance(cmd, (Stop, Resume, Pause, SetSpeed)):
             self._publish_soon()
+
+    # ----------------------------------------------------------------- survey
+    def survey_status(self) -> dict[str, Any]:
+        """``GET /api/survey``: the survey now (``{"active": False}`` without one)."""
+        sv = self._survey
+        return dict(sv.status) if sv is not None else {"active": False, "done": False}
+
+    def _in_loop(self, fn: Callable[[], Any], timeout: float = 10.0) -> Any:
+        """Run ``fn`` on the loop thread and wait for its result (or its CommandError)."""
+        box: dict[str, Any] = {}
+        done = threading.Event()
+
+        def step() -> None:
+            try:
+                box["out"] = fn()
+            except Exception as e:  # noqa: BLE001 - handed to the caller
+                box["err"] = e
+            finally:
+                done.set()
+
+        self._post(step)
+        if not done.wait(timeout):
+            raise CommandError("the loop did not answer in time")
+        if "err" in box:
+            raise box["err"]
+        return box.get("out")
+
+    def start_survey(self, drive: str = "explore") -> dict[str, Any]:
+        """Restart the run on this console's scenario as a survey (console/live/survey.py);
+        refused on hardware, on a replay and while recording."""
+        from console.apps.survey import SurveyError, survey_config, survey_scenario
+        from console.live.survey import DRIVES, ConsoleSurvey
+
+        if drive not in DRIVES:
+            raise CommandError(f"drive must be one of {', '.join(DRIVES)}, got {drive!r}")
+        if self.backend_name != "sim" or self.backend_factory is not None:
+            raise CommandError(f"a survey runs on the simulator (this console runs "
+                               f"{self.backend_name}); on the boat, drive it from /teleop "
+                               "with SLAM on and `usv-console align` the logged poses")
+        if self._rec_active is not None:
+            raise CommandError("stop the recording first: a survey restarts the run")
+
+        def go() -> None:
+            base = self._survey_base or self.scenario
+            if base.truth_map is None:
+                raise CommandError("the scenario has no map to survey")
+            sc = survey_scenario(base)
+            self._setup(sc, adapt=survey_config)
+            self._survey_sc, self._survey_base = sc, base
+
+            def goal(xy: np.ndarray, t: float) -> None:
+                self.stack.set_mission(np.asarray(xy, float).reshape(1, 2), t)
+                self._rec_command(SetMission(((float(xy[0]), float(xy[1])),)))
+                self.stack.add_event(t, "survey", f"survey: frontier target ({xy[0]:.2f}, "
+                                                  f"{xy[1]:.2f})")
+
+            try:
+                self._survey = ConsoleSurvey(self.stack, base, drive, self.clock.now(), goal,
+                                             self._operator_event)
+            except SurveyError as e:
+                raise CommandError(f"survey: {e}") from None
+            self._operator_event(f"survey started on {base.name} ({drive})")
+            self._publish()
+
+        self._in_loop(go)
+        return self.survey_status()
+
+    def stop_survey(self) -> dict[str, Any]:
+        """End the exploring; the vessel holds where it is; the data stays for saving."""
+        def go() -> None:
+            sv = self._survey
+            if sv is None or not sv.status.get("active"):
+                raise CommandError("no survey is running")
+            t = self.clock.now()
+            sv.stop(t)
+            if self.stack.mission is not None and self.stack.mode == Mode.FOLLOWING:
+                self.stack.abort_mission(t)  # hold where it is
+
+        self._in_loop(go)
+        return self.survey_status()
+
+    def save_survey(self, name: str) -> dict[str, Any]:
+        """Write the survey's products as ``<recordings folder>/surveys/NAME.*`` (the maps
+        are taken on the loop thread, the files written on this one)."""
+        from console.live.survey import check_name, save
+
+        try:
+            check_name(name)
+        except ValueError as e:
+            raise CommandError(str(e)) from None
+
+        def take() -> Any:
+            sv = self._survey
+            if sv is None:
+                raise CommandError("no survey to save: start one first")
+            return sv, sv.take(self.clock.now(), {"seed": self.seed})
+
+        sv, res = self._in_loop(take)
+        try:
+            paths = save(res, Path(self.recordings.folder) / "surveys", name)
+        except FileExistsError as e:
+            raise CommandError(str(e)) from None
+        except OSError as e:
+            raise CommandError(f"cannot write the survey: {e.strerror or e}") from None
+        sv.saved.extend(str(p) for p in paths)
+        sv._publish(self.clock.now(), force=True)
+        return dict(self.survey_status(), files=[str(p) for p in paths])
 
     def _post(self, fn: Callable[[], None]) -> None:
         """An internal step for the loop thread (recording start/stop), queued in order."""
