@@ -19,7 +19,6 @@ Put it beside the map (``--out MAP.mocap.toml``): it belongs to that map, not to
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -62,8 +61,7 @@ def pose_pairs(t_src: np.ndarray, src: np.ndarray, t_ref: np.ndarray, ref: np.nd
 
 def align_log(path: str | Path, reference: str = "slam", step_rad: float = 0.005) -> dict[str, Any]:
     """The alignment of one recording: ``mocap_to_world`` and how well it fits."""
-    from console.gnc.angles import ssa
-    from console.gnc.frames import Alignment, align_grid_search, apply, invert
+    from console.gnc.frames import Alignment, apply, fit_poses, invert
     from console.recording.reader import LogError, McapLog
 
     try:
@@ -87,20 +85,8 @@ def align_log(path: str | Path, reference: str = "slam", step_rad: float = 0.005
     if span < MIN_SPAN_M:
         raise AlignError(f"{path}: the vessel moved only {span:.2f} m; drive it round the "
                          f"basin (at least {MIN_SPAN_M} m) so the rotation can be found")
-    a = align_grid_search(src[:, :2], ref[:, :2], step_rad=step_rad)
-    fit = apply(a, src)
-    pos_err = np.hypot(*(fit[:, :2] - ref[:, :2]).T)
-    head_err = ssa(ref[:, 2] - fit[:, 2])
-    return {
-        "log": str(path), "reference": reference, "pairs": int(len(src)),
-        "mocap_to_world": [float(a.offset[0]), float(a.offset[1]), float(a.rotation_rad)],
-        "rotation_deg": math.degrees(a.rotation_rad),
-        "mean_abs_error_m": float(a.mean_abs_error_m),
-        "max_error_m": float(pos_err.max()),
-        "heading_error_deg": {"mean": float(np.degrees(np.mean(head_err))),
-                              "max": float(np.degrees(np.max(np.abs(head_err))))},
-        "span_m": span,
-    }
+    _, fit = fit_poses(src, ref, step_rad=step_rad)
+    return {"log": str(path), "reference": reference, **fit}
 
 
 def config_text(res: dict[str, Any]) -> str:

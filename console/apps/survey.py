@@ -318,17 +318,10 @@ class Surveyor:
         fewer than 20)."""
         if len(self.pairs_m) < 20:
             return None, None
-        from console.gnc.frames import align_grid_search, apply
+        from console.gnc.frames import fit_poses
 
-        pm, ps = np.array(self.pairs_m), np.array(self.pairs_s)
-        a = align_grid_search(pm[:, :2], ps[:, :2])
-        fit = apply(a, pm)
-        err = np.hypot(*(fit[:, :2] - ps[:, :2]).T)
-        mtw = (float(a.offset[0]), float(a.offset[1]), float(a.rotation_rad))
-        return mtw, {"pairs": int(len(pm)), "mocap_to_world": list(mtw),
-                     "rotation_deg": math.degrees(a.rotation_rad),
-                     "mean_abs_error_m": float(a.mean_abs_error_m), "max_error_m": float(err.max()),
-                     "span_m": float(np.max(np.ptp(ps[:, :2], axis=0)))}
+        a, fit = fit_poses(np.array(self.pairs_m), np.array(self.pairs_s))
+        return (float(a.offset[0]), float(a.offset[1]), float(a.rotation_rad)), fit
 
     def result(self, *, t_end: float, outcome: str, why: str, extra: dict[str, Any]) -> SurveyResult:
         """The products and the report (``extra``: the run's own keys, merged in first)."""

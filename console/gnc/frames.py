@@ -130,6 +130,30 @@ def align_grid_search(src_xy: ArrayLike, dst_xy: ArrayLike, step_rad: float = 0.
     return Alignment(ssa(th), offset, float(cost[k]), n)
 
 
+def fit_poses(src: ArrayLike, ref: ArrayLike, step_rad: float = 0.005) -> tuple[Alignment, dict]:
+    """:func:`align_grid_search` on (n, 3) pose pairs [x, y, ψ] (``src`` in the frame to
+    be moved, ``ref`` the target frame) and how well it fits: ``pairs``,
+    ``mocap_to_world`` [dx, dy, dψ], ``rotation_deg``, ``mean_abs_error_m`` (per axis),
+    ``max_error_m``, ``heading_error_deg`` {mean, max} and ``span_m`` (the larger side of
+    the reference track's box) — the report of ``usv-console align`` and of a survey."""
+    src = np.asarray(src, dtype=float).reshape(-1, 3)
+    ref = np.asarray(ref, dtype=float).reshape(-1, 3)
+    a = align_grid_search(src[:, :2], ref[:, :2], step_rad=step_rad)
+    fit = apply(a, src)
+    pos_err = np.hypot(*(fit[:, :2] - ref[:, :2]).T)
+    head_err = ssa(ref[:, 2] - fit[:, 2])
+    return a, {
+        "pairs": int(len(src)),
+        "mocap_to_world": [float(a.offset[0]), float(a.offset[1]), float(a.rotation_rad)],
+        "rotation_deg": math.degrees(a.rotation_rad),
+        "mean_abs_error_m": float(a.mean_abs_error_m),
+        "max_error_m": float(pos_err.max()),
+        "heading_error_deg": {"mean": float(np.degrees(np.mean(head_err))),
+                              "max": float(np.degrees(np.max(np.abs(head_err))))},
+        "span_m": float(np.max(np.ptp(ref[:, :2], axis=0))),
+    }
+
+
 # --------------------------------------------------------------------------------------
 # On-line conversion of the redeployed SLAM pose (ch. 5.1.4, 6.5.2)
 # --------------------------------------------------------------------------------------
