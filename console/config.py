@@ -1362,6 +1362,9 @@ class SafetyConfig(_Validated):
     numbers) is refused: zero thrust and a latched stop [N]."""
     collision_monitor: bool = True
     """Run the collision monitor on the laser scan."""
+    zone_monitor: bool = True
+    """Halt (a latched stop, braking) when the hull swept over ``horizon_s`` would enter a
+    keep-out zone (console/gnc/zones.py, docs/zones.md)."""
     horizon_s: float = bounded(1.0, 0.0, 10.0, excl="lo")
     """How far ahead the hull is swept (current velocity + the commanded acceleration) [s]."""
     stop_clearance_m: float = bounded(0.05, 0.0, 5.0)

@@ -99,6 +99,10 @@ EXAMPLES = {
     ("POST", "/api/recording"): lambda rt: {"json": {"on": True}},
     ("PUT", "/api/map"): _map_upload,
     ("PATCH", "/api/config/dw"): lambda rt: {"json": {"alpha": 0.2}},
+    ("PUT", "/api/zones"): lambda rt: {"json": {"zones": [
+        {"kind": "keep_out", "polygon": [[14.0, 5.0], [15.0, 5.0], [15.0, 6.0]]}]}},
+    ("DELETE", "/api/zones"): lambda rt: {},
+    ("POST", "/api/survey"): lambda rt: {"json": {"action": "start", "drive": "teleop"}},
 }
 
 

@@ -35,6 +35,9 @@ def _examples() -> list[C.Command]:
              {"kind": "station_keep", "xy": [9.0, 3.0], "duration_s": 20.0},
              {"kind": "heading", "heading_rad": 1.5}, {"kind": "wait"}])),
         C.MissionControl("skip", 2), C.MissionControl("pause"), C.Teleop((0.1, -0.05), 5.0, "body"),
+        C.SetZones(({"kind": "keep_out", "polygon": [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]]},
+                    {"kind": "speed_limit", "polygon": [[3.0, 0.0], [4.0, 0.0], [4.0, 1.0]],
+                     "speed_mps": 0.1, "name": "slow"})),
     ]
 
 

@@ -58,6 +58,8 @@ log = logging.getLogger("console.api")
 
 MIB = 1 << 20
 JSON_BODY_LIMIT = 64 * 1024
+ZONES_BODY_LIMIT = 1 * MIB
+"""PUT /api/zones: 64 zones of 256 corners as JSON take ~0.4 MB."""
 """The largest JSON command body: a 100-waypoint mission is ~4 KB. Parsing and validating a
 1 MiB body of numbers holds the GIL (json, pydantic-core) long enough to make the GNC loop
 miss its deadline on a loaded machine, so anything larger is refused (413) unread."""
@@ -655,7 +657,8 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
     _offline_docs(app)
     app.state.runtime = runtime
     app.add_middleware(BodyLimitMiddleware, default_limit=JSON_BODY_LIMIT,
-                       limits={("PUT", "/api/map"): MAP_UPLOAD_LIMIT})
+                       limits={("PUT", "/api/map"): MAP_UPLOAD_LIMIT,
+                               ("PUT", "/api/zones"): ZONES_BODY_LIMIT})
     policy = auth if auth is not None else AuthPolicy()
     app.state.auth = policy
     # added last = outermost: token and Origin are checked before a body is even read
@@ -772,6 +775,37 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
         await _verdict(seq, 1.0)
         return {"seq": seq, "mode": str(runtime.snapshot().mode),
                 "deadman_s": runtime.config.teleop.deadman_s}
+
+    # ---------------------------------------------------------------- zones
+    def zones_out(seq: int = 0) -> dict:
+        return {"zones": [z.to_dict() for z in snap().zones], "seq": seq}
+
+    @app.get("/api/zones", response_model=S.ZonesOut, tags=["zones"],
+             summary="The keep-out and speed-limit zones in force")
+    def get_zones() -> dict:
+        """Every active zone (the scenario's and the operator's) in the map frame
+        (docs/zones.md)."""
+        return zones_out()
+
+    @app.put("/api/zones", response_model=S.ZonesOut, responses=_ERRORS_409, tags=["zones"],
+             summary="Replace every zone (keep-out and speed-limit polygons)")
+    async def put_zones(body: S.ZonesIn) -> dict:
+        """Replaces all zones. A keep-out zone is enforced by the planner (its cells grown
+        like walls), the Dynamic Window and the safety layer; a speed-limit zone caps the
+        speed inside it. Refused (422, nothing changes): a bad polygon, a speed_limit without
+        speed_mps, a zone outside the map, a keep-out zone over a mission item still to come.
+        Waits (at most 1 s) for the loop to apply it."""
+        seq = _cmd(runtime.set_zones, [z.model_dump(exclude_none=True) for z in body.zones])
+        await _verdict(seq, 1.0)
+        return zones_out(seq)
+
+    @app.delete("/api/zones", response_model=S.ZonesOut, responses=_ERRORS_409, tags=["zones"],
+                summary="Remove every zone")
+    async def delete_zones() -> dict:
+        """No zone in force afterwards (the scenario's come back with a reset)."""
+        seq = _cmd(runtime.set_zones, [])
+        await _verdict(seq, 1.0)
+        return zones_out(seq)
 
     # ---------------------------------------------------------------- obstacles
     @app.get("/api/obstacles", response_model=list[S.ObstacleOut], tags=["obstacles"],

@@ -95,6 +95,23 @@ class ObstacleIn(_Request):
     name: Annotated[str, Field(strict=True, max_length=64)] = ""
 
 
+class ZoneIn(_Request):
+    kind: Literal["keep_out", "speed_limit"] = Field(
+        description="keep_out: the vessel must not enter it (planner, Dynamic Window and "
+                    "safety layer); speed_limit: no faster than speed_mps inside it")
+    polygon: Annotated[list[Pair], Field(min_length=3, max_length=256)] = Field(
+        description="3 to 256 corners [[x, y], ...] in the map frame [m], closed implicitly "
+                    "(even-odd rule)")
+    speed_mps: Optional[Num] = Field(None, description="speed_limit only: the cap [m/s], "
+                                                       "0.01..1.0")
+    name: Annotated[str, Field(strict=True, max_length=64)] = ""
+
+
+class ZonesIn(_Request):
+    zones: Annotated[list[ZoneIn], Field(max_length=64)] = Field(
+        description="Every zone (replaces all; [] = none), at most 64 (docs/zones.md)")
+
+
 class ScenarioIn(_Request):
     name: Annotated[str, Field(strict=True, min_length=1, max_length=128)] = Field(
         description="Name of a built-in scenario (GET /api/scenarios lists them)")
@@ -279,6 +296,19 @@ class MissionProgressOut(BaseModel):
 class MissionControlOut(BaseModel):
     seq: int
     mission: Optional[MissionProgressOut]
+
+
+class ZoneOut(BaseModel):
+    kind: Literal["keep_out", "speed_limit"]
+    polygon: list[OutPair]
+    speed_mps: OutNum = None
+    name: str = ""
+
+
+class ZonesOut(BaseModel):
+    zones: list[ZoneOut]
+    seq: int = Field(0, description="The command's sequence number (0 for a read): the loop "
+                                    "has applied it once `applied_seq` in /api/state is >= this")
 
 
 class ObstacleId(BaseModel):

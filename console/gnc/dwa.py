@@ -208,6 +208,10 @@ class DWResult:
     """Predicted clearance to the tracked obstacles over the horizon of the evasive choice."""
     brake_clearance_m: float = float("nan")
     """The same for braking (the slowest reachable candidate), for the event log."""
+    speed_cap: np.ndarray | None = None
+    """(N,) the lowest speed-limit zone cap [m/s] along each candidate's trajectory (inf
+    where it touches none; console/gnc/zones.py); None without speed-limit zones. A
+    candidate faster than ``offset_factor`` times it is outside the window."""
 
     @property
     def n_candidates(self) -> int:
@@ -551,19 +555,24 @@ class DynamicWindow:
     def n_candidates(self) -> int:
         return int(self.accelerations.shape[0])
 
-    def candidates(self, velocity, v_lim: float) -> np.ndarray:
+    def candidates(self, velocity, v_lim: float, also: tuple[float, ...] = ()) -> np.ndarray:
         """The thesis' acceleration grid plus, past the thesis, ``edge_candidates``
         accelerations that take V̂ exactly to the window's speed limit ``v_lim`` in evenly
         spaced directions (kept when |a| <= a_max).  Without them the grid's velocity step
-        (2 a_max T_a / (steps - 1)) leaves the vessel cruising up to one step below v_lim."""
+        (2 a_max T_a / (steps - 1)) leaves the vessel cruising up to one step below v_lim.
+        ``also``: more speed limits to add such candidates for (a speed-limit zone's cap)."""
         k = int(self.cfg.edge_candidates)
-        if k <= 0 or v_lim <= 0:
+        if k <= 0:
             return self.accelerations
         v0 = _vec2("velocity", velocity)
         phi = np.arange(k) * (2.0 * math.pi / k)
-        a = (v_lim * np.stack([np.cos(phi), np.sin(phi)], axis=1) - v0) / self.t_accel
-        a = a[np.hypot(a[:, 0], a[:, 1]) <= self.cfg.accel_max_mps2]
-        return np.concatenate([self.accelerations, a]) if len(a) else self.accelerations
+        ring = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+        parts = [self.accelerations]
+        for lim in (v_lim, *also):
+            if lim > 0:
+                a = (lim * ring - v0) / self.t_accel
+                parts.append(a[np.hypot(a[:, 0], a[:, 1]) <= self.cfg.accel_max_mps2])
+        return np.concatenate(parts) if len(parts) > 1 else self.accelerations
 
     def predict(self, position, velocity, accelerations: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -585,7 +594,8 @@ class DynamicWindow:
                  movers: np.ndarray | None = None,
                  mover_rules: np.ndarray | None = None,
                  mover_weights: np.ndarray | None = None,
-                 projected: np.ndarray | None = None) -> DWResult:
+                 projected: np.ndarray | None = None,
+                 speed_cap: np.ndarray | None = None) -> DWResult:
         """Evaluate every candidate and choose one (see the module docstring).
 
         ``obstacles``: bool [nx, ny] of sensed + known occupied cells (not inflated), used
@@ -608,6 +618,11 @@ class DynamicWindow:
         against ``blocked`` without them (the movers themselves it predicts), else a vessel
         overtaken from astern stands inside its pursuer's projection and every move counts as
         blocked.
+        ``speed_cap`` (issue 18 item 3): float [nx, ny], each cell's speed cap [m/s] (inf:
+        none; console/gnc/zones.py ``speed_cap_grid``). A candidate whose trajectory (both
+        extensions included) touches a capped cell is outside the window when |v_c| >
+        ``offset_factor`` · the lowest cap it touches (the same offset as v_d: the command
+        v_c / offset_factor stays within the cap); edge candidates are added at that speed.
         """
         cfg = self.cfg
         res = float(resolution)
@@ -631,7 +646,24 @@ class DynamicWindow:
 
         v0 = _vec2("velocity", velocity)
         v_lim = cfg.offset_factor * v_d
-        acc = self.candidates(v0, v_lim)
+        cap = None
+        also: tuple[float, ...] = ()
+        if speed_cap is not None:
+            cap = np.asarray(speed_cap, dtype=float)
+            if cap.shape != obs.shape:
+                raise ValueError(f"speed_cap shape {cap.shape} != obstacles shape {obs.shape}")
+            # the lowest cap the window can reach: edge candidates at that speed too
+            p0 = _vec2("position", position)
+            reach = (float(np.hypot(*v0)) + cfg.accel_max_mps2 * self.t_accel) * self._t[-1] + res
+            i0, i1 = (int(math.floor((p0[0] - ox + d * reach) / res)) for d in (-1.0, 1.0))
+            j0, j1 = (int(math.floor((p0[1] - oy + d * reach) / res)) for d in (-1.0, 1.0))
+            sub = cap[max(0, i0):max(0, i1 + 1), max(0, j0):max(0, j1 + 1)]
+            low = float(sub.min()) if sub.size else math.inf
+            if cfg.offset_factor * low < v_lim:
+                also = (cfg.offset_factor * low,)
+            else:
+                cap = None  # nothing within reach is capped below v_d
+        acc = self.candidates(v0, v_lim, also)
         vel, traj = self.predict(position, v0, acc)
         n_c = vel.shape[0]
 
@@ -694,6 +726,13 @@ class DynamicWindow:
         speed = np.hypot(vel[:, 0], vel[:, 1])
         acc_ok = np.hypot(acc[:, 0], acc[:, 1]) <= cfg.accel_max_mps2 * (1.0 + _TOL) + _TOL
         in_window = acc_ok & (speed <= v_lim * (1.0 + _TOL) + _TOL)
+        cap_n = None
+        if cap is not None:
+            nx_c, ny_c = cap.shape
+            ci = np.clip(np.floor((traj[:, :, 0] - ox) / res).astype(np.intp), 0, nx_c - 1)
+            cj = np.clip(np.floor((traj[:, :, 1] - oy) / res).astype(np.intp), 0, ny_c - 1)
+            cap_n = cap[ci, cj].min(axis=1)
+            in_window &= speed <= cfg.offset_factor * cap_n * (1.0 + _TOL) + _TOL
         v_safe = np.sqrt(2.0 * np.maximum(dist, 0.0) * cfg.brake_mps2)
         safe_speed = (np.abs(vel[:, 0]) <= v_safe + _TOL) & (np.abs(vel[:, 1]) <= v_safe + _TOL)
         intersects = np.empty(n_c, dtype=np.bool_)
@@ -768,6 +807,7 @@ class DynamicWindow:
             in_window=in_window, safe_speed=safe_speed, intersects=intersects,
             admissible=admissible, reason=reason, best=best, command=command,
             fallback=fallback, fallback_clearance_m=fb_clear, brake_clearance_m=brake_clear,
+            speed_cap=cap_n,
         )
 
     def _mover_clearance(self, traj: np.ndarray, mv: np.ndarray) -> np.ndarray:

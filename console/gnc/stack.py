@@ -51,6 +51,7 @@ from console.gnc.planner import PlanningError, plan
 from console.gnc.slam import HectorSLAM, SlamResult
 from console.gnc.tracking import ObstacleTracker, Track
 from console.gnc.types import Event, Scan, SensorFrame, blind_radians, in_sectors
+from console.gnc.zones import Zone, ZoneLayers, zone_layers, zones_of
 
 VirtualSource = Callable[[float], "np.ndarray | None"]
 """``f(t) -> bool mask [nx, ny]`` of the virtual obstacles' cells at time t (or None)."""
@@ -168,6 +169,8 @@ class Snapshot:
     """The navigator's last :class:`FusionResult` (frozen), None without one."""
     mission: MissionProgress | None = None
     """The mission's items, current item and progress (console/gnc/mission.py)."""
+    zones: tuple[Zone, ...] = ()
+    """The active keep-out and speed-limit zones (console/gnc/zones.py, docs/zones.md)."""
 
 
 def plan_route(
@@ -268,6 +271,9 @@ class GNCStack:
         self.allocator = ThrustAllocator(config.vessel)
         self.hold_gains = self._hold_gains_of(config)
         """Station keeping's position loop (console/gnc/mission.py), from ``[mission]``."""
+        self.zones: tuple[Zone, ...] = ()
+        """Keep-out and speed-limit zones (:meth:`set_zones`); kept over missions and resets."""
+        self._zone_layers: ZoneLayers | None = None
         self.reset()
 
     @property
@@ -546,6 +552,49 @@ class GNCStack:
                 los.set_path(self.route.points, t)
             self.los = los
 
+    def set_zones(self, zones, t: float = 0.0) -> None:
+        """Replace the zones (console/gnc/zones.py; plain dicts or :class:`Zone`, validated:
+        :class:`~console.gnc.zones.ZoneError` on bad input, nothing changed). A mission in
+        transit is planned again from where the vessel is (docs/zones.md)."""
+        new = zones_of(list(zones))
+        if new == self.zones:
+            return
+        self.zones = new
+        self._zone_layers = None
+        zl = self.zone_layers()
+        given = self._given_route
+        if given is not None and zl is not None and zl.keep_out is not None:
+            # a route handed in (a recording's first) that crosses a keep-out zone was planned
+            # without it: plan afresh (one that keeps clear was planned with it: follow it)
+            seg = np.diff(given, axis=0)
+            n = max(2, int(np.hypot(seg[:, 0], seg[:, 1]).sum() / (0.25 * zl.resolution)))
+            s = np.linspace(0.0, len(given) - 1.0, n)
+            k = np.minimum(s.astype(int), len(given) - 2)
+            pts = given[k] + (s - k)[:, None] * seg[k]
+            if any(zl.cell_in(zl.keep_out, p) for p in pts):
+                self._given_route = None
+        n_k = sum(z.kind == "keep_out" for z in new)
+        self._event(t, "zones", f"zones set: {n_k} keep-out, {len(new) - n_k} speed-limit")
+        if self.mode in (Mode.FOLLOWING, Mode.NO_PATH):
+            # (a hold plans its next leg when it ends, a failsafe stop when it resumes)
+            self.replan_mission(t)
+
+    def zone_layers(self) -> ZoneLayers | None:
+        """The zones on the map grid (cached; None without zones): keep-out cells raw and
+        grown for A*, the DW and the hull, their outline cells, the speed caps."""
+        if not self.zones:
+            return None
+        g, cfg = self.world.grid, self.config
+        key = (g.shape, g.resolution, g.origin, cfg.planner.inflation_radius_m,
+               cfg.vessel.hull_radius_m, cfg.map.local_inflation_m)
+        zl = self._zone_layers
+        if zl is None or zl.key != key:
+            zl = self._zone_layers = zone_layers(
+                self.zones, g.shape, g.resolution, g.origin, key=key,
+                global_m=cfg.planner.inflation_radius_m, hull_m=cfg.vessel.hull_radius_m,
+                local_m=cfg.vessel.hull_radius_m + cfg.map.local_inflation_m)
+        return zl
+
     def set_map(self, grid: OccupancyGrid) -> None:
         """Replace the a-priori map (sensor and virtual layers start over)."""
         self.world.set_prior(grid)
@@ -575,6 +624,9 @@ class GNCStack:
         assert self.nav is not None
         pos = self.nav.eta[:2]
         blocked = self.world.global_blocked()
+        zl = self.zone_layers()
+        if zl is not None and zl.keep_out is not None:  # grown like walls (docs/zones.md)
+            blocked = blocked | zl.global_blocked
         weight = self.world.local_weight(pos) if kind == "replan" else None
         targets = self.mission.targets() if self.mission is not None else self.waypoints
         route, reason = plan_route(self.map, pos, targets, self.config,
@@ -868,6 +920,7 @@ class GNCStack:
             out = dataclasses.replace(out, velocity_xy=np.asarray(out.velocity_xy) * scale,
                                       reason=f"{why}: speed {100 * scale:.0f} %")
         out = self._blind_slowdown(out, nav)
+        out = self._zone_speed_cap(out, nav)
         self.guidance = out
         lat = cfg.loop.guidance_latency_s
         if lat > 0.0:  # the thesis' pipeline: the command arrives an iteration later
@@ -896,6 +949,21 @@ class GNCStack:
             return out
         why = f"toward a LIDAR blind sector: speed {100 * f:.0f} %"
         return dataclasses.replace(out, velocity_xy=v * f,
+                                   reason=f"{out.reason}; {why}" if out.reason else why)
+
+    def _zone_speed_cap(self, out: GuidanceOutput, nav: NavEstimate | None) -> GuidanceOutput:
+        """Inside a speed-limit zone no command is faster than its cap (teleoperation, the
+        DW switched off; the DW itself keeps its candidates within it ahead of the zone)."""
+        zl = self.zone_layers()
+        if zl is None or zl.speed_cap is None or nav is None or not nav.valid:
+            return out
+        cap = zl.cap_at(nav.eta[:2])
+        v = np.asarray(out.velocity_xy, dtype=float)
+        sp = float(np.hypot(v[0], v[1]))
+        if not sp > cap:
+            return out
+        why = f"speed-limit zone: {cap:g} m/s"
+        return dataclasses.replace(out, velocity_xy=v * (cap / sp),
                                    reason=f"{out.reason}; {why}" if out.reason else why)
 
     def _heading(self, default: float) -> float:
@@ -997,6 +1065,10 @@ class GNCStack:
         target = self.los.carrot(pos, reach)
         if blocked_local is None:
             blocked_local = self.world.local_blocked(pos)
+        zl = self.zone_layers()
+        keep_out = zl is not None and zl.keep_out is not None and not zl.inside_keep_out(pos)
+        if keep_out:  # the zone's cells as obstacles (not when the vessel is in it: out first)
+            blocked_local = blocked_local | zl.local_blocked
         c = g.world_to_cell(pos)
         # inside a mover's projected area is not "an obstacle came to us": the DW predicts the
         # mover itself, and the escape rule (no move that nears a static obstacle) would forbid
@@ -1010,6 +1082,9 @@ class GNCStack:
             # would "intersect" and the DW would brake for ever.  Check against the hull
             # alone so the candidates that move away stay admissible.
             blocked_local = self.world.local_blocked(pos, margin_m=0.0)
+            if keep_out:  # the hull alone, or the zone's own cells when the hull is in that
+                blocked_local = blocked_local | (zl.keep_out if zl.cell_in(zl.hull_blocked, pos)
+                                                 else zl.hull_blocked)
         movers = rules = weights = None
         if dc.predict_moving:
             movers, ids = self._movers(t)
@@ -1018,11 +1093,13 @@ class GNCStack:
             else:
                 self.encounter_types = {}
         res = self.dw.evaluate(position=pos, velocity=nav.v_xy, target=target, desired_speed=speed,
-                               obstacles=self.world.occupied(), blocked=blocked_local,
+                               obstacles=(self.world.occupied() | zl.outline if keep_out
+                                          else self.world.occupied()), blocked=blocked_local,
                                resolution=g.resolution, origin=g.origin, escape=escape,
                                movers=movers, mover_rules=rules,
                                mover_weights=weights,
-                               projected=self.world.projected if dc.predict_moving else None)
+                               projected=self.world.projected if dc.predict_moving else None,
+                               speed_cap=None if zl is None else zl.speed_cap)
         reason = ""
         if res.best < 0:
             self.dw_none_ticks += 1
@@ -1275,4 +1352,5 @@ class GNCStack:
             fusion=self.navigator.last_fusion if self.navigator is not None else None,
             mission=None if self.mission is None else self.mission.progress(
                 self._t_last_control or 0.0, None if self.nav is None else self.nav.eta[:2]),
+            zones=self.zones,
         )

@@ -45,10 +45,12 @@ from console.runtime.commands import (
     Seek,
     SetMission,
     SetSpeed,
+    SetZones,
     Stop,
     SwitchBackend,
     UploadMap,
     apply,
+    zones_stack,
     check_free,
     mission_control,
     teleop_stack,
@@ -276,6 +278,8 @@ class ConsoleSnapshot:
     heading_ref: float | None = None
     """The guidance's heading to hold ψ_d [rad] (``GuidanceOutput.heading_d``; None without
     guidance): the console's heading plot draws the heading against it."""
+    zones: tuple = ()
+    """The active keep-out and speed-limit zones (console/gnc/zones.py ``Zone``; docs/zones.md)."""
     """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recording/store.py)."""
 
 
@@ -722,6 +726,7 @@ class ConsoleRuntime:
             recording=self._recording_brief(), applied_seq=self.applied_seq,
             mission=(st.mission.to_dict() if getattr(st, "mission", None) is not None else None),
             heading_ref=(float(g.heading_d) if g is not None and math.isfinite(g.heading_d) else None),
+            zones=st.zones,
         )
         self._snapshot = snap
 
@@ -867,7 +872,7 @@ class ConsoleRuntime:
     def start_survey(self, drive: str = "explore") -> dict[str, Any]:
         """Restart the run on this console's scenario as a survey (console/live/survey.py);
         refused on hardware, on a replay and while recording."""
-        from console.apps.survey import SurveyError, survey_config, survey_scenario
+        from console.missions.survey import SurveyError, survey_config, survey_scenario
         from console.live.survey import DRIVES, ConsoleSurvey
 
         if drive not in DRIVES:
@@ -1052,6 +1057,14 @@ class ConsoleRuntime:
     def remove_obstacle(self, oid: int) -> None:
         self.submit(RemoveObstacle(oid))
 
+    def set_zones(self, zones: list[dict]) -> int:
+        """Replace every keep-out and speed-limit zone (plain ``{"kind", "polygon",
+        "speed_mps"?, "name"?}``; [] = none; docs/zones.md). Bad input raises
+        :class:`CommandError` with the reason and changes nothing. Returns the sequence number."""
+        if not isinstance(zones, (list, tuple)):
+            raise CommandError("zones must be a list of zones")
+        return self.submit(SetZones(tuple(zones)))
+
     def stop(self) -> None:
         """STOP: thrusters to zero at once, and held there until a new mission or resume
         sent after it (a command queued before the STOP does not undo it)."""
@@ -1211,6 +1224,11 @@ class ConsoleRuntime:
     def do_teleop(self, cmd: Teleop) -> None:
         teleop_stack(self.stack, cmd, self.clock.now())
         self._rec_command(cmd)
+
+    def do_zones(self, cmd: SetZones) -> None:
+        zones_stack(self.stack, self.loop, cmd, self.clock.now())
+        self._rec_command(cmd)
+        self._operator_event(f"zones replaced: {len(cmd.zones)} zone(s)")
 
     def do_remove_obstacle(self, oid: int) -> None:  # queued after the add: it exists by now
         self.live.obstacles.pop(oid, None)
@@ -1428,6 +1446,9 @@ class ConsoleRuntime:
                 self._rec_t0 = t0
                 rec.skip_events(self.stack)
                 self._rec = rec
+                if self.stack.zones != tuple(getattr(self.scenario, "zones", ())):
+                    # zones set before the recording: its re-simulation starts with them
+                    self._rec_command(SetZones(tuple(z.to_dict() for z in self.stack.zones)))
                 self.stack.add_event(t0, "recording", f"recording started: {path.name} "
                                                       f"(console t = {t0:.2f} s is 0 in the file)")
 
@@ -1525,6 +1546,12 @@ class _ReplayTarget:
     def do_teleop(self, cmd: Teleop) -> None:
         try:
             teleop_stack(self.rt.stack, cmd, self.rt.clock.now())
+        except CommandError:
+            pass  # as in the recording: it was refused there too
+
+    def do_zones(self, cmd: SetZones) -> None:
+        try:
+            zones_stack(self.rt.stack, self.rt.loop, cmd, self.rt.clock.now())
         except CommandError:
             pass  # as in the recording: it was refused there too
 

@@ -4,7 +4,7 @@ survey``) or driven by the operator (``/teleop``), and the products saved on req
 
 ``POST /api/survey {"action": "start", "drive": "explore" | "teleop"}`` restarts the run on
 the console's scenario as a survey (every cell unknown, the in-loop SLAM on, unknown cells
-not water for the planner: ``console.apps.survey.survey_config``); ``stop`` ends the
+not water for the planner: ``console.missions.survey.survey_config``); ``stop`` ends the
 exploring (the vessel holds; what was gathered stays); ``save`` with a ``name`` writes
 ``NAME.yaml/.pgm`` (the SLAM map), ``NAME.mocap.toml`` (thesis 5.1.3), ``NAME.png`` and
 ``NAME.json`` into ``<recordings folder>/surveys/``. ``GET /api/survey`` says how far it is.
@@ -24,14 +24,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from console.apps.survey import Surveyor, SurveyResult, write_products
+from console.missions.survey import SurveyResult, Surveyor, write_products
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
 DRIVES = ("explore", "teleop")
 
 
 class ConsoleSurvey:
-    """One survey on the console: the :class:`~console.apps.survey.Surveyor` and its state."""
+    """One survey on the console: the :class:`~console.missions.survey.Surveyor` and its state."""
 
     def __init__(self, stack: Any, scenario: Any, drive: str, t0: float,
                  on_goal: Callable[[np.ndarray, float], None],

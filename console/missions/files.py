@@ -7,11 +7,13 @@ QGroundControl ``.plan`` import/export through a fixed basin origin.
     {"format": "usv-console.mission", "version": 1,
      "origin": {"lat_deg": 63.4385, "lon_deg": 10.3999},      # optional, informative
      "items": [{"kind": "waypoint", "xy": [5.0, 3.2], "speed_mps": 0.15}, ...],
-     "zones": [{"kind": "keep_out", "polygon": [[x, y], ...]}]}
+     "zones": [{"kind": "keep_out", "polygon": [[x, y], ...]},
+               {"kind": "speed_limit", "polygon": [[x, y], ...], "speed_mps": 0.1,
+                "name": "harbour"}]}
 
 ``items`` are :class:`console.gnc.mission.MissionItem` dicts (``x`` north, ``y`` east,
-metres in the map frame).  ``zones`` are carried through files and ``.plan`` geofences;
-**the stack does not enforce them yet** (issue 18 item 3 is open).
+metres in the map frame).  ``zones`` are :class:`console.gnc.zones.Zone` dicts, enforced by
+the stack once set (docs/zones.md).
 
 **QGroundControl ``.plan``** (MAVLink mission items in WGS84).  The map frame's origin sits
 at ``(lat0, lon0)`` (``[mission] origin_lat_deg / origin_lon_deg``), x north and y east, so
@@ -30,6 +32,9 @@ wait T s               NAV_DELAY 93 (T)
 wait, no T             NAV_DELAY 93 (-1, -1, -1, -1): "until told" (our convention)
 speed_mps of an item   DO_CHANGE_SPEED 178 (1 = ground speed, v, -1) just before it
 keep-out zone          geoFence polygon, inclusion false
+speed-limit zone       ``usvConsole.speedLimitZones`` (our key at the plan's top level:
+                       QGroundControl has no speed zones and keeps keys it does not know)
+zone names             ``usvConsole.keepOutNames`` {fence index: name}, and in the above
 =====================  =============================================================
 
 Importing, a NAV_WAYPOINT with a hold time > 0 or a yaw is a station-keep; a
@@ -47,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from console.gnc.mission import MAX_ITEMS, ItemKind, MissionError, MissionItem, items_of
+from console.gnc.zones import MAX_ZONE_POINTS, MAX_ZONES, SPEED_RANGE, ZoneError, zones_of
 
 __all__ = ["FORMAT", "MISSION_SCHEMA", "MissionFile", "MissionFileError", "Origin",
            "load", "load_plan", "mission_from_plan", "plan_from_mission", "save",
@@ -55,8 +61,8 @@ __all__ = ["FORMAT", "MISSION_SCHEMA", "MissionFile", "MissionFileError", "Origi
 FORMAT = "usv-console.mission"
 VERSION = 1
 MAX_FILE_BYTES = 4 * 1024 * 1024
-MAX_ZONE_POINTS = 256
-MAX_ZONES = 64
+EXTENSION_KEY = "usvConsole"
+"""Our key at the top level of a ``.plan``: what QGroundControl has no field for."""
 
 NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_DELAY = 16, 17, 93
 CONDITION_YAW, DO_CHANGE_SPEED = 115, 178
@@ -113,6 +119,9 @@ class MissionFile:
 _NUM = {"type": "number"}
 _XY = {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 2,
        "description": "[x north, y east] in the map frame [m]"}
+_POLY = {"type": "array", "items": _XY, "minItems": 3, "maxItems": MAX_ZONE_POINTS,
+         "description": "corners in the map frame, closed implicitly (even-odd rule)"}
+_NAME = {"type": "string", "maxLength": 64}
 MISSION_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "$id": "https://usv-console.example/mission.schema.json",
@@ -143,34 +152,28 @@ MISSION_SCHEMA: dict[str, Any] = {
              "properties": {"kind": {"const": "wait"},
                             "duration_s": {"type": "number", "minimum": 0}}},
         ]}},
-        "zones": {"type": "array", "maxItems": MAX_ZONES, "items": {
-            "type": "object", "additionalProperties": False, "required": ["kind", "polygon"],
-            "properties": {"kind": {"enum": ["keep_out"]},
-                           "polygon": {"type": "array", "items": _XY, "minItems": 3,
-                                       "maxItems": MAX_ZONE_POINTS}}}},
+        "zones": {"type": "array", "maxItems": MAX_ZONES, "items": {"oneOf": [
+            {"type": "object", "additionalProperties": False, "required": ["kind", "polygon"],
+             "properties": {"kind": {"const": "keep_out"}, "polygon": _POLY, "name": _NAME}},
+            {"type": "object", "additionalProperties": False,
+             "required": ["kind", "polygon", "speed_mps"],
+             "properties": {"kind": {"const": "speed_limit"}, "polygon": _POLY,
+                            "speed_mps": {"type": "number", "minimum": SPEED_RANGE[0],
+                                          "maximum": SPEED_RANGE[1]},
+                            "name": _NAME}},
+        ]}},
     },
 }
 
 
 def _zones(raw: Any, where: str) -> tuple[dict[str, Any], ...]:
+    """Zones checked as the stack checks them (console/gnc/zones.py), as plain dicts."""
     if raw is None:
         return ()
-    if not isinstance(raw, list) or len(raw) > MAX_ZONES:
-        raise MissionFileError(f"{where}: zones must be a list of at most {MAX_ZONES} zones")
-    out = []
-    for i, z in enumerate(raw):
-        w = f"{where}: zones[{i}]"
-        if not isinstance(z, dict) or set(z) - {"kind", "polygon"} or z.get("kind") != "keep_out":
-            raise MissionFileError(f"{w}: expected {{kind: keep_out, polygon: [[x, y], ...]}}")
-        poly = z.get("polygon")
-        if not (isinstance(poly, list) and 3 <= len(poly) <= MAX_ZONE_POINTS and all(
-                isinstance(p, (list, tuple)) and len(p) == 2 and all(
-                    not isinstance(c, bool) and isinstance(c, (int, float)) and math.isfinite(c)
-                    and abs(c) <= 1e5 for c in p) for p in poly)):
-            raise MissionFileError(f"{w}: polygon must be 3 to {MAX_ZONE_POINTS} points [x, y] "
-                                   "in metres")
-        out.append({"kind": "keep_out", "polygon": [[float(p[0]), float(p[1])] for p in poly]})
-    return tuple(out)
+    try:
+        return tuple(z.to_dict() for z in zones_of(raw))
+    except ZoneError as e:
+        raise MissionFileError(f"{where}: {e}") from None
 
 
 # ------------------------------------------------------------------------------ JSON
@@ -279,9 +282,21 @@ def plan_from_mission(mission: MissionFile, origin: Origin, *, cruise_speed: flo
         else:  # wait
             d = -1 if it.duration_s is None else it.duration_s
             items.append(_si(NAV_DELAY, [d, -1, -1, -1, 0, 0, 0], len(items) + 1))
-    polygons = [{"inclusion": False, "version": 1,
-                 "polygon": [list(origin.to_latlon(x, y)) for x, y in z["polygon"]]}
-                for z in mission.zones]
+    def latlon(z: dict[str, Any]) -> list[list[float]]:
+        return [list(origin.to_latlon(x, y)) for x, y in z["polygon"]]
+
+    polygons, speed, names = [], [], {}
+    for i, z in enumerate(mission.zones):
+        if z["kind"] == "keep_out":
+            if z.get("name"):
+                names[str(len(polygons))] = z["name"]
+            polygons.append({"inclusion": False, "version": 1, "polygon": latlon(z)})
+        else:
+            speed.append({"at": i, "polygon": latlon(z), "speed_mps": z["speed_mps"],
+                          **({"name": z["name"]} if z.get("name") else {})})
+    ext = {}
+    if speed or names:
+        ext = {EXTENSION_KEY: {"version": 1, "speedLimitZones": speed, "keepOutNames": names}}
     return {
         "fileType": "Plan", "version": 1, "groundStation": "usv-console",
         "mission": {"version": 2, "firmwareType": 0, "vehicleType": VEHICLE_SURFACE_BOAT,
@@ -290,6 +305,7 @@ def plan_from_mission(mission: MissionFile, origin: Origin, *, cruise_speed: flo
                     "plannedHomePosition": [origin.lat_deg, origin.lon_deg, 0], "items": items},
         "geoFence": {"version": 2, "circles": [], "polygons": polygons},
         "rallyPoints": {"version": 2, "points": []},
+        **ext,
     }
 
 
@@ -367,20 +383,47 @@ def mission_from_plan(plan: Any, origin: Origin | None = None, where: str = "pla
             d["speed_mps"] = speed
             speed = None
         out.append(d)
-    zones = []
+    zones: list[dict[str, Any]] = []
+    ext = plan.get(EXTENSION_KEY) or {}
+    if not isinstance(ext, dict):
+        raise MissionFileError(f"{where}: {EXTENSION_KEY} must be an object")
+    names = ext.get("keepOutNames") or {}
+    if not isinstance(names, dict):
+        raise MissionFileError(f"{where}: {EXTENSION_KEY}.keepOutNames must be an object")
+
+    def local(pts: Any, w: str) -> list[list[float]]:
+        if not isinstance(pts, list) or len(pts) > MAX_ZONE_POINTS:
+            raise MissionFileError(f"{w}: polygon missing (or over {MAX_ZONE_POINTS} points)")
+        try:
+            return [[round(c, 9) for c in origin.to_xy(float(a), float(b))] for a, b in pts]
+        except (TypeError, ValueError):
+            raise MissionFileError(f"{w}: expected [[lat, lon], ...]") from None
+
     fence = plan.get("geoFence") or {}
     for j, poly in enumerate(fence.get("polygons", []) if isinstance(fence, dict) else []):
         if not isinstance(poly, dict) or poly.get("inclusion", True):
             continue  # an inclusion fence (operating region) is not a keep-out zone
-        pts = poly.get("polygon")
-        if not isinstance(pts, list):
-            raise MissionFileError(f"{where}: geoFence.polygons[{j}]: polygon missing")
-        try:
-            zones.append({"kind": "keep_out", "polygon": [
-                [round(c, 9) for c in origin.to_xy(float(a), float(b))] for a, b in pts]})
-        except (TypeError, ValueError):
-            raise MissionFileError(f"{where}: geoFence.polygons[{j}]: expected [[lat, lon], ...]") \
-                from None
+        z: dict[str, Any] = {"kind": "keep_out",
+                             "polygon": local(poly.get("polygon"), f"{where}: geoFence.polygons[{j}]")}
+        if names.get(str(j)):
+            z["name"] = names[str(j)]
+        zones.append(z)
+    speed = ext.get("speedLimitZones") or []
+    if not isinstance(speed, list) or len(speed) > MAX_ZONES:
+        raise MissionFileError(f"{where}: {EXTENSION_KEY}.speedLimitZones must be a list of at "
+                               f"most {MAX_ZONES}")
+    for j, sz in enumerate(speed):
+        w = f"{where}: {EXTENSION_KEY}.speedLimitZones[{j}]"
+        if not isinstance(sz, dict):
+            raise MissionFileError(f"{w}: expected {{polygon, speed_mps, at?, name?}}")
+        z = {"kind": "speed_limit", "polygon": local(sz.get("polygon"), w),
+             "speed_mps": sz.get("speed_mps")}
+        if sz.get("name"):
+            z["name"] = sz["name"]
+        at = sz.get("at")
+        k = at if isinstance(at, int) and not isinstance(at, bool) and 0 <= at <= len(zones) \
+            else len(zones)
+        zones.insert(k, z)  # where it was among the zones when written
     try:
         items = items_of(out)
     except MissionError as e:

@@ -164,6 +164,8 @@ class Scenario:
     goal is a position or a waypoint list (``waypoints`` holds the items' positions)."""
     disturbance: Disturbance = field(default_factory=Disturbance)
     """Current, drift force and gusts of ``[disturbance]`` (the simulator's, every profile)."""
+    zones: tuple = ()
+    """Keep-out and speed-limit zones of ``[[zones]]`` (console/gnc/zones.py ``Zone``)."""
 
     @property
     def goal(self) -> np.ndarray:
@@ -373,7 +375,7 @@ def _parse_sensors(d: Mapping[str, Any], src: str) -> SensorFaults:
 
 
 _TOP_KEYS = {"name", "description", "time_limit_s", "seed", "map", "start", "goal", "obstacles", "config",
-             "sensors", "profile", "disturbance"}
+             "sensors", "profile", "disturbance", "zones"}
 
 
 def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir: Path | None = None,
@@ -463,6 +465,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
     raw_obs = _list(d.get("obstacles", []), src, "obstacles", MAX_OBSTACLES, "[[obstacles]] tables")
     obstacles = tuple(_parse_obstacle(o, src, f"obstacles[{i}]") for i, o in enumerate(raw_obs))
     sensors = _parse_sensors(d, src)
+    zones = _parse_zones(d.get("zones", []), src, grid, start, wkey, wps)
 
     # ---------------------------------------------------------------- semantic checks
     x0, x1, y0, y1 = grid.extent
@@ -532,8 +535,34 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
         name=name, truth_map=truth, prior_map=prior, start=start, waypoints=wps,
         time_limit_s=time_limit, obstacles=obstacles, config=cfg, map_known=known,
         seed=int(seed_v), description=description, source=source, raw=dict(d), sensors=sensors,
-        items=items, disturbance=dist,
+        items=items, disturbance=dist, zones=zones,
     )
+
+
+def _parse_zones(v: Any, src: str, grid: OccupancyGrid, start: np.ndarray, wkey: list[str],
+                 wps: np.ndarray) -> tuple:
+    """``[[zones]]`` (docs/scenarios.md, docs/zones.md): each {kind, polygon, speed_mps, name};
+    a zone must cover part of the map, and the start and the goal points must lie outside
+    every keep-out zone."""
+    from console.gnc.zones import MAX_ZONES, Zone, ZoneError, contains, raster_mask
+
+    raw = _list(v, src, "zones", MAX_ZONES, "[[zones]] tables")
+    out = []
+    for i, z in enumerate(raw):
+        key = f"zones[{i}]"
+        try:
+            zone = Zone.from_dict(z)
+        except ZoneError as e:
+            raise _err(src, key, str(e)) from None
+        if not raster_mask(zone, grid.shape, grid.resolution, grid.origin).any():
+            x0, x1, y0, y1 = grid.extent
+            raise _err(src, key, f"lies outside the map x [{x0:g}, {x1:g}), y [{y0:g}, {y1:g})")
+        out.append(zone)
+    for k, p in [("start.pose", start[:2]), *zip(wkey, wps)]:
+        for i, zone in enumerate(out):
+            if bool(contains([zone], np.asarray(p, float)[:2])):
+                raise _err(src, k, f"({p[0]:g}, {p[1]:g}) is inside zones[{i}], a keep-out zone")
+    return tuple(out)
 
 
 def builtin_scenario_dir() -> Path:

@@ -420,6 +420,14 @@ class ResimTarget:
         except CommandError:
             pass  # refused in the recorded run too
 
+    def do_zones(self, cmd: Any) -> None:
+        from console.runtime.commands import CommandError, zones_stack
+
+        try:
+            zones_stack(self.stack, self.loop, cmd, self.t)
+        except CommandError:
+            pass  # refused in the recorded run too
+
     def do_add_obstacle(self, cmd: Any) -> None:
         if cmd.virtual:
             self.virtual.add(cmd.id, cmd.obstacle(t_center=cmd.at_s or 0.0))

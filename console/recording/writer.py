@@ -218,7 +218,8 @@ SCHEMAS: dict[str, dict] = {
                                                    "control tick of the file (0 = the first)"},
         "kind": {"type": "string", "enum": [
             "mission", "mission_control", "obstacle_add", "obstacle_remove", "stop", "resume",
-            "pause", "speed", "dw", "map", "backend", "scenario", "seek", "reset", "teleop"]},
+            "pause", "speed", "dw", "map", "backend", "scenario", "seek", "reset", "teleop",
+            "zones"]},
         "args": {"type": "object"},
     }, required=["timestamp", "tick", "kind", "args"], title="usv.OperatorCommand",
         desc="What the console's operator changed, in a form re-simulation applies again"),

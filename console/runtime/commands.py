@@ -123,6 +123,18 @@ class Teleop(Command):
 TELEOP_FRAMES = ("world", "body")
 
 
+@_kind("zones")
+@dataclass(frozen=True)
+class SetZones(Command):
+    """Replace the keep-out and speed-limit zones (console/gnc/zones.py; docs/zones.md):
+    ``zones`` as plain ``{"kind", "polygon", "speed_mps"?, "name"?}`` objects, () = none."""
+
+    zones: tuple = ()
+
+    def args(self) -> dict[str, Any]:
+        return {"zones": [z.to_dict() if hasattr(z, "to_dict") else dict(z) for z in self.zones]}
+
+
 @_kind("obstacle_add")
 @dataclass(frozen=True)
 class AddObstacle(Command):
@@ -280,6 +292,13 @@ def from_dict(d: Any) -> Command:
                 at_s=None if a.get("at_s") is None else float(a["at_s"]))
         if cls is RemoveObstacle:
             return RemoveObstacle(int(a["id"]))
+        if cls is SetZones:
+            from console.gnc.zones import ZoneError, zones_of
+
+            try:
+                return SetZones(tuple(z.to_dict() for z in zones_of(a["zones"])))
+            except ZoneError as e:
+                raise ValueError(str(e)) from None
         if cls is Teleop:
             return Teleop(_pair(a["velocity"]), float(a.get("rate_dps", 0.0)),
                           str(a.get("frame", "world")))
@@ -395,6 +414,40 @@ def check_free(snapshot: Any, p: np.ndarray, what: str = "goal") -> None:
             raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside obstacle {o.id}")
 
 
+def check_zones(snapshot: Any, p: np.ndarray, what: str = "goal", zones: Any = None) -> None:
+    """Not inside a keep-out zone (``zones``, default the snapshot's; docs/zones.md)."""
+    from console.gnc.zones import KEEP_OUT
+
+    for i, z in enumerate(getattr(snapshot, "zones", ()) if zones is None else zones):
+        if z.kind == KEEP_OUT and bool(z.contains(np.asarray(p, float)[:2])):
+            name = f" {z.name!r}" if z.name else ""
+            raise CommandError(f"{what} ({p[0]:g}, {p[1]:g}) is inside keep-out zone {i}{name}")
+
+
+def _zone_water(snapshot: Any, blocked: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(``blocked`` with the snapshot's keep-out zones grown like walls, its water labels);
+    None without keep-out zones. Cached with the map's own (per map version and zones)."""
+    zones = tuple(z for z in getattr(snapshot, "zones", ()) if z.kind == "keep_out")
+    m = snapshot.map
+    if not zones or not hasattr(m, "inflation_radius_m"):
+        return None
+    cache = getattr(m, "_cache", None)
+    hit = cache.get("zone_water") if cache is not None else None
+    if hit is not None and hit[0] == zones:
+        return hit[1]
+    from scipy import ndimage
+
+    from console.gnc.inflate import inflate
+    from console.gnc.zones import keep_out_mask
+
+    ko = keep_out_mask(zones, m.shape, m.resolution, m.origin)
+    zb = blocked | inflate(ko, m.inflation_radius_m / m.resolution)
+    out = (zb, ndimage.label(~zb)[0])
+    if cache is not None:
+        cache["zone_water"] = (zones, out)  # one set of zones at a time
+    return out
+
+
 def check_reachable(snapshot: Any, points: list[tuple[float, float]],
                     names: list[str] | None = None) -> None:
     """Every point can be reached by water from the vessel on the snapshot's map (the same
@@ -410,6 +463,9 @@ def check_reachable(snapshot: Any, points: list[tuple[float, float]],
 
     blocked = m.blocked()
     labels = m.water_components()
+    zw = _zone_water(snapshot, blocked)
+    if zw is not None:  # keep-out zones cut the water like walls
+        blocked, labels = zw
     org, res = np.asarray(m.origin, float), float(m.resolution)
 
     def cell(p: np.ndarray) -> tuple[int, int]:
@@ -452,7 +508,7 @@ def inside_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
 
 
 READ_ONLY_REFUSED: tuple[type, ...] = (SetMission, AddObstacle, RemoveObstacle, Stop, Resume,
-                                        PatchDW, UploadMap, MissionControl)
+                                        PatchDW, UploadMap, MissionControl, SetZones)
 """Command types a replay console refuses: all but the timeline's (pause, speed, seek,
 reset). The recorded ones are applied by the replay itself, past ``validate``."""
 
@@ -507,6 +563,7 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
             if it.xy is not None:
                 p = check_xy(snap, it.xy[0], it.xy[1], f"mission item {i}")
                 check_free(snap, p, f"mission item {i}")
+                check_zones(snap, p, f"mission item {i}")
                 pts.append((float(p[0]), float(p[1])))
                 names.append(f"mission item {i}")
         check_reachable(snap, pts, names)
@@ -526,6 +583,7 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
                 raise CommandError(f"waypoint {i}: expected [x, y]")
             p = check_xy(snap, w[0], w[1], f"waypoint {i}")
             check_free(snap, p, f"waypoint {i}")
+            check_zones(snap, p, f"waypoint {i}")
             pts.append((float(p[0]), float(p[1])))
         check_reachable(snap, pts, ["goal"] if len(pts) == 1 else None)
         sp = cmd.speed_mps
@@ -535,6 +593,8 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
                 raise CommandError("speed_mps must be a number in [0.01, 1.0] m/s")
             sp = float(sp)
         return SetMission(tuple(pts), sp)
+    if isinstance(cmd, SetZones):
+        return _validate_zones(cmd, snap)
     if isinstance(cmd, AddObstacle):
         if cmd.kind not in ("box", "circle"):
             raise CommandError("kind must be 'box' or 'circle'")
@@ -614,6 +674,33 @@ def validate(cmd: Command, ctx: CommandContext) -> Command:
     raise CommandError(f"unknown command {type(cmd).__name__}")
 
 
+def _validate_zones(cmd: SetZones, snap: Any) -> SetZones:
+    """Zones that parse (console/gnc/zones.py), each covering part of the map, none over a
+    point the mission still has to reach."""
+    from console.gnc.zones import ZoneError, raster_mask, zones_of
+
+    raw = cmd.zones
+    try:
+        zones = zones_of([z.to_dict() if hasattr(z, "to_dict") else z for z in raw]
+                         if isinstance(raw, (list, tuple)) else raw)
+    except ZoneError as e:
+        raise CommandError(str(e)) from None
+    m = snap.map
+    for i, z in enumerate(zones):
+        if not raster_mask(z, m.shape, m.resolution, m.origin).any():
+            x0, y0 = m.origin
+            raise CommandError(f"zone {i} lies outside the map x [{x0:g}, "
+                               f"{x0 + m.shape[0] * m.resolution:g}), y [{y0:g}, "
+                               f"{y0 + m.shape[1] * m.resolution:g})")
+    mission = getattr(snap, "mission", None)
+    if mission is not None and mission.get("status") not in ("done", "aborted"):
+        for k, it in enumerate(mission.get("items", ())):
+            if k >= int(mission.get("index", 0)) and it.get("xy") is not None:
+                check_zones(snap, np.asarray(it["xy"], float),
+                            f"mission item {k} (still to come)", zones)
+    return SetZones(tuple(z.to_dict() for z in zones))
+
+
 def _pair_of(v: Any, what: str) -> tuple[float, float]:
     try:
         a, b = v
@@ -642,6 +729,7 @@ class CommandTarget(Protocol):
     def do_add_obstacle(self, cmd: AddObstacle) -> None: ...
     def do_remove_obstacle(self, oid: int) -> None: ...
     def do_teleop(self, cmd: Teleop) -> None: ...
+    def do_zones(self, cmd: SetZones) -> None: ...
     def do_patch_dw(self, changes: dict[str, Any]) -> None: ...
     def do_stop(self, seq: int) -> None: ...
     def do_resume(self) -> None: ...
@@ -669,6 +757,10 @@ def apply(cmd: Command, target: CommandTarget, seq: int = 0) -> None:
         _map_changed(target)
     elif isinstance(cmd, Teleop):
         do = getattr(target, "do_teleop", None)
+        if do is not None:
+            do(cmd)
+    elif isinstance(cmd, SetZones):
+        do = getattr(target, "do_zones", None)
         if do is not None:
             do(cmd)
     elif isinstance(cmd, PatchDW):
@@ -722,6 +814,19 @@ def teleop_stack(stack: Any, cmd: Teleop, t: float) -> None:
         stack.teleop(t, np.array(cmd.velocity, dtype=float), math.radians(cmd.rate_dps), cmd.frame)
     except MissionError as e:
         raise CommandError(f"teleop: {e}") from None
+
+
+def zones_stack(stack: Any, loop: Any, cmd: SetZones, t: float) -> None:
+    """Carry a :class:`SetZones` out on a GNC stack (the safety layer reads the stack's zones
+    through ``loop.safety.zone_source``, console/runtime/session.py)."""
+    from console.gnc.zones import ZoneError
+
+    try:
+        stack.set_zones(list(cmd.zones), t)
+    except ZoneError as e:
+        raise CommandError(f"zones: {e}") from None
+    if loop is not None and getattr(loop.safety, "zone_source", None) is None:
+        loop.safety.zone_source = lambda: stack.zones
 
 
 def dw_patched(base: Config, changes: Any) -> Config:

@@ -89,6 +89,11 @@ class SafetyMonitor:
         warmup()
         self._external: deque[tuple[str, str]] = deque()
         self._clear_requested = False
+        self.zone_source: Callable[[], tuple] | None = None
+        """``() -> zones`` (console/gnc/zones.py): the keep-out zones the sweep must not take
+        the hull into (console/runtime/session.py hands it the stack's zones)."""
+        self._zone_key: tuple | None = None
+        self._zone_polys: list[tuple[Any, tuple[float, float, float, float]]] = []
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -108,6 +113,10 @@ class SafetyMonitor:
         self.invalid_commands = 0
         self.watchdog_trips = 0
         self.recoveries = 0
+        self.zone_stops = 0
+        """Stops for a predicted breach of a keep-out zone."""
+        self.zone_clearance_m = math.inf
+        """Predicted hull clearance to the nearest keep-out zone of the last tick [m]."""
         self.predicted_clearance_m = math.inf
         """Predicted hull clearance of the last tick (inf: nothing approached)."""
         self.min_predicted_clearance_m = math.inf
@@ -147,6 +156,7 @@ class SafetyMonitor:
             "invalid_commands": self.invalid_commands,
             "watchdog_trips": self.watchdog_trips,
             "recoveries": self.recoveries,
+            "zone_stops": self.zone_stops,
             "predicted_clearance_m": round(pc, 4) if math.isfinite(pc) else None,
             "min_predicted_clearance_m": round(mp, 4) if math.isfinite(mp) else None,
             "monitor_ms_max": round(self.monitor_ms_max, 4),
@@ -228,6 +238,48 @@ class SafetyMonitor:
                                    float(self.cfg.slow_clearance_m),
                                    float(self.cfg.still_mps * self.cfg.horizon_s))
         return clr, at
+
+    def _zone_breach(self, pos: np.ndarray, v: np.ndarray, fc: np.ndarray | None,
+                     psi: float) -> str:
+        """Why the sweep breaches a keep-out zone ("" if it does not): the hull swept along
+        the velocity and the commanded acceleration over ``horizon_s`` (as the collision
+        monitor) would overlap the zone, and gets nearer to it than the hull is now (moving
+        out of a zone, or along it, is never held). Not while the vessel stands still."""
+        zones = self.zone_source()
+        if zones != self._zone_key:
+            self._zone_key = zones
+            self._zone_polys = _keep_out_polys(zones)
+        self.zone_clearance_m = math.inf
+        if not self._zone_polys:
+            return ""
+        acc = np.zeros(2)
+        if fc is not None:
+            tau = self._T @ fc
+            c, s = math.cos(psi), math.sin(psi)
+            acc = np.array([c * tau[0] - s * tau[1], s * tau[0] + c * tau[1]]) / self.mass_kg
+        h = self.cfg.horizon_s
+        reach = math.hypot(v[0], v[1]) * h + 0.5 * math.hypot(acc[0], acc[1]) * h * h + self.hull_m
+        near = [(z, b) for z, b in self._zone_polys if not (
+            pos[0] + reach < b[0] or pos[0] - reach > b[1] or pos[1] + reach < b[2]
+            or pos[1] - reach > b[3])]
+        if not near:
+            return ""
+        tt = self._tau[:, None]
+        sweep = pos[None, :] + v[None, :] * tt + 0.5 * acc[None, :] * tt * tt   # (21, 2)
+        span = float(np.max(np.hypot(*(sweep - pos).T)))
+        still = self.cfg.still_mps * h
+        if not span >= still:
+            return ""
+        for z, _ in near:
+            ins, d = z.inside_and_distance(sweep)
+            d = np.where(ins, -d, d) - self.hull_m                               # hull clearance
+            k = int(np.argmin(d))
+            self.zone_clearance_m = min(self.zone_clearance_m, float(d[k]))
+            if d[k] < 0.0 and d[k] < d[0] - still:
+                return (f"keep-out zone{f' {z.name!r}' if z.name else ''}: the hull would enter "
+                        f"it in {self._tau[k]:.2f} s at {float(np.hypot(*v)):.2f} m/s "
+                        f"(predicted clearance {d[k]:.3f} m, now {d[0]:.3f} m)")
+        return ""
 
     # ----------------------------------------------------------------- forces
     def _world_to_body(self, fx: float, fy: float, psi: float) -> tuple[float, float]:
@@ -333,6 +385,14 @@ class SafetyMonitor:
                 zone = SLOW
         else:
             self.predicted_clearance_m = math.inf
+        if valid and cfg.zone_monitor and self.zone_source is not None:
+            breach = self._zone_breach(np.asarray(nav.eta, dtype=float)[:2], v, fc, psi)
+            if breach:
+                zone = STOP
+                healthy = False
+                if not self.latched:
+                    self.zone_stops += 1
+                self._latch(t, "keep_out", breach)
         if self.latched:
             if healthy:
                 if self._healthy_since is None:
@@ -341,7 +401,7 @@ class SafetyMonitor:
                     self._release(t, f"healthy for {cfg.healthy_s:g} s")
         if self.latched:
             self.state = LATCHED if zone != STOP else STOP
-            if valid and self.latched_kind == "collision":
+            if valid and self.latched_kind in ("collision", "keep_out"):
                 return self._brake(fc, v, psi)
             return np.zeros(3)
         if fc is None or not valid:
@@ -376,6 +436,9 @@ def warmup() -> None:
         _WARM[0] = True
         _sweep_clearance(np.ones((1, 2)), 0.0, 0.0, 1.0, 0.0, True, 0.0, 0.0,
                          np.linspace(0.0, 1.0, 3), 0.3, 0.2, 0.01)
+        from console.gnc import zones  # the keep-out check's polygon kernel
+
+        zones.warmup()
 
 
 @numba.njit(cache=True)
@@ -419,6 +482,11 @@ def _sweep_clearance(pts, px, py, vx, vy, has_acc, ax, ay, tau, hull, slow, stil
     if nearest > now - still:
         return math.inf, math.inf  # no nearer than now: moving away or along
     return nearest - hull, tau[best_k]
+
+
+def _keep_out_polys(zones: tuple) -> list:
+    """(zone, bounds) of the keep-out zones."""
+    return [(z, z.bounds) for z in zones if getattr(z, "kind", "") == "keep_out"]
 
 
 def _short(f: Any) -> str:

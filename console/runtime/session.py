@@ -61,6 +61,10 @@ class Session:
             stack.set_mission(scenario.waypoints, 0.0, route=route,
                               items=getattr(scenario, "items", None))
         loop = GNCLoop(stack, be, clock, cfg)
+        zones = getattr(scenario, "zones", ())
+        if zones:  # the scenario's [[zones]] (docs/zones.md)
+            stack.set_zones(zones)
+        loop.safety.zone_source = lambda: stack.zones  # the safety layer checks the same zones
         return cls(scenario=scenario, config=cfg, clock=clock, backend=be, stack=stack, loop=loop)
 
     @classmethod

@@ -23,7 +23,8 @@ import numpy as np
 __all__ = ["Alert", "alerts", "mode_badge", "readouts", "health_lights", "remaining_path_m",
            "instrument_html", "alerts_html", "events_html", "event_group", "EVENT_FILTERS",
            "nice_range", "fmt", "deg360", "course_deg", "clearance_m", "EventLog",
-           "range_bearing_text", "scale_bar", "scale_bar_html"]
+           "range_bearing_text", "scale_bar", "scale_bar_html", "item_text", "mission_list_html",
+           "zone_fields", "zone_label"]
 
 DASH = "–"
 """Shown for a value that does not exist now (no goal, not moving, no position)."""
@@ -402,6 +403,95 @@ def instrument_html(snap: Any) -> str:
             f'<div style="font-size:0.8em;margin-top:4px;line-height:1.6">{lights}</div></div>')
 
 
+# ----------------------------------------------------------------------------- mission list
+MISSION_ENDED = ("done", "aborted")
+"""Mission statuses after which nothing of it is still to come."""
+
+
+def item_text(it: dict) -> str:
+    """One mission item (``MissionItem.to_dict``) in a few words: kind, place, its numbers."""
+    kind = str(it.get("kind", "item"))
+    xy = it.get("xy")
+    where = f" ({float(xy[0]):.1f}, {float(xy[1]):.1f})" if xy is not None else ""
+    extra = []
+    if it.get("speed_mps") is not None:
+        extra.append(f"{float(it['speed_mps']):.2f} m/s")
+    if it.get("accept_m") is not None:
+        extra.append(f"±{float(it['accept_m']):.2f} m")
+    if kind in ("station_keep", "wait"):
+        d = it.get("duration_s")
+        extra.append("until told" if d is None else _duration(float(d)))
+    if it.get("heading_rad") is not None:
+        extra.append(f"heading {_deg(deg360(float(it['heading_rad'])))}")
+    return kind.replace("_", " ") + where + (" · " + ", ".join(extra) if extra else "")
+
+
+def mission_list_html(mission: dict | None, draft: Sequence[Sequence[float]] = (),
+                      selected: tuple[str, int] | None = None, max_rows: int = 40) -> str:
+    """The mission list: every item numbered from 1, the current one highlighted (▶ on amber),
+    the done ones grey with ✓, the selected one (a click on its marker) outlined; then the
+    draft waypoints of click mode *waypoints* that *start mission* would send."""
+    rows = []
+    items = list((mission or {}).get("items") or []) if isinstance(mission, dict) else []
+    if items:
+        index = int(mission.get("index", 0))  # type: ignore[union-attr]
+        status = str(mission.get("status", ""))  # type: ignore[union-attr]
+        ended = status in MISSION_ENDED
+        rows.append(f'<div style="font-weight:600;margin-bottom:2px">mission · {_e(status)} · '
+                    f'item {min(index + 1, len(items))}/{len(items)}</div>')
+        cells = []
+        for k, it in enumerate(items[:max_rows]):
+            done = k < index or (ended and status == "done")
+            cur = k == index and not ended
+            style = "padding:1px 4px;"
+            mark = "✓" if done else ("▶" if cur else "")
+            if cur:
+                style += "background:#ffe08a;font-weight:600;"
+            elif done:
+                style += "color:#888;"
+            if selected == ("mission", k):
+                style += "outline:2px solid #1565c0;"
+            cells.append(f'<tr data-usv-item="{k}" data-usv-state='
+                         f'"{"current" if cur else ("done" if done else "todo")}" style="{style}">'
+                         f'<td style="text-align:right;padding-right:4px">{k + 1}</td>'
+                         f'<td style="width:1em">{mark}</td><td>{_e(item_text(it))}</td></tr>')
+        if len(items) > max_rows:
+            cells.append(f'<tr><td></td><td></td><td>… {len(items) - max_rows} more</td></tr>')
+        rows.append('<table data-usv="mission-list" style="border-collapse:collapse;'
+                    f'font-size:0.85em;line-height:1.4;width:100%">{"".join(cells)}</table>')
+    else:
+        rows.append('<div style="color:#555">no mission</div>')
+    if len(draft):
+        pts = "".join(
+            f'<li style="{"outline:2px solid #1565c0;" if selected == ("draft", k) else ""}">'
+            f'({float(p[0]):.1f}, {float(p[1]):.1f})</li>' for k, p in enumerate(draft[:max_rows]))
+        rows.append(f'<div style="margin-top:4px;font-size:0.85em">draft ({len(draft)} '
+                    f'waypoint{"s" if len(draft) != 1 else ""}, not sent: press <i>start '
+                    f'mission</i>)<ol data-usv="draft-list" style="margin:0;padding-left:1.6em">'
+                    f'{pts}</ol></div>')
+    return '<div style="font-size:0.95em">' + "".join(rows) + "</div>"
+
+
+def zone_fields(z: Any) -> tuple[str, np.ndarray, float | None, str]:
+    """(kind, (n, 2) polygon, speed limit or None, name) of a zone object or plain dict."""
+    def get(key: str) -> Any:
+        return z.get(key) if isinstance(z, dict) else getattr(z, key, None)
+
+    kind = get("kind")
+    kind = str(getattr(kind, "value", kind) or "")
+    poly = np.asarray(get("polygon") if get("polygon") is not None else (), dtype=float)
+    sp = _finite(get("speed_mps"))
+    return kind, poly.reshape(-1, 2), sp, str(get("name") or "")
+
+
+def zone_label(z: Any) -> str:
+    """What the map writes on a zone: "keep out" or the speed limit, and its name."""
+    kind, _poly, sp, name = zone_fields(z)
+    text = "keep out" if kind == "keep_out" else (
+        f"≤ {sp:.2f} m/s" if sp is not None else kind.replace("_", " "))
+    return f"{text} · {name}" if name else text
+
+
 # ----------------------------------------------------------------------------- events
 EVENT_GROUPS: dict[str, tuple[str, ...]] = {
     "alerts": ("safety_stop", "failsafe_stop", "blocked", "no_path", "device_fault",
@@ -410,7 +500,7 @@ EVENT_GROUPS: dict[str, tuple[str, ...]] = {
                 "mission_abort", "goal_reached", "holding", "plan", "replan", "path_found",
                 "teleop", "teleop_deadman"),
     "navigation": ("source_in", "source_out", "dead_reckoning", "position_back", "slam_start",
-                   "known_map_update"),
+                   "known_map_update", "known_map_held"),
     "safety": ("safety_stop", "safety_resume", "safety_slow", "failsafe_stop", "failsafe_resume",
                "device_fault", "device_ok", "dw_none", "dw_evade"),
     "operator": ("operator",),

@@ -13,8 +13,11 @@ Map legend (after thesis fig. 7.5b): unknown grey, free white, occupied black, i
 light red, sensor-added cells blue, virtual obstacle cells magenta; the current laser hits are
 drawn on top as cyan points.
 
-Access (docs/security.md): with no token required (a loopback console), one shared control
-panel as before.  With a token required, the controls are per client: each viewer first gets a
+Access (docs/security.md): with no token required (a loopback console), every browser gets a
+control panel of its own when it connects (what one picks changes no other's; the server's own
+panel, hidden, is what the console's code and the server-side tests drive).  Missions on the
+map (numbered markers, drag to move, click to insert, delete, the mission list, zones):
+docs/console.md.  With a token required, the controls are per client: each viewer first gets a
 *token* field and an *unlock* button of its own, and only after the right token its own
 control panel; clicks on the scene of a locked client are refused.  Either way the viewer's
 *share* button is gone and a WebSocket from a page of another origin is closed.
@@ -40,7 +43,8 @@ from console.web.viewframe import heading_wxyz, view_to_world, world_to_view
 log = logging.getLogger("console.web")
 
 __all__ = ["ConsoleView", "LEGEND", "CLASS_NAMES", "map_classes", "map_rgb", "map_placement",
-           "ray_to_world", "CLICK_MODES"]
+           "ray_to_world", "CLICK_MODES", "insert_index", "hatch_segments", "mission_of",
+           "mission_active", "zone_dicts"]
 
 # ----------------------------------------------------------------------------- map colouring
 CLASS_NAMES = ("unknown", "free", "inflated", "occupied", "sensor", "virtual")
@@ -144,9 +148,30 @@ C_TRACK = (230, 0, 120)
 TRACK_PREDICT_S = 4.0
 """A track's velocity arrow shows where it is predicted this many seconds on."""
 
-CLICK_MODES = ("set goal", "add virtual obstacle", "remove obstacle", "waypoints", "measure")
-"""What a click on the water does; *measure* is the ruler: two clicks, range and bearing."""
+CLICK_MODES = ("set goal", "add virtual obstacle", "remove obstacle", "waypoints", "edit mission",
+               "draw zone", "measure")
+"""What a click on the water does: *waypoints* composes a new mission (sent by *start
+mission*), *edit mission* inserts a waypoint into the running one (re-sent at once), *draw
+zone* clicks a zone's vertices, *measure* is the ruler (two clicks, range and bearing).  In
+*waypoints* and *edit mission* a click on a numbered marker selects it (for *delete
+selected*); a marker is moved by dragging it, in any click mode."""
 C_RULER = (255, 0, 110)
+C_MARKER_DONE = (150, 135, 175)
+C_MARKER_CURRENT = (255, 120, 0)
+C_SELECTED = (21, 101, 192)
+C_KEEP_OUT = (215, 25, 25)
+C_SPEED_ZONE = (225, 150, 0)
+C_ZONE_DRAFT = (255, 0, 110)
+MARKER_R = 0.28
+"""Radius [m] of a numbered waypoint marker (a flat disc seen from above; its number is
+written north-east of it, not over it)."""
+PICK_M = 0.3
+"""A click within this distance [m] of a marker's centre picks the marker."""
+INSERT_NEAR_M = 0.75
+"""*edit mission*: a click within this distance [m] of a leg still to come inserts the new
+waypoint into that leg; farther away it is appended at the end."""
+ZONE_KINDS = {"keep out": "keep_out", "speed limit": "speed_limit"}
+ZONES_NA = "zones are not available (this console's runtime has no set_zones)"
 LAYERS = (
     ("map", "occupancy map"),
     ("plan", "path, goal, waypoints"),
@@ -156,6 +181,7 @@ LAYERS = (
     ("scan", "laser hits"),
     ("dw", "DW trajectories"),
     ("obstacles", "obstacles"),
+    ("zones", "zones (keep-out, speed limit)"),
     ("axes", "metre grid and world axes"),
 )
 TRAIL_S = 60.0
@@ -190,6 +216,83 @@ def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
     with np.errstate(divide="ignore", invalid="ignore"):
         xi = (x2 - x1) * (y - y1) / (y2 - y1) + x1
     return bool(np.count_nonzero(crosses & (x < xi)) % 2)
+
+
+def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from ``p`` to the segment a-b."""
+    ab = b - a
+    n2 = float(ab @ ab)
+    t = 0.0 if n2 == 0 else min(1.0, max(0.0, float((p - a) @ ab) / n2))
+    return float(np.hypot(*(a + t * ab - p)))
+
+
+def insert_index(points: list[tuple[int, Any]], p: Any, start: Any = None,
+                 near: float = INSERT_NEAR_M) -> int | None:
+    """Where a click at ``p`` goes into a route: ``points`` are (item index, xy) of the items
+    with a position, in order, ``start`` where the first leg begins (the vessel; None: no
+    leg before the first point).  Returns the index of the item the new one goes before (the
+    end of the nearest leg within ``near``), or None: append at the end."""
+    q = np.asarray(p, dtype=float)
+    best, best_d = None, float(near)
+    prev = None if start is None else np.asarray(start, dtype=float)[:2]
+    for idx, xy in points:
+        cur = np.asarray(xy, dtype=float)
+        if prev is not None:
+            d = _seg_dist(q, prev, cur)
+            if d < best_d:
+                best, best_d = idx, d
+        prev = cur
+    return best
+
+
+def hatch_segments(poly: Any, spacing: float) -> np.ndarray:
+    """(k, 2, 2) world segments of 45° hatching inside a simple polygon (even-odd pairing of
+    each hatch line's crossings with the edges)."""
+    P = np.asarray(poly, dtype=float).reshape(-1, 2)
+    if len(P) < 3 or not spacing > 0:
+        return np.zeros((0, 2, 2))
+    a, b = P, np.roll(P, -1, axis=0)
+    sa, sb = a[:, 0] - a[:, 1], b[:, 0] - b[:, 1]  # lines x - y = s run along (1, 1)
+    out = []
+    lo, hi = float(min(sa.min(), sb.min())), float(max(sa.max(), sb.max()))
+    for s in np.arange(math.floor(lo / spacing) * spacing + 0.5 * spacing, hi, spacing):
+        hit = ((sa <= s) & (s < sb)) | ((sb <= s) & (s < sa))  # half-open: a vertex counts once
+        if not hit.any():
+            continue
+        t = (s - sa[hit]) / (sb[hit] - sa[hit])
+        pts = a[hit] + t[:, None] * (b[hit] - a[hit])
+        pts = pts[np.argsort(pts[:, 0] + pts[:, 1])]
+        for i in range(0, len(pts) - 1, 2):
+            out.append(pts[i:i + 2])
+    return np.array(out, dtype=float).reshape(-1, 2, 2)
+
+
+def mission_of(snap: Any) -> tuple[list[dict], int, str]:
+    """(items as plain dicts, current index, status) of the snapshot's mission ([] if none)."""
+    m = getattr(snap, "mission", None)
+    if not isinstance(m, dict) or not m.get("items"):
+        return [], 0, ""
+    return [dict(it) for it in m["items"]], int(m.get("index", 0)), str(m.get("status", ""))
+
+
+def mission_active(snap: Any) -> bool:
+    """Whether the snapshot's mission still has items to come (not done, not aborted)."""
+    items, index, status = mission_of(snap)
+    return bool(items) and index < len(items) and status not in ins.MISSION_ENDED
+
+
+def zone_dicts(zones: Any) -> list[dict]:
+    """Zones (objects or dicts) as the plain dicts ``set_zones`` takes."""
+    out = []
+    for z in zones or ():
+        kind, poly, sp, name = ins.zone_fields(z)
+        d: dict[str, Any] = {"kind": kind, "polygon": [[float(x), float(y)] for x, y in poly]}
+        if sp is not None:
+            d["speed_mps"] = sp
+        if name:
+            d["name"] = name
+        out.append(d)
+    return out
 
 
 def _speed_label(s: float) -> str:
@@ -228,8 +331,11 @@ class ConsoleView:
         self.api_url = ""
         """The REST API's base URL (the server sets it): download links of recordings."""
         self._panels: list[dict[str, Any]] = []
-        """Every control panel: the shared one, or one per unlocked client."""
+        """Every control panel: the server's own (no token) and one per browser (no token:
+        each connected one; with a token: each unlocked one)."""
         self._unlocked: dict[int, dict[str, Any]] = {}
+        self._own: dict[int, dict[str, Any]] = {}
+        """Without a token: client id -> that browser's own control panel."""
         self._gates: dict[int, dict[str, Any]] = {}
         self._order0 = 0.0
         self._wrong_token_at: dict[int, float] = {}
@@ -249,6 +355,14 @@ class ConsoleView:
         self.frames = 0
         self.frame_ms: collections.deque[float] = collections.deque(maxlen=200)
         self.pending_waypoints: list[tuple[float, float]] = []
+        self.selected: tuple[str, int] | None = None
+        """The marker a click picked: ("mission", item index) or ("draft", waypoint index)."""
+        self.zone_draft: list[tuple[float, float]] = []
+        """Vertices clicked in click mode *draw zone*, not sent yet."""
+        self.edits = 0
+        """Mission edits (move, insert, delete) re-sent to the runtime."""
+        self._markers: dict[str, tuple] = {}
+        self._zone_labels: dict[str, tuple] = {}
         self._lock = threading.RLock()
         self._sync = threading.local()
         self._quit = threading.Event()
@@ -382,7 +496,10 @@ class ConsoleView:
         h["message"] = gui.add_markdown("")
         self._order0 = float(h["message"].order)  # per-client items sort in right below
         if not self.auth.required:
-            self._build_controls(gui, snap, h)
+            # the server's own panel: what the console's code and the tests drive; hidden,
+            # each browser gets a panel of its own when it connects (issue 21 item 5)
+            with gui.add_folder("server controls", visible=False):
+                self._build_controls(gui, snap, h)
             self.layer_checkboxes = h["layers"]
             self._dw_sliders = h["dw_sliders"]
             self._panels.append(h)
@@ -488,10 +605,34 @@ class ConsoleView:
                 ctl["start_mission"].on_click(on(self._cmd_start_mission))
                 ctl["clear"] = gui.add_button("clear", hint="forget the clicked waypoints")
                 ctl["clear"].on_click(on(self._cmd_clear))
+                ctl["mission_list"] = gui.add_html(ins.mission_list_html(snap.mission))
+                ctl["delete_wp"] = gui.add_button(
+                    "delete selected", icon=viser.Icon.TRASH,
+                    hint="delete the waypoint whose marker a click picked (click mode "
+                         "'waypoints' or 'edit mission'); a running mission is re-sent")
+                ctl["delete_wp"].on_click(on(self._cmd_delete_selected))
+                ctl["abort_mission"] = gui.add_button("abort mission",
+                                                      hint="end the running mission (hold)")
+                ctl["abort_mission"].on_click(on(self._cmd_abort))
                 ctl["obs_w"] = gui.add_number("obstacle size x (N) [m]", 0.7, min=0.05, max=10.0, step=0.05)
                 ctl["obs_h"] = gui.add_number("obstacle size y (E) [m]", 0.4, min=0.05, max=10.0, step=0.05)
                 ctl["obs_vx"] = gui.add_number("obstacle v_x (N) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
                 ctl["obs_vy"] = gui.add_number("obstacle v_y (E) [m/s]", 0.0, min=-2.0, max=2.0, step=0.01)
+
+        if not replay:
+            with gui.add_folder("Zones", expand_by_default=False, order=order()):
+                ctl["zone_kind"] = gui.add_dropdown("zone kind", tuple(ZONE_KINDS),
+                                                    initial_value="keep out")
+                ctl["zone_speed"] = gui.add_number("zone speed limit [m/s]", 0.2, min=0.01,
+                                                   max=1.0, step=0.01)
+                ctl["zone_close"] = gui.add_button(
+                    "close zone", hint="send the vertices clicked in click mode 'draw zone' "
+                                       "as a new zone (at least 3)")
+                ctl["zone_close"].on_click(on(lambda: self._cmd_close_zone(ctl)))
+                ctl["zone_clear"] = gui.add_button("clear zones",
+                                                   hint="remove every zone (and the vertices "
+                                                        "clicked so far)")
+                ctl["zone_clear"].on_click(on(self._cmd_clear_zones))
 
         with gui.add_folder("Run", order=order()):
             ctl["pause"] = gui.add_button(RUN_CONTINUE if snap.paused else RUN_PAUSE,
@@ -567,14 +708,24 @@ class ConsoleView:
     gets one guess a second, whatever the number of connections)."""
 
     def _on_client_connect(self, client: Any) -> None:
-        for add in ((self._add_gate,) if self.auth.required else ()) + (self._add_view_controls,):
+        own = (self._add_gate,) if self.auth.required else (self._add_own_panel,)
+        for add in own + (self._add_view_controls,):
             try:
                 add(client)
             except Exception as e:  # noqa: BLE001 - a client's panel must not take the view down
                 self._notify(f"internal error: {type(e).__name__}: {e}", client, shared=False)
 
+    def _add_own_panel(self, client: Any) -> dict[str, Any]:
+        with self._lock:
+            if client.client_id in self._own:
+                return self._own[client.client_id]
+        return self._client_panel(client, control=False)
+
     def _on_client_disconnect(self, client: Any) -> None:
         with self._lock:
+            own = self._own.pop(client.client_id, None)
+            if own is not None:
+                self._panels = [p for p in self._panels if p is not own]
             self._views.pop(client.client_id, None)
             if self._controller == client.client_id:
                 self._controller = None  # the next command of an unlocked browser takes it
@@ -605,6 +756,7 @@ class ConsoleView:
                                        hint="off: the map stays a north-up 2-D chart")
             v["scale"] = gui.add_markdown(self._grid_note())
             v["bar"] = gui.add_html(ins.scale_bar_html(math.nan))
+            v["cursor"] = gui.add_markdown(self.CURSOR_NOTE)
         v["reset"].on_click(lambda ev: self._view_safely(client, lambda: self.reset_view(client)))
         v["3d"].on_update(lambda ev: self._view_safely(
             client, lambda: None if v["3d"].value else self.reset_view(client)))
@@ -614,6 +766,21 @@ class ConsoleView:
         with self._lock:
             self._views[client.client_id] = v
         return v
+
+    CURSOR_NOTE = "last click: – (click the map: its coordinates show here)"
+    """viser 1.1 reports clicks and drags, never the pointer hovering: the View folder shows
+    the coordinates of this browser's last click on the water instead of the cursor's."""
+
+    def show_click(self, client: Any, p: Any) -> str:
+        """``client``'s View folder: the world coordinates of its last click."""
+        text = f"last click: x {float(p[0]):.2f} N · y {float(p[1]):.2f} E m"
+        v = self._views.get(getattr(client, "client_id", None))
+        if v is not None and "cursor" in v:
+            try:
+                v["cursor"].content = text
+            except Exception:  # noqa: BLE001 - the client may have gone
+                pass
+        return text
 
     def _view_safely(self, client: Any, fn: Callable[[], None]) -> None:
         try:
@@ -764,6 +931,17 @@ class ConsoleView:
                 handle.remove()
             except Exception:  # noqa: BLE001 - the client may have gone
                 pass
+        ctl = self._client_panel(client, control=True)
+        try:
+            client.add_notification("unlocked", "the controls of this viewer work now",
+                                    color="green", auto_close_seconds=4.0)
+        except Exception:  # noqa: BLE001
+            pass
+        return ctl
+
+    def _client_panel(self, client: Any, control: bool) -> dict[str, Any]:
+        """``client``'s own control panel (its GUI only: what it picks changes no other
+        browser).  ``control``: with the token's *take control* button and note."""
         k = [0]
 
         def order() -> float:
@@ -772,30 +950,42 @@ class ConsoleView:
 
         ctl: dict[str, Any] = {"client_id": client.client_id}
         o = self._order0
-        ctl["take"] = client.gui.add_button("take control", icon=viser.Icon.STEERING_WHEEL,
-                                            order=o + 0.0006,
-                                            hint="make this browser the one whose commands "
-                                                 "are carried out")
-        ctl["take"].on_click(self._guarded(lambda ev: self.take_control(client), ctl,
-                                           command=False))
-        ctl["control_note"] = client.gui.add_markdown("", order=o + 0.0007)
+        if control:
+            ctl["take"] = client.gui.add_button("take control", icon=viser.Icon.STEERING_WHEEL,
+                                                order=o + 0.0006,
+                                                hint="make this browser the one whose commands "
+                                                     "are carried out")
+            ctl["take"].on_click(self._guarded(lambda ev: self.take_control(client), ctl,
+                                               command=False))
+            ctl["control_note"] = client.gui.add_markdown("", order=o + 0.0007)
         self._build_controls(client.gui, self.runtime.snapshot(), ctl, order)
+        if not control and "click_mode" in ctl and "click_mode" in self.handles:
+            # the server's own (hidden) panel follows the last browser's choice: the console's
+            # own code and the tests read it; no other browser sees it
+            ctl["click_mode"].on_update(lambda ev: self._set_quiet(
+                self.handles["click_mode"], "value", ctl["click_mode"].value))
         with self._lock:
-            self._unlocked[client.client_id] = ctl
+            (self._unlocked if control else self._own)[client.client_id] = ctl
             self._panels.append(ctl)
-        ctl["control_note"].content = self.control_note(ctl)
+        if control:
+            ctl["control_note"].content = self.control_note(ctl)
         self._sync_dw_sliders(self.runtime.dw_config(), [ctl])
-        try:
-            client.add_notification("unlocked", "the controls of this viewer work now",
-                                    color="green", auto_close_seconds=4.0)
-        except Exception:  # noqa: BLE001
-            pass
+        for key, cb in ctl.get("layers", {}).items():  # the scene's layers are shared
+            self._set_quiet(cb, "value", bool(self.layers[key].visible))
         return ctl
 
+    def panel_of(self, client: Any) -> dict[str, Any] | None:
+        """The control panel of ``client`` (its own; the server's for None)."""
+        return self._panel_for(client)
+
     def _panel_for(self, client: Any) -> dict[str, Any] | None:
-        """The control panel a click of ``client`` acts through; None while it is locked."""
+        """The control panel a click of ``client`` acts through; None while it is locked.
+        Without a token every browser has its own panel (from its connection on; until
+        then, and for the server's own calls, the server's hidden one)."""
         if not self.auth.required:
-            return self._panels[0] if self._panels else None
+            with self._lock:
+                own = self._own.get(getattr(client, "client_id", None)) if client is not None else None
+            return own if own is not None else (self._panels[0] if self._panels else None)
         if client is None:
             return None
         with self._lock:
@@ -1122,20 +1312,279 @@ class ConsoleView:
         self.runtime.set_mission(wps)
         with self._lock:
             self.pending_waypoints.clear()
+            self.selected = None
         self._dirty = True
         self._notify(f"mission with {len(wps)} waypoint(s) sent", error=False)
 
     def _cmd_clear(self) -> None:
         with self._lock:
             self.pending_waypoints.clear()
+            if self.selected is not None and self.selected[0] == "draft":
+                self.selected = None
         self._dirty = True
         self._notify("waypoints cleared", error=False)
+
+    # ----------------------------------------------------------------- mission editing
+    EDIT_WAIT_S = 2.0
+    """An edit of a running mission waits this long for the loop's verdict (a refusal there
+    is shown like one in this thread)."""
+
+    def _running_items(self, i: int | None = None) -> tuple[list[dict], int]:
+        """The running mission's items and current index; with ``i``, check that item ``i``
+        is still to come and has a position.  :class:`CommandError` says why not."""
+        snap = self.runtime.snapshot()
+        if not mission_active(snap):
+            raise CommandError("no mission is running: click mode 'waypoints' composes one")
+        items, index, _status = mission_of(snap)
+        if i is not None:
+            if not 0 <= i < len(items):
+                raise CommandError(f"the mission has no item {i + 1} (it has {len(items)})")
+            if i < index:
+                raise CommandError(f"item {i + 1} is done: only items {index + 1}..{len(items)} "
+                                   "are still to come and can be edited")
+            if items[i].get("xy") is None:
+                raise CommandError(f"item {i + 1} ({items[i].get('kind')}) has no position")
+        return items, index
+
+    def _resend(self, new: list[dict], what: str) -> None:
+        """Send the edited items still to come as the mission; wait for the loop's verdict."""
+        seq, _pts = self.runtime.set_mission_items(new)
+        self._verdict(seq)
+        with self._lock:
+            self.selected = None
+            self.edits += 1
+        self._dirty = True
+        self._last_panel_wall = -math.inf
+        self._notify(f"{what}: mission re-sent with the {len(new)} item(s) still to come",
+                     error=False)
+
+    def _verdict(self, seq: Any) -> None:
+        """Wait (at most EDIT_WAIT_S) for the loop's verdict on command ``seq``; its refusal
+        raises :class:`CommandError` with the loop's reason."""
+        wait = getattr(self.runtime, "wait_applied", None)
+        out = wait(seq, self.EDIT_WAIT_S) if wait is not None and isinstance(seq, int) else None
+        if isinstance(out, str) and out.startswith("refused: "):
+            raise CommandError(out[len("refused: "):])
+
+    def _check_draft_point(self, x: float, y: float) -> None:
+        from console.runtime.commands import check_free, check_reachable, check_xy
+
+        snap = self.runtime.snapshot()  # refused at the click, not at "start mission"
+        q = check_xy(snap, x, y, "waypoint")
+        check_free(snap, q, "waypoint")
+        check_reachable(snap, [(x, y)], ["waypoint"])
+
+    def move_waypoint(self, which: tuple[str, int], x: float, y: float) -> None:
+        """Move a draft waypoint, or an item of the running mission (then re-sent)."""
+        src, i = which
+        x, y = float(x), float(y)
+        if src == "draft":
+            self._check_draft_point(x, y)
+            with self._lock:
+                if not 0 <= i < len(self.pending_waypoints):
+                    raise CommandError(f"the draft has no waypoint {i + 1}")
+                self.pending_waypoints[i] = (x, y)
+            self._dirty = True
+            self._notify(f"draft waypoint {i + 1} moved to ({x:.2f}, {y:.2f})", error=False)
+            return
+        items, index = self._running_items(i)
+        new = items[index:]
+        new[i - index] = dict(new[i - index], xy=[x, y])
+        self._resend(new, f"item {i + 1} moved to ({x:.2f}, {y:.2f})")
+
+    def insert_waypoint(self, x: float, y: float) -> None:
+        """*edit mission*: a waypoint into the nearest leg still to come (within
+        INSERT_NEAR_M; else at the end) of the running mission, or of the draft."""
+        x, y = float(x), float(y)
+        snap = self.runtime.snapshot()
+        if not mission_active(snap):
+            self._check_draft_point(x, y)
+            with self._lock:
+                pts = list(enumerate(self.pending_waypoints))
+            k = insert_index(pts, (x, y))
+            self._append_point(self.pending_waypoints, (x, y),
+                               "a mission needs 1 to 100 waypoints", at=k)
+            self._notify(f"draft waypoint {len(pts) + 1 if k is None else k + 1} inserted at "
+                         f"({x:.2f}, {y:.2f}); press 'start mission'", error=False)
+            return
+        items, index = self._running_items()
+        pts = [(k, it["xy"]) for k, it in enumerate(items) if k >= index and it.get("xy")]
+        start = None if snap.pose is None else snap.pose[:2]
+        k = insert_index(pts, (x, y), start)
+        new = items[index:]
+        at = len(new) if k is None else k - index
+        new.insert(at, {"kind": "waypoint", "xy": [x, y]})
+        self._resend(new, f"waypoint inserted at ({x:.2f}, {y:.2f}) as item {index + at + 1}")
+
+    def _cmd_delete_selected(self) -> None:
+        with self._lock:
+            sel = self.selected
+        if sel is None:
+            raise CommandError("nothing selected: click a waypoint's marker first (click mode "
+                               "'waypoints' or 'edit mission')")
+        src, i = sel
+        if src == "draft":
+            with self._lock:
+                if not 0 <= i < len(self.pending_waypoints):
+                    raise CommandError(f"the draft has no waypoint {i + 1}")
+                self.pending_waypoints.pop(i)
+                self.selected = None
+            self._dirty = True
+            self._notify(f"draft waypoint {i + 1} deleted", error=False)
+            return
+        items, index = self._running_items(i)
+        new = items[index:]
+        new.pop(i - index)
+        if not any(it.get("xy") is not None for it in new):
+            raise CommandError(f"item {i + 1} is the last place still to come: 'abort mission' "
+                               "ends the mission")
+        self._resend(new, f"item {i + 1} deleted")
+
+    def _cmd_abort(self) -> None:
+        self.runtime.mission_control("abort")
+        self._notify("mission aborted", error=False)
+
+    def marker_at(self, p: Any) -> tuple[str, int] | None:
+        """The numbered marker under world point ``p`` (within PICK_M): draft waypoints first,
+        then the running mission's items still to come."""
+        q = np.asarray(p, dtype=float)[:2]
+        with self._lock:
+            cands = [(("draft", k), xy) for k, xy in enumerate(self.pending_waypoints)]
+        snap = self.runtime.snapshot()
+        if mission_active(snap):
+            items, index, _ = mission_of(snap)
+            cands += [(("mission", k), it["xy"]) for k, it in enumerate(items)
+                      if k >= index and it.get("xy") is not None]
+        best, best_d = None, PICK_M
+        for which, xy in cands:
+            d = float(np.hypot(*(np.asarray(xy, dtype=float) - q)))
+            if d < best_d:
+                best, best_d = which, d
+        return best
+
+    def _select(self, which: tuple[str, int]) -> str:
+        with self._lock:
+            self.selected = which
+        self._dirty = True
+        self._last_panel_wall = -math.inf  # the list shows the selection at the next frame
+        what = "draft waypoint" if which[0] == "draft" else "mission item"
+        return f"selected {what} {which[1] + 1}: drag it to move it, 'delete selected' deletes it"
+
+    def _marker_name(self, which: tuple[str, int]) -> str:
+        return f"/plan/{which[0]}/m{which[1]}"
+
+    def drag_marker(self, which: tuple[str, int], phase: str, end_position: Any,
+                    client: Any = None) -> np.ndarray | None:
+        """A drag of a numbered marker (viser's scene-node drag, viewer frame): while it lasts
+        the marker follows the pointer; at its end the waypoint moves there (a running
+        mission is re-sent; a refusal puts the marker back and says why).  Returns the world
+        point of the drop."""
+        name = self._marker_name(which)
+        end = np.asarray(end_position, dtype=float)
+        p = self._drop_point(end, client)
+        if phase != "end":
+            h = self.handles.get(name)
+            if h is not None and p is not None:
+                h.position = tuple(world_to_view(p, z=0.06))
+            return None
+        ctl = self._panel_for(client)
+        # refusals of who may drag are this browser's business only (a locked client writes
+        # nothing into the shared feedback line); the marker goes back either way
+        why = self.LOCKED if ctl is None else (
+            "a replay is read-only: waypoints cannot be moved" if "click_mode" not in ctl else (
+                None if self._in_control(client) else self._not_in_control()))
+        try:
+            if why is not None:
+                self._notify(why, client, shared=client is None)
+            elif p is None:
+                raise CommandError("the drop did not hit the water plane")
+            else:
+                self.move_waypoint(which, float(p[0]), float(p[1]))
+                return p
+        except CommandError as e:
+            self._notify(str(e), client)
+        self._markers.pop(name, None)  # redrawn where the waypoint still is
+        self._dirty = True
+        return p
+
+    @staticmethod
+    def _drop_point(end: np.ndarray, client: Any) -> np.ndarray | None:
+        """World point under the pointer of a drag: viser gives the pointer on a plane
+        through the grab point facing the camera; the ray from this browser's camera through
+        it meets the water plane there (without a camera: straight down)."""
+        cam = getattr(client, "camera", None)
+        try:
+            pos = None if cam is None else np.asarray(cam.position, dtype=float)
+        except Exception:  # noqa: BLE001 - a client without camera state yet
+            pos = None
+        if pos is not None and pos.shape == (3,) and pos[2] > end[2] + 1e-6:
+            hit = ray_to_world(pos, end - pos)
+            if hit is not None:
+                return hit
+        return view_to_world(end) if end.shape == (3,) and np.all(np.isfinite(end)) else None
+
+    # ----------------------------------------------------------------- zones
+    def _zones_api(self) -> Callable[[list], Any]:
+        fn = getattr(self.runtime, "set_zones", None)
+        if fn is None:
+            raise CommandError(ZONES_NA)
+        return fn
+
+    def _cmd_close_zone(self, ctl: dict[str, Any]) -> None:
+        set_zones = self._zones_api()
+        with self._lock:
+            pts = list(self.zone_draft)
+        if len(pts) < 3:
+            raise CommandError(f"a zone needs at least 3 vertices, {len(pts)} clicked (click "
+                               "mode 'draw zone')")
+        kind = ZONE_KINDS.get(str(ctl["zone_kind"].value), "keep_out")
+        new: dict[str, Any] = {"kind": kind, "polygon": [[x, y] for x, y in pts]}
+        if kind == "speed_limit":
+            new["speed_mps"] = float(ctl["zone_speed"].value)
+        zones = zone_dicts(getattr(self.runtime.snapshot(), "zones", ()))
+        self._verdict(set_zones(zones + [new]))
+        with self._lock:
+            self.zone_draft.clear()
+        self._dirty = True
+        self._notify(f"{kind.replace('_', '-')} zone with {len(pts)} vertices sent "
+                     f"({len(zones) + 1} zone(s))", error=False)
+
+    def _cmd_clear_zones(self) -> None:
+        set_zones = self._zones_api()
+        self._verdict(set_zones([]))
+        with self._lock:
+            self.zone_draft.clear()
+        self._dirty = True
+        self._notify("zones cleared", error=False)
+
+    def _append_point(self, points: list, p: tuple[float, float], full: str,
+                      at: int | None = None) -> int:
+        """Put ``p`` into a clicked list (draft waypoints, zone vertices) at ``at`` (None: the
+        end), at most 100 points (else ``full`` is the refusal); returns the new length."""
+        with self._lock:
+            if len(points) >= 100:
+                raise CommandError(full)
+            points.insert(len(points) if at is None else at, p)
+            n = len(points)
+        self._dirty = True
+        return n
+
+    def _zone_vertex(self, x: float, y: float) -> str:
+        self._zones_api()
+        from console.runtime.commands import check_xy
+
+        check_xy(self.runtime.snapshot(), x, y, "zone vertex")
+        n = self._append_point(self.zone_draft, (x, y), "a zone has at most 100 vertices")
+        return (f"zone vertex {n} at ({x:.2f}, {y:.2f})"
+                + ("; press 'close zone' (Zones folder) to send it" if n >= 3 else ""))
 
     def _clear_view_state(self) -> None:
         with self._lock:
             self._trail.clear()
             self._series.clear()
             self.pending_waypoints.clear()
+            self.selected = None
+            self.zone_draft.clear()
             self._last_t = -math.inf
             self._epoch += 1
         self._dirty = True
@@ -1168,6 +1617,8 @@ class ConsoleView:
             self._notify("click did not hit the water plane", client, shared=client is None)
             return None
         x, y = float(p[0]), float(p[1])
+        if client is not None:
+            self.show_click(client, p)
         if "click_mode" not in ctl:  # a replay: read-only
             self._notify("a replay is read-only: clicks do not set goals or obstacles", client,
                          shared=client is None)
@@ -1193,19 +1644,16 @@ class ConsoleView:
                     raise CommandError(f"no obstacle at ({x:.2f}, {y:.2f})")
                 self.runtime.remove_obstacle(oid)
                 self._notify(f"obstacle {oid} removed", error=False)
+            elif mode in ("waypoints", "edit mission") and (hit := self.marker_at(p)) is not None:
+                self._notify(self._select(hit), error=False)
+            elif mode == "edit mission":
+                self.insert_waypoint(x, y)
+            elif mode == "draw zone":
+                self._notify(self._zone_vertex(x, y), error=False)
             elif mode == "waypoints":
-                from console.runtime.commands import check_free, check_reachable, check_xy
-
-                snap = self.runtime.snapshot()  # refused at the click, not at "start mission"
-                q = check_xy(snap, x, y, "waypoint")
-                check_free(snap, q, "waypoint")
-                check_reachable(snap, [(x, y)], ["waypoint"])
-                with self._lock:
-                    if len(self.pending_waypoints) >= 100:
-                        raise CommandError("a mission needs 1 to 100 waypoints")
-                    self.pending_waypoints.append((x, y))
-                    n = len(self.pending_waypoints)
-                self._dirty = True
+                self._check_draft_point(x, y)
+                n = self._append_point(self.pending_waypoints, (x, y),
+                                       "a mission needs 1 to 100 waypoints")
                 self._notify(f"waypoint {n} at ({x:.2f}, {y:.2f}); press 'start mission'", error=False)
             elif mode == "measure":
                 self._notify(self._measure((x, y)), error=False)
@@ -1511,15 +1959,14 @@ class ConsoleView:
         else:
             segs = np.zeros((0, 2, 3))
         self._lines("/plan/goal", segs, _rgb(C_GOAL), 3.0)
-        wps = np.asarray(snap.waypoints, dtype=float).reshape(-1, 2)
-        self._points("/plan/waypoints", world_to_view(wps, z=0.03), C_WAYPOINT, 0.2)
         with self._lock:
             pend = np.array(self.pending_waypoints, dtype=float).reshape(-1, 2)
         p3 = world_to_view(pend, z=0.035)
-        self._points("/plan/pending", p3, C_PENDING, 0.22)
         self._lines("/plan/pending_route", _polyline_segments(p3) if len(p3) > 1 else np.zeros((0, 2, 3)),
                     _rgb(C_PENDING), 2.0)
+        self._draw_mission(snap)
         self._draw_ruler()
+        self._draw_zones(snap)
 
         self._yield()
         # --- vessel and ghosts
@@ -1566,6 +2013,131 @@ class ConsoleView:
         # --- obstacles
         self._draw_obstacles(snap)
         self._draw_tracks(snap)
+
+    def _draw_mission(self, snap: ConsoleSnapshot) -> None:
+        """Numbered markers: the mission's items with a position (done ones faded, the current
+        one orange, the selected one blue) and the draft waypoints; every marker still to come
+        can be dragged.  A marker is re-sent only when its place, colour or number changed."""
+        items, index, status = mission_of(snap)
+        ended = status in ins.MISSION_ENDED
+        with self._lock:
+            pend = list(self.pending_waypoints)
+            sel = self.selected
+        want: dict[str, tuple] = {}
+        route = []
+        for k, it in enumerate(items):
+            xy = it.get("xy")
+            if xy is None:
+                continue
+            done = k < index or ended
+            col = C_MARKER_DONE if done else (C_MARKER_CURRENT if k == index else C_WAYPOINT)
+            if k >= index - 1 and not ended:  # the legs still to come (and the current one)
+                route.append(xy)
+            want[f"/plan/mission/m{k}"] = (("mission", k), tuple(round(float(c), 4) for c in xy),
+                                           C_SELECTED if sel == ("mission", k) and not done else col,
+                                           str(k + 1), not done)
+        for k, xy in enumerate(pend):
+            want[f"/plan/draft/m{k}"] = (("draft", k), tuple(round(float(c), 4) for c in xy),
+                                         C_SELECTED if sel == ("draft", k) else C_PENDING,
+                                         str(k + 1), True)
+        r = np.asarray(route, dtype=float).reshape(-1, 2)
+        self._lines("/plan/mission_route", _polyline_segments(world_to_view(r, z=0.008))
+                    if len(r) > 1 and not ended else np.zeros((0, 2, 3)), _rgb(_fade(C_WAYPOINT, 0.45)), 1.5)
+        if not items:  # a snapshot without mission items (an old recording): plain dots
+            wps = np.asarray(snap.waypoints, dtype=float).reshape(-1, 2)
+            self._points("/plan/waypoints", world_to_view(wps, z=0.03), C_WAYPOINT, 0.2)
+        else:
+            self._drop("/plan/waypoints")
+        sc = self.server.scene
+        for name in [n for n in self._markers if n not in want]:
+            self._markers.pop(name)
+            self._drop(name)
+        for name, key in want.items():
+            if self._markers.get(name) == key:
+                continue
+            which, xy, col, label, draggable = key
+            h = sc.add_icosphere(name, radius=MARKER_R, color=col, subdivisions=2,
+                                 scale=(1.0, 1.0, 0.3), material="toon3", cast_shadow=False,
+                                 receive_shadow=False,
+                                 position=tuple(world_to_view(np.array(xy), z=0.06)))
+            sc.add_label(f"{name}/n", label, position=(0.8 * MARKER_R, 0.8 * MARKER_R, 0.05),
+                         anchor="bottom-left", font_screen_scale=0.9)
+            if draggable:
+                try:
+                    h.on_drag(self._drag_cb(which))
+                except RuntimeError:  # replaced meanwhile (a forced redraw of another thread)
+                    continue
+            self.handles[name] = h
+            self._markers[name] = key
+
+    def _drag_cb(self, which: tuple[str, int]) -> Callable[[Any], Any]:
+        """viser's drag callback of one marker: ``async`` so its phases arrive in order (a
+        plain callback runs in a thread pool, out of order); the drop itself (validation and
+        the wait for the loop's verdict) runs in a worker thread, off viser's event loop."""
+        import asyncio
+
+        async def cb(ev: Any) -> None:
+            client = getattr(ev, "client", None)
+            if ev.phase != "end":
+                try:
+                    self.drag_marker(which, ev.phase, ev.end_position, client)
+                except Exception:  # noqa: BLE001 - a visual only
+                    pass
+                return
+
+            def drop() -> None:
+                try:
+                    self.drag_marker(which, "end", ev.end_position, client)
+                except Exception as e:  # noqa: BLE001 - never raise into viser's threads
+                    self._notify(f"internal error: {type(e).__name__}: {e}", client)
+
+            asyncio.get_running_loop().run_in_executor(None, drop)
+
+        return cb
+
+    def _draw_zones(self, snap: ConsoleSnapshot) -> None:
+        """Zones (``snapshot.zones``, when the stack has them): keep-out red, outlined and
+        hatched; speed-limit amber, outlined, labelled with the limit; the vertices clicked in
+        click mode *draw zone* as a magenta line, closed faintly back to the first."""
+        zones = tuple(getattr(snap, "zones", ()) or ())
+        ko, sp_segs, labels = [], [], {}
+        for i, z in enumerate(zones):
+            kind, poly, _sp, _name = ins.zone_fields(z)
+            if len(poly) < 3:
+                continue
+            outline = _polyline_segments(world_to_view(np.vstack([poly, poly[:1]]), z=0.012))
+            ext = float(np.max(np.ptp(poly, axis=0)))
+            if kind == "keep_out":
+                hatch = hatch_segments(poly, max(0.15, min(1.0, ext / 12.0)))
+                ko.append(outline)
+                if len(hatch):
+                    ko.append(world_to_view(hatch, z=0.011))
+            else:
+                sp_segs.append(outline)
+            # inside the zone, under its north edge (its middle is where waypoints often sit)
+            c = np.array([poly[:, 0].max() - 0.04 * np.ptp(poly[:, 0]), poly[:, 1].mean()])
+            labels[f"/zones/label{i}"] = (ins.zone_label(z), tuple(world_to_view(c, z=0.08)))
+        self._lines("/zones/keep_out", np.concatenate(ko) if ko else np.zeros((0, 2, 3)),
+                    _rgb(C_KEEP_OUT), 2.0)
+        self._lines("/zones/speed_limit", np.concatenate(sp_segs) if sp_segs else np.zeros((0, 2, 3)),
+                    _rgb(C_SPEED_ZONE), 3.0)
+        sc = self.server.scene
+        for name in [n for n in self._zone_labels if n not in labels]:
+            self._zone_labels.pop(name)
+            self._drop(name)
+        for name, key in labels.items():
+            if self._zone_labels.get(name) != key:
+                self.handles[name] = sc.add_label(name, key[0], position=key[1],
+                                                  anchor="top-center", font_screen_scale=0.8)
+                self._zone_labels[name] = key
+        with self._lock:
+            d = np.array(self.zone_draft, dtype=float).reshape(-1, 2)
+        d3 = world_to_view(d, z=0.05)
+        segs = _polyline_segments(d3) if len(d3) > 1 else np.zeros((0, 2, 3))
+        self._lines("/zones/draft", segs, _rgb(C_ZONE_DRAFT), 2.5)
+        self._lines("/zones/draft_close", np.stack([d3[-1:], d3[:1]], axis=1) if len(d3) > 2
+                    else np.zeros((0, 2, 3)), _rgb(_fade(C_ZONE_DRAFT, 0.6)), 1.5)
+        self._points("/zones/draft_vertices", d3, C_ZONE_DRAFT, 0.12)
 
     def _draw_tracks(self, snap: ConsoleSnapshot) -> None:
         """Tracked obstacles (LIDAR only): a ring of the estimated size, an arrow to the
@@ -1780,11 +2352,22 @@ class ConsoleView:
             note = self.recording_markdown(snap.recording)
             if ctl["rec_note"].content != note:
                 ctl["rec_note"].content = note
+        if "mission_list" in ctl:
+            html = self.mission_list(snap)
+            if ctl.get("mission_list_html") != html:
+                ctl["mission_list_html"] = html
+                ctl["mission_list"].content = html
         sp = _speed_label(snap.speed)
         if ctl["speed"].value != sp and not self._held("speed"):
             if sp not in ctl["speed"].options:
                 ctl["speed"].options = tuple(ctl["speed"].options) + (sp,)
             self._set_quiet(ctl["speed"], "value", sp)
+
+    def mission_list(self, snap: ConsoleSnapshot) -> str:
+        """The Mission folder's list (instruments.mission_list_html) for this snapshot."""
+        with self._lock:
+            draft, sel = list(self.pending_waypoints), self.selected
+        return ins.mission_list_html(snap.mission, draft, sel)
 
     @staticmethod
     def status_markdown(snap: ConsoleSnapshot) -> str:
