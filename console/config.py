@@ -813,6 +813,12 @@ THESIS_PROFILE: dict[str, dict[str, Any]] = {
     "vessel": {"thruster_reversal_s": 0.3},
     # ch. 6.5.2: the deviation checks of eq. 6.35-6.36 alone
     "fusion": {"residual_limit_m": 0.0},
+    # ch. 6.6.2, the known-map update from the redeployed SLAM map: every iteration of the
+    # node, every cell the SLAM touched (table 6.1's thresholds), a node "updated if it is
+    # not already marked as explored", nothing known about moving obstacles. Both guards
+    # (offset_guard_m, source_guard) are on in both profiles.
+    "slam": {"known_map_update_s": 0.56, "known_map_explored_logodds": 0.0,
+             "known_map_write_once": True, "known_map_track_margin_m": 0.0},
 }
 """The thesis profile: every key where our default departs from the thesis' system in a way
 that changes chapter 7's behaviour (docs/thesis-comparison.md lists each with its section)."""
@@ -1158,7 +1164,23 @@ class SlamConfig(_Validated):
     offset stays within ``offset_guard_m`` of its first value and neither fusion source is
     switched out. 0 = never [s]."""
     offset_guard_m: float = bounded(0.15, 0.0, 100.0)
-    """Guard 1 of the known-map update: largest drift of the SLAM–mocap offset [m]."""
+    """Guard 1 of the known-map update: largest drift of the SLAM–mocap offset [m]; 0 = the
+    guard is off."""
+    source_guard: bool = True
+    """Guard 2 of the known-map update (ch. 6.6.2): no update while the fusion has switched
+    out either position source (motion capture or SLAM)."""
+    known_map_explored_logodds: float = bounded(2.0, 0.0, 100.0)
+    """A SLAM cell counts for the known-map update when its |log-odds| exceeds this (2 ≈
+    p 0.88 / 0.12: a few consistent scans); 0 = any cell a beam touched (the thesis' table
+    6.1: the ROS value > 50 occupied, 0..50 free)."""
+    known_map_write_once: bool = False
+    """True (thesis 6.6.2: a node is "updated if it is not already marked as explored"):
+    a once-unknown cell the update filled keeps that value for good. False: it keeps
+    following the SLAM map, so an obstacle that moved on is cleared again."""
+    known_map_track_margin_m: float = bounded(0.3, 0.0, 10.0)
+    """No SLAM opinion is taken within a confirmed obstacle track's radius + this (the
+    tracker follows it: it is not part of the static map) [m]; 0 = off (the thesis had no
+    tracking, ch. 6.6.2)."""
     degenerate_sigma_m: float = bounded(0.05, 0.0, 100.0)
     """With an outside guess (``navigation_guess``): along a position direction whose σ from
     the match's covariance exceeds this, the guess's value is kept (solution remapping) [m];
@@ -1168,6 +1190,14 @@ class SlamConfig(_Validated):
     role odometry plays), not from the SLAM's own constant-velocity guess. Where the scan cannot fix a direction — the basin's middle,
     its end walls beyond the LIDAR's 6 m — the SLAM then follows the vessel instead of
     sticking where it was (docs/slam.md)."""
+    guess_motion: Literal["own", "fused"] = "own"
+    """With ``navigation_guess``: "own" = the SLAM's own last pose moved by what its own
+    source observer (SLAM poses and the thrust model, no motion capture) predicts — the
+    SLAM stays independent of motion capture (issue 19 item 5) — when it runs on a known
+    map (redeployed); a SLAM mapping from an empty map (the survey) keeps the fused seed.
+    "fused" = the fused estimate at the scan (until session 10: along an unobservable
+    direction the SLAM then copies motion capture, and eq. 6.35-6.36 compare it with
+    itself)."""
     resolution_m: float = bounded(0.05, 0.01, 1.0)
     """Cell edge of the finest level [m] (hector_mapping map_resolution)."""
     levels: int = bounded(3, 1, 6)

@@ -152,3 +152,80 @@ def test_projected_areas_follow_the_predicted_motion():
     assert w is not None and w[cell(10.0, 2.0)] > 0
     wm.set_projected(np.zeros((0, 5)), 3.0)
     assert not wm.projected.any() and wm.local_weight(np.array([10.0, 1.0])) is None
+
+
+# ------------------------------------------------- partially known maps (thesis 6.6.2, 7.4)
+def test_region_mask_rectangles_and_polygons():
+    from console.gnc.mapping import region_mask
+
+    g = mclab()
+    rect = np.array([[9.5, -0.5], [16.5, -0.5], [16.5, 7.0], [9.5, 7.0]])
+    m = region_mask(g, [rect])
+    assert m[cell_of(g, (12.0, 3.0))] and m[cell_of(g, (9.55, 0.05))]
+    assert not m[cell_of(g, (9.45, 3.0))] and not m[cell_of(g, (16.55, 3.0))]
+    assert m.sum() == 70 * 75  # cell centres 9.55 .. 16.45 by -0.45 .. 6.95
+    tri = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]])
+    t = region_mask(g, [tri])
+    assert t[cell_of(g, (1.0, 1.0))] and not t[cell_of(g, (3.0, 3.0))]  # beyond the hypotenuse
+    assert abs(t.sum() * g.resolution ** 2 - 8.0) < 0.3  # area 8 m²
+    assert not region_mask(g, []).any()
+
+
+def cell_of(g, xy):
+    c = g.world_to_cell(np.asarray(xy, float))
+    return int(c[0]), int(c[1])
+
+
+def test_slam_cells_reads_a_real_slam_map_within_range_and_outside_tracks():
+    from console.config import SlamConfig
+    from console.gnc.mapping import slam_cells
+    from console.gnc.slam import HectorSLAM
+
+    g = mclab()
+    box = Obstacle(kind="box", center=(7.0, 3.2), size=(0.1, 0.4))
+    pose = np.array([4.0, 3.2, 0.0])
+    slam = HectorSLAM(SlamConfig(), initial_pose=pose)
+    r = scan_of([box], pose)
+    ang = Lidar(CFG.lidar).beam_angles()
+    for _ in range(3):  # three scans: |log-odds| of the crossed water > 1 (3 x 0.405)
+        slam.insert(pose, ang, r)
+    lo, res0 = slam.level_logodds(0), float(slam._ress[0])
+    v = slam_cells(lo, slam.origin, res0, g, 0.0)
+    face, water = cell_of(g, (6.95, 3.2)), cell_of(g, (5.5, 3.2))
+    assert v[face] == 100 and v[water] == 0
+    assert v[cell_of(g, (7.5, 3.2))] == -1  # behind the box: never seen
+    assert slam_cells(lo, slam.origin, res0, g, 2.0)[water] == -1  # 1.2 < 2: not yet explored
+    near = slam_cells(lo, slam.origin, res0, g, 0.0, pose[:2], 2.0)
+    assert near[water] == 0 and near[face] == -2  # 3 m away: beyond the 2 m looked at
+    kept = slam_cells(lo, slam.origin, res0, g, 0.0, keep_out=np.array([[7.0, 3.2, 0.4]]))
+    assert kept[face] == -1 and kept[water] == 0  # a tracked obstacle is no map evidence
+
+
+def test_extend_prior_write_once_keeps_a_bad_cell_revisable_clears_it():
+    """Thesis 6.6.2: a node is updated "if it is not already marked as explored" — an obstacle
+    the SLAM mapped and that moved on stays in the known map; ours follows the SLAM map."""
+    g0 = mclab()
+    d = g0.data.copy()
+    patch = (slice(115, 125), slice(126, 136))  # x 11-12 m, y 3-4 m: water, made unexplored
+    d[patch] = -1
+    prior = g0.with_data(d)
+    bag, known = (120, 130), cell_of(g0, (4.0, 3.0))
+    assert prior.data[known] == 0
+    for revisable in (False, True):
+        w = WorldModel(prior, CFG)
+        v = np.full(prior.shape, -2, np.int8)
+        v[patch] = 0
+        v[bag] = 100          # the bag, mapped where it is now
+        v[known] = 100        # a cell known a priori is never changed
+        assert w.extend_prior(v, revisable=revisable) == 100
+        assert w.prior.data[bag] == 100 and w.occupied()[bag] and w.prior.data[known] == 0
+        v2 = np.full(prior.shape, -2, np.int8)
+        v2[bag] = 0            # the bag moved on: the SLAM map sees water there now
+        v2[121, 130] = -1      # no opinion any more
+        v2[122, 130] = 100     # the bag moved here
+        n = w.extend_prior(v2, revisable=revisable)
+        if revisable:
+            assert n == 3 and w.prior.data[bag] == 0 and w.prior.data[121, 130] == -1
+            assert w.prior.data[122, 130] == 100
+        else:  # explored once, kept for good: the bad obstacle stays, the new one is missed
+            assert n == 0 and w.prior.data[bag] == 100 and w.prior.data[122, 130] == 0

@@ -246,7 +246,8 @@ def _slam_summary(stack: GNCStack) -> dict[str, Any]:
     if sl is not None:
         out.update({"scans": int(sl.scans), "map_updates": int(sl.map_updates),
                     "redeployed": bool(sl.has_prior),
-                    "known_map_updates": int(stack.slam_map_updates)})
+                    "known_map_updates": int(stack.slam_map_updates),
+                    "known_map_writes": list(stack.known_map_writes)})
     return out
 
 

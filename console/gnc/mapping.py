@@ -91,6 +91,101 @@ def _trace_beams(x0, y0, c, s, reach, valid, step, k_max, ox, oy, res, sensor, v
     return freed, vhits
 
 
+def region_mask(grid: OccupancyGrid, polygons) -> np.ndarray:
+    """Cells of ``grid`` whose centre lies inside any of ``polygons`` (each (k >= 3, 2) world
+    vertices; even-odd rule, so a self-crossing outline keeps its inner parts out).  For a
+    scenario's ``[map] unknown`` regions: the a-priori map forgets what lies in them."""
+    nx, ny = grid.shape
+    res = grid.resolution
+    cx = grid.origin[0] + (np.arange(nx) + 0.5) * res
+    cy = grid.origin[1] + (np.arange(ny) + 0.5) * res
+    out = np.zeros((nx, ny), dtype=bool)
+    for poly in polygons:
+        p = np.asarray(poly, dtype=float).reshape(-1, 2)
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        ii = np.nonzero((cx >= lo[0]) & (cx <= hi[0]))[0]
+        jj = np.nonzero((cy >= lo[1]) & (cy <= hi[1]))[0]
+        if not ii.size or not jj.size:
+            continue
+        X, Y = np.meshgrid(cx[ii], cy[jj], indexing="ij")
+        inside = np.zeros(X.shape, dtype=bool)
+        for (x0, y0), (x1, y1) in zip(p, np.roll(p, -1, axis=0)):
+            if y0 == y1:
+                continue  # a horizontal edge crosses no horizontal ray
+            crosses = (y0 > Y) != (y1 > Y)
+            x_at = x0 + (Y - y0) * (x1 - x0) / (y1 - y0)
+            inside ^= crosses & (X < x_at)
+        out[np.ix_(ii, jj)] |= inside
+    return out
+
+
+def slam_cells(logodds: np.ndarray, slam_origin: tuple[float, float], slam_res: float,
+               grid: OccupancyGrid, explored_logodds: float,
+               center_xy: np.ndarray | None = None, radius_m: float = np.inf,
+               keep_out: np.ndarray | None = None) -> np.ndarray:
+    """The SLAM map's opinion of every cell of ``grid`` for the known-map update of thesis
+    6.6.2: int8 100 occupied, 0 free, −1 no opinion (unexplored, or kept out), −2 not looked
+    at (beyond ``radius_m``).
+
+    ``logodds`` is the SLAM's finest level ((nx, ny), cell (i, j) at ``slam_origin`` +
+    (i, j)·``slam_res``, the world frame).  A SLAM cell is explored when its |log-odds|
+    exceeds ``explored_logodds`` (0: any cell a beam touched, table 6.1's "> 50 occupied,
+    0..50 free"); a grid cell is occupied when any explored SLAM cell whose centre lies in it
+    is occupied, free when all its explored ones are free.  Only cells whose centre is within
+    ``radius_m`` of ``center_xy`` (the LIDAR's range around the vessel) are looked at, and
+    those within the discs ``keep_out`` (K, 3) [x, y, r] (tracked obstacles) get −1."""
+    nx, ny = grid.shape
+    res = grid.resolution
+    sx, sy = logodds.shape
+    ox, oy = float(slam_origin[0]), float(slam_origin[1])
+    lo_x, hi_x, lo_y, hi_y = grid.origin[0], grid.origin[0] + nx * res, grid.origin[1], \
+        grid.origin[1] + ny * res
+    windowed = center_xy is not None and bool(np.isfinite(radius_m))
+    if windowed:
+        lo_x, hi_x = max(lo_x, center_xy[0] - radius_m), min(hi_x, center_xy[0] + radius_m)
+        lo_y, hi_y = max(lo_y, center_xy[1] - radius_m), min(hi_y, center_xy[1] + radius_m)
+    out = np.full((nx, ny), -2 if windowed else -1, dtype=np.int8)
+    i0, i1 = max(0, int(np.floor((lo_x - ox) / slam_res))), min(sx, int(np.ceil((hi_x - ox) / slam_res)))
+    j0, j1 = max(0, int(np.floor((lo_y - oy) / slam_res))), min(sy, int(np.ceil((hi_y - oy) / slam_res)))
+    if i1 <= i0 or j1 <= j0:
+        return out
+    sub = np.asarray(logodds[i0:i1, j0:j1], dtype=np.float64)
+    # the grid cell holding each SLAM cell's centre
+    gi = np.floor((ox + (np.arange(i0, i1) + 0.5) * slam_res - grid.origin[0]) / res).astype(np.int64)
+    gj = np.floor((oy + (np.arange(j0, j1) + 0.5) * slam_res - grid.origin[1]) / res).astype(np.int64)
+    GI, GJ = np.meshgrid(gi, gj, indexing="ij")
+    ok = (GI >= 0) & (GI < nx) & (GJ >= 0) & (GJ < ny) & (np.abs(sub) > explored_logodds)
+    cx = grid.origin[0] + (np.arange(nx) + 0.5) * res
+    cy = grid.origin[1] + (np.arange(ny) + 0.5) * res
+    if windowed:
+        ii, jj = np.meshgrid(np.arange(max(0, int((lo_x - grid.origin[0]) // res)),
+                                       min(nx, int((hi_x - grid.origin[0]) // res) + 1)),
+                             np.arange(max(0, int((lo_y - grid.origin[1]) // res)),
+                                       min(ny, int((hi_y - grid.origin[1]) // res) + 1)),
+                             indexing="ij")
+        near = np.hypot(cx[ii] - center_xy[0], cy[jj] - center_xy[1]) <= radius_m
+        out[ii[near], jj[near]] = -1
+    if ok.any():
+        flat = GI[ok] * ny + GJ[ok]
+        v = sub[ok]
+        occ = np.zeros(nx * ny, dtype=bool)
+        occ[flat[v > 0]] = True
+        seen = np.zeros(nx * ny, dtype=bool)
+        seen[flat] = True
+        seen &= out.reshape(-1) == -1
+        occ &= seen
+        out.reshape(-1)[seen] = 0
+        out.reshape(-1)[occ] = 100
+    if keep_out is not None and len(keep_out):
+        ii, jj = np.nonzero(out >= 0)
+        px, py = cx[ii], cy[jj]
+        drop = np.zeros(ii.size, dtype=bool)
+        for x, y, r in np.asarray(keep_out, float).reshape(-1, 3):
+            drop |= np.hypot(px - x, py - y) <= r
+        out[ii[drop], jj[drop]] = -1
+    return out
+
+
 @dataclass(frozen=True)
 class ScanStats:
     hits: int
@@ -127,14 +222,25 @@ class WorldModel:
         self._prior_global: np.ndarray | None = None
         self.version = 0
 
-    def extend_prior(self, values: np.ndarray) -> int:
+    def extend_prior(self, values: np.ndarray, revisable: bool = False) -> int:
         """Fill the a-priori map's unknown cells from ``values`` (int8 ROS values on this
-        grid, −1 = no opinion); known cells are never changed. Returns the cells filled.
-        The sensor and virtual layers are kept (unlike :meth:`set_prior`)."""
+        grid, −1 = no opinion, −2 = not looked at); known cells are never changed. Returns
+        the cells changed. ``revisable``: a cell that was unknown when the prior was set
+        follows every look (cleared, marked again, or unknown again on −1); otherwise a cell,
+        once filled, is explored and stays (thesis 6.6.2: "updated if it is not already
+        marked as explored"). The sensor and virtual layers are kept (unlike
+        :meth:`set_prior`)."""
         v = np.asarray(values)
         if v.shape != self.prior.shape:
             raise ValueError(f"values shape {v.shape} != map shape {self.prior.shape}")
-        fill = (self.prior.data < 0) & (v >= 0)
+        d0 = self.prior.data
+        if revisable:
+            def cls(x: np.ndarray) -> np.ndarray:  # -1 unknown, 0 free, 1 occupied
+                return np.where(x < 0, -1, (x > OCCUPIED_THRESHOLD).astype(np.int8))
+
+            fill = self._unknown0 & (v >= -1) & (cls(v) != cls(d0))
+        else:
+            fill = (d0 < 0) & (v >= 0)
         n = int(fill.sum())
         if not n:
             return 0

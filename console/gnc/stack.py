@@ -32,10 +32,10 @@ from console.gnc.dwa import (
     DynamicWindow,
 )
 from console.gnc.estimator import FiniteDifferenceEstimator, NavEstimate
-from console.gnc.grid import OccupancyGrid
+from console.gnc.grid import OCCUPIED_THRESHOLD, OccupancyGrid
 from console.gnc.inflate import inflate
 from console.gnc.los import LOSGuidance, LOSOutput
-from console.gnc.mapping import WorldModel
+from console.gnc.mapping import WorldModel, slam_cells
 from console.gnc.mission import (
     HoldGains,
     MissionError,
@@ -261,7 +261,13 @@ class GNCStack:
         self._slam_offset0: np.ndarray | None = None
         self._slam_offset: np.ndarray | None = None
         self._last_known_update_t = 0.0
+        self._known_map_held = ""
+        self.known_map_writes: list[dict] = []
+        """One entry per known-map update that changed cells: t, cells, occupied (newly
+        marked), cleared, occupied_xy and cleared_xy (cell centres, at most 100 each) — for
+        the report; the newest 2000."""
         self._slam_t: float | None = None
+        self._slam_pose_t: float | None = None
         self.encounter_types: dict[int, str] = {}
         """Track id -> COLREGS encounter type at the last DW tick (docs/colregs.md)."""
         self.tracks: list[Track] = []
@@ -1216,7 +1222,13 @@ class GNCStack:
         ts = frame.scan_t if np.isfinite(frame.scan_t) else t
         guess = None
         nav = self.nav
-        if cfg.slam.navigation_guess and nav is not None and nav.valid:
+        # independent on a known map (redeployed); a SLAM mapping from nothing (the survey)
+        # keeps the fused seed, so its map is built in the motion-capture frame
+        own = self._slam_own_motion(ts) if cfg.slam.guess_motion == "own" \
+            and self.slam.has_prior else None
+        if cfg.slam.navigation_guess and own is not None:
+            guess = own
+        elif cfg.slam.navigation_guess and nav is not None and nav.valid:
             # the navigation's estimate at the scan (the role odometry plays): what the scan
             # cannot fix (the basin's middle, end walls beyond range) follows the vessel
             dt = ts - (self._t_last_control if self._t_last_control is not None else ts)
@@ -1229,6 +1241,7 @@ class GNCStack:
             self.slam_pose = None
             return np.full(3, np.nan)
         self.slam_pose = res.pose.copy()
+        self._slam_pose_t = ts
         if frame.pose is not None and np.all(np.isfinite(frame.pose)):
             off = res.pose[:2] - frame.pose[:2]
             self._slam_offset = off
@@ -1236,40 +1249,77 @@ class GNCStack:
                 self._slam_offset0 = off.copy()
         return res.pose.copy()
 
+    def _slam_own_motion(self, ts: float) -> np.ndarray | None:
+        """Issue 19 item 5: the SLAM's own previous pose moved by what the SLAM's own source
+        observer (fed by SLAM poses and the thrust model only) predicts until ``ts`` — the
+        seed of the next match; None before the SLAM has a pose and its observer has
+        started. Not the fused estimate: along a direction the scan cannot fix, the SLAM
+        then carries its own dead reckoning, and eq. 6.35-6.36 can see motion capture drift
+        there."""
+        nv = self.navigator
+        obs = nv.source_observers.get("slam") if nv is not None else None
+        if obs is None or self.slam is None or self._slam_pose_t is None \
+                or not nv._tracks["slam"].started:
+            return None
+        st = obs.state
+        dt = max(0.0, ts - self._slam_pose_t)  # since the SLAM's last accepted match
+        v = st.v_xy
+        return self.slam.pose + np.array([v[0] * dt, v[1] * dt, float(st.nu[2]) * dt])
+
     def _update_known_map(self, t: float) -> None:
-        """Thesis 6.6.2: unknown cells of the known map from the redeployed SLAM map, while
-        the SLAM–mocap offset stays near its first value and no source is switched out."""
+        """Thesis 6.6.2: unknown cells of the known map, within the LIDAR's range, from the
+        redeployed SLAM map, while both guards hold: the SLAM–mocap offset stays within
+        ``slam.offset_guard_m`` of its first value, and no fusion source is switched out
+        (``slam.source_guard``). docs/slam.md, "The known-map update"."""
         sc = self.config.slam
         if self.slam is None or sc.known_map_update_s <= 0 \
                 or t - self._last_known_update_t < sc.known_map_update_s:
             return
         self._last_known_update_t = t
-        if self._slam_offset is None or self._slam_offset0 is None:
+        if self._slam_offset is None or self._slam_offset0 is None or self.nav is None \
+                or not self.nav.valid:
             return
-        if float(np.hypot(*(self._slam_offset - self._slam_offset0))) > sc.offset_guard_m:
-            return
+        held = ""
+        drift = float(np.hypot(*(self._slam_offset - self._slam_offset0)))
+        if sc.offset_guard_m > 0 and drift > sc.offset_guard_m:
+            held = f"SLAM–mocap offset drifted {drift:.2f} m (guard 1)"
         health = getattr(self.nav, "health", None) or {}
-        if not all(bool(h.get("ok")) for h in health.values()):
+        out = sorted(k for k, h in health.items() if not h.get("ok"))
+        if not held and sc.source_guard and out:
+            held = f"{', '.join(out)} switched out of the fusion (guard 2)"
+        if held.split("(")[-1] != self._known_map_held.split("(")[-1]:  # a guard trips / lifts
+            self._known_map_held = held
+            if held:
+                self._event(t, "known_map_held", "known-map update held: " + held)
+        if held:
             return
+        keep = [(*tr.position, tr.radius + sc.known_map_track_margin_m) for tr in self.tracks
+                if tr.confirmed] if sc.known_map_track_margin_m > 0 else []
         g = self.world.grid
-        nx, ny = g.shape
-        xs = g.origin[0] + (np.arange(nx) + 0.5) * g.resolution
-        ys = g.origin[1] + (np.arange(ny) + 0.5) * g.resolution
-        lo = self.slam.level_logodds(0)
-        res0 = float(self.slam._ress[0])
-        ix = np.floor((xs - self.slam.origin[0]) / res0).astype(np.int64)
-        iy = np.floor((ys - self.slam.origin[1]) / res0).astype(np.int64)
-        okx = (ix >= 0) & (ix < lo.shape[0])
-        oky = (iy >= 0) & (iy < lo.shape[1])
-        vals = np.full((nx, ny), -1, dtype=np.int8)
-        sub = lo[np.ix_(ix[okx], iy[oky])]
-        v = np.where(sub > 2.0, 100, np.where(sub < -2.0, 0, -1)).astype(np.int8)
-        vals[np.ix_(okx, oky)] = v
-        filled = self.world.extend_prior(vals)
+        vals = slam_cells(self.slam.level_logodds(0), self.slam.origin, float(self.slam._ress[0]),
+                          g, sc.known_map_explored_logodds, self.nav.eta[:2],
+                          self.config.lidar.range_max_m, np.array(keep, float).reshape(-1, 3))
+        before = self.world.prior.data.copy()
+        filled = self.world.extend_prior(vals, revisable=not sc.known_map_write_once)
         if filled:
             self.slam_map_updates += 1
+            after = self.world.prior.data
+            occ = (after > OCCUPIED_THRESHOLD) & (before <= OCCUPIED_THRESHOLD)
+            cleared = (after <= OCCUPIED_THRESHOLD) & (before > OCCUPIED_THRESHOLD)
+            def centres(mask: np.ndarray) -> list:
+                ii, jj = np.nonzero(mask)
+                xy = np.c_[g.origin[0] + (ii + 0.5) * g.resolution,
+                           g.origin[1] + (jj + 0.5) * g.resolution]
+                return np.round(xy[:100], 2).tolist()
+
+            n_occ, n_clr = int(occ.sum()), int(cleared.sum())
+            self.known_map_writes.append({"t": round(t, 3), "cells": filled, "occupied": n_occ,
+                                          "cleared": n_clr, "occupied_xy": centres(occ),
+                                          "cleared_xy": centres(cleared)})
+            if len(self.known_map_writes) > 2000:  # a long live run: keep the newest
+                del self.known_map_writes[0]
             self._event(t, "known_map_update", f"known map extended from the SLAM map: "
-                        f"{filled} unknown cells")
+                        f"{filled} cells, {n_occ} marked occupied, {n_clr} cleared")
 
     def estimate(self, t: float, frame: SensorFrame) -> NavEstimate:
         """Feed the newest measurements to the estimator (every control tick); queue scans

@@ -407,7 +407,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
 
     # ---------------------------------------------------------------- map
     m = _table(d, "map", src)
-    _check_keys(m, {"builtin", "file", "known", "slam_survey"}, src, "map")
+    _check_keys(m, {"builtin", "file", "known", "slam_survey", "unknown"}, src, "map")
     if ("builtin" in m) == ("file" in m):
         raise _err(src, "map", "give exactly one of builtin = NAME or file = PATH")
     try:
@@ -424,6 +424,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
     survey = _bool(m.get("slam_survey", False), src, "map.slam_survey")
     if survey and not known:
         raise _err(src, "map.slam_survey", "needs known = true (the survey *is* the known map)")
+    unknown_regions = _unknown_regions(m.get("unknown", []), grid, known, src)
 
     # ---------------------------------------------------------------- start / goal
     st = _table(d, "start", src)
@@ -514,6 +515,12 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
         prior = grid.copy()
     else:
         prior = grid.with_data(np.full(grid.shape, -1, dtype=np.int8))
+    if unknown_regions:
+        from console.gnc.mapping import region_mask
+
+        data = prior.data.copy()
+        data[region_mask(prior, unknown_regions)] = -1
+        prior = prior.with_data(data)
     in_map = [o for o in obstacles if o.in_map]
     if in_map:
         mask = ObstacleWorld(in_map).rasterize(prior, 0.0, which="all")
@@ -537,6 +544,39 @@ def scenario_from_dict(d: Mapping[str, Any], *, source: str = "<dict>", base_dir
         seed=int(seed_v), description=description, source=source, raw=dict(d), sensors=sensors,
         items=items, disturbance=dist, zones=zones,
     )
+
+
+def _unknown_regions(v: Any, grid: OccupancyGrid, known: bool, src: str) -> list[np.ndarray]:
+    """``[map] unknown``: regions the a-priori map leaves unexplored (-1) while the simulated
+    world keeps them — each a rectangle [x0, y0, x1, y1] or a polygon [[x, y], ...] (>= 3
+    points) in world metres; a cell is unknown when its centre lies inside."""
+    raw = _list(v, src, "map.unknown", MAX_OBSTACLES,
+                "a list of [x0, y0, x1, y1] rectangles or [[x, y], ...] polygons")
+    if raw and not known:
+        raise _err(src, "map.unknown", "needs known = true (with known = false the whole map "
+                   "is unknown)")
+    from console.gnc.mapping import region_mask
+
+    out = []
+    for i, r in enumerate(raw):
+        key = f"map.unknown[{i}]"
+        if isinstance(r, list) and r and all(isinstance(q, list) for q in r):
+            if not 3 <= len(r) <= MAX_POLYGON_POINTS:
+                raise _err(src, key, f"a polygon needs 3 to {MAX_POLYGON_POINTS} [x, y] points, "
+                           f"got {len(r)}")
+            poly = np.array([_vec(q, 2, src, f"{key}[{j}]", COORD_M) for j, q in enumerate(r)])
+        else:
+            x0, y0, x1, y1 = _vec(r, 4, src, key, COORD_M)
+            if not (x0 < x1 and y0 < y1):
+                raise _err(src, key, f"a rectangle is [x0, y0, x1, y1] with x0 < x1 and y0 < y1, "
+                           f"got {_short(r)}")
+            poly = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        if not region_mask(grid, [poly]).any():
+            x_0, x_1, y_0, y_1 = grid.extent
+            raise _err(src, key, f"covers no cell centre of the map x [{x_0:g}, {x_1:g}), "
+                       f"y [{y_0:g}, {y_1:g})")
+        out.append(poly)
+    return out
 
 
 def _parse_zones(v: Any, src: str, grid: OccupancyGrid, start: np.ndarray, wkey: list[str],
