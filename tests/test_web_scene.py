@@ -208,6 +208,27 @@ def test_scene_handles_exist(live):
     np.testing.assert_allclose(ray_to_world(cam.position, ray), view.home_xy, atol=1e-9)
 
 
+def test_the_dw_score_plot_shows_the_chosen_candidates_weighted_terms(live):
+    """Issue 21 item 4: the terms of eq. 6.18 for the candidate the DW chose, each times its
+    weight, so their sum is that candidate's score G."""
+    rt, server, view, _ = live
+    snap = rt.wait_for(lambda s: s.dw_terms is not None, 20)
+    dw = rt.stack.guidance.dw if rt.stack.guidance is not None else None
+    assert set(snap.dw_terms) == {"heading", "distance", "velocity", "colregs"}
+    if dw is not None and dw.best >= 0:  # the same sum as the DW's own total, on its tick
+        terms = {k: dw.weights[k] * dw.terms[k][dw.best] for k in dw.terms}
+        assert math.isclose(sum(terms.values()), float(dw.total[dw.best]), rel_tol=1e-9, abs_tol=1e-9)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 10:
+        (t, *ys), lo_hi = view.plot_data()["plot_dw"]
+        if len(t) > 3 and np.isfinite(ys[0]).any():
+            break
+        time.sleep(0.2)
+    assert len(ys) == 4 and np.isfinite(ys[0]).any() and np.isfinite(ys[1]).any()
+    assert lo_hi[0] <= np.nanmin(ys[0]) and np.nanmax(ys[0]) <= lo_hi[1]
+    assert "plot_dw" in view.handles
+
+
 def test_map_redrawn_only_on_new_versions_and_rarely(live):
     rt, server, view, seq0 = live
     ticks = rt.snapshot().seq - seq0

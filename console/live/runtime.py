@@ -270,6 +270,7 @@ class ConsoleSnapshot:
     """Confirmed obstacle tracks from the LIDAR (console.gnc.tracking.Track), at their own
     time ``Track.t``."""
     recording: dict = field(default_factory=dict)
+    """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recording/store.py)."""
     applied_seq: int = 0
     """The sequence number of the last operator command the loop applied (or refused):
     a script that sent command n waits until this is >= n (console/runtime/commands.py)."""
@@ -280,7 +281,9 @@ class ConsoleSnapshot:
     guidance): the console's heading plot draws the heading against it."""
     zones: tuple = ()
     """The active keep-out and speed-limit zones (console/gnc/zones.py ``Zone``; docs/zones.md)."""
-    """The Record toggle: ``{on, name, since_t, messages, dropped}`` (console/recording/store.py)."""
+    dw_terms: dict[str, float] | None = None
+    """The chosen DW candidate's weighted score terms (heading, distance, velocity, colregs:
+    weight × term, summing to G of eq. 6.18); None without a choice."""
 
 
 # ------------------------------------------------------------------------------ runtime
@@ -713,6 +716,8 @@ class ConsoleRuntime:
             dw_admissible=(dw.admissible.copy() if dw is not None else None),
             dw_best=(dw.best if dw is not None else -1),
             dw_phase=((dw.n_accel, dw.n_const, dw.n_ext) if dw is not None else (0, 0, 0)),
+            dw_terms=({k: float(dw.weights[k] * dw.terms[k][dw.best]) for k in dw.terms}
+                      if dw is not None and dw.best >= 0 else None),
             obstacles=tuple(obstacles), map=self._map_layers(), replans=st.replans,
             last_replan=last_replan, events=tuple(st.events[-30:]),
             loop_ms={k: v for k, v in percentiles(self._gms, 3).items() if k != "max"},

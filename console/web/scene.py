@@ -522,6 +522,12 @@ class ConsoleView:
         ("plot_xte", "cross-track error [m]", (("e", "#b00020"),), 0.1, None),
         ("plot_clear", "min clearance [m]", (("LIDAR", "#008080"), ("predicted", "#9600c8")),
          0.5, 0.0),
+        # eq. 6.18's terms of the candidate the DW chose, each times its weight (their sum
+        # is the score G): which critic decided
+        ("plot_dw", "DW score of the chosen candidate", (("heading", "#1f4fd0"),
+                                                         ("distance", "#008080"),
+                                                         ("velocity", "#e07000"),
+                                                         ("COLREGS", "#b00020")), 1.0, None),
     )
     PLOT_WINDOW_S = 60.0
     """Every plot shows the same last PLOT_WINDOW_S seconds."""
@@ -1798,6 +1804,7 @@ class ConsoleView:
         have = snap.pose is not None
         pc = (snap.health or {}).get("safety", {}).get("predicted_clearance_m")
         clr = ins.clearance_m(snap.scan_xy, snap.pose, snap.hull_radius_m)
+        dt = getattr(snap, "dw_terms", None) or {}
         return (float(snap.t),
                 float(np.hypot(*v[:2])) if have else nan,
                 0.0 if ins.motion_held(snap) else float(np.hypot(*vc[:2])),
@@ -1805,7 +1812,9 @@ class ConsoleView:
                 nan if snap.heading_ref is None else float(snap.heading_ref),
                 float(snap.cross_track_m) if snap.mode == "following" else nan,
                 nan if clr is None else clr,
-                nan if pc is None else float(pc))
+                nan if pc is None else float(pc),
+                *(float(dt[k]) if k in dt else nan
+                  for k in ("heading", "distance", "velocity", "colregs")))
 
     def _map_due(self, snap: ConsoleSnapshot, now: float, force: bool) -> bool:
         m = snap.map
@@ -2291,7 +2300,7 @@ class ConsoleView:
     def plot_data(self) -> dict[str, tuple[tuple[np.ndarray, ...], tuple[float, float]]]:
         """Each plot's (x, y...) arrays over the shared window and its y range."""
         with self._lock:
-            a = np.array(self._series, dtype=float).reshape(-1, 8)
+            a = np.array(self._series, dtype=float).reshape(-1, 12)
         t = a[:, 0]
         psi, ref = a[:, 3], a[:, 4]
         hdg = np.full(len(t), np.nan)
@@ -2305,7 +2314,8 @@ class ConsoleView:
         ys = {"plot_speed": (a[:, 1], a[:, 2]),
               "plot_heading": (np.degrees(hdg), np.degrees(refu)),
               "plot_xte": (a[:, 5],),
-              "plot_clear": (a[:, 6], a[:, 7])}
+              "plot_clear": (a[:, 6], a[:, 7]),
+              "plot_dw": (a[:, 8], a[:, 9], a[:, 10], a[:, 11])}
         out = {}
         for key, _title, _series, span, floor in self.PLOTS:
             y = ys[key]
