@@ -8,8 +8,10 @@ adding its exact grid-line crossings, not by the planner's supercover formula.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import heapq
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from _helpers import data_file
 from console.gnc.planner import (
     PlanningError,
     PlanResult,
+    _facets,
     edge_valid,
     neighbour_offsets,
     path_length_cells,
@@ -691,3 +694,204 @@ def test_non_contiguous_and_int_grids():
     big = np.zeros((100, 80), dtype=np.int32)
     big[::2, ::2] = b  # a strided view
     assert plan(big[::2, ::2], s, t, neighbours=16).cost == ref.cost
+
+
+# ----------------------------------------------------------------- the kernel is the plain loop
+# Session 10 (issue 24 item 3) made the kernel test every edge's cells and end-cell g at once
+# from bit masks; these tests check that it still is, step for step, the straightforward A*
+# loop written out below in plain Python (same heap, same tie rule, same order of offsets), so
+# that paths (and with them every scenario's report) stay the same, and that the result is
+# exact by a corner rule in rational arithmetic.
+@functools.lru_cache(maxsize=None)
+def exact_touched(o) -> list[tuple[int, int]]:
+    """Cells whose closed unit square the segment from (0, 0) to o meets, by Liang-Barsky
+    clipping in exact fractions (a segment through a corner meets all four squares there)."""
+    out = []
+    for i in range(min(0, o[0]) - 1, max(0, o[0]) + 2):
+        for j in range(min(0, o[1]) - 1, max(0, o[1]) + 2):
+            t0, t1 = Fraction(0), Fraction(1)
+            for c, d in ((i, o[0]), (j, o[1])):
+                lo, hi = Fraction(2 * c - 1, 2), Fraction(2 * c + 1, 2)
+                if d == 0:
+                    if not lo <= 0 <= hi:
+                        t0 = Fraction(2)
+                    continue
+                ta, tb = sorted((lo / d, hi / d))
+                t0, t1 = max(t0, ta), min(t1, tb)
+            if t0 <= t1:
+                out.append((i, j))
+    return out
+
+
+def _straight_astar(blocked, s, t, n, heuristic, weight):
+    """A* as the plainest loop: an indexed binary heap of [f, g, node, h] ordered by f, then
+    larger g; for each offset in neighbour_offsets(n) order skip closed or blocked end cells
+    and edges with a blocked cell (exact_touched), relax when g drops.  Returns (found, cost,
+    expanded, cells)."""
+    offs = [tuple(int(v) for v in o) for o in neighbour_offsets(n)]
+    cover = {o: exact_touched(o) for o in offs}
+    length = {o: float(np.hypot(*o)) for o in offs}
+    fa, fb = _facets(n) if heuristic == "neighbourhood" else ((), ())
+
+    def h_of(c):
+        ax, ay = sorted((abs(t[0] - c[0]), abs(t[1] - c[1])), reverse=True)
+        if not len(fa):
+            return math.sqrt(float(ax * ax + ay * ay))
+        return max([0.0] + [float(a * ax + b * ay) for a, b in zip(fa, fb)])
+
+    free = {(int(x), int(y)) for x, y in np.argwhere(~blocked)}
+    wl = None if weight is None else weight.tolist()
+    heap, pos, g, parent, closed = [], {}, {s: 0.0}, {}, set()
+
+    def put(i, e):
+        heap[i] = e
+        pos[e[2]] = i
+
+    def up(i, e):
+        while i > 0:
+            p = (i - 1) >> 1
+            if heap[p][0] < e[0] or (heap[p][0] == e[0] and heap[p][1] >= e[1]):
+                break
+            put(i, heap[p])
+            i = p
+        put(i, e)
+
+    heap.append(None)
+    up(0, [h_of(s), 0.0, s, h_of(s)])
+    expanded = 0
+    while heap:
+        cur, gcur = heap[0][2], heap[0][1]
+        del pos[cur]
+        last = heap.pop()
+        if heap:
+            i = 0
+            while 2 * i + 1 < len(heap):
+                c = 2 * i + 1
+                if c + 1 < len(heap) and (heap[c + 1][0] < heap[c][0] or (
+                        heap[c + 1][0] == heap[c][0] and heap[c + 1][1] > heap[c][1])):
+                    c += 1
+                if last[0] < heap[c][0] or (last[0] == heap[c][0] and last[1] >= heap[c][1]):
+                    break
+                put(i, heap[c])
+                i = c
+            put(i, last)
+        closed.add(cur)
+        expanded += 1
+        if cur == t:
+            cells = [t]
+            while cells[-1] != s:
+                cells.append(parent[cells[-1]])
+            return True, gcur, expanded, np.array(cells[::-1], dtype=np.int64)
+        for o in offs:
+            nb = (cur[0] + o[0], cur[1] + o[1])
+            if nb in closed or nb not in free:
+                continue
+            sq = [(cur[0] + i, cur[1] + j) for i, j in cover[o]]
+            if not free.issuperset(sq):
+                continue
+            if wl is None:
+                ng = gcur + length[o]
+            else:
+                ng = gcur + length[o] * (1.0 + max(wl[x][y] for x, y in sq))
+            if ng >= g.get(nb, math.inf):
+                continue
+            g[nb], parent[nb] = ng, cur
+            if nb in pos:
+                e = heap[pos[nb]]
+                up(pos[nb], [ng + e[3], ng, nb, e[3]])
+            else:
+                hv = h_of(nb)
+                heap.append(None)
+                up(len(heap) - 1, [ng + hv, ng, nb, hv])
+    return False, math.inf, expanded, np.empty((0, 2), dtype=np.int64)
+
+
+def test_exact_corner_rule_is_the_supercover():
+    for n in (8, 16, 32):
+        for o in neighbour_offsets(n):
+            o = (int(o[0]), int(o[1]))
+            cells = set(exact_touched(o))
+            assert cells == {tuple(int(v) for v in c) for c in supercover(*o)} == touched_cells(
+                (0, 0), o), o
+    # a corner touch counts: (0,0)->(1,1) meets (1,0) and (0,1), (0,0)->(3,1) passes the corner
+    # (1.5, 0.5) and so meets (2,0) and (1,1); (0,0)->(2,1) crosses no corner
+    assert {(1, 0), (0, 1)} <= set(exact_touched((1, 1)))
+    assert {(2, 0), (1, 1)} <= set(exact_touched((3, 1)))
+    assert set(exact_touched((2, 1))) == {(0, 0), (1, 0), (1, 1), (2, 1)}
+
+
+def test_kernel_is_the_straightforward_loop():
+    """200 seeded small grids (a quarter with snake walls, a third weighted, both
+    heuristics), 8/16/32 neighbours: the compiled planner returns exactly what the plain loop
+    returns (found, cost bit for bit, the same cells, the same number of expansions), every
+    path step is valid by the exact corner rule, and the cost equals scipy's Dijkstra."""
+    rng = np.random.default_rng(1024)
+    checked = 0
+    for k in range(200):
+        shape = tuple(int(v) for v in rng.integers(3, 22, 2))
+        b = rng.random(shape) < (rng.uniform(0.0, 0.4) if k % 5 else 0.0)  # open water: ties
+        if k % 4 == 1:  # a snake wall across x, its gap at alternate ends
+            x, gap = shape[0] // 2, max(1, shape[1] // 6)
+            b[x, gap:] = True
+        w = rng.random(shape) * (rng.random(shape) < 0.4) * 3.0 if k % 3 == 2 else None
+        if (~b).sum() < 2:
+            continue
+        s, t = random_free_cell(rng, b), random_free_cell(rng, b)
+        for n in (8, 16, 32):
+            heuristic = "euclidean" if (k + n) % 3 == 0 else "neighbourhood"
+            res = plan(b, s, t, neighbours=n, weight=w, heuristic=heuristic)
+            found, cost, expanded, cells = _straight_astar(b, s, t, n, heuristic, w)
+            where = (k, n, heuristic, s, t)
+            assert (res.found, res.expanded) == (found, expanded), where
+            assert res.cost == cost and np.array_equal(res.cells, cells), where
+            ref = float(_scipy_dijkstra(b, _edge_tables(b, n, w), s)[t])
+            assert math.isfinite(ref) == found and (not found or abs(cost - ref) <= 1e-9), where
+            if not found:
+                continue
+            total = 0.0
+            for a, c in zip(res.cells[:-1], res.cells[1:]):
+                o = (int(c[0] - a[0]), int(c[1] - a[1]))
+                sq = [(a[0] + i, a[1] + j) for i, j in exact_touched(o)]
+                assert all(0 <= x < shape[0] and 0 <= y < shape[1] and not b[x, y]
+                           for x, y in sq), (where, tuple(a), o)
+                total += math.hypot(*o) * (1.0 + (0.0 if w is None else max(w[q] for q in sq)))
+            assert abs(total - res.cost) <= 1e-9, where
+            checked += found
+    assert checked > 350
+
+
+def test_bench_peer_grid_same_problem_for_every_planner():
+    """`usv-console bench`'s peer grid (issue 24 item 3): every planner gets the same snake
+    grid, start and goal; tcod (on our graph, when installed) and scipy's Dijkstra find our
+    cost, pyastar2d (corners cut) at most ours; the JSON keys the issue asks for are there."""
+    from console.apps.bench import astar_peer_grid, edge_masks, snake_grid
+
+    astar, ref = {}, {}
+    out = astar_peer_grid(((96, 1), (64, 1)), astar, ref)
+    for n in (96, 64):
+        assert {f"snake{n}_{k}" for k in (8, 16, 32)} <= set(astar)
+        assert out[f"snake{n}_grid"]["start"] == [0, 0]
+        assert out[f"snake{n}_grid"]["goal"] == [n - 1, n - 1]
+    assert "scipy_dijkstra_snake96_32_build" in ref and "scipy_dijkstra_snake96_32_query" in ref
+    ours = plan(snake_grid(96), (0, 0), (95, 95), neighbours=32)
+    assert out["snake96_32"] == {"cost": round(ours.cost, 6), "expanded": ours.expanded}
+    peers = out["snake96_peers"]
+    assert peers["scipy_dijkstra_32"] == round(ours.cost, 6)
+    assert out["snake64_32"]["cost"] is None and out["snake64_peers"]["scipy_dijkstra_32"] is None
+    for name, key in (("tcod", "tcod_32"), ("pyastar2d", "pyastar2d_8")):
+        if name in ref:  # not installed: the reason is in the JSON
+            assert "not installed" in ref[name]
+            continue
+        assert f"snake96_32_over_{key}" in astar and isinstance(peers[key], float)
+    if "tcod" not in ref:
+        assert peers["tcod_32"] == pytest.approx(ours.cost, rel=1e-3)
+        assert out["snake64_peers"]["tcod_32"] is None  # unreachable for it too: same graph
+    if "pyastar2d" not in ref:
+        assert peers["pyastar2d_8"] is not None  # it cuts corners: a different problem
+    # the graph handed to the peers is the planner's own edge rule
+    b = snake_grid(96)
+    for (dx, dy), valid in edge_masks(b, 32)[::5]:
+        for x, y in np.argwhere(valid)[::97]:
+            assert edge_valid(b, (x, y), (x + dx, y + dy))
+        for x, y in np.argwhere(~valid)[::97]:
+            assert not edge_valid(b, (x, y), (x + dx, y + dy))

@@ -1,8 +1,9 @@
 """``usv-console bench``: medians of the hot paths on the machine at hand (DESIGN.md §5).
 
 Benchmarks print figures; they never fail on a slow machine.  Where a reference
-implementation is installed (``pyastar2d``, the C++ A* the issue compares against), it is
-timed in the same run on the same grids so the figures sit side by side.
+implementation is installed (``pyastar2d``, the C++ A* the issue compares against; ``tcod``,
+libtcod's C A*, on our own graph), it is timed in the same run on the same grids so the
+figures sit side by side (:func:`astar_peer_grid`).
 """
 
 from __future__ import annotations
@@ -97,6 +98,157 @@ def _medians_ms(fns: dict[str, Callable[[], Any]], repeat: int) -> dict[str, flo
     return {k: round(float(np.median(v)), 4) for k, v in ts.items()}
 
 
+def edge_masks(blocked: np.ndarray, n: int) -> list[tuple[tuple[int, int], np.ndarray]]:
+    """Per offset of ``planner.neighbour_offsets(n)``: bool [nx, ny], True where the edge
+    from that cell is valid by the planner's rule (every cell of its supercover in bounds and
+    free).  The peers that take an explicit graph get it from here, so that they search the
+    same graph as ours."""
+    from console.gnc import planner
+
+    nx, ny = blocked.shape
+    p = 3
+    free = np.zeros((nx + 2 * p, ny + 2 * p), dtype=bool)
+    free[p:p + nx, p:p + ny] = ~np.asarray(blocked, dtype=bool)
+    out = []
+    for dx, dy in planner.neighbour_offsets(n):
+        valid = np.ones((nx, ny), dtype=bool)
+        for i, j in planner.supercover(dx, dy):
+            valid &= free[p + i:p + i + nx, p + j:p + j + ny]
+        out.append(((int(dx), int(dy)), valid))
+    return out
+
+
+def _tcod_search(blocked: np.ndarray, masks) -> Callable[[tuple, tuple], np.ndarray]:
+    """tcod's C A* (libtcod, ``tcod.path``) on our graph: one edge rule per offset, allowed
+    only from the cells where edge_masks() says it is valid, cost round(1000 x length); the
+    heuristic is the lower bound 1000 (X - Y) + 1162 Y (the 32-neighbourhood's first facet,
+    X >= Y the absolute offsets; 1162 <= 1000 (sqrt(10) - 2)).  The graph is built once here;
+    the returned search is what is timed."""
+    import tcod.path  # type: ignore[import-not-found]
+
+    graph = tcod.path.CustomGraph(blocked.shape)
+    cost = (~np.asarray(blocked, dtype=bool)).astype(np.int8)
+    for (dx, dy), valid in masks:
+        graph.add_edge((dx, dy), int(round(1000.0 * np.hypot(dx, dy))), cost=cost,
+                       condition=valid.astype(np.int8))
+    graph.set_heuristic(cardinal=1000, diagonal=1162)
+
+    def search(start: tuple, goal: tuple) -> np.ndarray:
+        pf = tcod.path.Pathfinder(graph)
+        pf.add_root(start)
+        return pf.path_to(goal)
+
+    return search
+
+
+def _scipy_graph(blocked: np.ndarray, masks):
+    """Our 32-neighbour graph as a scipy CSR matrix (edge cost = Euclidean length)."""
+    from scipy.sparse import csr_matrix
+
+    nx, ny = blocked.shape
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, vals = [], [], []
+    for (dx, dy), valid in masks:
+        xs, ys = np.nonzero(valid)
+        rows.append(idx[xs, ys])
+        cols.append(idx[xs + dx, ys + dy])
+        vals.append(np.full(len(xs), np.hypot(dx, dy)))
+    return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(nx * ny, nx * ny))
+
+
+def _path_cost(path, start: tuple, goal: tuple) -> float | None:
+    """A peer's path length by our metric (Euclidean, cells); None when it found none."""
+    from console.gnc import planner
+
+    if path is None or len(path) == 0 or [tuple(int(v) for v in path[i]) for i in (0, -1)] != [
+            tuple(start), tuple(goal)]:
+        return None
+    return round(planner.path_length_cells(path), 6)
+
+
+def astar_peer_grid(sizes, astar: dict[str, Any], reference: dict[str, Any],
+                    say: Callable[[str], None] = lambda m: None) -> dict[str, Any]:
+    """Issue 24's peer grid: on ``snake_grid(n)`` for each (n, repetitions) in ``sizes``,
+    from corner (0, 0) to corner (n - 1, n - 1), ours with 8/16/32 neighbours and, when
+    installed, pyastar2d (C++, 8 neighbours, corners cut, unit diagonal cost) and tcod (C,
+    on our 32-neighbour graph, n <= 512 only: it takes ~20 s at 2048²), plus scipy's Dijkstra
+    on the same graph at n <= 256 (graph build and query timed apart), all round-robin in one
+    run.  Adds ``astar_ms.snake{n}_{8,16,32}`` and the ratios to ``astar``, the peers' times
+    to ``reference`` and returns ``astar_snake``: per case the cost and expanded nodes, per
+    peer its path cost by our metric (Euclidean length) and ``grid`` (the shared setting)."""
+    from console.gnc import planner
+
+    try:
+        import pyastar2d  # type: ignore[import-not-found]
+    except ImportError:
+        pyastar2d = None
+        reference["pyastar2d"] = "not installed (pip install -e '.[bench]' times it side by side)"
+    try:
+        import tcod.path  # type: ignore[import-not-found]  # noqa: F401
+        has_tcod = True
+    except ImportError:
+        has_tcod = False
+        reference["tcod"] = "not installed (pip install -e '.[bench]' times it side by side)"
+    snake: dict[str, Any] = {}
+    for n, reps in sizes:
+        say(f"A* on the {n} x {n} snake grid, ours 8/16/32 and the peers side by side")
+        sg = snake_grid(n)
+        s, t = (0, 0), (n - 1, n - 1)
+        peers: dict[str, Any] = {}
+        fns: dict[str, Callable[[], Any]] = {
+            f"snake{n}_{k}": (lambda k=k, sg=sg, s=s, t=t: planner.plan(sg, s, t, neighbours=k))
+            for k in (8, 16, 32)}
+        if pyastar2d is not None:
+            ws = np.where(sg, np.inf, 1.0).astype(np.float32)
+            fns[f"pyastar2d_snake{n}_8"] = lambda ws=ws, s=s, t=t: pyastar2d.astar_path(
+                ws, s, t, allow_diagonal=True)
+        masks = edge_masks(sg, 32) if (has_tcod and n <= 512) or n <= 256 else None
+        if has_tcod and n <= 512:
+            t0 = time.perf_counter()
+            tsearch = _tcod_search(sg, masks)
+            reference[f"tcod_snake{n}_32_build"] = round((time.perf_counter() - t0) * 1e3, 4)
+            fns[f"tcod_snake{n}_32"] = lambda tsearch=tsearch, s=s, t=t: tsearch(s, t)
+        if n <= 256:
+            from scipy.sparse.csgraph import dijkstra
+
+            t0 = time.perf_counter()
+            graph = _scipy_graph(sg, masks)
+            reference[f"scipy_dijkstra_snake{n}_32_build"] = round(
+                (time.perf_counter() - t0) * 1e3, 4)
+            fns[f"scipy_dijkstra_snake{n}_32_query"] = lambda graph=graph, i=s[0] * n + s[1]: dijkstra(
+                graph, directed=True, indices=i)
+        med = _medians_ms(fns, reps)
+        for k in (8, 16, 32):
+            astar[f"snake{n}_{k}"] = med[f"snake{n}_{k}"]
+            r = planner.plan(sg, s, t, neighbours=k)
+            snake[f"snake{n}_{k}"] = {"cost": round(r.cost, 6) if r.found else None,
+                                      "expanded": r.expanded}
+        for key in fns:
+            if not key.startswith("snake"):
+                reference[key] = med[key]
+        if pyastar2d is not None:
+            astar[f"snake{n}_32_over_pyastar2d_8"] = round(
+                med[f"snake{n}_32"] / med[f"pyastar2d_snake{n}_8"], 3)
+            peers["pyastar2d_8"] = _path_cost(fns[f"pyastar2d_snake{n}_8"](), s, t)
+        if f"tcod_snake{n}_32" in fns:
+            astar[f"snake{n}_32_over_tcod_32"] = round(
+                med[f"snake{n}_32"] / med[f"tcod_snake{n}_32"], 3)
+            peers["tcod_32"] = _path_cost(fns[f"tcod_snake{n}_32"](), s, t)
+        if f"scipy_dijkstra_snake{n}_32_query" in fns:
+            dist = fns[f"scipy_dijkstra_snake{n}_32_query"]()
+            d = float(dist[t[0] * n + t[1]])
+            peers["scipy_dijkstra_32"] = round(d, 6) if np.isfinite(d) else None
+        snake[f"snake{n}_peers"] = peers
+        snake[f"snake{n}_grid"] = {
+            "occupancy": f"snake_grid({n}): 15 % random (seed 0) + 7 walls, "
+                         f"{int((~sg).sum())} free cells",
+            "start": list(s), "goal": list(t),
+            "rule": "ours, tcod and scipy: every cell an edge touches is free; pyastar2d: "
+                    "8 neighbours, corners cut, unit diagonal cost"}
+    return snake
+
+
 def tracking_update_ms(repeat: int = 200, seed: int = 0) -> float:
     """Median wall time [ms] of one :meth:`ObstacleTracker.update`: 360 beams of the
     simulated LIDAR in the mclab basin, three moving boxes in view, the a-priori map as the
@@ -178,29 +330,9 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
         pyastar2d = None
         reference["pyastar2d"] = "not installed (pip install pyastar2d to time it side by side)"
 
-    # Issue 24: snake_grid() at 256² and 2048², corner to corner, ours with 8/16/32
-    # neighbours and pyastar2d (8 neighbours, corners cut, unit diagonal cost) round-robin.
-    snake: dict[str, Any] = {}
-    for n, reps in ((256, rep * 2), (2048, max(1, rep // 5))):
-        say(f"A* on the {n} x {n} snake grid, ours 8/16/32 and pyastar2d side by side")
-        sg = snake_grid(n)
-        fns: dict[str, Callable[[], Any]] = {
-            f"snake{n}_{k}": (lambda k=k, sg=sg, n=n: planner.plan(sg, (0, 0), (n - 1, n - 1),
-                                                                  neighbours=k))
-            for k in (8, 16, 32)}
-        if pyastar2d is not None:
-            ws = np.where(sg, np.inf, 1.0).astype(np.float32)
-            fns[f"pyastar2d_snake{n}_8"] = lambda ws=ws, n=n: pyastar2d.astar_path(
-                ws, (0, 0), (n - 1, n - 1), allow_diagonal=True)
-        med = _medians_ms(fns, reps)
-        for k in (8, 16, 32):
-            astar[f"snake{n}_{k}"] = med[f"snake{n}_{k}"]
-            r = planner.plan(sg, (0, 0), (n - 1, n - 1), neighbours=k)
-            snake[f"snake{n}_{k}"] = {"cost": round(r.cost, 6), "expanded": r.expanded}
-        if pyastar2d is not None:
-            reference[f"pyastar2d_snake{n}_8"] = med[f"pyastar2d_snake{n}_8"]
-            astar[f"snake{n}_32_over_pyastar2d_8"] = round(
-                med[f"snake{n}_32"] / med[f"pyastar2d_snake{n}_8"], 3)
+    # Issue 24: the peer grid, snake_grid() at 256² and 2048², every planner on the same
+    # occupancy, start and goal, round-robin (astar_peer_grid).
+    snake = astar_peer_grid(((256, rep * 2), (2048, max(1, rep // 5))), astar, reference, say)
     out["astar_snake"] = snake
     out["reference_ms"] = reference
 

@@ -19,10 +19,12 @@ Neighbourhoods: 8 = the usual 8; 16 = those plus the knight moves; 32 = every of
 The expansion loop is compiled with numba (an indexed binary heap with decrease-key over flat
 arrays); call :func:`warmup` once to compile (or load from the on-disk cache) before timing
 anything.  Edge validity is decided from bit masks rather than cell by cell (issue 24): each
-cell carries the free/expanded bits of its column window, seven of them make the
+cell carries the free bits of its column window, 2 reach + 1 of them make the
 (2 reach + 1)² window around the expanded cell, and one AND per offset against the offset's
-supercover bits says which edges are valid, without changing the order of expansion.  The
-search arrays are reused between calls on grids of the same size (see ``_WORKSPACE``).
+supercover bits, together with one comparison of the end cell's g, says which edges to relax,
+without changing the order of expansion.  There is one kernel per neighbourhood, its tables
+compiled in.  The search arrays are reused between calls on grids of the same size (see
+``_WORKSPACE``).
 """
 
 from __future__ import annotations
@@ -159,26 +161,48 @@ _u = np.uint64
 
 
 @njit(cache=True, inline="always")
-def _heap_up(h, hi, pos, i, f, g, node, hv):
-    """Put (f, g, node, hv) at slot i (a new last slot or the node's own slot with a lower f)
-    and restore the heap order towards the root."""
-    while i > 0:
-        p = (i - 1) >> 1
-        pf = h[_u(4 * p)]
-        if pf < f or (pf == f and h[_u(4 * p + 1)] >= g):
-            break
-        pn = hi[_u(4 * p + 2)]
-        h[_u(4 * i)] = pf
-        h[_u(4 * i + 1)] = h[_u(4 * p + 1)]
-        hi[_u(4 * i + 2)] = pn
-        h[_u(4 * i + 3)] = h[_u(4 * p + 3)]
-        pos[_u(pn)] = i
-        i = p
+def _heap_put(h, hi, pos, i, f, g, node, hv):
+    """Write the entry (f, g, node, hv) to heap slot i and record the slot in pos."""
     h[_u(4 * i)] = f
     h[_u(4 * i + 1)] = g
     hi[_u(4 * i + 2)] = node
     h[_u(4 * i + 3)] = hv
     pos[_u(node)] = i
+
+
+@njit(cache=True, inline="always")
+def _heap_move(h, hi, pos, dst, src):
+    """Copy the entry in heap slot src to slot dst."""
+    _heap_put(h, hi, pos, dst, h[_u(4 * src)], h[_u(4 * src + 1)], hi[_u(4 * src + 2)],
+              h[_u(4 * src + 3)])
+
+
+@njit(cache=True, inline="always")
+def _no_later(fa, ga, fb, gb):
+    """Whether an entry (fa, ga) may stay above (fb, gb): lower f, or equal f and g no lower."""
+    return fa < fb or (fa == fb and ga >= gb)
+
+
+@njit(cache=True, inline="always")
+def _better_child(h, c):
+    """c or c + 1, whichever entry comes first (lower f, then higher g; c on a tie), without a
+    branch: it would mispredict half the time."""
+    lf = h[_u(4 * c)]
+    rf = h[_u(4 * c + 4)]
+    return c + np.int64((rf < lf) | ((rf == lf) & (h[_u(4 * c + 5)] > h[_u(4 * c + 1)])))
+
+
+@njit(cache=True, inline="always")
+def _heap_up(h, hi, pos, i, f, g, node, hv):
+    """Put (f, g, node, hv) at slot i (a new last slot or the node's own slot with a lower f)
+    and restore the heap order towards the root."""
+    while i > 0:
+        p = (i - 1) >> 1
+        if _no_later(h[_u(4 * p)], h[_u(4 * p + 1)], f, g):
+            break
+        _heap_move(h, hi, pos, i, p)
+        i = p
+    _heap_put(h, hi, pos, i, f, g, node, hv)
 
 
 @njit(cache=True, inline="always")
@@ -210,177 +234,203 @@ def _init_grid(blocked, reach, px, py, g, colmask):
 
     g         float64 [px * py]: +inf on free cells, -inf on blocked and border cells (the
               kernel also sets it to -inf on the cells it expands).
-    colmask   uint16 [px * py], the column window of cell c: bit j + reach is set iff cell
-              c + j (same column x, row offset j in -reach..reach) is free; bit 8 + j + reach
-              (set by the kernel) iff cell c + j has been expanded.  Only read at rows of real
-              cells.
+    colmask   uint8 [px * py], the column window of cell c: bit j + reach is set iff cell
+              c + j - reach (same column x, row offset j - reach) is free.  Zero in the
+              border columns; only read at rows of real cells.
     """
     nx, ny = blocked.shape
-    colmask[:] = 0
     g[:_PAD * py] = -np.inf
     g[(_PAD + nx) * py:] = -np.inf
+    colmask[:_PAD * py] = 0
+    colmask[(_PAD + nx) * py:] = 0
+    free = np.zeros(ny + 2 * _PAD, dtype=np.uint8)  # one column, 0 in its border rows
     for ix in range(nx):
         base = (ix + _PAD) * py
         row = blocked[ix]
         for y in range(_PAD):
             g[_u(base + y)] = -np.inf
             g[_u(base + _PAD + ny + y)] = -np.inf
-        # Simple loops over the row that LLVM vectorises (the grid is random-ish: branches
-        # on it would mispredict).
+        # Simple loops over the column that LLVM vectorises (the grid is random-ish:
+        # branches on it would mispredict).
         for iy in range(ny):
             g[_u(base + _PAD + iy)] = -np.inf if row[iy] else np.inf
-        for j in range(-reach, reach + 1):
-            bit = np.uint16(1 << (j + reach))
-            for iy in range(max(0, -j), min(ny, ny - j)):
-                colmask[_u(base + _PAD + iy)] |= bit & (np.uint16(row[iy + j]) - np.uint16(1))
+            free[_u(_PAD + iy)] = np.uint8(1) - np.uint8(row[iy])
+        for iy in range(ny):
+            m = np.uint8(0)
+            for j in range(2 * reach + 1):
+                m |= free[_u(_PAD + iy + j - reach)] << np.uint8(j)
+            colmask[_u(base + _PAD + iy)] = m
 
 
-@njit(cache=True)
-def _astar_kernel(g, colmask, pos, parent, heap, weight, py, reach, start, goal, off, odx, ody,
-                  ocost, need, endbit, cstart, cdelta, fa, fb):
-    """A* over a padded, flattened grid (flat index = ix * py + iy), set up by _init_grid.
+def _make_kernel(n: int):
+    """The A* kernel for the n-neighbourhood, with the neighbourhood's tables compiled in as
+    constants (numba freezes a closure's arrays; the loops over the offsets then have a fixed
+    trip count, and the cache keeps one entry per neighbourhood: the closure's values are part
+    of its key)."""
+    offs = _offsets(n)
+    REACH = {8: 1, 16: 2, 32: 3}[n]
+    W = 2 * REACH + 1
+    N_OFF = offs.shape[0]
+    ODX = offs[:, 0].copy()
+    ODY = offs[:, 1].copy()
+    OCOST = np.hypot(offs[:, 0], offs[:, 1]).astype(np.float64)
+    # Per offset: the bits, in the W x W window around the expanded cell (bit
+    # (i + REACH) * W + j + REACH for cell (i, j)), of the cells the edge's supercover touches
+    # besides the start cell; the edge runs over free cells iff all of them are set.
+    NEED = np.array([sum(1 << ((int(i) + REACH) * W + int(j) + REACH)
+                         for i, j in _supercover(int(dx), int(dy)) if (i, j) != (0, 0))
+                     for dx, dy in offs], dtype=np.int64)
 
-    pos       int32 [N], -1 everywhere on entry and again on return
-    parent    int32 [N], heap float64 [4 N]: scratch (contents irrelevant)
+    @njit(cache=True)
+    def kernel(g, colmask, pos, parent, heap, weight, py, start, goal, off, cstart, cdelta,
+               fa, fb):
+        """A* over a padded, flattened grid (flat index = ix * py + iy), set up by _init_grid.
 
-    weight    float64 [N] node weights, or None (unweighted: numba compiles that case
-              separately, without the weight code)
-    off/odx/ody/ocost     per offset: flat delta, x and y delta, Euclidean length
-    need      per offset: the bits, in the (2 reach + 1)² window around the expanded cell
-              (bit (i + reach) * (2 reach + 1) + j + reach for cell (i, j)), of the cells the
-              edge's supercover touches besides the start cell; the edge is valid iff all of
-              them are free
-    endbit    per offset: the window bit of the end cell (skipped once expanded)
-    cstart/cdelta         CSR lists of the supercover's flat deltas per offset (start cell
-                          excluded), read only for the weights
-    fa/fb                 heuristic facets (empty: Euclidean, eq. 3.2)
-    Returns (found, cost, expanded, path as flat indices from start to goal).
+        pos       int32 [N], -1 everywhere on entry and again on return
+        parent    int32 [N], heap float64 [4 N]: scratch (contents irrelevant)
+        weight    float64 [N] node weights, or None (unweighted: numba compiles that case
+                  separately, without the weight code)
+        off       per offset: flat delta (depends on py)
+        cstart/cdelta   CSR lists of the supercover's flat deltas per offset (start cell
+                        excluded), read only for the weights
+        fa/fb     heuristic facets (empty: Euclidean, eq. 3.2)
+        Returns (found, cost, expanded, path as flat indices from start to goal).
 
-    The order of expansion, and so the path, is that of the straightforward loop (for each
-    offset in turn: skip expanded or blocked end cells, skip edges through a blocked cell,
-    relax): the window masks only decide the same skips with fewer memory reads.
-    """
-    n_off = off.shape[0]
-    w = 2 * reach + 1
-    # Every node is in the heap at most once (decrease-key), so N entries always suffice.  A
-    # fixed array also keeps numba from reference-counting a reassigned one in the loop.
-    hi = heap.view(np.int64)
-    gx = goal // py
-    gy = goal - gx * py
-    sx = start // py
-    sy = start - sx * py
-    g[start] = 0.0
-    h0 = _heuristic(gx - sx, gy - sy, fa, fb)
-    _heap_up(heap, hi, pos, 0, h0, 0.0, start, h0)
-    size = 1
-    expanded = 0
-    found = False
-    cost = np.inf
-    closed_bit = np.uint16(1 << 8)
+        The order of expansion, and so the path, is that of the straightforward loop (for
+        each offset in turn: skip expanded or blocked end cells and edges through a blocked
+        cell, relax if g drops): the masks below only decide the same skips with fewer
+        branches and memory reads.
+        """
+        # Every node is in the heap at most once (decrease-key), so N entries always
+        # suffice.  A fixed array also keeps numba from reference-counting a reassigned one
+        # in the loop.
+        hi = heap.view(np.int64)
+        gx = goal // py
+        gy = goal - gx * py
+        sx = start // py
+        sy = start - sx * py
+        g[start] = 0.0
+        h0 = _heuristic(gx - sx, gy - sy, fa, fb)
+        _heap_up(heap, hi, pos, 0, h0, 0.0, start, h0)
+        size = 1
+        expanded = 0
+        found = False
+        cost = np.inf
 
-    while size > 0:
-        cur = hi[2]
-        gcur = heap[1]
-        # Pop the root: sift the last entry down from the root.  (Written out here rather
-        # than in a helper: numba reference-counts array arguments even of an inlined call.)
-        pos[_u(cur)] = -1
-        size -= 1
-        if size > 0:
-            f = heap[_u(4 * size)]
-            gl = heap[_u(4 * size + 1)]
-            node = hi[_u(4 * size + 2)]
-            hl = heap[_u(4 * size + 3)]
-            i = 0
-            while True:
-                c = 2 * i + 1
-                if c >= size:
-                    break
-                if c + 1 < size:
-                    # The better child, without a branch (it would mispredict half the time).
-                    lf = heap[_u(4 * c)]
-                    rf = heap[_u(4 * c + 4)]
-                    c += np.int64((rf < lf) | ((rf == lf) & (heap[_u(4 * c + 5)]
-                                                             > heap[_u(4 * c + 1)])))
-                cf = heap[_u(4 * c)]
-                if f < cf or (f == cf and gl >= heap[_u(4 * c + 1)]):
-                    break
-                cn = hi[_u(4 * c + 2)]
-                heap[_u(4 * i)] = cf
-                heap[_u(4 * i + 1)] = heap[_u(4 * c + 1)]
-                hi[_u(4 * i + 2)] = cn
-                heap[_u(4 * i + 3)] = heap[_u(4 * c + 3)]
-                pos[_u(cn)] = i
-                i = c
-            heap[_u(4 * i)] = f
-            heap[_u(4 * i + 1)] = gl
-            hi[_u(4 * i + 2)] = node
-            heap[_u(4 * i + 3)] = hl
-            pos[_u(node)] = i
-        g[_u(cur)] = -np.inf
-        for j in range(w):  # mark cur expanded in the windows of its column
-            colmask[_u(cur + reach - j)] |= closed_bit << j
-        expanded += 1
-        if cur == goal:
-            found = True
-            cost = gcur
-            break
-        cx = cur // py
-        cy = cur - cx * py
-        # The window around cur: free cells (mf) and expanded cells (mc).
-        mf = np.int64(0)
-        mc = np.int64(0)
-        for i in range(w):
-            v = np.int64(colmask[_u(cur + (i - reach) * py)])
-            mf |= (v & 0xFF) << (w * i)
-            mc |= (v >> 8) << (w * i)
-        mc = ~mc
-        valid = np.int64(0)
-        for k in range(n_off):
-            nk = need[k]
-            ok = ((mf & nk) == nk) & (((mc >> endbit[k]) & 1) == 1)
-            valid |= np.int64(ok) << k
-        while valid != 0:
-            k = trailing_zeros(valid)
-            valid &= valid - 1
-            nb = cur + off[k]
-            if weight is None:
-                ng = gcur + ocost[k]
-            else:
-                wmax = weight[_u(cur)]
-                for q in range(cstart[k], cstart[k + 1]):
-                    wq = weight[_u(cur + cdelta[q])]
-                    if wq > wmax:
-                        wmax = wq
-                ng = gcur + ocost[k] * (1.0 + wmax)
-            if ng >= g[_u(nb)]:
-                continue
-            g[_u(nb)] = ng
-            parent[_u(nb)] = cur
-            slot = pos[_u(nb)]
-            if slot >= 0:  # already open: its heuristic is in its heap entry
-                hv = heap[_u(4 * slot + 3)]
-                _heap_up(heap, hi, pos, slot, ng + hv, ng, nb, hv)
-            else:
-                hv = _heuristic(gx - (cx + odx[k]), gy - (cy + ody[k]), fa, fb)
-                _heap_up(heap, hi, pos, size, ng + hv, ng, nb, hv)
-                size += 1
+        while size > 0:
+            cur = hi[2]
+            gcur = heap[1]
+            # Pop the root: sift the last entry down from the root.
+            pos[_u(cur)] = -1
+            size -= 1
+            if size > 0:
+                f = heap[_u(4 * size)]
+                gl = heap[_u(4 * size + 1)]
+                i = 0
+                done = False
+                while 4 * i + 6 < size:
+                    # Two levels at a time while all six descendants exist: the better child
+                    # of each child is found before the better child itself is known, so the
+                    # second level need not wait for the first.  The same decisions as one
+                    # level at a time.
+                    c = _better_child(heap, 2 * i + 1)
+                    ea = _better_child(heap, 4 * i + 3)
+                    eb = _better_child(heap, 4 * i + 5)
+                    e = ea if c == 2 * i + 1 else eb
+                    if _no_later(f, gl, heap[_u(4 * c)], heap[_u(4 * c + 1)]):
+                        done = True
+                        break
+                    _heap_move(heap, hi, pos, i, c)
+                    if _no_later(f, gl, heap[_u(4 * e)], heap[_u(4 * e + 1)]):
+                        i = c
+                        done = True
+                        break
+                    _heap_move(heap, hi, pos, c, e)
+                    i = e
+                while not done:
+                    c = 2 * i + 1
+                    if c >= size:
+                        break
+                    if c + 1 < size:
+                        c = _better_child(heap, c)
+                    if _no_later(f, gl, heap[_u(4 * c)], heap[_u(4 * c + 1)]):
+                        break
+                    _heap_move(heap, hi, pos, i, c)
+                    i = c
+                _heap_move(heap, hi, pos, i, size)
+            g[_u(cur)] = -np.inf
+            expanded += 1
+            if cur == goal:
+                found = True
+                cost = gcur
+                break
+            cx = cur // py
+            cy = cur - cx * py
+            # The free cells of the W x W window around cur, from W column words.
+            mf = np.int64(0)
+            for i in range(W):
+                mf |= np.int64(colmask[_u(cur + (i - REACH) * py)]) << (W * i)
+            # The edges whose cells are all free and whose end cell's g drops (expanded and
+            # blocked cells have g = -inf, so they never pass), and which end cells have not
+            # been seen yet (g = +inf).  Distinct offsets end in distinct cells and relaxing
+            # one changes no other's g, so testing every g first is the same as relaxing the
+            # offsets in turn; the weighted cost is never below the unweighted one, so the
+            # test is also a safe filter with weights.
+            valid = np.int64(0)
+            fresh = np.int64(0)
+            for k in range(N_OFF):
+                nk = NEED[k]
+                gk = g[_u(cur + off[k])]
+                valid |= np.int64(((mf & nk) == nk) & (gcur + OCOST[k] < gk)) << k
+                fresh |= np.int64(gk == np.inf) << k
+            while valid != 0:
+                k = trailing_zeros(valid)
+                valid &= valid - 1
+                nb = cur + off[k]
+                if weight is None:
+                    ng = gcur + OCOST[k]
+                else:
+                    wmax = weight[_u(cur)]
+                    for q in range(cstart[k], cstart[k + 1]):
+                        wq = weight[_u(cur + cdelta[q])]
+                        if wq > wmax:
+                            wmax = wq
+                    ng = gcur + OCOST[k] * (1.0 + wmax)
+                    if ng >= g[_u(nb)]:
+                        continue
+                g[_u(nb)] = ng
+                parent[_u(nb)] = cur
+                if (fresh >> k) & 1 == 0:  # already open: its heuristic is in its entry
+                    slot = pos[_u(nb)]
+                    hv = heap[_u(4 * slot + 3)]
+                    _heap_up(heap, hi, pos, slot, ng + hv, ng, nb, hv)
+                else:
+                    hv = _heuristic(gx - (cx + ODX[k]), gy - (cy + ODY[k]), fa, fb)
+                    _heap_up(heap, hi, pos, size, ng + hv, ng, nb, hv)
+                    size += 1
 
-    for i in range(size):  # leave pos all -1 for the next call on this workspace
-        pos[_u(hi[_u(4 * i + 2)])] = -1
-    if not found:
-        return False, np.inf, expanded, np.empty(0, dtype=np.int64)
-    length = 1
-    c = goal
-    while c != start:
-        c = parent[c]
-        length += 1
-    path = np.empty(length, dtype=np.int64)
-    c = goal
-    for i in range(length - 1, -1, -1):
-        path[i] = c
-        if i > 0:
+        for i in range(size):  # leave pos all -1 for the next call on this workspace
+            pos[_u(hi[_u(4 * i + 2)])] = -1
+        if not found:
+            return False, np.inf, expanded, np.empty(0, dtype=np.int64)
+        length = 1
+        c = goal
+        while c != start:
             c = parent[c]
-    return True, cost, expanded, path
+            length += 1
+        path = np.empty(length, dtype=np.int64)
+        c = goal
+        for i in range(length - 1, -1, -1):
+            path[i] = c
+            if i > 0:
+                c = parent[c]
+        return True, cost, expanded, path
+
+    return kernel
+
+
+_KERNELS = {n: _make_kernel(n) for n in (8, 16, 32)}
+"""One compiled kernel per neighbourhood (compiled, or loaded from the cache, on first use)."""
 
 
 @lru_cache(maxsize=None)
@@ -407,33 +457,25 @@ def _facets(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 _NO_FACETS = np.zeros(0, dtype=np.float64)
+_NO_FACETS.setflags(write=False)  # the same array type as _facets': one compiled signature
 
 
 @lru_cache(maxsize=64)
 def _tables(n: int, py: int):
-    """Flat-index tables for offsets and their supercovers on a padded grid of row length py,
-    and each offset's window bits (see _astar_kernel)."""
+    """Flat-index tables on a padded grid of row length py: each offset's flat delta and the
+    CSR lists of its supercover's flat deltas (see the kernel)."""
     offs = _offsets(n)
-    reach = {8: 1, 16: 2, 32: 3}[n]
-    w = 2 * reach + 1
-    off = offs[:, 0] * py + offs[:, 1]
-    cost = np.hypot(offs[:, 0], offs[:, 1]).astype(np.float64)
     cstart = [0]
     cdelta: list[int] = []
-    need: list[int] = []
-    endbit: list[int] = []
     for dx, dy in offs:
-        cov = [(int(i), int(j)) for i, j in _supercover(int(dx), int(dy)) if (i, j) != (0, 0)]
-        cdelta.extend(i * py + j for i, j in cov)
+        cdelta.extend(int(i) * py + int(j) for i, j in _supercover(int(dx), int(dy))
+                      if (i, j) != (0, 0))
         cstart.append(len(cdelta))
-        need.append(sum(1 << ((i + reach) * w + j + reach) for i, j in cov))
-        endbit.append((int(dx) + reach) * w + int(dy) + reach)
-    out = (off.astype(np.int64), offs[:, 0].copy(), offs[:, 1].copy(), cost,
-           np.array(need, dtype=np.int64), np.array(endbit, dtype=np.int64),
-           np.array(cstart, dtype=np.int64), np.array(cdelta, dtype=np.int64))
+    out = ((offs[:, 0] * py + offs[:, 1]).astype(np.int64), np.array(cstart, dtype=np.int64),
+           np.array(cdelta, dtype=np.int64))
     for a in out:
         a.setflags(write=False)
-    return reach, out
+    return out
 
 
 # Search arrays of the last grid size planned on, reused by the next call of that size:
@@ -450,7 +492,7 @@ def _take_workspace(n: int) -> tuple[np.ndarray, ...]:
     except KeyError:
         pass
     _WORKSPACE.clear()  # keep one size only
-    return (np.empty(n, dtype=np.float64), np.empty(n, dtype=np.uint16),
+    return (np.empty(n, dtype=np.float64), np.empty(n, dtype=np.uint8),
             np.full(n, -1, dtype=np.int32), np.empty(n, dtype=np.int32),
             np.empty(4 * n, dtype=np.float64))
 
@@ -548,7 +590,7 @@ def plan(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     px, py = nx + 2 * _PAD, ny + 2 * _PAD
     if px * py >= 2**31:
         raise PlanningError(f"grid {nx} x {ny} is too large for the planner (int32 parents)")
-    reach, (off, odx, ody, ocost, need, endbit, cstart, cdelta) = _tables(int(neighbours), py)
+    off, cstart, cdelta = _tables(int(neighbours), py)
     wflat = None
     if w is not None:
         wp = np.zeros((px, py), dtype=np.float64)
@@ -558,10 +600,10 @@ def plan(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     tf = (t[0] + _PAD) * py + (t[1] + _PAD)
     ws = _take_workspace(px * py)
     g, colmask, pos, parent, heap = ws
-    _init_grid(np.ascontiguousarray(b), reach, px, py, g, colmask)
-    found, cost, expanded, path = _astar_kernel(
-        g, colmask, pos, parent, heap, wflat, py, reach, sf, tf, off, odx, ody, ocost, need,
-        endbit, cstart, cdelta, fa, fb)
+    _init_grid(np.ascontiguousarray(b), {8: 1, 16: 2, 32: 3}[int(neighbours)], px, py, g,
+               colmask)
+    found, cost, expanded, path = _KERNELS[int(neighbours)](
+        g, colmask, pos, parent, heap, wflat, py, sf, tf, off, cstart, cdelta, fa, fb)
     _WORKSPACE[px * py] = ws  # only after a clean return (pos is all -1 again)
     if not found:
         return PlanResult(False, np.empty((0, 2), dtype=np.int64), math.inf, int(expanded),
@@ -573,9 +615,11 @@ def plan(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     return PlanResult(True, cells, float(cost), int(expanded), s, t, "")
 
 
-def warmup() -> None:
-    """Compile (or load from numba's cache) the A* kernel on a tiny grid."""
+def warmup(neighbours: int | None = None) -> None:
+    """Compile (or load from numba's cache) the A* kernels on a tiny grid: for one
+    neighbourhood, or all three by default, each unweighted and weighted (the re-planner's)."""
     b = np.zeros((8, 8), dtype=bool)
     b[3, 1:7] = True
-    plan(b, (0, 0), (7, 7), neighbours=8)
-    plan(b, (0, 0), (7, 7), neighbours=32, weight=np.ones((8, 8)), heuristic="euclidean")
+    for n in (8, 16, 32) if neighbours is None else (neighbours,):
+        plan(b, (0, 0), (7, 7), neighbours=n)
+        plan(b, (0, 0), (7, 7), neighbours=n, weight=np.ones((8, 8)), heuristic="euclidean")
