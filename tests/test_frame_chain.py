@@ -51,9 +51,21 @@ def test_qtm_30_degrees_and_2_m_off_gives_the_map_pose_within_2_cm_after_alignme
             t_src, src, t_tru, tru = [], [], [], []
             with ThrusterLink(world.thrusters_port) as link:
                 t0 = time.monotonic()
-                while time.monotonic() - t0 < 9.0:
+                prev = world.truth()
+                while time.monotonic() - t0 < 11.0:
                     leg = int((time.monotonic() - t0) // 3.0)
-                    tau = [(6.0, 0.0, 0.0), (0.0, 6.0, 0.0), (-4.0, 3.0, 0.0)][min(leg, 2)]
+                    if leg < 3:
+                        tau = [(6.0, 0.0, 0.0), (0.0, 6.0, 0.0), (-4.0, 3.0, 0.0)][leg]
+                    else:
+                        # brake to a stop: the check below then measures the frame chain,
+                        # not how late a loaded machine reads the truth after a sample
+                        now = world.truth()
+                        dt = now["t"] - prev["t"]
+                        v = (now["eta"][:2] - prev["eta"][:2]) / dt if dt > 0 else np.zeros(2)
+                        c, sn = math.cos(now["eta"][2]), math.sin(now["eta"][2])
+                        f = -30.0 * v
+                        tau = (c * f[0] + sn * f[1], -sn * f[0] + c * f[1], 0.0)
+                        prev = now
                     link.send_thrust(alloc.allocate(np.asarray(tau, float)))
                     for smp in cli.drain():
                         if smp.pose is not None:  # QTM's own timestamp: the simulated time
