@@ -198,6 +198,9 @@ def test_edit_a_running_mission(live):
 def test_draft_waypoints_are_markers_too(live):
     rt, view = live
     h = view.handles
+    if mission_active(rt.snapshot()):  # the scenario's own mission, when this runs first
+        rt.mission_control("abort")
+        rt.wait_for(lambda s: not mission_active(s), 5)
     h["click_mode"].value = "waypoints"
     _click(view, [12.0, 3.0])
     _click(view, [18.0, 4.0])
@@ -323,6 +326,28 @@ def test_a_locked_viewer_cannot_drag(live):
     finally:
         server.stop()
     rt.mission_control("abort")
+
+
+def test_the_survey_folder_starts_stops_and_saves_a_survey(live):
+    """Issue 20 item 3: the console's Survey folder drives POST /api/survey's runtime calls;
+    a refusal (a bad name) is the message line, and nothing is written."""
+    rt, view = live
+    h = view.handles
+    h["survey_drive"].value = "teleop"
+    view._guarded(lambda ev: view._cmd_survey(h, "start"), h)(None)
+    assert view.message.endswith("survey started (teleop)"), view.message
+    assert rt.survey_status()["active"] and rt.scenario.prior_map.data.max() == -1
+    h["survey_name"].value = "../etc"
+    view._guarded(lambda ev: view._cmd_survey(h, "save"), h)(None)
+    assert "name:" in view.message and rt.survey_status()["saved"] == []
+    view._guarded(lambda ev: view._cmd_survey(h, "stop"), h)(None)
+    assert "survey stopped" in view.message and not rt.survey_status()["active"]
+    h["survey_name"].value = "folder-test"
+    view._guarded(lambda ev: view._cmd_survey(h, "save"), h)(None)
+    assert "survey saved: " in view.message, view.message  # the map, PNG, report (+ transform)
+    assert any(p.endswith("folder-test.yaml") for p in rt.survey_status()["saved"])
+    view._cmd_reset()  # back to the scenario's own map for whatever runs next
+    assert rt.wait_for(lambda s: True, 1) and not rt.survey_status()["active"]
 
 
 # ------------------------------------------------------------------------------ in a browser

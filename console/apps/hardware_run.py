@@ -36,7 +36,7 @@ def warmup(cfg: Config) -> None:
     the first plan does not stall the real-time loop."""
     from console.gnc import dwa, planner
 
-    planner.warmup()
+    planner.warmup(cfg.planner.neighbours)
     dwa.warmup(cfg.dw, cfg.vessel.hull_radius_m)
 
 

@@ -42,6 +42,7 @@ class ConsoleSurvey:
         self.t0 = float(t0)
         self.event = event
         self.exploring = drive == "explore"
+        self.stopped = False
         self.surveyor = Surveyor(stack, scenario, explore=self.exploring, on_goal=on_goal)
         self.saved: list[str] = []
         self._n = (-1, -1, False)
@@ -51,6 +52,7 @@ class ConsoleSurvey:
     def stop(self, t: float) -> None:
         """End the exploring (the data stays for saving); the caller stops the vessel."""
         self.exploring = False
+        self.stopped = True
         self.surveyor.explore = False
         self.event(f"survey stopped by the operator at {t - self.t0:.0f} s")
         self._publish(t, force=True)
@@ -76,7 +78,8 @@ class ConsoleSurvey:
             return
         self._n = key
         self.status = {
-            "active": self.exploring or self.drive == "teleop" and not sv.done,
+            "active": not self.stopped and (self.exploring or self.drive == "teleop"
+                                            and not sv.done),
             "drive": self.drive, "exploring": self.exploring,
             "elapsed_s": round(t - self.t0, 1),
             "coverage": sv.coverage[-1][1] if sv.coverage else None,

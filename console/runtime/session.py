@@ -106,7 +106,7 @@ def warm_up(scenario: Any, config: Config | None = None, *, seconds: float = 1.0
 
     # the re-planner's weighted A* is its own kernel: a run's first re-plan (a STOP resumed,
     # an obstacle sensed) must not compile it inside the loop, holding the GIL for a second
-    planner.warmup()
+    planner.warmup(cfg.planner.neighbours)
     s = Session.simulated(scenario, config=cfg)
     n = max(2 * s.loop.guidance_every + 1, int(seconds * cfg.loop.control_hz))
     for _ in range(n):

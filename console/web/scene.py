@@ -640,6 +640,27 @@ class ConsoleView:
                                                         "clicked so far)")
                 ctl["zone_clear"].on_click(on(self._cmd_clear_zones))
 
+        if not replay and hasattr(self.runtime, "start_survey"):
+            # the map-generation phase (docs/survey.md, "In the console")
+            with gui.add_folder("Survey", expand_by_default=False, order=order()):
+                ctl["survey_drive"] = gui.add_dropdown(
+                    "drive", ("explore", "teleop"), initial_value="explore",
+                    hint="explore: the vessel goes to the frontiers by itself; teleop: you "
+                         "drive it from /teleop")
+                ctl["survey_start"] = gui.add_button(
+                    "start survey", hint="restart the run as a survey of this basin: every "
+                                         "cell unknown, SLAM on")
+                ctl["survey_start"].on_click(on(lambda: self._cmd_survey(ctl, "start")))
+                ctl["survey_stop"] = gui.add_button("stop survey", hint="the vessel holds; "
+                                                    "what was gathered stays for saving")
+                ctl["survey_stop"].on_click(on(lambda: self._cmd_survey(ctl, "stop")))
+                ctl["survey_name"] = gui.add_text("name", "basin-1",
+                                                  hint="a-z 0-9 - _: the saved files' name")
+                ctl["survey_save"] = gui.add_button(
+                    "save survey", hint="the SLAM map, the motion-capture transform, a PNG "
+                                        "and the report, in <recordings>/surveys/")
+                ctl["survey_save"].on_click(on(lambda: self._cmd_survey(ctl, "save")))
+
         with gui.add_folder("Run", order=order()):
             ctl["pause"] = gui.add_button(RUN_CONTINUE if snap.paused else RUN_PAUSE,
                                           hint="pause or continue the run's clock (the "
@@ -1445,6 +1466,24 @@ class ConsoleView:
             raise CommandError(f"item {i + 1} is the last place still to come: 'abort mission' "
                                "ends the mission")
         self._resend(new, f"item {i + 1} deleted")
+
+    def _cmd_survey(self, ctl: dict[str, Any], action: str) -> None:
+        """The Survey folder's buttons (console/live/survey.py); a refusal is the message."""
+        rt = self.runtime
+        if action == "start":
+            st = rt.start_survey(str(ctl["survey_drive"].value))
+            self._clear_view_state()
+            self._notify(f"survey started ({st['drive']})", error=False)
+        elif action == "stop":
+            st = rt.stop_survey()
+            cov = st.get("coverage")
+            self._notify("survey stopped" + ("" if cov is None else
+                                             f" at {100 * cov:.1f} % of the water"), error=False)
+        else:
+            st = rt.save_survey(str(ctl["survey_name"].value).strip())
+            files = st.get("files") or []
+            self._notify(f"survey saved: {len(files)} files, "
+                         f"{files[0] if files else ''}", error=False)
 
     def _cmd_abort(self) -> None:
         self.runtime.mission_control("abort")
