@@ -657,6 +657,7 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+@pytest.mark.xdist_group("browser")  # one Chromium at a time: two at once on 2 cores
 def test_browser_unlock_then_click_sets_goal(monkeypatch):
     """In a real browser: locked viewer refuses the click; the token + unlock brings the
     controls, and then a click sets the goal."""

@@ -120,6 +120,7 @@ def select_click_mode(frame, label: str, console=None):
         time.sleep(0.05)
 
 
+@pytest.mark.xdist_group("browser")  # one Chromium at a time: two at once on 2 cores
 def test_click_sets_goal_and_path_appears(browser, console):
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page, frame = open_console(browser, console)
@@ -137,6 +138,7 @@ def test_click_sets_goal_and_path_appears(browser, console):
     page.close()
 
 
+@pytest.mark.xdist_group("browser")  # one Chromium at a time: two at once on 2 cores
 def test_click_adds_virtual_obstacle_then_stop(browser, console):
     # the goal test before sent the boat to the map's centre, where this test clicks; an
     # obstacle on the vessel is refused (issue 17), so the run starts over: the boat at its

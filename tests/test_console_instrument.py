@@ -227,6 +227,7 @@ from test_browser import BROWSER_TIMEOUT_MS, CHROMIUM, browser, console  # noqa:
 
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)")
+@pytest.mark.xdist_group("browser")  # one Chromium at a time: two at once on 2 cores
 def test_browser_readouts_banner_event_log_and_2d_lock(browser, console):  # noqa: F811
     page = browser.new_page(viewport={"width": 1280, "height": 720})
     page.set_default_timeout(BROWSER_TIMEOUT_MS)

@@ -354,6 +354,7 @@ def test_the_survey_folder_starts_stops_and_saves_a_survey(live):
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (apt-get "
                     "install chromium); .ci/run installs it")
+@pytest.mark.xdist_group("browser")  # one Chromium at a time: two at once on 2 cores
 def test_browser_drag_moves_a_waypoint_and_controls_are_per_browser(browser, console):  # noqa: F811
     """Debian's headless Chromium: drag waypoint 3's marker with the mouse; the mission in
     /api/state has the new point and the planned path ends there.  A second browser is open
