@@ -953,14 +953,8 @@ def create_app(runtime: ConsoleRuntime, *, landing_html: str | None = None,
             return _clean(_cmd(runtime.start_survey, body.drive, status=409))
         if body.action == "stop":
             return _clean(_cmd(runtime.stop_survey, status=409))
-        if body.name is None:
+        if body.name is None:  # its form is the schema's (SurveyIn.name: 422)
             raise HTTPException(422, "save: give the survey a name")
-        from console.live.survey import check_name
-
-        try:
-            check_name(body.name)
-        except ValueError as e:
-            raise HTTPException(422, str(e)) from None
         return _clean(_cmd(runtime.save_survey, body.name, status=409))
 
     # ---------------------------------------------------------------- recording

@@ -340,6 +340,9 @@ class SpeedOut(BaseModel):
     speed: float
 
 
+from console.live.survey import NAME_RE as SURVEY_NAME  # noqa: E402 - the runtime's own rule
+
+
 class SurveyIn(_Request):
     action: Literal["start", "stop", "save"] = Field(
         description="start: restart the run on this console's scenario as a survey (every "
@@ -348,7 +351,7 @@ class SurveyIn(_Request):
     drive: Literal["explore", "teleop"] = Field(
         "explore", description="start: the vessel explores by itself (frontiers), or the "
                                "operator drives it (/teleop)")
-    name: Optional[Annotated[str, Field(strict=True, max_length=64)]] = Field(
+    name: Optional[Annotated[str, Field(strict=True, pattern=SURVEY_NAME.pattern)]] = Field(
         None, description="save: the products' name, a-z 0-9 - _ (NAME.yaml/.pgm the SLAM map, "
                           "NAME.mocap.toml the motion-capture -> map transform, NAME.png, NAME.json)")
 
