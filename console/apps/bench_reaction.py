@@ -9,8 +9,10 @@ tick, up to ``loop.guidance_period_s``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
+import sys
 import time
 import urllib.error
 import urllib.request
@@ -119,9 +121,11 @@ def reaction_ms(tries: int = 5, *, on_map_change: bool = True,
 
 
 def run(tries: int = 5, say: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Both ways in one run (ours first)."""
-    return {"guidance_on_map_change": reaction_ms(tries, on_map_change=True, say=say),
-            "regular_tick_only": reaction_ms(tries, on_map_change=False, say=say)}
+    """Both ways in one run (ours first). The viewer prints its banner on stdout: it goes
+    to stderr here, so ``usv-console bench --json`` prints one JSON object and nothing else."""
+    with contextlib.redirect_stdout(sys.stderr):
+        return {"guidance_on_map_change": reaction_ms(tries, on_map_change=True, say=say),
+                "regular_tick_only": reaction_ms(tries, on_map_change=False, say=say)}
 
 
 if __name__ == "__main__":
