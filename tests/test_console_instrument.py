@@ -237,6 +237,9 @@ def test_browser_readouts_banner_event_log_and_2d_lock(browser, console):  # noq
         frame.locator("canvas").first.wait_for(state="visible")
         frame.get_by_label("click mode").first.wait_for(state="visible")
         home = console.view.home_xy
+        start = console.runtime.snapshot().pose
+        assert start is not None  # the console fixture's loop has ticked
+        start = np.array(start, float)
         r = httpx.post(f"{console.url}/api/goal", json={"x": float(home[0]) + 2.0,
                                                         "y": float(home[1])}, timeout=10)
         assert r.status_code == 200, r.text
@@ -253,7 +256,12 @@ def test_browser_readouts_banner_event_log_and_2d_lock(browser, console):  # noq
         assert float(m.group(1)) < 1.0 and "FOLLOWING" in text, text
         x, y = (float(v) for v in re.search(r"x (-?\d+\.\d\d) N · y (-?\d+\.\d\d) E m",
                                              text).groups())
-        assert abs(x - s.pose[0]) < 1.0 and abs(y - s.pose[1]) < 1.0, text
+        # the readout is the pose of some moment between the start and now (a loaded page
+        # renders late: CI saw it 1.2 m behind at 0.16 m/s), never a pose off that track
+        lo, hi = sorted((float(start[0]), float(s.pose[0])))
+        assert lo - 0.3 < x < hi + 0.3, (text, start, s.pose)
+        lo, hi = sorted((float(start[1]), float(s.pose[1])))
+        assert lo - 0.3 < y < hi + 0.3, (text, start, s.pose)
         goal = re.search(r"to goal\s+(\d+\.\d\d) m · ([^\n]+)", text)
         assert goal and 0.0 < float(goal.group(1)) < 30.0 and goal.group(2).endswith(" s"), text
         assert page.locator("#alerts .alert").count() == 0
