@@ -1053,10 +1053,12 @@ class NavigationConfig(_Validated):
     reinit_jump_m: float = bounded(0.5, 0.0, 100.0, excl="lo")
     """When the fix returns after dead reckoning farther than this from the estimate, the
     main observer restarts at the fix instead of being pulled over [m]."""
-    slam: Literal["backend", "hector", "off"] = "backend"
+    slam: Literal["backend", "hector", "graph", "off"] = "backend"
     """The SLAM position source: "backend" (the backend's own: the simulator's simulated SLAM
     pose, none on hardware), "hector" (console.gnc.slam on the LIDAR scans, in the loop; see
-    ``[slam]`` and docs/slam.md) or "off"."""
+    ``[slam]`` and docs/slam.md), "graph" (the same front end with the pose graph and loop
+    closure of console.gnc.slam_graph; in the console its optimisation runs on a worker
+    thread, ``[slam] graph_*``) or "off"."""
     scan_timeout_s: float = bounded(1.5, 0.0, 60.0, excl="lo")
     """Once a LIDAR has delivered scans, none for this long is a device fault: failsafe stop
     (the DW cannot see obstacles), resumed when scans return [s]."""
@@ -1198,6 +1200,23 @@ class SlamConfig(_Validated):
     "fused" = the fused estimate at the scan (until session 10: along an unobservable
     direction the SLAM then copies motion capture, and eq. 6.35-6.36 compare it with
     itself)."""
+    graph_submap_scans: int = bounded(30, 2, 10000)
+    """``navigation.slam = "graph"``: scans per submap (the off-line runner's 10 suit a sparse
+    log; at 10 Hz and 0.2 m/s, 30 scans are 3 s and ~0.6 m of track)."""
+    graph_loop_every: int = bounded(5, 1, 10000)
+    """``navigation.slam = "graph"``: search for a loop closure every this many scans."""
+    graph_loop_search_m: float = bounded(0.3, 0.0, 10.0, excl="lo")
+    """``navigation.slam = "graph"``: half-width of the loop-closure search window, at most
+    (the off-line logs' 1-3 m suit scan-only odometry; in the loop the navigation's guess
+    keeps the drift small, and a wider window finds wrong places along a wall) [m]."""
+    graph_odom_sigma_m: float = bounded(0.005, 0.0, 10.0, excl="lo")
+    """``navigation.slam = "graph"``: σ of one scan-to-scan edge at standstill, x and y [m]
+    (plus 10 % of the step; ψ: a fifth of this in rad + 5 % of the turn). The off-line
+    logs' 0.05 m suit one scan per 0.7 m; per 10 Hz scan it would let a chain of 100 scans
+    bend by 0.5 m under the first loop edge."""
+    graph_loop_min_age_scans: int = bounded(300, 1, 100000)
+    """``navigation.slam = "graph"``: submaps younger than this many scans are no loop
+    candidates (30 s at 10 Hz: the track must have left and come back)."""
     resolution_m: float = bounded(0.05, 0.01, 1.0)
     """Cell edge of the finest level [m] (hector_mapping map_resolution)."""
     levels: int = bounded(3, 1, 6)

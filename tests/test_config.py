@@ -189,7 +189,7 @@ def test_defaults_lie_inside_their_bounds_and_are_unchanged():
     ({"vessel": {"mass_kg": [1e-300, 9.51, 0.116]}}, "vessel.mass_kg[0]: must be >= 0.01"),
     ({"vessel": {"thrust_max_n": 1e308}}, "vessel.thrust_max_n: must be <= 100"),
     ({"planner": {"inflation_radius_m": 1e308}}, "planner.inflation_radius_m: must be <= 5"),
-    ({"navigation": {"slam": "gps"}}, "navigation.slam: must be 'backend', 'hector' or 'off'"),
+    ({"navigation": {"slam": "gps"}}, "navigation.slam: must be 'backend', 'hector', 'graph' or 'off'"),
     ({"hardware": {"thrust_table": [[0.0, 1500.0]] * 65}}, "hardware.thrust_table: needs 2 to 64"),
     ({"hardware": {"thrust_table": [[0.0, 1500.0], [-1.0, 1600.0]]}}, "strictly increasing thrust"),
     ({"hardware": {"thrust_table": [[0.0, 1500.0], [1.0, 3000.0]]}}, "hardware.thrust_table[1][1]"),

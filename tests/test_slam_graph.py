@@ -6,6 +6,8 @@ import argparse
 import json
 import math
 import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -82,16 +84,36 @@ def test_loop_closure_corrects_a_simulated_loop_with_injected_drift():
     angles = lid.beam_angles() + lid.cfg.mount_angle_rad
     scans = [lid.scan(p, 0.5 * k, rng) for k, p in enumerate(truth)]
     out = {}
-    for closing in (False, True):
-        g = GraphConfig() if closing else GraphConfig(loop_every=10 ** 6)
-        slam = DriftingGraph(SlamConfig(), g, initial_pose=truth[0])
-        for k, r in enumerate(scans):
-            slam.update(angles, r, 0.5 * k)
-        slam.optimise()
-        est = slam.trajectory()
-        out[closing] = (ate(est, truth), np.hypot(*(est[-1, :2] - truth[-1, :2])), slam)
-    open_ate, open_end, s0 = out[False]
-    ate1, end1, s1 = out[True]
+    worker = ThreadPoolExecutor(1, thread_name_prefix="graph-backend")
+    ran_on: set[str] = set()
+
+    def submit(fn, *args):  # the executor's submit, noting where the job ran
+        return worker.submit(lambda: (ran_on.add(threading.current_thread().name), fn(*args))[1])
+
+    try:
+        for mode in ("open", "inline", "thread"):
+            g = GraphConfig() if mode != "open" else GraphConfig(loop_every=10 ** 6)
+            slam = DriftingGraph(SlamConfig(), g, initial_pose=truth[0],
+                                 submit=submit if mode == "thread" else None)
+            for k, r in enumerate(scans):
+                slam.update(angles, r, 0.5 * k)
+                if mode == "thread" and slam.busy:
+                    time.sleep(0.002)  # a scan period's worth: the front end goes on
+            slam.collect(wait=True)
+            slam.optimise()
+            est = slam.trajectory()
+            out[mode] = (ate(est, truth), np.hypot(*(est[-1, :2] - truth[-1, :2])), slam)
+    finally:
+        worker.shutdown()
+    # off the loop thread (issue 20 item 1): the optimisations and the map rebuilds ran on
+    # the worker while the front end took scans, and the loop closes as well as inline
+    ate_t, end_t, st = out["thread"]
+    assert st.stats.background_jobs >= 1 and not st.stats.job_errors
+    assert ran_on == {"graph-backend_0"}
+    assert max(st.stats.job_lag_scans) >= 1  # scans came in while a job ran
+    open_ate, open_end, s0 = out["open"]
+    ate1, end1, s1 = out["inline"]
+    assert end_t < open_end / 4 and ate_t.rms_m < 0.3, (end_t, ate_t)
     assert s0.stats.accepted == 0 and open_end > 1.2  # the drift is there
     assert s1.stats.accepted >= 4
     # measured (docs/slam.md): end error 1.73 -> 0.27 m, ATE rms 0.76 -> 0.21 m
@@ -231,3 +253,38 @@ def test_empty_or_garbage_log_is_one_line_and_exit_2(tmp_path, capsys, content):
     assert err.startswith("usv-console: error:") and "\n" not in err and str(log) in err
     assert not (tmp_path / "m").exists() and not (tmp_path / "p.csv").exists()
     assert main(_args(tmp_path, log, "--first-scan", "-1")) == 2
+
+
+# ---------------------------------------------------------------------------- in the loop
+def test_graph_slam_in_the_loop_and_its_worker_thread_in_the_console():
+    """``navigation.slam = "graph"`` (issue 20 item 1): the loop's SLAM step is the pose
+    graph, in the world frame from the first scan (its front end redeployed on the known
+    map), as close to the truth as the Hector front end alone; headless it optimises in the
+    step (deterministic), the console hands the back end to its own worker thread."""
+    import dataclasses
+
+    from console.apps.runner import run_scenario
+    from console.live.runtime import ConsoleRuntime
+    from console.missions.scenario import load_scenario
+
+    sc = load_scenario("open-water")
+    sc = dataclasses.replace(sc, time_limit_s=12.0)
+    errs, g = {}, None
+    for mode in ("hector", "graph"):
+        cfg = sc.config.replace(navigation=dataclasses.replace(sc.config.navigation, slam=mode))
+        r = run_scenario(sc, seed=0, config=cfg).report
+        assert r["slam"]["source"] == mode and r["slam"]["redeployed"]
+        errs[mode] = r["source_error_m"]["slam"]
+        g = r["slam"].get("graph")
+    assert g["nodes"] == errs["graph"]["n"] > 80 and g["background_jobs"] == 0
+    assert errs["graph"]["rms"] < 0.1 and errs["graph"]["max"] < 1.5 * errs["hector"]["max"] + 0.02
+
+    cfg = sc.config.replace(navigation=dataclasses.replace(sc.config.navigation, slam="graph"))
+    rt = ConsoleRuntime(sc, config=cfg, speed=0)
+    try:
+        assert rt.stack.slam_submit == rt._slam_submit
+        fut = rt.stack.slam_submit(lambda: threading.current_thread().name)
+        assert fut.result(timeout=10) == "slam-graph_0"
+    finally:
+        rt.shutdown()
+    assert rt._slam_pool is None

@@ -119,7 +119,7 @@ def run_scenario(
     src_err: dict[str, list[float]] = {"mocap": [], "slam": []}
     ctrl_rows: list[list[float]] = []
 
-    hector = cfg.navigation.slam == "hector"
+    hector = cfg.navigation.slam in ("hector", "graph")  # the in-loop SLAM
 
     def should_stop(t: float) -> bool:
         # called after every control tick: the backend holds the command of this tick
@@ -248,6 +248,13 @@ def _slam_summary(stack: GNCStack) -> dict[str, Any]:
                     "redeployed": bool(sl.has_prior),
                     "known_map_updates": int(stack.slam_map_updates),
                     "known_map_writes": list(stack.known_map_writes)})
+        st = getattr(sl, "stats", None)
+        if st is not None:  # the pose graph's loop closures (navigation.slam = "graph")
+            out["graph"] = {"nodes": int(sl.n_nodes), "loop_candidates": int(st.candidates),
+                            "loop_closures": int(st.accepted),
+                            "optimisations": int(st.optimisations), "rebuilds": int(st.rebuilds),
+                            "background_jobs": int(st.background_jobs),
+                            "job_ms_max": round(max(st.job_ms), 1) if st.job_ms else None}
     return out
 
 

@@ -23,7 +23,11 @@
 * **Optimisation**: GTSAM (Pose2, BetweenFactorPose2, Levenberg-Marquardt, two passes) over
   the whole graph, at most every ``optimise_every`` scans after a new closure.
   :meth:`GraphSLAM.snapshot` + :func:`optimise_snapshot` + :meth:`GraphSLAM.apply` split
-  it so that the optimisation can run off the loop thread (docs/slam.md, "Online").
+  it so that the optimisation can run off the loop thread (docs/slam.md, "Online"): with a
+  ``submit`` callable (an executor's ``submit``, handed in from outside — this module starts
+  no thread), :func:`backend_job` (optimisation and, after a large correction, the front
+  end's new map) runs there and :meth:`GraphSLAM.update` takes the result at the first
+  scan after it finished; the front end goes on meanwhile.
 * **Map**: :meth:`GraphSLAM.global_map` ray-traces every scan at its optimised pose, so a
   closed loop corrects the map.
 
@@ -34,17 +38,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 
 from console.config import SlamConfig
+from console.gnc.grid import OccupancyGrid
 from console.gnc.angles import ssa
 from console.gnc.slam import HectorSLAM, SlamResult, scan_points
 
-__all__ = ["GraphConfig", "GraphSLAM", "GraphSnapshot", "optimise_snapshot", "compose",
-           "between"]
+__all__ = ["GraphConfig", "GraphSLAM", "GraphSnapshot", "optimise_snapshot", "backend_job",
+           "compose", "between"]
 
 
 # ======================================================================================
@@ -248,13 +255,61 @@ class GraphStats:
     loops: list[LoopClosure] = field(default_factory=list)
     trials: list[tuple[int, int, float, float]] = field(default_factory=list)
     """(node, submap, score, contradiction) of every verification match."""
+    background_jobs: int = 0
+    """Back-end jobs (:func:`backend_job`) handed to ``submit``."""
+    job_ms: list[float] = field(default_factory=list)
+    """Wall time of each finished back-end job, measured inside it [ms]."""
+    job_lag_scans: list[int] = field(default_factory=list)
+    """Scans the front end took while each job ran (submitted → applied)."""
+    job_errors: list[str] = field(default_factory=list)
+    """Back-end jobs that raised (the graph goes on without their result)."""
+
+
+@dataclass(frozen=True)
+class JobResult:
+    """What :func:`backend_job` returns."""
+
+    poses: np.ndarray
+    """(N, 3) optimised poses of the snapshot's nodes."""
+    front_end: HectorSLAM | None
+    """The front end's new map (the snapshot's scans at the optimised poses) when the
+    correction was large, else None."""
+    ms: float
+
+
+def backend_job(snap: GraphSnapshot, cfg: SlamConfig, prior: OccupancyGrid | None,
+                scans: tuple[list, list, list], rebuild_m: float, rebuild_rad: float,
+                max_iterations: int = 50) -> JobResult:
+    """The back end's work on a snapshot, off the loop thread: optimise, and when a node
+    moved more than ``rebuild_m`` / ``rebuild_rad``, build the front end's new map from
+    every scan (``scans`` = (angles, ranges, matched) per node, shallow copies of lists
+    whose arrays nobody writes) at its optimised pose. Pure: touches only its arguments."""
+    t0 = time.perf_counter()
+    poses = optimise_snapshot(snap, max_iterations)
+    fe = None
+    m = poses.shape[0]
+    if m:
+        moved = np.hypot(poses[:, 0] - snap.poses[:, 0], poses[:, 1] - snap.poses[:, 1])
+        turned = np.abs(ssa(poses[:, 2] - snap.poses[:, 2]))
+        if moved.max() > rebuild_m or turned.max() > rebuild_rad:
+            angles, ranges, matched = scans
+            fe = HectorSLAM(cfg, initial_pose=poses[0], prior=prior)
+            for j in range(m):
+                if matched[j] or j == 0:
+                    fe.insert(poses[j], angles[j], ranges[j])
+    return JobResult(poses, fe, (time.perf_counter() - t0) * 1e3)
 
 
 class GraphSLAM:
     """Hector front end + pose graph + loop closure; see the module docstring."""
 
     def __init__(self, cfg: SlamConfig | None = None, graph: GraphConfig | None = None, *,
-                 initial_pose=(0.0, 0.0, 0.0)) -> None:
+                 initial_pose=(0.0, 0.0, 0.0), prior: OccupancyGrid | None = None,
+                 submit: Callable[..., Any] | None = None) -> None:
+        """``prior``: the front end starts on this map (redeployed, as HectorSLAM);
+        ``submit(fn, *args)`` → a future (``done()``, ``result()``): where the back end's
+        optimisation runs (an executor's ``submit``, e.g. a one-worker thread pool);
+        None = here, inside :meth:`update` (off-line, headless: deterministic)."""
         self.cfg = cfg if cfg is not None else SlamConfig()
         self.gcfg = (graph if graph is not None else GraphConfig()).check()
         p0 = np.asarray(initial_pose, dtype=np.float64).reshape(3).copy()
@@ -262,7 +317,10 @@ class GraphSLAM:
             raise ValueError(f"initial pose must be finite, got {initial_pose!r}")
         p0[2] = ssa(p0[2])
         self._sub_cfg = dataclasses.replace(self.cfg, size_m=float(self.gcfg.submap_size_m))
-        self.fe = HectorSLAM(self.cfg, initial_pose=p0)
+        self._prior = prior
+        self.submit = submit
+        self._job: tuple[GraphSnapshot, Any, int] | None = None
+        self.fe = HectorSLAM(self.cfg, initial_pose=p0, prior=prior)
         self._fe_last = p0.copy()
         self.poses: list[np.ndarray] = []
         self.times: list[float | None] = []
@@ -291,6 +349,23 @@ class GraphSLAM:
         return len(self.poses)
 
     @property
+    def has_prior(self) -> bool:
+        return self.fe.has_prior
+
+    @property
+    def scans(self) -> int:
+        return int(self.fe.scans)
+
+    @property
+    def map_updates(self) -> int:
+        return int(self.fe.map_updates)
+
+    @property
+    def busy(self) -> bool:
+        """A back-end job is running (submitted, its result not taken yet)."""
+        return self._job is not None
+
+    @property
     def pose(self) -> np.ndarray:
         """The graph's estimate of the latest scan's pose (a copy)."""
         return self.poses[-1].copy() if self.poses else self._fe_last.copy()
@@ -299,18 +374,28 @@ class GraphSLAM:
         return np.array(self.poses).reshape(-1, 3)
 
     # ------------------------------------------------------------------ update
-    def update(self, angles: np.ndarray, ranges: np.ndarray, t: float | None = None
-               ) -> SlamResult:
-        """One scan: front-end match, odometry edge, submap bookkeeping, loop closure and
-        (after an accepted closure) optimisation.  Returns the front end's result with the
-        pose replaced by the graph's estimate."""
+    def update(self, angles: np.ndarray, ranges: np.ndarray, t: float | None = None,
+               guess: np.ndarray | None = None) -> SlamResult:
+        """One scan: front-end match (``guess``: as :meth:`HectorSLAM.update`), odometry
+        edge, submap bookkeeping, loop closure and (after an accepted closure) optimisation
+        — here, or handed to ``submit`` and taken at the first scan after it finished.
+        Returns the front end's result with the pose replaced by the graph's estimate."""
         g = self.gcfg
-        a = np.asarray(angles, dtype=np.float64).ravel()
-        r = np.asarray(ranges, dtype=np.float64).ravel()
-        res = self.fe.update(a, r, t)
+        self.collect()
+        a = np.array(angles, dtype=np.float64).ravel()  # copies: the graph keeps them
+        r = np.array(ranges, dtype=np.float64).ravel()
+        if self._angles and self._angles[-1].shape == a.shape and np.array_equal(self._angles[-1], a):
+            a = self._angles[-1]  # a LIDAR's beams are the same every revolution: one array
         k = self.n_nodes
+        if guess is not None and k > 0:
+            # the guess is in the graph's frame; the front end's frame differs by what the
+            # optimisations moved since its last re-anchoring
+            guess = compose(self._fe_last, between(self.poses[-1], np.asarray(guess, float)))
+        res = self.fe.update(a, r, t, guess=guess)
         if k == 0:
-            pose = self._fe_last.copy()
+            # where the front end put the first scan: the initial pose on an empty map, the
+            # match on a prior map
+            pose = res.pose.copy() if res.matched else self._fe_last.copy()
         else:
             rel = self._motion(res)
             pose = compose(self.poses[-1], rel)
@@ -350,8 +435,11 @@ class GraphSLAM:
             closed = self._try_loop(k)
         if closed:
             self._dirty = True
-        if self._dirty and n - self._last_opt >= g.optimise_every:
-            self.optimise()
+        if self._dirty and n - self._last_opt >= g.optimise_every and self._job is None:
+            if self.submit is None:
+                self.optimise()
+            else:
+                self._start_job()
         elif g.local_map_scans > 0 and n % g.submap_scans == 0:
             self._rebuild_local()
         return dataclasses.replace(res, pose=self.poses[-1].copy())
@@ -373,7 +461,7 @@ class GraphSLAM:
         front end is re-anchored at the latest node (velocity kept)."""
         n = self.n_nodes
         lo = max(0, n - int(self.gcfg.local_map_scans)) if self.gcfg.local_map_scans else 0
-        fe = HectorSLAM(self.cfg, initial_pose=self.poses[-1])
+        fe = HectorSLAM(self.cfg, initial_pose=self.poses[-1], prior=self._prior)
         for j in range(lo, n):
             if self.matched[j] or j == 0:
                 fe.insert(self.poses[j], self._angles[j], self._ranges[j])
@@ -509,12 +597,14 @@ class GraphSLAM:
             robust=np.array(self._robust, dtype=bool),
             robust_k=float(self.gcfg.robust_k))
 
-    def apply(self, snap: GraphSnapshot, optimised: np.ndarray) -> None:
+    def apply(self, snap: GraphSnapshot, optimised: np.ndarray,
+              front_end: HectorSLAM | None = None) -> None:
         """Take the poses :func:`optimise_snapshot` returned for ``snap``.
 
         Nodes added after the snapshot move rigidly with the snapshot's last node; the
-        submap cache is dropped and the front end re-anchored on a local map rebuilt at the
-        new poses."""
+        submap cache is dropped and, after a large correction, the front end re-anchored
+        on a map rebuilt at the new poses (``front_end``: that map built already, by
+        :func:`backend_job`; the scans that came meanwhile are added to it here)."""
         m = snap.poses.shape[0]
         if optimised.shape != (m, 3):
             raise ValueError(f"optimised poses must be ({m}, 3), got {optimised.shape}")
@@ -535,11 +625,58 @@ class GraphSLAM:
         self._cache.clear()
         self._path_since_closure = 0.0
         self._pending = []
-        self._dirty = False
+        # a loop edge accepted while a back-end job ran is not in its snapshot
+        self._dirty = any(self._robust[snap.edges.shape[0]:])
         self._last_opt = self.n_nodes
         self.stats.optimisations += 1
-        if big or self.gcfg.local_map_scans > 0:
+        if front_end is not None and big and self.gcfg.local_map_scans == 0:
+            self._swap_front_end(front_end, m)
+        elif big or self.gcfg.local_map_scans > 0:
             self._rebuild_local()
+
+    def _swap_front_end(self, fe: HectorSLAM, m: int) -> None:
+        """``fe`` (the first ``m`` scans at their optimised poses) becomes the front end:
+        the scans after them are added at their moved poses, then it is re-anchored at
+        the latest node, velocity kept."""
+        n = self.n_nodes
+        for j in range(m, n):
+            if self.matched[j]:
+                fe.insert(self.poses[j], self._angles[j], self._ranges[j])
+        prev = (self.poses[-2], self.times[-2]) if n >= 2 else None
+        fe.reset_pose(self.poses[-1], t=self.times[-1], previous=prev)
+        fe.scans = self.fe.scans
+        fe.map_updates = self.fe.map_updates
+        self.fe = fe
+        self._fe_last = self.poses[-1].copy()
+        self.stats.rebuilds += 1
+
+    def _start_job(self) -> None:
+        snap = self.snapshot()
+        scans = (list(self._angles), list(self._ranges), list(self.matched))
+        fut = self.submit(backend_job, snap, self.cfg, self._prior, scans,
+                          float(self.gcfg.rebuild_m), float(self.gcfg.rebuild_rad))
+        self._job = (snap, fut, self.n_nodes)
+        self.stats.background_jobs += 1
+
+    def collect(self, wait: bool = False) -> bool:
+        """Take a finished back-end job's result (``wait``: block until it is finished —
+        the end of a run, never the loop); True when one was applied."""
+        job = self._job
+        if job is None:
+            return False
+        snap, fut, n_at = job
+        if not (wait or fut.done()):
+            return False
+        self._job = None
+        try:
+            out: JobResult = fut.result()
+        except Exception as e:  # noqa: BLE001 - the graph goes on without this result
+            self.stats.job_errors.append(f"{type(e).__name__}: {e}")
+            return False
+        self.stats.job_ms.append(float(out.ms))
+        self.stats.job_lag_scans.append(self.n_nodes - n_at)
+        self.apply(snap, out.poses, front_end=out.front_end)
+        return True
 
     def optimise(self) -> None:
         """Snapshot, optimise and apply, on this thread (the off-line runner)."""

@@ -3,16 +3,22 @@ simulated survey behind ``[map] survey = true`` scenarios (sim/slam_survey.py)."
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from console.gnc.grid import OccupancyGrid
-from console.gnc.slam import HectorSLAM
 
 
-def on_grid(slam: HectorSLAM, grid: OccupancyGrid, sure_logodds: float = 2.0) -> OccupancyGrid:
+def on_grid(slam: Any, grid: OccupancyGrid, sure_logodds: float = 2.0) -> OccupancyGrid:
     """The SLAM map's finest level resampled onto ``grid``'s cells: occupied where any SLAM
     cell inside is sure of a hit (log-odds above ``sure_logodds``), free where the sure
-    ones are free, unknown elsewhere (also used by ``usv-console survey``)."""
+    ones are free, unknown elsewhere (also used by ``usv-console survey``). ``slam``: a
+    :class:`~console.gnc.slam.HectorSLAM`, or a :class:`~console.gnc.slam_graph.GraphSLAM`,
+    whose map is then rebuilt from every scan at its optimised pose (a closed loop corrects
+    it)."""
+    if hasattr(slam, "global_map"):
+        slam = slam.global_map()
     lo = slam.level_logodds(0)
     r0 = float(slam._ress[0])
     res, origin, shape = float(grid.resolution), grid.origin, grid.shape

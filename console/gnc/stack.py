@@ -49,6 +49,7 @@ from console.gnc.mission import (
 from console.gnc.navigation import Navigator
 from console.gnc.planner import PlanningError, plan
 from console.gnc.slam import HectorSLAM, SlamResult
+from console.gnc.slam_graph import GraphConfig, GraphSLAM
 from console.gnc.tracking import ObstacleTracker, Track
 from console.gnc.types import Event, Scan, SensorFrame, blind_radians, in_sectors
 from console.gnc.zones import Zone, ZoneLayers, zone_layers, zones_of
@@ -252,8 +253,13 @@ class GNCStack:
         self.dw = DynamicWindow(config.dw, config.vessel.hull_radius_m)
         self.tracker = ObstacleTracker(config.tracking)
         self.encounters = EncounterTracker(config.colregs)
-        self.slam: HectorSLAM | None = None
-        """The in-loop SLAM (``navigation.slam = "hector"``), started at the first fix."""
+        self.slam: HectorSLAM | GraphSLAM | None = None
+        """The in-loop SLAM (``navigation.slam = "hector"`` or ``"graph"``), started at the
+        first fix."""
+        self.slam_submit: Callable[..., Any] | None = None
+        """Where the pose graph's optimisation runs (``navigation.slam = "graph"``): an
+        executor's ``submit`` handed in by whoever owns the threads (the console); None =
+        inside the SLAM step (headless runs: deterministic)."""
         self.slam_result: SlamResult | None = None
         self.slam_pose: np.ndarray | None = None
         """Newest in-loop SLAM pose (world frame), None before the first / while lost."""
@@ -1215,7 +1221,21 @@ class GNCStack:
                 return None
             prior = self.world.prior if cfg.slam.redeploy and (self.world.prior.data >= 0).any() \
                 and self.world.prior.occupied().any() else None
-            self.slam = HectorSLAM(cfg.slam, initial_pose=np.asarray(start, float), prior=prior)
+            if cfg.navigation.slam == "graph":
+                sc = cfg.slam
+                gcfg = GraphConfig(submap_scans=sc.graph_submap_scans,
+                                   loop_every=sc.graph_loop_every,
+                                   loop_min_age_scans=sc.graph_loop_min_age_scans,
+                                   loop_search_radius_m=sc.graph_loop_search_m,
+                                   loop_search_max_m=sc.graph_loop_search_m,
+                                   odom_sigma_m=sc.graph_odom_sigma_m,
+                                   odom_sigma_rad=0.2 * sc.graph_odom_sigma_m,
+                                   # a submap holds what the LIDAR saw from ~1 m of track
+                                   submap_size_m=2.0 * cfg.lidar.range_max_m + 4.0)
+                self.slam = GraphSLAM(sc, gcfg, initial_pose=np.asarray(start, float),
+                                      prior=prior, submit=self.slam_submit)
+            else:
+                self.slam = HectorSLAM(cfg.slam, initial_pose=np.asarray(start, float), prior=prior)
             self._event(t, "slam_start", "SLAM started " + ("on the a-priori map" if prior is not None
                                                              else "on an empty map")
                         + f" at ({start[0]:.2f}, {start[1]:.2f}, {np.degrees(start[2]):.0f}°)")
@@ -1296,7 +1316,8 @@ class GNCStack:
         keep = [(*tr.position, tr.radius + sc.known_map_track_margin_m) for tr in self.tracks
                 if tr.confirmed] if sc.known_map_track_margin_m > 0 else []
         g = self.world.grid
-        vals = slam_cells(self.slam.level_logodds(0), self.slam.origin, float(self.slam._ress[0]),
+        hs = self.slam.fe if isinstance(self.slam, GraphSLAM) else self.slam
+        vals = slam_cells(hs.level_logodds(0), hs.origin, float(hs._ress[0]),
                           g, sc.known_map_explored_logodds, self.nav.eta[:2],
                           self.config.lidar.range_max_m, np.array(keep, float).reshape(-1, 3))
         before = self.world.prior.data.copy()
@@ -1329,7 +1350,7 @@ class GNCStack:
         if self.navigator is not None:
             slam = None
             mode = self.config.navigation.slam
-            if mode == "hector":
+            if mode in ("hector", "graph"):
                 slam = self._slam_step(t, frame)
             elif mode == "backend" and frame.slam_new:
                 # a new SLAM sample; None from the SLAM = "no pose" (NaN)

@@ -321,6 +321,9 @@ class ConsoleRuntime:
         self._cmds: queue.SimpleQueue[tuple[int, Command | Callable[[], None]]] = queue.SimpleQueue()
         self._stop_event = threading.Event()
         self._quit = threading.Event()
+        self._slam_pool: Any = None
+        """One worker thread for the pose graph's optimisation (``navigation.slam =
+        "graph"``), started at its first job: the loop thread never waits for it."""
         self._thread: threading.Thread | None = None
         self._snapshot: ConsoleSnapshot | None = None
         self._seq = 0
@@ -414,7 +417,8 @@ class ConsoleRuntime:
             self.backend = SimBackend(self._sim_scenario(), cfg, self.clock, seed=self.seed)
         # the mission is set below, once the virtual world the stack asks exists
         session = Session.build(sc, backend=self.backend, clock=self.clock, config=cfg,
-                                virtual_source=self._virtual_mask, mission=False)
+                                virtual_source=self._virtual_mask, mission=False,
+                                slam_submit=self._slam_submit)
         self.stack, self.loop = session.stack, session.loop
         if self._watchdog is not None:
             self._watchdog.deadline_s = cfg.safety.loop_deadline_s
@@ -533,6 +537,17 @@ class ConsoleRuntime:
         close = getattr(self.backend, "close", None)
         if close is not None:
             close()
+        if self._slam_pool is not None:
+            self._slam_pool.shutdown(wait=False, cancel_futures=True)
+            self._slam_pool = None
+
+    def _slam_submit(self, fn: Any, *args: Any) -> Any:
+        """The pose graph's back end on the SLAM worker thread (a future)."""
+        if self._slam_pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._slam_pool = ThreadPoolExecutor(1, thread_name_prefix="slam-graph")
+        return self._slam_pool.submit(fn, *args)
 
     @property
     def running(self) -> bool:
@@ -701,7 +716,7 @@ class ConsoleRuntime:
             velocity_ref=st.velocity_ref,
             mocap_pose=(frame.pose.copy() if frame is not None and frame.pose is not None
                         and np.all(np.isfinite(frame.pose)) else None),
-            slam_pose=(st.slam_pose if self.config.navigation.slam == "hector"
+            slam_pose=(st.slam_pose if self.config.navigation.slam in ("hector", "graph")
                        and st.slam_pose is not None else
                        frame.slam_pose.copy() if frame is not None and frame.slam_pose is not None
                        and self.config.navigation.slam == "backend" else None),

@@ -68,7 +68,9 @@ def survey_scenario(scenario: Any) -> Any:
 def survey_config(cfg: Any) -> Any:
     """``cfg`` as a survey runs it (see :func:`survey_scenario`)."""
     return cfg.replace(planner=dataclasses.replace(cfg.planner, unknown_is_free=False),
-                       navigation=dataclasses.replace(cfg.navigation, slam="hector"),
+                       # the in-loop SLAM: the pose graph when asked for ("graph"), else Hector
+                       navigation=dataclasses.replace(
+                           cfg.navigation, slam="graph" if cfg.navigation.slam == "graph" else "hector"),
                        slam=dataclasses.replace(cfg.slam, redeploy=False, known_map_update_s=0.0,
                                                 no_return_clear_m=cfg.lidar.range_max_m))
 

@@ -45,18 +45,22 @@ class Session:
     def build(cls, scenario: Any, *, backend: Backend | BackendFactory, clock: Clock,
               config: Config | None = None,
               virtual_source: Callable[[Any, float], np.ndarray | None] | None = None,
-              mission: bool = True, route: Any = None) -> "Session":
+              mission: bool = True, route: Any = None,
+              slam_submit: Callable[..., Any] | None = None) -> "Session":
         """Stack on the scenario's a-priori map, loop over ``backend`` on ``clock``.
 
         ``backend`` is a backend or a :data:`BackendFactory`; ``config`` defaults to the
         scenario's; ``virtual_source`` gives the stack the operator's virtual obstacles;
         ``mission`` sets the scenario's waypoints at t = 0 (``route``: the path to start
         with instead of planning one, as a recording's first path); ``mission=False`` leaves
-        the stack idle for the caller to set one later.
+        the stack idle for the caller to set one later. ``slam_submit``: an executor's
+        ``submit`` for the pose graph's optimisation (``navigation.slam = "graph"``; None =
+        in the loop's own SLAM step, deterministic).
         """
         cfg = config if config is not None else scenario.config
         be = backend if hasattr(backend, "read") else backend(scenario, cfg, clock)
         stack = GNCStack(cfg, scenario.prior_map, virtual_source=virtual_source)
+        stack.slam_submit = slam_submit
         if mission:
             stack.set_mission(scenario.waypoints, 0.0, route=route,
                               items=getattr(scenario, "items", None))
