@@ -465,6 +465,11 @@ class GraphSLAM:
         for j in range(lo, n):
             if self.matched[j] or j == 0:
                 fe.insert(self.poses[j], self._angles[j], self._ranges[j])
+        self._adopt(fe)
+
+    def _adopt(self, fe: HectorSLAM) -> None:
+        """``fe`` becomes the front end, re-anchored at the latest node, velocity kept."""
+        n = self.n_nodes
         prev = (self.poses[-2], self.times[-2]) if n >= 2 else None
         fe.reset_pose(self.poses[-1], t=self.times[-1], previous=prev)
         fe.scans = self.fe.scans
@@ -638,17 +643,10 @@ class GraphSLAM:
         """``fe`` (the first ``m`` scans at their optimised poses) becomes the front end:
         the scans after them are added at their moved poses, then it is re-anchored at
         the latest node, velocity kept."""
-        n = self.n_nodes
-        for j in range(m, n):
+        for j in range(m, self.n_nodes):
             if self.matched[j]:
                 fe.insert(self.poses[j], self._angles[j], self._ranges[j])
-        prev = (self.poses[-2], self.times[-2]) if n >= 2 else None
-        fe.reset_pose(self.poses[-1], t=self.times[-1], previous=prev)
-        fe.scans = self.fe.scans
-        fe.map_updates = self.fe.map_updates
-        self.fe = fe
-        self._fe_last = self.poses[-1].copy()
-        self.stats.rebuilds += 1
+        self._adopt(fe)
 
     def _start_job(self) -> None:
         snap = self.snapshot()
