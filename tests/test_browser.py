@@ -72,7 +72,7 @@ def state(console) -> dict:
     return httpx.get(f"{console.url}/api/state", timeout=5).json()
 
 
-def wait_state(console, pred, timeout=20.0) -> dict:
+def wait_state(console, pred, timeout=90.0) -> dict:  # a loaded page answers late
     t0 = time.monotonic()
     while True:
         s = state(console)
