@@ -104,3 +104,29 @@ def test_distance_field_without_obstacles_is_inf():
     assert got.shape == (4, 3) and np.all(np.isinf(got))
     with pytest.raises(ValueError):
         distance_field(np.zeros((4, 3), dtype=bool), 0.0)
+
+
+def test_sparse_stamping_gives_the_transforms_cells_exactly():
+    """A sparse mask is inflated by stamping discs (issue 24: the DW window's few hundred
+    sensed cells); the cells must be the exact distance transform's, on random masks and
+    radii, including non-contiguous masks and the radii at the disc's rounding edges."""
+    from console.gnc import inflate as inf
+
+    rng = np.random.default_rng(0)
+    stamped = 0
+    for trial in range(400):
+        nx, ny = (int(v) for v in rng.integers(1, 50, 2))
+        m = rng.random((nx, ny)) < rng.choice([0.002, 0.01, 0.05, 0.3])
+        if trial % 3 == 0:
+            m = m.T
+        r = float(rng.choice([0.5, 1.0, math.sqrt(2), 2.0, 2.5, math.sqrt(5), 3.74, 7.3,
+                              12 * rng.random()]))
+        ref = (inf._edt(m) <= r + inf._EPS) if m.any() else m.copy()
+        half, _ = inf._disc_rows(r)
+        out = np.zeros(m.shape, dtype=bool)
+        inf._stamp(np.ascontiguousarray(m), half, out)
+        assert np.array_equal(out, ref), (nx, ny, r)
+        assert np.array_equal(inflate(m, r), ref), (nx, ny, r)
+        R = math.floor(r + inf._EPS)
+        stamped += m.any() and (2 * R + 1) ** 2 * m.sum() <= inf._STAMP_FACTOR * m.size
+    assert stamped > 50  # inflate() took the stamping path often

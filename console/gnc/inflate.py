@@ -3,13 +3,19 @@
 The planner treats the vessel as a point, so obstacles are grown by the hull radius plus a
 margin first.  Distances are between cell centres, in cells for :func:`inflate` and in metres
 for :func:`distance_field`; both use scipy's exact Euclidean distance transform, so the cost
-does not depend on the radius.
+does not depend on the radius.  A sparse mask (the sensed obstacles in the DW's window, a
+few hundred cells) is inflated by stamping the disc of radius ``radius_cells`` around each
+occupied cell instead: the same cells exactly (the disc is the set of offsets whose
+``sqrt(di² + dj²)`` passes the same comparison as the transform's distances), without the
+transform's passes over the whole array.
 """
 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -33,6 +39,48 @@ def _edt(mask: np.ndarray, sampling: float = 1.0) -> np.ndarray:
     return ndimage.distance_transform_edt(~mask, sampling=sampling)
 
 
+@lru_cache(maxsize=64)
+def _disc_rows(r: float) -> tuple[np.ndarray, int]:
+    """Half-widths (2R + 1,) of the disc's rows di = -R..R, R = floor(r + eps): the largest
+    dj >= 0 with sqrt(di² + dj²) <= r + eps, computed as the transform computes its distances
+    (float64 sqrt of the integer sum, the same comparison), and the disc's cell count.
+    Every row has dj = 0 (|di| <= R <= r + eps)."""
+    R = int(math.floor(r + _EPS))
+    d = np.arange(-R, R + 1)
+    ok = np.sqrt((d[:, None] * d[:, None] + d[None, :] * d[None, :]).astype(np.float64)) <= r + _EPS
+    half = ((ok.sum(axis=1) - 1) // 2).astype(np.int64)  # each row's run: symmetric, contiguous
+    half.flags.writeable = False
+    return half, int(ok.sum())
+
+
+@numba.njit(cache=True)
+def _stamp(mask, half, out):
+    """``out[c] = True`` for every cell c within the disc (row half-widths ``half``) of a
+    True cell of ``mask``."""
+    nx, ny = mask.shape
+    R = half.shape[0] // 2
+    for i in range(nx):
+        for j in range(ny):
+            if not mask[i, j]:
+                continue
+            for k in range(half.shape[0]):
+                ii = i + k - R
+                if ii < 0 or ii >= nx:
+                    continue
+                h = half[k]
+                j0 = j - h if j - h > 0 else 0
+                j1 = j + h + 1 if j + h + 1 < ny else ny
+                for jj in range(j0, j1):
+                    out[ii, jj] = True
+
+
+_STAMP_FACTOR = 16
+"""Stamp when occupied cells × (2R + 1)² <= this × all cells, else the transform (a stamped
+cell costs ~1 ns, the transform ~50 ns per cell of the array)."""
+_STAMP_MAX_R = 256
+"""Larger radii [cells] always take the transform (the disc's table would be large)."""
+
+
 def inflate(occupied: np.ndarray, radius_cells: float) -> np.ndarray:
     """Cells whose centre lies within ``radius_cells`` (Euclidean, in cells) of the centre of an
     occupied cell, occupied cells included.  Returns a new bool array; radius 0 gives a copy."""
@@ -40,8 +88,17 @@ def inflate(occupied: np.ndarray, radius_cells: float) -> np.ndarray:
     r = float(radius_cells)
     if not math.isfinite(r) or r < 0:
         raise ValueError(f"inflation radius must be finite and >= 0 cells, got {radius_cells!r}")
-    if r == 0 or mask.size == 0 or not mask.any():
+    if r == 0 or mask.size == 0:
         return mask.copy()
+    n = int(np.count_nonzero(mask))
+    if not n:
+        return mask.copy()
+    R = math.floor(r + _EPS)
+    if R <= _STAMP_MAX_R and (2 * R + 1) ** 2 * n <= _STAMP_FACTOR * mask.size:
+        half, _ = _disc_rows(r)
+        out = np.zeros(mask.shape, dtype=bool)
+        _stamp(np.ascontiguousarray(mask), half, out)
+        return out
     return _edt(mask) <= r + _EPS
 
 

@@ -221,6 +221,9 @@ class WorldModel:
         self._prior_local = inflate(self._prior_occ, self._r_local_cells)
         self._prior_global: np.ndarray | None = None
         self.version = 0
+        self.prior_version = getattr(self, "prior_version", -1) + 1
+        """Counts the changes of :attr:`prior` (set_prior, extend_prior); the prior's cells
+        do not change between them (the obstacle tracker keys its static mask on it)."""
 
     def extend_prior(self, values: np.ndarray, revisable: bool = False) -> int:
         """Fill the a-priori map's unknown cells from ``values`` (int8 ROS values on this
@@ -252,6 +255,7 @@ class WorldModel:
         self._prior_local = inflate(self._prior_occ, self._r_local_cells)
         self._prior_global = None
         self.version += 1
+        self.prior_version += 1
         return n
 
     @property
@@ -353,6 +357,10 @@ class WorldModel:
         """Obstacles the sensors added: sensor hits and visible virtual cells."""
         return (self.sensor > OCCUPIED_THRESHOLD) | self.virtual
 
+    def _sensed_in(self, sx: slice, sy: slice) -> np.ndarray:
+        """``sensed()[sx, sy]``, computed on the window only."""
+        return (self.sensor[sx, sy] > OCCUPIED_THRESHOLD) | self.virtual[sx, sy]
+
     def occupied(self) -> np.ndarray:
         return self._prior_occ | self.sensed()
 
@@ -423,7 +431,7 @@ class WorldModel:
             sub_prior = self._prior_occ[px, py]
             if sub_prior.any():
                 out[px, py] |= inflate(sub_prior, r)
-        sub = self.sensed()[sx, sy]
+        sub = self._sensed_in(sx, sy)
         if sub.any():
             out[sx, sy] |= inflate(sub, r)
         if margin_m is None and self.projected.any():
@@ -440,7 +448,7 @@ class WorldModel:
         mc = self.config.map
         g = self.grid
         sx, sy = self._window(center_xy, mc.local_range_m)
-        sub = (self.sensed() | self.projected)[sx, sy]
+        sub = self._sensed_in(sx, sy) | self.projected[sx, sy]
         if not sub.any():
             return None
         near = distance_transform_edt(~sub) * g.resolution <= mc.weigh_radius_m

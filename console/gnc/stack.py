@@ -701,7 +701,9 @@ class GNCStack:
         # densify at a quarter cell and test against the sensed obstacles, locally inflated
         seg = np.diff(pts, axis=0)
         n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / (0.25 * g.resolution)).astype(int))
-        samples = np.concatenate([pts[i] + np.outer(np.arange(n[i]) / n[i], seg[i]) for i in range(len(seg))])
+        seg_of = np.repeat(np.arange(len(seg)), n)  # sample k of segment i: pts[i] + k/n[i] seg[i]
+        k = np.arange(seg_of.size) - np.repeat(np.cumsum(n) - n, n)
+        samples = pts[seg_of] + (k / n[seg_of])[:, None] * seg[seg_of]
         cells = g.world_to_cell(samples)
         inb = g.in_bounds(cells)
         cells = cells[inb]
@@ -761,7 +763,8 @@ class GNCStack:
         pts = scan.points(pose, ok)
         psi = float(pose[2])
         blind = tuple((psi + a, psi + b) for a, b in scan.blind)
-        self.tracks = self.tracker.update(ts, pts, pose[:2], static=self.world.prior, blind=blind)
+        self.tracks = self.tracker.update(ts, pts, pose[:2], static=self.world.prior, blind=blind,
+                                          static_version=self.world.prior_version)
         if not cfg.dw.predict_moving:
             return None
         movers = [tr for tr in self.tracks if tr.speed >= cfg.dw.moving_min_speed_mps]

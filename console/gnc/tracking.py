@@ -146,15 +146,25 @@ def static_near_mask(grid: OccupancyGrid, tolerance_m: float) -> np.ndarray:
 
 
 class _StaticCache:
-    """The last static mask, rebuilt when the grid's geometry or occupied cells change."""
+    """The last static mask, rebuilt when the grid's geometry or occupied cells change.
+
+    With a ``version`` (the map owner's count of its changes, :attr:`WorldModel.prior_version`)
+    the same grid object at the same version is taken as unchanged without looking at its
+    cells (two passes over the whole map per scan otherwise); without one, every call
+    compares the occupied cells."""
 
     def __init__(self) -> None:
         self.occ: np.ndarray | None = None
         self.geom: tuple | None = None
         self.tol = -1.0
         self.near: np.ndarray | None = None
+        self.src: OccupancyGrid | None = None
+        self.version: int | None = None
 
-    def get(self, grid: OccupancyGrid, tol: float) -> np.ndarray:
+    def get(self, grid: OccupancyGrid, tol: float, version: int | None = None) -> np.ndarray:
+        if (version is not None and self.near is not None and grid is self.src
+                and version == self.version and tol == self.tol):
+            return self.near
         occ = grid.data > 50
         geom = (grid.shape, grid.resolution, grid.origin)
         if (self.near is None or geom != self.geom or tol != self.tol
@@ -163,6 +173,8 @@ class _StaticCache:
             self.geom = geom
             self.tol = tol
             self.near = static_near_mask(grid, tol)
+        self.src = grid
+        self.version = version
         return self.near
 
 
@@ -173,14 +185,24 @@ def _keep_mask(points: np.ndarray, sensor_xy: np.ndarray, static: OccupancyGrid 
     keep &= np.isfinite(points).all(axis=1)
     if static is not None and near is not None:
         ij = np.floor((points - np.asarray(static.origin)) / static.resolution)
-        nx, ny = static.shape
-        ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-        keep &= ok  # outside the map: not an obstacle the map can hold
-        idx = np.nonzero(keep)[0]
-        if idx.size:
-            ii = ij[idx].astype(np.int64)
-            keep[idx[near[ii[:, 0], ii[:, 1]]]] = False
+        _drop_static(ij, np.ascontiguousarray(near), keep)
     return keep
+
+
+@numba.njit(cache=True)
+def _drop_static(ij, near, keep):
+    """``keep[i] = False`` where cell ``ij[i]`` (floored, as floats) is outside the map (not
+    an obstacle the map can hold) or in ``near``."""
+    nx, ny = near.shape
+    for i in range(ij.shape[0]):
+        if not keep[i]:
+            continue
+        x = ij[i, 0]
+        y = ij[i, 1]
+        if not (x >= 0 and x < nx and y >= 0 and y < ny):
+            keep[i] = False
+        elif near[int(x), int(y)]:
+            keep[i] = False
 
 
 # ------------------------------------------------------------------------------ clusters
@@ -234,6 +256,13 @@ def _labels(points: np.ndarray, ranges: np.ndarray | None, cfg: TrackingConfig) 
     return _link(np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1]), thr)
 
 
+_KASA_A = np.array([0, 1, 3, 1, 2, 4, 3, 4])
+"""Sums making up the first 8 entries of the Kåsa fit's normal matrix (the 9th is the count)."""
+_KASA_RIDGE = 1e-12 * np.eye(3)
+_EYE2 = np.eye(2)
+_EYE4 = np.eye(4)
+
+
 def _fit_circles(q: np.ndarray, lab: np.ndarray, starts: np.ndarray,
                  cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Algebraic (Kåsa) circle fit per cluster of points ``q`` (centred per cluster):
@@ -243,12 +272,12 @@ def _fit_circles(q: np.ndarray, lab: np.ndarray, starts: np.ndarray,
     cols = np.column_stack([x * x, x * y, y * y, x, y, x * z, y * z, z])
     S = np.add.reduceat(cols, starts, axis=0)
     k = cnt.shape[0]
-    A = np.empty((k, 3, 3))
-    A[:, 0, 0], A[:, 0, 1], A[:, 0, 2] = S[:, 0], S[:, 1], S[:, 3]
-    A[:, 1, 0], A[:, 1, 1], A[:, 1, 2] = S[:, 1], S[:, 2], S[:, 4]
-    A[:, 2, 0], A[:, 2, 1], A[:, 2, 2] = S[:, 3], S[:, 4], cnt
+    A = np.empty((k, 9))
+    A[:, :8] = S[:, _KASA_A]  # [[xx, xy, x], [xy, yy, y], [x, y, n]] row by row
+    A[:, 8] = cnt
+    A = A.reshape(k, 3, 3)
     b = -S[:, 5:8]
-    A += 1e-12 * np.eye(3)
+    A += _KASA_RIDGE
     sol = np.linalg.solve(A, b[:, :, None])[:, :, 0]
     c = -0.5 * sol[:, :2]
     r2 = np.einsum("ij,ij->i", c, c) - sol[:, 2]
@@ -289,27 +318,62 @@ def _point_labels(pts: np.ndarray, s: np.ndarray | None, cfg: TrackingConfig) ->
     return _labels(pts, ranges, cfg)
 
 
+@numba.njit(cache=True)
+def _sort_clusters(lab, n_labels, min_points):
+    """The labels with at least ``min_points`` points (``good``, bool per label), renumbered
+    0..k-1 in label order, and the points in them sorted by new label, stably (a counting
+    sort): their indices ``idx``, new labels, the count per cluster and where each starts."""
+    L = n_labels
+    for i in range(lab.shape[0]):
+        if lab[i] + 1 > L:
+            L = lab[i] + 1
+    counts = np.zeros(L, dtype=np.int64)
+    for i in range(lab.shape[0]):
+        counts[lab[i]] += 1
+    good = counts >= min_points
+    new = np.full(L, -1, dtype=np.int64)
+    k = 0
+    for j in range(L):
+        if good[j]:
+            new[j] = k
+            k += 1
+    cnt = np.zeros(k, dtype=np.int64)
+    for j in range(L):
+        if good[j]:
+            cnt[new[j]] = counts[j]
+    starts = np.zeros(k, dtype=np.int64)
+    for j in range(1, k):
+        starts[j] = starts[j - 1] + cnt[j - 1]
+    n = 0
+    for j in range(k):
+        n += cnt[j]
+    idx = np.empty(n, dtype=np.int64)
+    out = np.empty(n, dtype=np.int64)
+    pos = starts.copy()
+    for i in range(lab.shape[0]):
+        m = new[lab[i]]
+        if m >= 0:
+            idx[pos[m]] = i
+            out[pos[m]] = m
+            pos[m] += 1
+    return good, idx, out, cnt, starts
+
+
 def _build_clusters(pts: np.ndarray, lab: np.ndarray, s: np.ndarray | None,
                     cfg: TrackingConfig, flags: np.ndarray | None = None) -> list[Cluster]:
     """Clusters (centre, size; see :func:`cluster_points`) of points ``pts`` with labels
     ``lab`` (0..L-1); ``flags`` (L,) marks labels whose clusters come out ``split``."""
     if pts.shape[0] == 0:
         return []
-    counts = np.bincount(lab, minlength=0 if flags is None else flags.shape[0])
-    good = counts >= cfg.min_points
-    if not good.any():
-        return []
     # keep the clusters with enough points, renumbered; sort the points by cluster
-    idx = np.nonzero(good[lab])[0]
-    lab = (np.cumsum(good) - 1)[lab[idx]]
-    order = np.argsort(lab, kind="stable")
-    idx = idx[order]
-    lab = lab[order]
-    p = pts[idx]
-    cnt = counts[good]
+    good, idx, lab, cnt, starts = _sort_clusters(
+        np.ascontiguousarray(lab, dtype=np.int64), 0 if flags is None else flags.shape[0],
+        cfg.min_points)
     k = cnt.shape[0]
+    if not k:
+        return []
+    p = pts[idx]
     split = flags[good] if flags is not None else np.zeros(k, dtype=bool)
-    starts = np.concatenate(([0], np.cumsum(cnt)[:-1]))
     cen = np.column_stack([np.bincount(lab, p[:, 0], k), np.bincount(lab, p[:, 1], k)])
     cen /= cnt[:, None]
 
@@ -415,21 +479,51 @@ def _edge_occluded(clusters: Sequence[Cluster], all_points: np.ndarray, sensor: 
     rel, r = rel[ok], r[ok]
     b = np.arctan2(rel[:, 1], rel[:, 0])
     win = beams * cfg.beam_spacing_rad
+    k = len(clusters)
+    bc, rc, half, reach = np.empty(k), np.empty(k), np.empty(k), np.empty(k)
     for j, c in enumerate(clusters):
-        bc = math.atan2(c.direction[1], c.direction[0])
-        db = (b - bc + np.pi) % (2.0 * np.pi) - np.pi
-        # the cluster's own span, from its points (a subset of all_points by position)
+        bc[j] = math.atan2(c.direction[1], c.direction[0])
         cp = c.center - sensor
-        rc = math.hypot(cp[0], cp[1])
-        near_c = np.abs(db) <= math.asin(min(1.0, c.radius / max(rc, 1e-9))) + win
-        mine = near_c & (np.abs(r - rc) <= c.radius + margin_m)
-        if not mine.any():
-            continue
-        lo, hi = db[mine].min(), db[mine].max()
-        r_min = r[mine].min()
-        side = ((db < lo) & (db >= lo - win)) | ((db > hi) & (db <= hi + win))
-        out[j] = bool((side & (r < r_min - margin_m)).any())
+        rc[j] = math.hypot(cp[0], cp[1])
+        half[j] = math.asin(min(1.0, c.radius / max(rc[j], 1e-9))) + win
+        reach[j] = c.radius + margin_m
+    _edge_kernel(np.ascontiguousarray(b), np.ascontiguousarray(r), bc, rc, half, reach, win,
+                 margin_m, out)
     return out
+
+
+@numba.njit(cache=True)
+def _edge_kernel(b, r, bc, rc, half, reach, win, margin_m, out):
+    """The loop of :func:`_edge_occluded` per cluster j (bearing ``bc``, range ``rc``, angular
+    half-width + window ``half``, radius + margin ``reach``): the cluster's own returns are
+    those within ``half`` of its bearing and ``reach`` of its range; ``out[j]``: a return
+    within ``win`` outside their bearing span is nearer than the nearest of them by
+    ``margin_m``."""
+    n = b.shape[0]
+    db = np.empty(n)
+    for j in range(bc.shape[0]):
+        mine = False
+        lo = hi = r_min = 0.0
+        for i in range(n):
+            d = (b[i] - bc[j] + np.pi) % (2.0 * np.pi) - np.pi
+            db[i] = d
+            if abs(d) <= half[j] and abs(r[i] - rc[j]) <= reach[j]:
+                if not mine:
+                    mine = True
+                    lo = hi = d
+                    r_min = r[i]
+                else:
+                    lo = min(lo, d)
+                    hi = max(hi, d)
+                    r_min = min(r_min, r[i])
+        if not mine:
+            continue
+        for i in range(n):
+            d = db[i]
+            if ((d < lo and d >= lo - win) or (d > hi and d <= hi + win)) \
+                    and r[i] < r_min - margin_m:
+                out[j] = True
+                break
 
 
 # ------------------------------------------------------------------------------ tracker
@@ -490,7 +584,8 @@ class ObstacleTracker:
     # ---------------------------------------------------------------- one scan
     def update(self, t: float, points: np.ndarray, sensor_xy: np.ndarray,
                static: OccupancyGrid | None = None,
-               blind: tuple[tuple[float, float], ...] = ()) -> list[Track]:
+               blind: tuple[tuple[float, float], ...] = (),
+               static_version: int | None = None) -> list[Track]:
         """Process one scan taken at time ``t`` [s].
 
         ``points``: the scan's world-frame returns (M, 2); ``sensor_xy``: the sensor's world
@@ -498,7 +593,9 @@ class ObstacleTracker:
         ``static_tolerance_m``, and everything outside it are not obstacles; pass
         ``OccupancyGrid(mask.astype(np.int8) * 100, res, origin)`` for a bool mask).
         ``blind``: the LIDAR's blind sectors in the *world* frame ``(from, to)`` [rad]; a track
-        hidden in one is not counted as missed (ch. 6.6.3).
+        hidden in one is not counted as missed (ch. 6.6.3).  ``static_version``: the map
+        owner's change count for ``static`` (:attr:`WorldModel.prior_version`); with it, the
+        same grid at the same version reuses the static mask without comparing the map.
         Returns the confirmed tracks.
         """
         cfg = self.cfg
@@ -510,7 +607,8 @@ class ObstacleTracker:
         if dt > 0.0 and self._x.shape[0]:
             self._predict(dt)
 
-        near = self._static.get(static, cfg.static_tolerance_m) if static is not None else None
+        near = (self._static.get(static, cfg.static_tolerance_m, static_version)
+                if static is not None else None)
         keep = _keep_mask(pts, s, static, near, cfg.min_range_m)
         fpts = pts[keep]
         lab = _point_labels(fpts, s, cfg)
@@ -686,12 +784,12 @@ class ObstacleTracker:
         variances ``r2`` (k,) per axis."""
         P = self._P[rows]
         r2 = r2[:, None, None]
-        S = P[:, :2, :2] + r2 * np.eye(2)
+        S = P[:, :2, :2] + r2 * _EYE2
         Sinv = np.linalg.inv(S)
         K = P[:, :, :2] @ Sinv  # (k, 4, 2)
         nu = z - self._x[rows, :2]
         self._x[rows] = self._x[rows] + np.einsum("kij,kj->ki", K, nu)
-        IKH = np.broadcast_to(np.eye(4), P.shape).copy()
+        IKH = np.repeat(_EYE4[None], P.shape[0], axis=0)
         IKH[:, :, :2] -= K
         # Joseph form: stays symmetric and positive definite
         Pn = IKH @ P @ np.transpose(IKH, (0, 2, 1)) + r2 * (K @ np.transpose(K, (0, 2, 1)))
