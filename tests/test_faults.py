@@ -190,6 +190,15 @@ def test_lidar_without_scans_failsafe_within_the_scan_timeout():
     assert timeout - 0.2 <= dt <= timeout + 2 * loop.dt_control
     assert stack.mode == Mode.FAILSAFE
     assert any(e.kind == "failsafe_stop" and "lidar" in e.message for e in stack.events)
+    # a map change during the stop (zones, an obstacle from the console) re-plans the mission
+    # without leaving the failsafe: it used to set WAITING, and the next guidance tick planned
+    # and drove for a tick before the fault stopped it again
+    stack.replan_mission(loop.clock.now())
+    assert stack.mode == Mode.FAILSAFE
+    for _ in range(2 * loop.guidance_every):
+        loop.step()
+        assert stack.mode == Mode.FAILSAFE and _zero(be.f_cmd)
+    assert sum(e.kind == "failsafe_stop" for e in stack.events) == 1
 
 
 def test_dw_raises_in_the_headless_loop_ends_with_zero_thrust(monkeypatch):

@@ -518,6 +518,8 @@ class GNCStack:
         if m.status == MissionStatus.TRANSIT:
             self.route = None
             self.los.reset()
+            if self.mode == Mode.FAILSAFE:
+                return  # stays stopped: the resume plans again, from where the vessel is then
             self.mode = Mode.WAITING
 
     def abort_mission(self, t: float) -> None:
