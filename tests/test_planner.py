@@ -895,3 +895,44 @@ def test_bench_peer_grid_same_problem_for_every_planner():
             assert edge_valid(b, (x, y), (x + dx, y + dy))
         for x, y in np.argwhere(~valid)[::97]:
             assert not edge_valid(b, (x, y), (x + dx, y + dy))
+
+
+def test_init_grid_column_windows():
+    """The set-up's per-cell column words (a shift register along each column) against a
+    plain numpy construction, for every reach, on grids down to 1 x 1: bit j of cell (x, y)
+    is set iff cell (x, y + j - reach) is in the grid and free; g is +inf on free cells and
+    -inf on blocked and border cells."""
+    from console.gnc.planner import _PAD, _init_grid
+
+    rng = np.random.default_rng(5)
+    for k in range(40):
+        nx, ny = (int(v) for v in rng.integers(1, 24, 2))
+        b = rng.random((nx, ny)) < rng.uniform(0.0, 0.6)
+        px, py = nx + 2 * _PAD, ny + 2 * _PAD
+        free = np.zeros((px, py), dtype=bool)
+        free[_PAD:_PAD + nx, _PAD:_PAD + ny] = ~b
+        for reach in (1, 2, 3):
+            g = np.full(px * py, np.nan)
+            colmask = np.full(px * py, 0xAB, dtype=np.uint8)
+            _init_grid(b, reach, px, py, g, colmask)
+            want_g = np.where(free, np.inf, -np.inf).ravel()
+            assert np.array_equal(g, want_g), (k, reach)
+            want = np.zeros((px, py), dtype=np.int64)
+            for j in range(2 * reach + 1):
+                want[:, _PAD:_PAD + ny] |= free[:, _PAD + j - reach:_PAD + ny + j - reach] << j
+            got = colmask.reshape(px, py)[_PAD:_PAD + nx, _PAD:_PAD + ny]
+            assert np.array_equal(got, want[_PAD:_PAD + nx, _PAD:_PAD + ny]), (k, reach)
+            # the border columns are zero (read only at real rows, but documented as such)
+            assert not colmask.reshape(px, py)[:_PAD].any() and not colmask.reshape(px, py)[-_PAD:].any()
+
+
+def test_heap_keys_compare_as_int64_bit_patterns():
+    """The sift-down compares f and g through the heap's int64 view: for the non-negative
+    floats they are (+0.0, subnormals, +inf included), the bit patterns order as the floats."""
+    rng = np.random.default_rng(3)
+    v = np.concatenate([[0.0, 5e-324, 1e-300, 1.0, np.nextafter(1.0, 2.0), 1e300, np.inf],
+                        rng.random(200) * 3000.0, np.round(rng.random(50) * 10.0, 1)])
+    bits = v.view(np.int64)
+    i, j = np.meshgrid(np.arange(len(v)), np.arange(len(v)))
+    assert np.array_equal(v[i] < v[j], bits[i] < bits[j])
+    assert np.array_equal(v[i] == v[j], bits[i] == bits[j])

@@ -179,17 +179,25 @@ def _heap_move(h, hi, pos, dst, src):
 
 @njit(cache=True, inline="always")
 def _no_later(fa, ga, fb, gb):
-    """Whether an entry (fa, ga) may stay above (fb, gb): lower f, or equal f and g no lower."""
+    """Whether an entry (fa, ga) may stay above (fb, gb): lower f, or equal f and g no lower.
+    The sift-up passes the floats, the sift-down their int64 bit patterns (_better_child)."""
     return fa < fb or (fa == fb and ga >= gb)
 
 
 @njit(cache=True, inline="always")
-def _better_child(h, c):
-    """c or c + 1, whichever entry comes first (lower f, then higher g; c on a tie), without a
-    branch: it would mispredict half the time."""
-    lf = h[_u(4 * c)]
-    rf = h[_u(4 * c + 4)]
-    return c + np.int64((rf < lf) | ((rf == lf) & (h[_u(4 * c + 5)] > h[_u(4 * c + 1)])))
+def _better_child(hi, c):
+    """c or c + 1, whichever entry comes first (lower f, then higher g; c on a tie).
+
+    ``hi`` is the heap's int64 view: f and g are non-negative floats (never NaN or -0.0), so
+    their bit patterns compare as int64 in the same order as the floats, with an integer
+    compare (shorter latency on the sift-down's dependency chain than a float one).  The
+    lower f wins without a branch (a branch would mispredict half the time); only an exact
+    tie in f, rare and so well predicted, branches to the g comparison."""
+    lf = hi[_u(4 * c)]
+    rf = hi[_u(4 * c + 4)]
+    if rf == lf:  # rare: the same f, g decides
+        return c + np.int64(hi[_u(4 * c + 5)] > hi[_u(4 * c + 1)])
+    return c + np.int64(rf < lf)
 
 
 @njit(cache=True, inline="always")
@@ -234,7 +242,7 @@ def _init_grid(blocked, reach, px, py, g, colmask):
 
     g         float64 [px * py]: +inf on free cells, -inf on blocked and border cells (the
               kernel also sets it to -inf on the cells it expands).
-    colmask   uint8 [px * py], the column window of cell c: bit j + reach is set iff cell
+    colmask   uint8 [px * py], the column window of cell c: bit j is set iff cell
               c + j - reach (same column x, row offset j - reach) is free.  Zero in the
               border columns; only read at rows of real cells.
     """
@@ -255,11 +263,15 @@ def _init_grid(blocked, reach, px, py, g, colmask):
         for iy in range(ny):
             g[_u(base + _PAD + iy)] = -np.inf if row[iy] else np.inf
             free[_u(_PAD + iy)] = np.uint8(1) - np.uint8(row[iy])
+        # A shift register along the column: the window of row iy is that of row iy - 1
+        # shifted down one bit, the cell at row iy + reach entering at the top (rows
+        # -reach .. reach - 1 are fed first; the border rows' free bits are 0).
+        m = np.int64(0)
+        for iy in range(-reach, 0):
+            m = (m >> 1) | (np.int64(free[_u(_PAD + iy + reach)]) << (2 * reach))
         for iy in range(ny):
-            m = np.uint8(0)
-            for j in range(2 * reach + 1):
-                m |= free[_u(_PAD + iy + j - reach)] << np.uint8(j)
-            colmask[_u(base + _PAD + iy)] = m
+            m = (m >> 1) | (np.int64(free[_u(_PAD + iy + reach)]) << (2 * reach))
+            colmask[_u(base + _PAD + iy)] = np.uint8(m)
 
 
 def _make_kernel(n: int):
@@ -324,8 +336,10 @@ def _make_kernel(n: int):
             pos[_u(cur)] = -1
             size -= 1
             if size > 0:
-                f = heap[_u(4 * size)]
-                gl = heap[_u(4 * size + 1)]
+                # f and g compared as int64 bit patterns (see _better_child): the same
+                # order as the non-negative floats they are.
+                f = hi[_u(4 * size)]
+                gl = hi[_u(4 * size + 1)]
                 i = 0
                 done = False
                 while 4 * i + 6 < size:
@@ -333,15 +347,15 @@ def _make_kernel(n: int):
                     # of each child is found before the better child itself is known, so the
                     # second level need not wait for the first.  The same decisions as one
                     # level at a time.
-                    c = _better_child(heap, 2 * i + 1)
-                    ea = _better_child(heap, 4 * i + 3)
-                    eb = _better_child(heap, 4 * i + 5)
+                    c = _better_child(hi, 2 * i + 1)
+                    ea = _better_child(hi, 4 * i + 3)
+                    eb = _better_child(hi, 4 * i + 5)
                     e = ea if c == 2 * i + 1 else eb
-                    if _no_later(f, gl, heap[_u(4 * c)], heap[_u(4 * c + 1)]):
+                    if _no_later(f, gl, hi[_u(4 * c)], hi[_u(4 * c + 1)]):
                         done = True
                         break
                     _heap_move(heap, hi, pos, i, c)
-                    if _no_later(f, gl, heap[_u(4 * e)], heap[_u(4 * e + 1)]):
+                    if _no_later(f, gl, hi[_u(4 * e)], hi[_u(4 * e + 1)]):
                         i = c
                         done = True
                         break
@@ -352,8 +366,8 @@ def _make_kernel(n: int):
                     if c >= size:
                         break
                     if c + 1 < size:
-                        c = _better_child(heap, c)
-                    if _no_later(f, gl, heap[_u(4 * c)], heap[_u(4 * c + 1)]):
+                        c = _better_child(hi, c)
+                    if _no_later(f, gl, hi[_u(4 * c)], hi[_u(4 * c + 1)]):
                         break
                     _heap_move(heap, hi, pos, i, c)
                     i = c
