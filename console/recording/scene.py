@@ -75,7 +75,13 @@ def _pt(x: Any, y: Any) -> dict[str, float]:
     return {"x": _r(x), "y": _r(y), "z": 0.0}
 
 
+_ORIGIN = {"position": _ZERO, "orientation": _IDENT_Q}
+"""The identity pose (shared: the messages are encoded, never changed)."""
+
+
 def _pose(x: float = 0.0, y: float = 0.0, psi: float = 0.0) -> dict:
+    if not (x or y or psi):
+        return _ORIGIN
     return {"position": _pt(x, y), "orientation": yaw_quaternion(psi) if psi else _IDENT_Q}
 
 
@@ -85,13 +91,40 @@ def line(kind: int, points: list, color: dict, thickness: float = 0.02, *,
             "points": points, "color": color, "colors": colors or [], "indices": []}
 
 
-def _pts(xy: Any) -> list:
-    """(n, 2) positions as Point3 dicts (z = 0), rounded to 0.1 mm, non-finite -> 0."""
+try:  # points go out already encoded when the encoder is orjson (the recorder's, the live feed's)
+    from orjson import Fragment as _Fragment
+    from orjson import dumps as _odumps
+except ImportError:  # pragma: no cover - orjson is a dependency
+    _Fragment = None
+
+
+def _pts(xy: Any) -> Any:
+    """(n, 2) positions as Point3 dicts (z = 0), rounded to 0.1 mm, non-finite -> 0: a list
+    of dicts, or with orjson the same JSON already written (an ``orjson.Fragment``: orjson
+    writes the (n, 2) array, and three byte replacements make its pairs Point3 objects)."""
     a = np.asarray(xy, dtype=float).reshape(-1, 2)
-    a = np.round(np.where(np.isfinite(a), a, 0.0), 4).tolist()
-    return [{"x": x, "y": y, "z": 0.0} for x, y in a]
+    return _points(np.round(np.where(np.isfinite(a), a, 0.0), 4))
 
 
+def _points(a: np.ndarray) -> Any:
+    """:func:`_pts` of finite (n, 2) positions rounded already."""
+    if _Fragment is not None:
+        if not len(a):
+            return _Fragment(b"[]")
+        b = _odumps(a, option=_NUMPY).replace(b"],[", b"|").replace(b",", b',"y":')
+        return _Fragment(b'[{"x":' + b[2:-2].replace(b"|", b',"z":0.0},{"x":') + b',"z":0.0}]')
+    return [{"x": x, "y": y, "z": 0.0} for x, y in a.tolist()]
+
+
+if _Fragment is not None:
+    from orjson import OPT_SERIALIZE_NUMPY as _NUMPY
+
+
+@lru_cache(maxsize=32)
+def _fan_indices(k: int) -> Any:
+    """A line list's indices from point 0 (the vessel) to each of points 1..k."""
+    idx = [i for j in range(1, k + 1) for i in (0, j)]
+    return idx if _Fragment is None else _Fragment(_odumps(idx))
 
 
 def entity(ns: int, eid: str, frame: str = "world", *, frame_locked: bool = False,
@@ -140,19 +173,23 @@ def _dw(ns: int, r: Any) -> tuple[dict, dict]:
         return entity(ns, "dw"), entity(ns, "dw_chosen")
     traj = np.asarray(r.trajectories, dtype=float)
     n = traj.shape[0]
-    tips = traj[:, r.end_index]
     ok = np.asarray(r.admissible, dtype=bool)
     best = int(r.best)
+    # every point of both entities rounded at once: the vessel, the n tips, the chosen path
+    pts = np.concatenate([traj[:1, 0], traj[:, r.end_index]]
+                         + ([traj[best]] if best >= 0 else []))
+    pts = np.round(np.where(np.isfinite(pts), pts, 0.0), 4)
+    p0, tips = pts[:1], pts[1:n + 1]
+    n_ok = int(np.count_nonzero(ok))
     lines = []
-    for sel, color in ((ok, ADMISSIBLE), (~ok, REFUSED)):
-        k = int(sel.sum())
+    for sel, k, color in ((ok, n_ok, ADMISSIBLE), (~ok, n - n_ok, REFUSED)):
         if k:  # a line list through indices: point 0 is the vessel, 1..k the tips
-            seg = line(_LINE_LIST, _pts(np.vstack([traj[0, 0], tips[sel]])), color, 0.008)
-            seg["indices"] = [i for j in range(1, k + 1) for i in (0, j)]
+            seg = line(_LINE_LIST, _points(np.concatenate([p0, tips[sel]])), color, 0.008)
+            seg["indices"] = _fan_indices(k)
             lines.append(seg)
-    dw = entity(ns, "dw", metadata={"candidates": n, "admissible": int(ok.sum()), "best": best},
+    dw = entity(ns, "dw", metadata={"candidates": n, "admissible": n_ok, "best": best},
                 lines=lines)
-    chosen = [] if best < 0 else [line(_LINE_STRIP, _pts(traj[best]), CHOSEN, 0.03)]
+    chosen = [] if best < 0 else [line(_LINE_STRIP, _points(pts[n + 1:]), CHOSEN, 0.03)]
     meta = {} if best < 0 else {"index": best, "score": f"{float(r.score[best]):.4f}"}
     return dw, entity(ns, "dw_chosen", metadata=meta, lines=chosen)
 

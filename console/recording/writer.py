@@ -45,7 +45,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -287,18 +287,59 @@ def _f(x: Any, nd: int = 6) -> float | None:
 try:  # the writer's JSON: orjson encodes the big messages (/dw, /scene) ~10x faster than json
     import orjson as _orjson
 
+    _OPT = _orjson.OPT_SERIALIZE_NUMPY
+    _Fragment: Any = _orjson.Fragment
+    _STRICT = _OPT | _orjson.OPT_NON_STR_KEYS | _orjson.OPT_PASSTHROUGH_DATACLASS \
+        | _orjson.OPT_PASSTHROUGH_DATETIME
+
     def _dumps(msg: Any) -> bytes:
-        """Compact JSON of a json-able dict; a NaN or inf left in it is written as null."""
-        return _orjson.dumps(msg)
+        """Compact JSON of a json-able dict; a NaN or inf left in it is written as null.
+        Float and int numpy arrays (C-contiguous) are written as they are, NaN as null: the
+        DW table and the scan go out with no ``tolist``."""
+        return _orjson.dumps(msg, option=_OPT)
+
+    def _dumps_plain(msg: Any) -> bytes | None:
+        """Like :func:`_dumps` for dicts of plain values only (str, numbers, bools, None,
+        numpy scalars, lists, tuples, dicts): None when anything else is in it."""
+        try:
+            return _orjson.dumps(msg, option=_STRICT)
+        except TypeError:
+            return None
 except ImportError:  # pragma: no cover - orjson is a dependency; json is the fallback
+    def _default(o: Any) -> Any:
+        if isinstance(o, np.ndarray):
+            return _lst(o) if o.dtype.kind == "f" else o.tolist()
+        if isinstance(o, np.generic):
+            return o.item()
+        raise TypeError(f"{type(o).__name__} is not JSON")
+
+    _Fragment = None
+
     def _dumps(msg: Any) -> bytes:
         return json.dumps(msg, separators=(",", ":"), allow_nan=False,
-                          check_circular=False).encode()
+                          check_circular=False, default=_default).encode()
+
+    def _dumps_plain(msg: Any) -> bytes | None:
+        return None
+
+
+def _rounded(a: Any, nd: int) -> np.ndarray:
+    """A float array rounded to ``nd`` decimals, C-contiguous (orjson writes it; NaN/inf
+    become null), what :func:`_lst` makes with no lists."""
+    f = 10.0 ** nd
+    return np.rint(np.asarray(a, dtype=float) * f) / f
+
+
+_P10 = tuple(10.0 ** k for k in range(16))
 
 
 def _lst(a: Any, nd: int = 6) -> list:
-    """An array as nested lists of rounded floats, None where not finite."""
+    """An array as nested lists of rounded floats, None where not finite (rounded as
+    ``np.round`` does: ``rint(x·10^nd) / 10^nd``)."""
     a = np.asarray(a, dtype=float)
+    if a.ndim == 1 and a.size <= 16:      # poses, vectors: no numpy round trip
+        f = _P10[nd]
+        return [round(x * f) / f if math.isfinite(x) else None for x in a.tolist()]
     fin = np.isfinite(a)
     r = np.round(a, nd)
     if fin.all():
@@ -306,22 +347,6 @@ def _lst(a: Any, nd: int = 6) -> list:
     o = r.astype(object)
     o[~fin] = None
     return o.tolist()
-
-
-def _columns(cols: Mapping[str, tuple[Any, int]]) -> dict[str, list]:
-    """Same-shape arrays, each rounded to its decimals, as :func:`_lst` makes them, in one
-    pass (the DW table's 12 columns: one rounding and one ``tolist`` instead of twelve)."""
-    names = list(cols)
-    a = np.stack([np.asarray(cols[k][0], dtype=float) for k in names])
-    f = (10.0 ** np.array([cols[k][1] for k in names], dtype=float)).reshape(
-        (-1,) + (1,) * (a.ndim - 1))
-    r = np.rint(a * f) / f                 # what np.round(x, d) computes, row by row
-    fin = np.isfinite(r)
-    if fin.all():
-        return dict(zip(names, r.tolist()))
-    o = r.astype(object)
-    o[~fin] = None
-    return dict(zip(names, o.tolist()))
 
 
 def _jsonable(v: Any) -> Any:
@@ -345,46 +370,73 @@ def _jsonable(v: Any) -> Any:
     return str(v)
 
 
-def _pose_msg(ns: int, eta, frame: str = "world") -> dict:
-    return {"timestamp": _stamp(ns), "frame_id": frame,
-            "pose": {"position": {"x": _f(eta[0]), "y": _f(eta[1]), "z": 0.0},
-                     "orientation": yaw_quaternion(eta[2])}}
+def _jb(x: float) -> bytes:
+    return b"%.6f" % x if math.isfinite(x) else b"null"
 
 
-def _j(x: float) -> str:
-    """One number as JSON text (µ-resolution), ``null`` when not finite."""
-    return "%.6f" % x if math.isfinite(x) else "null"
+class _Template:
+    """A message formatted by hand with one ``%``: ``head`` values (ints, strings) first,
+    then the numbers (``%.6f``, one C call for all), then ``tail`` (preformatted bytes).  A
+    number that is not finite (checked once, on their sum) sends the message through the
+    slow path, where it is ``null``."""
+
+    __slots__ = ("fast", "slow")
+
+    def __init__(self, text: str) -> None:
+        self.fast = text.encode()
+        self.slow = self.fast.replace(b"%.6f", b"%s")
+
+    def __call__(self, head: tuple, nums: tuple, tail: tuple = ()) -> bytes:
+        if math.isfinite(sum(nums)):
+            return self.fast % (head + nums + tail)
+        return self.slow % (head + tuple(_jb(x) for x in nums) + tail)
 
 
-def _jstamp(ns: int) -> str:
-    return '{"sec":%d,"nsec":%d}' % (ns // 1_000_000_000, ns % 1_000_000_000)
+_STAMP_T = '{"timestamp":{"sec":%d,"nsec":%d},'
+_POSE_T = _Template(
+    _STAMP_T + '"frame_id":"%s","pose":{"position":{"x":%.6f,"y":%.6f,"z":0.0},'
+    '"orientation":{"x":0.0,"y":0.0,"z":%.6f,"w":%.6f}}}')
+_TF_T = _Template(
+    _STAMP_T + '"parent_frame_id":"world","child_frame_id":"vessel",'
+    '"translation":{"x":%.6f,"y":%.6f,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%.6f,"w":%.6f}}')
+_VEL_T = _Template(
+    _STAMP_T + '"frame_id":"world","v_xy":[%.6f,%.6f],"speed":%.6f,"course":%.6f,'
+    '"uv":[%.6f,%.6f],"r":%.6f,"source":%s,"age_s":%s}')
+_THRUST_T = _Template(
+    _STAMP_T + '"thrust_n":[%.6f,%.6f,%.6f],"tau_body":[%.6f,%.6f,%.6f],'
+    '"velocity_ref":[%.6f,%.6f]}')
 
 
 def _pose_json(ns: int, x: float, y: float, psi: float, frame: str = "world") -> bytes:
-    """``foxglove.PoseInFrame`` formatted directly: the 50 Hz channels are most of the file,
-    and ``json.dumps`` of nested dicts is what the writer thread would spend its time on."""
+    """``foxglove.PoseInFrame`` formatted directly: the 50 Hz channels are most of the
+    messages, and building nested dicts is what the writer thread would spend its time on."""
     h = 0.5 * psi
-    return ('{"timestamp":%s,"frame_id":"%s","pose":{"position":{"x":%s,"y":%s,"z":0.0},'
-            '"orientation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}}'
-            % (_jstamp(ns), frame, _j(x), _j(y), _j(math.sin(h)), _j(math.cos(h)))).encode()
+    return _POSE_T((ns // 1_000_000_000, ns % 1_000_000_000, frame.encode()),
+                   (x, y, math.sin(h), math.cos(h)))
 
 
-def _finite_pose(p) -> bool:
-    if p is None or len(p) < 3:
-        return False
-    return math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])
+def _xyz(p: Any) -> tuple[float, float, float] | None:
+    """A pose's (x, y, ψ) as floats, None when missing, short or not finite."""
+    if p is None:
+        return None
+    v = p.tolist() if isinstance(p, np.ndarray) else list(p)
+    if len(v) < 3:
+        return None
+    x, y, psi = float(v[0]), float(v[1]), float(v[2])
+    return (x, y, psi) if math.isfinite(x + y + psi) else None
 
 
 # ------------------------------------------------------------------------------ items
-@dataclass(frozen=True)
-class _Control:
+class _Control(NamedTuple):
+    """One control tick's item (a tuple: the loop's thread makes 50 a second)."""
+
     t: float
     frame: Any            # SensorFrame (frozen; fresh arrays per read)
     nav: Any              # NavEstimate (frozen; fresh arrays per estimate); None: no pose due
-    thrust: np.ndarray    # copies
+    thrust: np.ndarray    # the snapshot's (immutable) arrays
     tau: np.ndarray
     v_ref: np.ndarray
-    truth: np.ndarray | None
+    truth: list | None    # a copy (floats)
     fusion: Any           # (NavigationEstimate, FusionResult | None) on a fusion tick, else None
 
 
@@ -505,6 +557,7 @@ class Recorder:
         # writer-side state
         self._last_map: bytes | None = None
         self._wall0 = 0.0
+        self._src_cache = {}
 
     # ------------------------------------------------------------------ life cycle
     def start(self, *, defer_header: bool = False) -> Recorder:
@@ -545,6 +598,8 @@ class Recorder:
                 "none": CompressionType.NONE}[self.compression]
         w = Writer(self._file, chunk_size=self.chunk_size, compression=comp)
         w.start(profile=PROFILE, library="usv-console recorder (mcap-python)")
+        if self.compression == "zstd" and self.zstd_level is not None:
+            _install_chunk_finalizer(w, self.zstd_level)
         self._fast = _FastMessages.of(w) if self.fast_messages else None
         schema_ids = {name: w.register_schema(name=name, encoding="jsonschema",
                                               data=json.dumps(s, separators=(",", ":")).encode())
@@ -554,6 +609,12 @@ class Recorder:
                                                    schema_id=schema_ids[c.schema],
                                                    metadata={"rate": c.rate})
         return w
+
+    zstd_level: int | None = 1
+    """zstd level of the chunks (one reused compressor, :func:`_install_chunk_finalizer`);
+    None: mcap-python's own (``zstandard.compress``, level 3, a new context per chunk).
+    Level 1 is ~1.6x faster than 3 on these JSON chunks, and as small (3.1 against 3.2 MB
+    for the 113 s open-water run)."""
 
     fast_messages = True
     """Add messages to the open chunk with :class:`_FastMessages` (False: mcap-python's own
@@ -664,30 +725,34 @@ class Recorder:
         self._stack = loop.stack
         self._last_t = t
         fusion = None
-        if snap.fusion_ticks and snap.fusion_ticks != self._fusion_ticks:
-            self._fusion_ticks = snap.fusion_ticks
+        ft = snap.fusion_ticks
+        if ft and ft != self._fusion_ticks:
+            self._fusion_ticks = ft
             fusion = (snap.nav, snap.fusion)
         dt = getattr(loop, "dt_control", 0.0)
-        due = self.pose_every == 1 or not dt or int(round(t / dt)) % self.pose_every == 0
-        ok = self._put("control", _Control(
-            float(t), loop.last_frame, snap.nav if due else None, snap.thrust, snap.tau_body,
-            snap.velocity_ref,
-            None if truth is None else np.array(truth, dtype=float), fusion))
-        self._pace(t, loop)
-        return ok
-
-    def _pace(self, t: float, loop: Any) -> None:
-        """Pause the writer over the next tick if it is a guidance tick, else let it work."""
-        dt = getattr(loop, "dt_control", 0.0)
+        k = int(round(t / dt)) if dt else 0
+        if len(self._q) >= self.queue_size:
+            self.dropped += 1
+            self.dropped_by_kind["control"] += 1
+            ok = False
+        else:
+            if truth is not None:
+                truth = truth.tolist() if isinstance(truth, np.ndarray) else \
+                    [float(v) for v in truth]
+            self._q.append(_Control(
+                float(t), loop.last_frame,
+                snap.nav if (not dt or k % self.pose_every == 0) else None,
+                snap.thrust, snap.tau_body, snap.velocity_ref, truth, fusion))
+            ok = True
+        # pause the writer over the next tick if it is a guidance tick, else let it work
         every = getattr(loop, "guidance_every", 0)
-        if not dt or not every or not self.pace:
-            return
-        guidance_next = (int(round(t / dt)) + 1) % every == 0
-        if guidance_next:
-            if self._go.is_set():
-                self._go.clear()
-        elif not self._go.is_set():
-            self._go.set()
+        if dt and every and self.pace:
+            if (k + 1) % every == 0:
+                if self._go.is_set():
+                    self._go.clear()
+            elif not self._go.is_set():
+                self._go.set()
+        return ok
 
     def record_guidance(self, t: float, loop: Any) -> bool:
         """After a guidance tick: the command, the DW result, path and map when changed,
@@ -796,7 +861,9 @@ class Recorder:
         self._n_events = int(getattr(stack, "events_total", len(stack.events)))
 
     # ------------------------------------------------------------------ writer side
-    _POLL_S = 0.005
+    _POLL_S = 0.02
+    """Sleep of the writer thread when the queue is empty [s]: it takes longer runs of items
+    at a time (fewer switches of the interpreter lock with the loop; issue 24 item 2)."""
 
     def _ns(self, t: float) -> int:
         return _ns(float(t) - self.t0)
@@ -886,55 +953,88 @@ class Recorder:
             fast.add(self._ch[topic], ns, data, self.counts[topic])
         self.counts[topic] += 1
 
+    def _raw_many(self, msgs: list) -> None:
+        """``(topic, ns, data)`` messages in this order, as :meth:`_raw` one by one would,
+        into the open chunk in one write (a control tick's three to seven small messages)."""
+        fast = self._fast
+        if fast is None:
+            for topic, ns, data in msgs:
+                self._raw(topic, ns, data)
+            return
+        counts, ch = self.counts, self._ch
+        batch = []
+        for topic, ns, data in msgs:
+            n = counts[topic]
+            counts[topic] = n + 1
+            batch.append((ch[topic], ns, data, n))
+        fast.add_many(batch)
+
     def _on_control(self, c: _Control) -> None:
-        ns = self._ns(c.t)
-        fr = c.frame
+        t, fr, nav, f, tau, vr, truth, fusion = c
+        t0 = self.t0
+        ns = max(0, int(round((t - t0) * 1e9)))     # self._ns, inline (50 Hz)
+        head = (ns // 1_000_000_000, ns % 1_000_000_000)
+        out = []
         if fr is not None:
             if fr.scan_new and fr.scan is not None:
                 self._scan(fr)
-            if fr.pose_new and _finite_pose(fr.pose):
-                p, pns = fr.pose, self._ns(fr.pose_t)
-                self._raw("/pose/mocap", pns, _pose_json(pns, float(p[0]), float(p[1]), float(p[2])))
-            if fr.slam_new and _finite_pose(fr.slam_pose):
-                p, pns = fr.slam_pose, self._ns(fr.slam_t)
-                self._raw("/pose/slam", pns, _pose_json(pns, float(p[0]), float(p[1]), float(p[2])))
-        nav = c.nav
-        st = _jstamp(ns)
-        if nav is not None and nav.valid and _finite_pose(nav.eta):
-            x, y, psi = (float(v) for v in nav.eta[:3])
-            self._raw("/pose/fused", ns, _pose_json(ns, x, y, psi))
-            h = 0.5 * psi
-            self._raw("/tf", ns, (
-                '{"timestamp":%s,"parent_frame_id":"world","child_frame_id":"vessel",'
-                '"translation":{"x":%s,"y":%s,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}'
-                % (st, _j(x), _j(y), _j(math.sin(h)), _j(math.cos(h)))).encode())
-            vx, vy = float(nav.v_xy[0]), float(nav.v_xy[1])
-            cs, sn = math.cos(psi), math.sin(psi)
-            self._raw("/velocity", ns, (
-                '{"timestamp":%s,"frame_id":"world","v_xy":[%s,%s],"speed":%s,"course":%s,'
-                '"uv":[%s,%s],"r":%s,"source":%s,"age_s":%s}'
-                % (st, _j(vx), _j(vy), _j(math.hypot(vx, vy)), _j(math.atan2(vy, vx)),
-                   _j(cs * vx + sn * vy), _j(-sn * vx + cs * vy), _j(float(nav.r)),
-                   json.dumps(str(getattr(nav, "source", ""))), _j(float(nav.age_s)))).encode())
-        f, tau, vr = c.thrust, c.tau, c.v_ref
-        self._raw("/cmd/thrust", ns, (
-            '{"timestamp":%s,"thrust_n":[%s,%s,%s],"tau_body":[%s,%s,%s],"velocity_ref":[%s,%s]}'
-            % (st, _j(f[0]), _j(f[1]), _j(f[2]), _j(tau[0]), _j(tau[1]), _j(tau[2]),
-               _j(vr[0]), _j(vr[1]))).encode())
-        if c.truth is not None and _finite_pose(c.truth):
-            p = c.truth
-            self._raw("/pose/truth", ns, _pose_json(ns, float(p[0]), float(p[1]), float(p[2])))
-        if c.fusion is not None:
-            self._fusion(ns, *c.fusion)
+            if fr.pose_new:
+                p = _xyz(fr.pose)
+                if p is not None:
+                    pns = max(0, int(round((float(fr.pose_t) - t0) * 1e9)))
+                    out.append(("/pose/mocap", pns, _pose_json(pns, *p)))
+            if fr.slam_new:
+                p = _xyz(fr.slam_pose)
+                if p is not None:
+                    pns = self._ns(fr.slam_t)
+                    out.append(("/pose/slam", pns, _pose_json(pns, *p)))
+        if nav is not None and nav.valid:
+            p = _xyz(nav.eta)
+            if p is not None:
+                x, y, psi = p
+                h = 0.5 * psi
+                q = (math.sin(h), math.cos(h))
+                out.append(("/pose/fused", ns, _POSE_T(head + (b"world",), (x, y) + q)))
+                out.append(("/tf", ns, _TF_T(head, (x, y) + q)))
+                vx, vy = nav.v_xy.tolist()[:2] if isinstance(nav.v_xy, np.ndarray) else \
+                    (float(nav.v_xy[0]), float(nav.v_xy[1]))
+                cs, sn = math.cos(psi), math.sin(psi)
+                out.append(("/velocity", ns, _VEL_T(
+                    head, (vx, vy, math.hypot(vx, vy), math.atan2(vy, vx), cs * vx + sn * vy,
+                           -sn * vx + cs * vy, float(nav.r)),
+                    (self._source_json(getattr(nav, "source", "")), _jb(float(nav.age_s))))))
+        out.append(("/cmd/thrust", ns, _THRUST_T(
+            head, tuple(f.tolist()[:3] + tau.tolist()[:3] + vr.tolist()[:2])
+            if isinstance(f, np.ndarray) and isinstance(tau, np.ndarray)
+            and isinstance(vr, np.ndarray) else
+            tuple(float(v) for v in (f[0], f[1], f[2], tau[0], tau[1], tau[2], vr[0], vr[1])))))
+        if truth is not None:
+            p = _xyz(truth)
+            if p is not None:
+                out.append(("/pose/truth", ns, _pose_json(ns, *p)))
+        self._raw_many(out)
+        if fusion is not None:
+            self._fusion(ns, *fusion)
+
+    def _source_json(self, src: Any) -> bytes:
+        """``src`` as a JSON string (cached: a handful of source names)."""
+        src = str(src)
+        cache = self._src_cache
+        b = cache.get(src)
+        if b is None:
+            b = cache[src] = json.dumps(src).encode()
+        return b
+
+    _src_cache: dict
 
     def _scan(self, fr: Any) -> None:
         ns = self._ns(fr.scan_t)
         # the scan's own angles: its first beam's body angle (the mount) as the sensor pose,
         # beams from 0 evenly over the revolution (foxglove.LaserScan)
         scan = Scan.of(fr.scan, getattr(self.config, "lidar", None), fr.scan_t)
-        r = scan.ranges
+        r = np.asarray(scan.ranges, dtype=float)
         n = scan.n
-        ranges = np.round(np.where(np.isfinite(r), r, 0.0), 4).tolist()
+        ranges = _rounded(np.where(np.isfinite(r), r, 0.0), 4).tolist()
         self._write("/scan", ns, {
             "timestamp": _stamp(ns), "frame_id": "vessel",
             "pose": {"position": dict(_ZERO3), "orientation": yaw_quaternion(scan.start_rad)},
@@ -944,7 +1044,9 @@ class Recorder:
     def _fusion(self, ns: int, nav: Any, fr: Any) -> None:
         if nav is None:
             return
-        health = {str(k): _jsonable(v) for k, v in (getattr(nav, "health", None) or {}).items()}
+        raw = getattr(nav, "health", None) or {}
+        health = _Fragment(b) if (b := self._health_json(raw)) is not None else \
+            {str(k): _jsonable(v) for k, v in raw.items()}
         fused = None if fr is None or getattr(fr, "eta", None) is None else _lst(fr.eta)
         sigma = None if fr is None or getattr(fr, "sigma", None) is None else _lst(fr.sigma)
         self._write("/fusion", ns, {
@@ -958,6 +1060,14 @@ class Recorder:
             "failsafe": bool(getattr(nav, "failsafe", False)),
             "reason": str(getattr(nav, "reason", "") or ""),
             "speed_scale": _f(getattr(nav, "speed_scale", 1.0)) or 0.0})
+
+    @staticmethod
+    def _health_json(raw: Mapping) -> bytes | None:
+        """``health`` ({source: {ok, reason, weight, age_s}}) encoded as it is, when it holds
+        plain values only (what :func:`_jsonable` would make of it); None otherwise."""
+        if _dumps_plain is None or not isinstance(raw, dict):
+            return None
+        return _dumps_plain(raw)
 
     def _on_guidance(self, g: _Guidance) -> None:
         ns = self._ns(g.t)
@@ -1020,7 +1130,9 @@ class Recorder:
             "column_count": nx, "cell_size": {"x": m.resolution, "y": m.resolution},
             "row_stride": nx, "cell_stride": 1,
             "fields": [{"name": "occupancy", "offset": 0, "type": 2}],
-            "data": base64.b64encode(raw).decode("ascii")})
+            # base64 needs no JSON escaping: a fragment spares orjson the 100 kB string
+            "data": _Fragment(b'"' + base64.b64encode(raw) + b'"') if _Fragment is not None
+            else base64.b64encode(raw).decode("ascii")})
 
     def _path(self, ns: int, route: Any, wps: np.ndarray) -> None:
         entities = []
@@ -1041,11 +1153,18 @@ class Recorder:
         entities.append(entity(ns, "waypoints", spheres=spheres))
         self._write("/path", ns, {"deletions": deletions, "entities": entities})
 
-    def _dw(self, ns: int, r: Any, cfg: Any) -> None:
-        from console.gnc.dwa import REASON_NAMES
+    encodes_numpy = True
+    """:meth:`_write` takes float and int numpy arrays in a message (orjson writes them)."""
 
+    def _dw(self, ns: int, r: Any, cfg: Any) -> None:
+        global _REASON_NAMES
+        if _REASON_NAMES is None:
+            from console.gnc.dwa import REASON_NAMES
+
+            _REASON_NAMES = list(REASON_NAMES)
         best = int(r.best)
         tips = r.trajectories[:, r.end_index]
+        arrays = getattr(self, "encodes_numpy", False) and _Fragment is not None
         chosen = None
         if best >= 0:
             part = r.weighted_terms()          # the critics' weighted values: they sum to G
@@ -1058,7 +1177,8 @@ class Recorder:
                 "dist_term": _f(part["distance"][best], 4),
                 "speed_term": _f(part["velocity"][best], 4),
                 "colregs_term": _f(part["colregs"][best], 4),
-                "trajectory": _lst(r.trajectories[best], 4)}
+                "trajectory": _rounded(r.trajectories[best], 4) if arrays
+                else _lst(r.trajectories[best], 4)}
         self._write("/dw", ns, {
             "timestamp": _stamp(ns), "best": best, "n_candidates": int(r.accelerations.shape[0]),
             "command": _lst(r.command),
@@ -1067,16 +1187,120 @@ class Recorder:
                         "colregs_weight": _f(r.weights["colregs"])},
             "phases": {"n_accel": int(r.n_accel), "n_const": int(r.n_const), "n_ext": int(r.n_ext),
                        "step_s": _f(getattr(cfg, "step_s", math.nan))},
-            "candidates": {
-                **_columns({"acceleration": (r.accelerations, 5), "velocity": (r.velocities, 5),
-                            "tip": (tips, 4)}),
-                **_columns({"heading_deg": (r.heading_deg, 3), "dist": (r.dist, 4),
-                            "dist_path": (r.dist_path, 4), "d_v": (r.d_v, 4), "d_t": (r.d_t, 4),
-                            "speed": (r.speed, 5), "beta": (r.beta, 4),
-                            "colregs": (r.terms["colregs"], 4), "score": (r.score, 4)}),
-                "admissible": np.asarray(r.admissible, dtype=bool).tolist(),
-                "reason": np.asarray(r.reason, dtype=int).tolist()},
-            "reason_names": list(REASON_NAMES), "chosen": chosen})
+            "candidates": _dw_columns(r, tips, arrays),
+            "reason_names": _REASON_NAMES, "chosen": chosen})
+
+
+def _dw_columns(r: Any, tips: np.ndarray, arrays: bool) -> dict[str, Any]:
+    """The DW table, one column per field, each rounded to its decimals: numpy arrays when
+    ``arrays`` (orjson writes them, NaN as null), else lists (:func:`_lst`)."""
+    cols = {"acceleration": (r.accelerations, 5), "velocity": (r.velocities, 5),
+            "tip": (tips, 4), "heading_deg": (r.heading_deg, 3), "dist": (r.dist, 4),
+            "dist_path": (r.dist_path, 4), "d_v": (r.d_v, 4), "d_t": (r.d_t, 4),
+            "speed": (r.speed, 5), "beta": (r.beta, 4), "colregs": (r.terms["colregs"], 4),
+            "score": (r.score, 4)}
+    if arrays and _Fragment is not None:
+        out: dict[str, Any] = {}
+        for group in (("acceleration", "velocity", "tip"),
+                      ("heading_deg", "dist", "dist_path", "d_v", "d_t", "speed", "beta",
+                       "colregs", "score")):
+            # one rounding for the group: rows of a C-contiguous stack, orjson writes them
+            a = np.stack([np.asarray(cols[k][0], dtype=float) for k in group])
+            f = np.array([_P10[cols[k][1]] for k in group]).reshape((-1,) + (1,) * (a.ndim - 1))
+            a = np.rint(a * f) / f
+            out.update(zip(group, a))
+        out = {k: out[k] for k in cols}  # the field order of the schema
+        out["admissible"] = np.ascontiguousarray(r.admissible, dtype=bool)
+        out["reason"] = np.ascontiguousarray(r.reason, dtype=np.int64)
+        return out
+    out = {k: _lst(a, nd) for k, (a, nd) in cols.items()}
+    out["admissible"] = np.asarray(r.admissible, dtype=bool).tolist()
+    out["reason"] = np.asarray(r.reason, dtype=int).tolist()
+    return out
+
+
+_REASON_NAMES: list | None = None
+_FAST_INDEX: Any = None
+
+
+def _install_chunk_finalizer(w: Any, level: int) -> bool:
+    """Give the mcap ``Writer`` ``w`` (a zstd one) a chunk finaliser that compresses with one
+    reused ``zstandard.ZstdCompressor(level)``: mcap-python 1.6's ``__finalize_chunk``
+    calls ``zstandard.compress`` (level 3), a new compression context for every chunk, which
+    cost the writer thread twice the compression itself.  The same records otherwise (the
+    chunk, its message indexes, the chunk index).  It uses the writer's private state, like
+    :class:`_FastMessages`; False (mcap's own finaliser) when any of it is missing."""
+    import zlib
+
+    try:
+        import zstandard
+        from mcap.records import Chunk, ChunkIndex
+        from mcap.writer import CompressionType, IndexType
+
+        cb = w._Writer__chunk_builder
+        stats = w._Writer__statistics
+        rb = w._Writer__record_builder
+        stream = w._Writer__stream
+        flush = w._Writer__flush
+        crcs = bool(w._Writer__enable_crcs)
+        index_types = w._Writer__index_types
+        chunk_indices = w._Writer__chunk_indices
+        if cb is None or w._Writer__compression != CompressionType.ZSTD \
+                or not callable(getattr(w, "_Writer__finalize_chunk", None)):
+            return False
+    except (AttributeError, ImportError):
+        return False
+    zc = zstandard.ZstdCompressor(level=level)
+
+    def finalize() -> None:
+        if cb.num_messages == 0:
+            return
+        stats.chunk_count += 1
+        data = cb.end()
+        packed = zc.compress(data)
+        chunk = Chunk(compression="zstd", data=packed, message_start_time=cb.message_start_time,
+                      message_end_time=cb.message_end_time,
+                      uncompressed_crc=zlib.crc32(data) if crcs else 0,
+                      uncompressed_size=len(data))
+        flush()
+        start = stream.tell()
+        chunk.write(rb)
+        index = ChunkIndex(message_start_time=chunk.message_start_time,
+                           message_end_time=chunk.message_end_time, chunk_start_offset=start,
+                           chunk_length=rb.count, message_index_offsets={},
+                           message_index_length=0, compression="zstd",
+                           compressed_size=len(packed), uncompressed_size=len(data))
+        flush()
+        index_start = stream.tell()
+        if index_types & IndexType.MESSAGE:
+            for cid, mi in cb.message_indices.items():
+                index.message_index_offsets[cid] = index_start + rb.count
+                mi.write(rb)
+        index.message_index_length = rb.count
+        flush()
+        chunk_indices.append(index)
+        cb.reset()
+
+    w._Writer__finalize_chunk = finalize   # what the writer's own calls find first
+    return True
+
+
+def _fast_index(base: Any) -> Any:
+    """mcap's ``MessageIndex`` whose ``write`` packs its (time, offset) pairs in one go (the
+    same bytes; mcap's writes two 8-byte fields per message, one stream call each)."""
+    global _FAST_INDEX
+    if _FAST_INDEX is not None and _FAST_INDEX.__base__ is base:
+        return _FAST_INDEX
+
+    class _Index(base):
+        def write(self, stream: Any) -> None:
+            recs = self.records
+            n = 16 * len(recs)
+            stream.write(struct.pack("<BQHI", 0x07, 6 + n, self.channel_id, n))
+            stream.write(np.array(recs, dtype="<u8").tobytes() if recs else b"")
+
+    _FAST_INDEX = _Index
+    return _Index
 
 
 class _FastMessages:
@@ -1116,7 +1340,7 @@ class _FastMessages:
                                                       "channel_message_counts")))
         except (AttributeError, ImportError):
             return None
-        return cls(w, stats, chunk, limit, finalize, MessageIndex) if ok else None
+        return cls(w, stats, chunk, limit, finalize, _fast_index(MessageIndex)) if ok else None
 
     def add(self, channel_id: int, ns: int, data: bytes, sequence: int) -> None:
         st, cb = self.stats, self.chunk
@@ -1142,6 +1366,47 @@ class _FastMessages:
         buf.write(data)
         if buf.tell() > self.limit:
             self.finalize()
+
+    def add_many(self, msgs: list) -> None:
+        """``(channel_id, ns, data, sequence)`` messages, as :meth:`add` one by one writes
+        them (the same bytes, the same chunk ends), with one buffer write per chunk."""
+        st, head, op, limit = self.stats, self._HEAD.pack, self._OPCODE_MESSAGE, self.limit
+        counts = st.channel_message_counts
+        i, n = 0, len(msgs)
+        while i < n:
+            cb = self.chunk
+            buf = cb.record_writer._buffer          # a new one after every chunk
+            pos = buf.tell()
+            indices, parts = cb.message_indices, []
+            k = cb.num_messages
+            lo, hi = cb.message_start_time, cb.message_end_time
+            while i < n:
+                cid, ns, data, seq = msgs[i]
+                i += 1
+                if k == 0 or ns < lo:
+                    lo = ns
+                if ns > hi:
+                    hi = ns
+                k += 1
+                idx = indices.get(cid)
+                if not idx:
+                    idx = indices[cid] = self.index_cls(channel_id=cid, records=[])
+                idx.records.append((ns, pos))
+                parts.append(head(op, 22 + len(data), cid, seq & 0xFFFFFFFF, ns, ns))
+                parts.append(data)
+                counts[cid] += 1
+                if st.message_count == 0 or ns < st.message_start_time:
+                    st.message_start_time = ns
+                if ns > st.message_end_time:
+                    st.message_end_time = ns
+                st.message_count += 1
+                pos += 31 + len(data)
+                if pos > limit:
+                    break
+            cb.num_messages, cb.message_start_time, cb.message_end_time = k, lo, hi
+            buf.write(b"".join(parts))
+            if pos > limit:
+                self.finalize()
 
 
 def _track_dict(o: Any) -> dict:
