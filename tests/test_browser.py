@@ -106,6 +106,20 @@ def click_canvas_at_home(page, frame):
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
 
 
+def click_until(page, frame, console, pred, tries: int = 3, wait_s: float = 30.0) -> dict:
+    """Click the map's centre until ``pred(state)`` holds, as an operator clicks again when
+    nothing happened: a software-rendered page on two loaded cores can drop a click (CI at
+    load 9: one click, no obstacle in 90 s, while the page answered other input)."""
+    for k in range(tries):
+        click_canvas_at_home(page, frame)
+        try:
+            return wait_state(console, pred, timeout=wait_s if k < tries - 1 else 90.0)
+        except AssertionError:
+            if k == tries - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
 def select_click_mode(frame, label: str, console=None):
     """Pick a click mode in the viewer's GUI dropdown, as an operator would; with
     ``console``, wait until the server has the choice (a click on the water acts by it)."""
@@ -126,9 +140,8 @@ def test_click_sets_goal_and_path_appears(browser, console):
     page, frame = open_console(browser, console)
     before = state(console)
     home = console.view.home_xy
-    click_canvas_at_home(page, frame)
-    s = wait_state(console, lambda s: s["goal"] is not None and s["path"]
-                   and np.hypot(s["goal"]["x"] - home[0], s["goal"]["y"] - home[1]) < 0.5)
+    s = click_until(page, frame, console, lambda s: s["goal"] is not None and s["path"]
+                    and np.hypot(s["goal"]["x"] - home[0], s["goal"]["y"] - home[1]) < 0.5)
     assert s["goal"] != before["goal"]
     assert len(s["path"]) >= 2
     # the path ends at the clicked goal
@@ -149,8 +162,7 @@ def test_click_adds_virtual_obstacle_then_stop(browser, console):
     page, frame = open_console(browser, console)
     n0 = len(state(console)["obstacles"])
     select_click_mode(frame, "add virtual obstacle", console)
-    click_canvas_at_home(page, frame)
-    s = wait_state(console, lambda s: len(s["obstacles"]) == n0 + 1)
+    s = click_until(page, frame, console, lambda s: len(s["obstacles"]) > n0)
     ob = s["obstacles"][-1]
     assert ob["virtual"] and ob["source"] == "operator"
     home = console.view.home_xy
