@@ -387,7 +387,9 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
                                "scenario": "thesis-7.6-virtual"}
     out["guidance_parts_p50_ms"] = {k: v["p50"] for k, v in r["tick_parts_ms"].items()}
     say("full stack, headless open-water run")
+    w_unrec = time.perf_counter()
     r = run_scenario(load_scenario("open-water"), seed=0).report
+    w_unrec = time.perf_counter() - w_unrec
     out["sim_realtime_factor"] = r["realtime_factor"]
     say("full stack, headless three-vessels run (3 tracked vessels, COLREGS)")
     r3 = run_scenario(load_scenario("three-vessels"), seed=0).report
@@ -399,11 +401,17 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     from pathlib import Path
 
     with tempfile.TemporaryDirectory() as d:
+        w_rec = time.perf_counter()
         rr = run_scenario(load_scenario("open-water"), seed=0, record=Path(d) / "bench.mcap").report
+        w_rec = time.perf_counter() - w_rec
         size = (Path(d) / "bench.mcap").stat().st_size
+    # the whole call each way: the recorded one includes the writer draining its queue and
+    # closing the file (the report's wall_s stops with the loop, before that)
     out["recording"] = {
         "scenario": "open-water", "wall_s": rr["wall_s"], "unrecorded_wall_s": r["wall_s"],
-        "overhead_pct": round(100.0 * (rr["wall_s"] / r["wall_s"] - 1.0), 1) if r["wall_s"] else None,
+        "call_s": round(w_rec, 3), "unrecorded_call_s": round(w_unrec, 3),
+        "overhead_pct": round(100.0 * (w_rec / w_unrec - 1.0), 1) if w_unrec > 0 else None,
+        "loop_overhead_pct": round(100.0 * (rr["wall_s"] / r["wall_s"] - 1.0), 1) if r["wall_s"] else None,
         "guidance_p50_ms": rr["loop_ms"]["p50"], "unrecorded_guidance_p50_ms": r["loop_ms"]["p50"],
         "guidance_p99_ms": rr["loop_ms"]["p99"], "unrecorded_guidance_p99_ms": r["loop_ms"]["p99"],
         "messages": int(sum(rr["record"]["messages"].values())), "dropped": rr["record"]["dropped"],
