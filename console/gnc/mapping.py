@@ -198,6 +198,9 @@ class WorldModel:
 
     def __init__(self, prior: OccupancyGrid, config: Config) -> None:
         self.config = config
+        self.prior_version = -1
+        """Counts the changes of :attr:`prior` (set_prior, extend_prior); the prior's cells
+        do not change between them (the obstacle tracker keys its static mask on it)."""
         self.set_prior(prior)
 
     # ------------------------------------------------------------------ layers
@@ -221,9 +224,7 @@ class WorldModel:
         self._prior_local = inflate(self._prior_occ, self._r_local_cells)
         self._prior_global: np.ndarray | None = None
         self.version = 0
-        self.prior_version = getattr(self, "prior_version", -1) + 1
-        """Counts the changes of :attr:`prior` (set_prior, extend_prior); the prior's cells
-        do not change between them (the obstacle tracker keys its static mask on it)."""
+        self.prior_version += 1
 
     def extend_prior(self, values: np.ndarray, revisable: bool = False) -> int:
         """Fill the a-priori map's unknown cells from ``values`` (int8 ROS values on this
@@ -355,7 +356,7 @@ class WorldModel:
     # ------------------------------------------------------------------ products
     def sensed(self) -> np.ndarray:
         """Obstacles the sensors added: sensor hits and visible virtual cells."""
-        return (self.sensor > OCCUPIED_THRESHOLD) | self.virtual
+        return self._sensed_in(slice(None), slice(None))
 
     def _sensed_in(self, sx: slice, sy: slice) -> np.ndarray:
         """``sensed()[sx, sy]``, computed on the window only."""

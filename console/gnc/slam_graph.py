@@ -277,6 +277,29 @@ class JobResult:
     ms: float
 
 
+def moved_far(before: np.ndarray, after: np.ndarray, rebuild_m: float, rebuild_rad: float) -> bool:
+    """Some node of ``after`` (N, 3) lies more than ``rebuild_m`` / ``rebuild_rad`` from its
+    pose in ``before``: the front end's map must be rebuilt."""
+    if before.shape[0] == 0:
+        return False
+    moved = np.hypot(after[:, 0] - before[:, 0], after[:, 1] - before[:, 1])
+    turned = np.abs(ssa(after[:, 2] - before[:, 2]))
+    return bool(moved.max() > rebuild_m or turned.max() > rebuild_rad)
+
+
+def map_of(cfg: SlamConfig, initial_pose: np.ndarray, poses, angles, ranges, matched,
+           prior: OccupancyGrid | None = None, first: int = 0, count: int | None = None
+           ) -> HectorSLAM:
+    """A map of the scans ``first .. count - 1`` (default: all) ray-traced at ``poses``: the
+    matched ones, and scan 0 always; the grid placed by ``initial_pose``, as HectorSLAM
+    places it."""
+    hs = HectorSLAM(cfg, initial_pose=initial_pose, prior=prior)
+    for j in range(first, len(poses) if count is None else count):
+        if matched[j] or j == 0:
+            hs.insert(poses[j], angles[j], ranges[j])
+    return hs
+
+
 def backend_job(snap: GraphSnapshot, cfg: SlamConfig, prior: OccupancyGrid | None,
                 scans: tuple[list, list, list], rebuild_m: float, rebuild_rad: float,
                 max_iterations: int = 50) -> JobResult:
@@ -287,16 +310,9 @@ def backend_job(snap: GraphSnapshot, cfg: SlamConfig, prior: OccupancyGrid | Non
     t0 = time.perf_counter()
     poses = optimise_snapshot(snap, max_iterations)
     fe = None
-    m = poses.shape[0]
-    if m:
-        moved = np.hypot(poses[:, 0] - snap.poses[:, 0], poses[:, 1] - snap.poses[:, 1])
-        turned = np.abs(ssa(poses[:, 2] - snap.poses[:, 2]))
-        if moved.max() > rebuild_m or turned.max() > rebuild_rad:
-            angles, ranges, matched = scans
-            fe = HectorSLAM(cfg, initial_pose=poses[0], prior=prior)
-            for j in range(m):
-                if matched[j] or j == 0:
-                    fe.insert(poses[j], angles[j], ranges[j])
+    if moved_far(snap.poses, poses, rebuild_m, rebuild_rad):
+        angles, ranges, matched = scans
+        fe = map_of(cfg, poses[0], poses, angles, ranges, matched, prior)
     return JobResult(poses, fe, (time.perf_counter() - t0) * 1e3)
 
 
@@ -461,11 +477,8 @@ class GraphSLAM:
         front end is re-anchored at the latest node (velocity kept)."""
         n = self.n_nodes
         lo = max(0, n - int(self.gcfg.local_map_scans)) if self.gcfg.local_map_scans else 0
-        fe = HectorSLAM(self.cfg, initial_pose=self.poses[-1], prior=self._prior)
-        for j in range(lo, n):
-            if self.matched[j] or j == 0:
-                fe.insert(self.poses[j], self._angles[j], self._ranges[j])
-        self._adopt(fe)
+        self._adopt(map_of(self.cfg, self.poses[-1], self.poses, self._angles, self._ranges,
+                           self.matched, self._prior, first=lo))
 
     def _adopt(self, fe: HectorSLAM) -> None:
         """``fe`` becomes the front end, re-anchored at the latest node, velocity kept."""
@@ -485,10 +498,8 @@ class GraphSLAM:
             return hs
         g = self.gcfg
         lo = s * g.submap_scans
-        hs = HectorSLAM(self._sub_cfg, initial_pose=self.poses[lo])
-        for j in range(lo, lo + g.submap_scans):
-            if self.matched[j] or j == 0:
-                hs.insert(self.poses[j], self._angles[j], self._ranges[j])
+        hs = map_of(self._sub_cfg, self.poses[lo], self.poses, self._angles, self._ranges,
+                    self.matched, first=lo, count=lo + g.submap_scans)
         self._cache[s] = hs
         while len(self._cache) > g.submap_cache:
             self._cache.popitem(last=False)
@@ -497,12 +508,9 @@ class GraphSLAM:
     def global_map(self, cfg: SlamConfig | None = None) -> HectorSLAM:
         """Every scan ray-traced at its optimised pose into one map (``cfg`` default: the
         front end's; the grid is centred on the first pose)."""
-        cfg = cfg if cfg is not None else self.cfg
-        hs = HectorSLAM(cfg, initial_pose=self.poses[0] if self.poses else self._fe_last)
-        for j in range(self.n_nodes):
-            if self.matched[j] or j == 0:
-                hs.insert(self.poses[j], self._angles[j], self._ranges[j])
-        return hs
+        return map_of(cfg if cfg is not None else self.cfg,
+                      self.poses[0] if self.poses else self._fe_last,
+                      self.poses, self._angles, self._ranges, self.matched)
 
     # ------------------------------------------------------------------ loop closure
     def _stack(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -615,9 +623,7 @@ class GraphSLAM:
             raise ValueError(f"optimised poses must be ({m}, 3), got {optimised.shape}")
         if m == 0:
             return
-        moved = np.hypot(optimised[:, 0] - snap.poses[:, 0], optimised[:, 1] - snap.poses[:, 1])
-        turned = np.abs(ssa(optimised[:, 2] - snap.poses[:, 2]))
-        big = bool(moved.max() > self.gcfg.rebuild_m or turned.max() > self.gcfg.rebuild_rad)
+        big = moved_far(snap.poses, optimised, self.gcfg.rebuild_m, self.gcfg.rebuild_rad)
         for i in range(m):
             self.poses[i] = np.array([optimised[i, 0], optimised[i, 1], ssa(optimised[i, 2])])
         corr_old, corr_new = snap.poses[-1], self.poses[m - 1]
