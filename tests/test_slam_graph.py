@@ -6,7 +6,6 @@ import argparse
 import json
 import math
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -87,8 +86,18 @@ def test_loop_closure_corrects_a_simulated_loop_with_injected_drift():
     worker = ThreadPoolExecutor(1, thread_name_prefix="graph-backend")
     ran_on: set[str] = set()
 
+    scans_taken = [0]
+    cond = threading.Condition()
+
+    def job(fn, args, at):
+        ran_on.add(threading.current_thread().name)
+        with cond:  # the job ends only after the front end took a scan past the one that
+            # submitted it: a condition, not a race against the optimiser's speed
+            cond.wait_for(lambda: scans_taken[0] >= at + 2, timeout=10.0)
+        return fn(*args)
+
     def submit(fn, *args):  # the executor's submit, noting where the job ran
-        return worker.submit(lambda: (ran_on.add(threading.current_thread().name), fn(*args))[1])
+        return worker.submit(job, fn, args, scans_taken[0])
 
     try:
         for mode in ("open", "inline", "thread"):
@@ -97,8 +106,12 @@ def test_loop_closure_corrects_a_simulated_loop_with_injected_drift():
                                  submit=submit if mode == "thread" else None)
             for k, r in enumerate(scans):
                 slam.update(angles, r, 0.5 * k)
-                if mode == "thread" and slam.busy:
-                    time.sleep(0.002)  # a scan period's worth: the front end goes on
+                with cond:
+                    scans_taken[0] += 1
+                    cond.notify_all()
+            with cond:  # the log is over: a job still waiting may end
+                scans_taken[0] += 10 ** 6
+                cond.notify_all()
             slam.collect(wait=True)
             slam.optimise()
             est = slam.trajectory()
