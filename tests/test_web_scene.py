@@ -197,6 +197,10 @@ def test_scene_handles_exist(live):
     np.testing.assert_allclose(h["vessel"].position[:2], vf.world_to_view(snap.pose[:2])[:2], atol=0.5)
     segs = h["/dw/candidates"].points
     assert segs.ndim == 3 and segs.shape[1:] == (2, 3) and len(segs) > 100
+    # the fan's segment budget (a GPU-less browser renders ~1700 segments at ~2 fps); the
+    # kept phase boundaries add at most 3 samples per candidate
+    n_cand = len(snap.dw_trajectories)
+    assert len(segs) <= view.DW_MAX_SEGMENTS + 3 * n_cand, (len(segs), n_cand)
     assert h["stop"].color == "red"
     assert "known-static" in h["status"].content
     # camera: top view over the middle of the free water of the mclab map

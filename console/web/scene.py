@@ -320,7 +320,11 @@ class ConsoleView:
     """A control the operator just changed is not synced back from the snapshot for this
     long (commands reach the loop's snapshot a tick later; no flicker back to old values)."""
     DW_STEP = 2
-    """DW trajectories are drawn with every DW_STEP-th sample (phase boundaries kept)."""
+    """DW trajectories are drawn with every DW_STEP-th sample at least (phase boundaries kept)."""
+    DW_MAX_SEGMENTS = 720
+    """...and with a coarser step when the fan would have more segments than this: a browser
+    without a GPU (SwiftShader) renders the console at ~2 fps with the full ~1700-segment fan
+    of 87 candidates, and the fan is redrawn at every guidance tick."""
 
     def __init__(self, runtime: ConsoleRuntime, server: viser.ViserServer,
                  auth: AuthPolicy | None = None) -> None:
@@ -2221,7 +2225,8 @@ class ConsoleView:
         n, T = tr.shape[0], tr.shape[1]
         n_a, n_c, _n_e = snap.dw_phase
         main_end = min(T - 1, max(0, int(n_a) + int(n_c)))
-        idx = np.unique(np.concatenate([np.arange(0, T, self.DW_STEP),
+        step = max(self.DW_STEP, -(-n * (T - 1) // max(1, self.DW_MAX_SEGMENTS)))
+        idx = np.unique(np.concatenate([np.arange(0, T, step),
                                         [min(T - 1, int(n_a)), main_end, T - 1]]))
         pts = world_to_view(np.asarray(tr[:, idx], dtype=float), z=0.015)  # (n, K, 3)
         segs = np.stack([pts[:, :-1], pts[:, 1:]], axis=2)  # (n, K-1, 2, 3)
