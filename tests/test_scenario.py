@@ -161,11 +161,11 @@ def test_scenario_numbers_are_bounded(tmp_path, mutate, needle):
     import time
 
     p = write(tmp_path, mutate(textwrap.dedent(BASE)))
-    t0 = time.monotonic()
+    t0 = time.process_time()
     with pytest.raises(ScenarioError) as e:
         load_scenario(p)
     msg = str(e.value)
     assert needle in msg and "\n" not in msg, msg
-    # no hang; the 3 MB polygon file is the slowest: tomllib needs 1-3 s for it (more on a
-    # loaded machine), the checks after it a few ms
-    assert time.monotonic() - t0 < 15.0
+    # no hang; the 3 MB polygon file is the slowest: tomllib needs 1-3 s of CPU for it, the
+    # checks after it a few ms. CPU time, so a loaded machine's waiting does not count.
+    assert time.process_time() - t0 < 15.0
