@@ -634,17 +634,32 @@ class GNCStack:
         self._event(t, kind, message)
 
     # ----------------------------------------------------------------- planning
-    def _plan(self, t: float, kind: str, why: str = "") -> bool:
-        assert self.nav is not None
-        pos = self.nav.eta[:2]
+    def _route_from(self, pos: np.ndarray, weight: np.ndarray | None = None):
+        """``plan_route`` from ``pos`` to the mission's targets on the map as the planner sees
+        it now (walls, sensed obstacles, keep-out zones); changes nothing."""
         blocked = self.world.global_blocked()
         zl = self.zone_layers()
         if zl is not None and zl.keep_out is not None:  # grown like walls (docs/zones.md)
             blocked = blocked | zl.global_blocked
-        weight = self.world.local_weight(pos) if kind == "replan" else None
         targets = self.mission.targets() if self.mission is not None else self.waypoints
-        route, reason = plan_route(self.map, pos, targets, self.config,
-                                   weight=weight, blocked=blocked)
+        return plan_route(self.map, pos, targets, self.config, weight=weight, blocked=blocked)
+
+    def preview_route(self) -> np.ndarray | None:
+        """The route the first tick of a mission set just now would plan, for showing while
+        the timeline is paused (no tick runs then); ``None`` without a position, a mission
+        with a route already, or no path. Changes nothing: the tick plans as always."""
+        if self.nav is None or self.route is not None or self.mode != Mode.WAITING \
+                or self.mission is None or self._given_route is not None \
+                or self.mission.current is None or self.mission.current.xy is None:
+            return None
+        route, _reason = self._route_from(self.nav.eta[:2])
+        return None if route is None else route.points.copy()
+
+    def _plan(self, t: float, kind: str, why: str = "") -> bool:
+        assert self.nav is not None
+        pos = self.nav.eta[:2]
+        weight = self.world.local_weight(pos) if kind == "replan" else None
+        route, reason = self._route_from(pos, weight)
         self._last_plan_t = t
         if kind == "replan":
             self.replans += 1

@@ -350,6 +350,7 @@ class ConsoleRuntime:
         self.applied_seq = 0
         """The sequence number of the last command the loop has applied (or refused)."""
         self._stop_seq = 0
+        self._preview: np.ndarray | None = None  # a paused mission's route, shown until a tick
         self._seek_gen = 0
         self._refused: dict[int, str] = {}
         self._watchdog: LoopWatchdog | None = None
@@ -694,6 +695,10 @@ class ConsoleRuntime:
             scan_xy = Scan.of(frame.scan, self.config.lidar).points(pose)
         dw = g.dw if g is not None else None
         route = st.route
+        path = route.points.copy() if route is not None else np.zeros((0, 2))
+        if route is None and self._preview is not None and self.clock.paused \
+                and st.mode == Mode.WAITING:
+            path = self._preview.copy()  # set while paused: what the first tick will plan
         obstacles = []
         for oid, (o, src) in self.live.obstacles.items():
             poly = o.polygon(t)
@@ -723,7 +728,7 @@ class ConsoleRuntime:
             truth_pose=(truth.eta.copy() if truth is not None else None),
             goal=(st.waypoints[-1].copy() if len(st.waypoints) else None),
             waypoints=st.waypoints,
-            path=(route.points.copy() if route is not None else np.zeros((0, 2))),
+            path=path,
             lookahead=(np.asarray(g.los.lookahead).copy() if g is not None and g.los is not None else None),
             cross_track_m=(float(g.los.cross_track_m) if g is not None and g.los is not None else 0.0),
             scan_xy=scan_xy,
@@ -1217,6 +1222,8 @@ class ConsoleRuntime:
         self._clear_stop(seq)
         self.stack.set_mission(waypoints, self.clock.now(), items=items or None)
         self._rec_command(SetMission(tuple(map(tuple, waypoints.tolist())), speed_mps, items))
+        # no tick runs while paused: plan a preview so the operator sees the route now
+        self._preview = self.stack.preview_route() if self.clock.paused else None
 
     def do_mission_control(self, cmd: MissionControl, seq: int) -> None:
         mission_control(self.stack, cmd, self.clock.now())
