@@ -229,3 +229,52 @@ def test_extend_prior_write_once_keeps_a_bad_cell_revisable_clears_it():
             assert w.prior.data[122, 130] == 100
         else:  # explored once, kept for good: the bad obstacle stays, the new one is missed
             assert n == 0 and w.prior.data[bag] == 100 and w.prior.data[122, 130] == 0
+
+
+def test_windowed_products_equal_the_whole_map_expressions():
+    """The kept buffers and boxes (local_blocked, occupied_view, any_sensed, the projected
+    layer, the tracker's static mask) give what the whole-map expressions give, tick after
+    tick, as the vessel, the obstacles, the movers and the prior change."""
+    from console.gnc.inflate import inflate
+    from console.gnc.tracking import static_near_mask
+
+    prior = mclab()
+    wm = WorldModel(prior, CFG)
+    tol = CFG.tracking.static_tolerance_m
+    r = wm._r_local_cells
+    rng = np.random.default_rng(3)
+    for k in range(8):
+        pose = np.array([3.0 + 1.1 * k, 3.2 + 0.2 * (k % 3), 0.1 * k])
+        obst = [Obstacle(kind="box", center=(pose[0] + 1.5, 3.0 + 0.3 * (k % 2)), size=(0.3, 0.3))]
+        vmask = np.zeros(prior.shape, dtype=bool) if k % 3 else None
+        if vmask is not None:
+            c = cell(wm, (pose[0] + 1.0, 2.5))
+            vmask[c[0]:c[0] + 3, c[1]:c[1] + 3] = True
+        wm.insert_scan(pose, scan_of(obst, pose), float(k), vmask)
+        movers = rng.uniform([2, 1, -0.3, -0.3, 0.1], [12, 5, 0.3, 0.3, 0.3], (k % 3, 5))
+        wm.set_projected(movers, 5.0)
+        fresh = np.zeros(prior.shape, dtype=bool)
+        for m in movers:  # the projected layer as a new array per call
+            w = WorldModel.__new__(WorldModel)
+            w.__dict__.update(wm.__dict__)
+            w.projected = np.zeros(prior.shape, dtype=bool)
+            w._proj_boxes = []
+            w.set_projected(m[None], 5.0)
+            fresh |= w.projected
+        np.testing.assert_array_equal(wm.projected, fresh)
+        assert wm.projected_any == bool(fresh.any())
+        sensed = (wm.sensor > 50) | wm.virtual
+        assert wm.any_sensed() == bool(sensed.any())
+        np.testing.assert_array_equal(wm.sensed(), sensed)
+        np.testing.assert_array_equal(wm.occupied_view(), wm._prior_occ | sensed)
+        sx, sy = wm._window(pose[:2], CFG.map.local_range_m + r * prior.resolution)
+        want = wm.prior_local.copy()
+        if sensed[sx, sy].any():
+            want[sx, sy] |= inflate(sensed[sx, sy], r)
+        want |= wm.projected
+        np.testing.assert_array_equal(wm.local_blocked(pose[:2]), want)
+        if k == 4:  # the SLAM map update fills unknown cells: the static mask follows
+            vals = np.full(prior.shape, -1, dtype=np.int8)
+            vals[(prior.data < 0) & (rng.random(prior.shape) < 0.05)] = 100
+            assert wm.extend_prior(vals) > 0
+        np.testing.assert_array_equal(wm.static_near(tol), static_near_mask(wm.prior, tol))

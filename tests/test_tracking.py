@@ -429,3 +429,63 @@ def test_ais_projection_and_static_report():
     np.testing.assert_allclose(x.velocity, [0.0, 10.0 * 1852 / 3600], atol=1e-6)
     assert x.radius == pytest.approx(0.5 * math.hypot(40, 9))
     assert x.covariance[0, 0] == pytest.approx(25.0)  # accuracy flag: σ = 5 m
+
+
+def _regroup_reference(pts, lab, c, rad, margin, min_points):
+    """``ObstacleTracker._regroup`` as numpy expressions (before its numba kernel)."""
+    L = int(lab.max()) + 1
+    flags = np.zeros(L, dtype=bool)
+    d = np.hypot(pts[:, None, 0] - c[None, :, 0], pts[:, None, 1] - c[None, :, 1])
+    d -= rad[None, :]
+    claim = d <= margin
+    counts = np.stack([np.bincount(lab[claim[:, i]], minlength=L) for i in range(c.shape[0])],
+                      axis=1)
+    size = np.bincount(lab, minlength=L)
+    lab = lab.copy()
+    owner = np.argmax(counts, axis=1)
+    frag = (((counts > 0).sum(axis=1) == 1) & (2 * counts[np.arange(L), owner] > size)
+            & (size >= min_points))
+    if frag.sum() >= 2:
+        relabel = np.arange(L)
+        for w in np.unique(owner[frag]):
+            group = np.nonzero(frag & (owner == w))[0]
+            relabel[group] = group[0]
+        lab = relabel[lab]
+    claimants = counts >= min_points
+    nxt = L
+    for lj in np.nonzero(claimants.sum(axis=1) >= 2)[0]:
+        sel = np.nonzero(lab == lj)[0]
+        who = np.nonzero(claimants[lj])[0]
+        nearest = who[np.argmin(d[np.ix_(sel, who)], axis=1)]
+        for q, w in enumerate(who):
+            part = sel[nearest == w]
+            if q == 0:
+                lab[part] = lj
+            else:
+                lab[part] = nxt
+                nxt += 1
+        flags[lj] = True
+    return lab, np.concatenate([flags, np.ones(nxt - L, dtype=bool)])
+
+
+def test_regroup_kernel_matches_the_numpy_expressions():
+    """The numba regroup gives the labels and flags of the numpy version, splits and joins
+    included (random clusters around 1-4 tracks)."""
+    from console.gnc.tracking import _regroup_kernel
+
+    rng = np.random.default_rng(0)
+    kinds = set()
+    for k in range(400):
+        R = int(rng.integers(1, 5))
+        c = rng.uniform(0, 3, (R, 2))
+        rad = rng.uniform(0.1, 0.6, R)
+        n = int(rng.integers(1, 60))
+        pts = c[rng.integers(0, R, n)] + rng.normal(0, 0.4, (n, 2))
+        lab = rng.integers(0, int(rng.integers(1, 8)), n).astype(np.int64)
+        want = _regroup_reference(pts, lab, c, rad, 0.1, 3)
+        got = _regroup_kernel(pts[:, 0].copy(), pts[:, 1].copy(), lab, c[:, 0].copy(),
+                              c[:, 1].copy(), rad, 0.1, 3)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        kinds.add("split" if want[1].any() else "join" if not np.array_equal(want[0], lab) else "-")
+    assert kinds == {"split", "join", "-"}

@@ -287,6 +287,56 @@ def quadrant_mask(vx, vy, c_i: float) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _quadrant_kernel(vx, vy, c_i):
+    """:func:`quadrant_mask` of 1-D ``vx``, ``vy`` (the same comparisons, element by element)."""
+    n = vx.shape[0]
+    out = np.zeros((n, 4), dtype=np.bool_)
+    for i in range(n):
+        ax = abs(vx[i])
+        ay = abs(vy[i])
+        speed = np.hypot(vx[i], vy[i])
+        if speed == 0.0:
+            out[i, :] = True
+            continue
+        lim = c_i * speed
+        px = vx[i] >= 0.0
+        py = vy[i] >= 0.0
+        for q in range(4):
+            mx = px == (q == 0 or q == 3)   # Q1, Q4: +x
+            my = py == (q == 0 or q == 1)   # Q1, Q2: +y
+            if ax >= lim and ay >= lim:
+                out[i, q] = mx and my
+            elif ax >= ay:
+                out[i, q] = mx
+            else:
+                out[i, q] = my
+    return out
+
+
+@njit(cache=True)
+def _mover_clearance_kernel(traj, mv, t, hull):
+    """:meth:`DynamicWindow._mover_clearance`, element by element (the same floats)."""
+    n, nt = traj.shape[0], traj.shape[1]
+    k_n = mv.shape[0]
+    cx = np.empty((k_n, nt))
+    cy = np.empty((k_n, nt))
+    for k in range(k_n):
+        for j in range(nt):
+            cx[k, j] = mv[k, 0] + mv[k, 2] * t[j]
+            cy[k, j] = mv[k, 1] + mv[k, 3] * t[j]
+    out = np.empty((n, k_n, nt))
+    for i in range(n):
+        for k in range(k_n):
+            r = mv[k, 4]
+            for j in range(nt):
+                out[i, k, j] = np.hypot(traj[i, j, 0] - cx[k, j], traj[i, j, 1] - cy[k, j]) - r - hull
+    return out
+
+
+_WARM = [False]
+
+
 def beta(dist, cfg: DWConfig) -> np.ndarray:
     """β(dist) of eq. 6.19: β_1 for dist <= d_b, else β_1 d_b / dist + β_2."""
     d = np.asarray(dist, dtype=float)
@@ -529,6 +579,10 @@ class DynamicWindow:
     """
 
     def __init__(self, cfg: DWConfig, hull_radius_m: float):
+        if not _WARM[0]:  # the movers' kernel runs only with tracks: load it now, not then
+            _mover_clearance_kernel(np.zeros((1, 1, 2)), np.zeros((1, 5)), np.zeros(1), 0.0)
+            _quadrant_kernel(np.zeros(1), np.zeros(1), 0.5)
+            _WARM[0] = True
         self.cfg = cfg  # console.config bounds it: step_s in [0.01, 0.5], offset_factor (0, 1]
         self.hull_radius_m = float(hull_radius_m)
         self.accelerations = candidate_accelerations(cfg)
@@ -675,7 +729,8 @@ class DynamicWindow:
         v_mid = v0 + acc * self._eval_tau[1]
         pts = np.concatenate([traj[:1, 0, :], mid, end], axis=0)        # (2N + 1, 2)
         pvel = np.concatenate([v0[None, :], v_mid, vel], axis=0)
-        qm = quadrant_mask(pvel[:, 0], pvel[:, 1], cfg.c_i)             # (2N + 1, 4)
+        qm = _quadrant_kernel(np.ascontiguousarray(pvel[:, 0]), np.ascontiguousarray(pvel[:, 1]),
+                              float(cfg.c_i))                           # (2N + 1, 4)
         half = self._half * res
         lo = pts.min(axis=0) - half
         hi = pts.max(axis=0) + half
@@ -813,6 +868,9 @@ class DynamicWindow:
     def _mover_clearance(self, traj: np.ndarray, mv: np.ndarray) -> np.ndarray:
         """(N, K, T) distance from each trajectory point to each mover's predicted outline
         at that point's time, minus the hull radius [m]."""
+        if traj.dtype == np.float64 and mv.dtype == np.float64:
+            return _mover_clearance_kernel(np.ascontiguousarray(traj), np.ascontiguousarray(mv),
+                                           self._t, float(self.hull_radius_m))
         t = self._t                                                   # (T,)
         cx = mv[:, 0:1] + mv[:, 2:3] * t[None, :]                     # (K, T)
         cy = mv[:, 1:2] + mv[:, 3:4] * t[None, :]

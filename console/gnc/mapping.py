@@ -91,6 +91,31 @@ def _trace_beams(x0, y0, c, s, reach, valid, step, k_max, ox, oy, res, sensor, v
     return freed, vhits
 
 
+@numba.njit(cache=True)
+def _project(ox, oy, res, i0, i1, j0, j1, p0x, p0y, dx, dy, L2, r, out):
+    """``out[i, j] = True`` for the cells of [i0, i1) x [j0, j1) whose centre is within ``r``
+    of the segment p0 + u d, u in [0, 1] (``L2`` = d·d; 0: the point p0). The arithmetic of
+    the numpy expression it replaced, operation for operation (no fastmath), so the same
+    cells. Returns whether it set any."""
+    hit = False
+    for i in range(i0, i1):
+        x = ox + (i + 0.5) * res
+        for j in range(j0, j1):
+            y = oy + (j + 0.5) * res
+            if L2 > 0:
+                u = ((x - p0x) * dx + (y - p0y) * dy) / L2
+                u = min(max(u, 0.0), 1.0)
+            else:
+                u = 0.0
+            if np.hypot(x - (p0x + u * dx), y - (p0y + u * dy)) <= r:
+                out[i, j] = True
+                hit = True
+    return hit
+
+
+_WARM = [False]
+
+
 def region_mask(grid: OccupancyGrid, polygons) -> np.ndarray:
     """Cells of ``grid`` whose centre lies inside any of ``polygons`` (each (k >= 3, 2) world
     vertices; even-odd rule, so a self-crossing outline keeps its inner parts out).  For a
@@ -197,6 +222,10 @@ class WorldModel:
     """The vessel's map of the world, updated from laser scans."""
 
     def __init__(self, prior: OccupancyGrid, config: Config) -> None:
+        if not _WARM[0]:  # the projection kernel runs only with movers: load it now, not then
+            _project(0.0, 0.0, 1.0, 0, 1, 0, 1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+                     np.zeros((1, 1), dtype=bool))
+            _WARM[0] = True
         self.config = config
         self.prior_version = -1
         """Counts the changes of :attr:`prior` (set_prior, extend_prior); the prior's cells
@@ -225,6 +254,75 @@ class WorldModel:
         self._prior_global: np.ndarray | None = None
         self.version = 0
         self.prior_version += 1
+        self._sbox: tuple[int, int, int, int] | None = None
+        """[i0, i1) x [j0, j1): every sensed cell (sensor hit or virtual) lies in it (a
+        superset; None: none). Kept by the methods that write the layers."""
+        self._proj_boxes: list[tuple[slice, slice]] = []
+        self._proj_any = False
+        self._lb_buf: np.ndarray | None = None  # local_blocked's buffer (see there)
+        self._lb_dirty: list[tuple[slice, slice]] = []
+        self._occ_buf: np.ndarray | None = None  # occupied_view's buffer
+        self._occ_box: tuple[int, int, int, int] | None = None
+        self._occ_version = -1
+        self._near: dict[float, np.ndarray] = {}
+        # built with the map, not in the first guidance tick that needs them (the tracker's
+        # first scan, the first plan): whole-map transforms
+        self.static_near(cfg.tracking.static_tolerance_m)
+        self._prior_global_mask()
+
+    def static_near(self, tolerance_m: float) -> np.ndarray:
+        """The obstacle tracker's static mask of :attr:`prior` (cells within ``tolerance_m``
+        of an occupied cell; console/gnc/tracking.py ``static_near_mask``), kept per
+        tolerance for the prior's version: built when the map is set, patched in the window
+        of the cells :meth:`extend_prior` changes."""
+        from console.gnc.tracking import static_near_mask
+
+        tol = float(tolerance_m)
+        m = self._near.get(tol)
+        if m is None:
+            m = static_near_mask(self.prior, tol)
+            self._near[tol] = m
+        return m
+
+    def _patch_near(self, changed: np.ndarray) -> None:
+        """Rebuild the static masks in the window of ``changed`` (bool, the cells whose
+        occupancy changed) grown by the tolerance: a cell's mask depends only on the occupied
+        cells within the tolerance of it, so the transform of the window grown once more
+        gives the same cells as the transform of the whole map."""
+        from console.gnc.tracking import static_near_mask
+
+        if not self._near:
+            return
+        ii, jj = np.nonzero(changed)
+        if not ii.size:
+            return
+        g = self.prior
+        nx, ny = g.shape
+        for tol in list(self._near):
+            w = int(np.ceil(tol / g.resolution)) + 2
+            a0, a1 = max(0, ii.min() - w), min(nx, ii.max() + w + 1)
+            b0, b1 = max(0, jj.min() - w), min(ny, jj.max() + w + 1)
+            c0, c1 = max(0, a0 - w), min(nx, a1 + w)
+            d0, d1 = max(0, b0 - w), min(ny, b1 + w)
+            sub = static_near_mask(g.with_data(g.data[c0:c1, d0:d1]), tol)
+            m = self._near[tol].copy()  # a new array: a caller may hold the old one
+            m[a0:a1, b0:b1] = sub[a0 - c0:a1 - c0, b0 - d0:b1 - d0]
+            self._near[tol] = m
+
+    def _grow_sbox(self, i0: int, i1: int, j0: int, j1: int) -> None:
+        if i1 <= i0 or j1 <= j0:
+            return
+        b = self._sbox
+        self._sbox = (i0, i1, j0, j1) if b is None else \
+            (min(b[0], i0), max(b[1], i1), min(b[2], j0), max(b[3], j1))
+
+    def _recompute_sbox(self) -> None:
+        self._sbox = None
+        m = (self.sensor > OCCUPIED_THRESHOLD) | self.virtual
+        if m.any():
+            ii = np.nonzero(m.any(axis=1))[0]
+            jj = np.nonzero(m.any(axis=0))[0]
+            self._sbox = (int(ii[0]), int(ii[-1]) + 1, int(jj[0]), int(jj[-1]) + 1)
 
     def extend_prior(self, values: np.ndarray, revisable: bool = False) -> int:
         """Fill the a-priori map's unknown cells from ``values`` (int8 ROS values on this
@@ -252,9 +350,13 @@ class WorldModel:
         d[fill] = v[fill]
         self.prior = self.prior.with_data(d)
         self.grid = self.prior
+        occ0 = self._prior_occ
         self._prior_occ = self.prior.occupied()
         self._prior_local = inflate(self._prior_occ, self._r_local_cells)
         self._prior_global = None
+        self._lb_buf = None
+        self._occ_buf = None
+        self._patch_near(occ0 != self._prior_occ)
         self.version += 1
         self.prior_version += 1
         return n
@@ -267,10 +369,12 @@ class WorldModel:
     def reset_sensor(self) -> None:
         self.sensor[:] = -1
         self.sensor_t[:] = -np.inf
+        self._recompute_sbox()
         self.version += 1
 
     def reset_virtual(self) -> None:
         self.virtual[:] = False
+        self._recompute_sbox()
         self.version += 1
 
     # ------------------------------------------------------------------ scans
@@ -314,6 +418,8 @@ class WorldModel:
                                     bool(cfg.map.lidar_update), new_virtual, moving)
         if use_virtual:
             self.virtual = new_virtual
+            if vhits:  # the new virtual cells lie on beams, within range of the pose
+                self._grow_sbox(*self._box(pose[:2], lc.range_max_m + res))
 
         # a return lies on the obstacle's surface: nudge it 1 mm along the beam so a hit on a
         # cell boundary lands in the obstacle's cell, not the free one before it
@@ -326,9 +432,13 @@ class WorldModel:
         hx, hy = hx[ok], hy[ok]
         self.sensor[hx, hy] = 100
         self.sensor_t[hx, hy] = t
-        if cfg.map.hit_decay_s > 0:
-            old = (self.sensor > OCCUPIED_THRESHOLD) & (self.sensor_t < t - cfg.map.hit_decay_s)
-            self.sensor[old] = 0
+        if hx.size:
+            self._grow_sbox(int(hx.min()), int(hx.max()) + 1, int(hy.min()), int(hy.max()) + 1)
+        if cfg.map.hit_decay_s > 0 and self._sbox is not None:
+            bx, by = self._sbox_slices()  # the hits are all in the box
+            sub = self.sensor[bx, by]
+            old = (sub > OCCUPIED_THRESHOLD) & (self.sensor_t[bx, by] < t - cfg.map.hit_decay_s)
+            sub[old] = 0
         self.version += 1
         return ScanStats(int(hx.size), freed, vhits)
 
@@ -356,14 +466,57 @@ class WorldModel:
     # ------------------------------------------------------------------ products
     def sensed(self) -> np.ndarray:
         """Obstacles the sensors added: sensor hits and visible virtual cells."""
-        return self._sensed_in(slice(None), slice(None))
+        out = np.zeros(self.grid.shape, dtype=bool)
+        if self._sbox is not None:
+            bx, by = self._sbox_slices()
+            out[bx, by] = self._sensed_in(bx, by)
+        return out
+
+    def _sbox_slices(self) -> tuple[slice, slice]:
+        b = self._sbox
+        assert b is not None
+        return slice(b[0], b[1]), slice(b[2], b[3])
+
+    def any_sensed(self) -> bool:
+        """``sensed().any()``, looking only at the cells the sensors can have marked."""
+        if self._sbox is None:
+            return False
+        return bool(self._sensed_in(*self._sbox_slices()).any())
+
+    @property
+    def projected_any(self) -> bool:
+        """``projected.any()`` (kept by :meth:`set_projected`)."""
+        return self._proj_any
 
     def _sensed_in(self, sx: slice, sy: slice) -> np.ndarray:
         """``sensed()[sx, sy]``, computed on the window only."""
         return (self.sensor[sx, sy] > OCCUPIED_THRESHOLD) | self.virtual[sx, sy]
 
     def occupied(self) -> np.ndarray:
-        return self._prior_occ | self.sensed()
+        out = self._prior_occ.copy()
+        if self._sbox is not None:
+            bx, by = self._sbox_slices()
+            out[bx, by] |= self._sensed_in(bx, by)
+        return out
+
+    def occupied_view(self) -> np.ndarray:
+        """:meth:`occupied` in a buffer the model keeps and patches in the sensed cells' box
+        at each new map version, instead of a new whole-map array (for the guidance tick's
+        Dynamic Window, which reads a window of it). Read only; valid until the next call."""
+        buf = self._occ_buf
+        if buf is None:
+            buf = self._occ_buf = self._prior_occ.copy()
+            self._occ_box = None
+            self._occ_version = -1
+        if self._occ_version != self.version:
+            b = self._occ_box
+            if b is not None:
+                buf[b[0]:b[1], b[2]:b[3]] = self._prior_occ[b[0]:b[1], b[2]:b[3]]
+            b = self._occ_box = self._sbox
+            if b is not None:
+                buf[b[0]:b[1], b[2]:b[3]] |= self._sensed_in(slice(b[0], b[1]), slice(b[2], b[3]))
+            self._occ_version = self.version
+        return buf
 
     def working_grid(self) -> OccupancyGrid:
         """The combined map in ROS values: prior, overridden where the sensors know better."""
@@ -372,6 +525,10 @@ class WorldModel:
         d[seen_free] = 0
         d[self.sensed()] = 100
         return self.prior.with_data(d)
+
+    def _box(self, center_xy: np.ndarray, radius_m: float) -> tuple[int, int, int, int]:
+        sx, sy = self._window(center_xy, radius_m)
+        return sx.start, sx.stop, sy.start, sy.stop
 
     def _window(self, center_xy: np.ndarray, radius_m: float) -> tuple[slice, slice]:
         g = self.grid
@@ -385,7 +542,11 @@ class WorldModel:
         """Projected areas of ``movers`` (K, 5) [x, y, vx, vy, radius]: for each, the cells
         within radius + hull + local inflation of its track from now to ``horizon_s`` on."""
         g = self.grid
-        out = np.zeros(g.shape, dtype=bool)
+        out = self.projected  # cleared where the last call drew (the layer is kept, not re-made)
+        for wx, wy in self._proj_boxes:
+            out[wx, wy] = False
+        boxes: list[tuple[slice, slice]] = []
+        anything = False
         grow = self.config.vessel.hull_radius_m + self.config.map.local_inflation_m
         res = g.resolution
         nx, ny = g.shape
@@ -401,27 +562,26 @@ class WorldModel:
             j1 = min(ny, int((hi[1] - g.origin[1]) // res) + 1)
             if i1 <= i0 or j1 <= j0:
                 continue
-            cx = g.origin[0] + (np.arange(i0, i1) + 0.5) * res
-            cy = g.origin[1] + (np.arange(j0, j1) + 0.5) * res
             d = p1 - p0
             L2 = float(d @ d)
-            X, Y = np.meshgrid(cx, cy, indexing="ij")
-            if L2 > 0:
-                u = np.clip(((X - p0[0]) * d[0] + (Y - p0[1]) * d[1]) / L2, 0.0, 1.0)
-            else:
-                u = np.zeros_like(X)
-            dist = np.hypot(X - (p0[0] + u * d[0]), Y - (p0[1] + u * d[1]))
-            out[i0:i1, j0:j1] |= dist <= r
-        self.projected = out
+            hit = _project(float(g.origin[0]), float(g.origin[1]), float(res), i0, i1, j0, j1,
+                           float(p0[0]), float(p0[1]), float(d[0]), float(d[1]), L2, float(r), out)
+            boxes.append((slice(i0, i1), slice(j0, j1)))
+            anything = anything or hit
+        self._proj_boxes = boxes
+        self._proj_any = anything
 
     def local_blocked(self, center_xy: np.ndarray, margin_m: float | None = None) -> np.ndarray:
         """Local inflation for the DW (ch. 6.6.2): inflated prior plus, within range of the
         vessel, the sensed obstacles inflated by hull radius + ``margin_m`` (default
-        ``map.local_inflation_m``)."""
+        ``map.local_inflation_m``).
+
+        With the default margin the result is a buffer the model keeps: the windows the last
+        call changed are reset to the inflated prior and the new window is drawn, so a tick
+        costs the window, not the map. Read only; valid until the next call."""
         res = self.grid.resolution
         if margin_m is None:
-            out = self._prior_local.copy()
-            r = self._r_local_cells
+            return self._local_blocked_buf(center_xy)
         else:
             r = (self.config.vessel.hull_radius_m + margin_m) / res
             out = None
@@ -435,9 +595,28 @@ class WorldModel:
         sub = self._sensed_in(sx, sy)
         if sub.any():
             out[sx, sy] |= inflate(sub, r)
-        if margin_m is None and self.projected.any():
-            out |= self.projected  # already grown; not in the hull-only escape check
-        return out
+        return out  # the projected areas are not in the hull-only escape check
+
+    def _local_blocked_buf(self, center_xy: np.ndarray) -> np.ndarray:
+        r = self._r_local_cells
+        buf = self._lb_buf
+        if buf is None:
+            buf = self._lb_buf = self._prior_local.copy()
+            self._lb_dirty = []
+        for wx, wy in self._lb_dirty:
+            buf[wx, wy] = self._prior_local[wx, wy]
+        dirty = []
+        sx, sy = self._window(center_xy, self.config.map.local_range_m + r * self.grid.resolution)
+        sub = self._sensed_in(sx, sy)
+        if sub.any():
+            buf[sx, sy] |= inflate(sub, r)
+            dirty.append((sx, sy))
+        if self._proj_any:  # already grown
+            for wx, wy in self._proj_boxes:
+                buf[wx, wy] |= self.projected[wx, wy]
+                dirty.append((wx, wy))
+        self._lb_dirty = dirty
+        return buf
 
     def local_weight(self, center_xy: np.ndarray) -> np.ndarray | None:
         """Local node weighing for re-planning (ch. 6.6.2, 6.7), or None if nothing sensed.
@@ -462,22 +641,29 @@ class WorldModel:
         out[sx, sy] = w
         return out
 
+    def _prior_global_mask(self) -> np.ndarray:
+        """The prior's part of :meth:`global_blocked` (kept until the prior changes)."""
+        if self._prior_global is None:
+            pc = self.config.planner
+            r = pc.inflation_radius_m / self.grid.resolution
+            occ = self._prior_occ if pc.unknown_is_free else (self._prior_occ | self.prior.unknown())
+            self._prior_global = inflate(occ, r)
+        return self._prior_global
+
     def global_blocked(self) -> np.ndarray:
         """The working mask globally inflated by ``planner.inflation_radius_m`` (for A*)."""
         pc = self.config.planner
         r = pc.inflation_radius_m / self.grid.resolution
-        if self._prior_global is None:
-            occ = self._prior_occ if pc.unknown_is_free else (self._prior_occ | self.prior.unknown())
-            self._prior_global = inflate(occ, r)
-        out = self._prior_global.copy()
-        sensed = self.sensed()
-        if sensed.any():
-            ii, jj = np.nonzero(sensed)
+        out = self._prior_global_mask().copy()
+        if self.any_sensed():
+            bx, by = self._sbox_slices()  # the sensed cells are all in the box
+            ii, jj = np.nonzero(self._sensed_in(bx, by))
+            ii, jj = ii + bx.start, jj + by.start
             pad = int(np.ceil(r)) + 1
             nx, ny = self.grid.shape
             sx = slice(max(0, ii.min() - pad), min(nx, ii.max() + pad + 1))
             sy = slice(max(0, jj.min() - pad), min(ny, jj.max() + pad + 1))
-            out[sx, sy] |= inflate(sensed[sx, sy], r)
+            out[sx, sy] |= inflate(self._sensed_in(sx, sy), r)
         if not pc.unknown_is_free:
             # once-unknown cells the LIDAR has seen free, or the SLAM map update filled in as
             # free (extend_prior), are water now: only the still-unknown ones block

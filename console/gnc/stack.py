@@ -701,7 +701,8 @@ class GNCStack:
         self._event(t, "plan", f"plan (given route): {len(pts)} nodes, {length:.2f} m")
 
     def _path_blocked(self, los: LOSOutput, blocked_local: np.ndarray) -> str:
-        """First point of the path ahead (within ``blocked_lookahead_m``) in a sensed obstacle."""
+        """First point of the path ahead (within ``blocked_lookahead_m``) in a sensed obstacle:
+        a cell of ``blocked_local`` outside the inflated prior and the projected areas."""
         route = self.route
         if route is None:
             return ""
@@ -724,7 +725,8 @@ class GNCStack:
         cells = g.world_to_cell(samples)
         inb = g.in_bounds(cells)
         cells = cells[inb]
-        hit = blocked_local[cells[:, 0], cells[:, 1]]
+        ci, cj = cells[:, 0], cells[:, 1]
+        hit = blocked_local[ci, cj] & ~self.world.prior_local[ci, cj] & ~self.world.projected[ci, cj]
         if hit.any():
             p = samples[inb][np.argmax(hit)]
             return f"path ahead blocked at ({p[0]:.2f}, {p[1]:.2f})"
@@ -780,8 +782,9 @@ class GNCStack:
         pts = scan.points(pose, ok)
         psi = float(pose[2])
         blind = tuple((psi + a, psi + b) for a, b in scan.blind)
-        self.tracks = self.tracker.update(ts, pts, pose[:2], static=self.world.prior, blind=blind,
-                                          static_version=self.world.prior_version)
+        self.tracks = self.tracker.update(
+            ts, pts, pose[:2], static=self.world.prior, blind=blind,
+            static_near=self.world.static_near(self.tracker.cfg.static_tolerance_m))
         if not cfg.dw.predict_moving:
             return None
         movers = [tr for tr in self.tracks if tr.speed >= cfg.dw.moving_min_speed_mps]
@@ -868,7 +871,7 @@ class GNCStack:
         self._update_known_map(t)
         if cfg.dw.predict_moving and cfg.dw.projection_s > 0:
             mv = self.movers(t)
-            if len(mv) or self.world.projected.any():
+            if len(mv) or self.world.projected_any:
                 self.world.set_projected(mv, cfg.dw.projection_s)
         t1 = time.perf_counter()
         plan_ms = 0.0
@@ -904,10 +907,11 @@ class GNCStack:
             if not los.reached:
                 blocked_local = self.world.local_blocked(pos)
                 sensed_blocked = None
-                if cfg.replan.blocked_path and self.world.sensed().any():
+                if cfg.replan.blocked_path and self.world.any_sensed():
                     # static sensed obstacles only: a mover's projected area crossing the
-                    # path is the DW's business, not a reason to re-plan
-                    sensed_blocked = blocked_local & ~self.world.prior_local & ~self.world.projected
+                    # path is the DW's business, not a reason to re-plan (_path_blocked
+                    # takes the prior's and the projected cells out at the cells it tests)
+                    sensed_blocked = blocked_local
                 why = self._replan_reason(t, los, sensed_blocked)
                 if why:
                     tp = time.perf_counter()
@@ -1108,7 +1112,7 @@ class GNCStack:
         proj = self.world.projected
         escape = bool(g.in_bounds(c) and blocked_local[c[0], c[1]]
                       and not (dc.predict_moving and proj[c[0], c[1]]
-                               and not (blocked_local & ~proj)[c[0], c[1]]))
+                               and not (blocked_local[c[0], c[1]] and not proj[c[0], c[1]])))
         if escape:
             # Already inside the local inflation (an obstacle came to us): every trajectory
             # would "intersect" and the DW would brake for ever.  Check against the hull
@@ -1125,8 +1129,8 @@ class GNCStack:
             else:
                 self.encounter_types = {}
         res = self.dw.evaluate(position=pos, velocity=nav.v_xy, target=target, desired_speed=speed,
-                               obstacles=(self.world.occupied() | zl.outline if keep_out
-                                          else self.world.occupied()), blocked=blocked_local,
+                               obstacles=(self.world.occupied_view() | zl.outline if keep_out
+                                          else self.world.occupied_view()), blocked=blocked_local,
                                resolution=g.resolution, origin=g.origin, escape=escape,
                                movers=movers, mover_rules=rules,
                                mover_weights=weights,

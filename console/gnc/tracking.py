@@ -526,6 +526,110 @@ def _edge_kernel(b, r, bc, rc, half, reach, win, margin_m, out):
                 break
 
 
+@numba.njit(cache=True)
+def _regroup_kernel(px, py, lab0, cx, cy, rad, margin, min_points):
+    """:meth:`ObstacleTracker._regroup` on points (px, py) with labels ``lab0`` and the
+    confirmed tracks' predicted centres (cx, cy) and radii: integer work and comparisons on
+    the distances numpy computed as ``hypot(p - c) - rad``, element by element (the same
+    floats), so the same labels and flags."""
+    n = px.shape[0]
+    R = cx.shape[0]
+    L = 0
+    for i in range(n):
+        if lab0[i] + 1 > L:
+            L = lab0[i] + 1
+    d = np.empty((n, R))
+    counts = np.zeros((L, R), dtype=np.int64)
+    size = np.zeros(L, dtype=np.int64)
+    for i in range(n):
+        size[lab0[i]] += 1
+        for k in range(R):
+            v = np.hypot(px[i] - cx[k], py[i] - cy[k])
+            v -= rad[k]
+            d[i, k] = v
+            if v <= margin:
+                counts[lab0[i], k] += 1
+    lab = lab0.copy()
+    # fragments: more than half of the cluster inside one outline, none in another
+    owner = np.zeros(L, dtype=np.int64)
+    frag = np.zeros(L, dtype=np.bool_)
+    n_frag = 0
+    for l in range(L):
+        n_in = 0
+        best = 0
+        for k in range(R):
+            if counts[l, k] > 0:
+                n_in += 1
+            if counts[l, k] > counts[l, best]:
+                best = k
+        owner[l] = best
+        if n_in == 1 and 2 * counts[l, best] > size[l] and size[l] >= min_points:
+            frag[l] = True
+            n_frag += 1
+    if n_frag >= 2:
+        relabel = np.arange(L)
+        first = np.full(R, -1, dtype=np.int64)
+        for l in range(L):  # each fragment joins the first fragment of the same owner
+            if frag[l]:
+                w = owner[l]
+                if first[w] < 0:
+                    first[w] = l
+                relabel[l] = first[w]
+        for i in range(n):
+            lab[i] = relabel[lab[i]]
+    flags = np.zeros(L, dtype=np.bool_)
+    nxt = L
+    for lj in range(L):
+        n_claim = 0
+        for k in range(R):
+            if counts[lj, k] >= min_points:
+                n_claim += 1
+        if n_claim < 2:
+            continue
+        who = np.empty(n_claim, dtype=np.int64)
+        q = 0
+        for k in range(R):
+            if counts[lj, k] >= min_points:
+                who[q] = k
+                q += 1
+        sel = np.nonzero(lab == lj)[0]
+        nearest = np.empty(sel.shape[0], dtype=np.int64)
+        for a in range(sel.shape[0]):
+            bq = 0
+            for q in range(1, n_claim):
+                if d[sel[a], who[q]] < d[sel[a], who[bq]]:
+                    bq = q
+            nearest[a] = who[bq]
+        for q in range(n_claim):
+            w = who[q]
+            if q == 0:
+                for a in range(sel.shape[0]):
+                    if nearest[a] == w:
+                        lab[sel[a]] = lj  # keeps its label
+            else:
+                for a in range(sel.shape[0]):
+                    if nearest[a] == w:
+                        lab[sel[a]] = nxt
+                nxt += 1
+        flags[lj] = True
+    out = np.ones(nxt, dtype=np.bool_)
+    out[:L] = flags
+    return lab, out
+
+
+_WARM = [False]
+
+
+def _warm_kernels() -> None:
+    """Compile (or load from numba's cache) the kernels that run only once tracks are
+    confirmed, with the argument types of the tracker's calls, when the first tracker is
+    made: not in the guidance tick that first sees a confirmed track."""
+    if _WARM[0]:
+        return
+    z = np.zeros(1)
+    _regroup_kernel(z, z, np.zeros(1, dtype=np.int64), z, z, z, 0.1, 1)
+    _WARM[0] = True
+
 # ------------------------------------------------------------------------------ tracker
 class ObstacleTracker:
     """Constant-velocity Kalman tracks of the obstacles the laser scan shows.
@@ -534,6 +638,7 @@ class ObstacleTracker:
     """
 
     def __init__(self, cfg: TrackingConfig | None = None) -> None:
+        _warm_kernels()
         self.cfg = cfg if cfg is not None else TrackingConfig()
         self.gate = chi2_gate(self.cfg.gate_probability)
         self._static = _StaticCache()
@@ -585,7 +690,8 @@ class ObstacleTracker:
     def update(self, t: float, points: np.ndarray, sensor_xy: np.ndarray,
                static: OccupancyGrid | None = None,
                blind: tuple[tuple[float, float], ...] = (),
-               static_version: int | None = None) -> list[Track]:
+               static_version: int | None = None,
+               static_near: np.ndarray | None = None) -> list[Track]:
         """Process one scan taken at time ``t`` [s].
 
         ``points``: the scan's world-frame returns (M, 2); ``sensor_xy``: the sensor's world
@@ -596,6 +702,8 @@ class ObstacleTracker:
         hidden in one is not counted as missed (ch. 6.6.3).  ``static_version``: the map
         owner's change count for ``static`` (:attr:`WorldModel.prior_version`); with it, the
         same grid at the same version reuses the static mask without comparing the map.
+        ``static_near``: that mask itself (``static_near_mask(static, static_tolerance_m)``,
+        kept by the map owner, :meth:`WorldModel.static_near`); then no cache is consulted.
         Returns the confirmed tracks.
         """
         cfg = self.cfg
@@ -607,8 +715,12 @@ class ObstacleTracker:
         if dt > 0.0 and self._x.shape[0]:
             self._predict(dt)
 
-        near = (self._static.get(static, cfg.static_tolerance_m, static_version)
-                if static is not None else None)
+        if static is None:
+            near = None
+        elif static_near is not None:
+            near = static_near
+        else:
+            near = self._static.get(static, cfg.static_tolerance_m, static_version)
         keep = _keep_mask(pts, s, static, near, cfg.min_range_m)
         fpts = pts[keep]
         lab = _point_labels(fpts, s, cfg)
@@ -726,47 +838,12 @@ class ObstacleTracker:
         Returns new labels and a flag per label (True: a piece of a split cluster)."""
         cfg = self.cfg
         rows = np.nonzero(self._conf)[0]
-        L = int(lab.max()) + 1
-        flags = np.zeros(L, dtype=bool)
-        c = self._x[rows, :2]
-        d = np.hypot(pts[:, None, 0] - c[None, :, 0], pts[:, None, 1] - c[None, :, 1])
-        d -= self._rad[rows][None, :]
-        claim = d <= cfg.split_margin_m
-        counts = np.stack([np.bincount(lab[claim[:, i]], minlength=L) for i in range(rows.size)],
-                          axis=1)  # (L, n_conf)
-        size = np.bincount(lab, minlength=L)
-        lab = lab.copy()
-        # fragments: more than half of the cluster inside one outline, none in another
-        inside = counts > 0
-        owner = np.argmax(counts, axis=1)
-        frag = ((inside.sum(axis=1) == 1) & (2 * counts[np.arange(L), owner] > size)
-                & (size >= cfg.min_points))
-        if frag.sum() >= 2:
-            relabel = np.arange(L)
-            for w in np.unique(owner[frag]):
-                group = np.nonzero(frag & (owner == w))[0]
-                relabel[group] = group[0]
-            lab = relabel[lab]
-        claimants = counts >= cfg.min_points
-        multi = np.nonzero(claimants.sum(axis=1) >= 2)[0]
-        if multi.size == 0:
-            return lab, flags
-        new_flags = [flags]
-        nxt = L
-        for lj in multi:
-            sel = np.nonzero(lab == lj)[0]
-            who = np.nonzero(claimants[lj])[0]
-            nearest = who[np.argmin(d[np.ix_(sel, who)], axis=1)]
-            for q, w in enumerate(who):
-                part = sel[nearest == w]
-                if q == 0:
-                    lab[part] = lj  # keeps its label
-                else:
-                    lab[part] = nxt
-                    nxt += 1
-            flags[lj] = True
-        new_flags.append(np.ones(nxt - L, dtype=bool))
-        return lab, np.concatenate(new_flags)
+        return _regroup_kernel(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
+                               np.ascontiguousarray(lab, dtype=np.int64),
+                               np.ascontiguousarray(self._x[rows, 0]),
+                               np.ascontiguousarray(self._x[rows, 1]),
+                               np.ascontiguousarray(self._rad[rows]), float(cfg.split_margin_m),
+                               int(cfg.min_points))
 
     # ---------------------------------------------------------------- Kalman steps
     def _predict(self, dt: float) -> None:
