@@ -81,6 +81,67 @@ def _wall_distance(occ, edt, x, y, ox, oy, res, w):
     return w * res
 
 
+@numba.njit(cache=True)
+def _obstacle_distance(px, py, verts, starts, circ):
+    """``ObstacleWorld.signed_distance`` of one point (px, py), bit for bit: the minimum of
+    ``hypot(p - c) - r`` over the circles ``circ`` (C, 3) and of the signed point-polygon
+    distance over the polygons whose vertices are ``verts[starts[q]:starts[q + 1]]`` (the
+    same expressions element by element as ``_polygons_signed_distance``: the clamped
+    point-segment distance per edge, the sign from the even-odd crossing count); NaN
+    propagates as in numpy's minimum; +inf with no obstacle."""
+    cmin = math.inf
+    for j in range(circ.shape[0]):
+        d = math.hypot(px - circ[j, 0], py - circ[j, 1]) - circ[j, 2]
+        if (d < cmin or math.isnan(d)) and not math.isnan(cmin):
+            cmin = d
+    best = cmin
+    npoly = starts.shape[0] - 1
+    if npoly > 0:
+        pmin = math.inf
+        for q in range(npoly):
+            i0, i1 = starts[q], starts[q + 1]
+            dmin = math.inf
+            cross = 0
+            for k in range(i0, i1):
+                kb = k + 1 if k + 1 < i1 else i0  # np.roll(v, -1): the next vertex
+                a0, a1 = verts[k, 0], verts[k, 1]
+                b0, b1 = verts[kb, 0], verts[kb, 1]
+                e0, e1 = b0 - a0, b1 - a1
+                ee = e0 * e0 + e1 * e1
+                if not ee > 0.0:
+                    ee = 1.0
+                wx, wy = px - a0, py - a1
+                sg = (wx * e0 + wy * e1) / ee
+                if sg < 0.0:
+                    sg = 0.0
+                elif sg > 1.0:
+                    sg = 1.0
+                d = math.hypot(wx - sg * e0, wy - sg * e1)
+                if (d < dmin or math.isnan(d)) and not math.isnan(dmin):
+                    dmin = d
+                if (a1 > py) != (b1 > py) and px < a0 + (py - a1) * e0 / e1:
+                    cross += 1
+            v = -dmin if cross % 2 == 1 else dmin
+            if (v < pmin or math.isnan(v)) and not math.isnan(pmin):
+                pmin = v
+        if (pmin < best or math.isnan(pmin)) and not math.isnan(best):
+            best = pmin
+    return best
+
+
+_WARM = [False]
+
+
+def warmup() -> None:
+    """Compile (or load from numba's disk cache) :func:`_obstacle_distance` with the argument
+    types of :meth:`SimBackend._obstacle_distance`; the first backend of a process does it
+    when it is made, so no run compiles it mid-loop."""
+    if not _WARM[0]:
+        _WARM[0] = True
+        _obstacle_distance(0.0, 0.0, np.array([[1.0, 0.0], [2.0, 0.0], [2.0, 1.0]]),
+                           np.array([0, 3], dtype=np.int64), np.array([[0.0, 1.0, 0.2]]))
+
+
 class SimBackend:
     """A simulated C/S Saucer in the scenario's world."""
 
@@ -103,10 +164,11 @@ class SimBackend:
                                    nan_intervals=faults.mocap_nan)
         self.slam = SimulatedSlam(faults.slam, rate_hz=config.lidar.rate_hz)
         self.walls = WallClearance(scenario.truth_map)
-        self._bounds: list[tuple[object, float]] = []
-        self._bounds_of: ObstacleWorld | None = None
+        self._bounds: list[tuple[object, float, np.ndarray | None]] = []
+        self._bounds_of: tuple | None = None
         self._clear_key: tuple = ()
         self.dt = config.loop.sim_dt_s
+        warmup()
         self.reset()
 
     def reset(self) -> None:
@@ -252,20 +314,54 @@ class SimBackend:
         hull = self.config.vessel.hull_radius_m
         d = self.walls.distance(xy)
         if self.scenario.obstacles:
-            d = min(d, float(self.world.signed_distance(xy[None, :], t, include_virtual=True)[0]))
+            d = min(d, self._obstacle_distance(float(xy[0]), float(xy[1]), t))
         return d - hull
 
-    def _obstacle_bounds(self) -> list[tuple[object, float]]:
-        """(obstacle, radius of a circle about its position that holds it) of every obstacle
-        of the world: |p - position(t)| - radius is a lower bound of its signed distance
-        (the shapes move rigidly with their position)."""
-        if self._bounds_of is not self.world:
+    def _obstacle_distance(self, x: float, y: float, t: float) -> float:
+        """``self.world.signed_distance([[x, y]], t, include_virtual=True)[0]``, the same
+        number, from the compiled :func:`_obstacle_distance` and the cached local shapes
+        (the world vertices ``local + position(t)`` = ``polygon(t)`` written into fresh
+        buffers, so concurrent callers do not share them)."""
+        self._obstacle_shapes()
+        verts, starts, circ, where = self._shape_buf
+        verts, circ = np.empty_like(verts), circ.copy()  # circ holds the radii
+        for o, _r, loc, k in where:
+            p = o.position(t)
+            if loc is None:
+                circ[k, 0], circ[k, 1] = p[0], p[1]
+            else:
+                np.add(loc, p, out=verts[starts[k]:starts[k + 1]])
+        return float(_obstacle_distance(x, y, verts, starts, circ))
+
+    def _obstacle_shapes(self) -> list[tuple[object, float, np.ndarray | None]]:
+        """(obstacle, radius of a circle about its position that holds it, its
+        ``local_polygon()`` or None for a circle) of every obstacle of the world:
+        |p - position(t)| - radius is a lower bound of its signed distance (the shapes move
+        rigidly with their position), and ``local + position(t)`` is ``polygon(t)``."""
+        obs = self.world.obstacles  # a tuple: a new one whenever the set changes
+        if self._bounds_of is not obs:
             out = []
-            for o in self.world.obstacles:
+            for o in obs:
                 loc = o.local_polygon()
                 r = float(o.radius) if loc is None else float(np.max(np.hypot(loc[:, 0], loc[:, 1])))
-                out.append((o, r))
-            self._bounds, self._bounds_of = out, self.world
+                out.append((o, r, None if o.kind == "circle" else loc))
+            self._bounds, self._bounds_of = out, obs
+            # the buffers of _obstacle_distance: polygons in order, circles in order
+            polys = [loc for _o, _r, loc in out if loc is not None]
+            starts = np.zeros(len(polys) + 1, dtype=np.int64)
+            np.cumsum([len(v) for v in polys], out=starts[1:])
+            verts = np.zeros((int(starts[-1]), 2))
+            circ = np.array([[0.0, 0.0, float(o.radius)] for o, _r, loc in out if loc is None],
+                            dtype=float).reshape(-1, 3)
+            where, kp, kc = [], 0, 0
+            for o, r, loc in out:
+                if loc is None:
+                    where.append((o, r, None, kc))
+                    kc += 1
+                else:
+                    where.append((o, r, loc, kp))
+                    kp += 1
+            self._shape_buf = (verts, starts, circ, where)
         return self._bounds
 
     def _update_clearance(self) -> None:
@@ -277,7 +373,7 @@ class SimBackend:
             x, y = float(xy[0]), float(xy[1])
             hull = self.config.vessel.hull_radius_m
             lb = self.walls.distance(xy)
-            for o, r in self._obstacle_bounds():
+            for o, r, _loc in self._obstacle_shapes():
                 p = o.position(self.t)
                 lb = min(lb, math.hypot(x - float(p[0]), y - float(p[1])) - r - 1e-9)
             if lb - hull >= self.min_clearance_m:

@@ -83,7 +83,11 @@ class MotionCapture:
         The first call samples at once; later samples follow on the grid t_0 + k/rate_hz
         (a call that comes late takes the due sample and skips any missed ones).
         """
-        if not self._grid.due(t):
+        g = self._grid
+        nt = g._next_t
+        if nt is not None and t < nt - g._eps:  # SampleGrid.due's first test, without the call
+            return None
+        if not g.due(t):
             return None
 
         rand_frozen = self._random_frozen(t, rng)

@@ -230,6 +230,68 @@ def test_compiled_paths_are_bit_identical_to_references() -> None:
         assert wc.distance(xy) == want
 
 
+def test_obstacle_distance_and_fusion_mean_are_numpys_bits() -> None:
+    """The simulator's compiled obstacle distance is ``ObstacleWorld.signed_distance`` bit for
+    bit (random boxes, polygons and circles, moving, points inside and out), and the
+    fusion's window mean is ``np.mean``'s."""
+    from collections import deque
+
+    from console.gnc.fusion import _mean
+    from console.missions.obstacles import Obstacle, ObstacleWorld
+    from console.runtime.loop import SimClock
+    from sim.backend import SimBackend
+
+    rng = np.random.default_rng(7)
+    sc = load_scenario("three-vessels")
+    b = SimBackend(sc, sc.config, SimClock(), seed=0)
+    for _ in range(150):
+        obs = []
+        for _k in range(int(rng.integers(1, 5))):
+            kind = rng.choice(["box", "circle", "polygon"])
+            c = (float(rng.uniform(0, 10)), float(rng.uniform(0, 6)))
+            vel = (float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-0.2, 0.2)))
+            if kind == "box":
+                obs.append(Obstacle("box", c, size=tuple(rng.uniform(0.05, 2, 2)),
+                                    heading_rad=float(rng.uniform(-3, 3)), velocity=vel))
+            elif kind == "circle":
+                obs.append(Obstacle("circle", c, radius=float(rng.uniform(0.05, 1)), velocity=vel))
+            else:
+                a = np.sort(rng.uniform(0, 2 * math.pi, int(rng.integers(3, 8))))
+                r = rng.uniform(0.1, 1.5, a.shape[0])
+                obs.append(Obstacle("polygon", c, points=tuple(zip(r * np.cos(a), r * np.sin(a)))))
+        b.world = world = ObstacleWorld(obs)
+        t = float(rng.uniform(0, 50))
+        p0 = obs[0].position(t)
+        for xy in [*rng.uniform([-2, -2], [12, 8], (6, 2)), *(p0 + rng.uniform(-0.3, 0.3, (6, 2)))]:
+            want = float(world.signed_distance(xy[None, :], t, include_virtual=True)[0])
+            assert b._obstacle_distance(float(xy[0]), float(xy[1]), t) == want
+    for _ in range(2000):
+        d = deque(np.abs(rng.normal(0, 10.0 ** rng.uniform(-6, 0), int(rng.integers(1, 40)))))
+        assert _mean(d) == float(np.mean(d))
+
+
+def test_lazy_snapshot_is_the_published_one() -> None:
+    """The headless runner's lazy snapshot (built when read) holds what the eager one,
+    published at the end of the tick, holds."""
+    from console.runtime.session import Session
+
+    sc = replace(load_scenario("open-water"), time_limit_s=3.0)
+    loops = []
+    for lazy in (False, True):
+        lp = Session.simulated(sc, seed=0, config=sc.config).loop
+        lp.lazy_snapshot = lazy
+        loops.append(lp)
+    for _ in range(120):
+        for lp in loops:
+            lp.step()
+        a, b = (lp.snapshot for lp in loops)
+        assert (a.t, a.mode, a.replans, a.events_total, a.fusion_ticks) == \
+            (b.t, b.mode, b.replans, b.events_total, b.fusion_ticks)
+        assert np.array_equal(a.nav.eta, b.nav.eta) and a.nav.weights == b.nav.weights
+        assert np.array_equal(a.thrust, b.thrust) and a.mission == b.mission
+        assert a.nav.health == b.nav.health
+
+
 def test_same_seed_same_report() -> None:
     """Two runs of a short encounter (a moving vessel, the LIDAR, the tracker, the safety
     layer) with one seed give the same report and traces, timing fields aside."""

@@ -83,6 +83,7 @@ def run_scenario(
     session = Session.simulated(scenario, seed=seed, config=cfg, realtime=realtime,
                                 virtual_source=virtual_source(scenario))
     backend, stack, loop = session.backend, session.stack, session.loop
+    loop.lazy_snapshot = True  # every reader below runs in the loop's thread between ticks
 
     moving = scenario.moving_obstacles
     header = ["t", "x", "y", "psi", "vx", "vy"]
@@ -124,39 +125,46 @@ def run_scenario(
     def should_stop(t: float) -> bool:
         # called after every control tick: the backend holds the command of this tick
         truth = backend.state.eta
-        snap = loop.snapshot  # the stack as this tick left it
-        nav = snap.nav
+        # The stack as this tick left it. This runs in the loop's thread between ticks, so
+        # its state is what the tick's snapshot holds (nav, mode and slam_pose are the same
+        # objects/values); reading it here spares building a snapshot per tick
+        # (loop.lazy_snapshot).
+        nav = stack.nav
         valid = nav is not None and nav.valid
+        tx, ty, _ = truth.tolist()  # Python floats: the same values, fewer numpy scalars
         if valid:
-            e = float(np.hypot(nav.eta[0] - truth[0], nav.eta[1] - truth[1]))
+            ex, ey, _ = nav.eta.tolist()
+            e = float(np.hypot(ex - tx, ey - ty))
             err_sq.append(e * e)
             if e > err_max[0]:
                 err_max[0] = e
+        else:
+            ex = ey = float("nan")
         fr = loop.last_frame
         if fr is not None:
             p = fr.pose
-            if fr.pose_new and p is not None and math.isfinite(p[0]) and math.isfinite(p[1]) \
-                    and math.isfinite(p[2]):
-                src_err["mocap"].append(float(np.hypot(p[0] - truth[0], p[1] - truth[1])))
+            if fr.pose_new and p is not None:
+                p0, p1, p2 = p.tolist()
+                if math.isfinite(p0) and math.isfinite(p1) and math.isfinite(p2):
+                    src_err["mocap"].append(float(np.hypot(p0 - tx, p1 - ty)))
             if hector:
                 # the in-loop SLAM's newest pose against the truth at its scan
-                if fr.scan_new and snap.slam_pose is not None and fr.scan_pose is not None:
-                    src_err["slam"].append(float(np.hypot(*(snap.slam_pose[:2] - fr.scan_pose[:2]))))
+                slam_pose = stack.slam_pose
+                if fr.scan_new and slam_pose is not None and fr.scan_pose is not None:
+                    src_err["slam"].append(float(np.hypot(*(slam_pose[:2] - fr.scan_pose[:2]))))
             elif fr.slam_new and fr.slam_pose is not None:
                 src_err["slam"].append(float(np.hypot(*(fr.slam_pose[:2] - truth[:2]))))
         w = getattr(nav, "weights", None) or {}
-        f = backend.f_cmd
+        f0, f1, f2 = backend.f_cmd.tolist()
         ctrl_rows.append([
-            round(t, 4), float(truth[0]), float(truth[1]),
-            float(nav.eta[0]) if valid else float("nan"), float(nav.eta[1]) if valid else float("nan"),
-            float(f[0]), float(f[1]), float(f[2]),
+            round(t, 4), tx, ty, ex, ey, f0, f1, f2,
             float(w.get("mocap", 0.0)), float(w.get("slam", 0.0)),
             1.0 if valid else 0.0, 1.0 if getattr(nav, "dead_reckoning", False) else 0.0,
-            1.0 if snap.mode == Mode.FAILSAFE else 0.0,
+            1.0 if stack.mode == Mode.FAILSAFE else 0.0,
         ])
         if rec is not None:
             rec.record_control(t, loop, truth=truth)
-        return backend.collided or snap.mode == Mode.REACHED
+        return backend.collided or stack.mode == Mode.REACHED
 
     rec_summary = None
     if rec is not None:

@@ -73,6 +73,14 @@ class FusionResult:
         return self.eta is not None
 
 
+def _mean(d) -> float:
+    """``float(np.mean(d))`` of a non-empty deque of floats, bit for bit: ``np.mean`` is the
+    ``np.add.reduce`` of the same float64 array divided by the count, without its wrapper
+    (and the array is made from the deque without numpy's generic sequence path)."""
+    k = len(d)
+    return float(np.add.reduce(np.fromiter(d, float, k))) / k
+
+
 class _Source:
     """Windows and switching state of one position source."""
 
@@ -113,8 +121,8 @@ class PositionFusion:
         c = self.cfg
         if not s.res_pos:
             return s.prior
-        mp = float(np.mean(s.res_pos))
-        mr = float(np.mean(s.res_psi))
+        mp = _mean(s.res_pos)
+        mr = _mean(s.res_psi)
         if c.residual_is_variance:
             sp, sr = math.sqrt(max(mp, 0.0)), math.sqrt(max(mr, 0.0))
         else:
@@ -151,7 +159,8 @@ class PositionFusion:
                 if (d[0] > c.instant_deviation_limit_m or d[1] > c.instant_deviation_limit_m
                         or d[2] > c.instant_deviation_limit_rad):
                     return "instant_deviation"
-                m = np.mean(np.array(s.dev), axis=0)  # eq. 6.35
+                dev = np.array(s.dev)
+                m = np.add.reduce(dev, axis=0) / dev.shape[0]  # eq. 6.35 (np.mean, bit for bit)
                 if (m[0] > c.mean_deviation_limit_m or m[1] > c.mean_deviation_limit_m
                         or m[2] > c.mean_deviation_limit_rad):  # eq. 6.36
                     return "mean_deviation"

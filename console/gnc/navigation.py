@@ -119,12 +119,14 @@ class Navigator:
             o.reset()
         self._tracks = {n: _Track() for n in self.names}
         self._t: float | None = None
-        self._tau_lag = np.zeros(3)
+        self._tau_lag = (0.0, 0.0, 0.0)
         self._next_fusion: float | None = None
         self._last_fusion_t: float | None = None
         self._started = False
         self._fix_sigma = float(self.config.observer.pos_sigma0_m)
         self.last_fusion: FusionResult | None = None
+        self._health_of: tuple | None = None
+        """(the FusionResult, [(source, ok, reason, weight)]) that :meth:`_estimate` made."""
         self.fusion_ticks = 0
         self.fixes = 0
         self._counting = False
@@ -159,7 +161,8 @@ class Navigator:
         t = float(t)
         dt = 0.0 if self._t is None else max(0.0, t - self._t)
         self._t = t if self._t is None else max(t, self._t)
-        tau = self._produced_force(np.asarray(tau_body, dtype=float).reshape(3), dt)
+        ta = np.asarray(tau_body, dtype=float).reshape(3)
+        tau = self._produced_force(float(ta[0]), float(ta[1]), float(ta[2]), dt)
         for n in self.names:
             self._source_tick(n, poses.get(n), dt, tau, t)
         y_main: np.ndarray | None = None
@@ -176,24 +179,29 @@ class Navigator:
         return self.latest
 
     # ------------------------------------------------------------------ parts
-    def _produced_force(self, tau_cmd: np.ndarray, dt: float) -> np.ndarray:
+    def _produced_force(self, c0: float, c1: float, c2: float,
+                        dt: float) -> tuple[float, float, float]:
         """The body force the thrusters produce on average over the last ``dt`` under the
-        command ``tau_cmd`` held over it: the first-order thruster lag of the vessel model
-        (DESIGN §3, ``vessel.thruster_time_constant_s``; linear, so it acts on τ = T f as on
-        f).  Without it the observers see every thrust change 0.1 s early, which is ~1 cm of
-        position error while the vessel accelerates."""
-        if not np.all(np.isfinite(tau_cmd)):
-            tau_cmd = np.zeros(3)
+        command ``tau_cmd`` = (c0, c1, c2) held over it: the first-order thruster lag of the
+        vessel model (DESIGN §3, ``vessel.thruster_time_constant_s``; linear, so it acts on
+        τ = T f as on f).  Without it the observers see every thrust change 0.1 s early,
+        which is ~1 cm of position error while the vessel accelerates.  Scalar arithmetic,
+        the same IEEE operations in the same order as the 3-vector expressions it replaced."""
+        if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
+            c0 = c1 = c2 = 0.0
         tf = float(self.config.vessel.thruster_time_constant_s)
         if not self.nc.model_thruster_lag or tf <= 0.0 or dt <= 0.0:
-            self._tau_lag = tau_cmd.copy()
-            return tau_cmd
+            self._tau_lag = (c0, c1, c2)
+            return c0, c1, c2
         a = math.exp(-dt / tf)
-        mean = tau_cmd + (self._tau_lag - tau_cmd) * (tf / dt) * (1.0 - a)
-        self._tau_lag = tau_cmd + (self._tau_lag - tau_cmd) * a
+        k = tf / dt
+        b = 1.0 - a
+        l0, l1, l2 = self._tau_lag
+        mean = (c0 + (l0 - c0) * k * b, c1 + (l1 - c1) * k * b, c2 + (l2 - c2) * k * b)
+        self._tau_lag = (c0 + (l0 - c0) * a, c1 + (l1 - c1) * a, c2 + (l2 - c2) * a)
         return mean
 
-    def _source_tick(self, n: str, y, dt: float, tau: np.ndarray, t: float) -> None:
+    def _source_tick(self, n: str, y, dt: float, tau: tuple[float, float, float], t: float) -> None:
         tr = self._tracks[n]
         obs = self.source_observers[n]
         inject = None
@@ -202,23 +210,27 @@ class Navigator:
             tr.last = ya.copy()
             tr.last_t = t
             tr.fresh = True
-            if np.all(np.isfinite(ya)):
-                tr.held = tr.prev is not None and np.array_equal(ya, tr.prev)
-                tr.prev = ya.copy()
+            v = tuple(ya.tolist())
+            if math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2]):
+                # (tr.prev holds finite floats: == is numpy's array_equal on them)
+                tr.held = tr.prev is not None and v == tr.prev
+                tr.prev = v
                 if not tr.held:
-                    inject = ya
+                    inject = v
             else:
                 tr.held = False
-        nu0 = self.main.state.nu if self._started else None
         if not tr.started:
             if inject is not None:
-                obs.reset(inject, nu0)
+                obs.reset(np.array(inject), self.main.state.nu if self._started else None)
                 tr.started = True
             return
-        if inject is not None and obs.state.age_s + dt > self.nc.source_reinit_s:
-            obs.reset(inject, nu0 if nu0 is not None else obs.state.nu)
+        if inject is not None and obs.age_s + dt > self.nc.source_reinit_s:
+            obs.reset(np.array(inject), self.main.state.nu if self._started else obs.state.nu)
             return
-        obs.update(dt, inject, tau)
+        if inject is None:
+            obs.advance(dt, False, 0.0, 0.0, 0.0, tau[0], tau[1], tau[2])
+        else:
+            obs.advance(dt, True, inject[0], inject[1], inject[2], tau[0], tau[1], tau[2])
         if inject is not None and dt > 0.0:
             tr.injected = True
 
@@ -228,7 +240,7 @@ class Navigator:
         for n, tr in self._tracks.items():
             ok = tr.last is not None and t - tr.last_t <= self.nc.source_timeout_s
             poses[n] = tr.last if ok else None
-            residuals[n] = self.source_observers[n].state.residual if tr.injected else None
+            residuals[n] = self.source_observers[n].residual if tr.injected else None
             tr.injected = False
         fr = self.fusion.update(poses, residuals)
         self.last_fusion = fr
@@ -273,7 +285,7 @@ class Navigator:
         psi = ssa(psi0 + float(sum(w * ssa(float(p) - psi0) for w, p in zip(wh, P[:, 2]))))
         return np.array([xy[0], xy[1], psi])
 
-    def _main_tick(self, dt: float, y: np.ndarray | None, tau: np.ndarray) -> None:
+    def _main_tick(self, dt: float, y: np.ndarray | None, tau: tuple[float, float, float]) -> None:
         obs = self.main
         if not self._started:
             if y is not None:
@@ -281,13 +293,17 @@ class Navigator:
                 self._started = True
                 self.fixes += 1
             return
-        if y is not None and obs.state.dead_reckoning:
+        if y is not None and obs.dead_reckoning:
             st = obs.state
             if math.hypot(float(y[0] - st.eta[0]), float(y[1] - st.eta[1])) > self.nc.reinit_jump_m:
                 obs.reset(y, st.nu)
                 self.fixes += 1
                 return
-        obs.update(dt, y, tau)
+        if y is None:
+            obs.advance(dt, False, 0.0, 0.0, 0.0, tau[0], tau[1], tau[2])
+        else:
+            y0, y1, y2 = np.asarray(y, dtype=float).reshape(3).tolist()
+            obs.advance(dt, True, y0, y1, y2, tau[0], tau[1], tau[2])
         if y is not None:
             self.fixes += 1
 
@@ -295,22 +311,26 @@ class Navigator:
         oc = self.config.observer
         nc = self.nc
         fr = self.last_fusion
+        static = self._health_of
+        if static is None or static[0] is not fr:  # (ok, reason, weight) per source, per fusion
+            parts = []
+            for n in self._tracks:
+                h = fr.health[n] if fr is not None else {"ok": False, "reason": "missing"}
+                parts.append((n, bool(h["ok"]), str(h["reason"]),
+                              float(fr.weights[n]) if fr is not None else 0.0))
+            self._health_of = static = (fr, parts)
         health: dict[str, dict] = {}
-        for n, tr in self._tracks.items():
-            h = fr.health[n] if fr is not None else {"ok": False, "reason": "missing"}
-            age = t - tr.last_t if math.isfinite(tr.last_t) else None
-            health[n] = {"ok": bool(h["ok"]), "reason": str(h["reason"]),
-                         "weight": float(fr.weights[n]) if fr is not None else 0.0,
-                         "age_s": None if age is None else round(float(age), 3)}
+        for (n, ok, why, w), tr in zip(static[1], self._tracks.values()):
+            lt = tr.last_t
+            health[n] = {"ok": ok, "reason": why, "weight": w,
+                         "age_s": round(float(t - lt), 3) if math.isfinite(lt) else None}
         weights = {n: health[n]["weight"] for n in self.names}
         if not self._started:
             return NavigationEstimate(t, np.zeros(3), np.zeros(2), 0.0, False, math.inf, "none",
                                       weights=weights, health=health, sigma_pos_m=math.inf,
                                       reason="no position yet", speed_scale=0.0)
-        st = self.main.state
-        age = float(st.age_s)
+        eta, v_xy, r, age, dr = self.main.estimate_parts()  # = main.state's, no snapshot
         sigma = self._fix_sigma + oc.pos_sigma_growth_mps * age
-        dr = bool(st.dead_reckoning)
         reason = ""
         failsafe = False
         if age > nc.dead_reckoning_s:
@@ -335,6 +355,6 @@ class Navigator:
         else:
             source = "observer"
         return NavigationEstimate(
-            t, np.array(st.eta), st.v_xy, float(st.nu[2]), not failsafe, age, source,
+            t, eta, v_xy, r, not failsafe, age, source,
             weights=weights, health=health, sigma_pos_m=float(sigma), dead_reckoning=dr,
             failsafe=failsafe, reason=reason, speed_scale=0.0 if failsafe else scale)

@@ -224,21 +224,57 @@ class PassiveObserver:
             x[3:6] = np.asarray(nu0, dtype=float).reshape(3)
         self._x = x
         """[η̂, ν̂, b̂] (9,), advanced in place by the kernel."""
-        self._residual = _frozen_copy(np.full(3, np.nan))
-        self._state = self._snapshot()
+        self._res3: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        self._residual: np.ndarray | None = None
+        """ỹ as a read-only array, made from ``_res3`` when first asked for."""
+        self._state: ObserverState | None = None
 
     @property
     def state(self) -> ObserverState:
-        """The latest snapshot (also returned by :meth:`update`)."""
-        return self._state
+        """The latest snapshot (also returned by :meth:`update`). Made when first read
+        after an update (from the state the update left), so an update nobody reads the
+        state of costs no snapshot."""
+        st = self._state
+        if st is None:
+            self._state = st = self._snapshot()
+        return st
+
+    @property
+    def age_s(self) -> float:
+        """``state.age_s`` without making the snapshot."""
+        return float(self._age)
+
+    @property
+    def dead_reckoning(self) -> bool:
+        """``state.dead_reckoning`` without making the snapshot."""
+        return bool(self._age >= self.cfg.dead_reckoning_after_s)
+
+    @property
+    def residual(self) -> np.ndarray:
+        """``state.residual`` (read-only) without making the snapshot."""
+        res = self._residual
+        if res is None:
+            self._residual = res = _frozen_copy(self._res3)
+        return res
+
+    def estimate_parts(self) -> tuple[np.ndarray, np.ndarray, float, float, bool]:
+        """(η̂ copy (writable), ``state.v_xy``, r̂, ``age_s``, ``dead_reckoning``) without
+        making the snapshot; the same numbers as reading them from :attr:`state`."""
+        x = self._x
+        x0, x1, x2, x3, x4, x5 = x[:6].tolist()
+        c, s = math.cos(x2), math.sin(x2)
+        age = self._age
+        return (np.array((x0, x1, x2)), np.array([c * x3 - s * x4, s * x3 + c * x4]), x5,
+                float(age), bool(age >= self.cfg.dead_reckoning_after_s))
 
     def _snapshot(self) -> ObserverState:
         x = _frozen_copy(self._x)  # one copy; its slices are read-only views
         age = self._age
         cfg = self.cfg
+        res = self.residual
         return ObserverState(
             eta=x[0:3], nu=x[3:6], b=x[6:9],
-            residual=self._residual,  # read-only, replaced (never changed) by update
+            residual=res,  # read-only, replaced (never changed) by update
             dead_reckoning=bool(age >= cfg.dead_reckoning_after_s),
             age_s=float(age),
             sigma_pos_m=float(cfg.pos_sigma0_m + cfg.pos_sigma_growth_mps * age),
@@ -246,39 +282,47 @@ class PassiveObserver:
 
     def update(self, dt: float, y: np.ndarray | None, tau_body: np.ndarray) -> ObserverState:
         """Advance by ``dt`` [s] (>= 0) and inject ``y`` (pose at the end of the interval)."""
+        tau_a = np.asarray(tau_body, dtype=float).reshape(3)
+        if y is None:
+            self.advance(dt, False, 0.0, 0.0, 0.0, float(tau_a[0]), float(tau_a[1]), float(tau_a[2]))
+        else:
+            ya = np.asarray(y, dtype=float).reshape(3)
+            self.advance(dt, True, float(ya[0]), float(ya[1]), float(ya[2]),
+                         float(tau_a[0]), float(tau_a[1]), float(tau_a[2]))
+        return self.state
+
+    def advance(self, dt: float, has_y: bool, y0: float, y1: float, y2: float,
+                tx: float, ty: float, tn: float) -> None:
+        """:meth:`update` with the measurement (``has_y``: y = (y0, y1, y2)) and the force
+        as floats, and no snapshot made (read :attr:`state` for it)."""
         dt = float(dt)
         if not (dt >= 0.0) or not math.isfinite(dt):
             raise ValueError(f"dt must be finite and >= 0, got {dt}")
-        tau_a = np.asarray(tau_body, dtype=float).reshape(3)
-        tx, ty, tn = float(tau_a[0]), float(tau_a[1]), float(tau_a[2])
         if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tn)):
             tx = ty = tn = 0.0
-        meas_xy = None
+        meas = False
+        mx = my = 0.0
         d0 = 0.0  # heading innovation against ψ̂ at the start of the interval, wrapped once
         x = self._x
-        if y is not None:
-            ya = np.asarray(y, dtype=float).reshape(3)
-            y0, y1, y2 = float(ya[0]), float(ya[1]), float(ya[2])
-            if math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2):
-                meas_xy = (y0, y1)
-                d0 = ssa(y2 - float(x[2]))
-        if meas_xy is not None:
-            # Innovation against the prediction at the measurement time (Euler, for the report).
+        if has_y and math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2):
+            meas = True
+            mx, my = y0, y1
             x0, x1, x2, x3, x4, x5 = x[:6].tolist()
+            d0 = ssa(y2 - x2)
+            # Innovation against the prediction at the measurement time (Euler, for the report).
             c, sn = math.cos(x2), math.sin(x2)
             px = x0 + dt * (c * x3 - sn * x4)
             py = x1 + dt * (sn * x3 + c * x4)
-            self._residual = _frozen_copy([meas_xy[0] - px, meas_xy[1] - py, _wrap(d0 - dt * x5)])
+            self._res3 = (mx - px, my - py, _wrap(d0 - dt * x5))
+            self._residual = None
         if dt > 0.0:
             n = max(1, int(math.ceil(dt / self.cfg.max_step_s - 1e-9)))
-            mx, my = meas_xy if meas_xy is not None else (0.0, 0.0)
-            _integrate(self.params, x, n, dt / n, meas_xy is not None, mx, my, d0, tx, ty, tn)
-        if meas_xy is not None and dt > 0.0:
+            _integrate(self.params, x, n, dt / n, meas, mx, my, d0, tx, ty, tn)
+        if meas and dt > 0.0:
             self._age = 0.0
         else:
             self._age += dt  # (a measurement with dt = 0 cannot be injected)
-        self._state = self._snapshot()
-        return self._state
+        self._state = None
 
 
 class ObserverEstimator:

@@ -83,15 +83,31 @@ class GNCLoop:
         """The :class:`~console.runtime.safety.LoopWatchdog` watching this loop, set by whoever
         started it: every tick holds zero thrust (a latched stop) while it is not alive or
         says the loop limps."""
-        self.snapshot: Snapshot = stack.snapshot()
+        self.lazy_snapshot = False
+        """Build the end-of-tick :class:`Snapshot` only when :attr:`snapshot` is read, not
+        after every tick. Only for a caller that reads it in the loop's own thread between
+        ticks (the headless runner): there the lazily built snapshot is the one the tick
+        would have published. Another thread must see an eager one (the default)."""
+        self._snapshot: Snapshot | None = stack.snapshot()
+
+    @property
+    def snapshot(self) -> Snapshot:
         """The stack as the last tick left it: one immutable :class:`Snapshot`, published at
         the end of every tick. The runtime, the recorder and the runners read this, never
         the stack's working state."""
+        snap = self._snapshot
+        if snap is None:
+            self._snapshot = snap = self.stack.snapshot()
+        return snap
+
+    @snapshot.setter
+    def snapshot(self, snap: Snapshot) -> None:
+        self._snapshot = snap
 
     def publish(self) -> Snapshot:
         """Publish the stack's state now (the loop does after every tick; the runtime also
         after commands applied while the timeline is paused)."""
-        self.snapshot = snap = self.stack.snapshot()
+        self._snapshot = snap = self.stack.snapshot()
         return snap
 
     def step(self, *, drain: Callable[[float], None] | None = None,
@@ -133,7 +149,10 @@ class GNCLoop:
             self.stack.thrust_overridden(f)
         self.backend.command(f)
         self._k += 1
-        self.publish()
+        if self.lazy_snapshot:
+            self._snapshot = None  # built by the first read (see lazy_snapshot)
+        else:
+            self.publish()
         self.heartbeat = time.monotonic()
         return t, g_ms
 

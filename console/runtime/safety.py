@@ -220,11 +220,6 @@ class SafetyMonitor:
         fresh scan, a sweep shorter than ``still_mps`` · horizon (standing still: velocity
         noise next to an obstacle must not hold a stop), or a sweep that gets no nearer to
         the points than the hull is now, by that much (moving away, sliding along a wall)."""
-        pts = self._points
-        if pts.shape[0] == 0:
-            return math.inf, math.inf
-        if t is not None and t - self._points_t > self.cfg.scan_max_age_s:
-            return math.inf, math.inf
         v = np.asarray(v_xy, dtype=float)
         p = np.asarray(pos, dtype=float)
         if accel_xy is None:
@@ -233,7 +228,18 @@ class SafetyMonitor:
         else:
             a = np.asarray(accel_xy, dtype=float)
             ax, ay, has_acc = float(a[0]), float(a[1]), True
-        clr, at = _sweep_clearance(np.ascontiguousarray(pts, dtype=float), float(p[0]), float(p[1]), float(v[0]), float(v[1]),
+        return self._predicted(float(p[0]), float(p[1]), float(v[0]), float(v[1]), t,
+                               has_acc, ax, ay)
+
+    def _predicted(self, px: float, py: float, vx: float, vy: float, t: float | None,
+                   has_acc: bool, ax: float, ay: float) -> tuple[float, float]:
+        """:meth:`predicted_clearance` with its arguments as floats."""
+        pts = self._points
+        if pts.shape[0] == 0:
+            return math.inf, math.inf
+        if t is not None and t - self._points_t > self.cfg.scan_max_age_s:
+            return math.inf, math.inf
+        clr, at = _sweep_clearance(np.ascontiguousarray(pts, dtype=float), px, py, vx, vy,
                                    has_acc, ax, ay, self._tau, self.hull_m,
                                    float(self.cfg.slow_clearance_m),
                                    float(self.cfg.still_mps * self.cfg.horizon_s))
@@ -361,12 +367,15 @@ class SafetyMonitor:
                 valid = False
         if valid and cfg.collision_monitor:
             t0 = time.perf_counter()
-            acc = None
+            has_acc, ax, ay = False, 0.0, 0.0
             if fc is not None:
-                tau = self._T @ fc
+                tx, ty, _ = (self._T @ fc).tolist()
                 c, s = math.cos(psi), math.sin(psi)
-                acc = np.array([c * tau[0] - s * tau[1], s * tau[0] + c * tau[1]]) / self.mass_kg
-            clr, at = self.predicted_clearance(np.asarray(nav.eta, dtype=float)[:2], v, t, acc)
+                m = self.mass_kg  # the acceleration the command asks for, world frame
+                has_acc, ax, ay = True, (c * tx - s * ty) / m, (s * tx + c * ty) / m
+            eta = np.asarray(nav.eta, dtype=float)
+            clr, at = self._predicted(float(eta[0]), float(eta[1]), float(v[0]), float(v[1]), t,
+                                      has_acc, ax, ay)
             ms = (time.perf_counter() - t0) * 1e3
             self._monitor_ms_sum += ms
             self._monitor_n += 1
