@@ -127,6 +127,8 @@ def test_api_record_list_download(rt, tmp_path):
         assert c.get(row["url"]).status_code == 409  # still being written
         assert c.get("/api/state").json()["recording"]["on"] is True
         _run_for(rt, 2.0)
+        # the live count of the writer (a process: it counts once it runs)
+        rt.wait_for(lambda s: s.recording["messages"] > 0, timeout=30.0)
         r = c.post("/api/recording", json={"on": False})
         assert r.status_code == 200 and r.json()["last"]["name"] == name
         assert c.post("/api/recording", json={"on": False}).status_code == 409
@@ -274,7 +276,7 @@ def test_fast_message_path_writes_what_mcap_writes(tmp_path):
                              rng.integers(1, 900, 3000))]
     files = {}
     for fast in (True, False):
-        rec = Recorder(tmp_path / f"{fast}.mcap", Config(), chunk_size=8192)
+        rec = Recorder(tmp_path / f"{fast}.mcap", Config(), chunk_size=8192, writer="thread")
         rec.fast_messages = fast
         rec.flush_s = 1e9          # no time-based chunk ends: the two files chunk alike
         rec.start(defer_header=True)

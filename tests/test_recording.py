@@ -375,3 +375,131 @@ def test_cli_record(tmp_path):
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "does not exist" in lines[0], p.stderr
+
+
+# ------------------------------------------------------------------ the writer process
+def _masked(path):
+    """(topic, log time, sequence, data) of every message in file order; the wall-clock
+    parts masked (the planner's ms in event texts, the start time in /config)."""
+    out = []
+    with open(path, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
+            d = m.data
+            if ch.topic in ("/events", "/log"):
+                d = re.sub(rb"\d+\.\d ms", b"X ms", d)
+            elif ch.topic == "/config":
+                j = json.loads(d)
+                j["recorder"].pop("started_unix_s")
+                d = json.dumps(j).encode()
+            out.append((ch.topic, m.log_time, m.sequence, d))
+    return out
+
+
+def test_the_writer_process_writes_what_the_thread_writes(recorded, tmp_path, monkeypatch):
+    """The writer process (fed through shared memory) and the default writer, the thread:
+    the same messages, byte for byte, in the same order (docs/benchmarks.md "Session 12")."""
+    monkeypatch.delenv("USV_RECORDER_WRITER", raising=False)
+    assert Recorder(tmp_path / "d.mcap", None).writer == "thread"
+    monkeypatch.setattr(Recorder, "writer", "process")
+    path = tmp_path / "process.mcap"
+    rep = run_scenario(_short(), seed=SEED, record=path).report
+    a, b = _masked(recorded["path"]), _masked(path)
+    assert len(a) == len(b) > 1000 and a == b
+    assert rep["record"]["messages"] == recorded["rec"]["record"]["messages"]
+    assert recorded["rec"]["record"]["dropped"] == 0
+
+
+def _commands(rec, n):
+    return sum(rec.record_command(0.02 * i, i, "stop", {"i": i}) for i in range(n))
+
+
+def test_no_writer_process_falls_back_to_the_thread(tmp_path, monkeypatch, caplog):
+    from console.config import Config
+    from console.recording import procwriter
+
+    def fail(*a, **k):
+        raise OSError("no process today")
+
+    monkeypatch.setattr(procwriter, "spawn", fail)
+    rec = Recorder(tmp_path / "f.mcap", Config(), writer="process").start()
+    assert rec.writer == "thread" and "cannot start" in caplog.text
+    assert _commands(rec, 5) == 5
+    assert rec.close()["messages"]["/commands"] == 5
+    assert len(_read(tmp_path / "f.mcap")[1]["/commands"]) == 5
+
+
+def test_a_writer_process_that_never_runs_hands_its_ring_to_the_thread(tmp_path, monkeypatch,
+                                                                       caplog):
+    from console.config import Config
+    from console.recording import procwriter
+
+    monkeypatch.setattr(procwriter.sys, "executable", "/bin/false")   # exits at once
+    rec = Recorder(tmp_path / "n.mcap", Config(), writer="process").start()
+    assert rec.writer == "process" and _commands(rec, 7) == 7
+    s = rec.close()
+    assert rec.writer == "thread" and "using the writer thread" in caplog.text
+    assert s["messages"]["/commands"] == 7 and s["dropped"] == 0
+    _chans, msgs, _stats = _read(tmp_path / "n.mcap")
+    assert [m["args"]["i"] for _, m in msgs["/commands"]] == list(range(7))
+    assert len(msgs["/config"]) == 1
+
+
+def test_a_full_ring_drops_and_counts_and_close_leaves_no_process(tmp_path, monkeypatch):
+    from console.config import Config
+    from console.recording import procwriter
+
+    monkeypatch.setattr(Recorder, "ring_bytes", 16_384)
+    rec = Recorder(tmp_path / "r.mcap", Config(), writer="process").start()
+    proc = rec._proc
+    big = {"pad": "x" * 2000}
+    taken = sum(rec.record_command(0.0, 0, "stop", big) for _ in range(40))  # never waits
+    assert 0 < taken < 40 and rec.dropped == 40 - taken
+    s = rec.close()
+    assert s["dropped"] == 40 - taken and s["dropped_by_kind"] == {"command": 40 - taken}
+    assert s["messages"]["/commands"] == taken and s["error"] is None
+    assert rec._proc is None and proc.poll() == 0          # joined, exit status 0
+    assert not hasattr(procwriter, "_leak")
+
+
+def test_the_writer_process_stand_ins_have_what_the_writer_reads():
+    """The writer process gets console.gnc values as stand-ins (it does not import numba):
+    a DW result's view has every property of DWResult, and a dataclass's stand-in its
+    fields, its properties' values and its ``to_dict()``."""
+    import pickle
+    from dataclasses import dataclass
+
+    from console.gnc.dwa import DWResult
+    from console.gnc.mission import MissionProgress
+    from console.recording import procwriter
+
+    props = {k for k in dir(DWResult) if isinstance(getattr(DWResult, k), property)}
+    methods = {k for k, v in vars(DWResult).items() if callable(v) and not k.startswith("_")}
+    assert props | methods <= set(dir(procwriter._DWView)), (props | methods) - set(dir(procwriter._DWView))
+
+    @dataclass(frozen=True)
+    class _P:
+        a: float
+
+        @property
+        def twice(self):
+            return 2 * self.a
+
+    _P.__module__ = "console.gnc.fake"
+    o = pickle.loads(procwriter.dumps({"x": _P(1.5)}))["x"]
+    assert type(o) is procwriter._Obj and (o.a, o.twice) == (1.5, 3.0)
+    assert hasattr(MissionProgress, "to_dict")
+
+
+def test_the_writer_process_is_x86_only_and_elsewhere_the_thread_writes(tmp_path, monkeypatch,
+                                                                       caplog):
+    """The ring publishes records with plain stores (safe to read from another process only
+    under x86's store order): on an ARM board the recorder uses the thread, and says so."""
+    import platform
+
+    from console.config import Config
+
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64")
+    rec = Recorder(tmp_path / "a.mcap", Config(), writer="process").start()
+    assert rec.writer == "thread" and "x86" in caplog.text and rec._proc is None
+    assert _commands(rec, 3) == 3
+    assert rec.close()["messages"]["/commands"] == 3

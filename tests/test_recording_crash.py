@@ -40,10 +40,13 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def _record_and_kill(path: Path, after_s: float = 4.0) -> float:
-    """Record open-water in real time in a child process; SIGKILL it once its loop time
-    passed ``after_s``; the last loop time it printed [s]."""
+def _record_and_kill(path: Path, after_s: float = 4.0, writer: str | None = None) -> float:
+    """Record open-water in real time in a child process (its recorder's ``writer``, None:
+    the default); SIGKILL it once its loop time passed ``after_s``; the last loop time it
+    printed [s]."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    if writer is not None:
+        env["USV_RECORDER_WRITER"] = writer
     p = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True, env=env)
     last = 0.0
@@ -61,7 +64,30 @@ def _record_and_kill(path: Path, after_s: float = 4.0) -> float:
         p.wait(timeout=30)
     assert p.returncode == -signal.SIGKILL
     assert last >= after_s, f"the child never got to t = {after_s} s"
+    # its writer process (console/recording/writer_main.py) sees its parent gone, writes what
+    # it got and ends: no orphan left, and nothing writes the file any more
+    deadline = time.monotonic() + 30.0
+    while writer_processes(path) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert writer_processes(path) == []
     return last
+
+
+def writer_processes(path: Path | None = None) -> list[int]:
+    """Pids of the recorder's writer processes (of ``path``, or any) still running."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and b"console.recording.writer_main" in argv \
+                and (path is None or str(path).encode() in argv):
+            out.append(int(d.name))
+    return out
 
 
 def _messages(path: Path) -> tuple[int, int]:
@@ -74,10 +100,11 @@ def _messages(path: Path) -> tuple[int, int]:
     return n, last
 
 
-def test_kill_9_while_recording_loses_at_most_about_a_second_and_is_rebuilt(tmp_path):
+@pytest.mark.parametrize("writer", ["thread", "process"])
+def test_kill_9_while_recording_loses_at_most_about_a_second_and_is_rebuilt(tmp_path, writer):
     store = RecordingStore(tmp_path / "rec")
     path = store.new_path("open-water")
-    t_kill = _record_and_kill(path)
+    t_kill = _record_and_kill(path, writer=writer)
     assert path.stat().st_size > 10_000
     assert not is_complete(path)
     assert store.status(path.name) == "broken"

@@ -400,11 +400,37 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
     import tempfile
     from pathlib import Path
 
+    import os
+    import resource
+
+    from console.recording.writer import Recorder
+
+    def _recorded(writer: str | None, d: str) -> tuple[dict, float, float, float, int]:
+        """One open-water run (recorded by ``writer``, None: not recorded): report, wall,
+        this process's CPU, the writer process's CPU [s], file size."""
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        c0, w0 = time.process_time(), time.perf_counter()
+        old = Recorder.writer
+        Recorder.writer = writer or old
+        try:
+            rep = run_scenario(load_scenario("open-water"), seed=0,
+                               record=None if writer is None else Path(d) / f"{writer}.mcap").report
+        finally:
+            Recorder.writer = old
+        w, c = time.perf_counter() - w0, time.process_time() - c0
+        k = resource.getrusage(resource.RUSAGE_CHILDREN)
+        kc = (k.ru_utime + k.ru_stime) - (kids.ru_utime + kids.ru_stime)
+        size = (Path(d) / f"{writer}.mcap").stat().st_size if writer else 0
+        return rep, w, c, kc, size
+
     with tempfile.TemporaryDirectory() as d:
-        w_rec = time.perf_counter()
-        rr = run_scenario(load_scenario("open-water"), seed=0, record=Path(d) / "bench.mcap").report
-        w_rec = time.perf_counter() - w_rec
-        size = (Path(d) / "bench.mcap").stat().st_size
+        # the default writer as before; then a pair that also counts CPU: unrecorded, and the
+        # other writer (thread / process, console/recording/procwriter.py; issue 24 item 2)
+        default = os.environ.get("USV_RECORDER_WRITER") or Recorder.writer
+        other = "process" if default == "thread" else "thread"
+        rr, w_rec, c_rec, k_rec, size = _recorded(default, d)
+        r0, w0, c0, _k0, _ = _recorded(None, d)
+        rt, w_thr, c_thr, k_thr, _ = _recorded(other, d)
     # the whole call each way: the recorded one includes the writer draining its queue and
     # closing the file (the report's wall_s stops with the loop, before that)
     out["recording"] = {
@@ -415,7 +441,17 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
         "guidance_p50_ms": rr["loop_ms"]["p50"], "unrecorded_guidance_p50_ms": r["loop_ms"]["p50"],
         "guidance_p99_ms": rr["loop_ms"]["p99"], "unrecorded_guidance_p99_ms": r["loop_ms"]["p99"],
         "messages": int(sum(rr["record"]["messages"].values())), "dropped": rr["record"]["dropped"],
-        "bytes": int(size)}
+        "bytes": int(size), "writer": default,
+        # this process's CPU against an unrecorded run right after it; a writer process's
+        # own CPU apart; the other writer of the same run for comparison
+        "cpu_overhead_pct": round(100.0 * (c_rec / c0 - 1.0), 1) if c0 > 0 else None,
+        "writer_process_cpu_s": round(k_rec, 3),
+        "pair_unrecorded": {"call_s": round(w0, 3), "cpu_s": round(c0, 3)},
+        "other": {"writer": other, "call_s": round(w_thr, 3), "cpu_s": round(c_thr, 3),
+                  "writer_process_cpu_s": round(k_thr, 3),
+                  "overhead_pct": round(100.0 * (w_thr / w0 - 1.0), 1) if w0 > 0 else None,
+                  "cpu_overhead_pct": round(100.0 * (c_thr / c0 - 1.0), 1) if c0 > 0 else None,
+                  "dropped": rt["record"]["dropped"]}}
     if not quick:
         # the whole console in real time, over HTTP (issue 24: goal <= 100 ms)
         from console.apps import bench_reaction

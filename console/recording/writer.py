@@ -19,6 +19,15 @@ them; it stands aside (waits on an event, releasing the GIL) over every tick tha
 guidance, so the guidance tick does not queue behind it for the interpreter lock.  :meth:`Recorder.close` drains the queue, finishes the file (summary, indexes) and
 returns ``{path, messages: {topic: n}, dropped, ...}``; a second close returns the same.
 
+Since session 12 the writer can also be a **process** (``writer="process"``, or the
+environment's ``USV_RECORDER_WRITER=process``; console/recording/procwriter.py): the loop's
+thread copies each control tick's numbers and pickles each guidance tick into a shared-memory
+ring, and the writer process formats them with the same code as the thread (the same bytes).
+The default stays the thread (docs/decisions.md, session 12: on a loaded 2-core machine the
+process cost more wall time); a process that cannot start falls back to it with a logged
+warning, and so does the process writer on a CPU that is not x86 (the ring publishes records
+with plain stores, which only x86's memory order makes safe to read from another process).
+
 Frames
 ------
 ``world`` is the thesis' basin frame (x north, y east, z down: right-handed, DESIGN.md §2);
@@ -37,9 +46,14 @@ from __future__ import annotations
 
 import base64
 import json
+import logging
 import math
+import os
+import pickle
+import platform
 import re
 import struct
+import subprocess
 import threading
 import time
 from collections import Counter, deque
@@ -51,6 +65,7 @@ import numpy as np
 
 from console.config import redact
 from console.gnc.types import Scan
+from console.recording import procwriter as _pw
 from console.recording.scene import _stamp, entity, line, scene_update, yaw_quaternion
 
 __all__ = ["CHANNELS", "SCHEMAS", "Recorder", "RecordingError", "yaw_quaternion"]
@@ -271,6 +286,8 @@ _IDENT_Q = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 _GREEN = {"r": 0.1, "g": 0.7, "b": 0.2, "a": 1.0}
 _LEVELS = {"no_path": 3, "dw_none": 3, "source_out": 3, "dead_reckoning": 3,
            "failsafe_stop": 4, "device_fault": 4}
+_log = logging.getLogger(__name__)
+_X86 = ("x86_64", "amd64", "i386", "i686", "x86")
 _REPLAN_WHY = re.compile(r"^\w+ \((?P<why>.*)\): \d+ nodes")
 
 
@@ -487,8 +504,11 @@ class Recorder:
     def __init__(self, path: str | Path, config: Any, *, queue_size: int = 20_000,
                  map_period_s: float = 1.0, run: Mapping[str, Any] | None = None,
                  compression: str = "zstd", chunk_size: int = 1 << 20, t0: float = 0.0,
-                 pose_every: int = 5) -> None:
+                 pose_every: int = 5, writer: str | None = None) -> None:
         p = Path(path)
+        writer = writer or os.environ.get("USV_RECORDER_WRITER") or type(self).writer
+        if writer not in ("process", "thread"):
+            raise RecordingError(f"writer must be 'process' or 'thread', got {writer!r}")
         if p.is_dir():
             raise RecordingError(f"cannot record to {p}: it is a directory")
         parent = p.parent if str(p.parent) else Path(".")
@@ -503,6 +523,11 @@ class Recorder:
         if not (isinstance(t0, (int, float)) and math.isfinite(t0) and t0 >= 0):
             raise RecordingError(f"t0 must be a finite time >= 0, got {t0!r}")
         self.path = p
+        self.writer = writer
+        """``process``: the writer runs in a process of its own, fed through a shared-memory
+        ring (console/recording/procwriter.py); ``thread``: a thread of this process.  A
+        process that cannot start falls back to the thread (a logged warning); subclasses
+        that open something else than a file (a live sink) always use the thread."""
         self.t0 = float(t0)
         """Loop time [s] that is 0 in the file: a console recording starts mid-run, and its
         log starts at 0 like a headless one (samples older than t0 are stamped 0)."""
@@ -558,20 +583,41 @@ class Recorder:
         self._last_map: bytes | None = None
         self._wall0 = 0.0
         self._src_cache = {}
+        # the writer process (procwriter): its ring and process; None with the thread
+        self._ring: Any = None
+        self._proc: Any = None
+        self._src_codes: dict[str, int] = {}
+        self._hdr_sent = False
+        self._n_ctl = 0
+        self._paced = 0
 
     # ------------------------------------------------------------------ life cycle
-    def start(self, *, defer_header: bool = False) -> Recorder:
+    def start(self, *, defer_header: bool = False, wait: bool = False) -> Recorder:
         """Open the file, write schemas, channels, ``/config`` and the static frame; start
         the writer thread.  Raises :class:`RecordingError` when the file cannot be made.
 
         ``defer_header``: the writer thread writes ``/config``, the static frame and the
         metadata just before the first item (or at close), so the caller may still set
         :attr:`t0` and add to :attr:`run_info` until its first ``record_*`` call (the console
-        opens the file in an API thread and attaches it in the loop's)."""
+        opens the file in an API thread and attaches it in the loop's).
+
+        ``wait``: with the writer process, wait until it runs (it needs ~0.3-1 s to start;
+        at most :attr:`ready_timeout_s`, then the thread takes over).  By default nothing
+        waits: the ring holds the first ticks meanwhile, and :meth:`live_counts` counts what
+        the process has written (0 until it runs)."""
         if self._started:
             return self
         if self._summary is not None:
             raise RecordingError(f"the recording {self.path} is closed; make a new Recorder")
+        if self.writer == "process" and platform.machine().lower() not in _X86:
+            _log.warning("recording: the writer process needs an x86 CPU (the ring relies on "
+                        "its store order); %s uses the thread writer", platform.machine())
+        elif self.writer == "process" and type(self)._open is Recorder._open \
+                and self._start_process(defer_header):
+            if wait:
+                self._wait_ready()
+            return self
+        self.writer = "thread"
         self._writer = self._open()
         self._wall0 = time.time()
         self._header_due = True
@@ -582,6 +628,197 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
         return self
+
+    writer = "thread"
+    """The default writer (``process`` or ``thread``): the constructor's ``writer``, else
+    the environment's ``USV_RECORDER_WRITER``, else this."""
+    ring_bytes = 32 << 20
+    """Size of the writer process's shared-memory ring [bytes] (pages are used as written)."""
+    proc_check_ticks = 64
+    """Control ticks between two looks at whether the writer process still runs."""
+
+    def _start_process(self, defer_header: bool) -> bool:
+        """Start the writer process (console/recording/procwriter.py); False (a logged
+        warning) when it cannot start, and the thread writer is used.  The file is made
+        here, so a bad path is a :class:`RecordingError` as with the thread."""
+        try:
+            import mcap.writer  # noqa: F401 - the child needs it; say so here
+        except ImportError as e:  # pragma: no cover - mcap is a dependency
+            raise RecordingError(f"recording needs the 'mcap' package ({e})") from None
+        try:
+            open(self.path, "wb").close()
+        except OSError as e:
+            raise RecordingError(f"cannot record to {self.path}: {e.strerror or e}") from None
+        from console.recording import procwriter
+
+        self._wall0 = time.time()
+        try:
+            self._ring, self._proc = procwriter.spawn(self, self.ring_bytes)
+        except Exception as e:  # noqa: BLE001 - no process: the thread writes
+            _log.warning("recording %s: the writer process cannot start (%s: %s); "
+                         "using the writer thread", self.path.name, type(e).__name__, e)
+            self._ring = self._proc = None
+            return False
+        self._started = True
+        self._accepting = True
+        if not defer_header:
+            self._send_header()
+        return True
+
+    ready_timeout_s = 15.0
+    """Longest wait of :meth:`start` for the writer process (``wait``) [s]."""
+
+    def _wait_ready(self) -> None:
+        pw = _pw
+        end = time.monotonic() + self.ready_timeout_s
+        while self._ring is not None and self._ring.hdr[pw.STATUS] == pw.ST_STARTING:
+            if self._proc.poll() is not None:
+                self._proc_check()            # it ended: the thread takes its ring
+                return
+            if time.monotonic() > end:
+                self._to_thread("the writer process did not start in time")
+                return
+            time.sleep(0.01)
+
+    def _send_header(self, wait: bool = False) -> bool:
+        """The HEADER record (t0, run info) to the writer process, once."""
+        pw = _pw
+        if self._hdr_sent:
+            return True
+        data = pickle.dumps((self.t0, dict(self.run_info)), protocol=5)
+        ok = (self._ring.put_wait(pw.K_HEADER, data, 30.0, self._proc_alive) if wait
+              else self._ring.put(pw.K_HEADER, data, 1 << 62))
+        self._hdr_sent = ok
+        return ok
+
+    def _proc_alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def _proc_check(self) -> None:
+        """Has the writer process failed (a full disk) or ended?  Sets :attr:`failed`, or
+        hands the work to a writer thread when the process never came up."""
+        pw = _pw
+        ring = self._ring
+        st = ring.hdr[pw.STATUS]
+        if st == pw.ST_FAILED:
+            self.failed = ring.text(pw.FAILED_AT) or "the writer process failed"
+            self.error = self.error or ring.text(pw.ERROR_AT)
+            self._accepting = False
+            return
+        if self._proc.poll() is None:
+            return
+        if st == pw.ST_STARTING:
+            self._to_thread(f"the writer process ended with code {self._proc.returncode} "
+                            "before it started")
+            return
+        self.error = self.error or (ring.text(pw.ERROR_AT) or
+                                    f"the writer process ended with code {self._proc.returncode}")
+        self.failed = self.failed or "the writer process ended"
+        self._accepting = False
+
+    def _to_thread(self, why: str) -> None:
+        """The writer process never came up: open the file here, queue what the ring holds
+        for a writer thread and start it (today's writer; a logged warning)."""
+        pw = _pw
+        _log.warning("recording %s: %s; using the writer thread", self.path.name, why)
+        ring, self._ring = self._ring, None
+        self.writer = "thread"
+        try:
+            self._writer = self._open()
+        except RecordingError as e:
+            self.failed = self.error = str(e)
+            self._accepting = False
+            ring.close()
+            return
+        self._header_due = True
+        names: dict = {}
+        while (got := ring.get()) is not None:
+            kind, payload = got
+            if kind in (pw.K_CONTROL, pw.K_PICKLE):
+                try:
+                    self._q.append(pw.decode(kind, payload, names, _Control))
+                except Exception as e:  # noqa: BLE001
+                    self.error = self.error or f"{type(e).__name__}: {e}"
+        ring.close()
+        self._close_proc_pipe()
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    def _close_proc_pipe(self) -> None:
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        try:
+            proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            proc.wait(timeout=5.0)
+        except Exception:  # noqa: BLE001 - it is told to go by the closed pipe
+            proc.kill()
+            proc.wait()
+
+    def _read_back(self) -> None:
+        """The writer process's counts and error into :attr:`counts`, :attr:`error`."""
+        pw = _pw
+        ring = self._ring
+        hdr = ring.hdr
+        for i, c in enumerate(CHANNELS):
+            n = int(hdr[pw.COUNTS_AT + i])
+            if n:
+                self.counts[c.topic] = n
+        if self.error is None:
+            self.error = ring.text(pw.ERROR_AT)
+
+    def _close_process(self) -> None:
+        """close() with the writer process: the last map, the header if still due, STOP;
+        wait for the process to finish the file; read its counts and error back."""
+        pw = _pw
+        ring, proc = self._ring, self._proc
+        self._proc_check()
+        if self._ring is None:          # handed to a thread
+            return
+        alive = self._proc_alive
+        ring.hdr[pw.PACE] = self._paced = 0     # no tick to stand aside for any more
+        if self.failed is None:
+            self._send_header(wait=True)
+            if self._map_dirty and self._stack is not None:
+                try:
+                    item = _Guidance(self._last_t, "", None, None, None, (), 0,
+                                     self._map_layers(self._stack, self._last_t), None)
+                    ring.put_wait(pw.K_PICKLE, pw.dumps(item), 30.0, alive)
+                except Exception as e:  # noqa: BLE001 - a last map is a nicety
+                    self.error = self.error or f"final map: {e}"
+        if not ring.put_wait(pw.K_STOP, b"", 60.0, alive):
+            self.error = self.error or "the writer process did not take the stop"
+        # wait while it makes progress (a loaded machine: the drain may take a while)
+        last, since = -1, time.monotonic()
+        while proc.poll() is None:
+            pos = ring.hdr[pw.R_POS]
+            if pos != last:
+                last, since = pos, time.monotonic()
+            elif time.monotonic() - since > 60.0:
+                self.error = self.error or "the writer process stalled; killed"
+                proc.kill()
+                break
+            try:
+                proc.wait(timeout=0.05)
+            except subprocess.TimeoutExpired:
+                pass
+        self._close_proc_pipe()
+        st = ring.hdr[pw.STATUS]
+        if st == pw.ST_STARTING:        # it never came up: write the ring here
+            self._ring = ring
+            self._proc = None
+            self._to_thread("the writer process never started")
+            return
+        self._read_back()
+        if st == pw.ST_FAILED:
+            self.failed = self.failed or ring.text(pw.FAILED_AT) or "the writer process failed"
+        elif st != pw.ST_DONE:
+            self.error = self.error or f"the writer process ended with code {proc.returncode}"
+        self._ring = None
+        ring.close()
 
     def _open(self) -> Any:
         """Open the file and its MCAP writer; register every schema and channel (fills
@@ -658,7 +895,9 @@ class Recorder:
             if self._summary is not None:
                 return self._summary
             self._accepting = False
-            if self._started:
+            if self._started and self._ring is not None:
+                self._close_process()
+            if self._started and self._writer is not None:
                 if self._map_dirty and self._stack is not None:
                     try:
                         self._q.append(_Guidance(self._last_t, "", None, None, None, (), 0,
@@ -686,6 +925,12 @@ class Recorder:
     def live_counts(self, *, size: bool = True) -> dict[str, Any]:
         """Safe from any thread while the writer runs: ``{total, dropped, bytes, error}``
         (``size=False``: no ``bytes``, no stat of the file, for the loop's snapshot)."""
+        ring = self._ring
+        if ring is not None:
+            try:
+                self._read_back()
+            except (ValueError, TypeError):  # closed meanwhile
+                pass
         total = sum(int(self.counts.get(c.topic, 0)) for c in CHANNELS)
         out = {"total": total, "dropped": int(self.dropped), "error": self.error}
         if size:
@@ -708,6 +953,9 @@ class Recorder:
     def _put(self, kind: str, item: Any) -> bool:
         if not self._accepting:
             return False
+        ring = self._ring
+        if ring is not None:
+            return self._put_ring(kind, item)
         if len(self._q) >= self.queue_size:
             self.dropped += 1
             self.dropped_by_kind[kind] += 1
@@ -715,12 +963,87 @@ class Recorder:
         self._q.append(item)
         return True
 
+    def _put_ring(self, kind: str, item: Any) -> bool:
+        """:meth:`_put` with the writer process: the item pickled into the ring."""
+        pw = _pw
+        ring = self._ring
+        if ring.hdr[pw.STATUS] >= pw.ST_FAILED:
+            self._proc_check()
+            if not self._accepting:
+                return False
+            if self._ring is None:
+                return self._put(kind, item)
+        if not self._hdr_sent:
+            self._send_header()
+        try:
+            data = pw.dumps(item)
+        except Exception as e:  # noqa: BLE001 - something that does not pickle: say so
+            self.error = self.error or f"{kind} item: {type(e).__name__}: {e}"
+            data = None
+        if data is None or not ring.put(pw.K_PICKLE, data, self.queue_size):
+            self.dropped += 1
+            self.dropped_by_kind[kind] += 1
+            return False
+        return True
+
+    def _control_ring(self, t: float, loop: Any, truth: Any) -> bool:
+        """:meth:`record_control` with the writer process: the tick's numbers into the
+        ring (procwriter.pack_control), the rare parts as a small pickle."""
+        pw = _pw
+        ring = self._ring
+        self._n_ctl += 1
+        if self._n_ctl % self.proc_check_ticks == 0:    # a failed or ended writer process
+            self._proc_check()
+            if not self._accepting:
+                return False
+            if self._ring is None:
+                return self.record_control(t, loop, truth=truth)
+        if not self._hdr_sent:
+            self._send_header()
+        snap = loop.snapshot
+        self._stack = loop.stack
+        self._last_t = t
+        fusion = None
+        ft = snap.fusion_ticks
+        if ft and ft != self._fusion_ticks:
+            self._fusion_ticks = ft
+            fusion = (snap.nav, snap.fusion)
+        dt = getattr(loop, "dt_control", 0.0)
+        nav = snap.nav if (not dt or int(round(t / dt)) % self.pose_every == 0) else None
+        fr = loop.last_frame
+        try:
+            data, src = pw.pack_control(self, t, fr, nav, snap.thrust, snap.tau_body,
+                                        snap.velocity_ref, truth, fusion)
+            kind = pw.K_CONTROL
+        except Exception:  # noqa: BLE001 - anything odd goes as the thread's item, pickled
+            if truth is not None:
+                truth = truth.tolist() if isinstance(truth, np.ndarray) else \
+                    [float(v) for v in truth]
+            data, src, kind = pw.dumps(_Control(
+                float(t), fr, nav, snap.thrust, snap.tau_body, snap.velocity_ref, truth,
+                fusion)), None, pw.K_PICKLE
+        ok = ring.put(kind, data, self.queue_size)
+        if ok and src is not None:
+            self._src_codes[src[1]] = src[0]
+        elif not ok:
+            self.dropped += 1
+            self.dropped_by_kind["control"] += 1
+        # the writer process stands aside over the next tick if it is a guidance tick
+        every = getattr(loop, "guidance_every", 0)
+        if dt and every and self.pace:
+            pace = 1 if (int(round(t / dt)) + 1) % every == 0 else 0
+            if pace != self._paced:
+                self._paced = ring.hdr[pw.PACE] = pace
+        return ok
+
     def record_control(self, t: float, loop: Any, *, truth: Any = None) -> bool:
         """After a control tick: sensor samples of ``loop.last_frame``, the estimate, the
         thrust, ``truth`` (simulator pose) and, on a fusion tick, the fusion's state.
         Never blocks; False when the item was dropped (or the recorder is not running)."""
         if not self._accepting:
             return False
+        if self._ring is not None:
+            return self._control_ring(t, loop, truth)
         snap = loop.snapshot  # what the loop published after this tick (immutable)
         self._stack = loop.stack
         self._last_t = t

@@ -1,0 +1,810 @@
+"""The recorder's writer in a process of its own (issue 24 item 2).
+
+In a headless run the writer thread of :class:`~console.recording.writer.Recorder` shares
+the interpreter lock with the loop: formatting ~26 000 messages costs the loop's process as
+much CPU as the writer needs.  Here the loop's side only *copies numbers* into a
+preallocated shared-memory ring, and a separate Python process (``python -m
+console.recording.writer_main``) turns them back into the writer's items and formats,
+compresses and writes the MCAP with the very same code (:meth:`Recorder._handle`), so the
+file has the same bytes as the thread writer's (tests/test_recording.py compares them).
+
+The ring
+--------
+An unlinked file (in ``/dev/shm`` where there is one) mapped by both processes; the child
+gets its descriptor (``pass_fds``), so nothing is left behind by a crash.  A 4 kB header
+(byte and item counters: the loop writes ``wpos``/``witems``, the writer ``rpos``/``ritems``;
+the writer's status, its per-channel message counts and its last error) and a data area of
+records ``(length u32, sequence u32, kind u8, payload)``, split over the end of the area
+when they do not fit.  Kinds:
+
+* ``CONTROL``: one control tick as 30 doubles (:data:`ROW`) plus, on a scan or fusion tick
+  or when a new estimate source name appears, a small pickle (the scan's ranges as bytes,
+  the fusion values the writer reads, the name).
+* ``PICKLE``: any other item (guidance ticks, 5 Hz; operator commands), pickled by
+  :class:`_Pickler`: numpy arrays as raw bytes, a DW result as one float buffer of what the
+  writer and ``/scene`` read (:func:`_dw_fast`), console.gnc values as :class:`_Obj`
+  stand-ins (fields, property values, ``to_dict()``), so the writer process never imports
+  console.gnc (it imports numba: ~1 s).
+* ``HEADER`` (t0 and run info: the metadata and ``/config`` are written then), ``INIT``
+  (what the child needs to open the file: the first record), ``STOP`` (clean close).
+
+Producers: the loop's thread, and the console's API thread (operator commands, close),
+under :attr:`Ring.lock`; one consumer.  The loop never blocks: a record that does not fit
+(bytes or ``queue_size`` items) is dropped and counted where the thread writer counts it.
+The ring's pages are allocated and mapped at its creation (a first touch costs a page
+fault, ~15 µs on the shared VM).  The counters are 8-byte aligned stores published after
+the record (x86's store order makes the record visible first; on a weakly ordered CPU the
+writer's check of each record's sequence number guards the header only — see the report
+of session 12).
+
+Life
+----
+The child watches its stdin (a pipe the parent never writes to) and its parent's pid: when
+the parent is gone (killed), it writes what the ring holds, ends the open chunk and flushes
+the file, and exits without the summary (a killed recorder's file, which
+console/recording/repair.py rebuilds, with less lost).  :meth:`Recorder.close` sends
+``STOP`` and waits for it (the file finished, the counts and error read back).
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import mmap
+import os
+import pickle
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from console.gnc.types import Scan
+
+log = logging.getLogger(__name__)
+
+HDR_BYTES = 4096
+"""Header of the ring (counters, status, counts, error text)."""
+# header fields (int64 slots)
+W_POS, R_POS, W_ITEMS, R_ITEMS, STATUS, PID, SEEN, PACE = range(8)
+"""``PACE``: 1 while the loop runs a guidance tick (the writer stands aside, as the thread
+does: on a loaded machine it would take the tick's CPU)."""
+COUNTS_AT = 16          # int64 slots: message counts per channel (CHANNELS order)
+ERROR_AT = 2048         # bytes: the writer's error text (utf-8, NUL-padded)
+ERROR_LEN = 1024
+FAILED_AT = 3072        # bytes: the writer's "failed" text
+ST_STARTING, ST_READY, ST_DONE, ST_FAILED, ST_GONE = 0, 1, 2, 3, 4
+
+K_INIT, K_HEADER, K_CONTROL, K_PICKLE, K_STOP = 1, 2, 3, 4, 5
+_REC = struct.Struct("<IIB")
+ROW = struct.Struct("<30d")
+"""t, flags, pose_t, pose xyz, slam_t, slam xyz, scan_t, eta xyz, v_xy, r, age_s, source
+code, thrust (3), tau (3), v_ref (2), truth xyz."""
+F_FRAME, F_SCAN, F_POSE, F_SLAM, F_NAV, F_TRUTH, F_EXTRA, F_RAWTHRUST = (1 << i for i in range(8))
+NAN = math.nan
+
+
+def _map(fd: int, size: int) -> mmap.mmap:
+    """``fd`` mapped shared, its pages allocated and mapped up front: a page first touched
+    by the loop costs a fault (~15 µs on the 2-core VM), tens of thousands per run."""
+    try:
+        os.posix_fallocate(fd, 0, size)
+    except (AttributeError, OSError):
+        pass
+    flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+    try:
+        return mmap.mmap(fd, size, flags=flags)
+    except OSError:
+        return mmap.mmap(fd, size)
+
+
+class Ring:
+    """The shared byte ring over ``mm`` (an mmap of HDR_BYTES + capacity bytes)."""
+
+    def __init__(self, mm: mmap.mmap, capacity: int) -> None:
+        self.mm = mm
+        self.cap = int(capacity)
+        self.view = memoryview(mm)
+        self.hdr = self.view[:COUNTS_AT * 8 + 64 * 8].cast("q")
+        self.data = self.view[HDR_BYTES:HDR_BYTES + self.cap]
+        self.wseq = 0           # producer: records written
+        self.rseq = 0           # consumer: records read
+        self.lock = threading.Lock()
+        """Producer side: the loop's thread and the console's API thread (operator commands,
+        close) both put records."""
+
+    @classmethod
+    def create(cls, capacity: int) -> tuple[Ring, int]:
+        d = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+        with tempfile.TemporaryFile(dir=d) as tf:                 # unlinked: no name to leak
+            fd = os.dup(tf.fileno())
+        size = HDR_BYTES + int(capacity)
+        os.ftruncate(fd, size)
+        return cls(_map(fd, size), capacity), fd
+
+    @classmethod
+    def attach(cls, fd: int) -> Ring:
+        size = os.fstat(fd).st_size
+        mm = _map(fd, size)
+        os.close(fd)
+        return cls(mm, size - HDR_BYTES)
+
+    def close(self) -> None:
+        for v in (self.hdr, self.data, self.view):
+            try:
+                v.release()
+            except (BufferError, ValueError):
+                pass
+        try:
+            self.mm.close()
+        except (BufferError, ValueError):
+            pass
+
+    # ---------------------------------------------------------------- producer
+    def put(self, kind: int, payload: bytes, queue_size: int) -> bool:
+        """Append one record; False (nothing written) when it does not fit."""
+        hdr = self.hdr
+        n = _REC.size + len(payload)
+        with self.lock:
+            w = hdr[W_POS]
+            if w - hdr[R_POS] + n > self.cap or hdr[W_ITEMS] - hdr[R_ITEMS] >= queue_size:
+                return False
+            self.wseq += 1
+            head = _REC.pack(len(payload), self.wseq & 0xFFFFFFFF, kind)
+            i = w % self.cap
+            if i + n <= self.cap:   # the usual case: no split over the end
+                d = self.data
+                d[i:i + _REC.size] = head
+                d[i + _REC.size:i + n] = payload
+            else:
+                self._copy_in(w, head)
+                self._copy_in(w + _REC.size, payload)
+            hdr[W_ITEMS] += 1
+            hdr[W_POS] = w + n      # last: the record is complete before it is published
+        return True
+
+    def put_wait(self, kind: int, payload: bytes, timeout: float, alive: Any) -> bool:
+        """:meth:`put`, waiting for room up to ``timeout`` [s] while ``alive()`` (close)."""
+        end = time.monotonic() + timeout
+        while not self.put(kind, payload, 1 << 62):
+            if time.monotonic() > end or not alive() or \
+                    _REC.size + len(payload) > self.cap:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def _copy_in(self, pos: int, b: bytes) -> None:
+        i = pos % self.cap
+        n = len(b)
+        first = min(n, self.cap - i)
+        self.data[i:i + first] = b[:first]
+        if first < n:
+            self.data[:n - first] = b[first:]
+
+    # ---------------------------------------------------------------- consumer
+    def get(self) -> tuple[int, bytes] | None:
+        """The next record ``(kind, payload)``, None when there is none (yet)."""
+        hdr = self.hdr
+        r = hdr[R_POS]
+        if hdr[W_POS] - r < _REC.size:
+            return None
+        length, seq, kind = _REC.unpack(self._copy_out(r, _REC.size))
+        if seq != (self.rseq + 1) & 0xFFFFFFFF:    # not visible yet: read it again later
+            return None
+        self.rseq += 1
+        payload = self._copy_out(r + _REC.size, length)
+        hdr[R_ITEMS] += 1
+        hdr[R_POS] = r + _REC.size + length
+        return kind, payload
+
+    def _copy_out(self, pos: int, n: int) -> bytes:
+        i = pos % self.cap
+        first = min(n, self.cap - i)
+        if first == n:
+            return bytes(self.data[i:i + n])
+        return bytes(self.data[i:]) + bytes(self.data[:n - first])
+
+    # ---------------------------------------------------------------- texts
+    def set_text(self, at: int, text: str | None) -> None:
+        b = (text or "").encode("utf-8", "replace")[:ERROR_LEN - 1]
+        self.view[at:at + ERROR_LEN] = b + b"\0" * (ERROR_LEN - len(b))
+
+    def text(self, at: int) -> str | None:
+        b = bytes(self.view[at:at + ERROR_LEN]).split(b"\0", 1)[0]
+        return b.decode("utf-8", "replace") or None
+
+
+# ------------------------------------------------------------------------ the loop's side
+def pack_control(rec: Any, t: float, fr: Any, nav: Any, f: Any, tau: Any, vr: Any,
+                 truth: Any, fusion: Any) -> tuple[bytes, tuple[int, str] | None]:
+    """One control tick as a :data:`ROW` (and a pickle of what is rare); what
+    :func:`unpack_control` makes the writer's ``_Control`` of again; and the estimate
+    source's new ``(code, name)`` to remember once the record is in the ring (else None).
+    Anything unexpected raises (the caller then pickles the thread writer's item)."""
+    flags = 0
+    extra: dict | None = None
+    new_src = None
+    nd = np.ndarray
+    pose_t = slam_t = scan_t = NAN
+    pose = slam = _NAN3
+    if fr is not None:
+        flags = F_FRAME
+        if fr.scan_new and fr.scan is not None:
+            flags |= F_SCAN
+            scan_t = fr.scan_t
+            sc = fr.scan
+            extra = {"scan": (sc.ranges.tobytes(), sc.ranges.dtype.str, float(sc.start_rad))
+                     if isinstance(sc, Scan) else ("raw", None, sc)}
+        if fr.pose_new:
+            flags |= F_POSE
+            pose_t = fr.pose_t
+            p = fr.pose
+            if p is not None:
+                v = p.tolist() if type(p) is nd else list(p)
+                if len(v) >= 3:
+                    pose = v[:3]
+        if fr.slam_new:
+            flags |= F_SLAM
+            slam_t = fr.slam_t
+            p = fr.slam_pose
+            if p is not None:
+                v = p.tolist() if type(p) is nd else list(p)
+                if len(v) >= 3:
+                    slam = v[:3]
+    eta = _NAN3
+    vx = vy = r = age = src = NAN
+    if nav is not None and nav.valid:
+        e = nav.eta
+        v = e.tolist() if type(e) is nd else list(e)
+        if len(v) >= 3 and math.isfinite(v[0] + v[1] + v[2]):   # the writer reads only then
+            eta = v[:3]
+            flags |= F_NAV
+            w = nav.v_xy
+            vx, vy = w.tolist()[:2] if type(w) is nd else (float(w[0]), float(w[1]))
+            r = nav.r
+            age = nav.age_s
+            name = nav.source
+            src = rec._src_codes.get(name)
+            if src is None:
+                src = len(rec._src_codes)
+                extra = extra or {}
+                extra["src"] = new_src = (src, str(name))
+    if type(f) is nd and type(tau) is nd and type(vr) is nd:
+        th = f.tolist()[:3] + tau.tolist()[:3] + vr.tolist()[:2]
+    else:
+        flags |= F_RAWTHRUST
+        th = [float(v) for v in (f[0], f[1], f[2], tau[0], tau[1], tau[2], vr[0], vr[1])]
+    tru = _NAN3
+    if truth is not None:
+        flags |= F_TRUTH
+        v = truth.tolist() if type(truth) is nd else [float(x) for x in truth]
+        if len(v) >= 3:
+            tru = v[:3]
+    if fusion is not None:
+        extra = extra or {}
+        extra["fusion"] = fusion_parts(*fusion)
+    if extra:
+        flags |= F_EXTRA
+    row = ROW.pack(t, flags, pose_t, *pose, slam_t, *slam, scan_t, *eta, vx, vy, r, age, src,
+                   *th, *tru)
+    if extra:
+        return row + dumps(extra), new_src
+    return row, new_src
+
+
+_NAN3 = (NAN, NAN, NAN)
+
+
+# ------------------------------------------------------------------------ pickles
+class _Pickler(pickle.Pickler):
+    """Pickles a :class:`~console.gnc.dwa.DWResult` with only the trajectory points the
+    writer reads (row 0's start, every candidate's tip, the chosen one's whole path): the
+    (N, T, 2) array is most of a guidance tick's bytes.  The writer gets the same numbers
+    there, NaN elsewhere (:func:`_dw_rebuild`)."""
+
+    dw_type: Any = None
+
+    def reducer_override(self, obj: Any) -> Any:
+        t = type(obj)
+        if t is np.ndarray and not obj.dtype.hasobject:
+            # numpy's own reduce costs ~5-8 µs an array in the loop: raw bytes instead
+            return _array, (obj.tobytes(), obj.dtype.str, obj.shape)
+        if t is self.dw_type:
+            st = _dw_fast(obj)
+            if st is not None:
+                return _dw_fast_rebuild, (st,)
+            return _dw_rebuild, (_dw_state(obj),)
+        if t.__module__.startswith("console.gnc.") and t.__module__ != "console.gnc.types":
+            st = _stub_state(obj)
+            if st is not None:
+                return _Obj, (st,)
+        return NotImplemented
+
+
+_STUB_FIELDS: dict = {}
+
+
+def _stub_state(obj: Any) -> dict | None:
+    """The attributes of a console.gnc value (a dataclass or an Enum) for an :class:`_Obj`
+    (the writer process need not import console.gnc: it imports numba, ~1 s); its
+    ``to_dict()`` is made here.  None: pickled as it is."""
+    import dataclasses
+    import enum
+
+    t = type(obj)
+    names = _STUB_FIELDS.get(t)
+    if names is None:
+        if isinstance(obj, enum.Enum):
+            names = ((), ("name", "value"))
+        elif dataclasses.is_dataclass(obj):
+            # the fields, and the properties' values (made here: the stand-in has no code)
+            props = tuple(k for k in dir(t) if isinstance(getattr(t, k, None), property))
+            names = (tuple(f.name for f in dataclasses.fields(obj)), props)
+        else:
+            names = None
+        _STUB_FIELDS[t] = names
+    if names is None:
+        return None
+    fields, props = names
+    d = {k: getattr(obj, k) for k in fields}
+    for k in props:
+        try:
+            d[k] = getattr(obj, k)
+        except Exception:  # noqa: BLE001 - a property that fails here fails there too
+            pass
+    to_dict = getattr(obj, "to_dict", None)
+    if callable(to_dict):
+        d["__dict_of__"] = to_dict()
+    return d
+
+
+class _Obj:
+    """A console.gnc value's stand-in in the writer process: its fields as attributes
+    (and ``to_dict()`` as the loop made it)."""
+
+    def __init__(self, d: dict) -> None:
+        self.__dict__.update(d)
+
+    def to_dict(self) -> dict:
+        return self.__dict__["__dict_of__"]
+
+
+class _DWView:
+    """A DW result in the writer process: its fields, and what the writer calls."""
+
+    # DWResult's properties (tests/test_recording.py checks that none is missing)
+    n_candidates = property(lambda self: int(self.accelerations.shape[0]))
+    heading_deg = property(lambda self: self.terms["heading"])
+    speed = property(lambda self: self.terms["velocity"])
+
+    def weighted_terms(self) -> dict:
+        return {k: self.weights[k] * v for k, v in self.terms.items()}
+
+    def chosen_trajectory(self) -> Any:
+        return None if self.best < 0 else self.trajectories[self.best]
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _array(b: bytes, dtype: str, shape: tuple) -> np.ndarray:
+    """An array of the ring (a writable copy, as the loop's was)."""
+    return np.frombuffer(b, dtype=np.dtype(dtype)).reshape(shape).copy()
+
+
+def _dw_fast(r: Any) -> tuple | None:
+    """What the writer and /scene read of a DW result (console/recording/writer.py
+    ``_dw``, ``_dw_columns``; scene.py ``_dw``): its float arrays as one concatenated buffer
+    (one numpy call, not one pickled array each), the rest as small values.  None when an
+    array is not float64 (then :func:`_dw_state`, every field)."""
+    tr = r.trajectories
+    best, end = int(r.best), int(r.end_index)
+    terms = r.terms
+    parts = [r.accelerations, r.velocities, tr[:, end], tr[0, 0], r.dist, r.dist_path, r.d_v,
+             r.d_t, r.beta, r.score, r.command, *terms.values()]
+    if 0 <= best < tr.shape[0]:
+        parts.append(tr[best])
+    for a in parts:
+        if a.dtype != _F64:
+            return None
+    adm, reason = r.admissible, r.reason
+    return (tuple(terms), tuple(a.shape for a in parts),
+            np.concatenate([a.ravel() for a in parts]).tobytes(), adm.tobytes(), adm.shape,
+            adm.dtype.str, reason.tobytes(), reason.shape, reason.dtype.str, best, end,
+            int(r.n_accel), int(r.n_const), int(r.n_ext), dict(r.weights), tr.shape)
+
+
+_DW_FAST_NAMES = ("accelerations", "velocities", "_tips", "_p00", "dist", "dist_path", "d_v",
+                  "d_t", "beta", "score", "command")
+
+
+def _dw_fast_rebuild(st: tuple) -> Any:
+    (keys, shapes, blob, adm, adm_shape, adm_dt, reason, r_shape, r_dt, best, end, n_accel,
+     n_const, n_ext, weights, tr_shape) = st
+    flat = np.frombuffer(blob, dtype=_F64)
+    arrays, pos = [], 0
+    for shp in shapes:
+        n = int(np.prod(shp)) if shp else 1
+        arrays.append(flat[pos:pos + n].reshape(shp))
+        pos += n
+    o = _DWView()
+    d = o.__dict__
+    k = len(_DW_FAST_NAMES)
+    d.update(zip(_DW_FAST_NAMES, arrays[:k]))
+    d["terms"] = dict(zip(keys, arrays[k:k + len(keys)]))
+    tr = np.full(tr_shape, np.nan)
+    tr[:, end] = d.pop("_tips")
+    tr[0, 0] = d.pop("_p00")
+    if len(arrays) > k + len(keys):
+        tr[best] = arrays[-1]
+    d.update(trajectories=tr, admissible=np.frombuffer(adm, dtype=np.dtype(adm_dt)).reshape(
+        adm_shape), reason=np.frombuffer(reason, dtype=np.dtype(r_dt)).reshape(r_shape),
+        best=best, end_index=end, n_accel=n_accel, n_const=n_const, n_ext=n_ext,
+        weights=weights)
+    return o
+
+
+_DW_FIELDS: dict = {}
+
+
+def _dw_state(r: Any) -> tuple:
+    """A DW result as (class, scalars, array layout, one bytes blob): its ~25 arrays as
+    one buffer, not 25 pickled arrays (~4 µs each)."""
+    cls = type(r)
+    names = _DW_FIELDS.get(cls)
+    if names is None:
+        import dataclasses
+
+        names = _DW_FIELDS[cls] = tuple(f.name for f in dataclasses.fields(r))
+    scalars, layout, parts = {}, [], []
+    nd = np.ndarray
+    for k in names:
+        v = getattr(r, k)
+        if k == "trajectories":
+            tr = np.asarray(v)
+            best, end = int(r.best), int(r.end_index)
+            scalars[k] = (tr.shape, tr.dtype.str)
+            if tr.size:
+                for key, a in (("p00", tr[0, 0]), ("tips", tr[:, end])) + \
+                        ((("chosen", tr[best]),) if 0 <= best < tr.shape[0] else ()):
+                    layout.append((k, key, a.dtype.str, a.shape))
+                    parts.append(a.tobytes())
+        elif type(v) is nd:
+            layout.append((k, None, v.dtype.str, v.shape))
+            parts.append(v.tobytes())
+        elif type(v) is dict and v and all(type(a) is nd for a in v.values()):
+            for key, a in v.items():
+                layout.append((k, key, a.dtype.str, a.shape))
+                parts.append(a.tobytes())
+        else:
+            scalars[k] = v
+    return None, scalars, tuple(layout), b"".join(parts)
+
+
+def _dw_rebuild(state: tuple) -> Any:
+    _cls, scalars, layout, blob = state
+    o = _DWView()
+    tr_shape = tr_dtype = None
+    extra: dict = {}
+    pos = 0
+    for k, key, dt, shape in layout:
+        dt = np.dtype(dt)
+        n = dt.itemsize * (int(np.prod(shape)) if shape else 1)
+        a = np.frombuffer(blob, dtype=dt, count=n // dt.itemsize if dt.itemsize else 0,
+                          offset=pos).reshape(shape)
+        pos += n
+        if key is None:
+            object.__setattr__(o, k, a)
+        elif k == "trajectories":
+            extra[key] = a
+        else:
+            d = getattr(o, k, None)
+            if d is None:
+                d = {}
+                object.__setattr__(o, k, d)
+            d[key] = a
+    for k, v in scalars.items():
+        if k == "trajectories":
+            tr_shape, tr_dtype = v
+        else:
+            object.__setattr__(o, k, v)
+    if tr_shape is not None:
+        tr = np.full(tr_shape, np.nan, dtype=np.dtype(tr_dtype))
+        if "tips" in extra:
+            tr[:, int(scalars["end_index"])] = extra["tips"]
+            tr[0, 0] = extra["p00"]
+        if "chosen" in extra:
+            tr[int(scalars["best"])] = extra["chosen"]
+        object.__setattr__(o, "trajectories", tr)
+    return o
+
+
+def dumps(obj: Any) -> bytes:
+    """A ring item's pickle (protocol 5; DW results slimmed, :class:`_Pickler`)."""
+    if _Pickler.dw_type is None:
+        from console.gnc.dwa import DWResult
+
+        _Pickler.dw_type = DWResult
+    buf = io.BytesIO()
+    _Pickler(buf, protocol=5).dump(obj)
+    return buf.getvalue()
+
+
+_MISSING = object()
+_NAV_FIELDS = ("valid", "source", "health", "weights", "sigma_pos_m", "dead_reckoning",
+               "failsafe", "reason", "speed_scale")
+_FR_FIELDS = ("eta", "sigma", "heading_weights")
+
+
+def _plain(v: Any) -> Any:
+    return v.tolist() if isinstance(v, np.ndarray) else v
+
+
+def fusion_parts(nav: Any, fr: Any) -> tuple:
+    """What ``Recorder._fusion`` reads of a fusion tick's estimate and result, as plain
+    values (a fraction of the objects' pickle)."""
+    n = None if nav is None else {k: _plain(v) for k in _NAV_FIELDS
+                                  if (v := getattr(nav, k, _MISSING)) is not _MISSING}
+    f = None if fr is None else {k: _plain(v) for k in _FR_FIELDS
+                                 if (v := getattr(fr, k, _MISSING)) is not _MISSING}
+    return n, f
+
+
+def _ns_of(d: dict | None) -> Any:
+    return None if d is None else SimpleNamespace(**d)
+
+
+class _Frame:
+    """The writer's view of a SensorFrame (what ``Recorder._on_control`` reads)."""
+
+    __slots__ = ("scan_new", "scan", "scan_t", "pose_new", "pose", "pose_t", "slam_new",
+                 "slam_pose", "slam_t")
+
+
+class _Nav:
+    __slots__ = ("valid", "eta", "v_xy", "r", "age_s", "source")
+
+
+def unpack_control(payload: bytes, names: dict, control_cls: Any) -> Any:
+    """A CONTROL record as the writer's ``_Control`` item (``control_cls``; this module
+    does not import the writer: console/recording/writer_main.py hands it over)."""
+    (t, flags, pose_t, px, py, pp, slam_t, sx, sy, sp, scan_t, ex, ey, ep, vx, vy, r, age, src,
+     f0, f1, f2, u0, u1, u2, v0, v1, tx, ty, tp) = ROW.unpack_from(payload)
+    flags = int(flags)
+    extra = pickle.loads(payload[ROW.size:]) if flags & F_EXTRA else {}
+    if "src" in extra:
+        code, name = extra["src"]
+        names[code] = name
+    fr = None
+    if flags & F_FRAME:
+        fr = _Frame()
+        fr.scan_new = bool(flags & F_SCAN)
+        fr.scan_t = scan_t
+        fr.scan = None
+        if fr.scan_new:
+            a, dt, b = extra["scan"]
+            fr.scan = b if dt is None else Scan(np.frombuffer(a, dtype=np.dtype(dt)), scan_t, b)
+        fr.pose_new, fr.pose, fr.pose_t = bool(flags & F_POSE), (px, py, pp), pose_t
+        fr.slam_new, fr.slam_pose, fr.slam_t = bool(flags & F_SLAM), (sx, sy, sp), slam_t
+    nav = None
+    if flags & F_NAV:
+        nav = _Nav()
+        nav.valid, nav.eta, nav.v_xy, nav.r, nav.age_s = True, (ex, ey, ep), (vx, vy), r, age
+        nav.source = names.get(int(src), "")
+    truth = [tx, ty, tp] if flags & F_TRUTH else None
+    fu = extra.get("fusion")
+    return control_cls(t, fr, nav, (f0, f1, f2), (u0, u1, u2), (v0, v1), truth,
+                    None if fu is None else (_ns_of(fu[0]), _ns_of(fu[1])))
+
+
+def decode(kind: int, payload: bytes, names: dict, control_cls: Any) -> Any:
+    """A ring record as the writer's item (``_Control``, ``_Guidance``, ``_Command``) or
+    ``(kind, object)`` for the life-cycle records."""
+    if kind == K_CONTROL:
+        return unpack_control(payload, names, control_cls)
+    if kind == K_PICKLE:
+        return pickle.loads(payload)
+    return kind, (pickle.loads(payload) if payload else None)
+
+
+# ------------------------------------------------------------------------ start (parent)
+def spawn(rec: Any, capacity: int) -> tuple[Ring, subprocess.Popen]:
+    """Make the ring, put the INIT record in it and start the writer process (it opens the
+    file).  Raises OSError (and friends) when it cannot; the caller falls back."""
+    ring, fd = Ring.create(capacity)
+    try:
+        init = {"path": str(rec.path), "config": rec.config, "queue_size": rec.queue_size,
+                "map_period_s": rec.map_period_s, "compression": rec.compression,
+                "chunk_size": rec.chunk_size, "pose_every": rec.pose_every,
+                "wall0": rec._wall0, "attrs": {k: getattr(rec, k) for k in _ATTRS},
+                "parent": os.getpid(), "reason_names": _reason_names()}
+        if not ring.put(K_INIT, pickle.dumps(init, protocol=5), 1 << 62):
+            raise OSError("the recorder's ring is too small for its first record")
+        import console
+
+        root = str(Path(console.__file__).resolve().parents[1])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                    else "")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "console.recording.writer_main", str(fd), str(rec.path)],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, pass_fds=(fd,), env=env,
+            close_fds=True)
+    except BaseException:
+        ring.close()
+        raise
+    finally:
+        os.close(fd)
+    return ring, proc
+
+
+PRELOAD = ("console.missions.obstacles",)
+"""Imported by the writer process at its start (console.gnc values come as :class:`_Obj`)."""
+def _reason_names() -> list | None:
+    """The DW's reason names for ``/dw`` (the writer would import console.gnc.dwa, and so
+    numba, for them: ~1 s in the writer process); None when the loop has no DW loaded."""
+    m = sys.modules.get("console.gnc.dwa")
+    return list(m.REASON_NAMES) if m is not None else None
+
+
+_ATTRS = ("zstd_level", "fast_messages", "flush_s", "_POLL_S", "encodes_numpy")
+"""Recorder attributes a caller may have changed on its instance: the child's gets them."""
+
+
+# ------------------------------------------------------------------------ the child
+NICE = 10
+"""The writer process's niceness: on a busy machine the loop (and its guidance ticks) come
+first, the writer takes the idle time and the ring holds what it has not written yet."""
+
+
+def child_main(fd: int, w: Any) -> int:
+    """The writer process (console/recording/writer_main.py): ``fd`` is the ring, ``w``
+    the writer module (console.recording.writer)."""
+    try:
+        os.nice(NICE)
+    except (AttributeError, OSError):
+        pass
+    ring = Ring.attach(fd)
+    hdr = ring.hdr
+    hdr[PID] = os.getpid()
+    gone = threading.Event()
+
+    def watch_stdin() -> None:
+        try:   # the raw descriptor: no buffered reader's lock at the interpreter's exit
+            while os.read(0, 65536):
+                pass
+        except OSError:
+            pass
+        gone.set()
+
+    threading.Thread(target=watch_stdin, daemon=True).start()
+    # the INIT record (written before the start)
+    got = ring.get()
+    if got is None or got[0] != K_INIT:
+        ring.set_text(ERROR_AT, "writer process: no INIT record")
+        hdr[STATUS] = ST_FAILED
+        return 2
+    init = pickle.loads(got[1])
+    parent = int(init["parent"])
+    # what the guidance items' classes need (console.gnc imports numba: 1-2 s once); the
+    # ring holds the loop's first ticks meanwhile
+    import importlib
+
+    for m in PRELOAD:
+        try:
+            importlib.import_module(m)
+        except ImportError:
+            pass
+    CHANNELS, Recorder = w.CHANNELS, w.Recorder
+    if init.get("reason_names") is not None:
+        w._REASON_NAMES = list(init["reason_names"])
+
+    rec = Recorder(init["path"], init["config"], queue_size=init["queue_size"],
+                   map_period_s=init["map_period_s"], compression=init["compression"],
+                   chunk_size=init["chunk_size"], pose_every=init["pose_every"])
+    for k, v in init["attrs"].items():
+        setattr(rec, k, v)
+    try:
+        rec._writer = rec._open()
+    except Exception as e:  # noqa: BLE001 - the parent says so
+        ring.set_text(ERROR_AT, f"writer process: {e}")
+        ring.set_text(FAILED_AT, str(e))
+        hdr[STATUS] = ST_FAILED
+        return 2
+    rec._wall0 = init["wall0"]
+    rec._header_due = False       # the HEADER record says when and with what
+    rec._started = True
+    rec._flushed_at = time.monotonic()
+    topics = [c.topic for c in CHANNELS]
+    names: dict[int, str] = {}
+    hdr[STATUS] = ST_READY
+
+    def publish() -> None:
+        counts = rec.counts
+        for i, tp in enumerate(topics):
+            hdr[COUNTS_AT + i] = int(counts.get(tp, 0))
+        if rec.error is not None:
+            ring.set_text(ERROR_AT, rec.error)
+        if rec.failed is not None and hdr[STATUS] != ST_FAILED:
+            ring.set_text(FAILED_AT, rec.failed)
+            hdr[STATUS] = ST_FAILED
+
+    poll = float(getattr(rec, "_POLL_S", 0.02))
+    stopped = False
+    n = 0
+    half = ring.cap // 2
+    stale = False         # the flag stayed up 0.2 s (a paused console): work until it drops
+    while True:
+        rec._flush_due()
+        if hdr[PACE]:     # stand aside over a guidance tick unless the ring fills up
+            if not stale:
+                end = time.monotonic() + 0.2
+                while hdr[PACE] and hdr[W_POS] - hdr[R_POS] < half and not gone.is_set():
+                    if time.monotonic() > end:
+                        stale = True
+                        break
+                    time.sleep(0.0005)
+        else:
+            stale = False
+        got = ring.get()
+        if got is None:
+            publish()
+            if gone.is_set() or os.getppid() != parent:
+                break
+            time.sleep(poll)
+            continue
+        kind, payload = got
+        n += 1
+        if kind == K_STOP:
+            stopped = True
+            break
+        try:
+            item = decode(kind, payload, names, w._Control)
+        except Exception as e:  # noqa: BLE001 - a bad record must not stop the recording
+            rec.error = rec.error or f"writer process: {type(e).__name__}: {e}"
+            continue
+        if kind == K_HEADER:
+            rec.t0, rec.run_info = item[1]
+            rec._header_due = True
+            if rec.failed is None:
+                try:
+                    rec._write_header()
+                except Exception as e:  # noqa: BLE001
+                    rec._fail(e)
+            continue
+        rec._handle(item)
+        if n % 64 == 0:
+            publish()
+    if stopped:
+        try:
+            rec._writer.finish()
+        except Exception as e:  # noqa: BLE001
+            rec.error = rec.error or f"finishing the file: {e}"
+        finally:
+            try:
+                rec._file.close()
+            except OSError as e:
+                rec.error = rec.error or f"closing the file: {e.strerror or e}"
+        publish()
+        hdr[STATUS] = ST_FAILED if rec.failed is not None else ST_DONE
+        return 0
+    # the parent is gone (killed): keep what came, as a killed thread writer would leave it
+    # (no summary: the store sees a cut-short file and console/recording/repair.py rebuilds it)
+    try:
+        fin = getattr(rec._writer, "_Writer__finalize_chunk", None)
+        if fin is not None:
+            fin()
+        rec._file.flush()
+        rec._file.close()
+    except Exception:  # noqa: BLE001 - nobody to tell
+        pass
+    publish()
+    hdr[STATUS] = ST_GONE
+    return 1
