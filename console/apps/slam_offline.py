@@ -3,7 +3,8 @@
 Reads a CARMEN text log (``.log`` or ``.log.gz``, :mod:`console.logs.carmen`), feeds every
 FLASER scan (no odometry: the scan stream alone, with its time stamps for the
 constant-velocity prediction) to the pose-graph SLAM of :mod:`console.gnc.slam_graph`
-(Hector front end + loop closure + GTSAM; ``--backend hector``: the front end alone), and
+(Hector front end + loop closure + GTSAM; ``--backend hector``: the front end alone;
+``--backend corr``: the correlative front end of :mod:`console.gnc.slam_corr`), and
 writes
 
 * the map of the finest level as ROS map_server YAML + PGM (``--map-out PREFIX``), rebuilt
@@ -44,12 +45,16 @@ import numpy as np
 from console.config import Config, ConfigError, SlamConfig, load_config
 from console.gnc.grid import MapError
 
-__all__ = ["LOG_DEFAULTS", "DEFAULT_BACKEND", "log_config", "run_log", "OfflineResult",
+__all__ = ["LOG_DEFAULTS", "DEFAULT_BACKEND", "BACKENDS", "log_config", "run_log", "OfflineResult",
            "write_poses_csv", "write_png", "map_preview", "quality", "add_parser", "main",
            "bench_update_ms"]
 
 DEFAULT_BACKEND = "graph"
 """Back end of ``usv-console slam`` (docs/slam.md, "Pose graph")."""
+BACKENDS = ("graph", "hector", "corr")
+"""graph: Hector front end + pose graph (:mod:`console.gnc.slam_graph`); hector: the front
+end alone; corr: the correlative likelihood-field front end + its pose graph
+(:mod:`console.gnc.slam_corr`)."""
 
 LOG_DEFAULTS: dict[str, Any] = {
     "search_mode": "always",
@@ -124,14 +129,17 @@ class _Progress:
 
 def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carmen",
             max_scans: int | None = None, use_reference: bool = True,
-            progress: Callable[[int], None] | None = None, backend: str = "graph",
-            graph: Any = None, first_scan: int = 0, reverse: bool = False) -> OfflineResult:
+            progress: Callable[[int], None] | None = None, backend: str | None = None,
+            graph: Any = None, first_scan: int = 0, reverse: bool = False,
+            corr: Any = None) -> OfflineResult:
     """Run the SLAM over a log; raises CarmenError / ValueError on bad input.
 
     ``backend``: "graph" (Hector front end + pose graph with loop closure,
-    :mod:`console.gnc.slam_graph`; the default) or "hector" (the front end alone on one
-    global map).  ``graph``: a :class:`~console.gnc.slam_graph.GraphConfig` (default: its
-    defaults).  ``first_scan`` / ``reverse``: run on the scans from that index on / in
+    :mod:`console.gnc.slam_graph`; :data:`DEFAULT_BACKEND`), "hector" (the front end alone
+    on one global map) or "corr" (correlative likelihood-field front end + its own pose
+    graph, :mod:`console.gnc.slam_corr`; ``cfg`` then only shapes the saved map, ``corr``
+    is its :class:`~console.gnc.slam_corr.CorrConfig`).  ``graph``: a
+    :class:`~console.gnc.slam_graph.GraphConfig` (default: its defaults).  ``first_scan`` / ``reverse``: run on the scans from that index on / in
     reverse order (the generalisation checks of docs/slam.md); ``max_scans`` counts from
     the start of the file.
     """
@@ -141,9 +149,10 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
 
     if fmt != "carmen":
         raise ValueError(f"unknown log format {fmt!r} (known: carmen)")
-    if backend not in ("graph", "hector"):
-        raise ValueError(f"unknown backend {backend!r} (known: graph, hector)")
-    if backend == "graph":
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
+    if backend == "graph" or (backend == "corr" and (corr is None or corr.loop_closure)):
         try:
             import gtsam  # noqa: F401
         except ImportError:
@@ -151,6 +160,10 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
                              "or run with --backend hector") from None
     cfg = cfg if cfg is not None else log_config()
     warmup()  # compile (or load) the kernels before the clock starts
+    if backend == "corr":
+        from console.gnc.slam_corr import warmup as corr_warmup
+
+        corr_warmup()
     t_start = time.perf_counter()
     log = read_carmen(path, max_scans=max_scans)
     scans = log.scans[int(first_scan):]
@@ -168,6 +181,10 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
         from console.gnc.slam_graph import GraphSLAM
 
         slam: Any = GraphSLAM(cfg, graph, initial_pose=init)
+    elif backend == "corr":
+        from console.gnc.slam_corr import CorrelativeSLAM
+
+        slam = CorrelativeSLAM(corr, initial_pose=init, map_cfg=cfg)
     else:
         slam = HectorSLAM(cfg, initial_pose=init)
     n = len(scans)
@@ -186,7 +203,7 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
         searched += bool(res.searched)
         if progress is not None:
             progress(k + 1)
-    if backend == "graph":
+    if backend in ("graph", "corr"):
         t0 = time.perf_counter()
         slam.optimise()
         dt_ms[-1] += (time.perf_counter() - t0) * 1e3
@@ -218,7 +235,7 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
         "speedup": round(dur / wall, 1) if wall > 0 else None,
         "match_score": score_stats(scores[1:]),
     }
-    if backend == "graph":
+    if backend in ("graph", "corr"):
         report["loop_closures"] = loop_report(slam)
     report["quality"] = quality(report)
     if use_reference and n >= 2:
@@ -231,6 +248,8 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
     report["config"] = dataclasses.asdict(cfg)  # the SLAM section only: no secret in it
     if backend == "graph":
         report["graph_config"] = dataclasses.asdict(slam.gcfg)
+    elif backend == "corr":
+        report["corr_config"] = dataclasses.asdict(slam.cfg)
     return OfflineResult(times=times, poses=poses, reference=ref if use_reference else None,
                          report=report, slam=map_slam)
 
@@ -393,9 +412,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     s.add_argument("--no-reference", action="store_true",
                    help="the log's poses are not a reference (raw odometry): start at 0 and "
                         "report no ATE")
-    s.add_argument("--backend", choices=["graph", "hector"], default=DEFAULT_BACKEND,
+    s.add_argument("--backend", choices=list(BACKENDS), default=DEFAULT_BACKEND,
                    help="graph: Hector front end + pose graph with loop closure (GTSAM); "
-                        "hector: the front end alone on one map (default: %(default)s)")
+                        "hector: the front end alone on one map; corr: correlative "
+                        "likelihood-field front end + pose graph (default: %(default)s)")
     s.add_argument("--png", metavar="FILE.png", help="write the map preview here "
                    "(default: PREFIX.png)")
     s.add_argument("--first-scan", type=int, default=0, metavar="K",

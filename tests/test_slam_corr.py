@@ -1,0 +1,153 @@
+"""Correlative likelihood-field front end + pose graph (console/gnc/slam_corr.py, issue 20)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from _helpers import data_file
+
+from console.gnc.slam_corr import (CorrConfig, CorrelativeSLAM, _bnb, _box_score, build_field,
+                                   densify, field_of_scans, match_scan, normals, warmup)
+from console.gnc.trajectory import ate
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled():
+    warmup()
+
+
+# a 24 x 14 m hall with a block and posts; walls as segments (x0, y0, x1, y1)
+SEGMENTS = np.array([
+    (0, 0, 24, 0), (24, 0, 24, 14), (24, 14, 0, 14), (0, 14, 0, 0),
+    (8, 5, 14, 5), (14, 5, 14, 8), (14, 8, 8, 8), (8, 8, 8, 5),
+    (3, 10, 3.4, 10), (3.4, 10, 3.4, 10.4), (19, 3, 19.5, 3), (19.5, 3, 19.5, 3.5),
+    (20, 11, 21, 11.6), (5, 2, 5.3, 2.6),
+], dtype=np.float64)
+ANGLES = np.deg2rad(np.arange(180) - 90.0)
+
+
+def cast(pose, max_range: float = 30.0) -> np.ndarray:
+    """Ranges of the 180 beams from ``pose`` in the hall (exact ray / segment hits)."""
+    a = pose[2] + ANGLES
+    dx, dy = np.cos(a)[:, None], np.sin(a)[:, None]
+    x0, y0, x1, y1 = (SEGMENTS[:, i][None, :] for i in range(4))
+    ex, ey = x1 - x0, y1 - y0
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ((x0 - pose[0]) * ey - (y0 - pose[1]) * ex) / den
+        u = ((x0 - pose[0]) * dy - (y0 - pose[1]) * dx) / den
+    t = np.where((np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1), t, np.inf)
+    r = t.min(axis=1)
+    return np.where(r < max_range, r, max_range)
+
+
+def body_points(pose):
+    r = cast(pose)
+    ok = r < 30.0
+    return (np.ascontiguousarray(r[ok] * np.cos(ANGLES[ok])),
+            np.ascontiguousarray(r[ok] * np.sin(ANGLES[ok])))
+
+
+def world_points(pose):
+    sx, sy = body_points(pose)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return pose[0] + c * sx - s * sy, pose[1] + s * sx + c * sy
+
+
+def test_branch_and_bound_equals_brute_force_also_past_the_field_edge():
+    """The search is exact: the same optimum as trying every translation at every heading,
+    also when the scan reaches beyond the field's grid (its lower edge: a box that starts
+    outside but reaches in must be bounded by the edge's value — a bug found on ACES)."""
+    rng = np.random.default_rng(3)
+    ref = np.array([6.0, 4.0, 0.3])
+    px, py = world_points(ref)
+    keep = px > 4.0  # the field covers only part of the scan: points fall off its edge
+    lf = build_field(px[keep], py[keep], (6.0, 4.0), 30.0, 0.1, 0.15, 4)
+    sx, sy = body_points(ref)
+    guess = ref + np.array([0.43, -0.31, 0.05])
+    n_rot, n_t, dpsi = 6, 7, 0.02
+    out = np.zeros(5)
+    _bnb(lf.pyramid, lf.origin[0], lf.origin[1], 0.1, sx, sy, guess[0], guess[1], guess[2],
+         dpsi, n_rot, n_t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, out)
+    best = -1.0
+    for a in range(-n_rot, n_rot + 1):
+        psi = guess[2] + a * dpsi
+        c, s = math.cos(psi), math.sin(psi)
+        ci = np.floor((guess[0] + c * sx - s * sy - lf.origin[0]) / 0.1).astype(np.int64)
+        cj = np.floor((guess[1] + s * sx + c * sy - lf.origin[1]) / 0.1).astype(np.int64)
+        for ix in range(-n_t, n_t + 1):
+            for iy in range(-n_t, n_t + 1):
+                best = max(best, _box_score(lf.pyramid[0], ci, cj, ix, iy, 1) / sx.size)
+    assert out[0] == pytest.approx(best, abs=1e-12)
+    assert rng is not None
+
+
+def test_wide_window_match_recovers_a_large_offset():
+    """+-1.5 m x +-1.2 rad around a guess 1.1 m and 0.5 rad off: back to within 1 cm / 0.1°
+    (exact ranges)."""
+    truth = np.array([10.0, 10.5, -0.4])
+    prev = np.array([9.0, 10.0, -0.2])
+    cfg = CorrConfig()
+    lf = field_of_scans([prev], [body_points(prev)], (truth[0], truth[1]), 1.5, cfg)
+    sx, sy = body_points(truth)
+    guess = truth + np.array([-0.9, 0.6, 0.5])
+    m = match_scan(lf, sx, sy, guess, 1.5, 1.2, cfg, prior_per_m=0.0, prior_per_rad=0.0)
+    assert math.hypot(*(m.pose[:2] - truth[:2])) < 0.01
+    assert abs(m.pose[2] - truth[2]) < math.radians(0.1)
+    assert m.score > 0.7
+    # the runner-up search outside 0.5 m of the optimum finds something else, scoring less
+    alt = match_scan(lf, sx, sy, guess, 1.5, 1.2, cfg, prior_per_m=0.0, prior_per_rad=0.0,
+                     exclude=((m.pose[0], m.pose[1]), 0.5))
+    assert math.hypot(*(alt.pose[:2] - m.pose[:2])) > 0.4
+    assert alt.grid_score < m.grid_score
+
+
+def test_front_end_tracks_a_sparse_loop_without_odometry():
+    """Scans ~1 m and up to 0.5 rad apart round the block, exact ranges: ATE below 2 cm
+    (the point-to-line refinement; Gauss-Newton on the field alone left 5.6 cm)."""
+    k = np.arange(36)
+    th = 2 * math.pi * k / 36
+    path = np.column_stack([11 + 7.5 * np.cos(th), 6.5 + 4.5 * np.sin(th), th + math.pi / 2])
+    path[::7, 2] += 0.35  # irregular turns
+    slam = CorrelativeSLAM(CorrConfig(), initial_pose=path[0])
+    for i, p in enumerate(path):
+        res = slam.update(ANGLES, cast(p), float(i))
+        assert res.matched
+    slam.optimise()
+    assert ate(slam.trajectory(), path).rms_m < 0.02
+
+
+def test_densify_and_normals_link_only_near_neighbours():
+    # a wall at x = 2 seen at 0.1 m spacing, then a jump to a far point
+    sx = np.array([2.0, 2.0, 2.0, 9.0])
+    sy = np.array([0.0, 0.1, 0.2, 3.0])
+    dx, dy = densify(sx, sy, 0.03, 0.09, 0.8)
+    extra = np.column_stack([dx[4:], dy[4:]])
+    assert extra.shape[0] == 6 and np.allclose(extra[:, 0], 2.0)  # 3 per 0.1 m gap
+    assert np.all((extra[:, 1] > 0.0) & (extra[:, 1] < 0.2))
+    qx, qy, nx, ny = normals(sx, sy, 0.09, 0.8)
+    assert qx.tolist() == [2.0] and qy.tolist() == [0.1]  # the far point breaks the link
+    assert abs(nx[0]) == pytest.approx(1.0) and ny[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError):
+        CorrConfig(resolution_m=0.0).check()
+    with pytest.raises(ValueError):
+        CorrConfig(range_min_m=5.0, range_max_m=4.0).check()
+
+
+def test_offline_runner_corr_backend_on_an_aces_prefix():
+    """The corr back end through ``run_log`` on the first 30 ACES scans, into the corridor
+    entered at scan ~25 at 1 m per scan, where the Hector front end starts to lose 11 m of
+    12 (Hector: ATE 1.2 m on this prefix, 4.4 m on 40 scans; corr 0.04 m on both)."""
+    from console.apps.slam_offline import run_log
+
+    rep = run_log(data_file("carmen", "aces-corrected.log.gz"), max_scans=30,
+                  backend="corr").report
+    assert rep["backend"] == "corr"
+    assert rep["ate_m"]["rms"] < 0.1
+    assert rep["quality"]["reliable"]
+    assert "corr_config" in rep and "loop_closures" in rep
