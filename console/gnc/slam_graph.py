@@ -90,7 +90,6 @@ class GraphConfig:
     rebuild_rad: float = 0.05
     """... or turned one more than this [rad]; smaller corrections go to the graph's
     poses alone (the front end's own map already agrees with them)."""
-    """Optimise at most every this many scans (when a closure was added since)."""
     odom_sigma_m: float = 0.05
     """Odometry edge σ of x and y at zero motion [m] ..."""
     odom_sigma_per_m: float = 0.1
