@@ -205,6 +205,10 @@ def serve(*, scenario: str, host: str, port: int, config: Config | None, backend
     from console.io.hardware import HardwareError
     from console.apps.foxglove_live import FoxgloveError
 
+    # building the session compiles the numba kernels on the first start after an install
+    # (20-60 s on 2 cores; numba's cache makes later starts take a few seconds): say so
+    print(f"usv-console: starting ({scenario}); the first start after an install compiles "
+          "the GNC kernels, up to a minute", flush=True)
     try:
         srv = ConsoleServer(scenario=scenario, host=host, port=port, config=config,
                             backend=backend, devices=devices, recordings=recordings,
