@@ -151,6 +151,7 @@ def _args(tmp_path: Path, log: Path, *extra: str) -> argparse.Namespace:
                          "--poses-out", str(tmp_path / "poses.csv"), *extra])
 
 
+@pytest.mark.xdist_group("slam_corr")  # with tests/test_slam_corr.py: one worker compiles corr
 def test_offline_runner_on_a_slice_of_the_intel_log(tmp_path):
     log = need_intel()
     rep_path = tmp_path / "report.json"
@@ -169,8 +170,8 @@ def test_offline_runner_on_a_slice_of_the_intel_log(tmp_path):
     assert rep["speedup"] > 1
     assert rep["speedup"] == pytest.approx(rep["log_duration_s"] / rep["wall_s"], rel=0.02)
     assert rep["ate_m"]["rms"] < 0.3  # the first bar of the issue (measured: docs/slam.md)
-    # the default back end is the pose graph, and this slice holds loops it closes
-    assert rep["backend"] == "graph" and rep["loop_closures"]["accepted"] >= 4
+    # the default back end (corr, with its pose graph), and this slice holds loops it closes
+    assert rep["backend"] == "corr" and rep["loop_closures"]["accepted"] >= 4
     assert rep["quality"]["reliable"] and Path(rep["png"]).stat().st_size > 1000
     grid = OccupancyGrid.load(tmp_path / "map" / "intel.yaml")
     assert grid.resolution == pytest.approx(0.05)
@@ -181,6 +182,7 @@ def test_offline_runner_on_a_slice_of_the_intel_log(tmp_path):
     assert (x0, y0, psi0) == pytest.approx((0.600266, -0.032033, -0.354665), abs=1e-6)
 
 
+@pytest.mark.xdist_group("slam_corr")
 def test_offline_runner_python_api_and_config(tmp_path):
     log = need_intel()
     (tmp_path / "c.toml").write_text("[slam]\nlevels = 2\nsize_m = 60.0\n")

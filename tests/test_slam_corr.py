@@ -13,6 +13,10 @@ from console.gnc.slam_corr import (CorrConfig, CorrelativeSLAM, _bnb, _box_score
 from console.gnc.trajectory import ate
 
 
+# one worker compiles the kernels (~20 s on a fresh clone) and runs the whole logs
+pytestmark = pytest.mark.xdist_group("slam_corr")
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _compiled():
     warmup()
@@ -119,6 +123,27 @@ def test_front_end_tracks_a_sparse_loop_without_odometry():
     assert ate(slam.trajectory(), path).rms_m < 0.02
 
 
+def test_a_wrong_second_hypothesis_is_tried_and_dropped():
+    """Multiple hypotheses (``branch_scans``): a runner-up 0.8 m off the true pose, kept alive
+    for the next scans, loses on the matcher's objective; the state is restored exactly."""
+    k = np.arange(36)
+    th = 2 * math.pi * k / 36
+    path = np.column_stack([11 + 7.5 * np.cos(th), 6.5 + 4.5 * np.sin(th), th + math.pi / 2])
+    cfg = CorrConfig(loop_closure=False)
+    slam = CorrelativeSLAM(cfg, initial_pose=path[0])
+    for i, p in enumerate(path[:12]):
+        slam.update(ANGLES, cast(p), float(i))
+    b = len(slam.trajectory()) - 1
+    slam._branch = (b, (slam.trajectory()[b] + np.array([0.8, 0.0, 0.0]), 0.5))
+    for i in range(12, 12 + cfg.branch_scans):
+        slam.update(ANGLES, cast(path[i]), float(i))
+    assert slam.stats.branches >= 1 and slam.stats.branches_switched == 0
+    n = 12 + cfg.branch_scans
+    assert len(slam._scores) == len(slam._pen) == len(slam._matched) == n
+    assert [e[1] for e in slam._edges if not e[4]] == list(range(1, n))
+    assert ate(slam.trajectory(), path[:n]).rms_m < 0.02
+
+
 def test_densify_and_normals_link_only_near_neighbours():
     # a wall at x = 2 seen at 0.1 m spacing, then a jump to a far point
     sx = np.array([2.0, 2.0, 2.0, 9.0])
@@ -139,15 +164,19 @@ def test_config_is_checked():
         CorrConfig(range_min_m=5.0, range_max_m=4.0).check()
 
 
-def test_offline_runner_corr_backend_on_an_aces_prefix():
-    """The corr back end through ``run_log`` on the first 30 ACES scans, into the corridor
-    entered at scan ~25 at 1 m per scan, where the Hector front end starts to lose 11 m of
-    12 (Hector: ATE 1.2 m on this prefix, 4.4 m on 40 scans; corr 0.04 m on both)."""
-    from console.apps.slam_offline import run_log
+CARMEN_LOGS = ("intel-corrected.log.gz", "aces-corrected.log.gz")
 
-    rep = run_log(data_file("carmen", "aces-corrected.log.gz"), max_scans=30,
-                  backend="corr").report
-    assert rep["backend"] == "corr"
-    assert rep["ate_m"]["rms"] < 0.1
-    assert rep["quality"]["reliable"]
-    assert "corr_config" in rep and "loop_closures" in rep
+
+@pytest.mark.parametrize("name", CARMEN_LOGS)
+def test_default_settings_meet_the_ate_goal_on_every_carmen_log(name):
+    """Issue 20's goal: ATE <= 0.3 m rms on every CARMEN log of ../shared/data with the one
+    default setting of ``usv-console slam`` (corr; measured: Intel 0.124 m, ACES 0.185 m;
+    the graph back end gave 0.19 and 5.2 m). Whole logs: halves and reversed logs are not
+    all met (docs/slam.md, "Correlative back end")."""
+    from console.apps.slam_offline import DEFAULT_BACKEND, run_log
+
+    rep = run_log(data_file("carmen", name)).report
+    assert DEFAULT_BACKEND == "corr" and rep["backend"] == "corr"
+    assert rep["ate_m"]["rms"] < 0.3, rep["ate_m"]
+    assert rep["loop_closures"]["accepted"] >= 10
+    assert rep["quality"]["reliable"] and "corr_config" in rep

@@ -10,9 +10,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
-from _helpers import data_file
 
-from console.apps.slam_offline import add_parser, main, run_log
+from console.apps.slam_offline import add_parser, main
 from console.config import LidarConfig, SlamConfig
 from console.gnc.grid import OccupancyGrid
 from console.gnc.slam import warmup
@@ -210,18 +209,6 @@ def test_apply_moves_later_nodes_rigidly():
         GraphConfig(loop_every=0).check()
 
 
-# ---------------------------------------------------------------------------- public logs
-@pytest.mark.xfail(strict=True, reason="ACES: the scan-only front end loses track in its long "
-                   "corridors before the first loop (docs/slam.md, 'Pose graph'); Intel: "
-                   "tests/test_carmen.py::test_offline_runner_on_a_slice_of_the_intel_log")
-def test_default_settings_on_an_aces_prefix():
-    """The issue's goal on ACES with the one default set: not met (strict xfail: the day it
-    passes, this test says so)."""
-    rep = run_log(data_file("carmen", "aces-corrected.log.gz"), max_scans=120).report
-    assert rep["backend"] == "graph"
-    assert rep["ate_m"]["rms"] < 0.3
-
-
 # ---------------------------------------------------------------------------- command line
 def _args(tmp_path, log, *extra):
     p = argparse.ArgumentParser()
@@ -235,6 +222,7 @@ def _flaser(ranges, t):
     return f"FLASER {len(ranges)} {r} 0 0 0 0 0 0 {t} host {t}"
 
 
+@pytest.mark.xdist_group("slam_corr")  # the default back end's kernels: one worker compiles them
 def test_command_writes_png_and_report_and_warns_on_garbage(tmp_path, capsys):
     # 40 scans of random ranges: nothing matches anything; the run completes (exit 0)
     # but the report says unreliable and stderr carries one WARNING line

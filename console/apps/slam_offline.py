@@ -49,8 +49,9 @@ __all__ = ["LOG_DEFAULTS", "DEFAULT_BACKEND", "BACKENDS", "log_config", "run_log
            "write_poses_csv", "write_png", "map_preview", "quality", "add_parser", "main",
            "bench_update_ms"]
 
-DEFAULT_BACKEND = "graph"
-"""Back end of ``usv-console slam`` (docs/slam.md, "Pose graph")."""
+DEFAULT_BACKEND = "corr"
+"""Back end of ``usv-console slam`` (docs/slam.md, "Correlative back end"; session 12: the
+one setting that meets ATE <= 0.3 m on both CARMEN logs, where ``graph`` gave 5.2 m on ACES)."""
 BACKENDS = ("graph", "hector", "corr")
 """graph: Hector front end + pose graph (:mod:`console.gnc.slam_graph`); hector: the front
 end alone; corr: the correlative likelihood-field front end + its pose graph

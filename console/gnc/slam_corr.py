@@ -24,6 +24,14 @@ closure in 2D LIDAR SLAM" (Cartographer, ICRA 2016, branch-and-bound):
   Gaussian tail pulls the scan back onto the mapped part).
 * **Guard**: a best score below ``min_score`` -> not matched: the pose is the prediction
   (dead reckoning), the scan is not added to the submap, the next window is widened.
+* **Ambiguity** (session 13): after each match, the same search outside ``odom_ambig_m``
+  (0.5 m) of the optimum gives the runner-up.  When runner-up / best grid score exceeds
+  ``branch_ratio`` (0.85), a second hypothesis is kept alive: after ``branch_scans`` (4)
+  more scans the scans from the branch point are re-matched from the runner-up, and the
+  branch with the larger summed objective (score minus the motion prior's penalty) is kept
+  (:meth:`CorrelativeSLAM._resolve`).  Above ``odom_ambig_ratio`` (0.9) the scan's
+  odometry edge is also loosened, up to ``odom_ambig_scale`` (20) x its sigmas at a tie, so
+  a loop closure can move the graph there.
 
 :class:`CorrelativeSLAM` is the front end + a pose graph with loop closure (``loop_*``;
 GTSAM): every ``loop_every`` scans the oldest-enough scan nearest to the estimate gives a
@@ -167,6 +175,30 @@ class CorrConfig:
     odom_sigma_per_m: float = 0.05
     odom_sigma_rad: float = 0.01
     odom_sigma_per_rad: float = 0.05
+    odom_ambig_m: float = 0.5
+    """> 0: after each match, search the runner-up translation farther than this [m] from
+    the best (same window, same prior) ..."""
+    odom_ambig_ratio: float = 0.9
+    """... and when runner-up / best grid score exceeds this (an ambiguous match: a
+    corridor, a low-overlap scan) ..."""
+    odom_ambig_scale: float = 20.0
+    """... scale the scan's odometry-edge sigmas by up to this (linearly from 1 at
+    ``odom_ambig_ratio`` to this at a tie), so loop closures can pull the graph back."""
+    branch_scans: int = 4
+    """> 0: keep a second hypothesis alive for this many scans when a match is ambiguous
+    (its runner-up farther than ``branch_min_m`` scores at least ``branch_ratio`` of the
+    best), then keep the branch whose later scans match better (:meth:`_resolve`)."""
+    branch_min_m: float = 0.5
+    branch_ratio: float = 0.85
+    branch_old_map: bool = False
+    """Judge the two branches by their scans' fit to the submap before the branch point
+    (True) rather than to their own submaps (tried: worse, a corridor is ambiguous on the
+    old map too)."""
+    branch_margin: float = 0.0
+    """The runner-up branch must beat the best's summed score by more than this."""
+    odom_robust_k: float = 0.0
+    """> 0: Cauchy kernel of this width [sigma] on the odometry edges too (0 = Gaussian;
+    tried 3: Intel 2.0 m)."""
     loop_sigma_m: float = 0.1
     loop_sigma_rad: float = 0.02
     robust_k: float = 1.0
@@ -860,6 +892,24 @@ def field_of_scans(poses, scans, center, radius_m: float, cfg: CorrConfig) -> Li
                        targets, cfg.icp_corr_m)
 
 
+def _mean_field(f: np.ndarray, ox: float, oy: float, res: float, sx: np.ndarray,
+                sy: np.ndarray, x: float, y: float, psi: float) -> float:
+    """Mean bilinear field value of the body-frame endpoints (sx, sy) at pose (x, y, psi)
+    (0 outside the field)."""
+    if sx.size == 0:
+        return 0.0
+    c, s = math.cos(psi), math.sin(psi)
+    fx = (x + c * sx - s * sy - ox) / res - 0.5
+    fy = (y + s * sx + c * sy - oy) / res - 0.5
+    i = np.floor(fx).astype(np.int64)
+    j = np.floor(fy).astype(np.int64)
+    ok = (i >= 0) & (j >= 0) & (i + 1 < f.shape[0]) & (j + 1 < f.shape[1])
+    i, j, ax, ay = i[ok], j[ok], (fx - np.floor(fx))[ok], (fy - np.floor(fy))[ok]
+    v = ((1 - ax) * (1 - ay) * f[i, j] + ax * (1 - ay) * f[i + 1, j]
+         + (1 - ax) * ay * f[i, j + 1] + ax * ay * f[i + 1, j + 1])
+    return float(np.sum(v)) / sx.size
+
+
 def _decimate(sx: np.ndarray, sy: np.ndarray, n_max: int) -> tuple[np.ndarray, np.ndarray]:
     if sx.shape[0] <= n_max:
         return sx, sy
@@ -909,6 +959,8 @@ class CorrStats:
     rejected_contradiction: int = 0
     optimisations: int = 0
     rebuilds: int = 0
+    branches: int = 0
+    branches_switched: int = 0
 
 
 class CorrelativeSLAM:
@@ -945,6 +997,15 @@ class CorrelativeSLAM:
         the estimate, matched pose, estimate); None = off."""
         self._pending: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self.map_updates = 0
+        self._ratio = 0.0
+        self._scores: list[float] = []
+        self._pen: list[float] = []
+        self._npts: list[int] = []
+        self._branch: tuple | None = None
+        self._rerun = False
+        self.ambig_trace: list | None = None
+        """A list to note every runner-up search in (k, best grid score, runner-up grid
+        score, runner-up pose, best pose); None = off."""
 
     # ------------------------------------------------------------------ state
     @property
@@ -1028,20 +1089,45 @@ class CorrelativeSLAM:
         t = None if t is None else float(t)
         self._raw.append((np.asarray(angles, dtype=np.float64), np.asarray(ranges, dtype=np.float64)))
         msx, msy = _decimate(sx, sy, cfg.max_points)
+        self._npts.append(n_pts)
         k = len(self._poses)
         if k == 0:
             self._push(self.initial_pose.copy(), t, (msx, msy), True, None)
+            self._scores.append(1.0)
+            self._pen.append(0.0)
             return SlamResult(self.initial_pose.copy(), np.eye(3) * 1e-4, 0, True, True, 1.0,
                               n_pts, False)
+        matched, score, alt = self._step(msx, msy, n_pts, t)
+        if self._branch is None and alt is not None:
+            self._branch = (k, alt)
+        if self._branch is not None and k - self._branch[0] >= cfg.branch_scans:
+            self._resolve()
+        if cfg.loop_closure:
+            self._loop(k)
+        pose_out = self._poses[-1].copy()
+        cov = np.eye(3) * (1e-4 if matched else 1e6)
+        self.map_updates += int(matched)
+        return SlamResult(pose_out, cov, 0, matched, matched, float(score), n_pts, True)
+
+    def _step(self, msx, msy, n_pts: int, t, forced: np.ndarray | None = None) -> tuple:
+        """Match one scan against the local submap and push it (``forced``: push it at this
+        pose, matched, without a search).  -> (matched, score, runner-up pose or None)."""
+        cfg = self.cfg
+        k = len(self._poses)
         prior = self._predict(t)
         guess = self._predict(t, cfg.window_gain)
         f = min(1.0 + self._lost, cfg.widen_max)
         radius, ang = cfg.search_radius_m * f, min(cfg.search_angle_rad * f, math.pi)
-        idx = self._submap_index(guess)
-        px, py = self._submap_points(idx)
         matched = False
         score = 0.0
         pose = prior
+        ratio = 0.0
+        branch = None
+        if forced is not None:
+            pose, matched, score = np.asarray(forced[0], dtype=np.float64).copy(), True, forced[1]
+            n_pts = 0
+        idx = self._submap_index(guess) if n_pts else []
+        px, py = self._submap_points(idx) if n_pts else (np.zeros(0), np.zeros(0))
         if n_pts >= 20 and px.size >= 20:
             lf = build_field(px, py, (guess[0], guess[1]), reach_box(msx, msy, guess, radius, ang),
                              cfg.resolution_m, cfg.sigma_m, self._depth(radius),
@@ -1056,6 +1142,21 @@ class CorrelativeSLAM:
             if mr.grid_score >= cfg.min_score and np.all(np.isfinite(mr.pose)):
                 pose = mr.pose
                 matched = True
+                want_branch = cfg.branch_scans > 0 and self._branch is None and not self._rerun
+                if cfg.odom_ambig_m > 0.0 or want_branch:
+                    alt = match_scan(lf, msx, msy, guess, radius, ang, cfg, prior_pose=prior,
+                                     prior_per_m=cfg.prior_per_m * wp,
+                                     prior_per_rad=cfg.prior_per_rad * wp,
+                                     exclude=((mr.pose[0], mr.pose[1]),
+                                              max(cfg.odom_ambig_m, cfg.branch_min_m)))
+                    ratio = alt.grid_score / max(mr.grid_score, 1e-9)
+                    if self.ambig_trace is not None:
+                        self.ambig_trace.append((k, mr.grid_score, alt.grid_score,
+                                                 alt.pose.copy(), mr.pose.copy()))
+                    if (want_branch and ratio >= cfg.branch_ratio
+                            and alt.grid_score >= cfg.min_score):
+                        branch = (alt.pose.copy(), float(alt.score))
+        self._ratio = ratio if cfg.odom_ambig_m > 0.0 else 0.0
         if matched:
             self._lost = 0
         else:
@@ -1063,12 +1164,119 @@ class CorrelativeSLAM:
             self.stats.rejected += 1
         prev = self._poses[-1]
         self._push(pose, t, (msx, msy), matched, prev)
-        if cfg.loop_closure:
-            self._loop(k)
-        pose_out = self._poses[-1].copy()
-        cov = np.eye(3) * (1e-4 if matched else 1e6)
-        self.map_updates += int(matched)
-        return SlamResult(pose_out, cov, 0, matched, matched, float(score), n_pts, True)
+        # the matcher's objective at the chosen pose: score - the motion prior's penalty
+        dp = math.hypot(pose[0] - prior[0], pose[1] - prior[1])
+        pen = cfg.prior_per_m * dp + cfg.prior_per_rad * abs(ssa(float(pose[2]) - float(prior[2])))
+        self._scores.append(float(score) - pen if matched else 0.0)
+        self._pen.append(pen if matched else 0.0)
+        return matched, score, branch
+
+    def _resolve(self) -> None:
+        """Multiple hypotheses, two at a time: scan b's match was ambiguous (its runner-up,
+        farther than ``branch_min_m``, scored at least ``branch_ratio`` of it).  After
+        ``branch_scans`` more scans on the best, re-run scans b.. from the runner-up and
+        keep the branch whose scans b.. score better in sum on the matcher's own objective
+        (mean field value on the branch's local submap minus the motion prior's penalty)."""
+        cfg = self.cfg
+        b, alt = self._branch
+        self._branch = None
+        n = len(self._poses)
+        if cfg.branch_old_map:
+            old = [j for j in range(b - 1, -1, -1) if self._matched[j]][: cfg.submap_scans]
+            poses_a = [self._poses[j] for j in range(b, n)]
+            pen_a = self._pen[b:n]
+        else:
+            sum_a = float(np.sum(self._scores[b:n]))
+        saved = self._snapshot(b)
+        self._truncate(b)
+        self._rerun = True
+        try:
+            self._step(*self._pts_at(saved, b), forced=alt)
+            for j in range(b + 1, n):
+                self._step(*self._pts_at(saved, j))
+        finally:
+            self._rerun = False
+        if cfg.branch_old_map:
+            poses_b = [self._poses[j] for j in range(b, n)]
+            sum_a, sum_b = self._old_map_scores(old, b, n, poses_a, poses_b)
+            sum_a -= float(np.sum(pen_a))
+            sum_b -= float(np.sum(self._pen[b:n]))
+        else:
+            sum_b = float(np.sum(self._scores[b:n]))
+        self.stats.branches += 1
+        if self.ambig_trace is not None:
+            self.ambig_trace.append(("branch", b, sum_a, sum_b, saved["_poses"][b - 1].copy(),
+                                     saved["_poses"][b].copy(), np.asarray(alt[0]).copy()))
+        if sum_b > sum_a + cfg.branch_margin:
+            self.stats.branches_switched += 1
+            return
+        self._restore(saved)
+
+    def _old_map_scores(self, old: list[int], b: int, n: int, poses_a, poses_b) -> tuple:
+        """Summed mean field value of scans b..n-1 at the two branches' poses on the field
+        of the submap before b (the map both branches share)."""
+        cfg = self.cfg
+        px, py = self._submap_points(old)
+        wxs, wys = [], []
+        for P in (poses_a, poses_b):
+            for j, p in zip(range(b, n), P):
+                wx, wy = _to_world(p, *self._pts[j])
+                wxs.append(wx)
+                wys.append(wy)
+        wx, wy = np.concatenate(wxs), np.concatenate(wys)
+        box = (float(wx.min()) - 1.0, float(wx.max()) + 1.0, float(wy.min()) - 1.0,
+               float(wy.max()) + 1.0)
+        lf = build_field(px, py, (0.0, 0.0), box, cfg.resolution_m, cfg.sigma_m, 1)
+        out = []
+        for P in (poses_a, poses_b):
+            tot = 0.0
+            for j, p in zip(range(b, n), P):
+                sx, sy = self._pts[j]
+                tot += _mean_field(lf.pyramid[0], lf.origin[0], lf.origin[1],
+                                   lf.resolution, sx, sy, float(p[0]), float(p[1]), float(p[2]))
+            out.append(tot)
+        return out[0], out[1]
+
+    _BRANCH_LISTS = ("_poses", "_times", "_pts", "_normals", "_dense", "_matched", "_scores",
+                     "_pen")
+
+    def _snapshot(self, b: int) -> dict:
+        d = {name: list(getattr(self, name)) for name in self._BRANCH_LISTS}
+        d["_edges"] = list(self._edges)
+        d["_pending"] = list(self._pending)
+        d["_dirty"] = self._dirty
+        d["_npts"] = list(self._npts)
+        for name in ("_lost", "_vel", "_path_since_loop", "_ratio"):
+            d[name] = getattr(self, name)
+        d["rejected"] = self.stats.rejected
+        return d
+
+    def _pts_at(self, saved: dict, j: int) -> tuple:
+        msx, msy = saved["_pts"][j]
+        return msx, msy, saved["_npts"][j], saved["_times"][j]
+
+    def _truncate(self, b: int) -> None:
+        for name in self._BRANCH_LISTS:
+            del getattr(self, name)[b:]
+        drop = [e for e in self._edges if not e[4] and e[1] >= b]
+        self._path_since_loop -= sum(math.hypot(e[2][0], e[2][1]) for e in drop)
+        self._path_since_loop = max(self._path_since_loop, 0.0)
+        # the loop edges and pending closures of the scans from b on belong to the branch
+        self._edges = [e for e in self._edges if e[1] < b]
+        self._pending = [h for h in self._pending if h[0] < b]
+        self._dirty = True
+        self._vel = np.zeros(3)
+        self._lost = 0
+
+    def _restore(self, saved: dict) -> None:
+        for name in self._BRANCH_LISTS:
+            setattr(self, name, saved[name])
+        self._edges = saved["_edges"]
+        self._pending = saved["_pending"]
+        self._dirty = saved["_dirty"]
+        for name in ("_lost", "_vel", "_path_since_loop", "_ratio"):
+            setattr(self, name, saved[name])
+        self.stats.rejected = saved["rejected"]
 
     def _push(self, pose, t, pts, matched, prev) -> None:
         k = len(self._poses)
@@ -1087,6 +1295,10 @@ class CorrelativeSLAM:
             if matched:
                 sig = np.array([c.odom_sigma_m + c.odom_sigma_per_m * step] * 2
                                + [c.odom_sigma_rad + c.odom_sigma_per_rad * abs(z[2])])
+                r0 = c.odom_ambig_ratio
+                if c.odom_ambig_m > 0.0 and self._ratio > r0 and r0 < 1.0:
+                    sig = sig * (1.0 + (c.odom_ambig_scale - 1.0)
+                                 * min((self._ratio - r0) / (1.0 - r0), 1.0))
             else:
                 sig = np.array([1.0, 1.0, 0.5])
             self._edges.append((k - 1, k, z, sig, False))
@@ -1202,6 +1414,9 @@ class CorrelativeSLAM:
             if robust:
                 nm = gtsam.noiseModel.Robust.Create(
                     gtsam.noiseModel.mEstimator.Cauchy.Create(self.cfg.robust_k), nm)
+            elif self.cfg.odom_robust_k > 0.0:
+                nm = gtsam.noiseModel.Robust.Create(
+                    gtsam.noiseModel.mEstimator.Cauchy.Create(self.cfg.odom_robust_k), nm)
             graph.add(gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(*map(float, z)), nm))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(50)
