@@ -222,6 +222,14 @@ class Ring:
 
 
 # ------------------------------------------------------------------------ the loop's side
+def _xyz3(p: Any) -> list:
+    """A sensor pose's first three numbers as a list; :data:`_NAN3` when there is none."""
+    if p is None:
+        return _NAN3
+    v = p.tolist() if type(p) is np.ndarray else list(p)
+    return v[:3] if len(v) >= 3 else _NAN3
+
+
 def pack_control(rec: Any, t: float, fr: Any, nav: Any, f: Any, tau: Any, vr: Any,
                  truth: Any, fusion: Any) -> tuple[bytes, tuple[int, str] | None]:
     """One control tick as a :data:`ROW` (and a pickle of what is rare); what
@@ -245,19 +253,11 @@ def pack_control(rec: Any, t: float, fr: Any, nav: Any, f: Any, tau: Any, vr: An
         if fr.pose_new:
             flags |= F_POSE
             pose_t = fr.pose_t
-            p = fr.pose
-            if p is not None:
-                v = p.tolist() if type(p) is nd else list(p)
-                if len(v) >= 3:
-                    pose = v[:3]
+            pose = _xyz3(fr.pose)
         if fr.slam_new:
             flags |= F_SLAM
             slam_t = fr.slam_t
-            p = fr.slam_pose
-            if p is not None:
-                v = p.tolist() if type(p) is nd else list(p)
-                if len(v) >= 3:
-                    slam = v[:3]
+            slam = _xyz3(fr.slam_pose)
     eta = _NAN3
     vx = vy = r = age = src = NAN
     if nav is not None and nav.valid:

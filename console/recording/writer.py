@@ -986,6 +986,14 @@ class Recorder:
             return False
         return True
 
+    def _new_fusion(self, snap: Any) -> tuple | None:
+        """``(nav, fusion)`` when the snapshot holds a fusion result not recorded yet."""
+        ft = snap.fusion_ticks
+        if ft and ft != self._fusion_ticks:
+            self._fusion_ticks = ft
+            return (snap.nav, snap.fusion)
+        return None
+
     def _control_ring(self, t: float, loop: Any, truth: Any) -> bool:
         """:meth:`record_control` with the writer process: the tick's numbers into the
         ring (procwriter.pack_control), the rare parts as a small pickle."""
@@ -1003,11 +1011,7 @@ class Recorder:
         snap = loop.snapshot
         self._stack = loop.stack
         self._last_t = t
-        fusion = None
-        ft = snap.fusion_ticks
-        if ft and ft != self._fusion_ticks:
-            self._fusion_ticks = ft
-            fusion = (snap.nav, snap.fusion)
+        fusion = self._new_fusion(snap)
         dt = getattr(loop, "dt_control", 0.0)
         nav = snap.nav if (not dt or int(round(t / dt)) % self.pose_every == 0) else None
         fr = loop.last_frame
@@ -1047,11 +1051,7 @@ class Recorder:
         snap = loop.snapshot  # what the loop published after this tick (immutable)
         self._stack = loop.stack
         self._last_t = t
-        fusion = None
-        ft = snap.fusion_ticks
-        if ft and ft != self._fusion_ticks:
-            self._fusion_ticks = ft
-            fusion = (snap.nav, snap.fusion)
+        fusion = self._new_fusion(snap)
         dt = getattr(loop, "dt_control", 0.0)
         k = int(round(t / dt)) if dt else 0
         if len(self._q) >= self.queue_size:
