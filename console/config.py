@@ -1217,6 +1217,11 @@ class SlamConfig(_Validated):
     graph_loop_min_age_scans: int = bounded(300, 1, 100000)
     """``navigation.slam = "graph"``: submaps younger than this many scans are no loop
     candidates (30 s at 10 Hz: the track must have left and come back)."""
+    graph_loop_min_constraint: float = bounded(0.1, 0.0, 1.0)
+    """``navigation.slam = "graph"``: search for a loop closure only from a scan whose
+    surfaces pin down both directions (console.gnc.slam_graph.constraint_ratio at least
+    this; 0 = always). Along a basin's side wall every place matches, and such closures
+    slid the map by up to 2.4 m (docs/survey.md, "Wrong closures along a wall")."""
     resolution_m: float = bounded(0.05, 0.01, 1.0)
     """Cell edge of the finest level [m] (hector_mapping map_resolution)."""
     levels: int = bounded(3, 1, 6)

@@ -289,3 +289,53 @@ def test_graph_slam_in_the_loop_and_its_worker_thread_in_the_console():
     finally:
         rt.shutdown()
     assert rt._slam_pool is None
+
+
+# ---------------------------------------------------------------- closures along a wall
+def test_constraint_ratio_tells_a_stretch_of_side_wall_from_an_end_of_the_basin():
+    """In the middle of the MC-lab basin a 6 m LIDAR sees two parallel side walls: sliding
+    along them changes nothing, and the ratio is ~0. Within range of an end wall it is not."""
+    from console.gnc.slam import scan_points
+    from console.gnc.slam_graph import constraint_ratio
+    from console.missions.scenario import load_scenario
+
+    sc = load_scenario("open-water")
+    lc = sc.config.lidar
+    lid = Lidar(lc, sc.truth_map)
+    rng = np.random.default_rng(3)
+    a = lid.beam_angles() + lc.mount_angle_rad
+
+    def ratio(x, y, psi):
+        px, py, _ = scan_points(a, lid.scan(np.array([x, y, psi]), 0.0, rng), 0.2, lc.range_max_m)
+        return constraint_ratio(px, py)
+
+    mid = [ratio(x, y, psi) for x in (9.0, 12.0, 15.0) for y in (1.5, 3.2, 5.0) for psi in (0.0, 1.2)]
+    ends = [ratio(x, y, psi) for x in (1.0, 2.5, 22.0, 24.0) for y in (1.5, 3.2, 5.0) for psi in (0.0, 2.0)]
+    assert max(mid) < 0.03 and min(ends) > 0.3, (mid, ends)
+    # a corridor of one wall, points in beam order, and a corner
+    t = np.linspace(-3.0, 3.0, 200)
+    assert constraint_ratio(t, np.full_like(t, 2.0)) < 1e-9
+    corner = (np.concatenate([t, np.full_like(t, 3.0)]), np.concatenate([np.full_like(t, -3.0), t]))
+    assert 0.9 < constraint_ratio(*corner) <= 1.0
+    assert constraint_ratio(t[:5], t[:5]) == 0.0  # too few points
+    with pytest.raises(ValueError, match="loop_min_constraint"):
+        GraphConfig(loop_min_constraint=1.5).check()
+
+
+def test_in_loop_graph_survey_of_the_basin_takes_no_closure_along_a_side_wall():
+    """Session 11 measured the in-loop graph's survey of the basin at 0.83 of the wall cells
+    matched and a 2 m slide: every closure it took along a side wall was wrong (each of 83
+    by 0.1–2.4 m against the true relative pose). With the constraint gate (the scan and the
+    candidate submap must pin down both directions) its map is as good as the Hector front
+    end's alone (docs/survey.md, "Wrong closures along a wall")."""
+    import dataclasses
+
+    from console.apps.survey import run_survey
+    from console.missions.scenario import load_scenario
+
+    sc = load_scenario("open-water")
+    cfg = sc.config.replace(navigation=dataclasses.replace(sc.config.navigation, slam="graph"))
+    res = run_survey(dataclasses.replace(sc, config=cfg), seed=0)
+    q = res.report["map_quality"]
+    assert res.report["outcome"] == "complete" and not res.report["collided"]
+    assert q["wall_matched"] >= 0.95 and q["wall_offset_m"]["max"] <= 0.2, q

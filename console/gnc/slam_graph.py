@@ -57,6 +57,36 @@ __all__ = ["GraphConfig", "GraphSLAM", "GraphSnapshot", "optimise_snapshot", "ba
 # ======================================================================================
 # SE(2) helpers
 # ======================================================================================
+def constraint_ratio(px: np.ndarray, py: np.ndarray, span: int = 3, max_gap_m: float = 0.3
+                     ) -> float:
+    """How well one scan pins down a translation: λ_min / λ_max of Σ n nᵀ over its surface
+    normals (0 = a corridor or one wall: sliding along it changes nothing; 1 = normals in
+    every direction). ``px, py``: the scan's endpoints in beam order. A normal is taken from
+    the chord between the points ``span`` beams either side (a 1-beam chord's direction is
+    mostly range noise); a chord whose consecutive gaps exceed ``max_gap_m`` crosses an edge
+    between two surfaces and counts for nothing."""
+    x = np.asarray(px, dtype=np.float64)
+    y = np.asarray(py, dtype=np.float64)
+    n = x.shape[0]
+    if n < 2 * span + 2:
+        return 0.0
+    gap = np.hypot(np.diff(x), np.diff(y))
+    far = np.concatenate([[0], np.cumsum(gap > max_gap_m)])  # edges crossed up to point i
+    i = np.arange(span, n - span)
+    ok = far[i + span] == far[i - span]
+    tx = x[i + span] - x[i - span]
+    ty = y[i + span] - y[i - span]
+    ln = np.hypot(tx, ty)
+    ok &= ln > 1e-6
+    if not ok.any():
+        return 0.0
+    tx, ty = tx[ok] / ln[ok], ty[ok] / ln[ok]
+    a, b, c = float(np.sum(ty * ty)), float(-np.sum(tx * ty)), float(np.sum(tx * tx))
+    half = 0.5 * (a + c)
+    d = math.sqrt(max(0.0, half * half - (a * c - b * b)))
+    return (half - d) / (half + d) if half + d > 0.0 else 0.0
+
+
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a ⊕ b: pose ``b`` given in the frame of pose ``a``, expressed in a's parent frame."""
     c, s = math.cos(a[2]), math.sin(a[2])
@@ -128,6 +158,11 @@ class GraphConfig:
     """Accept a closure only when the match's mean map probability is at least this ..."""
     loop_max_contradiction: float = 0.05
     """... and at most this fraction of the stacked scan contradicts the submap."""
+    loop_min_constraint: float = 0.0
+    """... and only from a scan whose surfaces pin down both directions: its
+    :func:`constraint_ratio` at least this (0 = off). Along a wall every place matches the
+    same stretch, with a high score and a small covariance, so neither tells a slide from a
+    true closure (docs/survey.md, "Wrong closures along a wall")."""
     loop_confirm_scans: int = 12
     """A verified match waits this many scans for a second one that agrees with it ..."""
     loop_confirm_m: float = 0.3
@@ -154,6 +189,9 @@ class GraphConfig:
                      "loop_candidates", "submap_cache"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"graph.{name} must be >= 1")
+        if self.loop_min_constraint > 1.0:
+            raise ValueError("graph.loop_min_constraint is a ratio in [0, 1], got "
+                             f"{self.loop_min_constraint!r}")
         return self
 
 
@@ -251,6 +289,9 @@ class GraphStats:
     rebuilds: int = 0
     rejected_score: int = 0
     rejected_contradiction: int = 0
+    rejected_degenerate: int = 0
+    """Loop searches not run: the scan did not pin down both directions
+    (``loop_min_constraint``)."""
     loops: list[LoopClosure] = field(default_factory=list)
     trials: list[tuple[int, int, float, float]] = field(default_factory=list)
     """(node, submap, score, contradiction) of every verification match."""
@@ -349,6 +390,9 @@ class GraphSLAM:
         self._sig: list[np.ndarray] = []
         self._robust: list[bool] = []
         self._submap_centres: list[np.ndarray] = []
+        self._submap_ratio: list[float] = []
+        """Each submap's best :func:`constraint_ratio` over its scans (``loop_min_constraint``
+        on: a submap of a stretch of side wall is no loop candidate either)."""
         self._cache: OrderedDict[int, HectorSLAM] = OrderedDict()
         self._path_since_closure = 0.0
         self._pending: list[tuple[LoopClosure, np.ndarray]] = []
@@ -445,6 +489,8 @@ class GraphSLAM:
         if n % g.submap_scans == 0:
             idx = np.arange(n - g.submap_scans, n)
             self._submap_centres.append(np.mean(np.array(self.poses)[idx, :2], axis=0))
+            self._submap_ratio.append(max(constraint_ratio(*self._pts[j]) for j in idx)
+                                      if g.loop_min_constraint > 0.0 else 1.0)
         closed = False
         if k > 0 and k % g.loop_every == 0:
             closed = self._try_loop(k)
@@ -539,9 +585,15 @@ class GraphSLAM:
             return False
         cen = np.array(self._submap_centres[:ns])
         d = np.hypot(cen[:, 0] - self.poses[k][0], cen[:, 1] - self.poses[k][1])
-        order = [int(s) for s in np.argsort(d) if d[s] <= radius][: int(g.loop_candidates)]
+        order = [int(s) for s in np.argsort(d) if d[s] <= radius
+                 and self._submap_ratio[s] >= g.loop_min_constraint][: int(g.loop_candidates)]
         if not order:
             return False
+        if g.loop_min_constraint > 0.0:
+            ratio = constraint_ratio(*self._pts[k])
+            if ratio < g.loop_min_constraint:
+                self.stats.rejected_degenerate += 1
+                return False
         sx, sy = self._stack(k)
         win = min(g.loop_search_radius_m + drift, g.loop_search_max_m)
         accepted = False

@@ -1254,6 +1254,7 @@ class GNCStack:
                                    loop_search_max_m=sc.graph_loop_search_m,
                                    odom_sigma_m=sc.graph_odom_sigma_m,
                                    odom_sigma_rad=0.2 * sc.graph_odom_sigma_m,
+                                   loop_min_constraint=sc.graph_loop_min_constraint,
                                    # a submap holds what the LIDAR saw from ~1 m of track
                                    submap_size_m=2.0 * cfg.lidar.range_max_m + 4.0)
                 self.slam = GraphSLAM(sc, gcfg, initial_pose=np.asarray(start, float),
