@@ -180,3 +180,127 @@ def test_default_settings_meet_the_ate_goal_on_every_carmen_log(name):
     assert rep["ate_m"]["rms"] < 0.3, rep["ate_m"]
     assert rep["loop_closures"]["accepted"] >= 10
     assert rep["quality"]["reliable"] and "corr_config" in rep
+
+
+# ---- session 13: unknown-space credit, keyframe-gap prior, the corr quality warning ----
+def _brute(lf, sx, sy, guess, dpsi, n_rot, n_t, outside, gap):
+    """Best of score - gap penalty over every heading / translation of the window."""
+    gw, last, gd, gr = gap
+    res = lf.resolution
+    best = -1e9
+    for a in range(-n_rot, n_rot + 1):
+        psi = guess[2] + a * dpsi
+        c, s = math.cos(psi), math.sin(psi)
+        ci = np.floor((guess[0] + c * sx - s * sy - lf.origin[0]) / res).astype(np.int64)
+        cj = np.floor((guess[1] + s * sx + c * sy - lf.origin[1]) / res).astype(np.int64)
+        rot = max(1.0 - abs(psi - last[2]) / gr, 0.0)
+        for ix in range(-n_t, n_t + 1):
+            for iy in range(-n_t, n_t + 1):
+                d = math.hypot(guess[0] + ix * res - last[0], guess[1] + iy * res - last[1])
+                v = _box_score(lf.pyramid[0], ci, cj, ix, iy, 1, outside) / sx.size
+                best = max(best, v - gw * max(1.0 - d / gd, 0.0) * rot)
+    return best
+
+
+@pytest.mark.parametrize("outside, gap_w", [(0.3, 0.0), (0.0, 0.2), (0.4, 0.3)])
+def test_branch_and_bound_is_exact_with_the_unknown_credit_and_the_gap_prior(outside, gap_w):
+    """The off-grid / unseen-space credit and the keyframe-gap penalty keep the search exact
+    (boxes straddling the grid's edge bounded by max(edge, credit); the gap penalty bounded
+    at a box's farthest corner)."""
+    ref = np.array([6.0, 4.0, 0.3])
+    px, py = world_points(ref)
+    keep = px > 4.0
+    views = np.array([ref + np.array([0.5, 0.0, 0.0])])
+    lf = build_field(px[keep], py[keep], (6.0, 4.0), 30.0, 0.1, 0.15, 4, views=views,
+                     fov=(-math.pi / 2, math.pi / 2), unknown=outside)
+    assert lf.outside == outside
+    sx, sy = body_points(ref)
+    guess = ref + np.array([0.43, -0.31, 0.05])
+    last = ref + np.array([0.2, 0.1, 0.02])
+    n_rot, n_t, dpsi = 5, 6, 0.02
+    out = np.zeros(5)
+    res = lf.resolution
+    _bnb(lf.pyramid, lf.origin[0], lf.origin[1], res, sx, sy, guess[0], guess[1], guess[2],
+         dpsi, n_rot, n_t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, out, outside, gap_w,
+         (last[0] - guess[0]) / res, (last[1] - guess[1]) / res, last[2] - guess[2], 0.5, 0.3)
+    want = _brute(lf, sx, sy, guess, dpsi, n_rot, n_t, outside, (gap_w, last, 0.5, 0.3))
+    assert out[0] == pytest.approx(want, abs=1e-9)
+
+
+def test_unseen_space_scores_the_credit_and_seen_free_space_zero():
+    """A cell behind every view (outside its beams' span) gets the credit, a seen cell far
+    from any endpoint keeps 0, an endpoint's cell ~1; off the grid: the credit; without
+    views the field is the plain one."""
+    px = np.array([5.0, 5.0, 5.0, -5.0, -5.0])
+    py = np.array([-0.1, 0.0, 0.1, 0.0, 0.1])
+    views = np.array([[0.0, 0.0, 0.0]])  # at the origin, looking along +x, beams +-90 deg
+    lf = build_field(px, py, (0.0, 0.0), 8.0, 0.05, 0.1, 1, views=views,
+                     fov=(-math.pi / 2, math.pi / 2), unknown=0.4)
+    f, (ox, oy), res = lf.field, lf.origin, lf.resolution
+
+    def at(field, x, y):
+        return float(field[int((x - ox) // res), int((y - oy) // res)])
+
+    assert at(f, 5.0, 0.0) > 0.8 and at(f, -5.0, 0.0) > 0.8
+    assert at(f, 3.0, 0.0) == 0.0 and at(f, 1.0, 0.2) == 0.0     # in front: seen, free
+    assert at(f, -3.0, 0.0) == pytest.approx(0.4) and at(f, -1.0, 0.2) == pytest.approx(0.4)
+    assert lf.outside == 0.4
+    plain = build_field(px, py, (0.0, 0.0), 8.0, 0.05, 0.1, 1)
+    assert plain.outside == 0.0 and at(plain.field, -3.0, 0.0) == 0.0
+    assert np.array_equal(plain.field[f > 0.4], f[f > 0.4])
+
+
+def _loop_path(turns: float):
+    k = np.arange(int(36 * turns))
+    th = 2 * math.pi * k / 36
+    return np.column_stack([11 + 7.5 * np.cos(th), 6.5 + 4.5 * np.sin(th), th + math.pi / 2])
+
+
+def test_quality_figures_see_a_closed_and_an_open_track():
+    """``quality_figures``: one lap (no scan is 40 scans old yet, so no closure) leaves the
+    whole ~38 m track unclosed and the corr quality rule warns; two laps close the loop
+    and the rule is quiet."""
+    from console.apps.slam_offline import UNCLOSED_PATH_M, quality
+
+    for turns, closed in ((1.0, False), (2.0, True)):
+        path = _loop_path(turns)
+        slam = CorrelativeSLAM(CorrConfig(), initial_pose=path[0])
+        for i, p in enumerate(path):
+            slam.update(ANGLES, cast(p), float(i))
+        slam.optimise()
+        q = slam.quality_figures()
+        assert q["path_m"] > 30.0
+        if closed:
+            assert slam.stats.accepted >= 2 and q["unclosed_path_m"] < UNCLOSED_PATH_M
+        else:
+            assert slam.stats.accepted == 0 and q["unclosed_path_m"] == q["path_m"]
+        rep = {"scans": len(path), "rejected": 0, "corr_quality": q,
+               "loop_closures": {"candidates": slam.stats.candidates,
+                                 "accepted": slam.stats.accepted, "overruled": 0}}
+        assert quality(rep)["reliable"] is closed, quality(rep)
+        assert ate(slam.trajectory(), path).rms_m < 0.05
+
+
+def test_corr_quality_rule_fires_on_an_unclosed_stretch():
+    from console.apps.slam_offline import UNCLOSED_PATH_M, quality
+
+    ok = {"path_m": 300.0, "unclosed_path_m": UNCLOSED_PATH_M - 1.0, "loop_miss_path_m": 2.0,
+          "odometry_bent_edges": 1}
+    base = {"scans": 400, "rejected": 0}
+    assert quality({**base, "corr_quality": ok})["reliable"]
+    q = quality({**base, "corr_quality": {**ok, "unclosed_path_m": UNCLOSED_PATH_M + 1.0}})
+    assert not q["reliable"] and len(q["reasons"]) == 1 and "no loop closure" in q["reasons"][0]
+    assert quality(base)["reliable"]  # the graph / hector reports carry no corr figures
+
+
+def test_the_quality_warning_agrees_with_the_ate_on_the_aces_first_half():
+    """ACES scans 0-219 hold no loop (measured: ATE 1.74 m, all 153 m of track unclosed):
+    corr's warning must say so (session 12's Hector-calibrated rules called it reliable).
+    Stated as agreement, so a front end that one day meets the goal there passes too."""
+    from console.apps.slam_offline import run_log
+
+    rep = run_log(data_file("carmen", "aces-corrected.log.gz"), max_scans=220).report
+    assert rep["backend"] == "corr" and rep["scans"] == 220
+    bad = rep["ate_m"]["rms"] > 0.3
+    assert rep["quality"]["reliable"] is not bad, (rep["ate_m"], rep["quality"])
+    assert rep["corr_quality"]["path_m"] > 100.0

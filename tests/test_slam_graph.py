@@ -224,11 +224,12 @@ def _flaser(ranges, t):
 
 @pytest.mark.xdist_group("slam_corr")  # the default back end's kernels: one worker compiles them
 def test_command_writes_png_and_report_and_warns_on_garbage(tmp_path, capsys):
-    # 40 scans of random ranges: nothing matches anything; the run completes (exit 0)
-    # but the report says unreliable and stderr carries one WARNING line
+    # 16 scans of random ranges: nothing matches anything; the run completes (exit 0)
+    # but the report says unreliable and stderr carries one WARNING line (16, not 40: the
+    # corr back end's branch and bound cannot prune on random points, ~0.5 s a scan)
     rng = np.random.default_rng(2)
     log = tmp_path / "noise.log"
-    log.write_text("\n".join(_flaser(rng.uniform(1.5, 8.0, 180), 3.0 * k) for k in range(40))
+    log.write_text("\n".join(_flaser(rng.uniform(1.5, 8.0, 180), 3.0 * k) for k in range(16))
                    + "\n")
     rep_path = tmp_path / "r.json"
     assert main(_args(tmp_path, log, "--report", str(rep_path))) == 0

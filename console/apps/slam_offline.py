@@ -15,12 +15,15 @@ writes
   {p50, p99}, ``wall_s``, ``log_duration_s``, ``speedup`` (log duration / wall),
   ``match_score`` (per-scan front-end score figures), ``loop_closures`` (candidates
   verified, accepted, rejected, overruled by the optimiser), ``quality`` {reliable,
-  reasons} and, when the log carries reference poses (the corrected logs' FLASER x y
-  theta), ``ate_m`` {rms, max} and ``rot_err_deg`` {rms} after a rigid alignment of the
-  estimated track to the reference (:mod:`console.gnc.trajectory`).
+  reasons}, for corr ``corr_quality`` (:meth:`~console.gnc.slam_corr.CorrelativeSLAM.quality_figures`:
+  the longest stretch of track under no loop closure, ambiguity and branch figures) and,
+  when the log carries reference poses (the corrected logs' FLASER x y theta), ``ate_m``
+  {rms, max} and ``rot_err_deg`` {rms} after a rigid alignment of the estimated track to
+  the reference (:mod:`console.gnc.trajectory`).
 
 When the figures say the run is unreliable (:func:`quality`; docs/slam.md, "Quality
-warning") a ``WARNING`` line goes to stderr; the exit status stays 0.
+warning" and "Session 13": for corr, more than :data:`UNCLOSED_PATH_M` of track under no
+loop closure) a ``WARNING`` line goes to stderr; the exit status stays 0.
 
 The SLAM starts at the log's first pose (so map and track are in the log's frame; the
 alignment still removes any residual offset) and from :data:`LOG_DEFAULTS`, the settings
@@ -47,7 +50,7 @@ from console.gnc.grid import MapError
 
 __all__ = ["LOG_DEFAULTS", "DEFAULT_BACKEND", "BACKENDS", "log_config", "run_log", "OfflineResult",
            "write_poses_csv", "write_png", "map_preview", "quality", "add_parser", "main",
-           "bench_update_ms"]
+           "bench_update_ms", "UNCLOSED_PATH_M"]
 
 DEFAULT_BACKEND = "corr"
 """Back end of ``usv-console slam`` (docs/slam.md, "Correlative back end"; session 12: the
@@ -135,11 +138,11 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
             corr: Any = None) -> OfflineResult:
     """Run the SLAM over a log; raises CarmenError / ValueError on bad input.
 
-    ``backend``: "graph" (Hector front end + pose graph with loop closure,
-    :mod:`console.gnc.slam_graph`; :data:`DEFAULT_BACKEND`), "hector" (the front end alone
-    on one global map) or "corr" (correlative likelihood-field front end + its own pose
-    graph, :mod:`console.gnc.slam_corr`; ``cfg`` then only shapes the saved map, ``corr``
-    is its :class:`~console.gnc.slam_corr.CorrConfig`).  ``graph``: a
+    ``backend``: "corr" (:data:`DEFAULT_BACKEND`: correlative likelihood-field front end +
+    its own pose graph, :mod:`console.gnc.slam_corr`; ``cfg`` then only shapes the saved
+    map, ``corr`` is its :class:`~console.gnc.slam_corr.CorrConfig`), "graph" (Hector front
+    end + pose graph with loop closure, :mod:`console.gnc.slam_graph`) or "hector" (the
+    front end alone on one global map).  ``graph``: a
     :class:`~console.gnc.slam_graph.GraphConfig` (default: its defaults).  ``first_scan`` / ``reverse``: run on the scans from that index on / in
     reverse order (the generalisation checks of docs/slam.md); ``max_scans`` counts from
     the start of the file.
@@ -238,6 +241,8 @@ def run_log(path: str | Path, cfg: SlamConfig | None = None, *, fmt: str = "carm
     }
     if backend in ("graph", "corr"):
         report["loop_closures"] = loop_report(slam)
+    if backend == "corr":
+        report["corr_quality"] = slam.quality_figures()
     report["quality"] = quality(report)
     if use_reference and n >= 2:
         a = ate(poses, ref)
@@ -273,6 +278,13 @@ UNRELIABLE_LOOP_RATE = 0.1
 loop-closure candidates was accepted (the track came back to mapped places, by its own
 estimate, and the map did not agree)."""
 LOOP_RATE_MIN_CANDIDATES = 20
+UNCLOSED_PATH_M = 15.0
+"""corr only (its ``corr_quality`` figures, :meth:`CorrelativeSLAM.quality_figures`): ... or
+a stretch of the track longer than this [m] lies under no accepted loop closure (no loop
+edge spans it).  Nothing bounds the drift there: corr's open-loop drift is ~1 % of the path
+(ACES scans 0-219, no loop: 1.74 m ATE over 153 m), so ~15-30 m use up the 0.3 m goal.
+Calibrated on 10 runs (docs/slam.md, "Session 13"): the passes have at most 10.2 m, the
+failures at least 18 m."""
 
 
 def score_stats(scores: np.ndarray) -> dict[str, Any]:
@@ -319,6 +331,10 @@ def quality(report: dict[str, Any]) -> dict[str, Any]:
     if lc and lc["accepted"] and lc["overruled"] / lc["accepted"] > UNRELIABLE_OVERRULED_FRACTION:
         reasons.append(f"{lc['overruled']} of {lc['accepted']} loop closures contradict the "
                        f"optimised graph (limit {100 * UNRELIABLE_OVERRULED_FRACTION:.0f}%)")
+    cq = report.get("corr_quality")
+    if cq and cq["unclosed_path_m"] > UNCLOSED_PATH_M:
+        reasons.append(f"{cq['unclosed_path_m']:.0f} m of the track lie under no loop closure "
+                       f"(limit {UNCLOSED_PATH_M:.0f} m): nothing bounds the drift there")
     return {"reliable": not reasons, "reasons": reasons}
 
 

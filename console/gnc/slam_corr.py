@@ -24,7 +24,7 @@ closure in 2D LIDAR SLAM" (Cartographer, ICRA 2016, branch-and-bound):
   Gaussian tail pulls the scan back onto the mapped part).
 * **Guard**: a best score below ``min_score`` -> not matched: the pose is the prediction
   (dead reckoning), the scan is not added to the submap, the next window is widened.
-* **Ambiguity** (session 13): after each match, the same search outside ``odom_ambig_m``
+* **Ambiguity** (session 12): after each match, the same search outside ``odom_ambig_m``
   (0.5 m) of the optimum gives the runner-up.  When runner-up / best grid score exceeds
   ``branch_ratio`` (0.85), a second hypothesis is kept alive: after ``branch_scans`` (4)
   more scans the scans from the branch point are re-matched from the runner-up, and the
@@ -32,6 +32,14 @@ closure in 2D LIDAR SLAM" (Cartographer, ICRA 2016, branch-and-bound):
   (:meth:`CorrelativeSLAM._resolve`).  Above ``odom_ambig_ratio`` (0.9) the scan's
   odometry edge is also loosened, up to ``odom_ambig_scale`` (20) x its sigmas at a tie, so
   a loop closure can move the graph there.
+* **Session 13** (docs/slam.md, "Session 13"; both off by default, tried and not
+  adopted): ``unknown_score`` credits endpoints in space no submap scan saw (outside
+  every scan's beam span, or off the field's grid) instead of scoring them 0 -- a scanner
+  moving backwards along a corridor otherwise prefers "no motion", which lays its new
+  side strip onto mapped wall; ``gap_weight`` penalises steps both short and straight
+  (the keyframe gap of logs kept by a SLAM's update thresholds), switching itself off on
+  a fixed-rate log.  :meth:`CorrelativeSLAM.quality_figures` gives the off-line quality
+  warning its figures (the longest stretch of track no loop closure spans).
 
 :class:`CorrelativeSLAM` is the front end + a pose graph with loop closure (``loop_*``;
 GTSAM): every ``loop_every`` scans the oldest-enough scan nearest to the estimate gives a
@@ -111,6 +119,25 @@ class CorrConfig:
     worse; 0 = off)."""
     min_score: float = 0.15
     """Below this best score the scan is not matched (dead reckoning)."""
+    gap_weight: float = 0.0
+    """> 0: the keyframe-gap prior (session 13).  Logs kept by a SLAM's update thresholds
+    (the corrected CARMEN logs: a scan per ~1 m or ~0.5 rad) almost never hold a step that
+    is both short and straight, and "no motion" is what a corridor's tie looks like.  The
+    matcher's objective loses up to this (mean-score units) for a step of translation d
+    and heading change r: weight (1 - d / ``gap_m``)+ (1 - |r| / ``gap_rad``)+ ..."""
+    gap_m: float = 0.5
+    gap_rad: float = 0.3
+    gap_learn_scans: int = 20
+    """... and it switches itself off for good once, of at least this many unambiguous
+    steps (runner-up ratio below ``gap_learn_ratio``), more than ``gap_max_fraction`` fell
+    in the gap (a log at a fixed scan rate)."""
+    gap_learn_ratio: float = 0.8
+    gap_max_fraction: float = 0.15
+    unknown_score: float = 0.0
+    """> 0: an endpoint in space none of the submap's scans saw (outside every scan's field
+    of view, or off the field's grid) scores this instead of 0 (session 13: with 0, a
+    scanner moving backwards along a corridor is pulled back onto its own mapped past:
+    its new side strip was behind every earlier scan)."""
     widen_max: float = 2.0
     """After k rejected scans in a row the window is (1 + k) times wider, at most this."""
     refine_iterations: int = 5
@@ -260,34 +287,43 @@ def _pool(prev, s, out):
 
 
 @numba.njit(cache=True)
-def _box_score(grid, ci, cj, ix, iy, size):
+def _box_score(grid, ci, cj, ix, iy, size, outside=0.0):
     """Sum over points of the level value at (ci + ix, cj + iy); ``grid`` holds the max
     over [i, i + size - 1] x [j, j + size - 1], so a box that starts before the grid's
-    edge but reaches into it is bounded by the value at the edge."""
+    edge but reaches into it is bounded by the value at the edge.  A point whose box lies
+    outside the grid counts ``outside`` (the field's value off its grid: 0, or the
+    unknown-space credit); one whose box straddles an edge max(edge value, outside)."""
     nx, ny = grid.shape
     acc = 0.0
     for p in range(ci.shape[0]):
         i = ci[p] + ix
         j = cj[p] + iy
-        if i < 0 and i + size > 0:
-            i = 0
-        if j < 0 and j + size > 0:
-            j = 0
-        if i >= 0 and i < nx and j >= 0 and j < ny:
+        if i >= 0 and j >= 0 and i + size <= nx and j + size <= ny:
             acc += grid[i, j]
+            continue
+        if i + size > 0 and j + size > 0 and i < nx and j < ny:
+            v = grid[max(i, 0), max(j, 0)]
+            acc += v if v > outside else outside
+        else:
+            acc += outside
     return acc
 
 
 @numba.njit(cache=True)
 def _bnb(pyr, ox, oy, res, sx, sy, gx, gy, gpsi, dpsi, n_rot, n_t, prior_t, prior_r,
-         pcx, pcy, pca, exx, exy, exr, prior_t2, out):
+         pcx, pcy, pca, exx, exy, exr, prior_t2, out, outside=0.0, gap_w=0.0, glx=0.0,
+         gly=0.0, gla=0.0, gap_d=1.0, gap_r=1.0):
     """Branch and bound over headings gpsi + k dpsi (|k| <= n_rot) and translations
     (gx, gy) + (ix, iy) res (|ix|, |iy| <= n_t).  ``pyr`` (H+1, nx, ny): level h = max over
     2^h x 2^h boxes.  Maximises mean field - prior_t |t - tp| - prior_t2 |t - tp|^2
     - prior_r |dpsi - pca|, the
     prior's centre tp = (pcx, pcy) cells from the window's centre.  Translations within
     exr cells of (exx, exy) are excluded (exr < 0: none; the runner-up search).
-    out = [best value, x, y, psi, raw mean score]."""
+    out = [best value, x, y, psi, raw mean score]; ``outside``: the field off its grid.
+    ``gap_w`` > 0: minus the keyframe-gap penalty gap_w (1 - d / gap_d)+ (1 - |r| / gap_r)+,
+    d [m] the translation's distance from the last pose (glx, gly cells from the window's
+    centre), r the heading change from the last heading (gla rad from gpsi); a box is
+    bounded with its farthest corner (the penalty falls with d)."""
     H = pyr.shape[0] - 1
     n = sx.shape[0]
     inv_n = 1.0 / n
@@ -326,6 +362,9 @@ def _bnb(pyr, ox, oy, res, sx, sy, gx, gy, gpsi, dpsi, n_rot, n_t, prior_t, prio
     r = 0
     for a in range(n_ang):
         pen_r = prior_r * abs((a - n_rot) * dpsi - pca)
+        gr = 0.0
+        if gap_w > 0.0:
+            gr = gap_w * max(1.0 - abs((a - n_rot) * dpsi - gla) / gap_r, 0.0)
         for bi in range(n_box):
             for bj in range(n_box):
                 ix0 = -n_t + bi * size
@@ -334,8 +373,10 @@ def _bnb(pyr, ox, oy, res, sx, sy, gx, gy, gpsi, dpsi, n_rot, n_t, prior_t, prio
                 rx[r] = ix0
                 ry[r] = iy0
                 bd = _box_dist(ix0, iy0, size, res, pcx, pcy)
-                rb[r] = _box_score(pyr[H], ci_all[a], cj_all[a], ix0, iy0, size) * inv_n - pen_r \
+                rb[r] = _box_score(pyr[H], ci_all[a], cj_all[a], ix0, iy0, size, outside) * inv_n - pen_r \
                     - prior_t * bd - prior_t2 * bd * bd
+                if gr > 0.0:
+                    rb[r] -= gr * max(1.0 - _box_far(ix0, iy0, size, res, glx, gly) / gap_d, 0.0)
                 r += 1
     order = np.argsort(rb)
     top = 0
@@ -371,6 +412,9 @@ def _bnb(pyr, ox, oy, res, sx, sy, gx, gy, gpsi, dpsi, n_rot, n_t, prior_t, prio
             continue
         half = 1 << (h - 1)
         pen_r = prior_r * abs((a - n_rot) * dpsi - pca)
+        gr = 0.0
+        if gap_w > 0.0:
+            gr = gap_w * max(1.0 - abs((a - n_rot) * dpsi - gla) / gap_r, 0.0)
         m = 0
         for di in range(2):
             for dj in range(2):
@@ -380,8 +424,10 @@ def _bnb(pyr, ox, oy, res, sx, sy, gx, gy, gpsi, dpsi, n_rot, n_t, prior_t, prio
                     continue
                 # clip the box to the window for the prior's distance
                 bd = _box_dist(cx, cy, half, res, pcx, pcy)
-                v = _box_score(pyr[h - 1], ci_all[a], cj_all[a], cx, cy, half) * inv_n - pen_r \
+                v = _box_score(pyr[h - 1], ci_all[a], cj_all[a], cx, cy, half, outside) * inv_n - pen_r \
                     - prior_t * bd - prior_t2 * bd * bd
+                if gr > 0.0:
+                    v -= gr * max(1.0 - _box_far(cx, cy, half, res, glx, gly) / gap_d, 0.0)
                 if v > best:
                     cb[m] = v
                     cxs[m] = cx
@@ -409,7 +455,7 @@ def _bnb(pyr, ox, oy, res, sx, sy, gx, gy, gpsi, dpsi, n_rot, n_t, prior_t, prio
                 st_b[top] = cb[u]
                 top += 1
     if best > -1e8:
-        braw = _box_score(pyr[0], ci_all[ba], cj_all[ba], bx, by, 1) * inv_n
+        braw = _box_score(pyr[0], ci_all[ba], cj_all[ba], bx, by, 1, outside) * inv_n
     out[0] = best
     out[1] = gx + bx * res
     out[2] = gy + by * res
@@ -423,6 +469,14 @@ def _inside(ix0, iy0, size, exx, exy, exr):
     fx = max(abs(ix0 - exx), abs(ix0 + size - 1 - exx))
     fy = max(abs(iy0 - exy), abs(iy0 + size - 1 - exy))
     return fx * fx + fy * fy <= exr * exr
+
+
+@numba.njit(cache=True)
+def _box_far(ix0, iy0, size, res, px, py):
+    """Distance [m] from (px, py) [cells] to the farthest corner of the translation box."""
+    fx = max(abs(ix0 - px), abs(ix0 + size - 1 - px))
+    fy = max(abs(iy0 - py), abs(iy0 + size - 1 - py))
+    return math.sqrt(fx * fx + fy * fy) * res
 
 
 @numba.njit(cache=True)
@@ -444,15 +498,16 @@ def _box_dist(ix0, iy0, size, res, pcx, pcy):
 
 
 @numba.njit(cache=True)
-def _field_at(f, ox, oy, res, wx, wy):
-    """Bilinear field value and gradient (world units) at (wx, wy); cell centres at +0.5."""
+def _field_at(f, ox, oy, res, wx, wy, outside=0.0):
+    """Bilinear field value and gradient (world units) at (wx, wy); cell centres at +0.5;
+    ``outside`` (no gradient) off the grid."""
     nx, ny = f.shape
     fx = (wx - ox) / res - 0.5
     fy = (wy - oy) / res - 0.5
     i = int(math.floor(fx))
     j = int(math.floor(fy))
     if i < 0 or j < 0 or i + 1 >= nx or j + 1 >= ny:
-        return 0.0, 0.0, 0.0
+        return outside, 0.0, 0.0
     ax = fx - i
     ay = fy - j
     v00 = f[i, j]
@@ -466,25 +521,25 @@ def _field_at(f, ox, oy, res, wx, wy):
 
 
 @numba.njit(cache=True)
-def _cost(f, ox, oy, res, sx, sy, x, y, psi):
+def _cost(f, ox, oy, res, sx, sy, x, y, psi, outside=0.0):
     c = math.cos(psi)
     s = math.sin(psi)
     acc = 0.0
     for p in range(sx.shape[0]):
         v, _gx, _gy = _field_at(f, ox, oy, res, x + c * sx[p] - s * sy[p],
-                                y + s * sx[p] + c * sy[p])
+                                y + s * sx[p] + c * sy[p], outside)
         acc += (1.0 - v) * (1.0 - v)
     return acc
 
 
 @numba.njit(cache=True)
-def _refine(f, ox, oy, res, sx, sy, pose, iters, max_dev, out):
+def _refine(f, ox, oy, res, sx, sy, pose, iters, max_dev, out, outside=0.0):
     """Gauss-Newton on sum (1 - f)^2 from ``pose``; a step is kept only if the cost falls;
     the result stays within max_dev [m] of the start.  out = [x, y, psi, mean f]."""
     x = pose[0]
     y = pose[1]
     psi = pose[2]
-    cur = _cost(f, ox, oy, res, sx, sy, x, y, psi)
+    cur = _cost(f, ox, oy, res, sx, sy, x, y, psi, outside)
     H = np.zeros((3, 3))
     g = np.zeros(3)
     for _it in range(iters):
@@ -495,7 +550,7 @@ def _refine(f, ox, oy, res, sx, sy, pose, iters, max_dev, out):
         for p in range(sx.shape[0]):
             wx = x + c * sx[p] - s * sy[p]
             wy = y + s * sx[p] + c * sy[p]
-            v, gx, gy = _field_at(f, ox, oy, res, wx, wy)
+            v, gx, gy = _field_at(f, ox, oy, res, wx, wy, outside)
             jr = gx * (-s * sx[p] - c * sy[p]) + gy * (c * sx[p] - s * sy[p])
             J0 = gx
             J1 = gy
@@ -527,7 +582,7 @@ def _refine(f, ox, oy, res, sx, sy, pose, iters, max_dev, out):
             npsi = psi + step[2]
             if math.hypot(nx_ - pose[0], ny_ - pose[1]) <= max_dev and \
                     abs(npsi - pose[2]) <= max_dev:
-                nc = _cost(f, ox, oy, res, sx, sy, nx_, ny_, npsi)
+                nc = _cost(f, ox, oy, res, sx, sy, nx_, ny_, npsi, outside)
                 if nc < cur:
                     x = nx_
                     y = ny_
@@ -546,9 +601,49 @@ def _refine(f, ox, oy, res, sx, sy, pose, iters, max_dev, out):
     acc = 0.0
     for p in range(sx.shape[0]):
         v, _a, _b = _field_at(f, ox, oy, res, x + c * sx[p] - s * sy[p],
-                              y + s * sx[p] + c * sy[p])
+                              y + s * sx[p] + c * sy[p], outside)
         acc += v
     out[3] = acc / max(sx.shape[0], 1)
+
+
+@numba.njit(cache=True)
+def _unknown_fill(f, ox, oy, res, block, vx, vy, vpsi, a0, a1, rmax, value):
+    """Cells no view saw get at least ``value`` (the unknown-space credit).  View v (a
+    scanner pose of the submap) sees a cell whose centre lies within ``rmax`` of it and at
+    a bearing within [a0, a1] of its heading (the beams' span; > pi: a blind cone
+    behind).  Tested per ``block`` x ``block`` cells at the block's centre."""
+    nx, ny = f.shape
+    nv = vx.shape[0]
+    ca = np.cos(vpsi + a0)
+    sa = np.sin(vpsi + a0)
+    cb = np.cos(vpsi + a1)
+    sb = np.sin(vpsi + a1)
+    wide = (a1 - a0) >= math.pi
+    r2 = rmax * rmax
+    for bi in range(0, nx, block):
+        cx = ox + (bi + 0.5 * block) * res
+        for bj in range(0, ny, block):
+            cy = oy + (bj + 0.5 * block) * res
+            seen = False
+            for v in range(nv):
+                dx = cx - vx[v]
+                dy = cy - vy[v]
+                if dx * dx + dy * dy > r2:
+                    continue
+                c0 = ca[v] * dy - sa[v] * dx   # > 0: left of the first beam
+                c1 = dx * sb[v] - dy * cb[v]   # > 0: right of the last beam
+                if wide:
+                    if c0 >= 0.0 or c1 >= 0.0:
+                        seen = True
+                elif c0 >= 0.0 and c1 >= 0.0:
+                    seen = True
+                if seen:
+                    break
+            if not seen:
+                for i in range(bi, min(bi + block, nx)):
+                    for j in range(bj, min(bj + block, ny)):
+                        if f[i, j] < value:
+                            f[i, j] = value
 
 
 @numba.njit(cache=True)
@@ -670,6 +765,8 @@ class LikelihoodField:
     """(qx, qy, nx, ny): points with unit normals for the point-to-line refinement."""
     nearest: np.ndarray | None = None
     """(nx, ny) index of the nearest target per cell (-1: none within the radius)."""
+    outside: float = 0.0
+    """The field's value off its grid (the unknown-space credit, or 0)."""
 
     @property
     def field(self) -> np.ndarray:
@@ -678,10 +775,14 @@ class LikelihoodField:
 
 def build_field(px: np.ndarray, py: np.ndarray, center: tuple[float, float], half_m: float,
                 resolution: float, sigma: float, depth: int,
-                targets: tuple | None = None, corr_m: float = 0.3) -> LikelihoodField:
+                targets: tuple | None = None, corr_m: float = 0.3, *,
+                views: np.ndarray | None = None, fov: tuple[float, float] = (-math.pi, math.pi),
+                unknown: float = 0.0, view_range: float = 40.0) -> LikelihoodField:
     """The field of points (px, py) on a square grid of half edge ``half_m`` around
     ``center`` (or, ``half_m`` = (x0, x1, y0, y1), on that box), clipped to the points'
-    extent + 3 sigma, with ``depth`` pooled levels."""
+    extent + 3 sigma, with ``depth`` pooled levels.  ``unknown`` > 0 with ``views`` ((m, 3)
+    scanner poses whose beams span ``fov`` out to ``view_range``): cells none of them saw,
+    and everything off the grid, score at least ``unknown`` (:func:`_unknown_fill`)."""
     res = float(resolution)
     m = 3.0 * sigma + res
     if isinstance(half_m, tuple):
@@ -717,9 +818,16 @@ def build_field(px: np.ndarray, py: np.ndarray, center: tuple[float, float], hal
         o = np.arange(-rad, rad + 1) * res
         kern = np.exp(-(o[:, None] ** 2 + o[None, :] ** 2) / (2.0 * sigma * sigma))
         _splat_cells(ci, cj, kern.astype(np.float32), pyr[0])
+    if unknown > 0.0 and views is not None and len(views):
+        v = np.asarray(views, dtype=np.float64).reshape(-1, 3)
+        _unknown_fill(pyr[0], ox, oy, res, max(int(round(0.2 / res)), 1),
+                      np.ascontiguousarray(v[:, 0]), np.ascontiguousarray(v[:, 1]),
+                      np.ascontiguousarray(v[:, 2]), float(fov[0]), float(fov[1]),
+                      float(view_range), np.float32(unknown))
     for h in range(1, depth + 1):
         _pool(pyr[h - 1], 1 << (h - 1), pyr[h])
-    lf = LikelihoodField(pyr, (ox, oy), res)
+    lf = LikelihoodField(pyr, (ox, oy), res,
+                         outside=float(unknown) if unknown > 0.0 and views is not None else 0.0)
     if targets is not None and targets[0].size:
         idx = np.full((nx, ny), -1, dtype=np.int64)
         d2 = np.full((nx, ny), corr_m * corr_m)
@@ -751,12 +859,14 @@ def angle_step(sx: np.ndarray, sy: np.ndarray, res: float, lo: float, hi: float)
 def match_scan(lf: LikelihoodField, sx: np.ndarray, sy: np.ndarray, guess: np.ndarray,
                radius_m: float, angle_rad: float, cfg: CorrConfig,
                prior_per_m: float | None = None, prior_per_rad: float | None = None,
-               prior_pose: np.ndarray | None = None, exclude: tuple | None = None
-               ) -> MatchResult:
+               prior_pose: np.ndarray | None = None, exclude: tuple | None = None,
+               gap: tuple | None = None) -> MatchResult:
     """Exhaustive (branch-and-bound) search of the window around ``guess``, then
     Gauss-Newton refinement; the scan's body-frame endpoints (sx, sy).  The motion prior
     is centred on ``prior_pose`` (default: ``guess``).  ``exclude`` = ((x, y), r): search
-    only translations farther than r [m] from (x, y) (the runner-up of an earlier match)."""
+    only translations farther than r [m] from (x, y) (the runner-up of an earlier match).
+    ``gap`` = (last pose, weight, gap_m, gap_rad): the keyframe-gap penalty of
+    :func:`_bnb` around the last pose (0 weight: none)."""
     res = lf.resolution
     dpsi = angle_step(sx, sy, res, cfg.angle_step_min_rad, cfg.angle_step_max_rad)
     n_rot = int(math.ceil(angle_rad / dpsi))
@@ -777,9 +887,16 @@ def match_scan(lf: LikelihoodField, sx: np.ndarray, sy: np.ndarray, guess: np.nd
         exx = (float(exclude[0][0]) - float(guess[0])) / res
         exy = (float(exclude[0][1]) - float(guess[1])) / res
         exr = float(exclude[1]) / res
+    gw, glx, gly, gla, gd, gr = 0.0, 0.0, 0.0, 0.0, 1.0, 1.0
+    if gap is not None and gap[1] > 0.0:
+        gw, gd, gr = float(gap[1]), float(gap[2]), float(gap[3])
+        glx = (float(gap[0][0]) - float(guess[0])) / res
+        gly = (float(gap[0][1]) - float(guess[1])) / res
+        gla = ssa(float(gap[0][2]) - float(guess[2]))
     _bnb(lf.pyramid, lf.origin[0], lf.origin[1], res, sx, sy, float(guess[0]), float(guess[1]),
          float(guess[2]), dpsi, n_rot, n_t, float(pt), float(pr), pcx, pcy, pca, exx, exy, exr,
-         float(cfg.prior_per_m2) if pt > 0 else 0.0, out)
+         float(cfg.prior_per_m2) if pt > 0 else 0.0, out, float(lf.outside), gw, glx, gly, gla,
+         gd, gr)
     if out[0] < -1e8:  # nothing outside the exclusion
         return MatchResult(np.asarray(guess, dtype=np.float64).copy(), 0.0, 0.0)
     # the search treats each endpoint as its cell (cell lower corner at ox + i res): the
@@ -799,7 +916,7 @@ def match_scan(lf: LikelihoodField, sx: np.ndarray, sy: np.ndarray, guess: np.nd
     else:
         iters = int(cfg.refine_iterations)
     _refine(lf.pyramid[0], lf.origin[0], lf.origin[1], res, sx, sy, start, iters, 2.0 * res,
-            ref)
+            ref, float(lf.outside))
     pose = np.array([ref[0], ref[1], ssa(ref[2])])
     return MatchResult(pose, float(ref[3]), float(out[4]))
 
@@ -986,6 +1103,10 @@ class CorrelativeSLAM:
         self._raw: list[tuple[np.ndarray, np.ndarray]] = []
         self._matched: list[bool] = []
         self._lost = 0
+        self._fov: tuple[float, float] | None = None
+        self._gap_on = True
+        self._gap_n = 0
+        self._gap_in = 0
         self._vel = np.zeros(3)
         self._edges: list[tuple[int, int, np.ndarray, np.ndarray, bool]] = []
         self._dirty = False
@@ -1000,6 +1121,9 @@ class CorrelativeSLAM:
         self._ratio = 0.0
         self._scores: list[float] = []
         self._pen: list[float] = []
+        self._ratios: list[float] = []
+        self._loop_log: list[tuple[int, bool]] = []
+        """(scan, the map matched somewhere in the window) per loop verification."""
         self._npts: list[int] = []
         self._branch: tuple | None = None
         self._rerun = False
@@ -1087,6 +1211,10 @@ class CorrelativeSLAM:
         sx, sy, _ok = scan_points(angles, ranges, cfg.range_min_m, cfg.range_max_m)
         n_pts = int(sx.shape[0])
         t = None if t is None else float(t)
+        if self._fov is None:
+            a = np.asarray(angles, dtype=np.float64)
+            a = a[np.isfinite(a)]
+            self._fov = (float(a.min()), float(a.max())) if a.size else (-math.pi, math.pi)
         self._raw.append((np.asarray(angles, dtype=np.float64), np.asarray(ranges, dtype=np.float64)))
         msx, msy = _decimate(sx, sy, cfg.max_points)
         self._npts.append(n_pts)
@@ -1095,6 +1223,7 @@ class CorrelativeSLAM:
             self._push(self.initial_pose.copy(), t, (msx, msy), True, None)
             self._scores.append(1.0)
             self._pen.append(0.0)
+            self._ratios.append(0.0)
             return SlamResult(self.initial_pose.copy(), np.eye(3) * 1e-4, 0, True, True, 1.0,
                               n_pts, False)
         matched, score, alt = self._step(msx, msy, n_pts, t)
@@ -1132,12 +1261,18 @@ class CorrelativeSLAM:
             lf = build_field(px, py, (guess[0], guess[1]), reach_box(msx, msy, guess, radius, ang),
                              cfg.resolution_m, cfg.sigma_m, self._depth(radius),
                              self._submap_targets(idx) if cfg.icp_iterations > 0 else None,
-                             cfg.icp_corr_m)
+                             cfg.icp_corr_m,
+                             views=np.array([self._poses[j] for j in idx])
+                             if cfg.unknown_score > 0.0 else None,
+                             fov=self._fov, unknown=cfg.unknown_score,
+                             view_range=cfg.range_max_m)
             # the scan's evidence grows with its points, the prior does not: in mean-score
             # units the prior weighs more for a scan with few returns
             wp = max(1.0, cfg.prior_ref_points / max(msx.size, 1)) if cfg.prior_ref_points > 0 else 1.0
+            gap = self._gap()
             mr = match_scan(lf, msx, msy, guess, radius, ang, cfg, prior_pose=prior,
-                            prior_per_m=cfg.prior_per_m * wp, prior_per_rad=cfg.prior_per_rad * wp)
+                            prior_per_m=cfg.prior_per_m * wp, prior_per_rad=cfg.prior_per_rad * wp,
+                            gap=gap)
             score = mr.score
             if mr.grid_score >= cfg.min_score and np.all(np.isfinite(mr.pose)):
                 pose = mr.pose
@@ -1148,7 +1283,8 @@ class CorrelativeSLAM:
                                      prior_per_m=cfg.prior_per_m * wp,
                                      prior_per_rad=cfg.prior_per_rad * wp,
                                      exclude=((mr.pose[0], mr.pose[1]),
-                                              max(cfg.odom_ambig_m, cfg.branch_min_m)))
+                                              max(cfg.odom_ambig_m, cfg.branch_min_m)),
+                                     gap=gap)
                     ratio = alt.grid_score / max(mr.grid_score, 1e-9)
                     if self.ambig_trace is not None:
                         self.ambig_trace.append((k, mr.grid_score, alt.grid_score,
@@ -1167,9 +1303,29 @@ class CorrelativeSLAM:
         # the matcher's objective at the chosen pose: score - the motion prior's penalty
         dp = math.hypot(pose[0] - prior[0], pose[1] - prior[1])
         pen = cfg.prior_per_m * dp + cfg.prior_per_rad * abs(ssa(float(pose[2]) - float(prior[2])))
+        z = _between(prev, pose)
+        zd, zr = math.hypot(z[0], z[1]), abs(float(z[2]))
+        if matched and forced is None and cfg.gap_weight > 0.0:
+            if self._gap_on:
+                pen += cfg.gap_weight * max(1.0 - zd / cfg.gap_m, 0.0) \
+                    * max(1.0 - zr / cfg.gap_rad, 0.0)
+            if ratio < cfg.gap_learn_ratio and not self._rerun:
+                self._gap_n += 1
+                self._gap_in += int(zd < cfg.gap_m and zr < cfg.gap_rad)
+                if (self._gap_n >= cfg.gap_learn_scans
+                        and self._gap_in > cfg.gap_max_fraction * self._gap_n):
+                    self._gap_on = False
         self._scores.append(float(score) - pen if matched else 0.0)
         self._pen.append(pen if matched else 0.0)
+        self._ratios.append(float(ratio))
         return matched, score, branch
+
+    def _gap(self) -> tuple | None:
+        """The keyframe-gap prior's arguments for :func:`match_scan` (None: off)."""
+        c = self.cfg
+        if c.gap_weight <= 0.0 or not self._gap_on or not self._poses:
+            return None
+        return (self._poses[-1], c.gap_weight, c.gap_m, c.gap_rad)
 
     def _resolve(self) -> None:
         """Multiple hypotheses, two at a time: scan b's match was ambiguous (its runner-up,
@@ -1238,7 +1394,7 @@ class CorrelativeSLAM:
         return out[0], out[1]
 
     _BRANCH_LISTS = ("_poses", "_times", "_pts", "_normals", "_dense", "_matched", "_scores",
-                     "_pen")
+                     "_pen", "_ratios")
 
     def _snapshot(self, b: int) -> dict:
         d = {name: list(getattr(self, name)) for name in self._BRANCH_LISTS}
@@ -1345,7 +1501,9 @@ class CorrelativeSLAM:
             self.trace.append((k, idx[0], mr.score, here.score, mr.pose.copy(), cur.copy()))
         if mr.score < cfg.loop_min_score or mr.score < here.score + cfg.loop_min_margin:
             self.stats.rejected_score += 1
+            self._loop_log.append((k, False))
             return
+        self._loop_log.append((k, True))
         if cfg.loop_unique_m > 0.0:
             # a corridor matches all along itself: the best translation farther than
             # loop_unique_m away must score clearly less
@@ -1427,6 +1585,61 @@ class CorrelativeSLAM:
         self.stats.optimisations += 1
         self._dirty = False
         self._last_opt = len(self._poses) - 1
+
+    def quality_figures(self) -> dict:
+        """Figures for the off-line quality warning (session 13): ``path_m`` (the estimated
+        track's length), ``unclosed_path_m`` (the longest stretch of it that no accepted
+        loop closure spans: nothing bounds the drift there), ``ambiguous_fraction`` (matched
+        scans whose runner-up, farther than ``odom_ambig_m``, scored at least
+        ``odom_ambig_ratio`` of the best) and the branch counts."""
+        n = len(self._poses)
+        P = np.array(self._poses).reshape(-1, 3)
+        step = np.hypot(np.diff(P[:, 0]), np.diff(P[:, 1])) if n > 1 else np.zeros(0)
+        covered = np.zeros(max(n - 1, 0), dtype=bool)  # step j -> j + 1 spanned by a loop
+        for i, j, _z, _sig, robust in self._edges:
+            if robust:
+                a, b = min(i, j), max(i, j)
+                covered[a:b] = True
+        longest = run = 0.0
+        for d, c in zip(step, covered):
+            run = 0.0 if c else run + float(d)
+            longest = max(longest, run)
+        # how far the optimiser bent the front end's chain: the residual of every odometry
+        # edge at the final poses [m / rad]
+        odo_t, odo_r = [0.0], [0.0]
+        for i, j, z, _sig, robust in self._edges:
+            if not robust:
+                e = _between(z, _between(self._poses[i], self._poses[j]))
+                odo_t.append(math.hypot(e[0], e[1]))
+                odo_r.append(abs(float(e[2])))
+        odo_t_a, odo_r_a = np.array(odo_t), np.array(odo_r)
+        # the longest stretch of path over which every loop verification found no match
+        # (score below loop_min_score anywhere in its window): the estimate says "back at a
+        # mapped place", the map disagrees
+        cum = np.concatenate([[0.0], np.cumsum(step)])
+        miss = 0.0
+        first = None
+        for k, ok in self._loop_log:
+            if k >= n:
+                continue
+            if ok:
+                first = None
+                continue
+            if first is None:
+                first = k
+            miss = max(miss, float(cum[k] - cum[first]))
+        r = np.array(self._ratios[1:]) if n > 1 else np.zeros(0)
+        m = np.array(self._matched[1:], dtype=bool) if n > 1 else np.zeros(0, dtype=bool)
+        amb = float(np.mean(r[m] >= self.cfg.odom_ambig_ratio)) if m.any() else 0.0
+        return {"path_m": round(float(step.sum()), 2), "unclosed_path_m": round(longest, 2),
+                "ambiguous_fraction": round(amb, 4),
+                "loop_miss_path_m": round(miss, 2),
+                "odometry_bend_max_m": round(float(odo_t_a.max()), 3),
+                "odometry_bend_max_rad": round(float(odo_r_a.max()), 4),
+                "odometry_bent_edges": int(np.sum((odo_t_a > 0.3) | (odo_r_a > 0.1))),
+                "branches": self.stats.branches,
+                "branches_switched": self.stats.branches_switched,
+                "gap_prior_on": bool(self._gap_on) if self.cfg.gap_weight > 0 else False}
 
     def loop_residuals(self) -> np.ndarray:
         out = []
