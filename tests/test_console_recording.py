@@ -45,7 +45,11 @@ def test_record_toggle_writes_a_log_that_starts_at_zero(rt, tmp_path):
     oid = rt.add_obstacle(kind="circle", center=(14.0, 1.0), radius=0.3, virtual=True)
     rt.patch_dw({"alpha": 0.2})
     _run_for(rt, 6.0)
-    mid = rt.snapshot().recording
+    # the live count of the writer: a process (USV_RECORDER_WRITER=process) counts once it
+    # runs, ~0.5 s of wall time, and a fast loop may run the 6 s in less (paused meanwhile)
+    rt.set_paused(True)
+    mid = rt.wait_for(lambda s: s.recording["messages"] > 0, timeout=30.0).recording
+    rt.set_paused(False)
     assert mid["on"] and mid["messages"] > 0
     rt.remove_obstacle(oid)
     _run_for(rt, 0.5)
@@ -214,6 +218,9 @@ def test_operator_commands_are_recorded_and_replayed(tmp_path):
     assert [c["args"] for c in every if c["kind"] == "pause"] == [{"paused": True},
                                                                   {"paused": False}]
     cmds = [c for c in every if c["kind"] != "pause"]
+    # all five took effect before one tick: the unpause too, since the timeline runs on only
+    # once it is queued (session 12's flake: set_paused(False) restarted the clock first, and
+    # a loop that woke in between ticked before it; console/live/runtime.py _enqueue)
     assert len({c["tick"] for c in every}) == 1 and cmds[0]["tick"] > 100
     assert cmds[0]["args"]["waypoints"] == [[12.0, 4.5]] and cmds[1]["args"]["id"] == oid
     assert cmds[2]["args"] == {"changes": {"alpha": 0.2}}

@@ -52,8 +52,15 @@ def _read(path):
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
+    # the writer thread (the default, auto, may pick either; the writer process's file is
+    # compared with this one below)
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
-    with_rec = run_scenario(_short(), seed=SEED, record=path)
+    old = Recorder.writer
+    Recorder.writer = "thread"
+    try:
+        with_rec = run_scenario(_short(), seed=SEED, record=path)
+    finally:
+        Recorder.writer = old
     plain = run_scenario(_short(), seed=SEED)
     chans, msgs, stats = _read(path)
     return {"path": path, "rec": with_rec.report, "plain": plain.report, "chans": chans,
@@ -307,7 +314,7 @@ def test_full_queue_drops_and_counts(tmp_path, monkeypatch):
         slow(self, item)
 
     monkeypatch.setattr(Recorder, "_handle", handle)
-    r = Recorder(tmp_path / "q.mcap", loop.config, queue_size=4).start()
+    r = Recorder(tmp_path / "q.mcap", loop.config, queue_size=4, writer="thread").start()
     r.pace = False
     taken = sum(r.record_control(0.04, loop) for _ in range(60))  # never waits: drops
     s = r.close()
@@ -399,7 +406,7 @@ def test_the_writer_process_writes_what_the_thread_writes(recorded, tmp_path, mo
     """The writer process (fed through shared memory) and the default writer, the thread:
     the same messages, byte for byte, in the same order (docs/benchmarks.md "Session 12")."""
     monkeypatch.delenv("USV_RECORDER_WRITER", raising=False)
-    assert Recorder(tmp_path / "d.mcap", None).writer == "thread"
+    assert Recorder(tmp_path / "d.mcap", None).writer == "auto"
     monkeypatch.setattr(Recorder, "writer", "process")
     path = tmp_path / "process.mcap"
     rep = run_scenario(_short(), seed=SEED, record=path).report
@@ -503,3 +510,97 @@ def test_the_writer_process_is_x86_only_and_elsewhere_the_thread_writes(tmp_path
     assert rec.writer == "thread" and "x86" in caplog.text and rec._proc is None
     assert _commands(rec, 3) == 3
     assert rec.close()["messages"]["/commands"] == 3
+
+
+def test_auto_picks_the_process_only_with_a_core_to_spare(tmp_path, monkeypatch, caplog):
+    """``writer="auto"`` (the default): the process on an x86 machine with >= 2 cores and a
+    1-minute load below cores - 0.5 (this run's own loop counts ~1), else the thread; an
+    ARM board always gets the thread."""
+    import logging
+    import os
+    import platform
+
+    from console.config import Config
+    from console.recording import writer as w
+
+    monkeypatch.delenv("USV_RECORDER_WRITER", raising=False)
+    monkeypatch.setattr(platform, "machine", lambda: "x86_64")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    for load, want in ((0.2, "process"), (1.3, "process"), (1.5, "thread"), (3.8, "thread")):
+        monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, 0.0, 0.0))
+        assert w.auto_writer()[0] == want, load
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    assert w.auto_writer() == ("thread", "one core")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)))
+    assert w.auto_writer()[0] == "process"
+    # start() resolves it, says why, and the process writes
+    with caplog.at_level(logging.INFO, logger="console.recording.writer"):
+        rec = Recorder(tmp_path / "p.mcap", Config(), writer="auto").start()
+    assert rec.writer == "process" and rec._proc is not None and "process writer" in caplog.text
+    assert _commands(rec, 3) == 3 and rec.close()["messages"]["/commands"] == 3
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64")
+    assert w.auto_writer()[0] == "thread"
+    rec = Recorder(tmp_path / "a.mcap", Config()).start()      # the default: auto
+    assert rec.writer == "thread" and rec._proc is None and "aarch64" in rec.writer_why
+    assert _commands(rec, 2) == 2 and rec.close()["messages"]["/commands"] == 2
+    with pytest.raises(RecordingError, match="'auto', 'process' or 'thread'"):
+        Recorder(tmp_path / "x.mcap", Config(), writer="fork")
+
+
+def test_the_lazy_snapshot_run_records_what_the_published_one_does(tmp_path):
+    """In a headless run (``lazy_snapshot``) the recorder reads a control tick's estimate,
+    thrust and fusion from the stack instead of building a snapshot every tick
+    (``Recorder._control_parts``): the same messages as from the published snapshots."""
+    sc = replace(load_scenario("open-water"), time_limit_s=4.0)
+    files = []
+    for lazy in (True, False):
+        loop, _stack, backend, _clock = sim_loop(sc, sc.config)
+        loop.lazy_snapshot = lazy
+        path = tmp_path / f"{lazy}.mcap"
+        rec = Recorder(path, sc.config, writer="thread", run={"scenario": sc.name}).start()
+        assert rec._stack_parts_ok(loop.stack)
+        for _ in range(200):
+            t, g_ms = loop.step()
+            rec.record_tick(t, loop, guidance=g_ms is not None, truth=backend.state.eta)
+        rec.close()
+        files.append(_masked(path))
+    a, b = files
+    assert len(a) == len(b) > 600 and a == b
+    n = Counter(topic for topic, *_ in a)
+    assert n["/cmd/thrust"] == 200 and n["/fusion"] > 0 and 30 <= n["/velocity"] <= 40
+
+
+def test_guidance_records_send_the_dw_config_and_obstacles_only_when_they_change():
+    """procwriter.pack_guidance leaves out what the previous record had (the 5 Hz ticks'
+    DW config and the scenario's obstacles) and the reader puts it back."""
+    from types import SimpleNamespace
+
+    from console.config import Config
+    from console.recording import procwriter as pw
+    from console.recording.writer import _Guidance
+
+    cfg = Config().dw
+    item = _Guidance(1.0, "following", None, cfg, None, (), 0, None, (), None, ())
+    last = [None, None]
+    sizes, st, got = [], {}, []
+    for it in (item, replace(item, t=1.2), replace(item, t=1.4, obstacles=()),
+               replace(item, t=1.6, dw_cfg=replace(cfg, alpha=0.3))):
+        data, last = pw.pack_guidance(it, last)
+        sizes.append(len(data))
+        got.append(pw.unpack_guidance(data, st, _Guidance))
+    assert sizes[1] < sizes[0] - 200 and sizes[3] > sizes[1] + 200
+    assert [g.dw_cfg for g in got] == [cfg, cfg, cfg, replace(cfg, alpha=0.3)]
+    assert all(g.obstacles == () and g.tracks == () and g.events == () for g in got)
+    assert [g.t for g in got] == [1.0, 1.2, 1.4, 1.6]
+    # a changed obstacle tuple is sent again (identity of each element)
+    data, last = pw.pack_guidance(replace(item, obstacles=(SimpleNamespace(),)), last)
+    assert not pickle_flags(data) & pw.G_SAME_OBST
+    data, last = pw.pack_guidance(replace(item, obstacles=last[1]), last)
+    assert pickle_flags(data) & pw.G_SAME_OBST
+
+
+def pickle_flags(data):
+    import pickle
+
+    return pickle.loads(data)[2]

@@ -427,6 +427,11 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
         # the default writer as before; then a pair that also counts CPU: unrecorded, and the
         # other writer (thread / process, console/recording/procwriter.py; issue 24 item 2)
         default = os.environ.get("USV_RECORDER_WRITER") or Recorder.writer
+        choice, why = default, ""
+        if default == "auto":  # what the recorder would pick now (writer.auto_writer)
+            from console.recording.writer import auto_writer
+
+            default, why = auto_writer()
         other = "process" if default == "thread" else "thread"
         rr, w_rec, c_rec, k_rec, size = _recorded(default, d)
         r0, w0, c0, _k0, _ = _recorded(None, d)
@@ -441,7 +446,7 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
         "guidance_p50_ms": rr["loop_ms"]["p50"], "unrecorded_guidance_p50_ms": r["loop_ms"]["p50"],
         "guidance_p99_ms": rr["loop_ms"]["p99"], "unrecorded_guidance_p99_ms": r["loop_ms"]["p99"],
         "messages": int(sum(rr["record"]["messages"].values())), "dropped": rr["record"]["dropped"],
-        "bytes": int(size), "writer": default,
+        "bytes": int(size), "writer": default, "writer_choice": choice, "writer_why": why,
         # this process's CPU against an unrecorded run right after it; a writer process's
         # own CPU apart; the other writer of the same run for comparison
         "cpu_overhead_pct": round(100.0 * (c_rec / c0 - 1.0), 1) if c0 > 0 else None,

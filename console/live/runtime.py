@@ -16,6 +16,7 @@ import gc
 import itertools
 import logging
 import math
+import os
 import queue
 import sys
 import threading
@@ -833,6 +834,10 @@ class ConsoleRuntime:
             self._accepted(cmd, seq)  # a refusal here takes no number
             self._seq_given = seq
             self._cmds.put((seq, cmd))
+            if isinstance(cmd, Pause) and not cmd.paused:
+                # the timeline runs on only once the command is queued: a loop that woke in
+                # between would tick before it applies (and records) the unpause
+                self.clock.set_paused(False)
         if not self.running:  # not started (tests, or paused set-up): apply now
             self._drain(self.clock.now())
             self._publish()
@@ -856,8 +861,8 @@ class ConsoleRuntime:
             self._message = ""
         elif isinstance(cmd, AddObstacle):
             self._pending_ids.add(cmd.id)
-        elif isinstance(cmd, Pause):
-            self.clock.set_paused(cmd.paused)
+        elif isinstance(cmd, Pause) and cmd.paused:
+            self.clock.set_paused(True)  # (an unpause: in _enqueue, after the queueing)
         elif isinstance(cmd, SetSpeed):
             self.clock.set_speed(cmd.factor)
         elif isinstance(cmd, Seek):
@@ -1446,7 +1451,12 @@ class ConsoleRuntime:
             t_req = float(self.clock.now())
             try:
                 # the file is opened here; its header waits for the loop's first item
-                rec = Recorder(path, self.config, run=run, t0=t_req).start(defer_header=True)
+                # the thread writer unless USV_RECORDER_WRITER says otherwise: in real time
+                # it has the loop's idle time and costs nothing, and its message count (the
+                # REC indicator) starts at once
+                rec = Recorder(path, self.config, run=run, t0=t_req,
+                               writer=os.environ.get("USV_RECORDER_WRITER") or "thread"
+                               ).start(defer_header=True)
             except RecordingError as e:
                 raise CommandError(str(e)) from None
             self._rec_active, self._rec_name, self._rec_t0 = rec, path.name, t_req

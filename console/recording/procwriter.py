@@ -12,19 +12,25 @@ The ring
 --------
 An unlinked file (in ``/dev/shm`` where there is one) mapped by both processes; the child
 gets its descriptor (``pass_fds``), so nothing is left behind by a crash.  A 4 kB header
-(byte and item counters: the loop writes ``wpos``/``witems``, the writer ``rpos``/``ritems``;
-the writer's status, its per-channel message counts and its last error) and a data area of
+(byte and item counters: the loop writes ``wpos``/``witems``, the writer ``rpos``/``ritems``,
+each side's in a cache line of its own; the writer's status, its per-channel message counts
+and its last error) and a data area of
 records ``(length u32, sequence u32, kind u8, payload)``, split over the end of the area
 when they do not fit.  Kinds:
 
-* ``CONTROL``: one control tick as 30 doubles (:data:`ROW`) plus, on a scan or fusion tick
-  or when a new estimate source name appears, a small pickle (the scan's ranges as bytes,
-  the fusion values the writer reads, the name).
-* ``PICKLE``: any other item (guidance ticks, 5 Hz; operator commands), pickled by
-  :class:`_Pickler`: numpy arrays as raw bytes, a DW result as one float buffer of what the
-  writer and ``/scene`` read (:func:`_dw_fast`), console.gnc values as :class:`_Obj`
-  stand-ins (fields, property values, ``to_dict()``), so the writer process never imports
-  console.gnc (it imports numba: ~1 s).
+* ``CONTROL``: one control tick as 30 doubles (:data:`ROW`), packed straight into the ring
+  with the record head by one ``pack_into`` (:func:`put_control`), plus, on a scan or fusion
+  tick or when a new estimate source name appears, a small pickle (the scan's ranges as
+  bytes, the fusion values the writer reads, the name).
+* ``GUIDE``: a guidance tick (5 Hz) as one plain tuple for the C pickler
+  (:func:`pack_guidance`): the command's numbers, the LOS output's fields, the DW result as
+  one float buffer of what the writer and ``/scene`` read (:func:`_dw_fast`); the DW config
+  and the scenario's obstacles only when they are not the previous record's; path, events,
+  map, tracks and mission (through :class:`_Pickler`) only when there are any.
+* ``PICKLE``: any other item (operator commands; an item the two above cannot pack), pickled
+  by :class:`_Pickler`: numpy arrays as raw bytes, a DW result as :func:`_dw_fast`'s
+  buffer, console.gnc values as :class:`_Obj` stand-ins (fields, property values,
+  ``to_dict()``), so the writer process never imports console.gnc (it imports numba: ~1 s).
 * ``HEADER`` (t0 and run info: the metadata and ``/config`` are written then), ``INIT``
   (what the child needs to open the file: the first record), ``STOP`` (clean close).
 
@@ -73,20 +79,27 @@ log = logging.getLogger(__name__)
 HDR_BYTES = 4096
 """Header of the ring (counters, status, counts, error text)."""
 # header fields (int64 slots)
-W_POS, R_POS, W_ITEMS, R_ITEMS, STATUS, PID, SEEN, PACE = range(8)
-"""``PACE``: 1 while the loop runs a guidance tick (the writer stands aside, as the thread
-does: on a loaded machine it would take the tick's CPU)."""
+W_POS, W_ITEMS, PACE = 0, 1, 2
+"""Slots the loop writes (one 64-byte cache line).  ``PACE``: 1 while the loop runs a
+guidance tick (the writer stands aside, as the thread does: on a loaded machine it would
+take the tick's CPU)."""
+R_POS, R_ITEMS, STATUS, PID = 8, 9, 10, 11
+"""Slots the writer process writes, in a cache line of their own: its every record read
+would otherwise take the line the loop's next write needs from the loop's core."""
 COUNTS_AT = 16          # int64 slots: message counts per channel (CHANNELS order)
 ERROR_AT = 2048         # bytes: the writer's error text (utf-8, NUL-padded)
 ERROR_LEN = 1024
 FAILED_AT = 3072        # bytes: the writer's "failed" text
 ST_STARTING, ST_READY, ST_DONE, ST_FAILED, ST_GONE = 0, 1, 2, 3, 4
 
-K_INIT, K_HEADER, K_CONTROL, K_PICKLE, K_STOP = 1, 2, 3, 4, 5
+K_INIT, K_HEADER, K_CONTROL, K_PICKLE, K_STOP, K_GUIDE = 1, 2, 3, 4, 5, 6
 _REC = struct.Struct("<IIB")
 ROW = struct.Struct("<30d")
 """t, flags, pose_t, pose xyz, slam_t, slam xyz, scan_t, eta xyz, v_xy, r, age_s, source
 code, thrust (3), tau (3), v_ref (2), truth xyz."""
+_CTL = struct.Struct("<IIB30d")
+"""A CONTROL record as it lies in the ring: the record head (:data:`_REC`) and the
+:data:`ROW`, packed by one ``pack_into`` straight into the ring (no bytes object)."""
 F_FRAME, F_SCAN, F_POSE, F_SLAM, F_NAV, F_TRUTH, F_EXTRA, F_RAWTHRUST = (1 << i for i in range(8))
 NAN = math.nan
 
@@ -170,6 +183,31 @@ class Ring:
             hdr[W_POS] = w + n      # last: the record is complete before it is published
         return True
 
+    def put_row(self, queue_size: int, extra: bytes, vals: tuple) -> bool:
+        """A CONTROL record: :data:`ROW` of ``vals`` and ``extra`` after it, packed straight
+        into the ring (one ``pack_into``; the rare split over the area's end goes through a
+        bytes copy); False (nothing written) when it does not fit.  A value that does not
+        pack raises before anything is published."""
+        hdr = self.hdr
+        n = _CTL.size + len(extra)
+        with self.lock:
+            w = hdr[W_POS]
+            if w - hdr[R_POS] + n > self.cap or hdr[W_ITEMS] - hdr[R_ITEMS] >= queue_size:
+                return False
+            seq = (self.wseq + 1) & 0xFFFFFFFF
+            i = w % self.cap
+            if i + n <= self.cap:
+                d = self.data
+                _CTL.pack_into(d, i, n - _REC.size, seq, K_CONTROL, *vals)
+                if extra:
+                    d[i + _CTL.size:i + n] = extra
+            else:
+                self._copy_in(w, _CTL.pack(n - _REC.size, seq, K_CONTROL, *vals) + extra)
+            self.wseq += 1
+            hdr[W_ITEMS] += 1
+            hdr[W_POS] = w + n      # last: the record is complete before it is published
+        return True
+
     def put_wait(self, kind: int, payload: bytes, timeout: float, alive: Any) -> bool:
         """:meth:`put`, waiting for room up to ``timeout`` [s] while ``alive()`` (close)."""
         end = time.monotonic() + timeout
@@ -222,26 +260,20 @@ class Ring:
 
 
 # ------------------------------------------------------------------------ the loop's side
-def _xyz3(p: Any) -> list:
-    """A sensor pose's first three numbers as a list; :data:`_NAN3` when there is none."""
-    if p is None:
-        return _NAN3
-    v = p.tolist() if type(p) is np.ndarray else list(p)
-    return v[:3] if len(v) >= 3 else _NAN3
-
-
-def pack_control(rec: Any, t: float, fr: Any, nav: Any, f: Any, tau: Any, vr: Any,
-                 truth: Any, fusion: Any) -> tuple[bytes, tuple[int, str] | None]:
-    """One control tick as a :data:`ROW` (and a pickle of what is rare); what
-    :func:`unpack_control` makes the writer's ``_Control`` of again; and the estimate
-    source's new ``(code, name)`` to remember once the record is in the ring (else None).
-    Anything unexpected raises (the caller then pickles the thread writer's item)."""
+def put_control(ring: Ring, rec: Any, t: float, fr: Any, nav: Any, f: Any, tau: Any, vr: Any,
+                truth: Any, fusion: Any, queue_size: int) -> tuple[bool, tuple | None]:
+    """One control tick into ``ring`` as a :data:`ROW` packed in place (and a small pickle
+    of what is rare: a scan's ranges, a fusion tick's values, a new estimate source name),
+    what :func:`unpack_control` makes the writer's ``_Control`` of again.  Returns (taken,
+    the estimate source's new ``(code, name)`` to remember once taken, else None).  Anything
+    unexpected raises before anything is published (the caller then pickles the thread
+    writer's item).  ~3-5 µs a tick: the loop's whole share of a control tick's messages."""
     flags = 0
-    extra: dict | None = None
+    extra = None
     new_src = None
     nd = np.ndarray
     pose_t = slam_t = scan_t = NAN
-    pose = slam = _NAN3
+    px = py = pp = sx = sy = sp = NAN
     if fr is not None:
         flags = F_FRAME
         if fr.scan_new and fr.scan is not None:
@@ -253,18 +285,25 @@ def pack_control(rec: Any, t: float, fr: Any, nav: Any, f: Any, tau: Any, vr: An
         if fr.pose_new:
             flags |= F_POSE
             pose_t = fr.pose_t
-            pose = _xyz3(fr.pose)
+            p = fr.pose
+            if p is not None:
+                v = p.tolist() if type(p) is nd else list(p)
+                if len(v) >= 3:
+                    px, py, pp = v[0], v[1], v[2]
         if fr.slam_new:
             flags |= F_SLAM
             slam_t = fr.slam_t
-            slam = _xyz3(fr.slam_pose)
-    eta = _NAN3
-    vx = vy = r = age = src = NAN
+            p = fr.slam_pose
+            if p is not None:
+                v = p.tolist() if type(p) is nd else list(p)
+                if len(v) >= 3:
+                    sx, sy, sp = v[0], v[1], v[2]
+    ex = ey = ep = vx = vy = r = age = src = NAN
     if nav is not None and nav.valid:
         e = nav.eta
         v = e.tolist() if type(e) is nd else list(e)
         if len(v) >= 3 and math.isfinite(v[0] + v[1] + v[2]):   # the writer reads only then
-            eta = v[:3]
+            ex, ey, ep = v[0], v[1], v[2]
             flags |= F_NAV
             w = nav.v_xy
             vx, vy = w.tolist()[:2] if type(w) is nd else (float(w[0]), float(w[1]))
@@ -277,29 +316,33 @@ def pack_control(rec: Any, t: float, fr: Any, nav: Any, f: Any, tau: Any, vr: An
                 extra = extra or {}
                 extra["src"] = new_src = (src, str(name))
     if type(f) is nd and type(tau) is nd and type(vr) is nd:
-        th = f.tolist()[:3] + tau.tolist()[:3] + vr.tolist()[:2]
+        f0, f1, f2 = f.tolist()[:3]
+        u0, u1, u2 = tau.tolist()[:3]
+        v0, v1 = vr.tolist()[:2]
     else:
         flags |= F_RAWTHRUST
-        th = [float(v) for v in (f[0], f[1], f[2], tau[0], tau[1], tau[2], vr[0], vr[1])]
-    tru = _NAN3
+        f0, f1, f2, u0, u1, u2, v0, v1 = (float(v) for v in (f[0], f[1], f[2], tau[0], tau[1],
+                                                             tau[2], vr[0], vr[1]))
+    tx = ty = tp = NAN
     if truth is not None:
         flags |= F_TRUTH
         v = truth.tolist() if type(truth) is nd else [float(x) for x in truth]
         if len(v) >= 3:
-            tru = v[:3]
+            tx, ty, tp = v[0], v[1], v[2]
     if fusion is not None:
         extra = extra or {}
         extra["fusion"] = fusion_parts(*fusion)
     if extra:
         flags |= F_EXTRA
-    row = ROW.pack(t, flags, pose_t, *pose, slam_t, *slam, scan_t, *eta, vx, vy, r, age, src,
-                   *th, *tru)
-    if extra:
-        return row + dumps(extra), new_src
-    return row, new_src
-
-
-_NAN3 = (NAN, NAN, NAN)
+        # plain values (a scan's bytes, names, the fusion's numbers and dicts): the C
+        # pickler; anything of console.gnc in them (a class the writer process would import,
+        # and numba with it): the stand-ins' pickler
+        b = pickle.dumps(extra, protocol=5)
+        extra = dumps(extra) if b"console.gnc" in b else b
+    ok = ring.put_row(queue_size, extra or b"", (
+        t, flags, pose_t, px, py, pp, slam_t, sx, sy, sp, scan_t, ex, ey, ep, vx, vy, r, age,
+        src, f0, f1, f2, u0, u1, u2, v0, v1, tx, ty, tp))
+    return ok, new_src
 
 
 # ------------------------------------------------------------------------ pickles
@@ -401,9 +444,11 @@ def _array(b: bytes, dtype: str, shape: tuple) -> np.ndarray:
 
 def _dw_fast(r: Any) -> tuple | None:
     """What the writer and /scene read of a DW result (console/recording/writer.py
-    ``_dw``, ``_dw_columns``; scene.py ``_dw``): its float arrays as one concatenated buffer
-    (one numpy call, not one pickled array each), the rest as small values.  None when an
-    array is not float64 (then :func:`_dw_state`, every field)."""
+    ``_dw``, ``_dw_columns``; scene.py ``_dw``): its number arrays as one flat float64
+    buffer, the rest as small values.  The writer reads every one of them as float64
+    (``np.asarray(..., dtype=float)``, ``float``), so an int or float32 array, converted
+    here, gives the same text.  None when one does not convert (then :func:`_dw_state`,
+    every field)."""
     tr = r.trajectories
     best, end = int(r.best), int(r.end_index)
     terms = r.terms
@@ -411,14 +456,16 @@ def _dw_fast(r: Any) -> tuple | None:
              r.d_t, r.beta, r.score, r.command, *terms.values()]
     if 0 <= best < tr.shape[0]:
         parts.append(tr[best])
-    for a in parts:
-        if a.dtype != _F64:
-            return None
+    f64 = _F64
+    try:    # each array's bytes joined (faster than one concatenate of 16 small arrays)
+        flat = b"".join([a.tobytes() if a.dtype is f64 else np.asarray(a, f64).tobytes()
+                         for a in parts])
+    except (TypeError, ValueError):
+        return None
     adm, reason = r.admissible, r.reason
-    return (tuple(terms), tuple(a.shape for a in parts),
-            np.concatenate([a.ravel() for a in parts]).tobytes(), adm.tobytes(), adm.shape,
-            adm.dtype.str, reason.tobytes(), reason.shape, reason.dtype.str, best, end,
-            int(r.n_accel), int(r.n_const), int(r.n_ext), dict(r.weights), tr.shape)
+    return (tuple(terms), tuple([a.shape for a in parts]), flat, adm.tobytes(),
+            adm.shape, adm.dtype.str, reason.tobytes(), reason.shape, reason.dtype.str, best,
+            end, int(r.n_accel), int(r.n_const), int(r.n_ext), dict(r.weights), tr.shape)
 
 
 _DW_FAST_NAMES = ("accelerations", "velocities", "_tips", "_p00", "dist", "dist_path", "d_v",
@@ -431,7 +478,7 @@ def _dw_fast_rebuild(st: tuple) -> Any:
     flat = np.frombuffer(blob, dtype=_F64)
     arrays, pos = [], 0
     for shp in shapes:
-        n = int(np.prod(shp)) if shp else 1
+        n = math.prod(shp)
         arrays.append(flat[pos:pos + n].reshape(shp))
         pos += n
     o = _DWView()
@@ -496,7 +543,7 @@ def _dw_rebuild(state: tuple) -> Any:
     pos = 0
     for k, key, dt, shape in layout:
         dt = np.dtype(dt)
-        n = dt.itemsize * (int(np.prod(shape)) if shape else 1)
+        n = dt.itemsize * math.prod(shape)
         a = np.frombuffer(blob, dtype=dt, count=n // dt.itemsize if dt.itemsize else 0,
                           offset=pos).reshape(shape)
         pos += n
@@ -600,15 +647,127 @@ def unpack_control(payload: bytes, names: dict, control_cls: Any) -> Any:
         nav.source = names.get(int(src), "")
     truth = [tx, ty, tp] if flags & F_TRUTH else None
     fu = extra.get("fusion")
-    return control_cls(t, fr, nav, (f0, f1, f2), (u0, u1, u2), (v0, v1), truth,
-                    None if fu is None else (_ns_of(fu[0]), _ns_of(fu[1])))
+    return control_cls(t, fr, nav, (f0, f1, f2, u0, u1, u2, v0, v1), truth,
+                       None if fu is None else (_ns_of(fu[0]), _ns_of(fu[1])))
 
 
-def decode(kind: int, payload: bytes, names: dict, control_cls: Any) -> Any:
-    """A ring record as the writer's item (``_Control``, ``_Guidance``, ``_Command``) or
-    ``(kind, object)`` for the life-cycle records."""
+# ------------------------------------------------------------------------ guidance ticks
+G_SAME_CFG, G_SAME_OBST = 1, 2
+"""Flags of a GUIDE record: the DW config / the scenario's obstacles are those of the
+previous GUIDE record (sent once, not every 5 Hz tick)."""
+_PLAIN = (float, int, bool, str, type(None))
+_NO_RARE = (None, (), None, (), None)
+"""A guidance item's (path, events, map, tracks, mission) on most ticks: nothing new."""
+_VIEW_FIELDS: dict = {}
+
+
+def _plain_parts(obj: Any) -> tuple:
+    """A small console.gnc result (an LOS output) as (names, values): its dataclass fields
+    and properties, arrays as lists.  TypeError for anything that is not a plain value (the
+    caller pickles the whole item then)."""
+    t = type(obj)
+    names = _VIEW_FIELDS.get(t)
+    if names is None:
+        import dataclasses
+
+        if not dataclasses.is_dataclass(obj):
+            raise TypeError(f"{t.__name__} is not a dataclass")
+        names = _VIEW_FIELDS[t] = tuple(f.name for f in dataclasses.fields(obj)) + tuple(
+            k for k in dir(t) if isinstance(getattr(t, k, None), property))
+    vals = []
+    for k in names:
+        v = getattr(obj, k)
+        if type(v) is np.ndarray:
+            v = v.tolist()
+        elif type(v) not in _PLAIN:
+            if not isinstance(v, (float, int)):
+                raise TypeError(f"{t.__name__}.{k} is a {type(v).__name__}")
+            v = float(v) if isinstance(v, float) else int(v)
+        vals.append(v)
+    return names, tuple(vals)
+
+
+def pack_guidance(item: Any, last: list) -> tuple[bytes, list]:
+    """A guidance item (the writer's ``_Guidance``) as a GUIDE record: its regular parts as
+    plain values in one tuple for the C pickler (the guidance output's numbers, the LOS
+    output's fields, the DW result as one float buffer, :func:`_dw_fast`), the DW config and
+    the obstacles only when they are not the previous record's (``last``: [config,
+    obstacles] of the last record taken), and the rest (path, events, map, tracks, mission)
+    through :func:`dumps` only when there is any.  Returns (payload, the new ``last``, to
+    keep once the record is in the ring).  Raises on anything else (the caller pickles the
+    item whole then)."""
+    flags = 0
+    cfg, obst = item.dw_cfg, item.obstacles
+    if cfg is last[0] and last[0] is not None:
+        flags |= G_SAME_CFG
+        cfg = None
+    ob_last = last[1]
+    if ob_last is not None and len(obst) == len(ob_last) and \
+            all(a is b for a, b in zip(obst, ob_last)):
+        flags |= G_SAME_OBST
+        obst = None
+    g = None
+    out = item.guidance
+    if out is not None:
+        v = out.velocity_xy
+        los = out.los
+        dw = out.dw
+        dwp = None
+        if dw is not None:
+            dwp = _dw_fast(dw)
+            if dwp is None:
+                raise TypeError("a DW result with other than float64 arrays")
+        g = (v.tolist() if type(v) is np.ndarray else [float(x) for x in v],
+             float(out.heading_d), str(out.reason or ""),
+             None if los is None else _plain_parts(los), dwp)
+    tracks = item.tracks
+    rare = None if (item.path is None and not item.events and item.map is None
+                    and type(tracks) is tuple and not tracks and item.mission is None) \
+        else dumps((item.path, item.events, item.map, tracks, item.mission))
+    data = pickle.dumps((item.t, item.mode, flags, g, cfg, obst, int(item.replans), rare),
+                        protocol=5)
+    return data, [item.dw_cfg, item.obstacles]
+
+
+class _GuidanceView:
+    """A guidance output in the writer process: what the writer and ``/scene`` read."""
+
+    __slots__ = ("velocity_xy", "heading_d", "reason", "los", "dw")
+
+
+def unpack_guidance(payload: bytes, st: dict, guidance_cls: Any) -> Any:
+    """A GUIDE record as the writer's ``_Guidance`` item (``st`` keeps the last DW config
+    and obstacles)."""
+    t, mode, flags, g, cfg, obst, replans, rare = pickle.loads(payload)
+    if flags & G_SAME_CFG:
+        cfg = st.get("cfg")
+    else:
+        st["cfg"] = cfg
+    if flags & G_SAME_OBST:
+        obst = st.get("obst", ())
+    else:
+        st["obst"] = obst
+    out = None
+    if g is not None:
+        v, hd, reason, los, dwp = g
+        out = _GuidanceView()
+        out.velocity_xy = np.array(v, dtype=float)
+        out.heading_d, out.reason = hd, reason
+        out.los = None if los is None else _Obj(dict(zip(*los)))
+        out.dw = None if dwp is None else _dw_fast_rebuild(dwp)
+    path, events, mp, tracks, mission = _NO_RARE if rare is None else pickle.loads(rare)
+    return guidance_cls(t, mode, out, cfg, path, events, replans, mp, tracks, mission, obst)
+
+
+def decode(kind: int, payload: bytes, st: dict, w: Any) -> Any:
+    """A ring record as the writer's item (``_Control``, ``_Guidance``, ``_Command``; ``w``:
+    the writer module, or anything with its ``_Control`` and ``_Guidance``) or ``(kind,
+    object)`` for the life-cycle records.  ``st``: the reader's state (source names, the
+    last DW config and obstacles)."""
     if kind == K_CONTROL:
-        return unpack_control(payload, names, control_cls)
+        return unpack_control(payload, st.setdefault("names", {}), w._Control)
+    if kind == K_GUIDE:
+        return unpack_guidance(payload, st, w._Guidance)
     if kind == K_PICKLE:
         return pickle.loads(payload)
     return kind, (pickle.loads(payload) if payload else None)
@@ -723,7 +882,7 @@ def child_main(fd: int, w: Any) -> int:
     rec._started = True
     rec._flushed_at = time.monotonic()
     topics = [c.topic for c in CHANNELS]
-    names: dict[int, str] = {}
+    state: dict = {}
     hdr[STATUS] = ST_READY
 
     def publish() -> None:
@@ -766,7 +925,7 @@ def child_main(fd: int, w: Any) -> int:
             stopped = True
             break
         try:
-            item = decode(kind, payload, names, w._Control)
+            item = decode(kind, payload, state, w)
         except Exception as e:  # noqa: BLE001 - a bad record must not stop the recording
             rec.error = rec.error or f"writer process: {type(e).__name__}: {e}"
             continue

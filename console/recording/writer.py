@@ -19,14 +19,16 @@ them; it stands aside (waits on an event, releasing the GIL) over every tick tha
 guidance, so the guidance tick does not queue behind it for the interpreter lock.  :meth:`Recorder.close` drains the queue, finishes the file (summary, indexes) and
 returns ``{path, messages: {topic: n}, dropped, ...}``; a second close returns the same.
 
-Since session 12 the writer can also be a **process** (``writer="process"``, or the
-environment's ``USV_RECORDER_WRITER=process``; console/recording/procwriter.py): the loop's
-thread copies each control tick's numbers and pickles each guidance tick into a shared-memory
-ring, and the writer process formats them with the same code as the thread (the same bytes).
-The default stays the thread (docs/decisions.md, session 12: on a loaded 2-core machine the
-process cost more wall time); a process that cannot start falls back to it with a logged
-warning, and so does the process writer on a CPU that is not x86 (the ring publishes records
-with plain stores, which only x86's memory order makes safe to read from another process).
+The writer can also be a **process** (``writer="process"``, or the environment's
+``USV_RECORDER_WRITER=process``; console/recording/procwriter.py): the loop's thread packs
+each control tick's numbers and each guidance tick's plain values into a shared-memory ring,
+and the writer process formats them with the same code as the thread (the same bytes).  The
+default, ``auto`` (:func:`auto_writer`), picks the process when the machine has a core to
+spare and the thread otherwise (docs/recording.md, "Which writer"; on a loaded 2-core machine
+the process costs more wall time).  A process that cannot start falls back to the thread with
+a logged warning, and so does the process writer on a CPU that is not x86 (the ring publishes
+records with plain stores, which only x86's memory order makes safe to read from another
+process).
 
 Frames
 ------
@@ -59,6 +61,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Mapping, NamedTuple
 
 import numpy as np
@@ -68,7 +71,8 @@ from console.gnc.types import Scan
 from console.recording import procwriter as _pw
 from console.recording.scene import _stamp, entity, line, scene_update, yaw_quaternion
 
-__all__ = ["CHANNELS", "SCHEMAS", "Recorder", "RecordingError", "yaw_quaternion"]
+__all__ = ["CHANNELS", "SCHEMAS", "WRITERS", "Recorder", "RecordingError", "auto_writer",
+           "yaw_quaternion"]
 
 PROFILE = ""
 """MCAP profile: none (JSON messages are self-describing through their JSON schemas)."""
@@ -443,6 +447,26 @@ def _xyz(p: Any) -> tuple[float, float, float] | None:
     return (x, y, psi) if math.isfinite(x + y + psi) else None
 
 
+def _thrust8(f: Any, tau: Any, vr: Any) -> tuple:
+    """Thrust f, τ and v_ref as one tuple of 8 floats (a copy: the stack's arrays are its
+    own)."""
+    nd = np.ndarray
+    if type(f) is nd and type(tau) is nd and type(vr) is nd and f.size >= 3 and \
+            tau.size >= 3 and vr.size >= 2:
+        return tuple(f.tolist()[:3] + tau.tolist()[:3] + vr.tolist()[:2])
+    try:
+        return tuple(float(v) for v in (f[0], f[1], f[2], tau[0], tau[1], tau[2], vr[0], vr[1]))
+    except (TypeError, ValueError, IndexError):   # never in the loop's way: NaN (null) then
+        return (math.nan,) * 8
+
+
+def _floats(truth: Any) -> list | None:
+    """The truth pose as a list of floats (a copy), None for none."""
+    if truth is None:
+        return None
+    return truth.tolist() if isinstance(truth, np.ndarray) else [float(v) for v in truth]
+
+
 # ------------------------------------------------------------------------------ items
 class _Control(NamedTuple):
     """One control tick's item (a tuple: the loop's thread makes 50 a second)."""
@@ -450,9 +474,7 @@ class _Control(NamedTuple):
     t: float
     frame: Any            # SensorFrame (frozen; fresh arrays per read)
     nav: Any              # NavEstimate (frozen; fresh arrays per estimate); None: no pose due
-    thrust: np.ndarray    # the snapshot's (immutable) arrays
-    tau: np.ndarray
-    v_ref: np.ndarray
+    thrust: tuple         # thrust f (3), tau (3), v_ref (2): a copy, 8 floats
     truth: list | None    # a copy (floats)
     fusion: Any           # (NavigationEstimate, FusionResult | None) on a fusion tick, else None
 
@@ -491,6 +513,37 @@ class _MapLayers:
 
 
 # ------------------------------------------------------------------------------ recorder
+WRITERS = ("auto", "process", "thread")
+
+
+def auto_writer() -> tuple[str, str]:
+    """The writer ``auto`` picks, and why: the **process** when this machine has a core to
+    spare for it, else the **thread** (docs/recording.md, "Which writer").
+
+    A core to spare: an x86 CPU (the ring's store order), at least two cores this process
+    may run on (``sched_getaffinity``), and a 1-minute load average below cores - 0.5.  The
+    load counts this run's own loop (about 1 while a headless run goes), so on 2 cores an
+    otherwise idle machine reads ~1 and picks the process, and one more busy job (a test
+    run, a second simulation) tips it to the thread: with no free core the process's extra
+    work (its own interpreter, decoding the ring) competes with the loop for the CPU and the
+    run gets slower than with the thread (docs/decisions.md, session 13)."""
+    if platform.machine().lower() not in _X86:
+        return "thread", f"{platform.machine()} is not x86"
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    if cores < 2:
+        return "thread", "one core"
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return "thread", "no load average"
+    if load < cores - 0.5:
+        return "process", f"load {load:.2f} < {cores} cores - 0.5"
+    return "thread", f"load {load:.2f} >= {cores} cores - 0.5"
+
+
 class Recorder:
     """Records one run to ``path`` (MCAP, JSON messages); see the module docstring.
 
@@ -507,8 +560,8 @@ class Recorder:
                  pose_every: int = 5, writer: str | None = None) -> None:
         p = Path(path)
         writer = writer or os.environ.get("USV_RECORDER_WRITER") or type(self).writer
-        if writer not in ("process", "thread"):
-            raise RecordingError(f"writer must be 'process' or 'thread', got {writer!r}")
+        if writer not in WRITERS:
+            raise RecordingError(f"writer must be 'auto', 'process' or 'thread', got {writer!r}")
         if p.is_dir():
             raise RecordingError(f"cannot record to {p}: it is a directory")
         parent = p.parent if str(p.parent) else Path(".")
@@ -525,9 +578,13 @@ class Recorder:
         self.path = p
         self.writer = writer
         """``process``: the writer runs in a process of its own, fed through a shared-memory
-        ring (console/recording/procwriter.py); ``thread``: a thread of this process.  A
+        ring (console/recording/procwriter.py); ``thread``: a thread of this process;
+        ``auto``: :func:`auto_writer` picks one of the two at :meth:`start` (the process when
+        the machine has a core to spare).  After :meth:`start` it says which one runs.  A
         process that cannot start falls back to the thread (a logged warning); subclasses
         that open something else than a file (a live sink) always use the thread."""
+        self.writer_why = ""
+        """Why :meth:`start` picked the writer it did (``auto``), for logs and the bench."""
         self.t0 = float(t0)
         """Loop time [s] that is 0 in the file: a console recording starts mid-run, and its
         log starts at 0 like a headless one (samples older than t0 are stamped 0)."""
@@ -588,8 +645,14 @@ class Recorder:
         self._proc: Any = None
         self._src_codes: dict[str, int] = {}
         self._hdr_sent = False
+        self._g_last: list = [None, None]
+        """The DW config and obstacles of the last guidance record in the ring (sent again
+        only when they change: procwriter.pack_guidance)."""
         self._n_ctl = 0
         self._paced = 0
+        self._lp: Any = None
+        self._lp_dt = 0.0
+        self._lp_every = 0
 
     # ------------------------------------------------------------------ life cycle
     def start(self, *, defer_header: bool = False, wait: bool = False) -> Recorder:
@@ -609,6 +672,11 @@ class Recorder:
             return self
         if self._summary is not None:
             raise RecordingError(f"the recording {self.path} is closed; make a new Recorder")
+        if self.writer == "auto":
+            self.writer, self.writer_why = auto_writer() if type(self)._open is Recorder._open \
+                else ("thread", "a live sink")
+            _log.info("recording %s: the %s writer (%s)", self.path.name, self.writer,
+                      self.writer_why)
         if self.writer == "process" and platform.machine().lower() not in _X86:
             _log.warning("recording: the writer process needs an x86 CPU (the ring relies on "
                         "its store order); %s uses the thread writer", platform.machine())
@@ -629,9 +697,9 @@ class Recorder:
         self._thread.start()
         return self
 
-    writer = "thread"
-    """The default writer (``process`` or ``thread``): the constructor's ``writer``, else
-    the environment's ``USV_RECORDER_WRITER``, else this."""
+    writer = "auto"
+    """The default writer (``auto``, ``process`` or ``thread``): the constructor's
+    ``writer``, else the environment's ``USV_RECORDER_WRITER``, else this."""
     ring_bytes = 32 << 20
     """Size of the writer process's shared-memory ring [bytes] (pages are used as written)."""
     proc_check_ticks = 64
@@ -731,12 +799,14 @@ class Recorder:
             ring.close()
             return
         self._header_due = True
-        names: dict = {}
+        state: dict = {}
+        ring.rseq = int(ring.hdr[pw.R_ITEMS])      # records a started process took (INIT)
+        w = SimpleNamespace(_Control=_Control, _Guidance=_Guidance)
         while (got := ring.get()) is not None:
             kind, payload = got
-            if kind in (pw.K_CONTROL, pw.K_PICKLE):
+            if kind in (pw.K_CONTROL, pw.K_PICKLE, pw.K_GUIDE):
                 try:
-                    self._q.append(pw.decode(kind, payload, names, _Control))
+                    self._q.append(pw.decode(kind, payload, state, w))
                 except Exception as e:  # noqa: BLE001
                     self.error = self.error or f"{type(e).__name__}: {e}"
         ring.close()
@@ -975,28 +1045,69 @@ class Recorder:
                 return self._put(kind, item)
         if not self._hdr_sent:
             self._send_header()
-        try:
-            data = pw.dumps(item)
-        except Exception as e:  # noqa: BLE001 - something that does not pickle: say so
-            self.error = self.error or f"{kind} item: {type(e).__name__}: {e}"
-            data = None
-        if data is None or not ring.put(pw.K_PICKLE, data, self.queue_size):
+        rk, data, last = pw.K_PICKLE, None, None
+        if type(item) is _Guidance:
+            try:   # the regular parts as plain values, what did not change left out
+                data, last = pw.pack_guidance(item, self._g_last)
+                rk = pw.K_GUIDE
+            except Exception:  # noqa: BLE001 - anything odd: the whole item, pickled
+                data = None
+        if data is None:
+            try:
+                data = pw.dumps(item)
+            except Exception as e:  # noqa: BLE001 - something that does not pickle: say so
+                self.error = self.error or f"{kind} item: {type(e).__name__}: {e}"
+        if data is None or not ring.put(rk, data, self.queue_size):
             self.dropped += 1
             self.dropped_by_kind[kind] += 1
             return False
+        if last is not None:
+            self._g_last = last
         return True
 
-    def _new_fusion(self, snap: Any) -> tuple | None:
-        """``(nav, fusion)`` when the snapshot holds a fusion result not recorded yet."""
-        ft = snap.fusion_ticks
-        if ft and ft != self._fusion_ticks:
-            self._fusion_ticks = ft
-            return (snap.nav, snap.fusion)
+    def _new_fusion(self, ticks: int, nav: Any, fusion: Any) -> tuple | None:
+        """``(nav, fusion)`` when ``ticks`` (the navigator's fusion count) is one not recorded
+        yet."""
+        if ticks and ticks != self._fusion_ticks:
+            self._fusion_ticks = ticks
+            return (nav, fusion)
         return None
 
+    def _control_parts(self, loop: Any) -> tuple:
+        """``(nav, thrust, tau, v_ref, fusion)`` of the control tick just run.  From the
+        loop's snapshot, or, when the loop builds it only on a read (``lazy_snapshot``: the
+        headless runner, whose readers run in the loop's thread between ticks, where the
+        stack holds what the snapshot would), straight from the stack: a snapshot built for
+        every control tick cost the loop ~35-70 µs a tick (issue 24 item 2, session 13).
+        The arrays are the stack's own: the caller copies their numbers now."""
+        st = loop.stack
+        if getattr(loop, "lazy_snapshot", False) and self._stack_parts_ok(st):
+            nv = st.navigator
+            nav = st.nav
+            fusion = None if nv is None else self._new_fusion(nv.fusion_ticks, nav,
+                                                              nv.last_fusion)
+            return nav, st._f, st._tau, st._v_ref, fusion
+        snap = loop.snapshot
+        return (snap.nav, snap.thrust, snap.tau_body, snap.velocity_ref,
+                self._new_fusion(snap.fusion_ticks, snap.nav, snap.fusion))
+
+    _STACK_PARTS = ("nav", "_f", "_tau", "_v_ref", "navigator")
+    """What :meth:`_control_parts` reads of a stack (``GNCStack.snapshot`` copies the same
+    into ``nav``, ``thrust``, ``tau_body``, ``velocity_ref``, ``fusion_ticks``, ``fusion``);
+    a stack without one of them gives a snapshot (tests/test_recording.py compares the
+    files both ways)."""
+
+    def _stack_parts_ok(self, st: Any) -> bool:
+        ok = self._parts_of.get(type(st))
+        if ok is None:
+            ok = self._parts_of[type(st)] = all(hasattr(st, a) for a in self._STACK_PARTS)
+        return ok
+
+    _parts_of: dict = {}
+
     def _control_ring(self, t: float, loop: Any, truth: Any) -> bool:
-        """:meth:`record_control` with the writer process: the tick's numbers into the
-        ring (procwriter.pack_control), the rare parts as a small pickle."""
+        """:meth:`record_control` with the writer process: the tick's numbers packed into
+        the ring (procwriter.put_control), the rare parts as a small pickle."""
         pw = _pw
         ring = self._ring
         self._n_ctl += 1
@@ -1008,34 +1119,50 @@ class Recorder:
                 return self.record_control(t, loop, truth=truth)
         if not self._hdr_sent:
             self._send_header()
-        snap = loop.snapshot
-        self._stack = loop.stack
+        st = self._stack = loop.stack
         self._last_t = t
-        fusion = self._new_fusion(snap)
-        dt = getattr(loop, "dt_control", 0.0)
-        nav = snap.nav if (not dt or int(round(t / dt)) % self.pose_every == 0) else None
+        if loop is not self._lp:        # what stays the same for a loop, looked up once
+            self._lp = loop
+            self._lp_dt = getattr(loop, "dt_control", 0.0)
+            self._lp_every = getattr(loop, "guidance_every", 0)
+        if self._stack_parts_ok(st) and getattr(loop, "lazy_snapshot", False):
+            nv = st.navigator           # _control_parts, inline (50 Hz)
+            nav, f, tau, vr = st.nav, st._f, st._tau, st._v_ref
+            fusion = None
+            if nv is not None:
+                ft = nv.fusion_ticks
+                if ft and ft != self._fusion_ticks:
+                    self._fusion_ticks = ft
+                    fusion = (nav, nv.last_fusion)
+        else:
+            nav, f, tau, vr, fusion = self._control_parts(loop)
+        dt = self._lp_dt
+        k = int(round(t / dt)) if dt else 0
+        if dt and k % self.pose_every:
+            nav = None
         fr = loop.last_frame
         try:
-            data, src = pw.pack_control(self, t, fr, nav, snap.thrust, snap.tau_body,
-                                        snap.velocity_ref, truth, fusion)
-            kind = pw.K_CONTROL
+            ok, src = pw.put_control(ring, self, t, fr, nav, f, tau, vr, truth, fusion,
+                                     self.queue_size)
         except Exception:  # noqa: BLE001 - anything odd goes as the thread's item, pickled
-            if truth is not None:
-                truth = truth.tolist() if isinstance(truth, np.ndarray) else \
-                    [float(v) for v in truth]
-            data, src, kind = pw.dumps(_Control(
-                float(t), fr, nav, snap.thrust, snap.tau_body, snap.velocity_ref, truth,
-                fusion)), None, pw.K_PICKLE
-        ok = ring.put(kind, data, self.queue_size)
-        if ok and src is not None:
-            self._src_codes[src[1]] = src[0]
-        elif not ok:
+            src = None
+            try:
+                ok = ring.put(pw.K_PICKLE, pw.dumps(_Control(
+                    float(t), fr, nav, _thrust8(f, tau, vr), _floats(truth), fusion)),
+                    self.queue_size)
+            except Exception as e:  # noqa: BLE001 - never in the loop's way: a drop
+                self.error = self.error or f"control item: {type(e).__name__}: {e}"
+                ok = False
+        if ok:
+            if src is not None:
+                self._src_codes[src[1]] = src[0]
+        else:
             self.dropped += 1
             self.dropped_by_kind["control"] += 1
         # the writer process stands aside over the next tick if it is a guidance tick
-        every = getattr(loop, "guidance_every", 0)
+        every = self._lp_every
         if dt and every and self.pace:
-            pace = 1 if (int(round(t / dt)) + 1) % every == 0 else 0
+            pace = 1 if (k + 1) % every == 0 else 0
             if pace != self._paced:
                 self._paced = ring.hdr[pw.PACE] = pace
         return ok
@@ -1048,10 +1175,9 @@ class Recorder:
             return False
         if self._ring is not None:
             return self._control_ring(t, loop, truth)
-        snap = loop.snapshot  # what the loop published after this tick (immutable)
         self._stack = loop.stack
         self._last_t = t
-        fusion = self._new_fusion(snap)
+        nav, f, tau, vr, fusion = self._control_parts(loop)
         dt = getattr(loop, "dt_control", 0.0)
         k = int(round(t / dt)) if dt else 0
         if len(self._q) >= self.queue_size:
@@ -1059,13 +1185,9 @@ class Recorder:
             self.dropped_by_kind["control"] += 1
             ok = False
         else:
-            if truth is not None:
-                truth = truth.tolist() if isinstance(truth, np.ndarray) else \
-                    [float(v) for v in truth]
             self._q.append(_Control(
-                float(t), loop.last_frame,
-                snap.nav if (not dt or k % self.pose_every == 0) else None,
-                snap.thrust, snap.tau_body, snap.velocity_ref, truth, fusion))
+                float(t), loop.last_frame, nav if (not dt or k % self.pose_every == 0) else None,
+                _thrust8(f, tau, vr), _floats(truth), fusion))
             ok = True
         # pause the writer over the next tick if it is a guidance tick, else let it work
         every = getattr(loop, "guidance_every", 0)
@@ -1293,7 +1415,7 @@ class Recorder:
         fast.add_many(batch)
 
     def _on_control(self, c: _Control) -> None:
-        t, fr, nav, f, tau, vr, truth, fusion = c
+        t, fr, nav, th, truth, fusion = c
         t0 = self.t0
         ns = max(0, int(round((t - t0) * 1e9)))     # self._ns, inline (50 Hz)
         head = (ns // 1_000_000_000, ns % 1_000_000_000)
@@ -1326,11 +1448,7 @@ class Recorder:
                     head, (vx, vy, math.hypot(vx, vy), math.atan2(vy, vx), cs * vx + sn * vy,
                            -sn * vx + cs * vy, float(nav.r)),
                     (self._source_json(getattr(nav, "source", "")), _jb(float(nav.age_s))))))
-        out.append(("/cmd/thrust", ns, _THRUST_T(
-            head, tuple(f.tolist()[:3] + tau.tolist()[:3] + vr.tolist()[:2])
-            if isinstance(f, np.ndarray) and isinstance(tau, np.ndarray)
-            and isinstance(vr, np.ndarray) else
-            tuple(float(v) for v in (f[0], f[1], f[2], tau[0], tau[1], tau[2], vr[0], vr[1])))))
+        out.append(("/cmd/thrust", ns, _THRUST_T(head, th)))
         if truth is not None:
             p = _xyz(truth)
             if p is not None:
