@@ -389,14 +389,10 @@ class SimBackend:
     # ----------------------------------------------------------------- Backend
     def read(self) -> SensorFrame:
         self._advance_to(self.clock.now())
-        f = SensorFrame(
-            t=self.t,
-            pose=None if self._pose is None else self._pose.copy(), pose_t=self._pose_t,
-            pose_new=self._pose_new,
-            scan=self._scan, scan_t=self._scan_t, scan_new=self._scan_new,
-            scan_pose=self._scan_pose,
-            slam_pose=None if self._slam is None else self._slam.copy(), slam_t=self._slam_t,
-            slam_new=self._slam_new,
+        f = SensorFrame.of_fields(
+            self.t, None if self._pose is None else self._pose.copy(), self._pose_t,
+            self._pose_new, self._scan, self._scan_t, self._scan_new, self._scan_pose,
+            None if self._slam is None else self._slam.copy(), self._slam_t, self._slam_new,
         )
         self._pose_new = False
         self._slam_new = False

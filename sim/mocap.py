@@ -44,6 +44,7 @@ class MotionCapture:
         self.nan_intervals = tuple((float(a), float(b)) for a, b in nan_intervals)
         self._grid = SampleGrid(1.0 / self.period_s)
         self._std = np.array([self.cfg.noise_std_m, self.cfg.noise_std_m, self.cfg.noise_std_rad])
+        self._std_f = tuple(self._std.tolist())
         self.reset()
 
     def reset(self) -> None:
@@ -96,8 +97,11 @@ class MotionCapture:
         elif (rand_frozen or self._in(t, self.freezes)) and self._last is not None:
             value = self._last.copy()  # zero-order hold: exactly the previous sample
         else:
-            eta = np.asarray(true_eta, dtype=float)
-            value = eta[:3] + self._std * rng.standard_normal(3)
-            value[2] = ssa(float(value[2]))
+            # eta[:3] + std * N(0, 1)³ as floats: the same products and sums, element by
+            # element, and the same draw from the generator
+            e0, e1, e2 = np.asarray(true_eta, dtype=float)[:3].tolist()
+            z0, z1, z2 = rng.standard_normal(3).tolist()
+            s0, s1, s2 = self._std_f
+            value = np.array([e0 + s0 * z0, e1 + s1 * z1, ssa(e2 + s2 * z2)])
         self._last = value
         return value.copy()

@@ -308,3 +308,189 @@ def test_same_seed_same_report() -> None:
     assert ra["ticks"]["control"] == 401 and len(ca) == 401
     assert ra == rb and ta == tb
     assert np.array_equal(np.array(ca), np.array(cb), equal_nan=True)  # NaN: no estimate yet
+
+
+def test_scan_trig_points_and_hit_kernels_are_the_numpy_expressions() -> None:
+    """Session 13: a scan's cos/sin kept per heading and the points from them, the map's hit
+    kernels, the tracker's keep mask, the fusion's column means, the controller's Kd term
+    and the DW's prediction and distance kernels give the bits of the numpy expressions they
+    replaced (random cases, every element compared)."""
+    from console.config import ControlConfig
+    from console.gnc.angles import rot3, ssa
+    from console.gnc.control import VelocityHeadingController
+    from console.gnc.dwa import _distance_kernel, _obstacle_centres, _predict_kernel
+    from console.gnc.fusion import _column_means
+    from console.gnc.mapping import _decay_hits, _mark_hits
+    from console.gnc.tracking import _keep_mask
+    from console.gnc.types import Scan
+
+    rng = np.random.default_rng(13)
+    for _ in range(300):
+        n = int(rng.integers(1, 720))
+        r = rng.uniform(0.0, 8.0, n)
+        r[rng.random(n) < 0.2] = np.inf
+        if rng.random() < 0.2:
+            r[rng.random(n) < 0.05] = np.nan
+        sc = Scan(r, 0.0, float(rng.uniform(-3, 3)))
+        pose = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-9, 9)])
+        mask = sc.within(0.1, 6.0)
+        with np.errstate(invalid="ignore"):
+            assert np.array_equal(mask, np.isfinite(r) & (r >= 0.1) & (r <= 6.0))
+        for m in (mask, None, rng.random(n) < 0.5):
+            ok = np.isfinite(r) if m is None else m
+            a = (pose[2] + sc.start_rad + np.arange(n) * (2 * np.pi / n))[ok]
+            want = np.stack([pose[0] + r[ok] * np.cos(a), pose[1] + r[ok] * np.sin(a)], 1)
+            assert sc.points(pose, m).tobytes() == want.tobytes()
+        c, s = sc.trig(float(pose[2]))  # a Python float heading: the same pair
+        assert c is sc.trig(pose[2])[0] and s.tobytes() == np.sin(sc.angles(pose[2])).tobytes()
+
+        # the map's hit marking and decay against the numpy code they replaced
+        nx, ny = int(rng.integers(5, 60)), int(rng.integers(5, 60))
+        sensor = rng.choice(np.array([-1, 0, 100], dtype=np.int8), (nx, ny))
+        sensor_t = rng.uniform(0, 10, (nx, ny))
+        valid = mask & (rng.random(n) < 0.9)
+        moving = rng.random(n) < 0.1
+        ox, oy, res, t = float(rng.uniform(-6, 0)), float(rng.uniform(-6, 0)), 0.1, 10.0
+        s1, t1 = sensor.copy(), sensor_t.copy()
+        rv = np.where(valid, r, 0.0) + 1e-3
+        hx = np.floor((pose[0] + rv * c - ox) / res).astype(np.int64)
+        hy = np.floor((pose[1] + rv * s - oy) / res).astype(np.int64)
+        hit = valid & (hx >= 0) & (hx < nx) & (hy >= 0) & (hy < ny) & ~moving
+        s1[hx[hit], hy[hit]] = 100
+        t1[hx[hit], hy[hit]] = t
+        got = _mark_hits(float(pose[0]), float(pose[1]), c, s, r, valid, moving, ox, oy, res,
+                         sensor, sensor_t, t)
+        assert got[0] == int(hit.sum()) and np.array_equal(sensor, s1)
+        assert np.array_equal(sensor_t, t1)
+        if got[0]:
+            assert got[1:] == (hx[hit].min(), hx[hit].max(), hy[hit].min(), hy[hit].max())
+        i0, j0 = int(rng.integers(0, nx)), int(rng.integers(0, ny))
+        sub = s1[i0:, j0:]
+        sub[(sub > 50) & (t1[i0:, j0:] < t - 4.0)] = 0
+        _decay_hits(sensor, sensor_t, i0, nx, j0, ny, 50, t - 4.0)
+        assert np.array_equal(sensor, s1)
+
+        # the tracker's keep mask
+        pts = sc.points(pose, mask)
+        if pts.shape[0]:
+            pts[rng.random(pts.shape[0]) < 0.05, int(rng.integers(0, 2))] = np.nan
+        grid = OccupancyGrid(np.where(rng.random((nx, ny)) < 0.3, 100, 0).astype(np.int8), res,
+                             (ox, oy))
+        near = rng.random((nx, ny)) < 0.3
+        xy = pose[:2] + rng.normal(0, 0.2, 2)
+        for g, nr in ((grid, near), (None, None)):
+            d = pts - xy
+            keep = np.einsum("ij,ij->i", d, d) >= 0.3 * 0.3
+            keep &= np.isfinite(pts).all(axis=1)
+            if g is not None:
+                ij = np.floor((pts - np.asarray(g.origin)) / g.resolution)
+                inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+                keep &= inside
+                ii = np.where(keep, ij[:, 0], 0).astype(int), np.where(keep, ij[:, 1], 0).astype(int)
+                keep &= ~nr[ii]
+            assert np.array_equal(_keep_mask(pts, xy, g, nr, 0.3), keep)
+
+    # the fusion's deviation means: numpy reduces (k, 3) over axis 0 row after row
+    for _ in range(400):
+        k = int(rng.integers(1, 1001))
+        rows = np.abs(rng.normal(0, 10.0 ** rng.uniform(-6, 1), (k, 3)))
+        want = np.add.reduce(rows, axis=0) / k
+        assert _column_means([tuple(x) for x in rows.tolist()]) == tuple(want.tolist())
+
+    # the controller's Kd @ [0, 0, r] as kd·r + 0.0 (finite r), against the matrix products
+    for _ in range(5000):
+        cfg = replace(ControlConfig(), kd_heading=float(rng.uniform(0, 50)),
+                      kp_velocity=float(rng.uniform(0, 50)), kp_heading=float(rng.uniform(0, 50)))
+        ctl = VelocityHeadingController(cfg)
+        vd, vh, eta = rng.normal(0, 1, 2), rng.normal(0, 1, 2), rng.normal(0, 4, 3)
+        psi_d = float(rng.uniform(-7, 7))
+        r_hat = float(rng.normal(0, 1) * rng.choice([1.0, 1e-300, 0.0, -0.0, 1e12]))
+        err = np.array([vd[0] - vh[0], vd[1] - vh[1], ssa(psi_d - float(eta[2]))])
+        want = rot3(float(eta[2])).T @ (ctl.Kp @ err) - ctl.Kd @ np.array([0.0, 0.0, r_hat])
+        assert ctl.update(vd, psi_d, eta, vh, r_hat).tobytes() == want.tobytes()
+
+    # the DW's prediction, obstacle list and windowed distance
+    for _ in range(200):
+        nc, nt = int(rng.integers(1, 120)), int(rng.integers(2, 80))
+        acc, gain, tt = rng.normal(0, 0.3, (nc, 2)), rng.uniform(0, 5, nt), rng.uniform(0, 6, nt)
+        p0, v0 = rng.normal(0, 5, 2), rng.normal(0, 0.5, 2)
+        want = np.empty((nc, nt, 2))
+        for k in range(2):
+            np.multiply(acc[:, k:k + 1], gain[None, :], out=want[:, :, k])
+            want[:, :, k] += p0[k] + v0[k] * tt
+        traj = np.empty((nc, nt, 2))
+        _predict_kernel(acc, gain, tt, float(p0[0]), float(p0[1]), float(v0[0]), float(v0[1]), traj)
+        assert traj.tobytes() == want.tobytes()
+
+        obs = rng.random((int(rng.integers(1, 80)), int(rng.integers(1, 80)))) < rng.uniform(0, 0.3)
+        nx, ny = obs.shape
+        ox, oy, res = float(rng.uniform(-3, 3)), float(rng.uniform(-3, 3)), float(rng.choice([0.05, 0.1, 0.25]))
+        i0, j0 = int(rng.integers(0, nx)), int(rng.integers(0, ny))
+        i1, j1 = int(rng.integers(i0 + 1, nx + 1)), int(rng.integers(j0 + 1, ny + 1))
+        ii, jj = np.nonzero(obs[i0:i1, j0:j1])
+        obx, oby, rows = _obstacle_centres(obs, i0, i1, j0, j1, ox, oy, res)
+        assert obx.tobytes() == (ox + (ii + (i0 + 0.5)) * res).tobytes()
+        assert oby.tobytes() == (oy + (jj + (j0 + 0.5)) * res).tobytes()
+        m = int(rng.integers(1, 60))
+        px = ox + rng.uniform(i0 - 10, i1 + 10, m) * res
+        py = oy + rng.uniform(j0 - 10, j1 + 10, m) * res
+        px[rng.random(m) < 0.05] = np.nan
+        qm = rng.random((m, 4)) < 0.5
+        half = float(rng.integers(1, 40)) * res
+        dt_pts, dv_pts = np.empty(m), np.empty(m)
+        _distance_kernel(px, py, qm, obx, oby, rows, ox, i0, res, half, dt_pts, dv_pts)
+        for k in range(m):  # the minimum over every obstacle within ±half
+            dx, dy = obx - px[k], oby - py[k]
+            inb = ~((dx > half) | (dx < -half) | (dy > half) | (dy < -half))
+            d2 = dx * dx + dy * dy
+            q = ((qm[k, 0] & (dx >= 0) & (dy >= 0)) | (qm[k, 1] & (dx <= 0) & (dy >= 0))
+                 | (qm[k, 2] & (dx <= 0) & (dy <= 0)) | (qm[k, 3] & (dx >= 0) & (dy <= 0)))
+            h2 = half * half
+            at = d2[inb & (d2 < h2)]
+            av = d2[inb & q & (d2 < h2)]
+            assert dt_pts[k] == math.sqrt(min(h2, at.min()) if at.size else h2)
+            assert dv_pts[k] == math.sqrt(min(h2, av.min()) if av.size else h2)
+
+
+def test_dw_mover_terms_are_the_full_arrays_minimum() -> None:
+    """The DW's mover terms (hit, path and start clearance), computed without the (N, K, T)
+    array, equal the reductions of that array: random movers, some grazing the margin,
+    ties, and a NaN (which takes the array path)."""
+    from console.config import DWConfig
+    from console.gnc.dwa import DynamicWindow
+
+    rng = np.random.default_rng(24)
+    dw = DynamicWindow(DWConfig(), 0.3)
+    upto = dw.end_index + 1
+    margin = dw.cfg.moving_margin_m
+    hits = 0
+    for case in range(400):
+        p0, v0 = rng.normal(0, 2, 2), rng.normal(0, 0.3, 2)
+        vel, traj = dw.predict(p0, v0, dw.candidates(v0, 0.5))
+        k = int(rng.integers(1, 5))
+        mv = np.column_stack([p0 + rng.normal(0, 2, (k, 2)), rng.normal(0, 0.4, (k, 2)),
+                              rng.uniform(0.1, 1.0, k)])
+        if case % 4 == 0:  # a mover on a trajectory point at exactly the margin
+            i, j = int(rng.integers(0, traj.shape[0])), int(rng.integers(0, traj.shape[1]))
+            mv[0, :2] = traj[i, j] - mv[0, 2:4] * dw._t[j] + [margin + mv[0, 4] + 0.3, 0.0]
+        if case % 50 == 7:
+            mv[-1, 0] = np.nan
+        d = dw._mover_clearance(traj, mv)
+        want = ((d < margin).any(axis=(1, 2)), d[:, :, 1:upto].min(axis=(1, 2)),
+                d[:, :, 0].min(axis=1))
+        got = dw._mover_terms(traj, mv)
+        hits += int(want[0].sum())
+        for a, b in zip(got, want):
+            assert a.tobytes() == b.tobytes()
+    assert hits > 0
+
+    # beta (eq. 6.19) of an (N,) array: the compiled pass against the array expression
+    from console.gnc.dwa import beta
+    for _ in range(200):
+        cfg = replace(DWConfig(), d_b_m=float(rng.choice([0.0, 0.5, rng.uniform(0, 3)])))
+        d = rng.normal(0.5, 2.0, int(rng.integers(1, 200)))
+        d[rng.random(d.shape[0]) < 0.05] = rng.choice([0.0, -0.0, np.inf, np.nan, cfg.d_b_m])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            far = cfg.beta1 * cfg.d_b_m / d + cfg.beta2
+        want = np.where(d <= cfg.d_b_m, float(cfg.beta1), far)
+        assert beta(d, cfg).tobytes() == want.tobytes()

@@ -143,6 +143,8 @@ class VelocityHeadingController:
         self.cfg = cfg
         self.Kp = np.diag([cfg.kp_velocity, cfg.kp_velocity, cfg.kp_heading])
         self.Kd = np.diag([0.0, 0.0, cfg.kd_heading])
+        self.Kd.setflags(write=False)
+        self._kd_diag = self.Kd  # update() takes Kd's one entry while Kd is this matrix
 
     def update(
         self,
@@ -162,5 +164,11 @@ class VelocityHeadingController:
         vh = np.asarray(v_xy_hat, dtype=float).reshape(2)
         psi_hat = float(np.asarray(eta_hat, dtype=float).reshape(3)[2])
         err = np.array([vd[0] - vh[0], vd[1] - vh[1], ssa(float(psi_d) - psi_hat)])
-        tau = rot3(psi_hat).T @ (self.Kp @ err) - self.Kd @ np.array([0.0, 0.0, float(r_hat)])
-        return tau
+        r = float(r_hat)
+        tau = rot3(psi_hat).T @ (self.Kp @ err)
+        if self.Kd is self._kd_diag and math.isfinite(r):
+            # Kd @ [0, 0, r] for Kd = diag(0, 0, kd), in any summation order and with or
+            # without FMA: rows 0 and 1 are +0.0 (x - 0.0 is x) and row 2 is kd·r + 0.0
+            tau[2] -= self._kd_diag[2, 2] * r + 0.0
+            return tau
+        return tau - self.Kd @ np.array([0.0, 0.0, r])

@@ -315,16 +315,24 @@ def _quadrant_kernel(vx, vy, c_i):
 
 
 @njit(cache=True)
-def _mover_clearance_kernel(traj, mv, t, hull):
-    """:meth:`DynamicWindow._mover_clearance`, element by element (the same floats)."""
-    n, nt = traj.shape[0], traj.shape[1]
-    k_n = mv.shape[0]
+def _mover_centres(mv, t):
+    """(K, T) x and y of each mover's centre at the times ``t`` (constant velocity)."""
+    k_n, nt = mv.shape[0], t.shape[0]
     cx = np.empty((k_n, nt))
     cy = np.empty((k_n, nt))
     for k in range(k_n):
         for j in range(nt):
             cx[k, j] = mv[k, 0] + mv[k, 2] * t[j]
             cy[k, j] = mv[k, 1] + mv[k, 3] * t[j]
+    return cx, cy
+
+
+@njit(cache=True)
+def _mover_clearance_kernel(traj, mv, t, hull):
+    """:meth:`DynamicWindow._mover_clearance`, element by element (the same floats)."""
+    n, nt = traj.shape[0], traj.shape[1]
+    k_n = mv.shape[0]
+    cx, cy = _mover_centres(mv, t)
     out = np.empty((n, k_n, nt))
     for i in range(n):
         for k in range(k_n):
@@ -334,6 +342,70 @@ def _mover_clearance_kernel(traj, mv, t, hull):
     return out
 
 
+@njit(cache=True)
+def _mover_terms_kernel(traj, mv, t, hull, margin, upto, hit, d_path, d_now):
+    """:meth:`DynamicWindow._mover_terms` from the same floats as
+    :func:`_mover_clearance_kernel`, ``d = hypot(p - c) - r - hull``, evaluating ``hypot``
+    only where it can matter. Returns False (nothing written that counts) when an input is
+    not finite.
+
+    Exact, not approximate: ``s2 = dx² + dy²`` and ``hypot`` are each within a few ulps of
+    the true distance, so (1) a point with ``s2 > (margin + r + hull + 1e-6)² (1 + 1e-9)``
+    has ``d >= margin``, and (2) the smallest ``hypot`` over a point's times is among the times
+    whose ``s2`` is within a factor 1 + 1e-9 of the smallest ``s2``; ``(h - r) - hull`` is
+    monotone in ``h``, so the smallest d is that of the smallest h. The minimum of finite
+    floats does not depend on the order."""
+    n, nt = traj.shape[0], traj.shape[1]
+    k_n = mv.shape[0]
+    for k in range(k_n):
+        for c in range(5):
+            if not np.isfinite(mv[k, c]):
+                return False
+    for i in range(n):
+        for j in range(nt):
+            if not (np.isfinite(traj[i, j, 0]) and np.isfinite(traj[i, j, 1])):
+                return False
+    cx, cy = _mover_centres(mv, t)
+    s2 = np.empty(nt)
+    for i in range(n):
+        best_path = np.inf
+        best_now = np.inf
+        for k in range(k_n):
+            r = mv[k, 4]
+            thr = margin + r + hull + 1e-6
+            thr2 = thr * thr * (1.0 + 1e-9)
+            lo = np.inf
+            for j in range(nt):
+                dx = traj[i, j, 0] - cx[k, j]
+                dy = traj[i, j, 1] - cy[k, j]
+                q = dx * dx + dy * dy
+                s2[j] = q
+                if j >= 1 and j < upto and q < lo:
+                    lo = q
+                if not hit[i] and thr > 0.0 and q <= thr2:
+                    if np.hypot(dx, dy) - r - hull < margin:
+                        hit[i] = True
+            now = np.hypot(traj[i, 0, 0] - cx[k, 0], traj[i, 0, 1] - cy[k, 0]) - r - hull
+            if now < best_now:
+                best_now = now
+            if upto > 1:
+                cut = lo * (1.0 + 1e-9) + 1e-300
+                h_min = np.inf
+                for j in range(1, min(upto, nt)):
+                    if s2[j] <= cut:
+                        h = np.hypot(traj[i, j, 0] - cx[k, j], traj[i, j, 1] - cy[k, j])
+                        if h < h_min:
+                            h_min = h
+                dk = h_min - r - hull
+            else:
+                dk = now
+            if dk < best_path:
+                best_path = dk
+        d_path[i] = best_path
+        d_now[i] = best_now
+    return True
+
+
 _WARM = [False]
 
 
@@ -341,9 +413,23 @@ def beta(dist, cfg: DWConfig) -> np.ndarray:
     """β(dist) of eq. 6.19: β_1 for dist <= d_b, else β_1 d_b / dist + β_2."""
     d = np.asarray(dist, dtype=float)
     d_b = float(cfg.d_b_m)
+    if d.ndim == 1:  # the DW's (N,): one compiled pass, the same floats
+        out = np.empty(d.shape[0])
+        _beta_kernel(np.ascontiguousarray(d), d_b, float(cfg.beta1), float(cfg.beta1 * d_b),
+                     float(cfg.beta2), out)
+        return out
     with np.errstate(divide="ignore", invalid="ignore"):
         far = cfg.beta1 * d_b / d + cfg.beta2
     return np.where(d <= d_b, float(cfg.beta1), far)
+
+
+@njit(cache=True, error_model="numpy")
+def _beta_kernel(d, d_b, b1, b1_db, b2, out):
+    """:func:`beta`'s ``where(d <= d_b, β_1, (β_1 d_b) / d + β_2)`` element by element
+    (numpy's error model: d = 0 gives inf, as the array expression)."""
+    for i in range(d.shape[0]):
+        x = d[i]
+        out[i] = b1 if x <= d_b else b1_db / x + b2
 
 
 # --------------------------------------------------------------------------------------
@@ -420,10 +506,16 @@ def weighted_sum(terms: Mapping[str, np.ndarray], weights: Mapping[str, float]) 
 # Kernels
 # --------------------------------------------------------------------------------------
 @njit(cache=True)
-def _distance_kernel(px, py, qmask, obx, oby, half, out_dt, out_dv):
-    """Nearest obstacle centre within the square ±half of each point: all / masked quadrants."""
+def _distance_kernel(px, py, qmask, obx, oby, rows, ox, i0, res, half, out_dt, out_dv):
+    """Nearest obstacle centre within the square ±half of each point: all / masked quadrants.
+
+    The obstacles are the window's cells in C order (:func:`_obstacle_centres`);
+    ``rows[r]:rows[r + 1]`` are those of grid row ``i0 + r``. A point looks only at the rows
+    within ``half`` (one row more each side) and applies the same ±half test to each
+    obstacle there, so it takes the minimum over the same set as a pass over all of them:
+    the same floats (a minimum does not depend on the order)."""
     m_pts = px.shape[0]
-    k_obs = obx.shape[0]
+    n_rows = rows.shape[0] - 1
     h2 = half * half
     for m in range(m_pts):
         x = px[m]
@@ -434,7 +526,15 @@ def _distance_kernel(px, py, qmask, obx, oby, half, out_dt, out_dv):
         q4 = qmask[m, 3]
         dt2 = h2
         dv2 = h2
-        for k in range(k_obs):
+        if np.isfinite(x) and np.isfinite(y):
+            r0 = int(math.floor((x - half - ox) / res)) - i0 - 1
+            r1 = int(math.floor((x + half - ox) / res)) - i0 + 1
+            k0 = rows[min(max(r0, 0), n_rows)]
+            k1 = rows[min(max(r1 + 1, 0), n_rows)]
+        else:  # NaN: every test below is False, as over all obstacles
+            k0 = 0
+            k1 = 0
+        for k in range(k0, k1):
             dx = obx[k] - x
             if dx > half or dx < -half:
                 continue
@@ -451,6 +551,51 @@ def _distance_kernel(px, py, qmask, obx, oby, half, out_dt, out_dv):
                     dv2 = d2
         out_dt[m] = math.sqrt(dt2)
         out_dv[m] = math.sqrt(dv2)
+
+
+@njit(cache=True)
+def _predict_kernel(acc, gain, t, p0x, p0y, v0x, v0y, traj):
+    """``traj[n, j, c] = acc[n, c] · gain[j] + (p0[c] + v0[c] · t[j])``: the numpy
+    expressions of :meth:`DynamicWindow.predict`, element by element."""
+    nt = t.shape[0]
+    bx = np.empty(nt)
+    by = np.empty(nt)
+    for j in range(nt):
+        bx[j] = p0x + v0x * t[j]
+        by[j] = p0y + v0y * t[j]
+    for n in range(acc.shape[0]):
+        ax = acc[n, 0]
+        ay = acc[n, 1]
+        for j in range(nt):
+            traj[n, j, 0] = ax * gain[j] + bx[j]
+            traj[n, j, 1] = ay * gain[j] + by[j]
+
+
+@njit(cache=True)
+def _obstacle_centres(obs, i0, i1, j0, j1, ox, oy, res):
+    """World centres (x, y) of the set cells of ``obs[i0:i1, j0:j1]`` in C order: the
+    ``np.nonzero`` of the window and ``o + (ii + (i0 + 0.5)) * res``, operation for
+    operation; and where each row's cells start (``rows``, i1 - i0 + 1 offsets)."""
+    n = 0
+    rows = np.empty(i1 - i0 + 1, dtype=np.int64)
+    for i in range(i0, i1):
+        rows[i - i0] = n
+        for j in range(j0, j1):
+            if obs[i, j]:
+                n += 1
+    rows[i1 - i0] = n
+    obx = np.empty(n)
+    oby = np.empty(n)
+    fi = i0 + 0.5
+    fj = j0 + 0.5
+    k = 0
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            if obs[i, j]:
+                obx[k] = ox + ((i - i0) + fi) * res
+                oby[k] = oy + ((j - j0) + fj) * res
+                k += 1
+    return obx, oby, rows
 
 
 @njit(cache=True, inline="always")
@@ -566,7 +711,7 @@ def _intersect_kernel(traj, blocked, ox, oy, res, out):
 # --------------------------------------------------------------------------------------
 def _vec2(name: str, v) -> np.ndarray:
     a = np.asarray(v, dtype=float).reshape(-1)
-    if a.shape != (2,) or not np.all(np.isfinite(a)):
+    if a.shape != (2,) or not (math.isfinite(a[0]) and math.isfinite(a[1])):
         raise ValueError(f"{name} must be 2 finite numbers, got {v!r}")
     return a
 
@@ -581,7 +726,13 @@ class DynamicWindow:
     def __init__(self, cfg: DWConfig, hull_radius_m: float):
         if not _WARM[0]:  # the movers' kernel runs only with tracks: load it now, not then
             _mover_clearance_kernel(np.zeros((1, 1, 2)), np.zeros((1, 5)), np.zeros(1), 0.0)
+            _mover_terms_kernel(np.zeros((1, 1, 2)), np.zeros((1, 5)), np.zeros(1), 0.0, 0.0, 1,
+                                np.zeros(1, dtype=np.bool_), np.zeros(1), np.zeros(1))
             _quadrant_kernel(np.zeros(1), np.zeros(1), 0.5)
+            _obstacle_centres(np.zeros((1, 1), dtype=np.bool_), 0, 1, 0, 1, 0.0, 0.0, 1.0)
+            _beta_kernel(np.zeros(1), 0.0, 0.0, 0.0, 0.0, np.zeros(1))
+            _predict_kernel(np.zeros((1, 2)), np.zeros(1), np.zeros(1), 0.0, 0.0, 0.0, 0.0,
+                            np.zeros((1, 1, 2)))
             _WARM[0] = True
         self.cfg = cfg  # console.config bounds it: step_s in [0.01, 0.5], offset_factor (0, 1]
         self.hull_radius_m = float(hull_radius_m)
@@ -604,6 +755,7 @@ class DynamicWindow:
         self._half = 0.5 * cfg.search_cells          # in cells; times res in evaluate()
         a_norm = np.hypot(self.accelerations[:, 0], self.accelerations[:, 1])
         self._acc_ok = a_norm <= cfg.accel_max_mps2 * (1.0 + _TOL) + _TOL
+        self._ring: dict[int, np.ndarray] = {}
 
     @property
     def n_candidates(self) -> int:
@@ -619,8 +771,10 @@ class DynamicWindow:
         if k <= 0:
             return self.accelerations
         v0 = _vec2("velocity", velocity)
-        phi = np.arange(k) * (2.0 * math.pi / k)
-        ring = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+        ring = self._ring.get(k)
+        if ring is None:  # the unit directions of the edge candidates, made once per k
+            phi = np.arange(k) * (2.0 * math.pi / k)
+            ring = self._ring[k] = np.stack([np.cos(phi), np.sin(phi)], axis=1)
         parts = [self.accelerations]
         for lim in (v_lim, *also):
             if lim > 0:
@@ -635,10 +789,8 @@ class DynamicWindow:
         v0 = _vec2("velocity", velocity)
         acc = self.accelerations if accelerations is None else accelerations
         traj = np.empty((acc.shape[0], self._t.shape[0], 2))
-        # per axis on (N, T) arrays: a trailing axis of 2 makes numpy broadcasting slow
-        for c in range(2):
-            np.multiply(acc[:, c:c + 1], self._acc_gain, out=traj[:, :, c])
-            traj[:, :, c] += p0[c] + v0[c] * self._t
+        _predict_kernel(np.ascontiguousarray(acc, dtype=float), self._acc_gain[0], self._t,
+                        float(p0[0]), float(p0[1]), float(v0[0]), float(v0[1]), traj)
         vel = v0 + acc * self.t_accel
         return vel, traj
 
@@ -740,16 +892,16 @@ class DynamicWindow:
         i1 = min(nx, int(math.floor((hi[0] - ox) / res)) + 1)
         j1 = min(ny, int(math.floor((hi[1] - oy) / res)) + 1)
         if i1 > i0 and j1 > j0:
-            ii, jj = np.nonzero(obs[i0:i1, j0:j1])
-            obx = ox + (ii + (i0 + 0.5)) * res
-            oby = oy + (jj + (j0 + 0.5)) * res
+            obx, oby, rows = _obstacle_centres(np.ascontiguousarray(obs), i0, i1, j0, j1,
+                                               ox, oy, res)
         else:
             obx = oby = np.empty(0)
+            rows = np.zeros(1, dtype=np.int64)
         m = pts.shape[0]
         dt_pts = np.empty(m)
         dv_pts = np.empty(m)
         _distance_kernel(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
-                         qm, obx, oby, half, dt_pts, dv_pts)
+                         qm, obx, oby, rows, ox, i0, res, half, dt_pts, dv_pts)
         dist_pts = cfg.w_v * dv_pts + cfg.w_t * dt_pts - self.hull_radius_m
         dist_path = np.minimum(dist_pts[1:n_c + 1], dist_pts[n_c + 1:])
         dist = np.minimum(dist_path, dist_pts[0])
@@ -760,13 +912,10 @@ class DynamicWindow:
         dist_moving = np.full(n_c, np.inf)
         hit_moving = np.zeros(n_c, dtype=np.bool_)
         d_mov = None
+        mv = None
         if movers is not None and len(movers):
             mv = np.asarray(movers, dtype=float).reshape(-1, 5)
-            d_mov = self._mover_clearance(traj, mv)                    # (N, K, T)
-            hit_moving = (d_mov < cfg.moving_margin_m).any(axis=(1, 2))
-            upto = self.end_index + 1
-            d_path = d_mov[:, :, 1:upto].min(axis=(1, 2)) if upto > 1 else d_mov[:, :, 0].min(axis=1)
-            d_now = d_mov[:, :, 0].min(axis=1)
+            hit_moving, d_path, d_now = self._mover_terms(traj, mv)
             dist_moving = d_path
             dist_path = np.minimum(dist_path, d_path)
             dist = np.minimum(dist, np.minimum(d_path, d_now))
@@ -824,7 +973,8 @@ class DynamicWindow:
             best = -1
             command = np.zeros(2)
             fallback = "brake"
-            if d_mov is not None and cfg.evade:
+            if mv is not None and cfg.evade:
+                d_mov = self._mover_clearance(traj, mv)                # (N, K, T)
                 # never brake and wait while something closes in: the reachable candidate
                 # that stays clear of the static map and keeps the most clearance to the
                 # tracks over the whole horizon, when it beats braking
@@ -864,6 +1014,29 @@ class DynamicWindow:
             fallback=fallback, fallback_clearance_m=fb_clear, brake_clearance_m=brake_clear,
             speed_cap=cap_n,
         )
+
+    def _mover_terms(self, traj: np.ndarray, mv: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(hit (N,), d_path (N,), d_now (N,)) of :meth:`_mover_clearance`'s d (N, K, T):
+        ``(d < moving_margin_m).any(axis=(1, 2))``, the minimum over the movers and the
+        trajectory's own points (1 … end_index; the start point when there are none) and
+        the minimum over the movers at the start point. :func:`_mover_terms_kernel` gives
+        the same floats without the whole array; for other dtypes or non-finite inputs
+        this takes the array."""
+        cfg = self.cfg
+        upto = self.end_index + 1
+        n = traj.shape[0]
+        if traj.dtype == np.float64 and mv.dtype == np.float64:
+            hit = np.zeros(n, dtype=np.bool_)
+            d_path, d_now = np.empty(n), np.empty(n)
+            if _mover_terms_kernel(np.ascontiguousarray(traj), np.ascontiguousarray(mv), self._t,
+                                   float(self.hull_radius_m), float(cfg.moving_margin_m), upto,
+                                   hit, d_path, d_now):
+                return hit, d_path, d_now
+        d_mov = self._mover_clearance(traj, mv)
+        hit = (d_mov < cfg.moving_margin_m).any(axis=(1, 2))
+        d_path = d_mov[:, :, 1:upto].min(axis=(1, 2)) if upto > 1 else d_mov[:, :, 0].min(axis=1)
+        return hit, d_path, d_mov[:, :, 0].min(axis=1)
 
     def _mover_clearance(self, traj: np.ndarray, mv: np.ndarray) -> np.ndarray:
         """(N, K, T) distance from each trajectory point to each mover's predicted outline

@@ -81,6 +81,21 @@ def _mean(d) -> float:
     return float(np.add.reduce(np.fromiter(d, float, k))) / k
 
 
+def _column_means(rows) -> tuple[float, float, float]:
+    """``np.add.reduce(np.array(rows), axis=0) / len(rows)`` of a non-empty sequence of
+    (x, y, ψ) float triples, bit for bit: numpy reduces a C-ordered (k, 3) array over axis 0
+    row after row, from the first row on (a sequential sum per column, checked in
+    tests/test_sim_speed.py), and so does this."""
+    it = iter(rows)
+    a, b, c = next(it)
+    for x, y, z in it:
+        a += x
+        b += y
+        c += z
+    k = len(rows)
+    return a / k, b / k, c / k
+
+
 class _Source:
     """Windows and switching state of one position source."""
 
@@ -89,8 +104,8 @@ class _Source:
         self.poses: deque[np.ndarray] = deque(maxlen=max(cfg.frozen_samples, 1))
         self.res_pos: deque[float] = deque(maxlen=cfg.window_samples)
         self.res_psi: deque[float] = deque(maxlen=cfg.window_samples)
-        self.dev: deque[np.ndarray] = deque(maxlen=cfg.window_samples)
-        """|η_ref - η_s| per update (eq. 6.35), only while both are valid."""
+        self.dev: deque[tuple[float, float, float]] = deque(maxlen=cfg.window_samples)
+        """|η_ref - η_s| per update (eq. 6.35), only while both are valid: (x, y, ψ)."""
         self.prior = (prior_m, prior_rad)
         self.in_use = False
         self.ever_used = False
@@ -153,14 +168,14 @@ class PositionFusion:
             if ref_pose is None:
                 s.dev.clear()  # the reference is out: no comparison (ch. 6.5.2)
             else:
-                d = np.abs(ref_pose - pose)
-                d[2] = abs(ssa(float(ref_pose[2] - pose[2])))
+                r0, r1, r2 = ref_pose.tolist()
+                p0, p1, p2 = pose.tolist()
+                d = (abs(r0 - p0), abs(r1 - p1), abs(ssa(r2 - p2)))
                 s.dev.append(d)
                 if (d[0] > c.instant_deviation_limit_m or d[1] > c.instant_deviation_limit_m
                         or d[2] > c.instant_deviation_limit_rad):
                     return "instant_deviation"
-                dev = np.array(s.dev)
-                m = np.add.reduce(dev, axis=0) / dev.shape[0]  # eq. 6.35 (np.mean, bit for bit)
+                m = _column_means(s.dev)  # eq. 6.35 (np.mean over axis 0, bit for bit)
                 if (m[0] > c.mean_deviation_limit_m or m[1] > c.mean_deviation_limit_m
                         or m[2] > c.mean_deviation_limit_rad):  # eq. 6.36
                     return "mean_deviation"

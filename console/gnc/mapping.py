@@ -92,6 +92,48 @@ def _trace_beams(x0, y0, c, s, reach, valid, step, k_max, ox, oy, res, sensor, v
 
 
 @numba.njit(cache=True)
+def _mark_hits(x0, y0, c, s, ranges, valid, moving, ox, oy, res, sensor, sensor_t, t):
+    """Mark each ``valid`` beam's return cell (not a ``moving`` one) as a hit at time ``t``:
+    the return nudged 1 mm along the beam, cells off the map skipped. The arithmetic of the
+    numpy expressions it replaced, element by element. Returns (beams marked, i_min, i_max,
+    j_min, j_max) of the marked cells (count 0: the box is meaningless)."""
+    nx, ny = sensor.shape
+    n = 0
+    i_lo = nx
+    i_hi = -1
+    j_lo = ny
+    j_hi = -1
+    for b in range(c.shape[0]):
+        if not valid[b] or moving[b]:
+            continue
+        rv = ranges[b] + 1e-3
+        ix = np.floor((x0 + rv * c[b] - ox) / res)
+        iy = np.floor((y0 + rv * s[b] - oy) / res)
+        if not (ix >= 0 and ix < nx and iy >= 0 and iy < ny):
+            continue
+        i = int(ix)
+        j = int(iy)
+        sensor[i, j] = 100
+        sensor_t[i, j] = t
+        n += 1
+        i_lo = min(i_lo, i)
+        i_hi = max(i_hi, i)
+        j_lo = min(j_lo, j)
+        j_hi = max(j_hi, j)
+    return n, i_lo, i_hi, j_lo, j_hi
+
+
+@numba.njit(cache=True)
+def _decay_hits(sensor, sensor_t, i0, i1, j0, j1, threshold, before):
+    """``sensor[c] = 0`` for the cells c of [i0, i1) x [j0, j1) with ``sensor[c] >
+    threshold`` and ``sensor_t[c] < before`` (old hits)."""
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            if sensor[i, j] > threshold and sensor_t[i, j] < before:
+                sensor[i, j] = 0
+
+
+@numba.njit(cache=True)
 def _project(ox, oy, res, i0, i1, j0, j1, p0x, p0y, dx, dy, L2, r, out):
     """``out[i, j] = True`` for the cells of [i0, i1) x [j0, j1) whose centre is within ``r``
     of the segment p0 + u d, u in [0, 1] (``L2`` = d·d; 0: the point p0). The arithmetic of
@@ -225,6 +267,12 @@ class WorldModel:
         if not _WARM[0]:  # the projection kernel runs only with movers: load it now, not then
             _project(0.0, 0.0, 1.0, 0, 1, 0, 1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0,
                      np.zeros((1, 1), dtype=bool))
+            # and the scan's hit kernels (the types insert_scan passes), before the first scan
+            one, cell = np.zeros(1), np.zeros((1, 1))
+            _mark_hits(0.0, 0.0, one, one, one, np.zeros(1, dtype=np.bool_),
+                       np.zeros(1, dtype=np.bool_), 0.0, 0.0, 1.0,
+                       np.zeros((1, 1), dtype=np.int8), cell, 0.0)
+            _decay_hits(np.zeros((1, 1), dtype=np.int8), cell, 0, 1, 0, 1, OCCUPIED_THRESHOLD, 0.0)
             _WARM[0] = True
         self.config = config
         self.prior_version = -1
@@ -395,8 +443,7 @@ class WorldModel:
         nx, ny = g.shape
         scan = Scan.of(scan, lc, t)
         ranges = scan.ranges
-        ang = scan.angles(pose[2])
-        c, s = np.cos(ang), np.sin(ang)
+        c, s = scan.trig(pose[2])  # cos/sin of scan.angles(pose[2]), shared per scan
         # the hull hides the LIDAR's own surroundings (ch. 6.6.3: min range = hull radius)
         r_min = max(lc.range_min_m, cfg.vessel.hull_radius_m)
         valid = scan.within(r_min, lc.range_max_m) & scan.seen
@@ -423,24 +470,19 @@ class WorldModel:
 
         # a return lies on the obstacle's surface: nudge it 1 mm along the beam so a hit on a
         # cell boundary lands in the obstacle's cell, not the free one before it
-        rv = np.where(valid, ranges, 0.0) + 1e-3
-        hx = np.floor((pose[0] + rv * c - g.origin[0]) / res).astype(np.int64)
-        hy = np.floor((pose[1] + rv * s - g.origin[1]) / res).astype(np.int64)
-        ok = valid & (hx >= 0) & (hx < nx) & (hy >= 0) & (hy < ny)
-        if dynamic is not None:
-            ok &= ~np.asarray(dynamic, dtype=bool)
-        hx, hy = hx[ok], hy[ok]
-        self.sensor[hx, hy] = 100
-        self.sensor_t[hx, hy] = t
-        if hx.size:
-            self._grow_sbox(int(hx.min()), int(hx.max()) + 1, int(hy.min()), int(hy.max()) + 1)
+        # (the moving beams are not marked: tracked movers stay out of the static map)
+        hits, i_lo, i_hi, j_lo, j_hi = _mark_hits(
+            float(pose[0]), float(pose[1]), c, s, np.ascontiguousarray(ranges), valid, moving,
+            float(g.origin[0]), float(g.origin[1]), float(res), self.sensor, self.sensor_t,
+            float(t))
+        if hits:
+            self._grow_sbox(i_lo, i_hi + 1, j_lo, j_hi + 1)
         if cfg.map.hit_decay_s > 0 and self._sbox is not None:
-            bx, by = self._sbox_slices()  # the hits are all in the box
-            sub = self.sensor[bx, by]
-            old = (sub > OCCUPIED_THRESHOLD) & (self.sensor_t[bx, by] < t - cfg.map.hit_decay_s)
-            sub[old] = 0
+            b = self._sbox  # the hits are all in the box
+            _decay_hits(self.sensor, self.sensor_t, b[0], b[1], b[2], b[3],
+                        OCCUPIED_THRESHOLD, float(t - cfg.map.hit_decay_s))
         self.version += 1
-        return ScanStats(int(hx.size), freed, vhits)
+        return ScanStats(int(hits), freed, vhits)
 
     def virtual_returns(self, pose: np.ndarray, scan: Scan, virtual_mask: np.ndarray) -> np.ndarray:
         """(n,) ranges of ``scan`` as the LIDAR would have measured them had the virtual
@@ -449,14 +491,14 @@ class WorldModel:
         moving virtual obstacle is tracked like a real one (thesis 7.6)."""
         lc = self.config.lidar
         g = self.grid
-        ang = scan.angles(pose[2])
+        c, s = scan.trig(pose[2])
         r_min = max(lc.range_min_m, self.config.vessel.hull_radius_m)
         valid = scan.within(r_min, lc.range_max_m)
         reach = np.where(valid, scan.ranges, lc.range_max_m)
         reach[~scan.seen] = 0.0
         out = np.full(scan.n, np.inf)
         step = 0.5 * g.resolution
-        _virtual_ranges(float(pose[0]), float(pose[1]), np.cos(ang), np.sin(ang), reach, step,
+        _virtual_ranges(float(pose[0]), float(pose[1]), c, s, reach, step,
                         int(np.ceil(lc.range_max_m / step)), float(g.origin[0]),
                         float(g.origin[1]), g.resolution,
                         np.ascontiguousarray(virtual_mask, dtype=np.bool_), out)

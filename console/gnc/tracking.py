@@ -178,31 +178,45 @@ class _StaticCache:
         return self.near
 
 
+_NO_NEAR = np.zeros((1, 1), dtype=np.bool_)
+
+
 def _keep_mask(points: np.ndarray, sensor_xy: np.ndarray, static: OccupancyGrid | None,
                near: np.ndarray | None, min_range_m: float) -> np.ndarray:
-    d = points - sensor_xy
-    keep = np.einsum("ij,ij->i", d, d) >= min_range_m * min_range_m
-    keep &= np.isfinite(points).all(axis=1)
+    """The points the tracker keeps: at least ``min_range_m`` from the sensor, finite, and
+    (with ``static`` and its ``near`` mask) on the map and off the static obstacles. One
+    kernel (:func:`_keep_kernel`) with the arithmetic of the numpy expressions
+    ``einsum("ij,ij->i", d, d) >= min²``, ``isfinite(points).all(1)`` and
+    ``floor((points - origin) / res)`` and the map test, element by element."""
+    keep = np.empty(points.shape[0], dtype=np.bool_)
     if static is not None and near is not None:
-        ij = np.floor((points - np.asarray(static.origin)) / static.resolution)
-        _drop_static(ij, np.ascontiguousarray(near), keep)
+        _keep_kernel(np.ascontiguousarray(points), float(sensor_xy[0]), float(sensor_xy[1]),
+                     min_range_m * min_range_m, True, float(static.origin[0]),
+                     float(static.origin[1]), float(static.resolution),
+                     np.ascontiguousarray(near), keep)
+    else:
+        _keep_kernel(np.ascontiguousarray(points), float(sensor_xy[0]), float(sensor_xy[1]),
+                     min_range_m * min_range_m, False, 0.0, 0.0, 1.0, _NO_NEAR, keep)
     return keep
 
 
 @numba.njit(cache=True)
-def _drop_static(ij, near, keep):
-    """``keep[i] = False`` where cell ``ij[i]`` (floored, as floats) is outside the map (not
-    an obstacle the map can hold) or in ``near``."""
+def _keep_kernel(pts, sx, sy, min2, has_static, ox, oy, res, near, keep):
     nx, ny = near.shape
-    for i in range(ij.shape[0]):
-        if not keep[i]:
-            continue
-        x = ij[i, 0]
-        y = ij[i, 1]
-        if not (x >= 0 and x < nx and y >= 0 and y < ny):
-            keep[i] = False
-        elif near[int(x), int(y)]:
-            keep[i] = False
+    for i in range(pts.shape[0]):
+        px = pts[i, 0]
+        py = pts[i, 1]
+        dx = px - sx
+        dy = py - sy
+        k = dx * dx + dy * dy >= min2 and np.isfinite(px) and np.isfinite(py)
+        if k and has_static:
+            x = np.floor((px - ox) / res)
+            y = np.floor((py - oy) / res)
+            if not (x >= 0 and x < nx and y >= 0 and y < ny):
+                k = False
+            elif near[int(x), int(y)]:
+                k = False
+        keep[i] = k
 
 
 # ------------------------------------------------------------------------------ clusters
@@ -628,6 +642,8 @@ def _warm_kernels() -> None:
         return
     z = np.zeros(1)
     _regroup_kernel(z, z, np.zeros(1, dtype=np.int64), z, z, z, 0.1, 1)
+    _keep_kernel(np.zeros((1, 2)), 0.0, 0.0, 0.0, True, 0.0, 0.0, 1.0, _NO_NEAR,
+                 np.zeros(1, dtype=np.bool_))
     _WARM[0] = True
 
 # ------------------------------------------------------------------------------ tracker

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -29,6 +28,12 @@ def in_sectors(angles: np.ndarray, sectors, margin: float = 0.0) -> np.ndarray:
         width = (hi - lo) % two_pi + 2.0 * margin
         out |= np.mod(a - (lo - margin), two_pi) <= width
     return out
+
+
+_OFFSETS: dict[tuple[int, str], np.ndarray] = {}
+"""(n, increment hex) -> the beam offsets of :attr:`Scan._offsets`."""
+_SEEN: dict[tuple, np.ndarray] = {}
+"""(n, increment, start, blind) -> :attr:`Scan.seen`."""
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -94,9 +99,18 @@ class Scan:
         """Number of beams."""
         return int(self.ranges.shape[0])
 
-    @cached_property
+    @property
     def _offsets(self) -> np.ndarray:
-        return np.arange(self.n) * self.increment_rad
+        """``arange(n) · increment_rad``, one read-only array per (n, increment) shared by
+        every revolution (the same numbers each time)."""
+        key = (self.n, float(self.increment_rad).hex())
+        off = _OFFSETS.get(key)
+        if off is None:
+            off = np.arange(self.n) * self.increment_rad
+            off.setflags(write=False)
+            if len(_OFFSETS) < 64:
+                _OFFSETS[key] = off
+        return off
 
     def angles(self, psi: float | None = None) -> np.ndarray:
         """(n,) beam angles [rad]: in the body frame, or in the world frame for heading
@@ -105,15 +119,26 @@ class Scan:
             return self.start_rad + self._offsets
         return psi + self.start_rad + self._offsets
 
-    @cached_property
+    @property
     def seen(self) -> np.ndarray:
         """(n,) bool: beams outside the blind sectors (all of them when ``blind`` is empty).
-        A read-only array shared by every caller."""
-        if not self.blind:
-            out = np.ones(self.n, dtype=bool)
-        else:
-            out = ~in_sectors(self.start_rad + self._offsets, self.blind)
-        out.setflags(write=False)
+        A read-only array shared by every caller (and by every revolution of the same beams
+        and sectors: it depends on nothing else)."""
+        out = self.__dict__.get("_seen")
+        if out is not None:
+            return out
+        # floats as keys: ±0 share one, which is right, as the sector tests compare angles
+        key = (self.n, self.increment_rad, self.start_rad, self.blind)
+        out = _SEEN.get(key)
+        if out is None:
+            if not self.blind:
+                out = np.ones(self.n, dtype=bool)
+            else:
+                out = ~in_sectors(self.start_rad + self._offsets, self.blind)
+            out.setflags(write=False)
+            if len(_SEEN) < 64:
+                _SEEN[key] = out
+        self.__dict__["_seen"] = out
         return out
 
     @property
@@ -124,16 +149,43 @@ class Scan:
     def within(self, range_min: float, range_max: float) -> np.ndarray:
         """(n,) bool: returns with ``range_min <= r <= range_max``."""
         r = self.ranges
+        quiet = self.__dict__.get("_quiet")
+        if quiet is None:  # no NaN (numpy's maximum propagates one, and raises nothing)
+            quiet = self.__dict__["_quiet"] = \
+                r.shape[0] == 0 or not math.isnan(float(np.maximum.reduce(r)))
+        if quiet:  # inf compares quietly: no error state to set
+            return np.isfinite(r) & (r >= range_min) & (r <= range_max)
         with np.errstate(invalid="ignore"):
             return np.isfinite(r) & (r >= range_min) & (r <= range_max)
+
+    def trig(self, psi: float) -> tuple[np.ndarray, np.ndarray]:
+        """(cos, sin) of :meth:`angles` ``(psi)``, each (n,). The pair of the last ``psi``
+        asked for is kept on the scan: the map, the tracker and the safety layer all take
+        the same scan at the same heading, so it is computed once per revolution. Shared
+        arrays: do not write into them. ``np.cos``/``np.sin`` are element-wise, so
+        ``cos(a)[mask]`` has the bits of ``cos(a[mask])`` (tests/test_sim_speed.py)."""
+        if type(psi) is not float and type(psi) is not np.float64:  # e.g. float32: its own
+            a = self.angles(psi)                                      # arithmetic, not kept
+            return np.cos(a), np.sin(a)
+        key = float(psi).hex()  # the bits: -0.0 and 0.0 apart, NaN matches NaN
+        kept = self.__dict__.get("_trig")
+        if kept is not None and kept[0] == key:
+            return kept[1], kept[2]
+        a = self.angles(psi)
+        c, s = np.cos(a), np.sin(a)
+        self.__dict__["_trig"] = (key, c, s)  # a frozen dataclass: bypass __setattr__
+        return c, s
 
     def points(self, pose: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """(m, 2) world points of the returns in ``mask`` (default :attr:`valid`) of the
         scan taken at vessel pose ``pose`` = [x, y, ψ], in beam order."""
         ok = self.valid if mask is None else mask
         r = self.ranges[ok]
-        a = self.angles(pose[2])[ok]
-        return np.stack([pose[0] + r * np.cos(a), pose[1] + r * np.sin(a)], 1)
+        c, s = self.trig(pose[2])
+        out = np.empty((r.shape[0], 2))
+        np.add(pose[0], r * c[ok], out=out[:, 0])
+        np.add(pose[1], r * s[ok], out=out[:, 1])
+        return out
 
 
 @dataclass(frozen=True)
@@ -167,6 +219,20 @@ class SensorFrame:
     faults: tuple[str, ...] = ()
     """Device faults the backend reports now (e.g. "lidar: health error 0x8001", "thrusters:
     link lost"); any fault stops the motors (failsafe) until it clears."""
+
+    @classmethod
+    def of_fields(cls, t: float, pose: np.ndarray | None, pose_t: float, pose_new: bool,
+                  scan: Scan | None, scan_t: float, scan_new: bool,
+                  scan_pose: np.ndarray | None, slam_pose: np.ndarray | None, slam_t: float,
+                  slam_new: bool, faults: tuple[str, ...] = ()) -> SensorFrame:
+        """``SensorFrame(t=t, pose=pose, …)`` with every field given, for a backend that
+        makes one per control tick: the same frame (fields, equality, repr) without the
+        frozen dataclass's one ``object.__setattr__`` call per field."""
+        f = object.__new__(cls)
+        f.__dict__.update(t=t, pose=pose, pose_t=pose_t, pose_new=pose_new, scan=scan,
+                          scan_t=scan_t, scan_new=scan_new, scan_pose=scan_pose,
+                          slam_pose=slam_pose, slam_t=slam_t, slam_new=slam_new, faults=faults)
+        return f
 
 
 @dataclass(frozen=True)
