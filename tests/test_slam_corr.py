@@ -162,6 +162,10 @@ def test_config_is_checked():
         CorrConfig(resolution_m=0.0).check()
     with pytest.raises(ValueError):
         CorrConfig(range_min_m=5.0, range_max_m=4.0).check()
+    for bad in ({"dynamic_min_miss": -1}, {"dynamic_ratio": 0.0}, {"dynamic_margin_m": -0.1},
+                {"dynamic_free_score": 0.5}, {"dynamic_free_score": -2.0}):
+        with pytest.raises(ValueError):
+            CorrConfig(**bad).check()
 
 
 CARMEN_LOGS = ("intel-corrected.log.gz", "aces-corrected.log.gz")
@@ -304,3 +308,65 @@ def test_the_quality_warning_agrees_with_the_ate_on_the_aces_first_half():
     bad = rep["ate_m"]["rms"] > 0.3
     assert rep["quality"]["reliable"] is not bad, (rep["ate_m"], rep["quality"])
     assert rep["corr_quality"]["path_m"] > 100.0
+
+
+# ---- session 13b: the dynamic-return test ----
+def _views_with_a_walker():
+    """Four views along y = 1.5 whose forward beams cross (9, 1.5), and a fifth whose
+    forward beam ends there (a person): the submap's points, beams and the person."""
+    views = [np.array([x, 1.5, 0.0]) for x in (1.0, 2.0, 3.0, 4.0, 5.0)]
+    pts = [world_points(v) for v in views]
+    person = (9.0, 1.5)
+    px = np.concatenate([p[0] for p in pts] + [np.array([person[0]])])
+    py = np.concatenate([p[1] for p in pts] + [np.array([person[1]])])
+    bx = np.concatenate([np.full(p[0].size, v[0]) for v, p in zip(views, pts)] + [[5.0]])
+    by = np.concatenate([np.full(p[0].size, v[1]) for v, p in zip(views, pts)] + [[1.5]])
+    return px, py, (bx, by, px.copy(), py.copy()), person
+
+
+def test_dynamic_return_test_drops_a_seen_through_return_and_keeps_the_walls():
+    """A return where four other beams passed through is not drawn into the field (nor an
+    ICP target); the walls' returns are; with a free score < 0 the seen-free cells get it;
+    without the test the field is the plain one."""
+    px, py, rays, person = _views_with_a_walker()
+    tg = (px, py, np.ones_like(px), np.zeros_like(px))
+    plain = build_field(px, py, (10.0, 7.0), 20.0, 0.05, 0.1, 2, tg)
+    off = build_field(px, py, (10.0, 7.0), 20.0, 0.05, 0.1, 2, tg, rays=rays,
+                      dynamic=(0, 1.0, 0.2, 0.0))
+    on = build_field(px, py, (10.0, 7.0), 20.0, 0.05, 0.1, 2, tg, rays=rays,
+                     dynamic=(2, 1.0, 0.2, 0.0))
+    neg = build_field(px, py, (10.0, 7.0), 20.0, 0.05, 0.1, 2, tg, rays=rays,
+                      dynamic=(2, 1.0, 0.2, -0.2))
+    assert np.array_equal(off.pyramid, plain.pyramid)
+
+    def at(lf, x, y):
+        (ox, oy), res = lf.origin, lf.resolution
+        return float(lf.field[int((x - ox) // res), int((y - oy) // res)])
+
+    assert at(plain, *person) > 0.8 and at(on, *person) < 0.01
+    gone = np.ones(px.size, dtype=bool)
+    gone[np.flatnonzero(np.isin(px, on.targets[0]) & np.isin(py, on.targets[1]))] = False
+    assert gone[-1] and np.mean(gone[:-1]) < 0.01      # the person, and a few grazed walls
+    walls = np.array([at(on, x, y) for x, y in zip(px[:-1], py[:-1])])
+    before = np.array([at(plain, x, y) for x, y in zip(px[:-1], py[:-1])])
+    assert np.min(before) > 0.8 and np.mean(walls == before) > 0.97, np.mean(walls == before)
+    assert at(neg, *person) == pytest.approx(-0.2) and at(neg, 7.0, 1.5) == pytest.approx(-0.2)
+    assert at(neg, 12.0, 13.0) == 0.0                              # never seen: 0
+    assert np.min(neg.field) == pytest.approx(-0.2)
+
+
+def test_branch_and_bound_is_exact_with_a_negative_free_space_score():
+    """Seen-free cells scoring < 0 keep the search exact (the pyramid is a max-pool)."""
+    px, py, rays, _ = _views_with_a_walker()
+    lf = build_field(px, py, (6.0, 4.0), 30.0, 0.1, 0.15, 4, rays=rays,
+                     dynamic=(2, 1.0, 0.2, -0.3))
+    assert np.min(lf.field) < -0.29
+    ref = np.array([6.0, 4.0, 0.3])
+    sx, sy = body_points(ref)
+    guess = ref + np.array([0.43, -0.31, 0.05])
+    n_rot, n_t, dpsi = 5, 6, 0.02
+    out = np.zeros(5)
+    _bnb(lf.pyramid, lf.origin[0], lf.origin[1], lf.resolution, sx, sy, guess[0], guess[1],
+         guess[2], dpsi, n_rot, n_t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, out)
+    want = _brute(lf, sx, sy, guess, dpsi, n_rot, n_t, 0.0, (0.0, guess, 0.5, 0.3))
+    assert out[0] == pytest.approx(want, abs=1e-9)

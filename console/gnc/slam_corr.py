@@ -40,6 +40,15 @@ closure in 2D LIDAR SLAM" (Cartographer, ICRA 2016, branch-and-bound):
   (the keyframe gap of logs kept by a SLAM's update thresholds), switching itself off on
   a fixed-rate log.  :meth:`CorrelativeSLAM.quality_figures` gives the off-line quality
   warning its figures (the longest stretch of track no loop closure spans).
+* **Dynamic returns** (session 13b, docs/slam.md "Session 13: a dynamic-return test"):
+  with ``dynamic_min_miss`` > 0 the submap's beams are traced on the field's grid
+  (:func:`_free_hits`); a submap endpoint in a cell other beams passed through more often
+  than the submap hit it is a return from something that moved (the crowd at Intel
+  826-840) and is not drawn into the field or used as an ICP target, and with
+  ``dynamic_free_score`` < 0 the cells seen through score that, so an endpoint laid into
+  open space counts against the pose (a max-pooled field either way: the search stays
+  exact).  Off by default, not adopted: it fixes ``branch_scans`` 3 but worsens Intel
+  455-909, and the negative score breaks ACES's grazed corridor walls.
 
 :class:`CorrelativeSLAM` is the front end + a pose graph with loop closure (``loop_*``;
 GTSAM): every ``loop_every`` scans the oldest-enough scan nearest to the estimate gives a
@@ -138,6 +147,20 @@ class CorrConfig:
     of view, or off the field's grid) scores this instead of 0 (session 13: with 0, a
     scanner moving backwards along a corridor is pulled back onto its own mapped past:
     its new side strip was behind every earlier scan)."""
+    dynamic_min_miss: int = 0
+    """> 0: the dynamic-return test (session 13b).  Each submap scan's beams are traced on
+    the field's grid from its scanner to ``dynamic_margin_m`` short of its return; a submap
+    endpoint in a cell at least this many submap beams passed through, and more often than
+    ``dynamic_ratio`` x the submap's returns in its 3 x 3 cells, was seen through later (or
+    earlier): a return from something that moved (people).  It is not drawn into the
+    likelihood field and is no ICP target (0 = off) ..."""
+    dynamic_margin_m: float = 0.2
+    dynamic_ratio: float = 1.0
+    dynamic_free_score: float = 0.0
+    """... and < 0: a cell seen through that way scores this (not 0), so an endpoint
+    there (a wall laid into open space) counts against the pose ..."""
+    dynamic_loop: bool = False
+    """... and the loop-closure submaps get the same test."""
     widen_max: float = 2.0
     """After k rejected scans in a row the window is (1 + k) times wider, at most this."""
     refine_iterations: int = 5
@@ -241,6 +264,11 @@ class CorrConfig:
             raise ValueError("CorrConfig: resolution_m, sigma_m > 0 and submap_scans >= 1")
         if self.range_max_m <= self.range_min_m:
             raise ValueError("CorrConfig: range_max_m must exceed range_min_m")
+        if self.dynamic_min_miss < 0 or self.dynamic_margin_m < 0 or self.dynamic_ratio <= 0:
+            raise ValueError("CorrConfig: dynamic_min_miss >= 0, dynamic_margin_m >= 0 and "
+                             "dynamic_ratio > 0")
+        if not -1.0 <= self.dynamic_free_score <= 0.0:
+            raise ValueError("CorrConfig: dynamic_free_score must lie in [-1, 0]")
         return self
 
 
@@ -647,6 +675,42 @@ def _unknown_fill(f, ox, oy, res, block, vx, vy, vpsi, a0, a1, rmax, value):
 
 
 @numba.njit(cache=True)
+def _free_hits(bx, by, wx, wy, ox, oy, res, margin, miss, hits):
+    """Beam k runs from the scanner (bx[k], by[k]) to its return (wx[k], wy[k]): every cell
+    it crosses up to ``margin`` short of the return gets one more pass in ``miss`` (once
+    per beam), the 3 x 3 cells around the return one more hit in ``hits``."""
+    nx, ny = miss.shape
+    step = 0.5 * res
+    for k in range(wx.shape[0]):
+        ci = int(math.floor((wx[k] - ox) / res))
+        cj = int(math.floor((wy[k] - oy) / res))
+        for i in range(max(ci - 1, 0), min(ci + 2, nx)):
+            for j in range(max(cj - 1, 0), min(cj + 2, ny)):
+                hits[i, j] += 1
+        dx = wx[k] - bx[k]
+        dy = wy[k] - by[k]
+        L = math.sqrt(dx * dx + dy * dy)
+        reach = L - margin
+        if reach <= 0.0:
+            continue
+        ux = dx / L
+        uy = dy / L
+        li = -(1 << 40)
+        lj = -(1 << 40)
+        for q in range(int(reach / step) + 1):
+            t = q * step
+            i = int(math.floor((bx[k] + ux * t - ox) / res))
+            j = int(math.floor((by[k] + uy * t - oy) / res))
+            if i == li and j == lj:
+                continue
+            li = i
+            lj = j
+            if i < 0 or j < 0 or i >= nx or j >= ny:
+                continue
+            miss[i, j] += 1
+
+
+@numba.njit(cache=True)
 def _nearest_grid(px, py, ox, oy, res, nx, ny, radius, idx, d2):
     """idx[i, j] = index of the point nearest to cell (i, j)'s centre within ``radius``
     (-1: none); d2 the squared distance (the caller fills it with radius^2)."""
@@ -777,12 +841,17 @@ def build_field(px: np.ndarray, py: np.ndarray, center: tuple[float, float], hal
                 resolution: float, sigma: float, depth: int,
                 targets: tuple | None = None, corr_m: float = 0.3, *,
                 views: np.ndarray | None = None, fov: tuple[float, float] = (-math.pi, math.pi),
-                unknown: float = 0.0, view_range: float = 40.0) -> LikelihoodField:
+                unknown: float = 0.0, view_range: float = 40.0, rays: tuple | None = None,
+                dynamic: tuple = (0, 1.0, 0.2, 0.0)) -> LikelihoodField:
     """The field of points (px, py) on a square grid of half edge ``half_m`` around
     ``center`` (or, ``half_m`` = (x0, x1, y0, y1), on that box), clipped to the points'
     extent + 3 sigma, with ``depth`` pooled levels.  ``unknown`` > 0 with ``views`` ((m, 3)
     scanner poses whose beams span ``fov`` out to ``view_range``): cells none of them saw,
-    and everything off the grid, score at least ``unknown`` (:func:`_unknown_fill`)."""
+    and everything off the grid, score at least ``unknown`` (:func:`_unknown_fill`).
+    ``rays`` = (bx, by, wx, wy) (the submap's beams, scanner to return) with ``dynamic`` =
+    (min passes, ratio, margin [m], free score), min passes > 0: the dynamic-return test of
+    ``CorrConfig.dynamic_min_miss`` (:func:`_free_hits`) drops the points and targets in
+    cells seen through; a free score < 0 is the value of the cells seen free."""
     res = float(resolution)
     m = 3.0 * sigma + res
     if isinstance(half_m, tuple):
@@ -805,6 +874,29 @@ def build_field(px: np.ndarray, py: np.ndarray, center: tuple[float, float], hal
     ny = int(math.ceil((y1 - oy) / res)) + 1
     pyr = np.empty((depth + 1, nx, ny), dtype=np.float32)  # levels >= 1: all written
     pyr[0] = 0.0
+    free = None
+    if rays is not None and dynamic[0] > 0 and rays[0].size:
+        miss = np.zeros((nx, ny), dtype=np.int32)
+        hits = np.zeros((nx, ny), dtype=np.int32)
+        _free_hits(*(np.ascontiguousarray(a, dtype=np.float64) for a in rays), ox, oy, res,
+                   float(dynamic[2]), miss, hits)
+        seen = (miss >= int(dynamic[0])) & (miss > float(dynamic[1]) * hits)
+
+        def moved(x, y):
+            i = np.floor((np.asarray(x) - ox) / res).astype(np.int64)
+            j = np.floor((np.asarray(y) - oy) / res).astype(np.int64)
+            ok = (i >= 0) & (j >= 0) & (i < nx) & (j < ny)
+            out = np.zeros(i.shape, dtype=bool)
+            out[ok] = seen[i[ok], j[ok]]
+            return out
+
+        keep = ~moved(px, py)
+        px, py = np.asarray(px)[keep], np.asarray(py)[keep]
+        if targets is not None and targets[0].size:
+            keep = ~moved(targets[0], targets[1])
+            targets = tuple(np.asarray(a)[keep] for a in targets)
+        if dynamic[3] < 0.0:
+            free = seen
     if px.size:
         # the points snapped to their cells, each cell once (overlapping scans hit the
         # same cells); the sub-cell precision comes from the point-to-line refinement
@@ -818,6 +910,8 @@ def build_field(px: np.ndarray, py: np.ndarray, center: tuple[float, float], hal
         o = np.arange(-rad, rad + 1) * res
         kern = np.exp(-(o[:, None] ** 2 + o[None, :] ** 2) / (2.0 * sigma * sigma))
         _splat_cells(ci, cj, kern.astype(np.float32), pyr[0])
+    if free is not None:
+        pyr[0][free] = np.float32(dynamic[3])
     if unknown > 0.0 and views is not None and len(views):
         v = np.asarray(views, dtype=np.float64).reshape(-1, 3)
         _unknown_fill(pyr[0], ox, oy, res, max(int(round(0.2 / res)), 1),
@@ -1185,6 +1279,27 @@ class CorrelativeSLAM:
             return np.zeros(0), np.zeros(0)
         return np.concatenate(xs), np.concatenate(ys)
 
+    def _submap_rays(self, idx: list[int]) -> tuple:
+        """(bx, by, wx, wy): every beam of the submap's scans, scanner to return (world)."""
+        bxs, bys, wxs, wys = [], [], [], []
+        for j in idx:
+            p = self._poses[j]
+            wx, wy = _to_world(p, *self._pts[j])
+            bxs.append(np.full(wx.shape, p[0]))
+            bys.append(np.full(wx.shape, p[1]))
+            wxs.append(wx)
+            wys.append(wy)
+        if not wxs:
+            z = np.zeros(0)
+            return z, z, z, z
+        return (np.concatenate(bxs), np.concatenate(bys), np.concatenate(wxs),
+                np.concatenate(wys))
+
+    def _dynamic_args(self) -> tuple:
+        c = self.cfg
+        return (int(c.dynamic_min_miss), float(c.dynamic_ratio), float(c.dynamic_margin_m),
+                float(c.dynamic_free_score))
+
     def _submap_index(self, guess: np.ndarray) -> list[int]:
         """The last ``submap_scans`` accepted scans, plus (``near_radius_m`` > 0) the older
         accepted scans taken within that distance of ``guess``, nearest first, at most
@@ -1265,7 +1380,9 @@ class CorrelativeSLAM:
                              views=np.array([self._poses[j] for j in idx])
                              if cfg.unknown_score > 0.0 else None,
                              fov=self._fov, unknown=cfg.unknown_score,
-                             view_range=cfg.range_max_m)
+                             view_range=cfg.range_max_m,
+                             rays=self._submap_rays(idx) if cfg.dynamic_min_miss > 0 else None,
+                             dynamic=self._dynamic_args())
             # the scan's evidence grows with its points, the prior does not: in mean-score
             # units the prior weighs more for a scan with few returns
             wp = max(1.0, cfg.prior_ref_points / max(msx.size, 1)) if cfg.prior_ref_points > 0 else 1.0
@@ -1493,7 +1610,10 @@ class CorrelativeSLAM:
                          else cfg.sigma_m * lres / cfg.resolution_m,
                          max(int(math.ceil(math.log2(2 * n_t + 1))), 1),
                          self._submap_targets(idx) if cfg.icp_iterations > 0 else None,
-                         cfg.icp_corr_m)
+                         cfg.icp_corr_m,
+                         rays=self._submap_rays(idx)
+                         if cfg.dynamic_min_miss > 0 and cfg.dynamic_loop else None,
+                         dynamic=self._dynamic_args())
         mr = match_scan(lf, sx, sy, cur, radius, cfg.loop_search_angle_rad, cfg,
                         prior_per_m=0.0, prior_per_rad=0.0)
         here = match_scan(lf, sx, sy, cur, 0.0, 0.0, cfg, 0.0, 0.0)
