@@ -161,13 +161,22 @@ class Ring:
             pass
 
     # ---------------------------------------------------------------- producer
+    def _room(self, n: int, queue_size: int) -> int:
+        """The write position when a record of ``n`` bytes fits (area and item count), else
+        -1. Under :attr:`lock`."""
+        hdr = self.hdr
+        w = hdr[W_POS]
+        if w - hdr[R_POS] + n > self.cap or hdr[W_ITEMS] - hdr[R_ITEMS] >= queue_size:
+            return -1
+        return w
+
     def put(self, kind: int, payload: bytes, queue_size: int) -> bool:
         """Append one record; False (nothing written) when it does not fit."""
         hdr = self.hdr
         n = _REC.size + len(payload)
         with self.lock:
-            w = hdr[W_POS]
-            if w - hdr[R_POS] + n > self.cap or hdr[W_ITEMS] - hdr[R_ITEMS] >= queue_size:
+            w = self._room(n, queue_size)
+            if w < 0:
                 return False
             self.wseq += 1
             head = _REC.pack(len(payload), self.wseq & 0xFFFFFFFF, kind)
@@ -191,8 +200,8 @@ class Ring:
         hdr = self.hdr
         n = _CTL.size + len(extra)
         with self.lock:
-            w = hdr[W_POS]
-            if w - hdr[R_POS] + n > self.cap or hdr[W_ITEMS] - hdr[R_ITEMS] >= queue_size:
+            w = self._room(n, queue_size)
+            if w < 0:
                 return False
             seq = (self.wseq + 1) & 0xFFFFFFFF
             i = w % self.cap
