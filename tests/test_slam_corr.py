@@ -163,9 +163,12 @@ def test_config_is_checked():
     with pytest.raises(ValueError):
         CorrConfig(range_min_m=5.0, range_max_m=4.0).check()
     for bad in ({"dynamic_min_miss": -1}, {"dynamic_ratio": 0.0}, {"dynamic_margin_m": -0.1},
-                {"dynamic_free_score": 0.5}, {"dynamic_free_score": -2.0}):
+                {"dynamic_free_score": 0.5}, {"dynamic_free_score": -2.0},
+                {"unknown_score": -0.1}, {"unknown_score": 1.5}, {"gap_weight": -1.0},
+                {"gap_m": 0.0}, {"gap_rad": -0.1}, {"gap_max_fraction": 2.0}):
         with pytest.raises(ValueError):
             CorrConfig(**bad).check()
+    CorrConfig(unknown_score=0.3, gap_weight=0.1).check()  # the tried settings are valid
 
 
 CARMEN_LOGS = ("intel-corrected.log.gz", "aces-corrected.log.gz")

@@ -269,6 +269,13 @@ class CorrConfig:
                              "dynamic_ratio > 0")
         if not -1.0 <= self.dynamic_free_score <= 0.0:
             raise ValueError("CorrConfig: dynamic_free_score must lie in [-1, 0]")
+        if not 0.0 <= self.unknown_score <= 1.0:
+            raise ValueError("CorrConfig: unknown_score must lie in [0, 1]")
+        if self.gap_weight < 0 or self.gap_m <= 0 or self.gap_rad <= 0 or self.gap_learn_scans < 0:
+            raise ValueError("CorrConfig: gap_weight >= 0, gap_m > 0, gap_rad > 0 and "
+                             "gap_learn_scans >= 0")
+        if not (0.0 <= self.gap_learn_ratio <= 1.0 and 0.0 <= self.gap_max_fraction <= 1.0):
+            raise ValueError("CorrConfig: gap_learn_ratio and gap_max_fraction must lie in [0, 1]")
         return self
 
 
