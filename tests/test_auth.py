@@ -682,7 +682,7 @@ def test_browser_unlock_then_click_sets_goal(monkeypatch):
             # a software-rendered WebGL page on two busy cores can take tens of seconds to
             # answer; every action returns as soon as the page does
             page.set_default_timeout(120_000)
-            page.goto(srv.viewer_url, wait_until="domcontentloaded")
+            page.goto(srv.viewer_url + "?fixedDpr=0.5", wait_until="domcontentloaded")  # a quarter of the pixels
             canvas = page.locator("canvas").first
             canvas.wait_for(state="visible")
             page.get_by_role("button", name="unlock").wait_for()

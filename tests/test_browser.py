@@ -83,6 +83,11 @@ def wait_state(console, pred, timeout=90.0) -> dict:  # a loaded page answers la
         time.sleep(0.2)
 
 
+LOW_RES = "?fixedDpr=0.5"
+"""The console page's option for a machine without a GPU: the 3-D view at half resolution (a
+quarter of the pixels to draw in software, ~3x the frame rate here). The tests' pages use it;
+what they click and read is the same at any resolution."""
+
 BROWSER_TIMEOUT_MS = 120_000
 """Bound of every page action: a software-rendered WebGL page on two busy cores can take tens
 of seconds to answer a click (the actions return as soon as the page does)."""
@@ -91,7 +96,9 @@ of seconds to answer a click (the actions return as soon as the page does)."""
 def open_console(browser, console):
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     page.set_default_timeout(BROWSER_TIMEOUT_MS)
-    page.goto(console.url + "/", wait_until="domcontentloaded")
+    page.goto(console.url + "/" + LOW_RES, wait_until="domcontentloaded")
+    # the landing page passed the option on to the viewer frame
+    assert "fixedDpr=0.5" in (page.locator("#viewer").get_attribute("src") or "")
     frame = page.frame_locator("#viewer")
     frame.locator("canvas").first.wait_for(state="visible")
     # the scene and the GUI arrive over the viewer's websocket: wait for the GUI's controls

@@ -222,7 +222,7 @@ def test_one_operator_in_control_stop_works_everywhere():
 
 
 # ----------------------------------------------------------------------------- browser
-from test_browser import BROWSER_TIMEOUT_MS, CHROMIUM, browser, console  # noqa: E402,F401
+from test_browser import BROWSER_TIMEOUT_MS, CHROMIUM, LOW_RES, browser, console  # noqa: E402,F401
 
 
 @pytest.mark.slow
@@ -232,7 +232,7 @@ def test_browser_readouts_banner_event_log_and_2d_lock(browser, console):  # noq
     page = browser.new_page(viewport={"width": 1280, "height": 720})
     page.set_default_timeout(BROWSER_TIMEOUT_MS)
     try:
-        page.goto(console.url + "/", wait_until="domcontentloaded")
+        page.goto(console.url + "/" + LOW_RES, wait_until="domcontentloaded")
         frame = page.frame_locator("#viewer")
         frame.locator("canvas").first.wait_for(state="visible")
         frame.get_by_label("click mode").first.wait_for(state="visible")

@@ -360,7 +360,8 @@ def test_browser_drag_moves_a_waypoint_and_controls_are_per_browser(browser, con
     /api/state has the new point and the planned path ends there.  A second browser is open
     meanwhile: the click mode picked in the first does not change the second's (issue 21
     item 5, on a loopback console without a token)."""
-    from test_browser import ARTIFACTS, BROWSER_TIMEOUT_MS, open_console, select_click_mode, wait_state
+    from test_browser import (ARTIFACTS, BROWSER_TIMEOUT_MS, LOW_RES, open_console, select_click_mode,
+                              wait_state)
 
     rt, view = console.runtime, console.view
     rt.wait_for(lambda s: s.pose is not None, 60)
@@ -419,7 +420,7 @@ def test_browser_drag_moves_a_waypoint_and_controls_are_per_browser(browser, con
     rt.set_paused(True)
     other = browser.new_page(viewport={"width": 900, "height": 560})
     other.set_default_timeout(BROWSER_TIMEOUT_MS)
-    other.goto(console.url + "/", wait_until="domcontentloaded")
+    other.goto(console.url + "/" + LOW_RES, wait_until="domcontentloaded")
     b_frame = other.frame_locator("#viewer")
     b_frame.get_by_label("click mode").first.wait_for(state="visible")
     select_click_mode(frame, "remove obstacle", console)

@@ -454,6 +454,9 @@ class ConsoleView:
     # ----------------------------------------------------------------- scene set-up
     def _build_scene(self, snap: ConsoleSnapshot) -> None:
         sc = self.server.scene
+        # No shadow maps: a chart seen from above casts none worth drawing, and without a GPU
+        # (SwiftShader) the default lights' shadow pass is a large part of every frame
+        sc.configure_default_lights(enabled=True, cast_shadow=False)
         for key, _label in LAYERS:
             self.layers[key] = sc.add_frame(f"/{key}", show_axes=False)
         self.handles["vessel"] = sc.add_frame("/vessel/body", show_axes=False)
