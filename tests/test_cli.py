@@ -80,8 +80,8 @@ _REPORTED = [  # (config file or None, scenario addition, the field path in the 
     (None, "[config.dw]\nextension_s = 1e9\n", "config: dw.extension_s: must be <= 10"),
     (None, "[config.vessel]\nthrust_max_n = 1e308\n", "config: vessel.thrust_max_n: must be <= 100"),
     (None, "[[obstacles]]\nkind = 'polygon'\npoints = ["
-     + ", ".join(f"[{4.0 + 1e-5 * i}, {1.0 + (i % 2) * 0.5}]" for i in range(200_000)) + "]\n",
-     "obstacles[0].points: needs 3 to 256 [x, y] points, got 200000"),
+     + ", ".join(f"[{4.0 + 1e-5 * i}, {1.0 + (i % 2) * 0.5}]" for i in range(20_000)) + "]\n",
+     "obstacles[0].points: needs 3 to 256 [x, y] points, got 20000"),
     (None, "x = " + "{a = " * 100_000 + "1" + "}" * 100_000 + "\n", "not valid TOML: nested deeper"),
 ]
 

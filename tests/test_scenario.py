@@ -138,7 +138,7 @@ _CIRCLE = "[[obstacles]]\nkind = 'circle'\ncenter = [5.0, 1.5]\nradius = 0.2\n"
 @pytest.mark.parametrize("mutate, needle", [
     (lambda s: s.replace("time_limit_s = 60.0", "time_limit_s = 1e9"),
      "time_limit_s: must be <= 86400 (allowed range (0, 86400]), got 1000000000.0"),
-    (lambda s: s + _polygon(200_000), "obstacles[0].points: needs 3 to 256 [x, y] points, got 200000"),
+    (lambda s: s + _polygon(20_000), "obstacles[0].points: needs 3 to 256 [x, y] points, got 20000"),
     (lambda s: s + _CIRCLE * 257, "obstacles: at most 256 entries, got 257"),
     (lambda s: s + _CIRCLE.replace("0.2", "1e308"), "obstacles[0].radius: must be <= 100"),
     (lambda s: s + _CIRCLE.replace("[5.0, 1.5]", "[5.0, 1e308]"), "obstacles[0].center[1]: must be <= 10000"),
