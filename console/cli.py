@@ -40,11 +40,12 @@ def _load(scenario: str, config_path: str | None, profile: str | None = None):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from console.apps.runner import ProgressBar, run_scenario, write_trace
-
+    # a bad scenario, config or seed: one line before the stack (and numba) is imported
     sc = _load(args.scenario, args.config, args.profile)
     if args.seed is not None and args.seed < 0:
         raise CLIError("--seed must be >= 0")
+    from console.apps.runner import ProgressBar, run_scenario, write_trace
+
     bar = ProgressBar(f"run {sc.name}")
     if args.backend == "hardware":
         from console.apps.hardware_run import DevicesNotReady, run_on_hardware
@@ -226,7 +227,47 @@ def _profile_arg(p: argparse.ArgumentParser) -> None:
                         "scenario's [profile] name, else default; docs/thesis-comparison.md)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+_APP_COMMANDS = {
+    "suite": ("console.apps.suite",
+              "run a suite of scenarios (e.g. the COLREGS encounters) and score them"),
+    "mission": ("console.apps.mission_files",
+                "convert mission files (.mission.json <-> QGroundControl .plan)"),
+    "align": ("console.apps.align", "Qualisys -> map frame alignment from a recording (thesis 5.1.3)"),
+    "slam": ("console.apps.slam_offline",
+             "run the Hector-style SLAM over a recorded laser log (CARMEN)"),
+    "survey": ("console.apps.survey",
+               "explore an unknown basin with SLAM and save the map (thesis App. C)"),
+    "replay": ("console.apps.replay",
+               "open the console on a recorded run (timeline: play, pause, seek, speed), "
+               "or re-simulate it with another config (--resim)"),
+    "report": ("console.recording.report",
+               "PNG figures (map, positions, fusion weights, velocity, clearance) and an HTML "
+               "page of a recording"),
+    "sweep": ("console.apps.sweep",
+              "grid / random search over config parameters across scenarios and seeds, in "
+              "parallel; a table of the runs and the best settings per objective"),
+}
+"""Sub-commands whose module (and its imports: the stack, numba, scipy) is loaded only when
+that command is given: ``usv-console --help``, ``scenarios`` or a bad ``run`` file answer
+in well under a second instead of ~2 s. The help line here is the module's own
+(tests/test_cli.py checks that they agree)."""
+
+
+def _add_app(sub, name: str, lazy: bool) -> None:
+    """The sub-command ``name`` of :data:`_APP_COMMANDS`: its real parser (the module
+    imported), or with ``lazy`` a stand-in that only lists it in ``--help``."""
+    module, text = _APP_COMMANDS[name]
+    if lazy:
+        sub.add_parser(name, help=text, add_help=False)
+        return
+    import importlib
+
+    importlib.import_module(module).add_parser(sub)
+
+
+def build_parser(command: str | None = None, *, lazy: bool = False) -> argparse.ArgumentParser:
+    """The whole command line; with ``lazy``, only ``command``'s module among
+    :data:`_APP_COMMANDS` is imported (the others are listed by name and help)."""
     p = argparse.ArgumentParser(
         prog="usv-console",
         description="Autonomy stack and operator console for small autonomous surface vessels "
@@ -282,13 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "simavr (needs `make -C firmware`'s toolchain; docs/hardware.md)")
     e.set_defaults(func=cmd_emulate)
 
-    from console.apps import align, mission_files, slam_offline, suite, survey
-
-    suite.add_parser(sub)
-    mission_files.add_parser(sub)
-    align.add_parser(sub)
-    slam_offline.add_parser(sub)
-    survey.add_parser(sub)
+    for name in ("suite", "mission", "align", "slam", "survey"):
+        _add_app(sub, name, lazy and name != command)
 
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
@@ -306,19 +342,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--scaling: where the plot goes (default scaling.png)")
     b.set_defaults(func=cmd_bench)
 
-    from console.apps import replay, sweep  # issue #9: replay / report / sweep
-    from console.recording import report
-
-    for mod in (replay, report, sweep):
-        mod.add_parser(sub)
+    for name in ("replay", "report", "sweep"):  # issue #9
+        _add_app(sub, name, lazy and name != command)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
         argv = ["serve"] + argv  # `usv-console --port 8100` = `usv-console serve --port 8100`
+    parser = build_parser(argv[0] if argv else None, lazy=True)
     args = parser.parse_args(argv)
     if args.command is None:
         args = parser.parse_args(["serve"])

@@ -60,6 +60,33 @@ def test_help_and_scenarios():
     assert r.returncode == 0 and "open-water" in r.stdout and "known-static" in r.stdout
 
 
+def test_lazy_sub_commands_list_the_modules_own_help_and_import_only_the_one_given():
+    """`usv-console --help` lists every sub-command without importing the apps (the stack,
+    numba); the stand-ins' help lines are the modules' own, and a given command gets its
+    real parser."""
+    import argparse
+
+    from console.cli import _APP_COMMANDS, build_parser
+
+    def helps(parser):
+        (act,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        return {c.dest: c.help for c in act._choices_actions}
+
+    full, lazy = helps(build_parser()), helps(build_parser(None, lazy=True))
+    assert set(_APP_COMMANDS) <= set(full) and full == lazy
+    def sub_actions(parser, name):
+        (act,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        return act.choices[name]._actions
+
+    assert sub_actions(build_parser(None, lazy=True), "slam") == []  # the stand-in
+    assert len(sub_actions(build_parser("slam", lazy=True), "slam")) > 3  # the real one
+    code = ("import sys; from console.cli import build_parser; build_parser(None, lazy=True); "
+            "print(sorted(m for m in ('console.apps.survey', 'console.apps.suite', "
+            "'console.gnc.stack', 'numba') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr)
+
+
 def test_options_without_a_command_are_serve_options():
     from console.cli import build_parser, main
 
