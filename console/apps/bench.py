@@ -442,6 +442,9 @@ def run_bench(quick: bool = False, progress: bool = False) -> dict[str, Any]:
         "scenario": "open-water", "wall_s": rr["wall_s"], "unrecorded_wall_s": r["wall_s"],
         "call_s": round(w_rec, 3), "unrecorded_call_s": round(w_unrec, 3),
         "overhead_pct": round(100.0 * (w_rec / w_unrec - 1.0), 1) if w_unrec > 0 else None,
+        # the call's time outside the loop against the unrecorded call's (the session's
+        # set-up cancels): the recorder's start and close (issue 24 item 2, session 14)
+        "start_close_s": round((w_rec - rr["wall_s"]) - (w_unrec - r["wall_s"]), 3),
         "loop_overhead_pct": round(100.0 * (rr["wall_s"] / r["wall_s"] - 1.0), 1) if r["wall_s"] else None,
         "guidance_p50_ms": rr["loop_ms"]["p50"], "unrecorded_guidance_p50_ms": r["loop_ms"]["p50"],
         "guidance_p99_ms": rr["loop_ms"]["p99"], "unrecorded_guidance_p99_ms": r["loop_ms"]["p99"],

@@ -50,6 +50,13 @@ the parent is gone (killed), it writes what the ring holds, ends the open chunk 
 the file, and exits without the summary (a killed recorder's file, which
 console/recording/repair.py rebuilds, with less lost).  :meth:`Recorder.close` sends
 ``STOP`` and waits for it (the file finished, the counts and error read back).
+
+The child writes in a thread at nice :data:`NICE`; it does not stand aside over guidance
+ticks unless ``Recorder.pace_process`` asks (session 14: it has a core of its own, and
+standing aside only left a backlog for close).  Its start imports neither console.config
+nor console.gnc's numba modules (the configs come as stand-ins, :func:`config_view`, the run
+info redacted); close raises ``CLOSING`` and the child's main thread, never niced, writes
+what is left; the child ends with ``os._exit`` once the file is closed (writer_main.py).
 """
 
 from __future__ import annotations
@@ -79,10 +86,11 @@ log = logging.getLogger(__name__)
 HDR_BYTES = 4096
 """Header of the ring (counters, status, counts, error text)."""
 # header fields (int64 slots)
-W_POS, W_ITEMS, PACE = 0, 1, 2
+W_POS, W_ITEMS, PACE, CLOSING = 0, 1, 2, 3
 """Slots the loop writes (one 64-byte cache line).  ``PACE``: 1 while the loop runs a
 guidance tick (the writer stands aside, as the thread does: on a loaded machine it would
-take the tick's CPU)."""
+take the tick's CPU; only with ``Recorder.pace_process``).  ``CLOSING``: 1 once the parent's
+close has begun (the writer finishes at its main thread's priority, :func:`child_main`)."""
 R_POS, R_ITEMS, STATUS, PID = 8, 9, 10, 11
 """Slots the writer process writes, in a cache line of their own: its every record read
 would otherwise take the line the loop's next write needs from the loop's core."""
@@ -428,6 +436,50 @@ class _Obj:
         return self.__dict__["__dict_of__"]
 
 
+def config_view(cfg: Any) -> Any:
+    """A console.config value (the run's :class:`~console.config.Config`, a DW config) as
+    :class:`_Obj` stand-ins at every depth (fields and properties, ``to_dict()`` made here),
+    for the writer process, which then never imports console.config (~100 ms of its start:
+    its dataclasses are made and checked at import).  The value itself when it is not a
+    console.config dataclass, or when a stand-in would still pickle a console.config class."""
+    if not type(cfg).__module__ == "console.config":
+        return cfg
+    view = _config_obj(cfg)
+    if view is None or b"console.config" in pickle.dumps(view, protocol=5):
+        return cfg
+    return view
+
+
+def _config_obj(v: Any) -> Any:
+    if type(v).__module__ != "console.config":
+        return v
+    st = _stub_state(v)
+    if st is None:
+        return None
+    for k, x in st.items():
+        if k != "__dict_of__" and type(x).__module__ == "console.config":
+            x = _config_obj(x)
+            if x is None:
+                return None
+            st[k] = x
+    st["__fields__"] = _STUB_FIELDS[type(v)][0]
+    return _CfgObj(st)
+
+
+class _CfgObj(_Obj):
+    """A console.config value's stand-in (:func:`config_view`): equal to it, and to another
+    stand-in, when their fields are."""
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __eq__(self, other: Any) -> bool:
+        d = self.__dict__
+        fields = d["__fields__"]
+        if isinstance(other, _CfgObj) and other.__dict__["__fields__"] != fields:
+            return False
+        return all(getattr(other, k, _MISSING) == d[k] for k in fields)
+
+
 class _DWView:
     """A DW result in the writer process: its fields, and what the writer calls."""
 
@@ -710,6 +762,8 @@ def pack_guidance(item: Any, last: list) -> tuple[bytes, list]:
     if cfg is last[0] and last[0] is not None:
         flags |= G_SAME_CFG
         cfg = None
+    elif cfg is not None:
+        cfg = config_view(cfg)      # the writer process does not import console.config
     ob_last = last[1]
     if ob_last is not None and len(obst) == len(ob_last) and \
             all(a is b for a, b in zip(obst, ob_last)):
@@ -788,7 +842,7 @@ def spawn(rec: Any, capacity: int) -> tuple[Ring, subprocess.Popen]:
     file).  Raises OSError (and friends) when it cannot; the caller falls back."""
     ring, fd = Ring.create(capacity)
     try:
-        init = {"path": str(rec.path), "config": rec.config, "queue_size": rec.queue_size,
+        init = {"path": str(rec.path), "config": _init_config(rec), "queue_size": rec.queue_size,
                 "map_period_s": rec.map_period_s, "compression": rec.compression,
                 "chunk_size": rec.chunk_size, "pose_every": rec.pose_every,
                 "wall0": rec._wall0, "attrs": {k: getattr(rec, k) for k in _ATTRS},
@@ -813,6 +867,16 @@ def spawn(rec: Any, capacity: int) -> tuple[Ring, subprocess.Popen]:
     return ring, proc
 
 
+def _init_config(rec: Any) -> Any:
+    """The run's config for the writer process: :func:`config_view` (``to_dict()`` made
+    here); a config without ``to_dict`` redacted here, as ``Recorder._write_header`` would
+    (the writer process does not import console.config for ``redact``)."""
+    cfg = rec.config
+    if hasattr(cfg, "to_dict"):
+        return config_view(cfg)
+    return rec._redact(cfg)
+
+
 PRELOAD = ("console.missions.obstacles",)
 """Imported by the writer process at its start (console.gnc values come as :class:`_Obj`)."""
 def _reason_names() -> list | None:
@@ -827,6 +891,10 @@ _ATTRS = ("zstd_level", "fast_messages", "flush_s", "_POLL_S", "encodes_numpy")
 
 
 # ------------------------------------------------------------------------ the child
+def _same(obj: Any) -> Any:
+    return obj
+
+
 NICE = 10
 """The writer process's niceness: on a busy machine the loop (and its guidance ticks) come
 first, the writer takes the idle time and the ring holds what it has not written yet."""
@@ -834,11 +902,14 @@ first, the writer takes the idle time and the ring holds what it has not written
 
 def child_main(fd: int, w: Any) -> int:
     """The writer process (console/recording/writer_main.py): ``fd`` is the ring, ``w``
-    the writer module (console.recording.writer)."""
-    try:
-        os.nice(NICE)
-    except (AttributeError, OSError):
-        pass
+    the writer module (console.recording.writer).
+
+    It writes in a thread of its own at nice :data:`NICE` while the loop runs; when the
+    parent starts to close (the ring's ``CLOSING`` slot), that thread hands what is left (the
+    backlog, the summary) to the main thread, which never lowered its priority: the loop is
+    over and its process waits for the file, so the last of the work need not give way to
+    every other job on a busy machine.  (Linux's nice is per thread; elsewhere ``os.nice``
+    lowers the whole process and the hand-over changes nothing.)"""
     ring = Ring.attach(fd)
     hdr = ring.hdr
     hdr[PID] = os.getpid()
@@ -859,44 +930,88 @@ def child_main(fd: int, w: Any) -> int:
         ring.set_text(ERROR_AT, "writer process: no INIT record")
         hdr[STATUS] = ST_FAILED
         return 2
-    init = pickle.loads(got[1])
-    parent = int(init["parent"])
-    # what the guidance items' classes need (console.gnc imports numba: 1-2 s once); the
-    # ring holds the loop's first ticks meanwhile
-    import importlib
+    child = _Child(ring, pickle.loads(got[1]), w, gone)
+    out: list = []
 
-    for m in PRELOAD:
+    def niced() -> None:
         try:
-            importlib.import_module(m)
-        except ImportError:
+            os.nice(NICE)
+        except (AttributeError, OSError):
             pass
-    CHANNELS, Recorder = w.CHANNELS, w.Recorder
-    if init.get("reason_names") is not None:
-        w._REASON_NAMES = list(init["reason_names"])
+        try:
+            out.append(child.setup())
+            if out[-1] is None:
+                out.append(child.serve(until_closing=True))
+        except BaseException as e:  # noqa: BLE001 - raised again in the main thread
+            out.append(e)
 
-    rec = Recorder(init["path"], init["config"], queue_size=init["queue_size"],
-                   map_period_s=init["map_period_s"], compression=init["compression"],
-                   chunk_size=init["chunk_size"], pose_every=init["pose_every"])
-    for k, v in init["attrs"].items():
-        setattr(rec, k, v)
-    try:
-        rec._writer = rec._open()
-    except Exception as e:  # noqa: BLE001 - the parent says so
-        ring.set_text(ERROR_AT, f"writer process: {e}")
-        ring.set_text(FAILED_AT, str(e))
-        hdr[STATUS] = ST_FAILED
-        return 2
-    rec._wall0 = init["wall0"]
-    rec._header_due = False       # the HEADER record says when and with what
-    rec._started = True
-    rec._flushed_at = time.monotonic()
-    topics = [c.topic for c in CHANNELS]
-    state: dict = {}
-    hdr[STATUS] = ST_READY
+    t = threading.Thread(target=niced, name="writer", daemon=True)
+    t.start()
+    t.join()
+    r = out[-1] if out else RuntimeError("the writer thread ended without a result")
+    if isinstance(r, BaseException):
+        raise r
+    if isinstance(r, int):              # setup failed: the exit code
+        return r
+    if r == "closing":                  # the rest at the main thread's priority
+        r = child.serve(until_closing=False)
+    return child.finish(r == "stop")
 
-    def publish() -> None:
+
+class _Child:
+    """The writer process's state: the ring, the child's :class:`Recorder`, the decoder's
+    state (:func:`child_main`)."""
+
+    def __init__(self, ring: Ring, init: dict, w: Any, gone: threading.Event) -> None:
+        self.ring, self.init, self.w, self.gone = ring, init, w, gone
+        self.parent = int(init["parent"])
+        self.state: dict = {}
+        self.n = 0
+        self.stale = False    # the flag stayed up 0.2 s (a paused console): work until it drops
+        self.rec: Any = None
+
+    def setup(self) -> int | None:
+        """Make the child's recorder and open the file; an exit code when it cannot."""
+        init, w, ring = self.init, self.w, self.ring
+        hdr = ring.hdr
+        # what the guidance items' classes need (console.gnc imports numba: 1-2 s once); the
+        # ring holds the loop's first ticks meanwhile
+        import importlib
+
+        for m in PRELOAD:
+            try:
+                importlib.import_module(m)
+            except ImportError:
+                pass
+        if init.get("reason_names") is not None:
+            w._REASON_NAMES = list(init["reason_names"])
+        rec = self.rec = w.Recorder(
+            init["path"], init["config"], queue_size=init["queue_size"],
+            map_period_s=init["map_period_s"], compression=init["compression"],
+            chunk_size=init["chunk_size"], pose_every=init["pose_every"])
+        for k, v in init["attrs"].items():
+            setattr(rec, k, v)
+        rec._redact = _same           # the run info and a plain config come redacted (spawn)
+        try:
+            rec._writer = rec._open()
+        except Exception as e:  # noqa: BLE001 - the parent says so
+            ring.set_text(ERROR_AT, f"writer process: {e}")
+            ring.set_text(FAILED_AT, str(e))
+            hdr[STATUS] = ST_FAILED
+            return 2
+        rec._wall0 = init["wall0"]
+        rec._header_due = False       # the HEADER record says when and with what
+        rec._started = True
+        rec._flushed_at = time.monotonic()
+        self.topics = [c.topic for c in w.CHANNELS]
+        hdr[STATUS] = ST_READY
+        return None
+
+    def publish(self) -> None:
+        rec, ring = self.rec, self.ring
+        hdr = ring.hdr
         counts = rec.counts
-        for i, tp in enumerate(topics):
+        for i, tp in enumerate(self.topics):
             hdr[COUNTS_AT + i] = int(counts.get(tp, 0))
         if rec.error is not None:
             ring.set_text(ERROR_AT, rec.error)
@@ -904,75 +1019,83 @@ def child_main(fd: int, w: Any) -> int:
             ring.set_text(FAILED_AT, rec.failed)
             hdr[STATUS] = ST_FAILED
 
-    poll = float(getattr(rec, "_POLL_S", 0.02))
-    stopped = False
-    n = 0
-    half = ring.cap // 2
-    stale = False         # the flag stayed up 0.2 s (a paused console): work until it drops
-    while True:
-        rec._flush_due()
-        if hdr[PACE]:     # stand aside over a guidance tick unless the ring fills up
-            if not stale:
-                end = time.monotonic() + 0.2
-                while hdr[PACE] and hdr[W_POS] - hdr[R_POS] < half and not gone.is_set():
-                    if time.monotonic() > end:
-                        stale = True
-                        break
-                    time.sleep(0.0005)
-        else:
-            stale = False
-        got = ring.get()
-        if got is None:
-            publish()
-            if gone.is_set() or os.getppid() != parent:
-                break
-            time.sleep(poll)
-            continue
-        kind, payload = got
-        n += 1
-        if kind == K_STOP:
-            stopped = True
-            break
-        try:
-            item = decode(kind, payload, state, w)
-        except Exception as e:  # noqa: BLE001 - a bad record must not stop the recording
-            rec.error = rec.error or f"writer process: {type(e).__name__}: {e}"
-            continue
-        if kind == K_HEADER:
-            rec.t0, rec.run_info = item[1]
-            rec._header_due = True
-            if rec.failed is None:
-                try:
-                    rec._write_header()
-                except Exception as e:  # noqa: BLE001
-                    rec._fail(e)
-            continue
-        rec._handle(item)
-        if n % 64 == 0:
-            publish()
-    if stopped:
-        try:
-            rec._writer.finish()
-        except Exception as e:  # noqa: BLE001
-            rec.error = rec.error or f"finishing the file: {e}"
-        finally:
+    def serve(self, until_closing: bool) -> str:
+        """Write what comes until the STOP record (``"stop"``), the parent's end
+        (``"gone"``) or, with ``until_closing``, the parent's close (``"closing"``)."""
+        rec, ring, gone, w, state = self.rec, self.ring, self.gone, self.w, self.state
+        hdr = ring.hdr
+        poll = float(getattr(rec, "_POLL_S", 0.02))
+        half = ring.cap // 2
+        while True:
+            if until_closing and hdr[CLOSING]:
+                return "closing"
+            rec._flush_due()
+            if hdr[PACE]:     # stand aside over a guidance tick unless the ring fills up
+                if not self.stale:
+                    end = time.monotonic() + 0.2
+                    while hdr[PACE] and hdr[W_POS] - hdr[R_POS] < half and not gone.is_set():
+                        if time.monotonic() > end:
+                            self.stale = True
+                            break
+                        time.sleep(0.0005)
+            else:
+                self.stale = False
+            got = ring.get()
+            if got is None:
+                self.publish()
+                if gone.is_set() or os.getppid() != self.parent:
+                    return "gone"
+                time.sleep(poll)
+                continue
+            kind, payload = got
+            self.n += 1
+            if kind == K_STOP:
+                return "stop"
             try:
-                rec._file.close()
-            except OSError as e:
-                rec.error = rec.error or f"closing the file: {e.strerror or e}"
-        publish()
-        hdr[STATUS] = ST_FAILED if rec.failed is not None else ST_DONE
-        return 0
-    # the parent is gone (killed): keep what came, as a killed thread writer would leave it
-    # (no summary: the store sees a cut-short file and console/recording/repair.py rebuilds it)
-    try:
-        fin = getattr(rec._writer, "_Writer__finalize_chunk", None)
-        if fin is not None:
-            fin()
-        rec._file.flush()
-        rec._file.close()
-    except Exception:  # noqa: BLE001 - nobody to tell
-        pass
-    publish()
-    hdr[STATUS] = ST_GONE
-    return 1
+                item = decode(kind, payload, state, w)
+            except Exception as e:  # noqa: BLE001 - a bad record must not stop the recording
+                rec.error = rec.error or f"writer process: {type(e).__name__}: {e}"
+                continue
+            if kind == K_HEADER:
+                rec.t0, rec.run_info = item[1]
+                rec._header_due = True
+                if rec.failed is None:
+                    try:
+                        rec._write_header()
+                    except Exception as e:  # noqa: BLE001
+                        rec._fail(e)
+                continue
+            rec._handle(item)
+            if self.n % 64 == 0:
+                self.publish()
+
+    def finish(self, stopped: bool) -> int:
+        """End the file (``stopped``: the STOP record came) and say so in the header."""
+        rec, hdr = self.rec, self.ring.hdr
+        if stopped:
+            try:
+                rec._writer.finish()
+            except Exception as e:  # noqa: BLE001
+                rec.error = rec.error or f"finishing the file: {e}"
+            finally:
+                try:
+                    rec._file.close()
+                except OSError as e:
+                    rec.error = rec.error or f"closing the file: {e.strerror or e}"
+            self.publish()
+            hdr[STATUS] = ST_FAILED if rec.failed is not None else ST_DONE
+            return 0
+        # the parent is gone (killed): keep what came, as a killed thread writer would leave
+        # it (no summary: the store sees a cut-short file and console/recording/repair.py
+        # rebuilds it)
+        try:
+            fin = getattr(rec._writer, "_Writer__finalize_chunk", None)
+            if fin is not None:
+                fin()
+            rec._file.flush()
+            rec._file.close()
+        except Exception:  # noqa: BLE001 - nobody to tell
+            pass
+        self.publish()
+        hdr[STATUS] = ST_GONE
+        return 1

@@ -66,7 +66,6 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from console.config import redact
 from console.gnc.types import Scan
 from console.recording import procwriter as _pw
 from console.recording.scene import _stamp, entity, line, scene_update, yaw_quaternion
@@ -704,15 +703,22 @@ class Recorder:
     """Size of the writer process's shared-memory ring [bytes] (pages are used as written)."""
     proc_check_ticks = 64
     """Control ticks between two looks at whether the writer process still runs."""
+    pace_process = False
+    """With the writer process: raise the ring's PACE flag over guidance ticks, so that the
+    process stands aside over them as the thread does (and :attr:`pace` is True).  Off by
+    default (session 14): the process runs on a core of its own (``auto`` picks it only with
+    one to spare) at nice 10, so a guidance tick does not wait for it; standing aside only
+    left it a backlog (~0.5 s on this 2-core VM) that ``close`` then waited for."""
 
     def _start_process(self, defer_header: bool) -> bool:
         """Start the writer process (console/recording/procwriter.py); False (a logged
         warning) when it cannot start, and the thread writer is used.  The file is made
         here, so a bad path is a :class:`RecordingError` as with the thread."""
-        try:
-            import mcap.writer  # noqa: F401 - the child needs it; say so here
-        except ImportError as e:  # pragma: no cover - mcap is a dependency
-            raise RecordingError(f"recording needs the 'mcap' package ({e})") from None
+        import importlib.util
+
+        # the child needs mcap; say so here (found, not imported: this process never writes)
+        if importlib.util.find_spec("mcap") is None:  # pragma: no cover - mcap is a dependency
+            raise RecordingError("recording needs the 'mcap' package (not installed)")
         try:
             open(self.path, "wb").close()
         except OSError as e:
@@ -753,7 +759,8 @@ class Recorder:
         pw = _pw
         if self._hdr_sent:
             return True
-        data = pickle.dumps((self.t0, dict(self.run_info)), protocol=5)
+        # redacted here: the writer process does not import console.config (_redact)
+        data = pickle.dumps((self.t0, self._redact(dict(self.run_info))), protocol=5)
         ok = (self._ring.put_wait(pw.K_HEADER, data, 30.0, self._proc_alive) if wait
               else self._ring.put(pw.K_HEADER, data, 1 << 62))
         self._hdr_sent = ok
@@ -850,6 +857,7 @@ class Recorder:
             return
         alive = self._proc_alive
         ring.hdr[pw.PACE] = self._paced = 0     # no tick to stand aside for any more
+        ring.hdr[pw.CLOSING] = 1    # the process finishes at full priority: nothing to yield to
         if self.failed is None:
             self._send_header(wait=True)
             if self._map_dirty and self._stack is not None:
@@ -934,7 +942,7 @@ class Recorder:
             return
         self._header_due = False
         w = self._writer
-        run = redact(self.run_info)  # a scenario's raw [config] may name a token
+        run = self._redact(self.run_info)  # a scenario's raw [config] may name a token
         meta = {k: json.dumps(_jsonable(v)) if not isinstance(v, str) else v
                 for k, v in run.items()}
         meta["started_unix_s"] = f"{self._wall0:.3f}"
@@ -942,7 +950,7 @@ class Recorder:
         self._write("/config", 0, {
             "timestamp": _stamp(0), "run": _jsonable(run),
             "config": _jsonable(self.config.to_dict() if hasattr(self.config, "to_dict")
-                                else redact(self.config)),
+                                else self._redact(self.config)),
             "recorder": {"queue_size": self.queue_size, "map_period_s": self.map_period_s,
                          "compression": self.compression, "started_unix_s": self._wall0,
                          "frames": {"world": "x north, y east, z down (thesis basin frame)",
@@ -952,6 +960,15 @@ class Recorder:
         self._write("/tf", 0, {"timestamp": _stamp(0), "parent_frame_id": "viewer",
                                "child_frame_id": "world", "translation": dict(_ZERO3),
                                "rotation": dict(_VIEWER_Q)})
+
+    @staticmethod
+    def _redact(obj: Any) -> Any:
+        """console.config's ``redact`` (imported here, not with the module: the writer process
+        gets ``/config`` and the run info redacted from the loop's side and never imports
+        console.config, ~100 ms of its start; procwriter.spawn)."""
+        from console.config import redact
+
+        return redact(obj)
 
     def __enter__(self) -> Recorder:
         return self.start()
@@ -1159,9 +1176,10 @@ class Recorder:
         else:
             self.dropped += 1
             self.dropped_by_kind["control"] += 1
-        # the writer process stands aside over the next tick if it is a guidance tick
+        # the writer process stands aside over the next tick if it is a guidance tick (only
+        # when asked: pace_process)
         every = self._lp_every
-        if dt and every and self.pace:
+        if dt and every and self.pace and self.pace_process:
             pace = 1 if (k + 1) % every == 0 else 0
             if pace != self._paced:
                 self._paced = ring.hdr[pw.PACE] = pace

@@ -8,9 +8,15 @@ ways (tests/test_architecture.py).
 
 from __future__ import annotations
 
+import os
 import sys
 
 from console.recording import procwriter, writer
 
 if __name__ == "__main__":
-    sys.exit(procwriter.child_main(int(sys.argv[1]), writer))
+    code = procwriter.child_main(int(sys.argv[1]), writer)
+    # the file is finished and closed and the ring's header says so: no interpreter teardown
+    # (numpy's and the others' finalisers, ~20-50 ms) for the parent's close() to wait for
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
