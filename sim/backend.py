@@ -167,6 +167,8 @@ class SimBackend:
         self._bounds: list[tuple[object, float, np.ndarray | None]] = []
         self._bounds_of: tuple | None = None
         self._clear_key: tuple = ()
+        self._dist_of: object = None
+        self._dist_active = False
         self.dt = config.loop.sim_dt_s
         warmup()
         self.reset()
@@ -283,7 +285,10 @@ class SimBackend:
                 self._update_clearance()  # else: the clearance of this very state is counted
             return
         model = self.model
-        if self._act or self.scenario.disturbance.active:
+        d = self.scenario.disturbance
+        if d is not self._dist_of:  # Disturbance is frozen: its ``active`` is kept per object
+            self._dist_of, self._dist_active = d, d.active
+        if self._act or self._dist_active:
             while self.t + 1e-12 < t_target:
                 dt = min(self.dt, t_target - self.t)
                 f = self._actuate(dt) if self._act else self.f_cmd
@@ -294,18 +299,41 @@ class SimBackend:
         else:
             rows = model.advance(self.state.row(), self.f_cmd, self.t, t_target, self.dt,
                                  dist=self.distance_m)
-            for row in rows[:-1]:  # the sensors see every step's state
-                self.t = float(row[9])
-                self._sample_sensors(row[0:3])
+            k = rows.shape[0] - 1
+            if k > 0:
+                times = rows[:k, 9].tolist()
+                for i in range(k):  # the sensors see every step's state
+                    t = self.t = times[i]
+                    if self._sensor_due(t):
+                        self._sample_sensors(rows[i, 0:3])
             self._take(rows[-1])
         self._update_clearance()
+
+    def _sensor_due(self, t: float) -> bool:
+        """Would :meth:`_sample_sensors` at ``t`` take any sample? False only when every
+        sensor's own first test says "not due" (the tests ``measure`` and the scan do first,
+        which change nothing), so skipping the call then changes nothing."""
+        if t + 1e-12 >= self._next_scan:
+            return True
+        g = self.mocap._grid
+        nt = g._next_t
+        if nt is None or not t < nt - g._eps:
+            return True
+        sl = self.slam
+        if sl.faults.enabled:
+            g = sl._grid
+            nt = g._next_t
+            if nt is None or not t < nt - g._eps:
+                return True
+        return False
 
     def _take(self, row: np.ndarray) -> None:
         """A physics step's output row becomes the state; the sensors sample it."""
         self.state = VesselState.of_row(row)
-        self.t = float(row[9])
-        self.distance_m = float(row[10])
-        self._sample_sensors()
+        t, self.distance_m = row[9:11].tolist()
+        self.t = t
+        if self._sensor_due(t):
+            self._sample_sensors()
 
     def clearance(self, t: float | None = None, xy: np.ndarray | None = None) -> float:
         """Hull clearance [m] to the nearest wall or obstacle (virtual ones included)."""

@@ -174,7 +174,11 @@ class Lidar:
         a = self.beam_angles()
         self._cos_b = np.ascontiguousarray(np.cos(a))
         self._sin_b = np.ascontiguousarray(np.sin(a))
-        self._pillar = np.nonzero(~Scan.of(np.empty(a.shape[0]), cfg).seen)[0]
+        proto = Scan.of(np.empty(a.shape[0]), cfg)
+        self._pillar = np.nonzero(~proto.seen)[0]
+        # the fields Scan.of(ranges, cfg, t) gives a revolution of these beams (read())
+        self._start, self._blind = proto.start_rad, proto.blind
+        self._increment = proto.increment_rad if a.shape[0] else None
 
     def set_static(self, static: OccupancyGrid | None) -> None:
         """Replace the true static environment (cells with value > 50 are solid)."""
@@ -239,7 +243,12 @@ class Lidar:
     ) -> Scan:
         """:meth:`scan` as a :class:`Scan` (its beams' angles included): what the sensor
         delivers to the GNC stack."""
-        return Scan.of(self.scan(pose, t, rng), self.cfg, t)
+        r = self.scan(pose, t, rng)
+        inc = self._increment
+        if r.dtype != np.float64 or r.ndim != 1 or inc is None:
+            return Scan.of(r, self.cfg, t)
+        # = Scan.of(r, self.cfg, t): the fields as Scan.__post_init__ leaves them
+        return Scan.of_parts(r, float(t), self._start, inc, self._blind)
 
     def points(self, pose: np.ndarray, ranges: np.ndarray | Scan) -> np.ndarray:
         """World coordinates (M, 2) of the valid (finite) returns of a scan taken at pose."""

@@ -91,10 +91,11 @@ class MotionCapture:
         if not g.due(t):
             return None
 
-        rand_frozen = self._random_frozen(t, rng)
-        if self._in(t, self.nan_intervals):
+        rand_frozen = self._random_frozen(t, rng) if self.cfg.freeze_rate_per_s > 0.0 else False
+        if self.nan_intervals and self._in(t, self.nan_intervals):
             value = np.full(3, np.nan)
-        elif (rand_frozen or self._in(t, self.freezes)) and self._last is not None:
+        elif (rand_frozen or (self.freezes and self._in(t, self.freezes))) \
+                and self._last is not None:
             value = self._last.copy()  # zero-order hold: exactly the previous sample
         else:
             # eta[:3] + std * N(0, 1)³ as floats: the same products and sums, element by

@@ -47,6 +47,7 @@ class SimulatedSlam:
             raise ValueError(f"SLAM rate_hz must be > 0, got {rate_hz}")
         self.period_s = 1.0 / float(rate_hz)
         self._std = np.array([self.faults.noise_m, self.faults.noise_m, self.faults.noise_rad])
+        self._std_f = tuple(self._std.tolist())
         self._grid = SampleGrid(1.0 / self.period_s)
         self.reset()
 
@@ -67,13 +68,22 @@ class SimulatedSlam:
 
     def measure(self, t: float, true_eta: np.ndarray, rng: np.random.Generator) -> SlamSample | None:
         """The sample due at ``t`` (first call samples at once), or None between samples."""
-        if not self.faults.enabled:
+        f = self.faults
+        if not f.enabled:
             return None
         if not self._grid.due(t):
             return None
-        noise = self._std * rng.standard_normal(3)  # drawn in dropouts too: same stream
-        if self.in_dropout(t):
+        z0, z1, z2 = rng.standard_normal(3).tolist()  # drawn in dropouts too: same stream
+        if f.dropouts and self.in_dropout(t):
             return SlamSample(t, None)
-        pose = np.asarray(true_eta, dtype=float)[:3] + self.error(t) + noise
-        pose[2] = ssa(float(pose[2]))
+        # eta[:3] + error(t) + std · z, element by element as floats: the same operations
+        s0, s1, s2 = self._std_f
+        e0, e1, e2 = f.drift_mps[0] * t, f.drift_mps[1] * t, 0.0
+        for j in f.jumps:
+            if t >= j.at_s:
+                o0, o1, o2 = np.asarray(j.offset, dtype=float).tolist()
+                e0, e1, e2 = e0 + o0, e1 + o1, e2 + o2
+        x0, x1, x2 = np.asarray(true_eta, dtype=float)[:3].tolist()
+        pose = np.array([(x0 + e0) + s0 * z0, (x1 + e1) + s1 * z1,
+                         ssa((x2 + e2) + s2 * z2)])
         return SlamSample(t, pose)

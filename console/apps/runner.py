@@ -100,10 +100,12 @@ def run_scenario(
             p = o.position(t)
             row += [float(p[0]), float(p[1])]
         rows.append(row)
-        snap = lp.snapshot
-        if snap.route is not None and not planned_length:
-            planned_length.append(snap.route.length_m)
-        tt = snap.times
+        # the route and the tick times the snapshot would hold (the same objects): no
+        # snapshot is built for them (the recorder reads loop.snapshot itself)
+        route = stack.route
+        if route is not None and not planned_length:
+            planned_length.append(route.length_m)
+        tt = stack.times
         tick_ms["map_ms"].append(tt.map_ms)
         tick_ms["plan_ms"].append(tt.plan_ms)
         tick_ms["los_ms"].append(tt.los_ms)

@@ -44,19 +44,20 @@ class ReferenceFilter:
             raise ValueError(f"dim must be >= 1, got {dim}")
         self.cutoff_rad_s = float(cutoff_rad_s)
         self.dim = int(dim)
-        self._y = np.zeros(self.dim)
+        self._y: list[float] = [0.0] * self.dim
+        """y as floats (an array is made for each caller)."""
 
     def reset(self, value: np.ndarray | None = None) -> None:
         """Set the filter state to ``value`` (e.g. the current velocity estimate), or zero."""
         if value is None:
-            self._y = np.zeros(self.dim)
+            self._y = [0.0] * self.dim
         else:
-            self._y = np.array(value, dtype=float).reshape(self.dim)
+            self._y = np.array(value, dtype=float).reshape(self.dim).tolist()
 
     @property
     def value(self) -> np.ndarray:
         """Current filter output y (a copy)."""
-        return self._y.copy()
+        return np.array(self._y, dtype=float)
 
     def update(self, u: np.ndarray, dt: float) -> np.ndarray:
         """Advance by ``dt`` [s] with input ``u`` held over the step; returns y (a copy)."""
@@ -65,8 +66,8 @@ class ReferenceFilter:
         u = np.asarray(u, dtype=float).reshape(self.dim)
         a = math.exp(-self.cutoff_rad_s * dt)
         b = 1.0 - a  # element by element: the same arithmetic as a·y + (1 − a)·u on arrays
-        self._y = np.array([a * y + b * x for y, x in zip(self._y.tolist(), u.tolist())])
-        return self._y.copy()
+        self._y = ys = [a * yi + b * xi for yi, xi in zip(self._y, u.tolist())]
+        return np.array(ys, dtype=float)
 
 
 def thrust_matrix(cfg: VesselConfig) -> np.ndarray:
@@ -106,7 +107,8 @@ class ThrustAllocator:
     def allocate(self, tau_body: np.ndarray) -> np.ndarray:
         """Thruster forces f (3,) [N] for the body-frame generalised force τ = [X, Y, N]."""
         tau = np.asarray(tau_body, dtype=float).reshape(3)
-        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
+        t0, t1, t2 = tau.tolist()
+        if not (math.isfinite(t0) and math.isfinite(t1) and math.isfinite(t2)):
             self.last_saturated, self.last_scale, self.last_nonfinite = False, 0.0, True
             return np.zeros(3)
         f = self.T_inv @ tau
@@ -145,6 +147,9 @@ class VelocityHeadingController:
         self.Kd = np.diag([0.0, 0.0, cfg.kd_heading])
         self.Kd.setflags(write=False)
         self._kd_diag = self.Kd  # update() takes Kd's one entry while Kd is this matrix
+        self.Kp.setflags(write=False)
+        self._kp_diag = self.Kp  # and Kp's diagonal while Kp is this one
+        self._kp = (float(cfg.kp_velocity), float(cfg.kp_velocity), float(cfg.kp_heading))
 
     def update(
         self,
@@ -160,12 +165,26 @@ class VelocityHeadingController:
         [m/s]; ``psi_d`` ψ_d [rad]; ``eta_hat`` η̂ = [x, y, ψ] (only ψ̂ is used); ``r_hat``
         r̂ [rad/s].
         """
-        vd = np.asarray(v_xy_desired, dtype=float).reshape(2)
-        vh = np.asarray(v_xy_hat, dtype=float).reshape(2)
+        vd0, vd1 = np.asarray(v_xy_desired, dtype=float).reshape(2).tolist()
+        vh0, vh1 = np.asarray(v_xy_hat, dtype=float).reshape(2).tolist()
         psi_hat = float(np.asarray(eta_hat, dtype=float).reshape(3)[2])
-        err = np.array([vd[0] - vh[0], vd[1] - vh[1], ssa(float(psi_d) - psi_hat)])
+        e0, e1, e2 = vd0 - vh0, vd1 - vh1, ssa(float(psi_d) - psi_hat)
         r = float(r_hat)
-        tau = rot3(psi_hat).T @ (self.Kp @ err)
+        w = None
+        if self.Kp is self._kp_diag:
+            # Kp @ err for the diagonal Kp made at construction, row by row kp_i·e_i plus
+            # two products 0·e_j: for finite e those are ±0, which leave a non-zero kp_i·e_i
+            # as it is in any summation order, with or without FMA. A zero or non-finite
+            # product (where the zeros' signs or a NaN could matter) takes the matmul.
+            k0, k1, k2 = self._kp
+            p0, p1, p2 = k0 * e0, k1 * e1, k2 * e2
+            # (a finite non-zero product has a finite factor)
+            if p0 != 0.0 and p1 != 0.0 and p2 != 0.0 and math.isfinite(p0) \
+                    and math.isfinite(p1) and math.isfinite(p2):
+                w = np.array([p0, p1, p2])
+        if w is None:
+            w = self.Kp @ np.array([e0, e1, e2])
+        tau = rot3(psi_hat).T @ w
         if self.Kd is self._kd_diag and math.isfinite(r):
             # Kd @ [0, 0, r] for Kd = diag(0, 0, kd), in any summation order and with or
             # without FMA: rows 0 and 1 are +0.0 (x - 0.0 is x) and row 2 is kd·r + 0.0

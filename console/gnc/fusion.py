@@ -101,7 +101,8 @@ class _Source:
 
     def __init__(self, name: str, cfg: FusionConfig, prior_m: float, prior_rad: float) -> None:
         self.name = name
-        self.poses: deque[np.ndarray] = deque(maxlen=max(cfg.frozen_samples, 1))
+        self.poses: deque[tuple[float, float, float]] = deque(maxlen=max(cfg.frozen_samples, 1))
+        """The last logged (finite) poses as float triples, for the frozen test."""
         self.res_pos: deque[float] = deque(maxlen=cfg.window_samples)
         self.res_psi: deque[float] = deque(maxlen=cfg.window_samples)
         self.dev: deque[tuple[float, float, float]] = deque(maxlen=cfg.window_samples)
@@ -151,7 +152,8 @@ class PositionFusion:
         a = np.asarray(p, dtype=float).reshape(-1)
         if a.shape != (3,):
             raise ValueError(f"a pose has 3 values [x, y, psi], got shape {np.shape(p)}")
-        if not (math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2])):
+        a0, a1, a2 = a.tolist()
+        if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)):
             return None, "nan"
         return a, ""
 
@@ -159,17 +161,18 @@ class PositionFusion:
                ref_pose: np.ndarray | None) -> str:
         """Health checks 2-4 (the pose is finite); '' when healthy."""
         c = self.cfg
-        s.poses.append(pose)
+        pt = tuple(pose.tolist())
+        s.poses.append(pt)
         if len(s.poses) == s.poses.maxlen:
-            first = s.poses[0].tolist()  # finite poses: == on the values is np.array_equal
-            if all(q.tolist() == first for q in s.poses):
+            first = s.poses[0]  # finite poses: == on the values is np.array_equal
+            if all(q == first for q in s.poses):
                 return "frozen"
         if s.name != self.reference:
             if ref_pose is None:
                 s.dev.clear()  # the reference is out: no comparison (ch. 6.5.2)
             else:
                 r0, r1, r2 = ref_pose.tolist()
-                p0, p1, p2 = pose.tolist()
+                p0, p1, p2 = pt
                 d = (abs(r0 - p0), abs(r1 - p1), abs(ssa(r2 - p2)))
                 s.dev.append(d)
                 if (d[0] > c.instant_deviation_limit_m or d[1] > c.instant_deviation_limit_m
@@ -246,10 +249,16 @@ class PositionFusion:
             if not -math.pi <= eta[2] < math.pi:
                 eta[2] = ssa(eta[2])
         else:
-            xy = sum(wp[n] * P[n][:2] for n in used)  # eq. 6.32
+            # eq. 6.32: sum(wp[n] * P[n][:2] for n in used) element by element (from int 0)
+            x = y = 0
+            for n in used:
+                w = wp[n]
+                px, py, _ = P[n].tolist()
+                x = x + w * px
+                y = y + w * py
             anchor = max(used, key=lambda n: wh[n])
             psi0 = float(P[anchor][2])
             psi = ssa(psi0 + sum(wh[n] * ssa(float(P[n][2]) - psi0) for n in used))
-            eta = np.array([xy[0], xy[1], psi])
+            eta = np.array([x, y, psi])
         sigma = np.array([math.sqrt(1.0 / sp), math.sqrt(1.0 / sp), math.sqrt(1.0 / sh)])  # eq. 6.33
         return FusionResult(eta, wp, health, sigma, wh, source_sigma)

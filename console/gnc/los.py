@@ -63,6 +63,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from console.config import LOSConfig
@@ -71,6 +72,48 @@ from console.gnc.angles import ssa
 __all__ = ["LOSOutput", "LOSGuidance"]
 
 _DUPLICATE_TOL_M = 1e-9
+
+
+@numba.njit(cache=True)
+def _walk(path, k, left):
+    """The point ``left`` metres along ``path`` from P_k, clamped to the last point:
+    :meth:`LOSGuidance.carrot`'s walk over the segments, bit for bit the array expressions
+    it replaced (``seg = P_{i+1} - P_i``, ``L = hypot(seg)``, ``P_i + seg·(left / L)`` where
+    ``left <= L`` and ``L > 0``, else ``left -= L`` and on)."""
+    last = path.shape[0] - 1
+    i = k
+    while i < last:
+        s0 = path[i + 1, 0] - path[i, 0]
+        s1 = path[i + 1, 1] - path[i, 1]
+        L = math.hypot(s0, s1)
+        if left <= L and L > 0:
+            f = left / L
+            return path[i, 0] + s0 * f, path[i, 1] + s1 * f
+        left -= L
+        i += 1
+    return path[last, 0], path[last, 1]
+
+
+def _clip(v: float, hi: float) -> float:
+    """``float(np.clip(v, 0.0, hi))`` for ``hi > 0``: for a non-zero, non-NaN ``v`` every
+    clip gives ``v``, 0.0 or ``hi``; a zero (whose sign numpy's versions treat apart) or a
+    NaN goes to numpy itself."""
+    if v > 0.0:
+        return v if v < hi else hi
+    if v < 0.0:
+        return 0.0
+    return float(np.clip(v, 0.0, hi))
+
+
+_WARM = [False]
+
+
+def warmup() -> None:
+    """Compile (or load from numba's disk cache) :func:`_walk`; the first
+    :class:`LOSGuidance` of a process does it."""
+    if not _WARM[0]:
+        _WARM[0] = True
+        _walk(_frozen(np.array([[0.0, 0.0], [1.0, 0.0]])), 0, 0.5)  # paths are read-only
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -123,6 +166,7 @@ class LOSGuidance:
         self.cfg = cfg
         self.min_speed_fraction = float(min_speed_fraction)
         self.switch_on_pass = bool(switch_on_pass)
+        warmup()
         self._path: np.ndarray | None = None
         self._k = 0
         self._since = 0.0
@@ -199,17 +243,10 @@ class LOSGuidance:
         a, b = path[k], path[k + 1]
         seg = b - a
         L = float(np.hypot(seg[0], seg[1]))
-        s = 0.0 if L == 0 else float(np.clip(np.dot(np.asarray(position) - a, seg) / L, 0.0, L))
+        s = 0.0 if L == 0 else _clip(float(np.dot(np.asarray(position) - a, seg) / L), L)
         left = float(distance_m) + s  # measured from P_k
-        i = k
-        while i < last:
-            seg = path[i + 1] - path[i]
-            L = float(np.hypot(seg[0], seg[1]))
-            if left <= L and L > 0:
-                return path[i] + seg * (left / L)
-            left -= L
-            i += 1
-        return path[last].copy()
+        x, y = _walk(path, k, left)
+        return np.array([x, y])
 
     def _switch(self, path: np.ndarray, pos: np.ndarray, r_switch: float) -> bool:
         """Switching test for P_{k+1}: inside the circle of acceptance (ch. 6.2.1) or,
@@ -255,20 +292,24 @@ class LOSGuidance:
         k = self._k
         j = min(k + 1, last)  # lookahead index
         p_la = path[j]
-        to_la = p_la - pos
-        dist_la = float(np.hypot(to_la[0], to_la[1]))
+        # (floats: the same IEEE operations as on the 2-vectors, element by element)
+        px, py = pos.tolist()
+        lx, ly = p_la.tolist()
+        to0, to1 = lx - px, ly - py  # P_{k+1} - p
+        dist_la = float(np.hypot(to0, to1))
 
         if n == 1:
-            alpha = math.atan2(to_la[1], to_la[0]) if dist_la > 0 else self.cfg.heading_rad
+            alpha = math.atan2(to1, to0) if dist_la > 0 else self.cfg.heading_rad
             e = 0.0
             s = dist_la
         else:
-            d = path[k + 1] - path[k]
-            alpha = math.atan2(d[1], d[0])
+            ax, ay = path[k].tolist()
+            bx, by = path[k + 1].tolist()
+            alpha = math.atan2(by - ay, bx - ax)
             ca, sa = math.cos(alpha), math.sin(alpha)
-            rel = pos - path[k]
-            e = -rel[0] * sa + rel[1] * ca  # eq. 6.6 with DESIGN §6's sign
-            s = to_la[0] * ca + to_la[1] * sa  # ch. 6.7: vessel -> P_{k+1} along the path
+            r0, r1 = px - ax, py - ay  # p - P_k
+            e = -r0 * sa + r1 * ca  # eq. 6.6 with DESIGN §6's sign
+            s = to0 * ca + to1 * sa  # ch. 6.7: vessel -> P_{k+1} along the path
 
         la_is_goal = j == last
         if la_is_goal and dist_la <= self.cfg.goal_radius_m:
@@ -276,7 +317,7 @@ class LOSGuidance:
 
         if n == 1 or (la_is_goal and s <= 0.0):
             # Single point / passed the goal: head straight for it (additions 2, 3).
-            chi = math.atan2(to_la[1], to_la[0]) if dist_la > 0 else alpha
+            chi = math.atan2(to1, to0) if dist_la > 0 else alpha
         else:
             chi = alpha + math.atan(-e / delta)  # eq. 6.1, 6.3, 6.8
         chi = ssa(chi)

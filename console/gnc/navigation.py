@@ -125,6 +125,9 @@ class Navigator:
         self._started = False
         self._fix_sigma = float(self.config.observer.pos_sigma0_m)
         self.last_fusion: FusionResult | None = None
+        self._rounded: dict[float, float] = {}
+        """age -> round(age, 3) for the estimates' ``health[...]["age_s"]`` (the same few
+        ages come back tick after tick)."""
         self._health_of: tuple | None = None
         """(the FusionResult, [(source, ok, reason, weight)]) that :meth:`_estimate` made."""
         self.fusion_ticks = 0
@@ -155,14 +158,15 @@ class Navigator:
     def update_poses(self, t: float, poses: Mapping[str, np.ndarray | None],
                      tau_body: np.ndarray) -> NavigationEstimate:
         """One control tick with ``poses`` = {source: new sample or None}."""
-        unknown = set(poses) - set(self._tracks)
-        if unknown:
+        tracks = self._tracks
+        if not all(n in tracks for n in poses):
+            unknown = set(poses) - set(tracks)
             raise ValueError(f"unknown position source(s) {sorted(unknown)}; known: {list(self.names)}")
         t = float(t)
         dt = 0.0 if self._t is None else max(0.0, t - self._t)
         self._t = t if self._t is None else max(t, self._t)
-        ta = np.asarray(tau_body, dtype=float).reshape(3)
-        tau = self._produced_force(float(ta[0]), float(ta[1]), float(ta[2]), dt)
+        c0, c1, c2 = np.asarray(tau_body, dtype=float).reshape(3).tolist()
+        tau = self._produced_force(c0, c1, c2, dt)
         for n in self.names:
             self._source_tick(n, poses.get(n), dt, tau, t)
         y_main: np.ndarray | None = None
@@ -312,19 +316,34 @@ class Navigator:
         nc = self.nc
         fr = self.last_fusion
         static = self._health_of
-        if static is None or static[0] is not fr:  # (ok, reason, weight) per source, per fusion
+        if static is None or static[0] is not fr:  # what depends on the fusion tick only
             parts = []
             for n in self._tracks:
                 h = fr.health[n] if fr is not None else {"ok": False, "reason": "missing"}
                 parts.append((n, bool(h["ok"]), str(h["reason"]),
                               float(fr.weights[n]) if fr is not None else 0.0))
-            self._health_of = static = (fr, parts)
+            by_name = {n: (ok, w) for n, ok, _why, w in parts}
+            weights0 = {n: by_name[n][1] for n in self.names}
+            used = [n for n in self.names if by_name[n][0]]
+            self._health_of = static = (fr, parts, weights0, used)
         health: dict[str, dict] = {}
+        rounded = self._rounded
         for (n, ok, why, w), tr in zip(static[1], self._tracks.values()):
             lt = tr.last_t
-            health[n] = {"ok": ok, "reason": why, "weight": w,
-                         "age_s": round(float(t - lt), 3) if math.isfinite(lt) else None}
-        weights = {n: health[n]["weight"] for n in self.names}
+            if math.isfinite(lt):
+                d = float(t - lt)
+                if d == 0.0:
+                    age_s = d  # round(±0.0, 3) is the same zero
+                else:
+                    age_s = rounded.get(d)
+                    if age_s is None:  # round() of a float is deterministic: kept per value
+                        if len(rounded) > 512:
+                            rounded.clear()
+                        age_s = rounded[d] = round(d, 3)
+            else:
+                age_s = None
+            health[n] = {"ok": ok, "reason": why, "weight": w, "age_s": age_s}
+        weights = dict(static[2])  # {n: health[n]["weight"] for n in self.names}
         if not self._started:
             return NavigationEstimate(t, np.zeros(3), np.zeros(2), 0.0, False, math.inf, "none",
                                       weights=weights, health=health, sigma_pos_m=math.inf,
@@ -345,7 +364,7 @@ class Navigator:
         if dr:
             frac = min(1.0, age / nc.dead_reckoning_s)
             scale = 1.0 - (1.0 - nc.slow_speed_fraction) * frac
-        used = [n for n in self.names if health[n]["ok"]]
+        used = static[3]  # the sources whose health is ok
         if dr:
             source = "dead_reckoning"
         elif len(used) == 1:
@@ -354,7 +373,18 @@ class Navigator:
             source = "fused"
         else:
             source = "observer"
-        return NavigationEstimate(
-            t, eta, v_xy, r, not failsafe, age, source,
-            weights=weights, health=health, sigma_pos_m=float(sigma), dead_reckoning=dr,
-            failsafe=failsafe, reason=reason, speed_scale=0.0 if failsafe else scale)
+        return _estimate_of(t, eta, v_xy, r, not failsafe, age, source, weights, health,
+                            float(sigma), dr, failsafe, reason, 0.0 if failsafe else scale)
+
+
+def _estimate_of(t, eta, v_xy, r, valid, age_s, source, weights, health, sigma_pos_m,
+                 dead_reckoning, failsafe, reason, speed_scale) -> NavigationEstimate:
+    """``NavigationEstimate(t, eta, …, speed_scale=…)`` with every field given: the same
+    object (fields, equality, repr, frozen) without the frozen dataclass's one
+    ``object.__setattr__`` per field (one is made per control tick)."""
+    e = object.__new__(NavigationEstimate)
+    e.__dict__.update(t=t, eta=eta, v_xy=v_xy, r=r, valid=valid, age_s=age_s, source=source,
+                      weights=weights, health=health, sigma_pos_m=sigma_pos_m,
+                      dead_reckoning=dead_reckoning, failsafe=failsafe, reason=reason,
+                      speed_scale=speed_scale)
+    return e

@@ -264,7 +264,7 @@ class PassiveObserver:
         x0, x1, x2, x3, x4, x5 = x[:6].tolist()
         c, s = math.cos(x2), math.sin(x2)
         age = self._age
-        return (np.array((x0, x1, x2)), np.array([c * x3 - s * x4, s * x3 + c * x4]), x5,
+        return (x[0:3].copy(), np.array([c * x3 - s * x4, s * x3 + c * x4]), x5,
                 float(age), bool(age >= self.cfg.dead_reckoning_after_s))
 
     def _snapshot(self) -> ObserverState:

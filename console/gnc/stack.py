@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, Callable
 
+import numba
 import numpy as np
 
 from console.config import Config
@@ -234,6 +235,59 @@ def blocked_mask(grid: OccupancyGrid, config: Config) -> np.ndarray:
     return inflate(occ, r_cells)
 
 
+@numba.njit(cache=True)
+def _first_blocked_sample(pts, i0, lookahead, ox, oy, res, blocked, prior_local, projected):
+    """(found, x, y) of :meth:`GNCStack._path_blocked`'s first blocked sample, bit for bit
+    the numpy code it replaced: ``cum = [0, cumsum(hypot(diff(pts[i0:])))]`` (a sequential
+    sum), the points with ``cum <= lookahead`` (a prefix: cum does not decrease, and a NaN
+    stays NaN), then per kept segment the samples ``p + (k / n)·seg`` (k/n as float64
+    division) and their cells ``floor((s - origin) / res)`` tested in order."""
+    m = pts.shape[0] - i0
+    if m < 2:
+        return False, 0.0, 0.0
+    kept = 0
+    cum = 0.0
+    for j in range(m):
+        if j > 0:
+            h = math.hypot(pts[i0 + j, 0] - pts[i0 + j - 1, 0], pts[i0 + j, 1] - pts[i0 + j - 1, 1])
+            cum = h if j == 1 else cum + h
+        if not cum <= lookahead:
+            break
+        kept += 1
+    if kept < 2:
+        return False, 0.0, 0.0
+    nx, ny = blocked.shape[0], blocked.shape[1]
+    q = 0.25 * res
+    for i in range(i0, i0 + kept - 1):
+        ax, ay = pts[i, 0], pts[i, 1]
+        sx, sy = pts[i + 1, 0] - ax, pts[i + 1, 1] - ay
+        n = int(math.ceil(math.hypot(sx, sy) / q))
+        if n < 1:
+            n = 1
+        for k in range(n):
+            f = k / n
+            x = ax + f * sx
+            y = ay + f * sy
+            ci = int(math.floor((x - ox) / res))
+            cj = int(math.floor((y - oy) / res))
+            if 0 <= ci < nx and 0 <= cj < ny and blocked[ci, cj] and not prior_local[ci, cj] \
+                    and not projected[ci, cj]:
+                return True, x, y
+    return False, 0.0, 0.0
+
+
+_WARM = [False]
+
+
+def warmup() -> None:
+    """Compile (or load from numba's disk cache) this module's kernels with the argument
+    types of the stack's calls; the first :class:`GNCStack` of a process does it."""
+    if not _WARM[0]:
+        _WARM[0] = True
+        b = np.zeros((4, 4), dtype=bool)
+        _first_blocked_sample(np.array([[0.0, 0.0], [0.3, 0.1]]), 0, 3.0, 0.0, 0.0, 0.1, b, b, b)
+
+
 class GNCStack:
     """Estimation, map processing, planning, LOS, Dynamic Window and control for one vessel."""
 
@@ -286,6 +340,7 @@ class GNCStack:
         self.zones: tuple[Zone, ...] = ()
         """Keep-out and speed-limit zones (:meth:`set_zones`); kept over missions and resets."""
         self._zone_layers: ZoneLayers | None = None
+        warmup()
         self.reset()
 
     @property
@@ -702,34 +757,27 @@ class GNCStack:
 
     def _path_blocked(self, los: LOSOutput, blocked_local: np.ndarray) -> str:
         """First point of the path ahead (within ``blocked_lookahead_m``) in a sensed obstacle:
-        a cell of ``blocked_local`` outside the inflated prior and the projected areas."""
+        a cell of ``blocked_local`` outside the inflated prior and the projected areas.
+
+        The path from the current segment is cut after the last point whose distance along
+        it is within the lookahead, densified at a quarter cell (segment i sampled at
+        ``p_i + (k / n_i)·seg_i``, k < n_i = max(1, ceil(|seg_i| / (res/4)))) and the samples'
+        cells tested: :func:`_first_blocked_sample`, which does this array for array
+        arithmetic (the same floats) without the whole route's arrays."""
         route = self.route
         if route is None:
             return ""
-        pts = route.points[max(0, los.index):]
-        if len(pts) < 2:
-            return ""
-        seg = np.diff(pts, axis=0)
-        cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
-        keep = cum <= self.config.replan.blocked_lookahead_m
-        pts = pts[keep]
-        if len(pts) < 2:
-            return ""
         g = self.world.grid
-        # densify at a quarter cell and test against the sensed obstacles, locally inflated
-        seg = np.diff(pts, axis=0)
-        n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / (0.25 * g.resolution)).astype(int))
-        seg_of = np.repeat(np.arange(len(seg)), n)  # sample k of segment i: pts[i] + k/n[i] seg[i]
-        k = np.arange(seg_of.size) - np.repeat(np.cumsum(n) - n, n)
-        samples = pts[seg_of] + (k / n[seg_of])[:, None] * seg[seg_of]
-        cells = g.world_to_cell(samples)
-        inb = g.in_bounds(cells)
-        cells = cells[inb]
-        ci, cj = cells[:, 0], cells[:, 1]
-        hit = blocked_local[ci, cj] & ~self.world.prior_local[ci, cj] & ~self.world.projected[ci, cj]
-        if hit.any():
-            p = samples[inb][np.argmax(hit)]
-            return f"path ahead blocked at ({p[0]:.2f}, {p[1]:.2f})"
+        pts = route.points
+        if pts.dtype != np.float64 or not pts.flags.c_contiguous:
+            pts = np.ascontiguousarray(pts, dtype=float)
+        ox, oy = g.origin
+        found, px, py = _first_blocked_sample(
+            pts, max(0, los.index), float(self.config.replan.blocked_lookahead_m), float(ox),
+            float(oy), float(g.resolution), blocked_local, self.world.prior_local,
+            self.world.projected)
+        if found:
+            return f"path ahead blocked at ({px:.2f}, {py:.2f})"
         return ""
 
     def _replan_reason(self, t: float, los: LOSOutput, sensed_blocked: np.ndarray | None) -> str:
@@ -1419,7 +1467,8 @@ class GNCStack:
         self._v_ref = self.ref.update(v_cmd, dt)
         tau = self.controller.update(self._v_ref, psi_d, nav.eta, nav.v_xy, nav.r)
         f = self.allocator.allocate(tau)
-        if not (math.isfinite(f[0]) and math.isfinite(f[1]) and math.isfinite(f[2])):
+        f0, f1, f2 = f.tolist()
+        if not (math.isfinite(f0) and math.isfinite(f1) and math.isfinite(f2)):
             f = np.zeros(3)
         self._tau = tau
         self._tau_applied = self.allocator.T @ f  # what the thrusters are asked for (saturated)

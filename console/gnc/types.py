@@ -89,6 +89,19 @@ class Scan:
         return cls(ranges, float(t), float(lidar.mount_angle_rad),
                    blind=blind_radians(lidar.blind_sectors_deg))
 
+    @classmethod
+    def of_parts(cls, ranges: np.ndarray, t: float, start_rad: float, increment_rad: float,
+                 blind: tuple[tuple[float, float], ...]) -> Scan:
+        """``Scan(ranges, t, start_rad, increment_rad, blind)`` for a producer that already
+        has every field in its final form — ``ranges`` a 1-D float64 array, ``t``,
+        ``start_rad`` and ``increment_rad`` floats, ``blind`` a tuple of float pairs — without
+        the frozen dataclass's per-field ``object.__setattr__`` and ``__post_init__``'s
+        conversions (which would leave these values as they are)."""
+        sc = object.__new__(cls)
+        sc.__dict__.update(ranges=ranges, t=t, start_rad=start_rad, increment_rad=increment_rad,
+                           blind=blind)
+        return sc
+
     def __repr__(self) -> str:
         return (f"Scan(n={self.n}, returns={int(self.valid.sum())}, t={self.t!r}, "
                 f"start_rad={self.start_rad!r}, increment_rad={self.increment_rad!r}"

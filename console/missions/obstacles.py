@@ -275,8 +275,17 @@ class ObstacleWorld:
             pos = np.array([o.position(t) for o in obs]).reshape(-1, 2)
             if not moving:
                 self._static_pos[which] = pos
-        segs = edges + np.tile(pos[eown], 2) if len(edges) else edges
-        circ = np.column_stack([pos[cown], rad]) if len(rad) else np.zeros((0, 3))
+        if len(edges):  # edges + np.tile(pos[eown], 2): each edge's both ends moved
+            q = pos[eown]
+            segs = edges + np.concatenate((q, q), axis=1)
+        else:
+            segs = edges
+        if len(rad):  # np.column_stack([pos[cown], rad])
+            circ = np.empty((len(rad), 3))
+            circ[:, :2] = pos[cown]
+            circ[:, 2] = rad
+        else:
+            circ = np.zeros((0, 3))
         return segs, circ
 
     # ------------------------------------------------------------------ distance

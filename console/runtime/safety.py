@@ -359,10 +359,13 @@ class SafetyMonitor:
         v = np.zeros(2)
         psi = 0.0
         zone = OK
+        vx = vy = 0.0
         if valid:
             v = np.asarray(nav.v_xy, dtype=float)[:2]
             psi = float(nav.eta[2])
-            if not (v.shape == (2,) and math.isfinite(v[0]) and math.isfinite(v[1])) \
+            if v.shape == (2,):
+                vx, vy = v.tolist()
+            if not (v.shape == (2,) and math.isfinite(vx) and math.isfinite(vy)) \
                     or not math.isfinite(psi):
                 valid = False
         if valid and cfg.collision_monitor:
@@ -373,9 +376,8 @@ class SafetyMonitor:
                 c, s = math.cos(psi), math.sin(psi)
                 m = self.mass_kg  # the acceleration the command asks for, world frame
                 has_acc, ax, ay = True, (c * tx - s * ty) / m, (s * tx + c * ty) / m
-            eta = np.asarray(nav.eta, dtype=float)
-            clr, at = self._predicted(float(eta[0]), float(eta[1]), float(v[0]), float(v[1]), t,
-                                      has_acc, ax, ay)
+            ex, ey = np.asarray(nav.eta, dtype=float)[:2].tolist()
+            clr, at = self._predicted(ex, ey, vx, vy, t, has_acc, ax, ay)
             ms = (time.perf_counter() - t0) * 1e3
             self._monitor_ms_sum += ms
             self._monitor_n += 1
