@@ -627,7 +627,8 @@ def _regroup_kernel(px, py, lab0, cx, cy, rad, margin, min_points):
                 nxt += 1
         flags[lj] = True
     out = np.ones(nxt, dtype=np.bool_)
-    out[:L] = flags
+    for lj in range(L):  # not out[:L] = flags: numba compiles that slice assignment's
+        out[lj] = flags[lj]  # shape-error message (str/repr of tuples), ~8 s on a fresh cache
     return lab, out
 
 
