@@ -244,3 +244,37 @@ def test_the_writer_thread_hands_the_rest_to_the_main_thread_at_close(tmp_path):
     _meta, msgs = _messages(path, "/commands")
     assert [m["args"]["i"] for m in msgs] == list(range(5))
     ring.close()
+
+
+def test_ctrl_c_at_the_terminal_leaves_a_finished_file_with_the_writer_process(tmp_path):
+    """Ctrl-C reaches the whole foreground process group: the writer process used to die of
+    it, so the parent's close found no writer and the file had no summary. It now ignores
+    SIGINT and finishes the file the parent closes (session 14 review)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "c.mcap"
+    env = dict(os.environ, USV_RECORDER_WRITER="process")
+    p = subprocess.Popen([sys.executable, "-m", "console", "run", "open-water", "--realtime",
+                          "--record", str(out)], env=env, start_new_session=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not (out.exists() and out.stat().st_size > 20_000):  # under way, writing
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() - t0 < 120, "the recording never grew"
+            time.sleep(0.2)
+        time.sleep(1.0)
+        os.killpg(p.pid, signal.SIGINT)  # what the terminal sends on Ctrl-C
+        _o, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130 and "interrupted" in err, err[-2000:]
+    with open(out, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None, err[-2000:]
+    counts = summary.statistics.channel_message_counts
+    assert sum(counts.values()) > 100, counts

@@ -769,8 +769,10 @@ class GNCStack:
             return ""
         g = self.world.grid
         pts = route.points
-        if pts.dtype != np.float64 or not pts.flags.c_contiguous:
-            pts = np.ascontiguousarray(pts, dtype=float)
+        if pts.dtype != np.float64 or not pts.flags.c_contiguous or not pts.flags.writeable:
+            # the one signature warmup() compiled (a read-only array would compile another,
+            # ~0.9 s, inside a guidance tick)
+            pts = np.require(pts, np.float64, ("C", "W"))
         ox, oy = g.origin
         found, px, py = _first_blocked_sample(
             pts, max(0, los.index), float(self.config.replan.blocked_lookahead_m), float(ox),

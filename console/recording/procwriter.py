@@ -910,6 +910,14 @@ def child_main(fd: int, w: Any) -> int:
     over and its process waits for the file, so the last of the work need not give way to
     every other job on a busy machine.  (Linux's nice is per thread; elsewhere ``os.nice``
     lowers the whole process and the hand-over changes nothing.)"""
+    # Ctrl-C at the terminal reaches the whole process group: the parent closes the
+    # recording on it (KeyboardInterrupt), so the writer must live on to finish the file
+    import signal
+
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except (ValueError, OSError):  # not the main thread / no signals here
+        pass
     ring = Ring.attach(fd)
     hdr = ring.hdr
     hdr[PID] = os.getpid()
@@ -1092,10 +1100,13 @@ class _Child:
             fin = getattr(rec._writer, "_Writer__finalize_chunk", None)
             if fin is not None:
                 fin()
-            rec._file.flush()
-            rec._file.close()
         except Exception:  # noqa: BLE001 - nobody to tell
             pass
+        finally:  # what the file object buffers reaches the disk (os._exit flushes nothing)
+            try:
+                rec._file.close()
+            except Exception:  # noqa: BLE001
+                pass
         self.publish()
         hdr[STATUS] = ST_GONE
         return 1
