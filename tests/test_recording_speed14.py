@@ -257,8 +257,11 @@ def test_ctrl_c_at_the_terminal_leaves_a_finished_file_with_the_writer_process(t
 
     out = tmp_path / "c.mcap"
     env = dict(os.environ, USV_RECORDER_WRITER="process")
+    # SIGINT as a terminal's shell leaves it: a test run started in the background (CI)
+    # inherits it ignored, and Python then installs no KeyboardInterrupt handler
     p = subprocess.Popen([sys.executable, "-m", "console", "run", "open-water", "--realtime",
                           "--record", str(out)], env=env, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         t0 = time.monotonic()
