@@ -65,3 +65,26 @@ def live_api_client(scenario: str = "open-water"):
     finally:
         rt.shutdown()
     assert not rt.running
+
+
+def masked_messages(path):
+    """(topic, log time, sequence, data) of every message of an MCAP file in file order; the
+    wall-clock parts masked (the planner's ms in event texts, the start time in /config):
+    what two writers of the same run must agree on."""
+    import json
+    import re
+
+    from mcap.reader import make_reader
+
+    out = []
+    with open(path, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
+            d = m.data
+            if ch.topic in ("/events", "/log"):
+                d = re.sub(rb"\d+\.\d ms", b"X ms", d)
+            elif ch.topic == "/config":
+                j = json.loads(d)
+                j["recorder"].pop("started_unix_s")
+                d = json.dumps(j).encode()
+            out.append((ch.topic, m.log_time, m.sequence, d))
+    return out

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("mcap")
+from _helpers import masked_messages as _masked  # noqa: E402
 from _helpers import sim_loop  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
@@ -385,21 +386,6 @@ def test_cli_record(tmp_path):
 
 
 # ------------------------------------------------------------------ the writer process
-def _masked(path):
-    """(topic, log time, sequence, data) of every message in file order; the wall-clock
-    parts masked (the planner's ms in event texts, the start time in /config)."""
-    out = []
-    with open(path, "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
-            d = m.data
-            if ch.topic in ("/events", "/log"):
-                d = re.sub(rb"\d+\.\d ms", b"X ms", d)
-            elif ch.topic == "/config":
-                j = json.loads(d)
-                j["recorder"].pop("started_unix_s")
-                d = json.dumps(j).encode()
-            out.append((ch.topic, m.log_time, m.sequence, d))
-    return out
 
 
 def test_the_writer_process_writes_what_the_thread_writes(recorded, tmp_path, monkeypatch):

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import re
 import textwrap
 import threading
 from dataclasses import replace
@@ -15,6 +14,7 @@ from dataclasses import replace
 import pytest
 
 pytest.importorskip("mcap")
+from _helpers import masked_messages as _masked  # noqa: E402
 from _helpers import sim_loop  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
@@ -31,20 +31,6 @@ def _short(t: float = 6.0):
     return replace(load_scenario("thesis-7.2-sim-obstacle", profile="default"), time_limit_s=t)
 
 
-def _masked(path):
-    """(topic, log time, sequence, data) of every message, the wall-clock parts masked."""
-    out = []
-    with open(path, "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
-            d = m.data
-            if ch.topic in ("/events", "/log"):
-                d = re.sub(rb"\d+\.\d ms", b"X ms", d)
-            elif ch.topic == "/config":
-                j = json.loads(d)
-                j["recorder"].pop("started_unix_s")
-                d = json.dumps(j).encode()
-            out.append((ch.topic, m.log_time, m.sequence, d))
-    return out
 
 
 def _messages(path, topic):
