@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["inflate", "distance_field"]
+__all__ = ["inflate", "inflate_into", "distance_field"]
 
 _EPS = 1e-9
 """Slack for the radius comparison: the transform returns sqrt(integer), so a cell at exactly
@@ -74,6 +74,37 @@ def _stamp(mask, half, out):
                     out[ii, jj] = True
 
 
+@numba.njit(cache=True)
+def _stamp_runs(mask, half, out):
+    """:func:`_stamp` by runs: for a run of True cells ``j_a..j_b`` of a mask row, the union
+    of the discs' row intervals ``[j − h, j + h]`` over the run is the one interval
+    ``[j_a − h, j_b + h]`` (they overlap: consecutive centres, h >= 0), so each disc row is
+    written once per run instead of once per cell — the same cells. ``out`` may be a view
+    (a window of a larger array): cells are only ever set to True."""
+    nx, ny = mask.shape
+    R = half.shape[0] // 2
+    for i in range(nx):
+        j = 0
+        while j < ny:
+            if not mask[i, j]:
+                j += 1
+                continue
+            ja = j
+            while j + 1 < ny and mask[i, j + 1]:
+                j += 1
+            jb = j
+            for k in range(half.shape[0]):
+                ii = i + k - R
+                if ii < 0 or ii >= nx:
+                    continue
+                h = half[k]
+                j0 = ja - h if ja - h > 0 else 0
+                j1 = jb + h + 1 if jb + h + 1 < ny else ny
+                for jj in range(j0, j1):
+                    out[ii, jj] = True
+            j += 1
+
+
 _STAMP_FACTOR = 16
 """Stamp when occupied cells × (2R + 1)² <= this × all cells, else the transform (a stamped
 cell costs ~1 ns, the transform ~50 ns per cell of the array)."""
@@ -97,9 +128,33 @@ def inflate(occupied: np.ndarray, radius_cells: float) -> np.ndarray:
     if R <= _STAMP_MAX_R and (2 * R + 1) ** 2 * n <= _STAMP_FACTOR * mask.size:
         half, _ = _disc_rows(r)
         out = np.zeros(mask.shape, dtype=bool)
-        _stamp(np.ascontiguousarray(mask), half, out)
+        _stamp_runs(np.ascontiguousarray(mask), half, out)
         return out
     return _edt(mask) <= r + _EPS
+
+
+def inflate_into(occupied: np.ndarray, radius_cells: float, out: np.ndarray) -> None:
+    """``out |= inflate(occupied, radius_cells)`` (``out`` a bool array of the mask's shape,
+    e.g. a window of a map-sized buffer): a sparse mask is stamped straight into ``out``,
+    without inflate's new array and the or over the window."""
+    mask = _as_mask(occupied)
+    r = float(radius_cells)
+    if not math.isfinite(r) or r < 0:
+        raise ValueError(f"inflation radius must be finite and >= 0 cells, got {radius_cells!r}")
+    if out.shape != mask.shape or out.dtype != np.bool_:
+        raise ValueError(f"out must be a bool array of shape {mask.shape}")
+    if r == 0 or mask.size == 0:
+        out |= mask
+        return
+    n = int(np.count_nonzero(mask))
+    if not n:
+        return
+    R = math.floor(r + _EPS)
+    if R <= _STAMP_MAX_R and (2 * R + 1) ** 2 * n <= _STAMP_FACTOR * mask.size:
+        half, _ = _disc_rows(r)
+        _stamp_runs(np.ascontiguousarray(mask), half, out)
+        return
+    out |= _edt(mask) <= r + _EPS
 
 
 def distance_field(occupied: np.ndarray, resolution: float) -> np.ndarray:

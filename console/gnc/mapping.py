@@ -30,7 +30,7 @@ from scipy.ndimage import distance_transform_edt
 
 from console.config import Config
 from console.gnc.grid import OCCUPIED_THRESHOLD, OccupancyGrid
-from console.gnc.inflate import inflate
+from console.gnc.inflate import _disc_rows, _stamp_runs, inflate, inflate_into
 from console.gnc.types import Scan
 
 
@@ -85,10 +85,40 @@ def _trace_beams(x0, y0, c, s, reach, valid, step, k_max, ox, oy, res, sensor, v
                 valid[b] = False
                 break
             if lidar_update:
-                if sensor[ix, iy] > 50:
-                    freed += 1
-                sensor[ix, iy] = 0
+                v = sensor[ix, iy]
+                if v != 0:  # a free cell stays as it is: no store (most samples, ~2x faster)
+                    if v > 50:
+                        freed += 1
+                    sensor[ix, iy] = 0
     return freed, vhits
+
+
+@numba.njit(cache=True)
+def _beam_reach(ranges, seen, r_min, r_max, valid, reach):
+    """Per beam, :meth:`WorldModel.insert_scan`'s numpy prelude in one pass: ``valid =
+    isfinite(r) & (r >= r_min) & (r <= r_max) & seen`` (``Scan.within`` and ``seen``) and
+    ``reach = where(valid, r, r_max)`` with ``reach[~seen] = 0`` (a blind beam says nothing).
+    Comparisons and copies only: the same bits."""
+    for b in range(ranges.shape[0]):
+        r = ranges[b]
+        ok = seen[b] and np.isfinite(r) and r >= r_min and r <= r_max
+        valid[b] = ok
+        if ok:
+            reach[b] = r
+        elif seen[b]:
+            reach[b] = r_max
+        else:
+            reach[b] = 0.0
+
+
+@numba.njit(cache=True)
+def _occupied_box(prior_occ, sensor, virtual, i0, i1, j0, j1, threshold, out):
+    """``out[c] = prior_occ[c] | (sensor[c] > threshold) | virtual[c]`` for the cells c of
+    [i0, i1) x [j0, j1): :meth:`WorldModel.occupied_view`'s copy of the prior and the or of
+    the sensed cells in one pass (booleans: the same cells)."""
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            out[i, j] = prior_occ[i, j] or sensor[i, j] > threshold or virtual[i, j]
 
 
 @numba.njit(cache=True)
@@ -156,6 +186,26 @@ def _project(ox, oy, res, i0, i1, j0, j1, p0x, p0y, dx, dy, L2, r, out):
 
 
 _WARM = [False]
+_NO_CELLS = np.zeros((1, 1), dtype=bool)
+"""The kernels' stand-in for a virtual layer when there is none (never read or written)."""
+
+
+def _valid_reach(scan: Scan, r_min: float, r_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """``valid = scan.within(r_min, r_max) & scan.seen`` and each beam's ``reach`` (its return
+    where valid, ``r_max`` for a seen beam without one, 0 for a blind beam): the kernel
+    :func:`_beam_reach` for float64 ranges, the numpy expressions otherwise (another dtype
+    compares in its own precision there)."""
+    ranges, seen = scan.ranges, scan.seen
+    if ranges.dtype == np.float64 and ranges.ndim == 1 and seen.dtype == np.bool_ \
+            and seen.shape == ranges.shape:
+        valid = np.empty(ranges.shape[0], dtype=np.bool_)
+        reach = np.empty(ranges.shape[0])
+        _beam_reach(ranges, seen, float(r_min), float(r_max), valid, reach)
+        return valid, reach
+    valid = scan.within(r_min, r_max) & seen
+    reach = np.where(valid, ranges, r_max)  # no return: free out to max range
+    reach[~seen] = 0.0  # a blind beam (6.6.3) says nothing: no clearing, no mark
+    return valid, reach
 
 
 def region_mask(grid: OccupancyGrid, polygons) -> np.ndarray:
@@ -273,6 +323,16 @@ class WorldModel:
                        np.zeros(1, dtype=np.bool_), 0.0, 0.0, 1.0,
                        np.zeros((1, 1), dtype=np.int8), cell, 0.0)
             _decay_hits(np.zeros((1, 1), dtype=np.int8), cell, 0, 1, 0, 1, OCCUPIED_THRESHOLD, 0.0)
+            seen = np.ones(1, dtype=np.bool_)
+            seen.setflags(write=False)  # as Scan.seen is
+            _beam_reach(one, seen, 0.0, 1.0, np.zeros(1, dtype=np.bool_), np.zeros(1))
+            half = _disc_rows(1.0)[0]  # read-only, as inflate passes it
+            m2 = np.ones((2, 2), dtype=np.bool_)
+            _stamp_runs(m2, half, np.zeros((2, 2), dtype=np.bool_))  # inflate's new array
+            _stamp_runs(m2, half, np.zeros((3, 3), dtype=np.bool_)[:2, :2])  # a window of a buffer
+            _occupied_box(np.zeros((1, 1), dtype=np.bool_), np.zeros((1, 1), dtype=np.int8),
+                          np.zeros((1, 1), dtype=np.bool_), 0, 1, 0, 1, OCCUPIED_THRESHOLD,
+                          np.zeros((1, 1), dtype=np.bool_))
             _WARM[0] = True
         self.config = config
         self.prior_version = -1
@@ -312,6 +372,8 @@ class WorldModel:
         self._occ_buf: np.ndarray | None = None  # occupied_view's buffer
         self._occ_box: tuple[int, int, int, int] | None = None
         self._occ_version = -1
+        self._sensed_at = -1
+        """The :attr:`version` at which :meth:`insert_scan` left a sensed cell (-1: none known)."""
         self._near: dict[float, np.ndarray] = {}
         # built with the map, not in the first guidance tick that needs them (the tracker's
         # first scan, the first plan): whole-map transforms
@@ -446,17 +508,15 @@ class WorldModel:
         c, s = scan.trig(pose[2])  # cos/sin of scan.angles(pose[2]), shared per scan
         # the hull hides the LIDAR's own surroundings (ch. 6.6.3: min range = hull radius)
         r_min = max(lc.range_min_m, cfg.vessel.hull_radius_m)
-        valid = scan.within(r_min, lc.range_max_m) & scan.seen
-        reach = np.where(valid, ranges, lc.range_max_m)  # no return: free out to max range
-        reach[~scan.seen] = 0.0  # a blind beam (6.6.3) says nothing: no clearing, no mark
+        valid, reach = _valid_reach(scan, r_min, lc.range_max_m)
 
         # samples along every beam at half a cell, up to (not into) the hit cell; LidarUpdate
         # frees them, and a virtual cell met on the way is drawn and ends the beam there
         step = 0.5 * res
         k_max = int(np.ceil(lc.range_max_m / step))
         use_virtual = virtual_mask is not None
-        vmask = virtual_mask if use_virtual else np.zeros((1, 1), dtype=bool)
-        new_virtual = np.zeros_like(self.virtual) if use_virtual else np.zeros((1, 1), dtype=bool)
+        vmask = virtual_mask if use_virtual else _NO_CELLS  # not read without use_virtual
+        new_virtual = np.zeros_like(self.virtual) if use_virtual else _NO_CELLS  # nor written
         moving = (np.zeros(scan.n, dtype=np.bool_) if dynamic is None
                   else np.ascontiguousarray(dynamic, dtype=np.bool_))
         freed, vhits = _trace_beams(float(pose[0]), float(pose[1]), c, s, reach, valid, step, k_max,
@@ -482,6 +542,9 @@ class WorldModel:
             _decay_hits(self.sensor, self.sensor_t, b[0], b[1], b[2], b[3],
                         OCCUPIED_THRESHOLD, float(t - cfg.map.hit_decay_s))
         self.version += 1
+        # a cell marked now is a hit until the next write (the decay above spares it: its
+        # time is t), and every drawn virtual cell is in the new layer: any_sensed is True
+        self._sensed_at = self.version if (hits or vhits) else -1
         return ScanStats(int(hits), freed, vhits)
 
     def virtual_returns(self, pose: np.ndarray, scan: Scan, virtual_mask: np.ndarray) -> np.ndarray:
@@ -523,6 +586,8 @@ class WorldModel:
         """``sensed().any()``, looking only at the cells the sensors can have marked."""
         if self._sbox is None:
             return False
+        if self._sensed_at == self.version:  # the last scan marked a hit (insert_scan)
+            return True
         return bool(self._sensed_in(*self._sbox_slices()).any())
 
     @property
@@ -552,11 +617,13 @@ class WorldModel:
             self._occ_version = -1
         if self._occ_version != self.version:
             b = self._occ_box
-            if b is not None:
+            nb = self._sbox
+            if b is not None and b != nb:  # the same box is drawn again whole below
                 buf[b[0]:b[1], b[2]:b[3]] = self._prior_occ[b[0]:b[1], b[2]:b[3]]
-            b = self._occ_box = self._sbox
-            if b is not None:
-                buf[b[0]:b[1], b[2]:b[3]] |= self._sensed_in(slice(b[0], b[1]), slice(b[2], b[3]))
+            b = self._occ_box = nb
+            if b is not None:  # prior | sensed over the box, one pass
+                _occupied_box(self._prior_occ, self.sensor, self.virtual, b[0], b[1], b[2], b[3],
+                              OCCUPIED_THRESHOLD, buf)
             self._occ_version = self.version
         return buf
 
@@ -651,7 +718,7 @@ class WorldModel:
         sx, sy = self._window(center_xy, self.config.map.local_range_m + r * self.grid.resolution)
         sub = self._sensed_in(sx, sy)
         if sub.any():
-            buf[sx, sy] |= inflate(sub, r)
+            inflate_into(sub, r, buf[sx, sy])  # buf[sx, sy] |= inflate(sub, r)
             dirty.append((sx, sy))
         if self._proj_any:  # already grown
             for wx, wy in self._proj_boxes:

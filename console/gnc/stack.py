@@ -276,6 +276,38 @@ def _first_blocked_sample(pts, i0, lookahead, ox, oy, res, blocked, prior_local,
     return False, 0.0, 0.0
 
 
+@numba.njit(cache=True)
+def _scan_returns(ranges, seen, r_min, r_max, c, s, x0, y0):
+    """(idx, pts) of :meth:`GNCStack._track_scan`: the beams ``idx`` with ``scan.within(r_min,
+    r_max) & scan.seen`` (ascending) and their world points, ``Scan.points(pose, ok)``'s
+    ``x0 + r·cos``, ``y0 + r·sin`` (one product and one sum each, no FMA), in one pass
+    instead of eight numpy calls."""
+    n = ranges.shape[0]
+    idx = np.empty(n, dtype=np.int64)
+    m = 0
+    for b in range(n):
+        r = ranges[b]
+        if seen[b] and np.isfinite(r) and r >= r_min and r <= r_max:
+            idx[m] = b
+            m += 1
+    pts = np.empty((m, 2))
+    for a in range(m):
+        b = idx[a]
+        r = ranges[b]
+        pts[a, 0] = x0 + r * c[b]
+        pts[a, 1] = y0 + r * s[b]
+    return idx[:m], pts
+
+
+@numba.njit(cache=True)
+def _mark_near(pts, idx, px, py, limit, dyn):
+    """``dyn[idx[hypot(pts − (px, py)) <= limit]] = True`` (np.hypot and libm's hypot are
+    the same function): the returns on a tracked mover."""
+    for a in range(pts.shape[0]):
+        if np.hypot(pts[a, 0] - px, pts[a, 1] - py) <= limit:
+            dyn[idx[a]] = True
+
+
 _WARM = [False]
 
 
@@ -286,6 +318,28 @@ def warmup() -> None:
         _WARM[0] = True
         b = np.zeros((4, 4), dtype=bool)
         _first_blocked_sample(np.array([[0.0, 0.0], [0.3, 0.1]]), 0, 3.0, 0.0, 0.0, 0.1, b, b, b)
+        one = np.ones(1)
+        seen = np.ones(1, dtype=np.bool_)
+        seen.setflags(write=False)  # as Scan.seen is
+        idx, pts = _scan_returns(one, seen, 0.0, 2.0, one, one, 0.0, 0.0)
+        _mark_near(pts, idx, 0.0, 0.0, 1.0, np.zeros(1, dtype=np.bool_))
+
+
+def _returns_of(scan: Scan, pose: np.ndarray, r_min: float, r_max: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(idx, pts): the beams with ``scan.within(r_min, r_max) & scan.seen`` and their world
+    points ``scan.points(pose, ok)`` — the kernel :func:`_scan_returns` for float64 ranges
+    and pose, numpy otherwise (another dtype has its own arithmetic there)."""
+    r = scan.ranges
+    if r.dtype == np.float64 and r.ndim == 1 and isinstance(pose, np.ndarray) \
+            and pose.dtype == np.float64 and pose.shape == (3,):
+        c, s = scan.trig(pose[2])
+        seen = scan.seen
+        if c.dtype == np.float64 and s.dtype == np.float64 and seen.shape == r.shape:
+            return _scan_returns(r, seen, float(r_min), float(r_max), c, s,
+                                 float(pose[0]), float(pose[1]))
+    ok = scan.within(r_min, r_max) & scan.seen
+    return np.nonzero(ok)[0], scan.points(pose, ok)
 
 
 class GNCStack:
@@ -827,9 +881,7 @@ class GNCStack:
         the beams that hit a tracked *moving* obstacle (kept out of the static map)."""
         cfg = self.config
         n = scan.n
-        ok = scan.within(cfg.lidar.range_min_m, cfg.lidar.range_max_m) & scan.seen
-        idx = np.nonzero(ok)[0]
-        pts = scan.points(pose, ok)
+        idx, pts = _returns_of(scan, pose, cfg.lidar.range_min_m, cfg.lidar.range_max_m)
         psi = float(pose[2])
         blind = tuple((psi + a, psi + b) for a, b in scan.blind)
         self.tracks = self.tracker.update(
@@ -843,8 +895,8 @@ class GNCStack:
         dyn = np.zeros(n, dtype=bool)
         tol = cfg.tracking.static_tolerance_m + cfg.map.local_inflation_m
         for tr in movers:
-            d = np.hypot(pts[:, 0] - tr.position[0], pts[:, 1] - tr.position[1])
-            dyn[idx[d <= tr.radius + tol]] = True
+            (px, py) = tr.position.tolist()
+            _mark_near(pts, idx, px, py, float(tr.radius + tol), dyn)
         return dyn
 
     def movers(self, t: float) -> np.ndarray:

@@ -775,6 +775,54 @@ def _regroup_kernel(px, py, lab0, cx, cy, rad, margin, min_points):
 _WARM = [False]
 
 
+@numba.njit(cache=True, error_model="numpy")  # x / 0 is inf or NaN, as in numpy
+def _gate_kernel(zc, x, P, r2, gate, big, cost):
+    """``cost[i, j]``: the squared Mahalanobis distance of cluster j from track i's predicted
+    position where it passes the gate, ``big`` elsewhere (NaN too) — the update's numpy
+    expressions element by element, in their order (``nu = zc − x``, ``S = P[:2, :2] + r2·I``,
+    ``det = s00·s11 − s01·s01``, ``(s11·nu0² − 2·s01·nu0·nu1 + s00·nu1²) / det``; a square is
+    ``v·v``; no FMA), so the same floats."""
+    for i in range(x.shape[0]):
+        x0 = x[i, 0]
+        x1 = x[i, 1]
+        p00 = P[i, 0, 0]
+        p11 = P[i, 1, 1]
+        s01 = P[i, 0, 1]
+        for j in range(zc.shape[0]):
+            nu0 = zc[j, 0] - x0
+            nu1 = zc[j, 1] - x1
+            s00 = p00 + r2[j]
+            s11 = p11 + r2[j]
+            det = s00 * s11 - s01 * s01
+            d2 = (s11 * (nu0 * nu0) - 2.0 * s01 * nu0 * nu1 + s00 * (nu1 * nu1)) / det
+            cost[i, j] = d2 if d2 <= gate else big
+
+
+def _gate_costs(zc: np.ndarray, x: np.ndarray, P: np.ndarray, r2: np.ndarray,
+                gate: float) -> np.ndarray:
+    """(n, m) gated assignment costs (:func:`_gate_kernel`): one call instead of ~14 small
+    numpy ones per scan. Arrays of another dtype take the numpy expressions."""
+    if zc.dtype == np.float64 and x.dtype == np.float64 and P.dtype == np.float64 \
+            and r2.dtype == np.float64:
+        cost = np.empty((x.shape[0], zc.shape[0]))
+        _gate_kernel(np.ascontiguousarray(zc), np.ascontiguousarray(x), np.ascontiguousarray(P),
+                     np.ascontiguousarray(r2), float(gate), _BIG, cost)
+        return cost
+    return _gate_costs_numpy(zc, x, P, r2, gate)
+
+
+def _gate_costs_numpy(zc, x, P, r2, gate):
+    """The numpy expressions :func:`_gate_kernel` stands for (the reference)."""
+    nu = zc[None, :, :] - x[:, None, :2]
+    s00 = P[:, 0, 0][:, None] + r2[None, :]
+    s11 = P[:, 1, 1][:, None] + r2[None, :]
+    s01 = P[:, 0, 1][:, None]
+    det = s00 * s11 - s01 * s01
+    d2 = (s11 * nu[..., 0] ** 2 - 2.0 * s01 * nu[..., 0] * nu[..., 1]
+          + s00 * nu[..., 1] ** 2) / det
+    return np.where(d2 <= gate, d2, _BIG)
+
+
 def _warm_kernels() -> None:
     """Compile (or load from numba's cache) the kernels that run only once tracks are
     confirmed, with the argument types of the tracker's calls, when the first tracker is
@@ -794,6 +842,8 @@ def _warm_kernels() -> None:
     _edge_kernel(z, z, np.ones(1, dtype=np.bool_), z, z, z, z, 0.0, 0.0,
                  np.zeros(1, dtype=np.bool_))
     _circle_kernel(np.zeros((1, 3)), np.zeros((1, 2)), i1, np.zeros((1, 2)), z, z)
+    _gate_kernel(np.zeros((1, 2)), np.zeros((1, 4)), np.zeros((1, 4, 4)), z, 1.0, _BIG,
+                 np.zeros((1, 1)))
     _WARM[0] = True
 
 # ------------------------------------------------------------------------------ tracker
@@ -913,14 +963,7 @@ class ObstacleTracker:
             r2 = (cfg.measurement_std_m * np.where(cut, cfg.occluded_noise_factor, 1.0)) ** 2
             self.cut = cut
         if n and m:
-            nu = zc[None, :, :] - self._x[:, None, :2]
-            s00 = self._P[:, 0, 0][:, None] + r2[None, :]
-            s11 = self._P[:, 1, 1][:, None] + r2[None, :]
-            s01 = self._P[:, 0, 1][:, None]
-            det = s00 * s11 - s01 * s01
-            d2 = (s11 * nu[..., 0] ** 2 - 2.0 * s01 * nu[..., 0] * nu[..., 1]
-                  + s00 * nu[..., 1] ** 2) / det
-            cost = np.where(d2 <= self.gate, d2, _BIG)
+            cost = _gate_costs(zc, self._x, self._P, r2, self.gate)
             rows_all, cols_all = [], []
             free_cols = np.ones(m, dtype=bool)
             for stage in (self._conf, ~self._conf):  # confirmed tracks choose first
