@@ -18,6 +18,8 @@ import numpy as np
 from console.config import ControlConfig, VesselConfig
 from console.gnc.angles import rot3, ssa
 
+_F64 = np.dtype(np.float64)
+
 __all__ = [
     "ReferenceFilter",
     "thrust_matrix",
@@ -46,6 +48,8 @@ class ReferenceFilter:
         self.dim = int(dim)
         self._y: list[float] = [0.0] * self.dim
         """y as floats (an array is made for each caller)."""
+        self._dt = math.nan  # the last dt and its (a, 1 − a); NaN matches no dt
+        self._ab = (math.nan, math.nan)
 
     def reset(self, value: np.ndarray | None = None) -> None:
         """Set the filter state to ``value`` (e.g. the current velocity estimate), or zero."""
@@ -63,9 +67,14 @@ class ReferenceFilter:
         """Advance by ``dt`` [s] with input ``u`` held over the step; returns y (a copy)."""
         if dt < 0:
             raise ValueError(f"dt must be >= 0, got {dt}")
-        u = np.asarray(u, dtype=float).reshape(self.dim)
-        a = math.exp(-self.cutoff_rad_s * dt)
-        b = 1.0 - a  # element by element: the same arithmetic as a·y + (1 − a)·u on arrays
+        if type(u) is not np.ndarray or u.dtype != _F64 or u.shape != (self.dim,):
+            u = np.asarray(u, dtype=float).reshape(self.dim)
+        if dt == self._dt:  # exp of the same dt (the control period, tick after tick)
+            a, b = self._ab
+        else:
+            a = math.exp(-self.cutoff_rad_s * dt)
+            b = 1.0 - a  # element by element: the same arithmetic as a·y + (1 − a)·u on arrays
+            self._dt, self._ab = dt, (a, b)
         self._y = ys = [a * yi + b * xi for yi, xi in zip(self._y, u.tolist())]
         return np.array(ys, dtype=float)
 
@@ -106,7 +115,9 @@ class ThrustAllocator:
 
     def allocate(self, tau_body: np.ndarray) -> np.ndarray:
         """Thruster forces f (3,) [N] for the body-frame generalised force τ = [X, Y, N]."""
-        tau = np.asarray(tau_body, dtype=float).reshape(3)
+        tau = tau_body
+        if type(tau) is not np.ndarray or tau.dtype != _F64 or tau.shape != (3,):
+            tau = np.asarray(tau_body, dtype=float).reshape(3)
         t0, t1, t2 = tau.tolist()
         if not (math.isfinite(t0) and math.isfinite(t1) and math.isfinite(t2)):
             self.last_saturated, self.last_scale, self.last_nonfinite = False, 0.0, True
@@ -165,9 +176,12 @@ class VelocityHeadingController:
         [m/s]; ``psi_d`` ψ_d [rad]; ``eta_hat`` η̂ = [x, y, ψ] (only ψ̂ is used); ``r_hat``
         r̂ [rad/s].
         """
-        vd0, vd1 = np.asarray(v_xy_desired, dtype=float).reshape(2).tolist()
-        vh0, vh1 = np.asarray(v_xy_hat, dtype=float).reshape(2).tolist()
-        psi_hat = float(np.asarray(eta_hat, dtype=float).reshape(3)[2])
+        vd0, vd1 = _floats(v_xy_desired, 2)
+        vh0, vh1 = _floats(v_xy_hat, 2)
+        if type(eta_hat) is np.ndarray and eta_hat.dtype == _F64 and eta_hat.shape == (3,):
+            psi_hat = float(eta_hat[2])
+        else:
+            psi_hat = float(np.asarray(eta_hat, dtype=float).reshape(3)[2])
         e0, e1, e2 = vd0 - vh0, vd1 - vh1, ssa(float(psi_d) - psi_hat)
         r = float(r_hat)
         w = None
@@ -181,13 +195,75 @@ class VelocityHeadingController:
             # (a finite non-zero product has a finite factor)
             if p0 != 0.0 and p1 != 0.0 and p2 != 0.0 and math.isfinite(p0) \
                     and math.isfinite(p1) and math.isfinite(p2):
-                w = np.array([p0, p1, p2])
+                w = (p0, p1, p2)
         if w is None:
-            w = self.Kp @ np.array([e0, e1, e2])
-        tau = rot3(psi_hat).T @ w
+            wa = self.Kp @ np.array([e0, e1, e2])
+            w0, w1, w2 = wa.tolist()
+        else:
+            w0, w1, w2 = w
+        rt = _rotate_back(psi_hat, w0, w1, w2)
+        if rt is None:
+            tau = rot3(psi_hat).T @ np.array([w0, w1, w2])
+            if self.Kd is self._kd_diag and math.isfinite(r):
+                tau[2] -= self._kd_diag[2, 2] * r + 0.0
+                return tau
+            return tau - self.Kd @ np.array([0.0, 0.0, r])
+        t0, t1, t2 = rt
         if self.Kd is self._kd_diag and math.isfinite(r):
             # Kd @ [0, 0, r] for Kd = diag(0, 0, kd), in any summation order and with or
             # without FMA: rows 0 and 1 are +0.0 (x - 0.0 is x) and row 2 is kd·r + 0.0
-            tau[2] -= self._kd_diag[2, 2] * r + 0.0
-            return tau
-        return tau - self.Kd @ np.array([0.0, 0.0, r])
+            return np.array([t0, t1, t2 - (self._kd_diag[2, 2] * r + 0.0)])
+        return np.array([t0, t1, t2]) - self.Kd @ np.array([0.0, 0.0, r])
+
+
+def _floats(a, n: int) -> list[float]:
+    """``np.asarray(a, dtype=float).reshape(n).tolist()``, without the two calls for a
+    float64 array that already has that shape."""
+    if type(a) is np.ndarray and a.dtype == _F64 and a.shape == (n,):
+        return a.tolist()
+    return np.asarray(a, dtype=float).reshape(n).tolist()
+
+
+def _rotate_back_plain(psi: float, w0: float, w1: float, w2: float):
+    """``rot3(ψ).T @ [w0, w1, w2]`` as numpy's matmul computes it here: per row the three
+    products summed left to right, no FMA (``[[c, s, 0], [−s, c, 0], [0, 0, 1]]``). None
+    where the summation order could show — a row that comes out ±0 (its zeros' signs
+    depend on where the sum starts) or a value that is not finite (NaN's bits): the caller
+    takes the matmul then."""
+    c, s = math.cos(psi), math.sin(psi)
+    t0 = c * w0 + s * w1 + 0.0 * w2
+    t1 = -s * w0 + c * w1 + 0.0 * w2
+    t2 = 0.0 * w0 + 0.0 * w1 + 1.0 * w2
+    if t0 == 0.0 or t1 == 0.0 or t2 == 0.0 or not (
+            math.isfinite(t0) and math.isfinite(t1) and math.isfinite(t2)):
+        return None
+    return t0, t1, t2
+
+
+def _plain_matches_matmul() -> bool:
+    """Whether this numpy/BLAS computes ``rot3(ψ).T @ w`` as :func:`_rotate_back_plain`
+    does, bit for bit, on 256 random (ψ, w) over many magnitudes (with FMA or another
+    order about half of them differ). Checked once per process; otherwise the controller
+    keeps the matmul."""
+    rng = np.random.default_rng(24)
+    psi = rng.uniform(-7.0, 7.0, 256)
+    w = rng.normal(size=(256, 3)) * 10.0 ** rng.uniform(-4.0, 4.0, (256, 3))
+    for k in range(256):
+        w0, w1, w2 = w[k].tolist()
+        got = _rotate_back_plain(float(psi[k]), w0, w1, w2)
+        ref = rot3(float(psi[k])).T @ w[k]
+        if got is None or np.array(got).tobytes() != ref.tobytes():
+            return False
+    return True
+
+
+def _rotate_back(psi: float, w0: float, w1: float, w2: float):
+    """:func:`_rotate_back_plain` once :func:`_plain_matches_matmul` said yes (the first
+    call asks), else None (the caller's matmul)."""
+    global _rotate_back
+    _rotate_back = _rotate_back_plain if _plain_matches_matmul() else _no_fast_rotation
+    return _rotate_back(psi, w0, w1, w2)
+
+
+def _no_fast_rotation(psi: float, w0: float, w1: float, w2: float) -> None:
+    return None

@@ -48,6 +48,7 @@ from console.gnc.angles import ssa
 __all__ = ["FusionResult", "PositionFusion"]
 
 _SQRT_HALF_PI = math.sqrt(math.pi / 2.0)
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -74,11 +75,71 @@ class FusionResult:
 
 
 def _mean(d) -> float:
-    """``float(np.mean(d))`` of a non-empty deque of floats, bit for bit: ``np.mean`` is the
-    ``np.add.reduce`` of the same float64 array divided by the count, without its wrapper
-    (and the array is made from the deque without numpy's generic sequence path)."""
+    """``float(np.mean(d))`` of a non-empty deque of floats, bit for bit, in Python:
+    ``np.mean`` is ``np.add.reduce`` of the float64 array divided by the count, and that
+    reduce (numpy 2) adds numpy's pairwise sum of all the values (:func:`_pairwise`) to its
+    identity +0.0 (so eight -0.0 give +0.0). Without the array and the ufunc call (~3 µs
+    for a window of 10); tests/test_est16.py compares the two on every length to 1000."""
     k = len(d)
-    return float(np.add.reduce(np.fromiter(d, float, k))) / k
+    if _PAIRWISE_OK[0] is None:
+        _PAIRWISE_OK[0] = _pairwise_matches_numpy()
+    if not _PAIRWISE_OK[0]:
+        return float(np.add.reduce(np.fromiter(d, float, k))) / k
+    return (0.0 + _pairwise(list(d), 0, k)) / k
+
+
+_PAIRWISE_OK: list = [None]
+
+
+def _pairwise_matches_numpy() -> bool:
+    """Whether this numpy's ``np.add.reduce`` sums as :func:`_mean` does (numpy 2's): a few
+    random windows of the lengths that take each branch, and eight -0.0. Once per process;
+    otherwise :func:`_mean` calls numpy."""
+    rng = np.random.default_rng(16)
+    for n in (1, 2, 7, 8, 9, 10, 17, 128, 129, 300):
+        v = rng.normal(size=n) * 10.0 ** rng.uniform(-6.0, 6.0, n)
+        if (0.0 + _pairwise(v.tolist(), 0, n)).hex() != float(np.add.reduce(v)).hex():
+            return False
+    z = np.full(8, -0.0)
+    return (0.0 + _pairwise(z.tolist(), 0, 8)).hex() == float(np.add.reduce(z)).hex()
+
+
+def _pairwise(a: list, lo: int, n: int) -> float:
+    """numpy's ``pairwise_sum`` (numpy/_core/src/umath/loops_utils.h.src) of
+    ``a[lo:lo + n]``: below 8 values a sum from +0.0; up to 128 eight running sums over
+    the values with the same index mod 8, added as ((0+1)+(2+3))+((4+5)+(6+7)), then the
+    rest one by one; above 128 the two halves (the first a multiple of 8 long), each so."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3, r4, r5, r6, r7 = a[lo:lo + 8]
+        m = lo + n - n % 8
+        for i in range(lo + 8, m, 8):
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        for i in range(m, lo + n):
+            res += a[i]
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise(a, lo, n2) + _pairwise(a, lo + n2, n - n2)
+
+
+def _floats3(r) -> tuple[float, float, float]:
+    """``np.asarray(r, dtype=float).reshape(3)`` as three floats."""
+    if type(r) is np.ndarray and r.dtype == _F64 and r.shape == (3,):
+        return tuple(r.tolist())
+    return tuple(np.asarray(r, dtype=float).reshape(3).tolist())
 
 
 def _column_means(rows) -> tuple[float, float, float]:
@@ -149,7 +210,10 @@ class PositionFusion:
     def _pose(p: ArrayLike | None) -> tuple[np.ndarray | None, str]:
         if p is None:
             return None, "missing"
-        a = np.asarray(p, dtype=float).reshape(-1)
+        if type(p) is np.ndarray and p.dtype == _F64 and p.shape == (3,):
+            a = p  # what asarray and reshape(-1) return for it
+        else:
+            a = np.asarray(p, dtype=float).reshape(-1)
         if a.shape != (3,):
             raise ValueError(f"a pose has 3 values [x, y, psi], got shape {np.shape(p)}")
         a0, a1, a2 = a.tolist()
@@ -191,20 +255,24 @@ class PositionFusion:
     def update(self, poses: Mapping[str, ArrayLike | None],
                residuals: Mapping[str, ArrayLike | None] | None = None) -> FusionResult:
         c = self.cfg
-        unknown = set(poses) - set(self._src)
-        if residuals:
-            unknown |= set(residuals) - set(self._src)
-        if unknown:
-            raise ValueError(f"unknown fusion source(s) {sorted(unknown)}; known: {list(self._src)}")
+        src = self._src
+        if not (all(n in src for n in poses) and (not residuals
+                                                  or all(n in src for n in residuals))):
+            unknown = set(poses) - set(src)
+            if residuals:
+                unknown |= set(residuals) - set(src)
+            raise ValueError(f"unknown fusion source(s) {sorted(unknown)}; known: {list(src)}")
         residuals = residuals or {}
         parsed: dict[str, tuple[np.ndarray | None, str]] = {n: self._pose(poses.get(n))
-                                                              for n in self._src}
-        res: dict[str, np.ndarray | None] = {}
-        for n in self._src:
+                                                              for n in src}
+        res: dict[str, tuple[float, float, float] | None] = {}
+        for n in src:
             r = residuals.get(n)
             if r is not None:
-                r = np.asarray(r, dtype=float).reshape(3)
-                if not (math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])):
+                # as floats: the |ỹ| windows then hold floats (the same values and sums as
+                # the float64 scalars of the array; Python arithmetic on them is faster)
+                r0, r1, r2 = r = _floats3(r)
+                if not (math.isfinite(r0) and math.isfinite(r1) and math.isfinite(r2)):
                     r = None
             res[n] = r
 

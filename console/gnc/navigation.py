@@ -57,6 +57,8 @@ from console.gnc.observer import PassiveObserver
 
 __all__ = ["NavigationEstimate", "Navigator"]
 
+_F64 = np.dtype(np.float64)
+
 
 @dataclass(frozen=True)
 class NavigationEstimate(NavEstimate):
@@ -159,13 +161,16 @@ class Navigator:
                      tau_body: np.ndarray) -> NavigationEstimate:
         """One control tick with ``poses`` = {source: new sample or None}."""
         tracks = self._tracks
-        if not all(n in tracks for n in poses):
+        if not poses.keys() <= tracks.keys():
             unknown = set(poses) - set(tracks)
             raise ValueError(f"unknown position source(s) {sorted(unknown)}; known: {list(self.names)}")
         t = float(t)
         dt = 0.0 if self._t is None else max(0.0, t - self._t)
         self._t = t if self._t is None else max(t, self._t)
-        c0, c1, c2 = np.asarray(tau_body, dtype=float).reshape(3).tolist()
+        if type(tau_body) is np.ndarray and tau_body.dtype == _F64 and tau_body.shape == (3,):
+            c0, c1, c2 = tau_body.tolist()
+        else:
+            c0, c1, c2 = np.asarray(tau_body, dtype=float).reshape(3).tolist()
         tau = self._produced_force(c0, c1, c2, dt)
         for n in self.names:
             self._source_tick(n, poses.get(n), dt, tau, t)
@@ -210,8 +215,11 @@ class Navigator:
         obs = self.source_observers[n]
         inject = None
         if y is not None:
-            ya = np.asarray(y, dtype=float).reshape(3)
-            tr.last = ya.copy()
+            if type(y) is np.ndarray and y.dtype == _F64 and y.shape == (3,):
+                tr.last = ya = y.copy()  # = np.asarray(y, dtype=float).reshape(3).copy()
+            else:
+                ya = np.asarray(y, dtype=float).reshape(3)
+                tr.last = ya.copy()
             tr.last_t = t
             tr.fresh = True
             v = tuple(ya.tolist())

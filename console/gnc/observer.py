@@ -25,7 +25,8 @@ be 4 mm, more than the mocap noise).  With ``y is None`` the step is prediction 
 :class:`ObserverEstimator` puts the observer behind the loop's ``Estimator`` interface
 (``console.gnc.estimator``).  Pure module: numpy in, numpy out, no threads, I/O or globals.
 The RK4 sub-steps of an update are one numba kernel (:func:`_integrate`, no fastmath: the
-arithmetic of the expressions as written, bit for bit).
+arithmetic of the expressions as written, bit for bit); :func:`_advance` adds the residual
+and the step count, so an update is one kernel call.
 """
 
 from __future__ import annotations
@@ -169,6 +170,33 @@ def _integrate(q, x, n, h, has_meas, mx, my, d0, tx, ty, tn):
         x[2] = ssa_nb(a)
 
 
+@numba.njit(cache=True)
+def _advance(q, x, dt, max_step, meas, mx, my, y2, tx, ty, tn):
+    """:meth:`PassiveObserver.advance` past its argument checks, in one call: with a
+    measurement (``meas``) the heading innovation ``ssa(y2 - ψ̂)`` and the residual of the
+    report (the Euler prediction at the measurement time), then ``n = ceil(dt / max_step)``
+    RK4 steps (:func:`_integrate`). The float arithmetic of the interpreted code it
+    replaced, in its order (no fastmath: no FMA, no reassociation; numba's float ``%``
+    and ``math.ceil`` have Python's semantics). Returns the residual, NaN without a
+    measurement."""
+    d0 = 0.0
+    r0 = r1 = r2 = math.nan
+    if meas:
+        x0, x1, x2, x3, x4, x5 = x[0], x[1], x[2], x[3], x[4], x[5]
+        d0 = ssa_nb(y2 - x2)
+        c, sn = math.cos(x2), math.sin(x2)
+        px = x0 + dt * (c * x3 - sn * x4)
+        py = x1 + dt * (sn * x3 + c * x4)
+        r0 = mx - px
+        r1 = my - py
+        a = d0 - dt * x5
+        r2 = a if -math.pi <= a < math.pi else ssa_nb(a)
+    if dt > 0.0:
+        n = max(1, math.ceil(dt / max_step - 1e-9))
+        _integrate(q, x, n, dt / n, meas, mx, my, d0, tx, ty, tn)
+    return r0, r1, r2
+
+
 _WARM = [False]
 
 
@@ -179,6 +207,7 @@ def warmup() -> None:
     if not _WARM[0]:
         _WARM[0] = True
         _integrate(np.ones(_N_Q), np.zeros(9), 1, 0.02, True, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        _advance(np.ones(_N_Q), np.zeros(9), 0.02, 0.02, True, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class PassiveObserver:
@@ -204,6 +233,7 @@ class PassiveObserver:
         q[_Q_TINV:_Q_TINV + 3] = [1.0 / float(v) for v in cfg.bias_time_constant_s]
         self.params = q
         """The model and the gains as the kernel's parameter vector."""
+        self._max_step = float(cfg.max_step_s)
         warmup()
         self.reset()
 
@@ -300,24 +330,15 @@ class PassiveObserver:
             raise ValueError(f"dt must be finite and >= 0, got {dt}")
         if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tn)):
             tx = ty = tn = 0.0
-        meas = False
-        mx = my = 0.0
-        d0 = 0.0  # heading innovation against ψ̂ at the start of the interval, wrapped once
-        x = self._x
-        if has_y and math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2):
-            meas = True
-            mx, my = y0, y1
-            x0, x1, x2, x3, x4, x5 = x[:6].tolist()
-            d0 = ssa(y2 - x2)
-            # Innovation against the prediction at the measurement time (Euler, for the report).
-            c, sn = math.cos(x2), math.sin(x2)
-            px = x0 + dt * (c * x3 - sn * x4)
-            py = x1 + dt * (sn * x3 + c * x4)
-            self._res3 = (mx - px, my - py, _wrap(d0 - dt * x5))
+        meas = bool(has_y) and math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)
+        if meas:
+            r = _advance(self.params, self._x, dt, self._max_step, True, float(y0), float(y1),
+                         float(y2), float(tx), float(ty), float(tn))
+            self._res3 = r  # ỹ against the prediction at the measurement time (Euler)
             self._residual = None
-        if dt > 0.0:
-            n = max(1, int(math.ceil(dt / self.cfg.max_step_s - 1e-9)))
-            _integrate(self.params, x, n, dt / n, meas, mx, my, d0, tx, ty, tn)
+        elif dt > 0.0:
+            _advance(self.params, self._x, dt, self._max_step, False, 0.0, 0.0, 0.0,
+                     float(tx), float(ty), float(tn))
         if meas and dt > 0.0:
             self._age = 0.0
         else:

@@ -62,6 +62,8 @@ from console.config import Config
 from console.gnc.control import ThrustAllocator
 from console.gnc.types import Event, Scan, SensorFrame
 
+_F64 = np.dtype(np.float64)
+
 log = logging.getLogger("console.runtime.safety")
 
 OK = "ok"
@@ -239,7 +241,9 @@ class SafetyMonitor:
             return math.inf, math.inf
         if t is not None and t - self._points_t > self.cfg.scan_max_age_s:
             return math.inf, math.inf
-        clr, at = _sweep_clearance(np.ascontiguousarray(pts, dtype=float), px, py, vx, vy,
+        if pts.dtype != _F64 or not pts.flags.c_contiguous:  # (scan.points' are)
+            pts = np.ascontiguousarray(pts, dtype=float)
+        clr, at = _sweep_clearance(pts, px, py, vx, vy,
                                    has_acc, ax, ay, self._tau, self.hull_m,
                                    float(self.cfg.slow_clearance_m),
                                    float(self.cfg.still_mps * self.cfg.horizon_s))
@@ -341,7 +345,7 @@ class SafetyMonitor:
                 self._release(t, "operator")
         healthy = True
         try:
-            fc = np.asarray(f, dtype=float)
+            fc = f if type(f) is np.ndarray and f.dtype == _F64 else np.asarray(f, dtype=float)
             good = fc.shape == (3,)
             if good:
                 a0, a1, a2 = fc.tolist()
@@ -361,7 +365,9 @@ class SafetyMonitor:
         zone = OK
         vx = vy = 0.0
         if valid:
-            v = np.asarray(nav.v_xy, dtype=float)[:2]
+            v = nav.v_xy
+            v = v if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (2,) \
+                else np.asarray(v, dtype=float)[:2]
             psi = float(nav.eta[2])
             if v.shape == (2,):
                 vx, vy = v.tolist()
@@ -376,7 +382,11 @@ class SafetyMonitor:
                 c, s = math.cos(psi), math.sin(psi)
                 m = self.mass_kg  # the acceleration the command asks for, world frame
                 has_acc, ax, ay = True, (c * tx - s * ty) / m, (s * tx + c * ty) / m
-            ex, ey = np.asarray(nav.eta, dtype=float)[:2].tolist()
+            eta = nav.eta
+            if type(eta) is np.ndarray and eta.dtype == _F64 and eta.shape == (3,):
+                ex, ey = float(eta[0]), float(eta[1])
+            else:
+                ex, ey = np.asarray(eta, dtype=float)[:2].tolist()
             clr, at = self._predicted(ex, ey, vx, vy, t, has_acc, ax, ay)
             ms = (time.perf_counter() - t0) * 1e3
             self._monitor_ms_sum += ms
