@@ -17,11 +17,11 @@ from console.config import Config
 from console.gnc.grid import OccupancyGrid
 from console.gnc.types import Scan, SensorFrame
 from sim.lidar import Lidar
-from sim.mocap import MotionCapture
+from sim.mocap import MotionCapture, NormalBlock
 from console.missions.obstacles import ObstacleWorld
 from console.missions.scenario import Scenario
 from sim.slam_sim import SimulatedSlam
-from sim.vessel import VesselModel, VesselState
+from sim.vessel import _P_TAUF, STATE_COLS, VesselModel, VesselState, _rk4, _target
 
 
 class WallClearance:
@@ -51,6 +51,29 @@ class WallClearance:
         return float(_wall_distance(self.occ, self.edt, float(xy[0]), float(xy[1]), ox, oy,
                                     float(g.resolution), self.window))
 
+    def distance_xy(self, x: float, y: float) -> float:
+        """:meth:`distance` of the point (``x``, ``y``), two floats: the same kernel call
+        with the grid's numbers read once (:meth:`kernel_args`)."""
+        occ, edt, ox, oy, res, w = self.kernel_args()
+        if not occ.size:
+            return math.inf
+        return _wall_distance(occ, edt, x, y, ox, oy, res, w)
+
+    def kernel_args(self) -> tuple:
+        """(occ, edt, origin x, origin y, resolution, window) as :func:`_wall_distance`
+        takes them (read once per grid: its origin and resolution do not change); with no
+        occupied cell, ``occ`` is empty (the distance is +inf)."""
+        a = self.__dict__.get("_args")
+        if a is None or a[0] is not self.grid or a[1] is not self.occ or a[2] is not self.edt:
+            g = self.grid
+            ox, oy = g.origin
+            if self.edt is None:
+                args = (_NO_WALLS, _NO_EDT, float(ox), float(oy), float(g.resolution), self.window)
+            else:
+                args = (self.occ, self.edt, float(ox), float(oy), float(g.resolution), self.window)
+            a = self._args = (g, self.occ, self.edt, args)
+        return a[3]
+
 
 @numba.njit(cache=True)
 def _wall_distance(occ, edt, x, y, ox, oy, res, w):
@@ -79,6 +102,44 @@ def _wall_distance(occ, edt, x, y, ox, oy, res, w):
     if 0 <= ci < nx and 0 <= cj < ny:
         return edt[ci, cj] - 0.5 * math.sqrt(2.0) * res
     return w * res
+
+
+@numba.njit(cache=True)
+def _advance_due(p, s, f_cmd, t, t_end, dt_max, dist, cap, scan_at, mocap_at, slam_at, out,
+                 occ, edt, gx, gy, res, w):
+    """:func:`sim.vessel.advance` without a force or current (``eps`` = 1e-12) that also
+    stops after the first step whose time ``t`` has a sensor due — ``t + 1e-12 >= scan_at
+    or not t < mocap_at or not t < slam_at``, the first tests of
+    ``SimBackend._sensor_due`` with their thresholds precomputed — so that the caller
+    samples the sensors there and goes on from that row. At most ``cap`` steps. The steps
+    are the very steps of ``advance`` (the same :func:`sim.vessel._rk4`): stopping and going
+    on from a row's values gives the bits of one call.
+
+    Returns (n, d): the number of steps (row ``n - 1`` of ``out`` is the state after the
+    last), and, when that step ends the run (``t_end`` reached or ``cap`` steps),
+    :func:`_wall_distance` ``(occ, edt, x, y, gx, gy, res, w)`` at its position (+inf with
+    ``occ`` empty: no walls), else NaN. One compiled call per control tick, not one per
+    step and sensor test plus one for the walls."""
+    tg0, tg1, tg2 = _target(p, f_cmd[0]), _target(p, f_cmd[1]), _target(p, f_cmd[2])
+    x, y, psi, u, v, r = s[0], s[1], s[2], s[3], s[4], s[5]
+    fa0, fa1, fa2 = s[6], s[7], s[8]
+    tf = p[_P_TAUF]
+    n = 0
+    while t + 1e-12 < t_end and n < cap:
+        x, y, psi, u, v, r, fa0, fa1, fa2, t, dist = _rk4(
+            p, tg0, tg1, tg2, 0.0, 0.0, 0.0, 0.0, 0.0, x, y, psi, u, v, r, fa0, fa1, fa2, t,
+            t_end, dt_max, dist, tf)
+        o = out[n]
+        o[0], o[1], o[2], o[3], o[4], o[5] = x, y, psi, u, v, r
+        o[6], o[7], o[8], o[9], o[10] = fa0, fa1, fa2, t, dist
+        n += 1
+        if t + 1e-12 >= scan_at or not t < mocap_at or not t < slam_at:
+            break
+    if n == cap or not t + 1e-12 < t_end:
+        if occ.size == 0:
+            return n, math.inf
+        return n, _wall_distance(occ, edt, x, y, gx, gy, res, w)
+    return n, math.nan
 
 
 @numba.njit(cache=True)
@@ -130,6 +191,8 @@ def _obstacle_distance(px, py, verts, starts, circ):
 
 
 _WARM = [False]
+_NO_WALLS = np.zeros((0, 0), dtype=bool)
+_NO_EDT = np.zeros((0, 0))
 
 
 def warmup() -> None:
@@ -140,6 +203,10 @@ def warmup() -> None:
         _WARM[0] = True
         _obstacle_distance(0.0, 0.0, np.array([[1.0, 0.0], [2.0, 0.0], [2.0, 1.0]]),
                            np.array([0, 3], dtype=np.int64), np.array([[0.0, 1.0, 0.2]]))
+        for occ in (np.zeros((2, 2), dtype=bool), _NO_WALLS):
+            _advance_due(np.ones(22), np.zeros(9), np.zeros(3), 0.0, 0.01, 0.005, 0.0, 3,
+                         math.inf, -math.inf, math.inf, np.empty((3, STATE_COLS)), occ,
+                         np.zeros((2, 2)), 0.0, 0.0, 0.1, 2)
 
 
 class SimBackend:
@@ -170,6 +237,10 @@ class SimBackend:
         self._dist_of: object = None
         self._dist_active = False
         self.dt = config.loop.sim_dt_s
+        self._rows = np.empty((8, STATE_COLS))  # _advance_free's output rows, reused
+        self._state_of: VesselState | None = None
+        self._state_row: np.ndarray | None = None
+        self._mocap_normals = NormalBlock(self._rng_mocap)
         warmup()
         self.reset()
 
@@ -226,16 +297,31 @@ class SimBackend:
         t = self.t
         if eta is None:
             eta = self.state.eta
-        m = self.mocap.measure(t, eta, self._rng_mocap)
-        if m is not None:
-            self._pose = m
-            self._pose_t = t
-            self._pose_new = True
-        sl = self.slam.measure(t, eta, self._rng_slam)
-        if sl is not None:
-            self._slam = sl.pose
-            self._slam_t = sl.t
-            self._slam_new = True
+        # each sensor is asked only past the first "not due" test its own call would do first
+        mo = self.mocap
+        g = mo._grid
+        nt = g._next_t
+        if nt is None or not t < nt - g._eps:
+            # not copied: _pose is only handed out copied; only the motion capture draws
+            # from _rng_mocap, so its normals come in blocks
+            nb = self._mocap_normals
+            if nb.rng is not self._rng_mocap:  # a generator set from outside: its own block
+                nb = self._mocap_normals = NormalBlock(self._rng_mocap)
+            m = mo._sample(t, eta, self._rng_mocap, nb)
+            if m is not None:
+                self._pose = m
+                self._pose_t = t
+                self._pose_new = True
+        sl = self.slam
+        if sl.faults.enabled:
+            g = sl._grid
+            nt = g._next_t
+            if nt is None or not t < nt - g._eps:
+                s = sl.measure(t, eta, self._rng_slam)
+                if s is not None:
+                    self._slam = s.pose
+                    self._slam_t = s.t
+                    self._slam_new = True
         if t + 1e-12 >= self._next_scan:
             self._scan = self.lidar.read(eta, t, self._rng_lidar)
             self._scan_t = t
@@ -296,18 +382,79 @@ class SimBackend:
                 rows = model.advance(self.state.row(), f, self.t, t_target, dt, tau_ext, current,
                                      self.distance_m, max_steps=1)
                 self._take(rows[0])
-        else:
-            rows = model.advance(self.state.row(), self.f_cmd, self.t, t_target, self.dt,
-                                 dist=self.distance_m)
-            k = rows.shape[0] - 1
-            if k > 0:
-                times = rows[:k, 9].tolist()
-                for i in range(k):  # the sensors see every step's state
-                    t = self.t = times[i]
-                    if self._sensor_due(t):
-                        self._sample_sensors(rows[i, 0:3])
-            self._take(rows[-1])
+        elif "_sensor_due" in self.__dict__:  # a test's own _sensor_due: the per-row loop
+            self._advance_rows(t_target)
+        else:  # the wall distance of the new state comes with the steps
+            self._update_clearance(self._advance_free(t_target))
+            return
         self._update_clearance()
+
+    def _advance_rows(self, t_target: float) -> None:
+        """The steps without actuator limits or disturbances as one :func:`advance` call, the
+        sensors tested at every row (:meth:`_advance_free` without the compiled tests)."""
+        rows = self.model.advance(self.state.row(), self.f_cmd, self.t, t_target, self.dt,
+                                  dist=self.distance_m)
+        k = rows.shape[0] - 1
+        if k > 0:
+            times = rows[:k, 9].tolist()
+            for i in range(k):  # the sensors see every step's state
+                t = self.t = times[i]
+                if self._sensor_due(t):
+                    self._sample_sensors(rows[i, 0:3])
+        self._take(rows[-1])
+
+    def _advance_free(self, t_target: float) -> None:
+        """:meth:`_advance_rows` with the sensor tests inside the compiled steps
+        (:func:`_advance_due`): it stops only at a step where a sensor may be due
+        (usually the tick's last), so one compiled call and one sample per tick, and the
+        same steps, samples and state (the cap of ``advance``'s rows is kept)."""
+        out = self._rows
+        cap = int((t_target - self.t) / self.dt) + 2  # VesselModel.advance's row count
+        if cap > out.shape[0]:
+            out = self._rows = np.empty((cap, out.shape[1]))
+        st = self.state
+        s = self._state_row
+        if st is not self._state_of or st.eta.base is not s or st.nu.base is not s \
+                or st.thrust.base is not s:
+            s = st.row()  # a state set from outside: its own values
+        f = self.f_cmd
+        if type(f) is not np.ndarray or not f.flags.c_contiguous:  # as VesselModel.advance's
+            f = np.ascontiguousarray(f, dtype=float)                # ascontiguousarray
+        p, dt, t, dist = self.model.params, self.dt, self.t, self.distance_m
+        occ, edt, gx, gy, res, w = self.walls.kernel_args()
+        while True:
+            n, dw = _advance_due(p, s, f, t, t_target, dt, dist, cap, *self._due_at(), out,
+                                 occ, edt, gx, gy, res, w)
+            cap -= n
+            row = out[n - 1]
+            t, dist = row[9:11].tolist()
+            if cap == 0 or not t + 1e-12 < t_target:  # the last step: _take(row)
+                self.state = st = VesselState.of_row(row)
+                self._state_of, self._state_row = st, st.eta.base
+                self.t, self.distance_m = t, dist
+                if self._sensor_due(t):
+                    self._sample_sensors()
+                return dw
+            self.t = t  # a step inside the tick with a sensor due: as _advance_rows
+            if self._sensor_due(t):
+                self._sample_sensors(row[0:3])
+            s = row[0:9]  # read by the next call before it writes out[0]
+
+    def _due_at(self) -> tuple[float, float, float]:
+        """The thresholds of :meth:`_sensor_due`'s tests for :func:`_advance_due`: the next
+        scan, and ``next_t - eps`` of the motion capture's and the SLAM's sample grids
+        (-inf: due at once; +inf: the SLAM is off)."""
+        g = self.mocap._grid
+        nt = g._next_t
+        m = -math.inf if nt is None else nt - g._eps
+        sl = self.slam
+        if sl.faults.enabled:
+            g = sl._grid
+            nt = g._next_t
+            c = -math.inf if nt is None else nt - g._eps
+        else:
+            c = math.inf
+        return self._next_scan, m, c
 
     def _sensor_due(self, t: float) -> bool:
         """Would :meth:`_sample_sensors` at ``t`` take any sample? False only when every
@@ -329,7 +476,8 @@ class SimBackend:
 
     def _take(self, row: np.ndarray) -> None:
         """A physics step's output row becomes the state; the sensors sample it."""
-        self.state = VesselState.of_row(row)
+        self.state = st = VesselState.of_row(row)
+        self._state_of, self._state_row = st, st.eta.base  # the row the state's arrays view
         t, self.distance_m = row[9:11].tolist()
         self.t = t
         if self._sensor_due(t):
@@ -392,21 +540,28 @@ class SimBackend:
             self._shape_buf = (verts, starts, circ, where)
         return self._bounds
 
-    def _update_clearance(self) -> None:
+    def _update_clearance(self, dw: float | None = None) -> None:
+        """The minimum clearance, its time and the collision flag with the current state;
+        ``dw``: the wall distance at its position, if already known."""
         self._clear_key = (self.state, self.t, self.world)
-        if self.scenario.obstacles and math.isfinite(self.min_clearance_m):
-            # Skip the exact obstacle distance when even a lower bound of it cannot give a
-            # new minimum: the minimum, its time and the collision flag come out the same.
-            xy = self.state.eta[:2]
-            x, y = float(xy[0]), float(xy[1])
-            hull = self.config.vessel.hull_radius_m
-            lb = self.walls.distance(xy)
-            for o, r, _loc in self._obstacle_shapes():
-                p = o.position(self.t)
-                lb = min(lb, math.hypot(x - float(p[0]), y - float(p[1])) - r - 1e-9)
-            if lb - hull >= self.min_clearance_m:
-                return
-        c = self.clearance()
+        eta = self.state.eta
+        x, y = float(eta[0]), float(eta[1])
+        hull = self.config.vessel.hull_radius_m
+        if dw is None:
+            dw = self.walls.distance_xy(x, y)  # clearance()'s wall distance, computed once
+        if self.scenario.obstacles:
+            if math.isfinite(self.min_clearance_m):
+                # Skip the exact obstacle distance when even a lower bound of it cannot give
+                # a new minimum: the minimum, its time and the collision flag come out the same.
+                lb = dw
+                for o, r, _loc in self._obstacle_shapes():
+                    p = o.position(self.t)
+                    lb = min(lb, math.hypot(x - float(p[0]), y - float(p[1])) - r - 1e-9)
+                if lb - hull >= self.min_clearance_m:
+                    return
+            c = min(dw, self._obstacle_distance(x, y, self.t)) - hull  # = clearance()
+        else:
+            c = dw - hull
         if c < self.min_clearance_m:
             self.min_clearance_m = c
             self.min_clearance_at_s = self.t
@@ -430,9 +585,12 @@ class SimBackend:
     def command(self, thrust: np.ndarray) -> None:
         self._advance_to(self.clock.now())
         f = np.asarray(thrust, dtype=float)
-        if f.shape != (3,) or not (math.isfinite(f[0]) and math.isfinite(f[1])
-                                   and math.isfinite(f[2])):
+        if f.shape != (3,):
             f = np.zeros(3)
+        else:
+            f0, f1, f2 = f.tolist()
+            if not (math.isfinite(f0) and math.isfinite(f1) and math.isfinite(f2)):
+                f = np.zeros(3)
         p = self.config.vessel.command_dropout_prob
         if p > 0.0 and self._rng_act.random() < p:
             return  # lost on the way: the thrusters keep the previous command

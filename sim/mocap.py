@@ -25,6 +25,47 @@ from console.config import MocapConfig
 from console.gnc.angles import ssa
 from sim.sampling import SampleGrid
 
+_F64 = np.dtype(np.float64)
+
+
+class NormalBlock:
+    """``rng.standard_normal(3).tolist()``, three at a time, from draws taken in blocks.
+
+    A Generator fills ``standard_normal(n)`` one value after the other from its bit stream, so
+    a block holds exactly the values that successive ``standard_normal(3)`` calls would give
+    (one call costs about a microsecond; the motion capture takes three per 50 Hz sample).
+    Only for a generator nothing else draws from between :meth:`sync` calls: :meth:`sync`
+    leaves it where the values taken so far would (the state before the block, then those
+    draws again), for a caller about to draw from it directly."""
+
+    def __init__(self, rng: np.random.Generator, size: int = 96) -> None:
+        self.rng = rng
+        self._size = int(size)
+        self._buf: list[float] = []
+        self._i = 0
+        self._state: dict | None = None
+
+    def take3(self) -> tuple[float, float, float]:
+        i = self._i
+        buf = self._buf
+        if i + 3 > len(buf):
+            self.sync()
+            self._state = self.rng.bit_generator.state
+            buf = self._buf = self.rng.standard_normal(self._size).tolist()
+            i = 0
+        self._i = i + 3
+        return buf[i], buf[i + 1], buf[i + 2]
+
+    def sync(self) -> None:
+        """Put the generator where the values taken so far leave it; empty the block."""
+        if self._state is not None and self._i < len(self._buf):
+            self.rng.bit_generator.state = self._state
+            if self._i:
+                self.rng.standard_normal(self._i)
+        self._state = None
+        self._buf = []
+        self._i = 0
+
 
 class MotionCapture:
     """Qualisys pose measurements of the true η = [x, y, ψ]."""
@@ -84,6 +125,18 @@ class MotionCapture:
         The first call samples at once; later samples follow on the grid t_0 + k/rate_hz
         (a call that comes late takes the due sample and skips any missed ones).
         """
+        v = self._sample(t, true_eta, rng)
+        return None if v is None else v.copy()
+
+    def _sample(
+        self, t: float, true_eta: np.ndarray, rng: np.random.Generator,
+        normals: NormalBlock | None = None,
+    ) -> np.ndarray | None:
+        """:meth:`measure` without its final copy: the sample the zero-order hold keeps (the
+        simulator's backend takes it as it is, never writes into it, and hands out copies).
+        ``normals``: ``rng``'s draws in blocks (:class:`NormalBlock`), for a caller whose
+        generator only this motion capture draws from; the random freezes draw from ``rng``
+        itself, so with them on the block is synced and not used."""
         g = self._grid
         nt = g._next_t
         if nt is not None and t < nt - g._eps:  # SampleGrid.due's first test, without the call
@@ -91,7 +144,13 @@ class MotionCapture:
         if not g.due(t):
             return None
 
-        rand_frozen = self._random_frozen(t, rng) if self.cfg.freeze_rate_per_s > 0.0 else False
+        if self.cfg.freeze_rate_per_s > 0.0:
+            if normals is not None:
+                normals.sync()
+                normals = None
+            rand_frozen = self._random_frozen(t, rng)
+        else:
+            rand_frozen = False
         if self.nan_intervals and self._in(t, self.nan_intervals):
             value = np.full(3, np.nan)
         elif (rand_frozen or (self.freezes and self._in(t, self.freezes))) \
@@ -100,9 +159,12 @@ class MotionCapture:
         else:
             # eta[:3] + std * N(0, 1)³ as floats: the same products and sums, element by
             # element, and the same draw from the generator
-            e0, e1, e2 = np.asarray(true_eta, dtype=float)[:3].tolist()
-            z0, z1, z2 = rng.standard_normal(3).tolist()
+            if type(true_eta) is np.ndarray and true_eta.dtype == _F64:
+                e0, e1, e2 = true_eta[:3].tolist()  # the values asarray would give
+            else:
+                e0, e1, e2 = np.asarray(true_eta, dtype=float)[:3].tolist()
+            z0, z1, z2 = rng.standard_normal(3).tolist() if normals is None else normals.take3()
             s0, s1, s2 = self._std_f
             value = np.array([e0 + s0 * z0, e1 + s1 * z1, ssa(e2 + s2 * z2)])
         self._last = value
-        return value.copy()
+        return value

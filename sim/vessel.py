@@ -86,6 +86,42 @@ def _tau(p, f0, f1, f2, ex, ey, en):
             p[T + 6] * f0 + p[T + 7] * f1 + p[T + 8] * f2 + en)
 
 
+@numba.njit(cache=True, inline="always")
+def _rk4(p, tg0, tg1, tg2, ex, ey, en, cx, cy, x, y, psi, u, v, r, fa0, fa1, fa2, t, t_end,
+         dt_max, dist, tf):
+    """One RK4 step of at most ``dt_max`` (see :func:`advance`): the state, the thrust, the
+    time and the distance after it."""
+    dt = min(dt_max, t_end - t)
+    if tf > 0.0:  # exact discretisation of ḟ = (f_c - f)/T_f over the step and its half
+        e = math.exp(-dt / tf)
+        eh = math.exp(-0.5 * dt / tf)
+    else:
+        e = eh = 0.0
+    # thruster forces at the RK4 stage times 0, dt/2, dt: f(t) = f_c + (f0 - f_c) e^{-t/T}
+    fh0, fh1, fh2 = tg0 + (fa0 - tg0) * eh, tg1 + (fa1 - tg1) * eh, tg2 + (fa2 - tg2) * eh
+    fb0, fb1, fb2 = tg0 + (fa0 - tg0) * e, tg1 + (fa1 - tg1) * e, tg2 + (fa2 - tg2) * e
+    ta = _tau(p, fa0, fa1, fa2, ex, ey, en)
+    th = _tau(p, fh0, fh1, fh2, ex, ey, en)
+    tb = _tau(p, fb0, fb1, fb2, ex, ey, en)
+    h2 = 0.5 * dt
+    k1 = _rates_nb(p, psi, u, v, r, ta[0], ta[1], ta[2], cx, cy)
+    k2 = _rates_nb(p, psi + h2 * k1[2], u + h2 * k1[3], v + h2 * k1[4], r + h2 * k1[5],
+                   th[0], th[1], th[2], cx, cy)
+    k3 = _rates_nb(p, psi + h2 * k2[2], u + h2 * k2[3], v + h2 * k2[4], r + h2 * k2[5],
+                   th[0], th[1], th[2], cx, cy)
+    k4 = _rates_nb(p, psi + dt * k3[2], u + dt * k3[3], v + dt * k3[4], r + dt * k3[5],
+                   tb[0], tb[1], tb[2], cx, cy)
+    w = dt / 6.0
+    x1 = x + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    y1 = y + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    psi = ssa_nb(psi + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]))
+    u = u + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    v = v + w * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+    r = r + w * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+    dist = dist + math.hypot(x1 - x, y1 - y)
+    return x1, y1, psi, u, v, r, fb0, fb1, fb2, t + dt, dist
+
+
 @numba.njit(cache=True)
 def advance(p, s, f_cmd, ext, cx, cy, t, t_end, dt_max, eps, dist, out):
     """RK4 steps of at most ``dt_max`` from state ``s`` (9,) at time ``t`` until ``t_end``
@@ -100,37 +136,9 @@ def advance(p, s, f_cmd, ext, cx, cy, t, t_end, dt_max, eps, dist, out):
     tf = p[_P_TAUF]
     n = 0
     while t + eps < t_end and n < out.shape[0]:
-        dt = min(dt_max, t_end - t)
-        if tf > 0.0:  # exact discretisation of ḟ = (f_c - f)/T_f over the step and its half
-            e = math.exp(-dt / tf)
-            eh = math.exp(-0.5 * dt / tf)
-        else:
-            e = eh = 0.0
-        # thruster forces at the RK4 stage times 0, dt/2, dt: f(t) = f_c + (f0 - f_c) e^{-t/T}
-        fh0, fh1, fh2 = tg0 + (fa0 - tg0) * eh, tg1 + (fa1 - tg1) * eh, tg2 + (fa2 - tg2) * eh
-        fb0, fb1, fb2 = tg0 + (fa0 - tg0) * e, tg1 + (fa1 - tg1) * e, tg2 + (fa2 - tg2) * e
-        ta = _tau(p, fa0, fa1, fa2, ex, ey, en)
-        th = _tau(p, fh0, fh1, fh2, ex, ey, en)
-        tb = _tau(p, fb0, fb1, fb2, ex, ey, en)
-        h2 = 0.5 * dt
-        k1 = _rates_nb(p, psi, u, v, r, ta[0], ta[1], ta[2], cx, cy)
-        k2 = _rates_nb(p, psi + h2 * k1[2], u + h2 * k1[3], v + h2 * k1[4], r + h2 * k1[5],
-                       th[0], th[1], th[2], cx, cy)
-        k3 = _rates_nb(p, psi + h2 * k2[2], u + h2 * k2[3], v + h2 * k2[4], r + h2 * k2[5],
-                       th[0], th[1], th[2], cx, cy)
-        k4 = _rates_nb(p, psi + dt * k3[2], u + dt * k3[3], v + dt * k3[4], r + dt * k3[5],
-                       tb[0], tb[1], tb[2], cx, cy)
-        w = dt / 6.0
-        x1 = x + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        y1 = y + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        psi = ssa_nb(psi + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]))
-        u = u + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-        v = v + w * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-        r = r + w * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-        dist = dist + math.hypot(x1 - x, y1 - y)
-        x, y = x1, y1
-        fa0, fa1, fa2 = fb0, fb1, fb2
-        t = t + dt
+        x, y, psi, u, v, r, fa0, fa1, fa2, t, dist = _rk4(
+            p, tg0, tg1, tg2, ex, ey, en, cx, cy, x, y, psi, u, v, r, fa0, fa1, fa2, t, t_end,
+            dt_max, dist, tf)
         o = out[n]
         o[0], o[1], o[2], o[3], o[4], o[5] = x, y, psi, u, v, r
         o[6], o[7], o[8], o[9], o[10] = fa0, fa1, fa2, t, dist
@@ -180,7 +188,8 @@ class VesselState:
     def of_row(cls, row: np.ndarray) -> "VesselState":
         """The state in the first 9 values of a row of :meth:`VesselModel.advance` (copied)."""
         st = cls.__new__(cls)
-        st.eta, st.nu, st.thrust = row[0:3].copy(), row[3:6].copy(), row[6:9].copy()
+        c = row[0:9].copy()  # one copy; η, ν and f are views of it (SimBackend keeps it)
+        st.eta, st.nu, st.thrust = c[0:3], c[3:6], c[6:9]
         return st
 
     def row(self) -> np.ndarray:

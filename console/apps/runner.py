@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import numba
 import numpy as np
 
 from console.config import Config
@@ -31,6 +32,15 @@ from console.runtime.session import Session
 from console.missions.scenario import Scenario
 
 REPORT_VERSION = 1
+_F64 = np.dtype(np.float64)
+
+
+@numba.njit(cache=True)
+def _hypot(a: float, b: float) -> float:
+    """``float(np.hypot(a, b))`` of two floats: both are the C library's ``hypot`` (numba's
+    ``math.hypot`` calls it; CPython's own ``math.hypot`` does not), at a quarter of the cost
+    of a ufunc call on Python floats; the runner takes three per control tick."""
+    return math.hypot(a, b)
 
 
 CONTROL_HEADER = ["t", "x", "y", "est_x", "est_y", "f1", "f2", "f3", "w_mocap", "w_slam",
@@ -136,7 +146,7 @@ def run_scenario(
         tx, ty, _ = truth.tolist()  # Python floats: the same values, fewer numpy scalars
         if valid:
             ex, ey, _ = nav.eta.tolist()
-            e = float(np.hypot(ex - tx, ey - ty))
+            e = _hypot(ex - tx, ey - ty)
             err_sq.append(e * e)
             if e > err_max[0]:
                 err_max[0] = e
@@ -148,14 +158,19 @@ def run_scenario(
             if fr.pose_new and p is not None:
                 p0, p1, p2 = p.tolist()
                 if math.isfinite(p0) and math.isfinite(p1) and math.isfinite(p2):
-                    src_err["mocap"].append(float(np.hypot(p0 - tx, p1 - ty)))
+                    src_err["mocap"].append(_hypot(p0 - tx, p1 - ty))
             if hector:
                 # the in-loop SLAM's newest pose against the truth at its scan
                 slam_pose = stack.slam_pose
                 if fr.scan_new and slam_pose is not None and fr.scan_pose is not None:
                     src_err["slam"].append(float(np.hypot(*(slam_pose[:2] - fr.scan_pose[:2]))))
             elif fr.slam_new and fr.slam_pose is not None:
-                src_err["slam"].append(float(np.hypot(*(fr.slam_pose[:2] - truth[:2]))))
+                sp = fr.slam_pose
+                if type(sp) is np.ndarray and sp.dtype == _F64 and sp.shape == (3,):
+                    s0, s1, _ = sp.tolist()  # arr[:2] - truth[:2]: the same two subtractions
+                    src_err["slam"].append(_hypot(s0 - tx, s1 - ty))
+                else:
+                    src_err["slam"].append(float(np.hypot(*(sp[:2] - truth[:2]))))
         w = getattr(nav, "weights", None) or {}
         f0, f1, f2 = backend.f_cmd.tolist()
         ctrl_rows.append([
