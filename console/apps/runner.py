@@ -111,7 +111,8 @@ def run_scenario(
             row += [float(p[0]), float(p[1])]
         rows.append(row)
         # the route and the tick times the snapshot would hold (the same objects): no
-        # snapshot is built for them (the recorder reads loop.snapshot itself)
+        # snapshot is built for them (the recorder reads the stack too, where it can:
+        # Recorder.record_guidance)
         route = stack.route
         if route is not None and not planned_length:
             planned_length.append(route.length_m)
