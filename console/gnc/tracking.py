@@ -447,6 +447,261 @@ def _sort_clusters(pts, lab, n_labels, min_points):
     return good, idx, out, cnt, starts, p, cen, q
 
 
+# ------------------------------------------------------------- per-cluster sums (trk16)
+@numba.njit(cache=True)
+def _pairwise(x, a, n):
+    """``x[a] + ... + x[a + n - 1]`` the way numpy's ``add.reduce``/``reduceat`` sums a run of
+    float64 after its first element (``DOUBLE_pairwise_sum``): fewer than 8 terms one by one
+    from -0.0; up to 128 in 8 interleaved partial sums joined as ((0+1)+(2+3))+((4+5)+(6+7)),
+    then the rest one by one; more: the two halves (the first a multiple of 8) summed so and
+    added. No FMA, no reassociation (numba's default), so the same float."""
+    if n < 8:
+        r = -0.0
+        for i in range(a, a + n):
+            r += x[i]
+        return r
+    if n <= 128:
+        r0, r1, r2, r3 = x[a], x[a + 1], x[a + 2], x[a + 3]
+        r4, r5, r6, r7 = x[a + 4], x[a + 5], x[a + 6], x[a + 7]
+        m = n - n % 8
+        i = 8
+        while i < m:
+            b = a + i
+            r0 += x[b]
+            r1 += x[b + 1]
+            r2 += x[b + 2]
+            r3 += x[b + 3]
+            r4 += x[b + 4]
+            r5 += x[b + 5]
+            r6 += x[b + 6]
+            r7 += x[b + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += x[a + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise(x, a, n2) + _pairwise(x, a + n2, n - n2)
+
+
+@numba.njit(cache=True, inline="always")
+def _segment_sum(x, a, n):
+    """``np.add.reduceat``'s value for the segment ``x[a:a + n]`` (n >= 1): its first
+    element plus the pairwise sum of the rest (both for a 1-D array and, column by column,
+    for ``axis=0`` of a 2-D one: checked on random segments of 1–300 rows)."""
+    return x[a] + _pairwise(x, a + 1, n - 1)
+
+
+@numba.njit(cache=True)
+def _orient_kernel(proj, hi, lo, lab, starts, cnt, ext, ddt, best, res_rect):
+    """The orientation step of :func:`_build_clusters` (was ~10 numpy calls):
+    ``ext = hi − lo``; per point and orientation o the distance to the nearer edge
+    ``dd = minimum(minimum(hi[lab] − proj, proj − lo[lab])[:, o], ...[:, o + N])`` (stored
+    transposed, ``ddt`` (N, n), so each column is contiguous for the sum);
+    ``best = argmin(add.reduceat(dd, starts, axis=0), axis=1)`` (the first minimum, the
+    first NaN if any); ``res_rect = add.reduceat(dd[i, best[lab[i]]], starts) / cnt``, which
+    is the same segment of the same column, so the same sum. ``np.minimum`` propagates NaN;
+    the sign of a zero in ``dd`` reaches nothing but comparisons."""
+    k = hi.shape[0]
+    no2 = hi.shape[1]
+    no = no2 // 2
+    for j in range(k):
+        for o in range(no2):
+            ext[j, o] = hi[j, o] - lo[j, o]
+    for i in range(proj.shape[0]):
+        j = lab[i]
+        for o in range(no):
+            a1 = hi[j, o] - proj[i, o]
+            b1 = proj[i, o] - lo[j, o]
+            d1 = a1 if (a1 <= b1 or a1 != a1) else b1
+            a2 = hi[j, o + no] - proj[i, o + no]
+            b2 = proj[i, o + no] - lo[j, o + no]
+            d2 = a2 if (a2 <= b2 or a2 != a2) else b2
+            ddt[o, i] = d1 if (d1 <= d2 or d1 != d1) else d2
+    for j in range(k):
+        a = starts[j]
+        n = cnt[j]
+        bo = 0
+        bv = _segment_sum(ddt[0], a, n)
+        if bv == bv:
+            for o in range(1, no):
+                v = _segment_sum(ddt[o], a, n)
+                if v < bv or v != v:
+                    bo = o
+                    bv = v
+                    if v != v:
+                        break
+        best[j] = bo
+        res_rect[j] = bv / n
+
+
+def _orientation(proj: np.ndarray, hi: np.ndarray, lo: np.ndarray, lab: np.ndarray,
+                 starts: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ext, best, res_rect) of :func:`_build_clusters`: :func:`_orient_kernel` for float64
+    C arrays, else the numpy expressions (:func:`_orientation_numpy`)."""
+    if (proj.dtype == _F8 and hi.dtype == _F8 and lo.dtype == _F8 and lab.dtype == _I8
+            and starts.dtype == _I8 and cnt.dtype == _I8 and proj.ndim == 2
+            and proj.shape[1] == 2 * _N_ORIENT and hi.shape == lo.shape == (cnt.shape[0], proj.shape[1])
+            and cnt.shape[0] and _positive(cnt)):
+        k, n = hi.shape[0], proj.shape[0]
+        ext = np.empty((k, 2 * _N_ORIENT))
+        ddt = np.empty((_N_ORIENT, n))
+        best = np.empty(k, dtype=np.intp)
+        res_rect = np.empty(k)
+        _orient_kernel(np.ascontiguousarray(proj), np.ascontiguousarray(hi),
+                       np.ascontiguousarray(lo), lab, starts, cnt, ext, ddt, best, res_rect)
+        return ext, best, res_rect
+    return _orientation_numpy(proj, hi, lo, lab, starts, cnt)
+
+
+_F8 = np.dtype(np.float64)
+_I8 = np.dtype(np.int64)
+"""The dtypes the kernels take (native float64 and int64; a byte-swapped one is not equal
+and takes the numpy path). Compared with ``==``, not ``is``: an array numba returns has an
+equal dtype that is another object."""
+
+
+@numba.njit(cache=True)
+def _positive(cnt):
+    """Every count > 0 (``(cnt > 0).all()`` without its two numpy calls)."""
+    for v in cnt:
+        if v <= 0:
+            return False
+    return True
+
+
+def _orientation_numpy(proj, hi, lo, lab, starts, cnt):
+    """The numpy expressions :func:`_orient_kernel` stands for (the reference and the path
+    for other dtypes)."""
+    ext = hi - lo
+    da = np.minimum(hi[lab] - proj, proj - lo[lab])
+    dd = np.minimum(da[:, :_N_ORIENT], da[:, _N_ORIENT:])
+    best = np.argmin(np.add.reduceat(dd, starts, axis=0), axis=1)
+    res_rect = np.add.reduceat(dd[np.arange(dd.shape[0]), best[lab]], starts) / cnt
+    return ext, best, res_rect
+
+
+@numba.njit(cache=True)
+def _kasa_kernel(q, starts, cnt, ridge, A, b):
+    """The Kåsa normal equations of :func:`_fit_circles` before the solve: the columns
+    [x·x, x·y, y·y, x, y, x·z, y·z, z] (z = x·x + y·y, element by element), their
+    ``add.reduceat`` sums S per cluster (:func:`_segment_sum`), ``A = S[:, _KASA_A] | cnt``
+    as (k, 3, 3) plus ``ridge`` (added to every entry, as ``A += _KASA_RIDGE`` does: +0.0
+    off the diagonal), ``b = −S[:, 5:8]`` (k, 3, 1)."""
+    n = q.shape[0]
+    cols = np.empty((8, n))
+    for i in range(n):
+        x = q[i, 0]
+        y = q[i, 1]
+        xx = x * x
+        yy = y * y
+        z = xx + yy
+        cols[0, i] = xx
+        cols[1, i] = x * y
+        cols[2, i] = yy
+        cols[3, i] = x
+        cols[4, i] = y
+        cols[5, i] = x * z
+        cols[6, i] = y * z
+        cols[7, i] = z
+    for j in range(starts.shape[0]):
+        a = starts[j]
+        m = cnt[j]
+        s0 = _segment_sum(cols[0], a, m)
+        s1 = _segment_sum(cols[1], a, m)
+        s2 = _segment_sum(cols[2], a, m)
+        s3 = _segment_sum(cols[3], a, m)
+        s4 = _segment_sum(cols[4], a, m)
+        A[j, 0, 0] = s0 + ridge[0, 0]
+        A[j, 0, 1] = s1 + ridge[0, 1]
+        A[j, 0, 2] = s3 + ridge[0, 2]
+        A[j, 1, 0] = s1 + ridge[1, 0]
+        A[j, 1, 1] = s2 + ridge[1, 1]
+        A[j, 1, 2] = s4 + ridge[1, 2]
+        A[j, 2, 0] = s3 + ridge[2, 0]
+        A[j, 2, 1] = s4 + ridge[2, 1]
+        A[j, 2, 2] = float(m) + ridge[2, 2]
+        b[j, 0, 0] = -_segment_sum(cols[5], a, m)
+        b[j, 1, 0] = -_segment_sum(cols[6], a, m)
+        b[j, 2, 0] = -_segment_sum(cols[7], a, m)
+
+
+@numba.njit(cache=True)
+def _round_kernel(sol, q, lab, starts, cnt, cen, sx, sy, ext, res_rect, max_radius, min_radius,
+                  center, rad):
+    """After the Kåsa solve ``sol`` (k, 3): the circle and residuals of
+    :func:`_circle_kernel`, their mean per cluster (``add.reduceat(res, starts) / cnt``), and
+    :func:`_build_clusters`' round test, element by element: ``cc = c + cen``; behind:
+    ``einsum("ij,ij->i", cc − cen, cen − s) > 0`` (``(0.0 + a0·b0) + a1·b1``); ``chord =
+    ext.max(axis=1)`` (NaN if any is; only compared, so the sign of a zero does not matter);
+    ``cnt >= 4 & behind & rc <= max_radius & chord >= 1.2·rc & res_c < 0.5·res_rect``; a
+    round cluster gets ``cc`` as centre and ``maximum(rc, min_radius)`` as radius."""
+    k = sol.shape[0]
+    c = np.empty((k, 2))
+    r = np.empty(k)
+    res = np.empty(q.shape[0])
+    _circle_kernel(sol, q, lab, c, r, res)
+    for j in range(k):
+        m = cnt[j]
+        res_c = _segment_sum(res, starts[j], m) / m
+        ccx = c[j, 0] + cen[j, 0]
+        ccy = c[j, 1] + cen[j, 1]
+        behind = ((0.0 + (ccx - cen[j, 0]) * (cen[j, 0] - sx))
+                  + (ccy - cen[j, 1]) * (cen[j, 1] - sy)) > 0.0
+        chord = ext[j, 0]
+        for o in range(1, ext.shape[1]):
+            v = ext[j, o]
+            if chord != chord:
+                break
+            if v > chord or v != v:
+                chord = v
+        rc = r[j]
+        if (m >= 4 and behind and rc <= max_radius and chord >= 1.2 * rc
+                and res_c < 0.5 * res_rect[j]):
+            center[j, 0] = ccx
+            center[j, 1] = ccy
+            rad[j] = rc if (rc >= min_radius or rc != rc) else min_radius
+
+
+def _round_clusters(q: np.ndarray, lab: np.ndarray, starts: np.ndarray, cnt: np.ndarray,
+                    cen: np.ndarray, s: np.ndarray, ext: np.ndarray, res_rect: np.ndarray,
+                    cfg: TrackingConfig, center: np.ndarray, rad: np.ndarray) -> None:
+    """The round-obstacle step of :func:`_build_clusters` (an arc fits a circle far better
+    than any rectangle's edges, and spans a good part of it): :func:`_kasa_kernel`, the
+    LAPACK solve (:func:`_solve`, kept: its bits), :func:`_round_kernel`; ``center`` and
+    ``rad`` are changed in place. Other dtypes take :func:`_round_clusters_numpy`."""
+    if (q.dtype == _F8 and cen.dtype == _F8 and s.dtype == _F8 and ext.dtype == _F8
+            and res_rect.dtype == _F8 and lab.dtype == _I8 and starts.dtype == _I8
+            and cnt.dtype == _I8 and q.ndim == 2 and q.shape[1] == 2 and cnt.shape[0]
+            and _positive(cnt)):
+        k = cnt.shape[0]
+        A = np.empty((k, 3, 3))
+        b = np.empty((k, 3, 1))
+        q = np.ascontiguousarray(q)
+        _kasa_kernel(q, starts, cnt, _KASA_RIDGE, A, b)
+        sol = np.ascontiguousarray(_solve(A, b)[:, :, 0])
+        _round_kernel(sol, q, lab, starts, cnt, np.ascontiguousarray(cen), float(s[0]),
+                      float(s[1]), np.ascontiguousarray(ext), np.ascontiguousarray(res_rect),
+                      float(cfg.max_cluster_radius_m), float(cfg.min_radius_m), center, rad)
+        return
+    _round_clusters_numpy(q, lab, starts, cnt, cen, s, ext, res_rect, cfg, center, rad)
+
+
+def _round_clusters_numpy(q, lab, starts, cnt, cen, s, ext, res_rect, cfg, center, rad):
+    """The numpy code :func:`_round_clusters`' kernels stand for (the reference)."""
+    cc, rc, res_c = _fit_circles(q, lab, starts, cnt)
+    cc = cc + cen
+    behind = np.einsum("ij,ij->i", cc - cen, cen - s) > 0.0
+    chord = ext.max(axis=1)
+    is_round = ((cnt >= 4) & behind & (rc <= cfg.max_cluster_radius_m)
+                & (chord >= 1.2 * rc) & (res_c < 0.5 * res_rect))
+    if is_round.any():
+        center[is_round] = cc[is_round]
+        rad[is_round] = np.maximum(rc[is_round], cfg.min_radius_m)
+
+
 def _build_clusters(pts: np.ndarray, lab: np.ndarray, s: np.ndarray | None,
                     cfg: TrackingConfig, flags: np.ndarray | None = None) -> list[Cluster]:
     """Clusters (centre, size; see :func:`cluster_points`) of points ``pts`` with labels
@@ -466,13 +721,10 @@ def _build_clusters(pts: np.ndarray, lab: np.ndarray, s: np.ndarray | None,
     proj = q @ _DIRS.T
     hi = np.maximum.reduceat(proj, starts, axis=0)
     lo = np.minimum.reduceat(proj, starts, axis=0)
-    ext = hi - lo
     # orientation: the rectangle whose edges the points hug best (the "closeness" criterion
     # of search-based L-shape fitting): the smallest sum of each point's distance to the
     # nearer edge; the smallest area would tie an L-shape with the rectangle on its diagonal
-    da = np.minimum(hi[lab] - proj, proj - lo[lab])
-    dd = np.minimum(da[:, :_N_ORIENT], da[:, _N_ORIENT:])
-    best = np.argmin(np.add.reduceat(dd, starts, axis=0), axis=1)
+    ext, best, res_rect = _orientation(proj, hi, lo, lab, starts, cnt)
     center = np.empty((k, 2))
     u = np.zeros((k, 2))
     rad = np.empty(k)
@@ -483,18 +735,8 @@ def _build_clusters(pts: np.ndarray, lab: np.ndarray, s: np.ndarray | None,
                      float(cfg.min_radius_m), center, u, rad, l12)
     if s is not None:
         # a round obstacle: an arc fits a circle far better than any rectangle's edges
-        res_rect = np.add.reduceat(dd[np.arange(dd.shape[0]), best[lab]],
-                                   starts) / cnt
-        cc, rc, res_c = _fit_circles(q, lab, starts, cnt)
-        cc = cc + cen
-        behind = np.einsum("ij,ij->i", cc - cen, cen - s) > 0.0
         # ... and spans a good part of it (a straight face fits a huge circle as well)
-        chord = ext.max(axis=1)
-        is_round = ((cnt >= 4) & behind & (rc <= cfg.max_cluster_radius_m)
-                    & (chord >= 1.2 * rc) & (res_c < 0.5 * res_rect))
-        if is_round.any():
-            center[is_round] = cc[is_round]
-            rad[is_round] = np.maximum(rc[is_round], cfg.min_radius_m)
+        _round_clusters(q, lab, starts, cnt, cen, s, ext, res_rect, cfg, center, rad)
     heading = _HEADINGS[best].tolist()
     rad_f, cnt_i, start_i = rad.tolist(), cnt.tolist(), starts.tolist()
     split_b = split.tolist()
@@ -844,6 +1086,18 @@ def _warm_kernels() -> None:
     _circle_kernel(np.zeros((1, 3)), np.zeros((1, 2)), i1, np.zeros((1, 2)), z, z)
     _gate_kernel(np.zeros((1, 2)), np.zeros((1, 4)), np.zeros((1, 4, 4)), z, 1.0, _BIG,
                  np.zeros((1, 1)))
+    _orient_kernel(m1, m1, m1, i1, i1, np.ones(1, dtype=np.int64), np.zeros((1, 2 * _N_ORIENT)),
+                   np.zeros((_N_ORIENT, 1)), np.zeros(1, dtype=np.intp), z)
+    _positive(i1)
+    p1 = np.zeros((1, 4, 4))
+    _gain_prep(p1, z, np.zeros((1, 2, 2)))
+    _innovate(np.zeros((1, 4)), i1, np.zeros((1, 2)), np.zeros((1, 4, 2)))
+    _ikh_of(np.zeros((1, 4, 2)), p1.copy())
+    _joseph_finish(p1.copy(), i1, p1, z, p1)
+    _kasa_kernel(np.zeros((1, 2)), i1, np.ones(1, dtype=np.int64), _KASA_RIDGE,
+                 np.zeros((1, 3, 3)), np.zeros((1, 3, 1)))
+    _round_kernel(np.zeros((1, 3)), np.zeros((1, 2)), i1, i1, np.ones(1, dtype=np.int64),
+                  np.zeros((1, 2)), 0.0, 0.0, m1, z, 1.0, 0.05, np.zeros((1, 2)), z.copy())
     _WARM[0] = True
 
 # ------------------------------------------------------------------------------ tracker
@@ -1082,7 +1336,33 @@ class ObstacleTracker:
 
     def _correct(self, rows: np.ndarray, z: np.ndarray, r2: np.ndarray) -> None:
         """Kalman update of the tracks ``rows`` with position measurements ``z`` (k, 2) of
-        variances ``r2`` (k,) per axis."""
+        variances ``r2`` (k,) per axis. The matrix products and the inverse stay numpy's
+        (BLAS and LAPACK: their bits); the element-wise steps around them are the kernels
+        :func:`_gain_prep`, :func:`_innovate`, :func:`_ikh_of` and :func:`_joseph_finish`
+        (~15 small numpy calls fewer). Other dtypes or layouts take :meth:`_correct_numpy`."""
+        x, Pall = self._x, self._P
+        if not (x.dtype == _F8 and Pall.dtype == _F8 and z.dtype == _F8 and r2.dtype == _F8
+                and rows.dtype == _I8 and x.flags.c_contiguous and Pall.flags.c_contiguous
+                and x.ndim == 2 and x.shape[1] == 4 and Pall.shape[1:] == (4, 4)
+                and z.ndim == 2 and z.shape[1] == 2 and rows.ndim == 1
+                and z.shape[0] == r2.shape[0] == rows.shape[0]):
+            self._correct_numpy(rows, z, r2)
+            return
+        P = Pall[rows]
+        k = rows.shape[0]
+        S = np.empty((k, 2, 2))
+        _gain_prep(P, r2, S)
+        K = P[:, :, :2] @ _inv(S)  # (k, 4, 2)
+        _innovate(x, rows, np.ascontiguousarray(z), K)
+        IKH = np.empty((k, 4, 4))
+        _ikh_of(K, IKH)
+        # Joseph form: stays symmetric and positive definite
+        _joseph_finish(Pall, rows, IKH @ P @ np.transpose(IKH, (0, 2, 1)), r2,
+                       K @ np.transpose(K, (0, 2, 1)))
+
+    def _correct_numpy(self, rows: np.ndarray, z: np.ndarray, r2: np.ndarray) -> None:
+        """The numpy code of :meth:`_correct` (the reference, and the path for other
+        dtypes)."""
         P = self._P[rows]
         r2 = r2[:, None, None]
         S = P[:, :2, :2] + r2 * _EYE2
@@ -1120,6 +1400,65 @@ class ObstacleTracker:
         for name in ("_x", "_P", "_id", "_hits", "_miss", "_score", "_hist", "_born", "_seen", "_rad",
                      "_conf"):
             setattr(self, name, getattr(self, name)[keep])
+
+
+@numba.njit(cache=True)
+def _gain_prep(P, r2, S):
+    """``S = P[:, :2, :2] + r2[:, None, None] * _EYE2``, element by element (``r2·0.0`` is
+    added off the diagonal too, as numpy does)."""
+    for a in range(P.shape[0]):
+        v = r2[a]
+        S[a, 0, 0] = P[a, 0, 0] + v * 1.0
+        S[a, 0, 1] = P[a, 0, 1] + v * 0.0
+        S[a, 1, 0] = P[a, 1, 0] + v * 0.0
+        S[a, 1, 1] = P[a, 1, 1] + v * 1.0
+
+
+@numba.njit(cache=True)
+def _innovate(x, rows, z, K):
+    """``x[rows] = x[rows] + einsum("kij,kj->ki", K, z − x[rows, :2])``: the einsum of two
+    terms is ``(0.0 + K0·nu0) + K1·nu1`` (checked against numpy bit for bit); all rows are
+    read before any is written, so a repeated row ends as numpy's fancy assignment leaves
+    it (the last one)."""
+    k = rows.shape[0]
+    out = np.empty((k, 4))
+    for a in range(k):
+        r = rows[a]
+        nu0 = z[a, 0] - x[r, 0]
+        nu1 = z[a, 1] - x[r, 1]
+        for i in range(4):
+            out[a, i] = x[r, i] + ((0.0 + K[a, i, 0] * nu0) + K[a, i, 1] * nu1)
+    for a in range(k):
+        for i in range(4):
+            x[rows[a], i] = out[a, i]
+
+
+@numba.njit(cache=True)
+def _ikh_of(K, IKH):
+    """``IKH[:] = _EYE4; IKH[:, :, :2] -= K`` (a C-ordered (k, 4, 4), as before)."""
+    for a in range(K.shape[0]):
+        for i in range(4):
+            for j in range(4):
+                e = 1.0 if i == j else 0.0
+                IKH[a, i, j] = e - K[a, i, j] if j < 2 else e
+
+
+@numba.njit(cache=True)
+def _joseph_finish(Pall, rows, A, r2, KKt):
+    """``Pn = A + r2[:, None, None] · KKt``; ``Pall[rows] = 0.5 · (Pn + Pnᵀ)``, element by
+    element; rows read-then-written as in :func:`_innovate`."""
+    k = rows.shape[0]
+    Pn = np.empty((k, 4, 4))
+    for a in range(k):
+        v = r2[a]
+        for i in range(4):
+            for j in range(4):
+                Pn[a, i, j] = A[a, i, j] + v * KKt[a, i, j]
+    for a in range(k):
+        r = rows[a]
+        for i in range(4):
+            for j in range(4):
+                Pall[r, i, j] = 0.5 * (Pn[a, i, j] + Pn[a, j, i])
 
 
 def _track_of(id, t, position, velocity, covariance, radius, hits, misses, age_s, confirmed,
