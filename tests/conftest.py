@@ -19,21 +19,21 @@ import pytest
 
 
 # Two groups of about the same compile time on an empty cache (CPU seconds measured on the
-# 2-core EPYC, session 15): a short closed-loop run with a moving obstacle (planner 32, DW, map
-# processing, the LIDAR's ray caster, tracker, observers, vessel: ~36 s) plus the rest of the
-# 32-neighbour A*, and the other A* neighbourhoods (~5 s each signature) with the SLAM front
-# ends (Hector ~10 s, corr ~19 s).  Each runs in its own process, at once, into numba's on-disk
+# 2-core EPYC, session 16: 53 and 50 s): a short closed-loop run with a moving obstacle
+# (planner 32, DW, map processing, the LIDAR's ray caster, tracker, observers, vessel: ~46 s)
+# plus the rest of the 32-neighbour A* (~5 s), and the frontier search (~6 s), the other A*
+# neighbourhoods (~10 s each) and the SLAM front ends (Hector ~8 s, corr ~15 s).  Each runs in its own process, at once, into numba's on-disk
 # cache; the workers then load from it.
 _WARM_GROUPS = (
     "from dataclasses import replace\n"
     "from console.apps.runner import run_scenario\n"
     "from console.missions.scenario import load_scenario\n"
-    "from console.gnc import explore, planner\n"
+    "from console.gnc import planner\n"
     "sc = load_scenario('thesis-7.5.1-crossing')\n"
     "run_scenario(replace(sc, time_limit_s=4.0), seed=0)\n"
-    "planner.warmup(32)\n"
-    "explore.warmup()\n",
-    "from console.gnc import planner, slam, slam_corr\n"
+    "planner.warmup(32)\n",
+    "from console.gnc import explore, planner, slam, slam_corr\n"
+    "explore.warmup()\n"
     "planner.warmup(8)\n"
     "planner.warmup(16)\n"
     "slam.warmup()\n"
