@@ -97,3 +97,19 @@ def test_embedded_grid_keeps_the_base_map():
     big = bench_scaling.embedded_grid(base, 512)
     assert big.shape == (512, 512) and big.origin == base.origin
     assert (big.data[:256, :256] == base.data).all() and (big.data[256:, :] == -1).all()
+
+
+def test_crossing_extrapolates_in_logs_and_says_beyond_for_a_nearly_flat_curve():
+    """CI, session 16: the tick at 512² and 1024² came out 3.7478 and 3.7539 ms (a slope of
+    0.002), and the 200 ms crossing, (200 / 3.75) ** (1 / 0.002), overflowed a float and
+    failed the whole `bench --scaling`. A crossing that far out is "beyond"; a near one is
+    the log-log extrapolation; one inside the sweep is the measured point."""
+    from console.apps.bench_scaling import _crossing
+
+    flat = _crossing([256.0, 512.0, 1024.0], [3.345, 3.7478, 3.7539], 200.0)
+    assert flat["at"] is None and flat["beyond"] and not flat["measured"]
+    near = _crossing([256.0, 512.0], [50.0, 100.0], 200.0)  # slope 1: doubles to 1024
+    assert near["at"] == 1024.0 and near["slope"] == 1.0 and not near["measured"]
+    assert _crossing([256.0, 512.0], [50.0, 300.0], 200.0) == {
+        "at": 512.0, "measured": True, "first": False}
+    assert _crossing([256.0, 512.0], [5.0, 4.0], 200.0) == {"at": None, "measured": False}

@@ -457,10 +457,12 @@ def _crossing(xs: list[float], ys: list[float], limit: float) -> dict[str, Any]:
     if len(xs) < 2 or min(ys[-1], ys[-2], xs[-2]) <= 0 or ys[-1] <= ys[-2]:
         return {"at": None, "measured": False}
     slope = math.log(ys[-1] / ys[-2]) / math.log(xs[-1] / xs[-2])
-    at = xs[-1] * (limit / ys[-1]) ** (1.0 / slope)
-    if at > 100.0 * xs[-1]:  # too far out for two points to say anything
+    # in logs: a nearly flat curve (slope ~1e-3) puts the crossing past any float
+    log_ratio = math.log(limit / ys[-1]) / slope
+    if log_ratio > math.log(100.0):  # too far out for two points to say anything
         return {"at": None, "measured": False, "slope": round(slope, 3), "beyond": True}
-    return {"at": round(at, 1), "measured": False, "slope": round(slope, 3)}
+    return {"at": round(xs[-1] * math.exp(log_ratio), 1), "measured": False,
+            "slope": round(slope, 3)}
 
 
 def _series(rows: list[dict[str, Any]], *keys: str) -> list[float]:
