@@ -382,30 +382,14 @@ class SimBackend:
                 rows = model.advance(self.state.row(), f, self.t, t_target, dt, tau_ext, current,
                                      self.distance_m, max_steps=1)
                 self._take(rows[0])
-        elif "_sensor_due" in self.__dict__:  # a test's own _sensor_due: the per-row loop
-            self._advance_rows(t_target)
         else:  # the wall distance of the new state comes with the steps
             self._update_clearance(self._advance_free(t_target))
             return
         self._update_clearance()
 
-    def _advance_rows(self, t_target: float) -> None:
-        """The steps without actuator limits or disturbances as one :func:`advance` call, the
-        sensors tested at every row (:meth:`_advance_free` without the compiled tests)."""
-        rows = self.model.advance(self.state.row(), self.f_cmd, self.t, t_target, self.dt,
-                                  dist=self.distance_m)
-        k = rows.shape[0] - 1
-        if k > 0:
-            times = rows[:k, 9].tolist()
-            for i in range(k):  # the sensors see every step's state
-                t = self.t = times[i]
-                if self._sensor_due(t):
-                    self._sample_sensors(rows[i, 0:3])
-        self._take(rows[-1])
-
     def _advance_free(self, t_target: float) -> None:
-        """:meth:`_advance_rows` with the sensor tests inside the compiled steps
-        (:func:`_advance_due`): it stops only at a step where a sensor may be due
+        """The steps without actuator limits or disturbances, with the sensor tests inside the
+        compiled steps (:func:`_advance_due`): it stops only at a step where a sensor may be due
         (usually the tick's last), so one compiled call and one sample per tick, and the
         same steps, samples and state (the cap of ``advance``'s rows is kept)."""
         out = self._rows
@@ -435,7 +419,7 @@ class SimBackend:
                 if self._sensor_due(t):
                     self._sample_sensors()
                 return dw
-            self.t = t  # a step inside the tick with a sensor due: as _advance_rows
+            self.t = t  # a step inside the tick with a sensor due: sample its state
             if self._sensor_due(t):
                 self._sample_sensors(row[0:3])
             s = row[0:9]  # read by the next call before it writes out[0]

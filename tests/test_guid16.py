@@ -268,7 +268,7 @@ def test_mark_near_is_the_hypot_test():
 
 # ------------------------------------------------------------------ inflation
 @pytest.mark.parametrize("r", [0.0, 1.0, math.sqrt(2), 2.5, 5.0, 7.3])
-def test_stamp_runs_is_the_cell_stamp_and_the_transform(r):
+def test_stamp_runs_is_the_transform(r):
     rng = np.random.default_rng(int(165 + 10 * r))
     half, _ = inf_mod._disc_rows(r)
     for case in range(120):
@@ -278,11 +278,8 @@ def test_stamp_runs_is_the_cell_stamp_and_the_transform(r):
         if case % 4 == 1:  # walls: long runs along either axis
             mask[int(rng.integers(0, nx)), :] = True
             mask[:, int(rng.integers(0, ny))] = True
-        ref = np.zeros((nx, ny), dtype=bool)
-        inf_mod._stamp(mask, half, ref)
         out = np.zeros((nx, ny), dtype=bool)
         inf_mod._stamp_runs(mask, half, out)
-        assert np.array_equal(out, ref), case
         edt = inf_mod._edt(mask) <= r + inf_mod._EPS if mask.any() else np.zeros_like(mask)
         assert np.array_equal(out, edt), case
         # into a window of a larger buffer that already holds cells

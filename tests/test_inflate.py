@@ -124,7 +124,7 @@ def test_sparse_stamping_gives_the_transforms_cells_exactly():
         ref = (inf._edt(m) <= r + inf._EPS) if m.any() else m.copy()
         half, _ = inf._disc_rows(r)
         out = np.zeros(m.shape, dtype=bool)
-        inf._stamp(np.ascontiguousarray(m), half, out)
+        inf._stamp_runs(np.ascontiguousarray(m), half, out)
         assert np.array_equal(out, ref), (nx, ny, r)
         assert np.array_equal(inflate(m, r), ref), (nx, ny, r)
         R = math.floor(r + inf._EPS)

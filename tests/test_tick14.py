@@ -239,6 +239,7 @@ def test_backend_skips_only_sensor_calls_that_would_do_nothing() -> None:
         b, clock = s.backend, s.loop.clock
         if always:
             b._sensor_due = lambda t: True  # the old behaviour: every step samples
+            b._due_at = lambda: (-math.inf, -math.inf, -math.inf)  # ... and stops there
         # the SLAM samples on the LIDAR's rate: start the scans off its grid, so that some
         # steps have only a SLAM sample due
         b.start_at(0.0371)

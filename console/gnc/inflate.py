@@ -54,29 +54,9 @@ def _disc_rows(r: float) -> tuple[np.ndarray, int]:
 
 
 @numba.njit(cache=True)
-def _stamp(mask, half, out):
-    """``out[c] = True`` for every cell c within the disc (row half-widths ``half``) of a
-    True cell of ``mask``."""
-    nx, ny = mask.shape
-    R = half.shape[0] // 2
-    for i in range(nx):
-        for j in range(ny):
-            if not mask[i, j]:
-                continue
-            for k in range(half.shape[0]):
-                ii = i + k - R
-                if ii < 0 or ii >= nx:
-                    continue
-                h = half[k]
-                j0 = j - h if j - h > 0 else 0
-                j1 = j + h + 1 if j + h + 1 < ny else ny
-                for jj in range(j0, j1):
-                    out[ii, jj] = True
-
-
-@numba.njit(cache=True)
 def _stamp_runs(mask, half, out):
-    """:func:`_stamp` by runs: for a run of True cells ``j_a..j_b`` of a mask row, the union
+    """Stamp the disc rows ``half`` around every True cell of ``mask`` into ``out``, by runs:
+    for a run of True cells ``j_a..j_b`` of a mask row, the union
     of the discs' row intervals ``[j − h, j + h]`` over the run is the one interval
     ``[j_a − h, j_b + h]`` (they overlap: consecutive centres, h >= 0), so each disc row is
     written once per run instead of once per cell — the same cells. ``out`` may be a view
